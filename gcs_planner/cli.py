@@ -1,0 +1,51 @@
+"""`gcs-planner` command line. The only place that turns errors into exit codes.
+
+Each subcommand lives in `gcs_planner/commands/<name>.py` with `add_arguments(parser)` and
+`run(args) -> int`; those modules import their heavy dependencies inside `run`, so
+`--help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import GcsPlannerError
+
+COMMANDS = {
+    "check": "validate a mission file and its map",
+    "map": "draw the mission's height map (top and 3D view)",
+    "plan": "plan, optimise, smooth and verify a path",
+    "sitl": "run the built-in kinematic SITL stub",
+    "fly": "plan and fly a mission over MAVLink",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gcs-planner", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, help_text in COMMANDS.items():
+        module = importlib.import_module(f".commands.{name}", __package__)
+        command = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(command)
+        command.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except GcsPlannerError as exc:
+        print(f"gcs-planner {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"gcs-planner {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

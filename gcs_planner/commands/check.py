@@ -1,0 +1,26 @@
+"""`gcs-planner check`: the mission file and its map are valid and start/goal are flyable."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import add_mission_argument
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_mission_argument(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..mission import load_mission
+    from ..world import check_mission, load_world
+
+    world = load_world(load_mission(args.mission))
+    check_mission(world)
+    hm = world.height_map
+    print(
+        f"{args.mission}: ok: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m "
+        f"({hm.x_max:g} x {hm.y_max:g} m), matter up to {float(hm.heights.max()):.1f} m, "
+        f"clearance {world.free.clearance_m:g} m"
+    )
+    return 0

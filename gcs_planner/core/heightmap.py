@@ -1,0 +1,300 @@
+"""Mapping layer (thesis 3.1.1): top-view image -> height field -> clearance-inflated map.
+
+Frames (DESIGN.md): map frame is ENU, x east = col * res, y north = (rows - 1 - row) * res,
+z up. Pixel (row, col) is the cell centred there. A point collides when z is at or below
+the height of its cell.
+
+Inflation is conservative for *any* point of a cell, not only its centre: cell p takes the
+maximum height of every cell q whose footprint comes closer than r to p's footprint, plus r.
+So a point that is free in the inflated map is at least r from all matter, which is what
+lets `segments_free` on the inflated map serve as the flight verifier. The price: gaps must
+be about one cell wider than 2 r to stay open.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "HeightMap",
+    "InflatedMap",
+    "heights_from_image",
+    "inflation_footprint",
+    "load_height_map",
+    "read_image",
+]
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"map image not found: {path}")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"map image is not a readable image: {path}")
+    return image
+
+
+def heights_from_image(image: np.ndarray, max_height_m: float, invert: bool = True) -> np.ndarray:
+    """Image (grey, BGR or BGRA) -> height in metres, float32, image row order.
+
+    invert=True is the thesis's convention: white is ground, black the tallest matter.
+    """
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        grey = cv2.cvtColor(image, code)
+    else:
+        grey = image
+    level = grey.astype(np.float32) * np.float32(1.0 / 255.0)
+    if invert:
+        level = np.float32(1.0) - level
+    return level * np.float32(max_height_m)
+
+
+def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
+    """Cells q whose square footprint comes closer than r to the centre cell's footprint."""
+    reach = int(np.ceil(clearance_m / resolution_m)) + 1
+    d = np.maximum(np.abs(np.arange(-reach, reach + 1)) - 1, 0) * resolution_m
+    gap = np.hypot(d[:, None], d[None, :])
+    footprint = gap < clearance_m
+    keep_rows = footprint.any(axis=1)
+    return footprint[keep_rows][:, keep_rows].astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class HeightMap:
+    """Height of matter per cell. `heights` is (rows, cols) float32 in image row order."""
+
+    heights: np.ndarray
+    resolution_m: float
+    ceiling_m: float
+
+    @property
+    def rows(self) -> int:
+        return int(self.heights.shape[0])
+
+    @property
+    def cols(self) -> int:
+        return int(self.heights.shape[1])
+
+    @property
+    def x_max(self) -> float:
+        return (self.cols - 1) * self.resolution_m
+
+    @property
+    def y_max(self) -> float:
+        return (self.rows - 1) * self.resolution_m
+
+    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame x, y (..., 2+) -> (row, col) of the cell containing them, clipped to the map."""
+        xy = np.asarray(xy, dtype=np.float64)
+        col = np.clip(np.floor(xy[..., 0] / self.resolution_m + 0.5), 0, self.cols - 1).astype(np.intp)
+        north = np.clip(np.floor(xy[..., 1] / self.resolution_m + 0.5), 0, self.rows - 1).astype(np.intp)
+        return self.rows - 1 - north, col
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        """Height of matter under each map-frame (x, y)."""
+        row, col = self.cell_of(xy)
+        return self.heights[row, col]
+
+    def in_bounds(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        return (
+            (p[..., 0] >= 0.0) & (p[..., 0] <= self.x_max)
+            & (p[..., 1] >= 0.0) & (p[..., 1] <= self.y_max)
+            & (p[..., 2] <= self.ceiling_m)
+        )
+
+    def inflate(self, clearance_m: float) -> "InflatedMap":
+        return InflatedMap(self, float(clearance_m))
+
+    def distance(self, points: np.ndarray, max_distance_m: float = 50.0) -> np.ndarray:
+        """Exact 3D distance from each point to the nearest matter (columns and ground).
+
+        0 inside matter; capped at max_distance_m (a window search, so the cap bounds the cost).
+        """
+        p = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float64)
+        return _distance_to_columns(
+            self._north_up, float(self.resolution_m), p, float(max_distance_m)
+        )
+
+    @cached_property
+    def _north_up(self) -> np.ndarray:
+        # Kernels index [north, east]: row 0 is the southern edge (y = 0).
+        return np.ascontiguousarray(self.heights[::-1], dtype=np.float32)
+
+
+class InflatedMap:
+    """The validity checker every planner stage and the verifier share.
+
+    Free space: inside the map's x/y bounds, r < z <= ceiling - r, and above the inflated
+    height of the cell.
+    """
+
+    def __init__(self, base: HeightMap, clearance_m: float) -> None:
+        if clearance_m < 0:
+            raise ValueError("clearance must be >= 0")
+        self.base = base
+        self.clearance_m = clearance_m
+        self.resolution_m = base.resolution_m
+        if clearance_m > 0:
+            kernel = inflation_footprint(clearance_m, base.resolution_m)
+            dilated = cv2.dilate(base.heights, kernel, borderType=cv2.BORDER_REPLICATE)
+        else:
+            dilated = base.heights
+        self.heights = (dilated + np.float32(clearance_m)).astype(np.float32)
+        self._north_up = np.ascontiguousarray(self.heights[::-1])
+        self.lo = np.array([0.0, 0.0, clearance_m])
+        self.hi = np.array([base.x_max, base.y_max, base.ceiling_m - clearance_m])
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        row, col = self.base.cell_of(xy)
+        return self.heights[row, col]
+
+    def points_free(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) -> (N,) bool."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        inside = np.all((p >= self.lo) & (p <= self.hi), axis=-1)
+        return inside & (p[:, 2] > self.height_at(p))
+
+    def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(N, 3), (N, 3) -> (N,) bool, by exact cell traversal: no obstacle is ever skipped."""
+        a = np.ascontiguousarray(np.atleast_2d(a), dtype=np.float64)
+        b = np.ascontiguousarray(np.atleast_2d(b), dtype=np.float64)
+        return _segments_free(self._north_up, float(self.resolution_m), self.lo, self.hi, a, b)
+
+    def path_free(self, path: np.ndarray) -> bool:
+        """A polyline (N, 3) is free when every one of its segments is."""
+        path = np.asarray(path, dtype=np.float64)
+        if len(path) == 1:
+            return bool(self.points_free(path)[0])
+        return bool(self.segments_free(path[:-1], path[1:]).all())
+
+    def sample_free(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n points drawn uniformly from free space (rejection sampling, batched)."""
+        out: list[np.ndarray] = []
+        have = 0
+        batch = max(64, 2 * n)
+        for _ in range(1000):
+            cand = rng.uniform(self.lo, self.hi, size=(batch, 3))
+            cand = cand[self.points_free(cand)]
+            out.append(cand)
+            have += len(cand)
+            if have >= n:
+                return np.concatenate(out)[:n]
+        raise ValueError("free space is empty or vanishingly small")
+
+    def free_fraction(self) -> float:
+        """Fraction of the bounding box volume that is free (for RRT* radius theory)."""
+        span = self.hi[2] - self.lo[2]
+        if span <= 0:
+            return 0.0
+        free_height = np.clip(self.hi[2] - np.maximum(self.heights, self.lo[2]), 0.0, span)
+        return float(free_height.mean() / span)
+
+
+@njit(cache=True, nogil=True)
+def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
+    for v, l, u in ((ax, lo[0], hi[0]), (ay, lo[1], hi[1]), (az, lo[2], hi[2]),
+                    (bx, lo[0], hi[0]), (by, lo[1], hi[1]), (bz, lo[2], hi[2])):
+        if not (l <= v <= u):
+            return False
+    rows, cols = h.shape
+    # Cell coordinates: cell i spans [i, i + 1).
+    u0 = ax / res + 0.5
+    v0 = ay / res + 0.5
+    du = (bx - ax) / res
+    dv = (by - ay) / res
+    dz = bz - az
+    ci = min(max(int(np.floor(u0)), 0), cols - 1)
+    cj = min(max(int(np.floor(v0)), 0), rows - 1)
+    ce = min(max(int(np.floor(u0 + du)), 0), cols - 1)
+    cn = min(max(int(np.floor(v0 + dv)), 0), rows - 1)
+    step_i = 1 if du > 0 else -1
+    step_j = 1 if dv > 0 else -1
+    inf = np.inf
+    if du != 0.0:
+        t_next_i = ((ci + (1 if du > 0 else 0)) - u0) / du
+        t_delta_i = abs(1.0 / du)
+    else:
+        t_next_i = inf
+        t_delta_i = inf
+    if dv != 0.0:
+        t_next_j = ((cj + (1 if dv > 0 else 0)) - v0) / dv
+        t_delta_j = abs(1.0 / dv)
+    else:
+        t_next_j = inf
+        t_delta_j = inf
+    t = 0.0
+    n_cells = abs(ce - ci) + abs(cn - cj) + 1
+    for _ in range(n_cells):
+        t_exit = min(t_next_i, t_next_j, 1.0)
+        z_low = min(az + dz * t, az + dz * t_exit)
+        if z_low <= h[cj, ci]:
+            return False
+        if t_exit >= 1.0:
+            return True
+        if t_next_i < t_next_j:
+            ci += step_i
+            t = t_next_i
+            t_next_i += t_delta_i
+        else:
+            cj += step_j
+            t = t_next_j
+            t_next_j += t_delta_j
+        if ci < 0 or ci >= cols or cj < 0 or cj >= rows:
+            return True
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _segments_free(h, res, lo, hi, a, b):
+    n = a.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        out[k] = _segment_free(h, res, lo, hi, a[k, 0], a[k, 1], a[k, 2], b[k, 0], b[k, 1], b[k, 2])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _distance_to_columns(h, res, p, cap):
+    rows, cols = h.shape
+    n = p.shape[0]
+    out = np.empty(n)
+    reach = int(np.ceil(cap / res)) + 1
+    half = 0.5 * res
+    for k in range(n):
+        x, y, z = p[k, 0], p[k, 1], p[k, 2]
+        ci = int(np.floor(x / res + 0.5))
+        cj = int(np.floor(y / res + 0.5))
+        best2 = cap * cap
+        for j in range(max(cj - reach, 0), min(cj + reach + 1, rows)):
+            dy = max(abs(y - j * res) - half, 0.0)
+            if dy * dy >= best2:
+                continue
+            for i in range(max(ci - reach, 0), min(ci + reach + 1, cols)):
+                dx = max(abs(x - i * res) - half, 0.0)
+                dzz = max(z - h[j, i], 0.0)
+                d2 = dx * dx + dy * dy + dzz * dzz
+                if d2 < best2:
+                    best2 = d2
+        out[k] = np.sqrt(best2)
+    return out
+
+
+def load_height_map(
+    path: str | Path,
+    resolution_m: float,
+    max_height_m: float,
+    ceiling_m: float,
+    invert: bool = True,
+) -> HeightMap:
+    heights = heights_from_image(read_image(path), max_height_m, invert)
+    return HeightMap(heights, float(resolution_m), float(ceiling_m))

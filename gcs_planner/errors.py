@@ -1,0 +1,31 @@
+"""The exception family. The CLI maps each class to its exit code; nothing else exits."""
+
+
+class GcsPlannerError(Exception):
+    """Base: a one-line, user-facing message. `exit_code` is what the CLI returns."""
+
+    exit_code = 1
+
+
+class MissionError(GcsPlannerError):
+    """Malformed mission file, missing image, start or goal outside the map or in collision."""
+
+    exit_code = 2
+
+
+class UnreachableGoalError(GcsPlannerError):
+    """The planner spent its budget without connecting start and goal."""
+
+    exit_code = 3
+
+
+class LinkError(GcsPlannerError):
+    """The vehicle never answered, the link was lost, or it refused a command."""
+
+    exit_code = 4
+
+
+class FlightError(GcsPlannerError):
+    """The flight could not be completed (collision, failsafe, refused mode, abort)."""
+
+    exit_code = 5
