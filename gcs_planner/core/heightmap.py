@@ -68,7 +68,7 @@ def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
     return footprint[keep_rows][:, keep_rows].astype(np.uint8)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HeightMap:
     """Height of matter per cell. `heights` is (rows, cols) float32 in image row order."""
 
@@ -105,11 +105,12 @@ class HeightMap:
         return self.heights[row, col]
 
     def in_bounds(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) -> (...) bool: inside the map's x, y extent and between ground and ceiling."""
         p = np.asarray(points, dtype=np.float64)
         return (
             (p[..., 0] >= 0.0) & (p[..., 0] <= self.x_max)
             & (p[..., 1] >= 0.0) & (p[..., 1] <= self.y_max)
-            & (p[..., 2] <= self.ceiling_m)
+            & (p[..., 2] >= 0.0) & (p[..., 2] <= self.ceiling_m)
         )
 
     def inflate(self, clearance_m: float) -> "InflatedMap":
@@ -207,7 +208,7 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
         if not (l <= v <= u):
             return False
     rows, cols = h.shape
-    # Cell coordinates: cell i spans [i, i + 1).
+    # Cell coordinates: cell i spans [i, i + 1), so floor() is the cell index as in cell_of.
     u0 = ax / res + 0.5
     v0 = ay / res + 0.5
     du = (bx - ax) / res
@@ -215,10 +216,12 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
     dz = bz - az
     ci = min(max(int(np.floor(u0)), 0), cols - 1)
     cj = min(max(int(np.floor(v0)), 0), rows - 1)
-    ce = min(max(int(np.floor(u0 + du)), 0), cols - 1)
-    cn = min(max(int(np.floor(v0 + dv)), 0), rows - 1)
-    step_i = 1 if du > 0 else -1
-    step_j = 1 if dv > 0 else -1
+    # The end cell comes from b itself, not from u0 + du: the walk then ends exactly in the
+    # cell points_free(b) looks at, whatever the rounding of the crossing times.
+    ce = min(max(int(np.floor(bx / res + 0.5)), 0), cols - 1)
+    cn = min(max(int(np.floor(by / res + 0.5)), 0), rows - 1)
+    step_i = 1 if ce > ci else -1
+    step_j = 1 if cn > cj else -1
     inf = np.inf
     if du != 0.0:
         t_next_i = ((ci + (1 if du > 0 else 0)) - u0) / du
@@ -233,25 +236,20 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
         t_next_j = inf
         t_delta_j = inf
     t = 0.0
-    n_cells = abs(ce - ci) + abs(cn - cj) + 1
-    for _ in range(n_cells):
-        t_exit = min(t_next_i, t_next_j, 1.0)
-        z_low = min(az + dz * t, az + dz * t_exit)
-        if z_low <= h[cj, ci]:
+    # 4-connected walk: one axis step per crossing, |ce - ci| + |cn - cj| crossings in all.
+    for _ in range(abs(ce - ci) + abs(cn - cj)):
+        step_east = cj == cn or (ci != ce and t_next_i < t_next_j)
+        t_exit = min(max(t_next_i if step_east else t_next_j, t), 1.0)
+        if min(az + dz * t, az + dz * t_exit) <= h[cj, ci]:
             return False
-        if t_exit >= 1.0:
-            return True
-        if t_next_i < t_next_j:
+        t = t_exit
+        if step_east:
             ci += step_i
-            t = t_next_i
             t_next_i += t_delta_i
         else:
             cj += step_j
-            t = t_next_j
             t_next_j += t_delta_j
-        if ci < 0 or ci >= cols or cj < 0 or cj >= rows:
-            return True
-    return True
+    return min(az + dz * t, bz) > h[cn, ce]
 
 
 @njit(cache=True, nogil=True)
@@ -265,6 +263,9 @@ def _segments_free(h, res, lo, hi, a, b):
 
 @njit(cache=True, nogil=True)
 def _distance_to_columns(h, res, p, cap):
+    # Rows and columns are visited outward from the point's cell, so the nearest matter found
+    # so far bounds the rest of the search: (k - 1) * res is the least horizontal gap to any
+    # cell k rows (or columns) away, for a point inside the map or beyond its edge.
     rows, cols = h.shape
     n = p.shape[0]
     out = np.empty(n)
@@ -272,19 +273,32 @@ def _distance_to_columns(h, res, p, cap):
     half = 0.5 * res
     for k in range(n):
         x, y, z = p[k, 0], p[k, 1], p[k, 2]
-        ci = int(np.floor(x / res + 0.5))
-        cj = int(np.floor(y / res + 0.5))
+        ci = min(max(int(np.floor(x / res + 0.5)), 0), cols - 1)
+        cj = min(max(int(np.floor(y / res + 0.5)), 0), rows - 1)
         best2 = cap * cap
-        for j in range(max(cj - reach, 0), min(cj + reach + 1, rows)):
-            dy = max(abs(y - j * res) - half, 0.0)
-            if dy * dy >= best2:
-                continue
-            for i in range(max(ci - reach, 0), min(ci + reach + 1, cols)):
-                dx = max(abs(x - i * res) - half, 0.0)
-                dzz = max(z - h[j, i], 0.0)
-                d2 = dx * dx + dy * dy + dzz * dzz
-                if d2 < best2:
-                    best2 = d2
+        for dj in range(reach + 1):
+            gap_j = max(dj - 1, 0) * res
+            if gap_j * gap_j >= best2:
+                break
+            for side in range(2 if dj else 1):
+                j = cj + dj if side else cj - dj
+                if j < 0 or j >= rows:
+                    continue
+                dy = max(abs(y - j * res) - half, 0.0)
+                dy2 = dy * dy
+                for di in range(reach + 1):
+                    gap_i = max(di - 1, 0) * res
+                    if gap_i * gap_i + dy2 >= best2:
+                        break
+                    for side_i in range(2 if di else 1):
+                        i = ci + di if side_i else ci - di
+                        if i < 0 or i >= cols:
+                            continue
+                        dx = max(abs(x - i * res) - half, 0.0)
+                        dzz = max(z - h[j, i], 0.0)
+                        d2 = dx * dx + dy2 + dzz * dzz
+                        if d2 < best2:
+                            best2 = d2
         out[k] = np.sqrt(best2)
     return out
 
