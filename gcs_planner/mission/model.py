@@ -90,12 +90,20 @@ class SmoothingSettings(Section):
 
 class ControllerSettings(Section):
     rate_hz: Positive = 50.0
-    k_rho: NonNegative = 1.0
-    """Reference speed v_d = v_max / (1 + k_rho * rho)."""
-    gains: tuple[Positive, Positive, Positive, Positive] = (1.5, 1.5, 1.5, 1.0)
+    k_rho: NonNegative = 0.5
+    """Reference speed v_d = v_profile / (1 + k_rho * rho), rho = distance to the path (1/m)."""
+    gains: tuple[Positive, Positive, Positive, Positive] = (2.0, 2.0, 2.0, 1.5)
     """Diagonal of K_max for x, y, z, yaw."""
     goal_tolerance_m: Positive = 1.0
     frame: Literal["body", "local"] = "body"
+    lead_s: NonNegative = 0.3
+    """Feed-forward look-ahead on the path time law: cancels an autopilot velocity lag this long."""
+    yaw_mode: Literal["path", "fixed"] = "path"
+    """path: face along the path tangent; fixed: hold the yaw the vehicle had at the start."""
+    search_window_m: Positive = 20.0
+    """Closest path point is searched this far behind and ahead of the vehicle and reference."""
+    max_reference_lead_m: Positive = 5.0
+    """Farthest the reference may run ahead of the vehicle's closest path point."""
 
 
 class LinkSettings(Section):
