@@ -147,9 +147,49 @@ class Mission(Section):
     def _start_form(cls, value: object) -> object:
         if isinstance(value, str) and value != "vehicle":
             raise ValueError("must be [x, y, z] in metres or 'vehicle'")
+    """Broker: mqtt://[user[:password]@]host[:port] (port 1883), or mqtts:// for TLS (8883)."""
+        return value
+    """Leading topic levels (may contain '/'): topics are PREFIX/VEHICLE/{telemetry,status,...}."""
+
+    """This vehicle's topic level (one level, no '/')."""
+    @model_validator(mode="after")
+    """Telemetry publishing rate; only the latest sample is sent, never a backlog."""
+    keepalive_s: Annotated[int, Field(ge=1, le=65535)] = 10
+    """MQTT keepalive and acknowledgement timeout; a silent broker is dropped after about 2x it."""
+    reconnect_min_s: Positive = 0.5
+    """First reconnection delay; it doubles after each failed attempt."""
+    reconnect_max_s: Positive = 10.0
+    """Longest reconnection delay."""
+
+    @field_validator("url")
+    @classmethod
+    def _broker_url(cls, value: str) -> str:
+        from ..mqtt.address import parse_broker_url
+
+        parse_broker_url(value)
         return value
 
+    @field_validator("prefix")
+    @classmethod
+    def _topic_prefix(cls, value: str) -> str:
+        from ..mqtt.address import check_topic_levels
+
+        return check_topic_levels(value, several=True)
+
+    @field_validator("vehicle")
+    @classmethod
+    def _topic_vehicle(cls, value: str) -> str:
+        from ..mqtt.address import check_topic_levels
+
+        if not value:
+            raise ValueError("must not be empty")
+        return check_topic_levels(value, several=False)
+
     @model_validator(mode="after")
+    def _backoff_order(self) -> "MqttSettings":
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        return self
     def _ceiling_above_clearance(self) -> "Mission":
         if self.map.ceiling_m <= 2 * self.vehicle.clearance_m:
             raise ValueError("map.ceiling_m must exceed twice vehicle.clearance_m")

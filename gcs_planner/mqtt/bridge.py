@@ -1,0 +1,312 @@
+"""MqttBridge: telemetry, retained status and plan out, typed commands in, never in the way.
+
+The caller only ever touches in-memory state (latest telemetry sample, pending status
+snapshots, latest plan); one background task owns the broker connection, reconnecting
+with capped exponential backoff for as long as the bridge is open.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import math
+import secrets
+import ssl
+import threading
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Mapping
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+import aiomqtt
+
+from ..mission.model import MqttSettings
+from .address import Topics, parse_broker_url
+from .protocol import Command, CommandError, encode_json, parse_command
+
+log = logging.getLogger(__name__)
+
+OFFLINE_PAYLOAD = encode_json({"phase": "offline"})
+STATUS_MIN_INTERVAL_S = 0.05
+"""Progress-only status updates are coalesced to at most 20 a second; phase changes all go out."""
+CLOSE_TIMEOUT_S = 2.0
+COMMAND_QUEUE_SIZE = 64
+
+
+@dataclass(frozen=True)
+class _Status:
+    phase: str
+    progress: float
+    error: str | None
+    time: float
+
+    def payload(self) -> bytes:
+        return encode_json(
+            {"phase": self.phase, "progress": self.progress, "error": self.error, "time": self.time}
+        )
+
+
+class MqttBridge:
+    """`async with MqttBridge(settings) as bridge:` publish_* from anywhere, read `bridge.commands`.
+
+    The publish_* methods are synchronous, cheap, never raise on network trouble and are
+    safe to call from any thread (e.g. a planner's progress callback in a worker thread).
+    """
+
+    def __init__(self, settings: MqttSettings) -> None:
+        self.settings = settings
+        self.address = parse_broker_url(settings.url)
+        self.topics = Topics.of(settings.prefix, settings.vehicle)
+        self.commands: asyncio.Queue[Command] = asyncio.Queue(COMMAND_QUEUE_SIZE)
+        """Typed commands (Abort, Pause, Resume, Goto) in arrival order."""
+        self.connection_count = 0
+        """Successful connections so far (reconnections included)."""
+        self.last_connection_error: str | None = None
+        """Why the latest connection attempt or session failed; None once connected."""
+        self._warned_error: str | None = None
+
+        self._client_id = f"gcs-planner-{settings.vehicle}-{secrets.token_hex(4)}"
+        self._tls = ssl.create_default_context() if self.address.tls else None
+        self._lock = threading.Lock()
+        self._status = _Status("starting", 0.0, None, time.time())
+        self._status_pending: deque[_Status] = deque(maxlen=32)
+        self._plan: dict[str, Any] | None = None
+        self._plan_version = 0
+        self._plan_sent_version = 0
+        self._telemetry_counter = itertools.count(1)
+        self._telemetry: tuple[int, dict[str, Any]] = (0, {})
+        self._telemetry_sent = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread: int | None = None
+        self._wake = asyncio.Event()
+        self._wake_scheduled = False
+        self._connected = asyncio.Event()
+        self._stopping = False
+        self._runner: asyncio.Task[None] | None = None
+
+    # ----- the caller's side: cheap, synchronous, thread-safe -----
+
+    def publish_telemetry(self, sample: Mapping[str, Any]) -> None:
+        """Replace the latest sample (shallow copy, stamped with "time" if it has none)."""
+        copy = dict(sample)
+        copy.setdefault("time", time.time())
+        self._telemetry = (next(self._telemetry_counter), copy)
+
+    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
+        """Set the retained status; `error` None keeps the last error, a string replaces it."""
+        progress = min(max(float(progress), 0.0), 1.0) if math.isfinite(progress) else 0.0
+        with self._lock:
+            status = _Status(str(phase), progress, self._status.error if error is None else error,
+                             time.time())
+            last = self._status_pending[-1] if self._status_pending else None
+            if last is not None and (last.phase, last.error) == (status.phase, status.error):
+                self._status_pending[-1] = status  # same phase, new progress: latest wins
+            else:
+                self._status_pending.append(status)
+            self._status = status
+        self._wake_sender()
+
+    def publish_plan(self, plan: Mapping[str, Any]) -> None:
+        """Set the retained plan (shallow copy, stamped with "time" if it has none)."""
+        copy = dict(plan)
+        copy.setdefault("time", time.time())
+        with self._lock:
+            self._plan = copy
+            self._plan_version += 1
+        self._wake_sender()
+
+    async def iter_commands(self) -> AsyncIterator[Command]:
+        """`async for command in bridge.iter_commands():` the same values as `bridge.commands`."""
+        while True:
+            yield await self.commands.get()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    async def wait_connected(self) -> None:
+        """Return once connected, subscribed to commands and the retained state is published."""
+        await self._connected.wait()
+
+    # ----- lifetime -----
+
+    async def __aenter__(self) -> MqttBridge:
+        self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
+        self._runner = asyncio.create_task(self._run(), name=f"mqtt-bridge-{self.settings.vehicle}")
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Publish status "offline" (last progress and error kept) if connected; disconnect."""
+        runner = self._runner
+        if runner is None or runner.done():
+            return
+        self.publish_status("offline", self._status.progress)
+        self._stopping = True
+        self._wake.set()
+        if self.connected:
+            await asyncio.wait([runner], timeout=CLOSE_TIMEOUT_S)
+        while not runner.done():
+            # A frozen broker may hold the client's own disconnect: cancel again until it gives up.
+            runner.cancel()
+            await asyncio.wait([runner], timeout=0.5)
+
+    # ----- the background task -----
+
+    async def _run(self) -> None:
+        delay = self.settings.reconnect_min_s
+        while not self._stopping:
+            connections = self.connection_count
+            try:
+                await self._session()
+            except Exception as exc:  # nothing from the broker may reach the flight
+                self._note_failure(exc)
+            self._connected.clear()
+            if self._stopping:
+                return
+            if connections != self.connection_count:
+                delay = self.settings.reconnect_min_s
+            await asyncio.sleep(delay)
+            delay = min(2 * delay, self.settings.reconnect_max_s)
+
+    def _note_failure(self, exc: BaseException) -> None:
+        while isinstance(exc, BaseExceptionGroup):
+            exc = exc.exceptions[0]
+        error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        self.last_connection_error = error
+        # A new kind of failure is worth a warning; retries failing the same way stay quiet.
+        level = logging.DEBUG if error == self._warned_error else logging.WARNING
+        self._warned_error = error
+        log.log(level, "MQTT %s: %s (retrying with backoff)", self.address.display, error)
+
+    async def _session(self) -> None:
+        address, settings = self.address, self.settings
+        client = aiomqtt.Client(
+            address.host, address.port,
+            username=address.username, password=address.password,
+            identifier=self._client_id,
+            will=aiomqtt.Will(self.topics.status, OFFLINE_PAYLOAD, qos=1, retain=True),
+            clean_session=True,  # commands sent while we were away are stale: do not queue them
+            keepalive=settings.keepalive_s,
+            timeout=settings.keepalive_s,
+            tls_context=self._tls,
+            max_queued_incoming_messages=COMMAND_QUEUE_SIZE,
+            logger=log.getChild("client"),
+        )
+        async with client:
+            await client.subscribe(self.topics.command, qos=1)
+            await self._publish_retained(client, republish=True)
+            self.connection_count += 1
+            self.last_connection_error = self._warned_error = None
+            self._connected.set()
+            log.info("MQTT connected to %s as %s", address.display, self._client_id)
+            tasks = [
+                asyncio.create_task(self._receive_commands(client)),
+                asyncio.create_task(self._send_telemetry(client)),
+                asyncio.create_task(self._send_retained(client)),
+            ]
+            try:
+                done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for task in tasks:
+                    task.cancel()
+                await asyncio.wait(tasks)
+            for task in done:
+                task.result()  # re-raise the failure that ended the session
+
+    async def _publish_retained(self, client: aiomqtt.Client, *, republish: bool) -> None:
+        """Pending status snapshots in order, the plan if new; with `republish`, all of it."""
+        with self._lock:
+            statuses = list(self._status_pending)
+            self._status_pending.clear()
+            if republish and not statuses:
+                statuses = [self._status]
+            plan, version = self._plan, self._plan_version
+        for status in statuses:
+            await client.publish(self.topics.status, status.payload(), qos=1, retain=True)
+        if plan is not None and (republish or version != self._plan_sent_version):
+            await client.publish(self.topics.plan, encode_json(plan), qos=1, retain=True)
+            self._plan_sent_version = version
+
+    async def _send_retained(self, client: aiomqtt.Client) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            await self._publish_retained(client, republish=False)
+            with self._lock:
+                if self._stopping and not self._status_pending:
+                    return  # "offline" is out: the session ends with a clean DISCONNECT
+            await asyncio.sleep(STATUS_MIN_INTERVAL_S)
+
+    async def _send_telemetry(self, client: aiomqtt.Client) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.settings.telemetry_hz
+        deadline = loop.time()
+        while True:
+            deadline += period
+            if deadline < loop.time() - period:
+                deadline = loop.time()  # fell behind: skip ticks, never burst to catch up
+            await asyncio.sleep(deadline - loop.time())
+            number, sample = self._telemetry
+            if number == self._telemetry_sent:
+                continue  # no new sample: repeating an old one would look like fresh data
+            self._telemetry_sent = number
+            await client.publish(self.topics.telemetry, encode_json(sample), qos=0)
+
+    async def _receive_commands(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            self._accept_command(message.payload, retained=message.retain)
+
+    def _accept_command(self, payload: object, *, retained: bool) -> None:
+        if retained:
+            self._reject(f"ignored a retained command: clear the retained message on "
+                         f"{self.topics.command}")
+            return
+        if not isinstance(payload, (bytes, bytearray, str)):
+            payload = str(payload)
+        try:
+            command = parse_command(payload)
+        except CommandError as exc:
+            self._reject(f"command rejected: {exc}")
+            return
+        try:
+            self.commands.put_nowait(command)
+        except asyncio.QueueFull:
+            self._reject(f"command dropped: {COMMAND_QUEUE_SIZE} commands are still unread")
+            return
+        log.info("MQTT command %s", command)
+
+    def _reject(self, message: str) -> None:
+        log.warning("MQTT %s", message)
+        self.publish_status(self._status.phase, self._status.progress, message)
+
+    def _wake_sender(self) -> None:
+        loop = self._loop
+        if loop is None:
+            return  # not started: the first connection publishes everything anyway
+        if threading.get_ident() == self._loop_thread:
+            self._wake.set()
+            return
+        with self._lock:
+            if self._wake_scheduled:
+                return
+            self._wake_scheduled = True
+        with contextlib.suppress(RuntimeError):  # the loop has closed: nothing left to wake
+            loop.call_soon_threadsafe(self._wake_from_thread)
+
+    def _wake_from_thread(self) -> None:
+        with self._lock:
+            self._wake_scheduled = False
+        self._wake.set()

@@ -1,0 +1,139 @@
+"""What travels over MQTT: typed commands parsed from JSON, and JSON payloads built from dicts.
+
+Pure: no sockets, no asyncio. Payload schemas are documented in gcs_planner/mqtt/__init__.py.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+MAX_COMMAND_BYTES = 4096
+
+
+@dataclass(frozen=True, slots=True)
+class Abort:
+    """Stop the flight: hold, then return to launch."""
+
+
+@dataclass(frozen=True, slots=True)
+class Pause:
+    """Hold position until Resume."""
+
+
+@dataclass(frozen=True, slots=True)
+class Resume:
+    """Continue the paused flight."""
+
+
+@dataclass(frozen=True, slots=True)
+class Goto:
+    """Replan from the current position to a new goal (map-frame metres, ENU)."""
+
+    goal: tuple[float, float, float]
+
+
+Command = Abort | Pause | Resume | Goto
+
+_SIMPLE_COMMANDS: dict[str, Command] = {"abort": Abort(), "pause": Pause(), "resume": Resume()}
+
+
+class CommandError(ValueError):
+    """A command payload that is not one of the accepted forms; the message is one line."""
+
+
+def parse_command(payload: bytes | bytearray | str) -> Command:
+    """`{"command": "abort" | "pause" | "resume"}` or `{"command": "goto", "goal": [x, y, z]}`.
+
+    Other keys are ignored (clients may add an id); anything else raises CommandError.
+    """
+    if len(payload) > MAX_COMMAND_BYTES:
+        raise CommandError(f"command too long ({len(payload)} bytes, at most {MAX_COMMAND_BYTES})")
+    try:
+        data = json.loads(payload)
+    except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
+        raise CommandError("command is not valid UTF-8 JSON") from None
+    if not isinstance(data, dict):
+        raise CommandError('command must be a JSON object such as {"command": "abort"}')
+    name = data.get("command")
+    if not isinstance(name, str):
+        raise CommandError('command object has no "command" string')
+    name = name.strip().lower()
+    if name in _SIMPLE_COMMANDS:
+        return _SIMPLE_COMMANDS[name]
+    if name == "goto":
+        return Goto(_point3(data.get("goal")))
+    raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume or goto)")
+
+
+def _point3(value: object) -> tuple[float, float, float]:
+    numbers = isinstance(value, list) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    )
+    if not numbers or len(value) != 3 or not all(math.isfinite(v) for v in value):
+        raise CommandError('goto needs "goal": [x, y, z], three finite numbers in map metres')
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def to_json_value(value: Any) -> Any:
+    """Plain JSON types from numpy scalars/arrays, tuples, enums; non-finite floats become null."""
+    if value is None or isinstance(value, (str, bool, int)):
+        return value
+    if isinstance(value, float):  # includes numpy.float64
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.generic):
+        return to_json_value(value.item())
+    if isinstance(value, np.ndarray):
+        return to_json_value(value.tolist())
+    if isinstance(value, Mapping):
+        return {str(k): to_json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json_value(v) for v in value]
+    if isinstance(value, enum.Enum):
+        return value.name
+    return str(value)  # last resort: a payload must never make the bridge fail
+
+
+def encode_json(value: Mapping[str, Any]) -> bytes:
+    """Compact UTF-8 JSON of to_json_value(value)."""
+    return json.dumps(to_json_value(value), separators=(",", ":"), allow_nan=False).encode()
+
+
+def telemetry_sample(
+    *,
+    position_m: Sequence[float],
+    velocity_m_s: Sequence[float],
+    yaw_deg: float,
+    lat_deg: float | None = None,
+    lon_deg: float | None = None,
+    alt_m: float | None = None,
+    battery_remaining: float | None = None,
+    battery_voltage_v: float | None = None,
+    mode: str = "",
+    armed: bool = False,
+    time_s: float | None = None,
+) -> dict[str, Any]:
+    """The telemetry dict in the documented schema; position and velocity are map-frame ENU.
+
+    time_s None: MqttBridge.publish_telemetry stamps the sample with the time of the call.
+    """
+    x, y, z = position_m
+    vx, vy, vz = velocity_m_s
+    sample: dict[str, Any] = {
+        "local": {"x_m": x, "y_m": y, "z_m": z},
+        "global": {"lat_deg": lat_deg, "lon_deg": lon_deg, "alt_m": alt_m},
+        "velocity": {"x_m_s": vx, "y_m_s": vy, "z_m_s": vz},
+        "yaw_deg": yaw_deg,
+        "battery": {"remaining": battery_remaining, "voltage_v": battery_voltage_v},
+        "mode": mode,
+        "armed": bool(armed),
+    }
+    if time_s is not None:
+        sample["time"] = time_s
+    return sample

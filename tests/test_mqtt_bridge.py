@@ -1,0 +1,337 @@
+"""MqttBridge against a real Mosquitto: telemetry rate, retained state, will, commands, outages."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Coroutine
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+import numpy as np
+import pytest
+from mqtt_broker import MOSQUITTO, Mosquitto
+
+from gcs_planner.mission.model import MqttSettings
+from gcs_planner.mqtt import Abort, Goto, MqttBridge, Pause, Resume, Topics, telemetry_sample
+from gcs_planner.mqtt.bridge import CLOSE_TIMEOUT_S
+
+pytestmark = pytest.mark.skipif(not MOSQUITTO.exists(), reason="needs /usr/sbin/mosquitto")
+
+REPO = Path(__file__).resolve().parents[1]
+VEHICLE = "uav-test"
+TOPICS = Topics.of("gcs", VEHICLE)
+
+
+@pytest.fixture
+def broker(tmp_path: Path):
+    mosquitto = Mosquitto(tmp_path)
+    mosquitto.start()
+    yield mosquitto
+    mosquitto.kill()
+
+
+def settings(url: str, **fields: Any) -> MqttSettings:
+    return MqttSettings(url=url, vehicle=VEHICLE, reconnect_min_s=0.1, reconnect_max_s=0.4,
+                        **fields)
+
+
+def run(scenario: Coroutine[Any, Any, None], timeout_s: float = 20.0) -> None:
+    asyncio.run(asyncio.wait_for(scenario, timeout_s))
+
+
+@dataclass
+class Received:
+    at: float
+    topic: str
+    data: Any
+    retain: bool
+
+
+class Subscriber:
+    """An independent MQTT client recording every message on some topics, with awaitable arrival."""
+
+    def __init__(self, url: str, *topics: str) -> None:
+        port = int(url.rsplit(":", 1)[1])
+        self.client = aiomqtt.Client("127.0.0.1", port)
+        self.topics = topics
+        self.messages: list[Received] = []
+        self._arrived = asyncio.Event()
+
+    async def __aenter__(self) -> Subscriber:
+        await self.client.__aenter__()
+        for topic in self.topics:
+            await self.client.subscribe(topic, qos=1)
+        self._task = asyncio.create_task(self._collect())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self._task.cancel()
+        await asyncio.wait([self._task])
+        await self.client.__aexit__(None, None, None)
+
+    async def _collect(self) -> None:
+        async for message in self.client.messages:
+            data = json.loads(message.payload)
+            received = Received(time.monotonic(), str(message.topic), data, message.retain)
+            self.messages.append(received)
+            self._arrived.set()
+
+    def on(self, topic: str) -> list[Received]:
+        return [m for m in self.messages if m.topic == topic]
+
+    async def wait_for(self, topic: str, predicate: Callable[[Any], bool] = lambda d: True,
+                       timeout_s: float = 5.0) -> Received:
+        seen = 0
+        async with asyncio.timeout(timeout_s):
+            while True:
+                for message in self.messages[seen:]:
+                    if message.topic == topic and predicate(message.data):
+                        return message
+                seen = len(self.messages)
+                self._arrived.clear()
+                await self._arrived.wait()
+
+
+def sample(number: int) -> dict[str, Any]:
+    data = telemetry_sample(
+        position_m=np.array([number * 0.1, 2.0, 10.0], dtype=np.float32),
+        velocity_m_s=np.array([1.0, 0.0, 0.0]), yaw_deg=np.float64(45.0),
+        lat_deg=-0.3142, lon_deg=-78.4437, alt_m=np.float32(2510.0),
+        battery_remaining=np.float32(0.9), battery_voltage_v=15.8, mode="OFFBOARD",
+        armed=np.bool_(True),
+    )
+    data["number"] = np.int64(number)
+    return data
+
+
+async def publish_at_50_hz(bridge: MqttBridge, stop: asyncio.Event, intervals: list[float],
+                           call_times: list[float], *, status: bool = True) -> int:
+    """The agent's stand-in: a 50 Hz loop that measures its own period and publish-call cost."""
+    loop = asyncio.get_running_loop()
+    number, last = 0, loop.time()
+    while not stop.is_set():
+        await asyncio.sleep(0.02)
+        now = loop.time()
+        intervals.append(now - last)
+        last = now
+        number += 1
+        before = time.perf_counter()
+        bridge.publish_telemetry(sample(number))
+        if status and number % 10 == 0:
+            bridge.publish_status("fly", number / 1000)
+        call_times.append(time.perf_counter() - before)
+    return number
+
+
+def test_telemetry_goes_out_at_the_configured_rate_latest_sample_only(broker: Mosquitto) -> None:
+    async def scenario() -> None:
+        async with Subscriber(broker.url, TOPICS.telemetry) as sub, \
+                MqttBridge(settings(broker.url, telemetry_hz=10.0)) as bridge:
+            await asyncio.wait_for(bridge.wait_connected(), 5)
+            stop, intervals, calls = asyncio.Event(), [], []
+            caller = asyncio.create_task(publish_at_50_hz(bridge, stop, intervals, calls))
+            await asyncio.sleep(2.0)  # the measurement window
+            stop.set()
+            last_number = await caller
+            stopped_at = time.monotonic()
+            await sub.wait_for(TOPICS.telemetry, lambda d: d["number"] == last_number)
+            await asyncio.sleep(0.5)  # a window in which nothing more may arrive
+
+        received = sub.on(TOPICS.telemetry)
+        span = received[-1].at - received[0].at
+        rate = (len(received) - 1) / span
+        assert 8.0 <= rate <= 12.0, rate
+        numbers = [m.data["number"] for m in received]
+        assert numbers == sorted(set(numbers))
+        assert np.mean(np.diff(numbers)) > 3  # 50 Hz in, 10 Hz out: intermediate samples skipped
+        assert not [m for m in received if m.at > stopped_at + 0.25]  # no backlog drains later
+        first = received[0].data
+        assert first["local"]["y_m"] == 2.0 and first["armed"] is True
+        assert first["battery"]["remaining"] == pytest.approx(0.9)
+        assert abs(first["time"] - time.time()) < 10
+        assert first["global"]["lat_deg"] == -0.3142
+    run(scenario())
+
+
+def test_status_and_plan_are_retained_in_order_and_seen_by_late_subscribers(
+        broker: Mosquitto) -> None:
+    plan = {"waypoints": np.array([[0, 0, 5], [10, 5, 8], [20, 20, 10]], dtype=np.float32),
+            "length_m": np.float64(31.2), "candidates": ("mutation", "evolution")}
+
+    async def scenario() -> None:
+        async with Subscriber(broker.url, TOPICS.status, TOPICS.plan) as live:
+            async with MqttBridge(settings(broker.url)) as bridge:
+                await asyncio.wait_for(bridge.wait_connected(), 5)
+                bridge.publish_status("map", 0.2)
+                for i in range(100):  # a planner's progress burst: coalesced, not 100 messages
+                    bridge.publish_status("plan", i / 99)
+                bridge.publish_plan(plan)
+                await asyncio.to_thread(bridge.publish_status, "verify", 1.0)  # from a thread
+                await live.wait_for(TOPICS.status, lambda d: d["phase"] == "verify")
+                await live.wait_for(TOPICS.plan)
+
+                async with Subscriber(broker.url, TOPICS.status, TOPICS.plan) as late:
+                    status = await late.wait_for(TOPICS.status)
+                    retained_plan = await late.wait_for(TOPICS.plan)
+                bridge.publish_status("land", 0.9, "link degraded")
+            closed = await live.wait_for(TOPICS.status, lambda d: d["phase"] == "offline")
+
+        phases = [m.data["phase"] for m in live.on(TOPICS.status)]
+        assert phases[0] == "starting"
+        assert [p for p in phases if p in ("map", "plan", "verify")][:1] == ["map"]
+        assert phases.index("map") < phases.index("plan") < phases.index("verify")
+        assert phases.count("plan") < 20
+        plan_progress = [m.data["progress"] for m in live.on(TOPICS.status)
+                         if m.data["phase"] == "plan"]
+        assert plan_progress[-1] == 1.0
+        assert status.retain and status.data["phase"] == "verify"
+        assert status.data["progress"] == 1.0 and status.data["error"] is None
+        assert retained_plan.retain
+        assert retained_plan.data["waypoints"] == [[0, 0, 5], [10, 5, 8], [20, 20, 10]]
+        assert retained_plan.data["length_m"] == 31.2
+        assert retained_plan.data["candidates"] == ["mutation", "evolution"]
+        assert "time" in retained_plan.data
+        # A clean close says offline, keeping the last progress and error.
+        assert closed.data["progress"] == 0.9 and closed.data["error"] == "link degraded"
+    run(scenario())
+
+
+WILL_SCRIPT = """
+import asyncio, sys
+from gcs_planner.mission.model import MqttSettings
+from gcs_planner.mqtt import MqttBridge
+
+async def main():
+    settings = MqttSettings(url=sys.argv[1], vehicle=sys.argv[2])
+    async with MqttBridge(settings) as bridge:
+        bridge.publish_status("fly", 0.5)
+        await bridge.wait_connected()
+        print("connected", flush=True)
+        await asyncio.Event().wait()
+
+asyncio.run(main())
+"""
+
+
+def test_last_will_says_offline_when_the_bridge_process_dies(broker: Mosquitto) -> None:
+    async def scenario() -> None:
+        process = await asyncio.create_subprocess_exec(
+            sys.executable, "-c", WILL_SCRIPT, broker.url, VEHICLE, cwd=REPO,
+            stdout=asyncio.subprocess.PIPE,
+        )
+        try:
+            line = await asyncio.wait_for(process.stdout.readline(), 15)
+            assert line.strip() == b"connected"
+            async with Subscriber(broker.url, TOPICS.status) as sub:
+                flying = await sub.wait_for(TOPICS.status)
+                assert flying.data["phase"] == "fly" and flying.retain
+                os.kill(process.pid, signal.SIGKILL)
+                will = await sub.wait_for(TOPICS.status, lambda d: d["phase"] == "offline")
+            async with Subscriber(broker.url, TOPICS.status) as late:
+                retained = await late.wait_for(TOPICS.status)
+        finally:
+            if process.returncode is None:
+                process.kill()
+            await process.wait()
+        assert will.data == {"phase": "offline"}  # the broker's will, not a clean close
+        assert retained.retain and retained.data == {"phase": "offline"}
+    run(scenario())
+
+
+def test_commands_arrive_typed_and_malformed_or_retained_ones_are_dropped(
+        broker: Mosquitto) -> None:
+    async def scenario() -> None:
+        async with aiomqtt.Client("127.0.0.1", broker.port) as operator, \
+                Subscriber(broker.url, TOPICS.status) as sub:
+            # A stale retained abort must not fire when the bridge (re)subscribes.
+            await operator.publish(TOPICS.command, b'{"command": "abort"}', qos=1, retain=True)
+            async with MqttBridge(settings(broker.url)) as bridge:
+                await sub.wait_for(TOPICS.status, lambda d: "retained" in (d["error"] or ""))
+                await operator.publish(TOPICS.command, b"", qos=1, retain=True)  # clear it
+                for payload in [b'{"command": "abort"}', b"\xff\x00not json",
+                                b'{"command": "pause"}', b'{"command":"goto","goal":[1,2,3]}',
+                                b'{"command": "goto", "goal": [1, 2]}', b'{"command":"resume"}',
+                                b'{"command": "dance"}']:
+                    await operator.publish(TOPICS.command, payload, qos=1)
+                received = [await asyncio.wait_for(bridge.commands.get(), 5) for _ in range(4)]
+                await sub.wait_for(TOPICS.status, lambda d: "'dance'" in (d["error"] or ""))
+                queued_after_all = bridge.commands.qsize()
+        assert received == [Abort(), Pause(), Goto((1.0, 2.0, 3.0)), Resume()]
+        assert queued_after_all == 0
+        errors = [m.data["error"] for m in sub.on(TOPICS.status) if m.data["error"]]
+        assert any("not valid UTF-8 JSON" in e for e in errors)
+        assert any("three finite numbers" in e for e in errors)
+    run(scenario())
+
+
+def test_broker_down_at_start_and_killed_mid_flight_never_blocks_the_caller(
+        tmp_path: Path) -> None:
+    broker = Mosquitto(tmp_path)  # not started yet
+
+    async def scenario() -> None:
+        async with MqttBridge(settings(broker.url, telemetry_hz=10.0)) as bridge:
+            stop, intervals, calls = asyncio.Event(), [], []
+            caller = asyncio.create_task(
+                publish_at_50_hz(bridge, stop, intervals, calls, status=False))
+            bridge.publish_status("fly", 0.5)  # set once: seen after the restart only if re-sent
+            bridge.publish_plan({"waypoints": [[0, 0, 5], [9, 9, 9]]})
+            await asyncio.sleep(0.6)  # broker down at start: the caller flies on
+            assert not bridge.connected and bridge.last_connection_error
+            await asyncio.to_thread(broker.start)
+            await asyncio.wait_for(bridge.wait_connected(), 5)
+            async with Subscriber(broker.url, TOPICS.telemetry) as sub:
+                await sub.wait_for(TOPICS.telemetry)
+            await asyncio.to_thread(broker.kill)  # gone mid-flight, no DISCONNECT
+            await asyncio.sleep(1.0)  # the outage
+            await asyncio.to_thread(broker.start)  # same port, no retained state
+            async with Subscriber(broker.url, TOPICS.telemetry, TOPICS.status, TOPICS.plan) as sub:
+                status = await sub.wait_for(TOPICS.status)
+                plan = await sub.wait_for(TOPICS.plan)
+                resumed = await sub.wait_for(TOPICS.telemetry)
+                resumed_next = await sub.wait_for(
+                    TOPICS.telemetry, lambda d: d["number"] > resumed.data["number"])
+            stop.set()
+            iterations = await caller
+            connections = bridge.connection_count
+
+        assert connections == 2
+        # The restarted broker had no retained state: both were published again on reconnect.
+        assert (status.data["phase"], status.data["progress"]) == ("fly", 0.5)
+        assert plan.data["waypoints"] == [[0, 0, 5], [9, 9, 9]]
+        assert resumed_next.data["number"] > resumed.data["number"]
+        assert iterations == len(intervals) > 100
+        assert max(intervals) < 0.02 + 0.05, max(intervals)
+        assert max(calls) < 0.005, max(calls)
+    try:
+        run(scenario(), timeout_s=30)
+    finally:
+        broker.kill()
+
+
+def test_a_frozen_broker_neither_blocks_the_caller_nor_holds_up_close(broker: Mosquitto) -> None:
+    async def scenario() -> None:
+        bridge = MqttBridge(settings(broker.url))
+        async with bridge:
+            await asyncio.wait_for(bridge.wait_connected(), 5)
+            stop, intervals, calls = asyncio.Event(), [], []
+            caller = asyncio.create_task(publish_at_50_hz(bridge, stop, intervals, calls))
+            await asyncio.to_thread(broker.freeze)  # sockets open, no acknowledgements
+            await asyncio.sleep(1.0)  # flying on while nothing answers
+            stop.set()
+            await caller
+            assert bridge.connected  # not yet noticed (keepalive 10 s): close must still end
+            started = time.monotonic()
+        close_s = time.monotonic() - started
+        assert close_s < CLOSE_TIMEOUT_S + 1.0, close_s
+        assert max(intervals) < 0.02 + 0.05, max(intervals)
+    try:
+        run(scenario())
+    finally:
+        broker.freeze(False)
