@@ -1,0 +1,85 @@
+"""Flight figures (thesis figures 4.13 a and b): flown vs planned in 3D, and the distance to
+the path over time. One PNG with both panels."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..core.heightmap import HeightMap
+from ..report import FlightSamples
+from .map import draw_endpoints, draw_matter_3d, save_figure
+
+__all__ = ["flight_figure", "plot_flight"]
+
+
+def flight_figure(
+    samples: FlightSamples,
+    planned: np.ndarray,
+    *,
+    height_map: HeightMap | None = None,
+    cross_track_limit_m: float | None = None,
+    title: str = "",
+) -> Figure:
+    """(a) planned path and flown track in 3D (over the matter when a map is given);
+    (b) cross-track error over time with its maximum and RMS (and a limit line, e.g. the
+    1 m target)."""
+    planned = np.asarray(planned, dtype=np.float64)
+    flown = np.asarray(samples.position, dtype=np.float64)
+    figure = Figure(figsize=(14.0, 5.6), dpi=100, layout="constrained")
+    space = figure.add_subplot(1, 2, 1, projection="3d")
+    error = figure.add_subplot(1, 2, 2)
+
+    if height_map is not None:
+        draw_matter_3d(space, height_map)
+    else:
+        space.set_xlabel("x east [m]")
+        space.set_ylabel("y north [m]")
+        space.set_zlabel("z up [m]")
+    space.plot(*planned.T, color="tab:blue", linewidth=2.0, label="planned", zorder=5)
+    if len(flown):
+        space.plot(*flown.T, color="tab:orange", linewidth=1.4, linestyle="--", label="flown",
+                   zorder=6)
+    draw_endpoints(space, planned[0], planned[-1])
+    space.legend(loc="upper left", fontsize="small")
+    space.set_title("a) flown vs planned")
+    space.view_init(elev=30, azim=-120)
+
+    t = np.asarray(samples.t_s, dtype=np.float64)
+    t = t - t[0] if len(t) else t
+    cross = np.asarray(samples.cross_track_m, dtype=np.float64)
+    error.plot(t, cross, color="tab:orange", linewidth=1.2, label="distance to path")
+    if len(cross):
+        peak = float(np.nanmax(cross))
+        rms = float(np.sqrt(np.nanmean(cross**2)))
+        error.axhline(peak, color="tab:red", linestyle=":", label=f"max {peak:.2f} m")
+        error.axhline(rms, color="tab:green", linestyle=":", label=f"RMS {rms:.2f} m")
+    if cross_track_limit_m is not None:
+        error.axhline(cross_track_limit_m, color="grey", linestyle="--", linewidth=0.8,
+                      label=f"limit {cross_track_limit_m:g} m")
+    error.set_xlabel("time [s]")
+    error.set_ylabel("distance to closest path point [m]")
+    error.set_ylim(bottom=0.0)
+    error.grid(True, alpha=0.3)
+    error.legend(loc="upper right", fontsize="small")
+    error.set_title("b) navigation error")
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+def plot_flight(
+    path: str | Path,
+    samples: FlightSamples,
+    planned: np.ndarray,
+    *,
+    height_map: HeightMap | None = None,
+    cross_track_limit_m: float | None = None,
+    title: str = "",
+) -> Path:
+    """Write the flight figure to `path` (PNG by suffix); returns the path."""
+    figure = flight_figure(samples, planned, height_map=height_map,
+                           cross_track_limit_m=cross_track_limit_m, title=title)
+    return save_figure(figure, path)

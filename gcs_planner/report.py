@@ -1,0 +1,262 @@
+"""Flight report (thesis chapter 4): metrics from arrays, plus thin writers.
+
+`flight_metrics` is pure. `write_report` writes DIR/report.json and DIR/flight.csv;
+`read_flight_csv` reads the CSV back. `candidates_table` formats the thesis's table of
+traverse time per GA candidate and environment.
+
+Frames: positions and velocities are map-frame ENU metres (x east, y north, z up); the CSV's
+`yaw_deg` is the map-frame yaw, counter-clockwise from east (MAVLink's heading is
+`90 - yaw_deg`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .core.geometry import arc_length, closest_point_on_polyline
+from .errors import GcsPlannerError
+
+__all__ = [
+    "CANDIDATE_ORDER",
+    "FLIGHT_CSV_COLUMNS",
+    "THESIS_TIMES_S",
+    "FlightReport",
+    "FlightSamples",
+    "candidates_table",
+    "energy_wh_from_battery",
+    "flight_metrics",
+    "read_flight_csv",
+    "write_report",
+]
+
+FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m")
+CANDIDATE_ORDER = ("mutation", "evolution", "reproduction")
+THESIS_TIMES_S: dict[str, dict[str, float]] = {
+    "env1": {"mutation": 48.0, "evolution": 65.0, "reproduction": 53.0},
+    "env2": {"mutation": 62.0, "evolution": 58.0, "reproduction": 53.0},
+    "env3": {"mutation": 45.0, "evolution": 55.0, "reproduction": 49.0},
+    "env4": {"mutation": 77.0, "evolution": 68.0, "reproduction": 66.0},
+}
+"""Traverse times the thesis reports in its controller (section 4.3.1), seconds."""
+
+
+@dataclass(frozen=True)
+class FlightReport:
+    """What one flight achieved. JSON keys are the field names (report.json)."""
+
+    reached_goal: bool
+    collisions: int
+    traverse_time_s: float
+    """From the first sample to the first one within tolerance of the goal (else the last)."""
+    flown_length_m: float
+    """Length of the flown track over the traverse."""
+    planned_length_m: float
+    max_cross_track_m: float
+    """Largest distance from the vehicle to the closest point of the planned path."""
+    rms_cross_track_m: float
+    """Root mean square of that distance over the traverse's position samples."""
+    energy_wh: float | None
+    """Electrical energy used (None: the vehicle reported no battery data)."""
+    goal_error_m: float
+    """Closest the vehicle came to the goal."""
+    mean_speed_m_s: float
+    samples: int
+    planned_duration_s: float | None = None
+    """Duration of the time-parameterised plan, when known."""
+    time_ratio: float | None = None
+    """traverse_time_s / planned_duration_s (the offboard target is <= 1.15)."""
+
+    def to_json_dict(self) -> dict:
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class FlightSamples:
+    """One row per position update, M rows: the content of flight.csv."""
+
+    t_s: np.ndarray
+    """(M,) vehicle time, s."""
+    position: np.ndarray
+    """(M, 3) map-frame ENU position, m."""
+    velocity: np.ndarray
+    """(M, 3) map-frame ENU velocity, m/s."""
+    yaw_rad: np.ndarray
+    """(M,) map-frame yaw, counter-clockwise from east."""
+    mode: Sequence[str]
+    """(M,) flight mode name at each sample."""
+    cross_track_m: np.ndarray
+    """(M,) distance to the closest point of the planned path."""
+
+    def __post_init__(self) -> None:
+        count = len(self.t_s)
+        shapes = {
+            "position": (np.shape(self.position), (count, 3)),
+            "velocity": (np.shape(self.velocity), (count, 3)),
+            "yaw_rad": (np.shape(self.yaw_rad), (count,)),
+            "mode": ((len(self.mode),), (count,)),
+            "cross_track_m": (np.shape(self.cross_track_m), (count,)),
+        }
+        for name, (shape, expected) in shapes.items():
+            if tuple(shape) != expected:
+                raise ValueError(f"FlightSamples.{name} has shape {shape}, expected {expected}")
+
+
+def energy_wh_from_battery(t_s: np.ndarray, voltage_v: np.ndarray, current_a: np.ndarray) -> float:
+    """Energy (Wh) from battery voltage and current samples: trapezoid integral of V * I.
+
+    (When the vehicle reports BATTERY_STATUS.energy_consumed, in hJ, use
+    (last - first) / 36 instead.)
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    power = np.asarray(voltage_v, dtype=np.float64) * np.asarray(current_a, dtype=np.float64)
+    if t.shape != power.shape:
+        raise ValueError("battery samples must have one time per voltage and current")
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)) / 3600.0)
+
+
+def flight_metrics(
+    t_s: np.ndarray,
+    flown: np.ndarray,
+    planned: np.ndarray,
+    *,
+    goal: Sequence[float],
+    goal_tolerance_m: float,
+    collisions: int = 0,
+    energy_wh: float | None = None,
+    battery: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    planned_duration_s: float | None = None,
+) -> FlightReport:
+    """Metrics of one flight from its position samples (the path-following phase).
+
+    t_s (M,) and flown (M, 3) are the vehicle's samples, planned (N, 3) the path it was
+    given. The traverse ends at the first sample within goal_tolerance_m of the goal (or at
+    the last sample if none is): time, flown length and cross-track statistics cover the
+    traverse. Energy is `energy_wh` if given, else integrated from `battery` =
+    (t_s, voltage_v, current_a), else None.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    flown = np.asarray(flown, dtype=np.float64)
+    planned = np.asarray(planned, dtype=np.float64)
+    if t.ndim != 1 or len(t) == 0 or flown.shape != (len(t), 3):
+        raise ValueError(f"need M >= 1 samples: t_s (M,) and flown (M, 3), got {t.shape}, "
+                         f"{flown.shape}")
+    goal_distance = np.linalg.norm(flown - np.asarray(goal, dtype=np.float64), axis=1)
+    arrived = np.flatnonzero(goal_distance <= goal_tolerance_m)
+    end = int(arrived[0]) if len(arrived) else len(t) - 1
+    traverse = flown[: end + 1]
+    traverse_time = float(t[end] - t[0])
+    flown_length = float(arc_length(traverse)[-1])
+    cross_track = closest_point_on_polyline(planned, traverse).distance_m
+    if energy_wh is None and battery is not None:
+        energy_wh = energy_wh_from_battery(*battery)
+    ratio = None
+    if planned_duration_s is not None and planned_duration_s > 0:
+        ratio = traverse_time / planned_duration_s
+    return FlightReport(
+        reached_goal=bool(len(arrived)),
+        collisions=int(collisions),
+        traverse_time_s=traverse_time,
+        flown_length_m=flown_length,
+        planned_length_m=float(arc_length(planned)[-1]),
+        max_cross_track_m=float(cross_track.max()),
+        rms_cross_track_m=float(np.sqrt(np.mean(cross_track**2))),
+        energy_wh=None if energy_wh is None else float(energy_wh),
+        goal_error_m=float(goal_distance.min()),
+        mean_speed_m_s=flown_length / traverse_time if traverse_time > 0 else 0.0,
+        samples=int(len(t)),
+        planned_duration_s=None if planned_duration_s is None else float(planned_duration_s),
+        time_ratio=ratio,
+    )
+
+
+def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples) -> Path:
+    """Write DIR/report.json and DIR/flight.csv (creating DIR); returns DIR."""
+    directory = Path(directory)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / "report.json").write_text(json.dumps(report.to_json_dict(), indent=2) + "\n")
+        with open(directory / "flight.csv", "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(FLIGHT_CSV_COLUMNS)
+            yaw_deg = np.degrees(np.asarray(samples.yaw_rad, dtype=np.float64))
+            for k in range(len(samples.t_s)):
+                writer.writerow([
+                    f"{samples.t_s[k]:.3f}",
+                    *(f"{v:.3f}" for v in samples.position[k]),
+                    *(f"{v:.3f}" for v in samples.velocity[k]),
+                    f"{yaw_deg[k]:.2f}",
+                    samples.mode[k],
+                    f"{samples.cross_track_m[k]:.3f}",
+                ])
+    except OSError as exc:
+        raise GcsPlannerError(f"cannot write report to {directory}: {exc.strerror}") from None
+    return directory
+
+
+def read_flight_csv(path: str | Path) -> FlightSamples:
+    """Read a flight.csv written by write_report."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as handle:
+            rows = list(csv.reader(handle))
+    except OSError as exc:
+        raise GcsPlannerError(f"cannot read {path}: {exc.strerror}") from None
+    if not rows or tuple(rows[0]) != FLIGHT_CSV_COLUMNS:
+        raise GcsPlannerError(f"{path}: not a flight.csv (header {rows[0] if rows else 'missing'})")
+    body = rows[1:]
+    try:
+        numbers = np.array([[float(r[i]) for i in (0, 1, 2, 3, 4, 5, 6, 7, 9)] for r in body],
+                           dtype=np.float64).reshape(-1, 9)
+    except (ValueError, IndexError):
+        raise GcsPlannerError(f"{path}: malformed row") from None
+    return FlightSamples(
+        t_s=numbers[:, 0],
+        position=numbers[:, 1:4],
+        velocity=numbers[:, 4:7],
+        yaw_rad=np.radians(numbers[:, 7]),
+        mode=[r[8] for r in body],
+        cross_track_m=numbers[:, 8],
+    )
+
+
+def candidates_table(
+    rows: Iterable[tuple[str, str, FlightReport]],
+    reference: Mapping[str, Mapping[str, float]] | None = None,
+) -> str:
+    """The thesis's table: traverse time (s) per candidate (columns) and environment (rows).
+
+    rows: (environment, candidate, report). With `reference` (e.g. THESIS_TIMES_S) each cell
+    also shows the reference time in parentheses. A time marked * did not reach the goal.
+    """
+    cells: dict[str, dict[str, str]] = {}
+    candidates = list(CANDIDATE_ORDER)
+    missed = False
+    for environment, candidate, report in rows:
+        if candidate not in candidates:
+            candidates.append(candidate)
+        text = f"{report.traverse_time_s:.1f}" + ("" if report.reached_goal else "*")
+        missed |= not report.reached_goal
+        known = (reference or {}).get(environment, {}).get(candidate)
+        if known is not None:
+            text += f" ({known:g})"
+        cells.setdefault(environment, {})[candidate] = text
+    used = [c for c in candidates if any(c in row for row in cells.values())]
+    header = ["environment", *used]
+    table = [header] + [[env, *(cells[env].get(c, "-") for c in used)] for env in cells]
+    widths = [max(len(row[i]) for row in table) for i in range(len(header))]
+    lines = ["  ".join(cell.ljust(w) if i == 0 else cell.rjust(w)
+                       for i, (cell, w) in enumerate(zip(row, widths))) for row in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    notes = ["traverse time per candidate, s"
+             + (" (reference in parentheses)" if reference else "")]
+    if missed:
+        notes.append("* goal not reached")
+    return "\n".join([*lines, *notes]) + "\n"

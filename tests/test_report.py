@@ -1,0 +1,163 @@
+"""Flight report: metrics on flights whose answers are known in closed form, the writers'
+files read back independently, the candidates table, and the flight figure."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from gcs_planner.core.heightmap import HeightMap
+from gcs_planner.errors import GcsPlannerError
+from gcs_planner.plots.flight import plot_flight
+from gcs_planner.report import (
+    FLIGHT_CSV_COLUMNS,
+    THESIS_TIMES_S,
+    FlightSamples,
+    candidates_table,
+    energy_wh_from_battery,
+    flight_metrics,
+    read_flight_csv,
+    write_report,
+)
+
+PLANNED = np.array([[0.0, 0.0, 10.0], [100.0, 0.0, 10.0]])
+GOAL = PLANNED[-1]
+
+
+def _weaving_flight(arrive_s: float = 20.0, hover_s: float = 5.0, amplitude_m: float = 0.5):
+    """Along the planned line at constant speed, weaving sideways (4 whole periods), then a
+    hover at the goal: max cross-track = amplitude, RMS = amplitude / sqrt(2)."""
+    t = np.linspace(0.0, arrive_s + hover_s, 2501)
+    progress = np.minimum(t / arrive_s, 1.0)
+    weave = amplitude_m * np.sin(2 * np.pi * 4 * progress)
+    flown = np.column_stack([100.0 * progress, weave, np.full_like(t, 10.0)])
+    return t, flown
+
+
+def test_metrics_of_a_weaving_flight() -> None:
+    t, flown = _weaving_flight()
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0, collisions=0,
+                            energy_wh=3.5, planned_duration_s=19.0)
+    assert report.reached_goal
+    # First sample within 1 m of the goal: x >= 99, i.e. t >= 19.8 s.
+    assert report.traverse_time_s == pytest.approx(19.8, abs=0.02)
+    assert report.max_cross_track_m == pytest.approx(0.5, abs=1e-3)
+    assert report.rms_cross_track_m == pytest.approx(0.5 / math.sqrt(2), abs=5e-3)
+    assert report.planned_length_m == pytest.approx(100.0)
+    assert 99.0 < report.flown_length_m < 100.0 * 1.05  # weaving adds a little
+    assert report.energy_wh == 3.5 and report.collisions == 0
+    assert report.time_ratio == pytest.approx(report.traverse_time_s / 19.0)
+    assert report.mean_speed_m_s == pytest.approx(report.flown_length_m / report.traverse_time_s)
+    assert report.samples == len(t)
+
+
+def test_metrics_of_a_flight_that_stops_short() -> None:
+    t = np.linspace(0.0, 10.0, 101)
+    flown = np.column_stack([5.0 * t, np.zeros_like(t), np.full_like(t, 12.0)])  # 2 m high
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0, collisions=2)
+    assert not report.reached_goal and report.collisions == 2
+    assert report.traverse_time_s == pytest.approx(10.0)
+    assert report.goal_error_m == pytest.approx(math.hypot(50.0, 2.0))
+    assert report.max_cross_track_m == pytest.approx(2.0)
+    assert report.energy_wh is None and report.time_ratio is None
+    with pytest.raises(ValueError):
+        flight_metrics(t[:0], flown[:0], PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+
+
+def test_energy_from_battery_samples() -> None:
+    t = np.linspace(0.0, 360.0, 37)
+    assert energy_wh_from_battery(t, np.full(37, 16.0), np.full(37, 10.0)) == pytest.approx(16.0)
+    ramp = energy_wh_from_battery(t, np.full(37, 10.0), np.linspace(0.0, 20.0, 37))
+    assert ramp == pytest.approx(10.0)  # mean 10 A * 10 V * 0.1 h
+    report = flight_metrics(*_weaving_flight(), PLANNED, goal=GOAL, goal_tolerance_m=1.0,
+                            battery=(t, np.full(37, 16.0), np.full(37, 10.0)))
+    assert report.energy_wh == pytest.approx(16.0)
+
+
+def _samples(t: np.ndarray, flown: np.ndarray) -> FlightSamples:
+    velocity = np.gradient(flown, t, axis=0)
+    yaw = np.arctan2(velocity[:, 1], velocity[:, 0])
+    mode = ["OFFBOARD"] * (len(t) - 10) + ["HOLD"] * 10
+    cross = np.abs(flown[:, 1])
+    return FlightSamples(t, flown, velocity, yaw, mode, cross)
+
+
+def test_write_report_files_read_back(tmp_path) -> None:
+    t, flown = _weaving_flight()
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    samples = _samples(t, flown)
+    out = write_report(tmp_path / "out" / "fly", report, samples)
+
+    data = json.loads((out / "report.json").read_text())
+    for key in ("reached_goal", "collisions", "traverse_time_s", "flown_length_m",
+                "planned_length_m", "max_cross_track_m", "rms_cross_track_m", "energy_wh"):
+        assert key in data
+    assert data["reached_goal"] is True and data["energy_wh"] is None
+    assert data["traverse_time_s"] == pytest.approx(report.traverse_time_s, abs=1e-4)
+    assert data["max_cross_track_m"] == pytest.approx(report.max_cross_track_m, abs=1e-4)
+
+    with open(out / "flight.csv", newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert tuple(rows[0]) == FLIGHT_CSV_COLUMNS and len(rows) == len(t) + 1
+    assert rows[-1][FLIGHT_CSV_COLUMNS.index("mode")] == "HOLD"
+    back = read_flight_csv(out / "flight.csv")
+    np.testing.assert_allclose(back.t_s, t, atol=5e-4)
+    np.testing.assert_allclose(back.position, flown, atol=5e-4)
+    np.testing.assert_allclose(back.velocity, samples.velocity, atol=5e-4)
+    np.testing.assert_allclose(np.cos(back.yaw_rad - samples.yaw_rad), 1.0, atol=1e-6)
+    np.testing.assert_allclose(back.cross_track_m, samples.cross_track_m, atol=5e-4)
+    assert list(back.mode) == list(samples.mode)
+
+
+def test_writers_fail_with_one_line_errors(tmp_path) -> None:
+    t, flown = _weaving_flight()
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(GcsPlannerError, match="cannot write report"):
+        write_report(blocker / "out", report, _samples(t, flown))
+    with pytest.raises(GcsPlannerError, match="not a flight.csv"):
+        read_flight_csv(blocker)
+    with pytest.raises(ValueError):
+        FlightSamples(t, flown, flown, t, ["x"], t)  # one mode for many rows
+
+
+def test_candidates_table() -> None:
+    t, flown = _weaving_flight()
+    done = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    short = flight_metrics(t[:500], flown[:500], PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    rows = [
+        ("env1", "reproduction", done),
+        ("env1", "mutation", done),
+        ("env1", "evolution", short),
+        ("env3", "mutation", done),
+    ]
+    text = candidates_table(rows)
+    lines = text.splitlines()
+    assert lines[0].split() == ["environment", "mutation", "evolution", "reproduction"]
+    env1 = lines[2].split()
+    assert env1[0] == "env1" and env1[1] == env1[3] == f"{done.traverse_time_s:.1f}"
+    assert env1[2] == f"{short.traverse_time_s:.1f}*"
+    assert lines[3].split() == ["env3", f"{done.traverse_time_s:.1f}", "-", "-"]
+    assert "* goal not reached" in text
+    with_thesis = candidates_table(rows, reference=THESIS_TIMES_S)
+    assert f"{done.traverse_time_s:.1f} (48)" in with_thesis
+    assert f"{done.traverse_time_s:.1f} (45)" in with_thesis
+
+
+@pytest.mark.parametrize("with_map", [False, True])
+def test_flight_figure_is_written(tmp_path, with_map: bool) -> None:
+    t, flown = _weaving_flight()
+    heights = np.zeros((60, 120), dtype=np.float32)
+    heights[20:40, 40:60] = 25.0
+    height_map = HeightMap(heights, 1.0, 40.0) if with_map else None
+    path = plot_flight(tmp_path / "plots" / "flight.png", _samples(t, flown), PLANNED,
+                       height_map=height_map, cross_track_limit_m=1.0, title="test flight")
+    image = cv2.imread(str(path))
+    assert image is not None and image.shape[:2] == (560, 1400)
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # something was drawn
