@@ -23,7 +23,7 @@ def load_world(mission: Mission) -> World:
     try:
         height_map = load_height_map(m.image, m.resolution_m, m.max_height_m, m.ceiling_m, m.invert)
     except (FileNotFoundError, ValueError) as exc:
-        raise MissionError(f"{mission.name}: map.image: {exc}") from None
+        raise MissionError(f"{mission.source}: map.image: {exc}") from None
     return World(mission, height_map, height_map.inflate(mission.vehicle.clearance_m))
 
 
@@ -31,7 +31,7 @@ def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]
     """Return the point as an array, or raise MissionError saying why it cannot be flown to."""
     p = np.asarray(point, dtype=np.float64)
     free = world.free
-    where = f"{world.mission.name}: {label} ({', '.join(f'{v:g}' for v in p)})"
+    where = f"{world.mission.source}: {label} ({', '.join(f'{v:g}' for v in p)})"
     if not (np.all(p[:2] >= free.lo[:2]) and np.all(p[:2] <= free.hi[:2])):
         raise MissionError(
             f"{where} is outside the map (x 0..{free.hi[0]:g} m, y 0..{free.hi[1]:g} m)"

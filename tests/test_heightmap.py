@@ -311,7 +311,7 @@ def test_distance_equals_brute_force(cap):
     rng = np.random.default_rng(int(cap))
     for res in (1.0, 0.7):
         hm = HeightMap(random_city(rng, 25, 35), res, 60.0)
-        p = rng.uniform([-5, -5, 0], [hm.x_max + 5, hm.y_max + 5, 50], (1500, 3))
+        p = rng.uniform([-5, -5, 0], [hm.x_max + 5, hm.y_max + 5, 90], (1500, 3))
         d = hm.distance(p, max_distance_m=cap)
         np.testing.assert_allclose(d, brute_force_distance(hm, p, cap), rtol=1e-12, atol=1e-12)
         assert (d == 0).any() and (d > 0).any()

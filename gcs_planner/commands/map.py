@@ -1,15 +1,32 @@
-"""`gcs-planner map` (not built yet)."""
+"""`gcs-planner map`: draw the mission's height map, top view and 3D, with start and goal."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..errors import GcsPlannerError
+from . import add_mission_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    add_mission_argument(parser)
+    parser.add_argument("--out", "-o", type=Path, default=Path("out/map.png"),
+                        help="image to write (PNG, SVG or PDF by suffix; default out/map.png)")
+    parser.add_argument("--no-3d", dest="three_d", action="store_false",
+                        help="top view only (faster)")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GcsPlannerError("'map' is not built yet")
+    from ..mission import load_mission
+    from ..plots import map_figure, save_figure
+    from ..world import load_world
+
+    world = load_world(load_mission(args.mission))
+    mission = world.mission
+    start = None if mission.start == "vehicle" else mission.start
+    hm = world.height_map
+    title = (f"{mission.name}: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "
+             f"matter up to {float(hm.heights.max()):.1f} m, ceiling {hm.ceiling_m:g} m")
+    path = save_figure(map_figure(hm, start, mission.goal, title, args.three_d), args.out)
+    print(f"{path}: written")
+    return 0

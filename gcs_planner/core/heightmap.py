@@ -35,10 +35,10 @@ def read_image(path: str | Path) -> np.ndarray:
     """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"map image not found: {path}")
+        raise FileNotFoundError(f"image not found: {path}")
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"map image is not a readable image: {path}")
+        raise ValueError(f"not a readable image: {path}")
     return image
 
 
@@ -123,13 +123,24 @@ class HeightMap:
         """
         p = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float64)
         return _distance_to_columns(
-            self._north_up, float(self.resolution_m), p, float(max_distance_m)
+            self._north_up, self._block_max, _BLOCK, float(self.resolution_m), p,
+            float(max_distance_m),
         )
 
     @cached_property
     def _north_up(self) -> np.ndarray:
         # Kernels index [north, east]: row 0 is the southern edge (y = 0).
         return np.ascontiguousarray(self.heights[::-1], dtype=np.float32)
+
+    @cached_property
+    def _block_max(self) -> np.ndarray:
+        """Tallest cell of each _BLOCK x _BLOCK block of _north_up: prunes the distance search."""
+        h = self._north_up
+        rows, cols = -(-h.shape[0] // _BLOCK) * _BLOCK, -(-h.shape[1] // _BLOCK) * _BLOCK
+        padded = np.pad(h, ((0, rows - h.shape[0]), (0, cols - h.shape[1])), constant_values=-np.inf)
+        return np.ascontiguousarray(
+            padded.reshape(rows // _BLOCK, _BLOCK, cols // _BLOCK, _BLOCK).max(axis=(1, 3))
+        )
 
 
 class InflatedMap:
@@ -261,44 +272,61 @@ def _segments_free(h, res, lo, hi, a, b):
     return out
 
 
+_BLOCK = 8  # cells per side of the distance search's pruning blocks
+
+
 @njit(cache=True, nogil=True)
-def _distance_to_columns(h, res, p, cap):
-    # Rows and columns are visited outward from the point's cell, so the nearest matter found
-    # so far bounds the rest of the search: (k - 1) * res is the least horizontal gap to any
-    # cell k rows (or columns) away, for a point inside the map or beyond its edge.
+def _distance_to_columns(h, bmax, block, res, p, cap):
+    # Blocks of cells are visited in rings outward from the point's block; a block is scanned
+    # cell by cell only when its box (footprint x [0, tallest cell]) is nearer than the best
+    # distance so far. Ring k is at least (k - 1) block widths away horizontally, also for a
+    # point beyond the map's edge, so the rings stop once that exceeds the best distance.
     rows, cols = h.shape
+    brows, bcols = bmax.shape
     n = p.shape[0]
     out = np.empty(n)
-    reach = int(np.ceil(cap / res)) + 1
     half = 0.5 * res
+    span = block * res
+    reach = int(np.ceil(cap / span)) + 1
     for k in range(n):
         x, y, z = p[k, 0], p[k, 1], p[k, 2]
-        ci = min(max(int(np.floor(x / res + 0.5)), 0), cols - 1)
-        cj = min(max(int(np.floor(y / res + 0.5)), 0), rows - 1)
+        bi = min(max(int(np.floor(x / res + 0.5)), 0), cols - 1) // block
+        bj = min(max(int(np.floor(y / res + 0.5)), 0), rows - 1) // block
         best2 = cap * cap
         for dj in range(reach + 1):
-            gap_j = max(dj - 1, 0) * res
+            gap_j = max(dj - 1, 0) * span
             if gap_j * gap_j >= best2:
                 break
-            for side in range(2 if dj else 1):
-                j = cj + dj if side else cj - dj
-                if j < 0 or j >= rows:
+            for side_j in range(2 if dj else 1):
+                jb = bj + dj if side_j else bj - dj
+                if jb < 0 or jb >= brows:
                     continue
-                dy = max(abs(y - j * res) - half, 0.0)
-                dy2 = dy * dy
+                j0, j1 = jb * block, min(jb * block + block, rows)
+                dyb = max(j0 * res - half - y, y - ((j1 - 1) * res + half), 0.0)
                 for di in range(reach + 1):
-                    gap_i = max(di - 1, 0) * res
-                    if gap_i * gap_i + dy2 >= best2:
+                    gap_i = max(di - 1, 0) * span
+                    if gap_i * gap_i + dyb * dyb >= best2:
                         break
                     for side_i in range(2 if di else 1):
-                        i = ci + di if side_i else ci - di
-                        if i < 0 or i >= cols:
+                        ib = bi + di if side_i else bi - di
+                        if ib < 0 or ib >= bcols:
                             continue
-                        dx = max(abs(x - i * res) - half, 0.0)
-                        dzz = max(z - h[j, i], 0.0)
-                        d2 = dx * dx + dy2 + dzz * dzz
-                        if d2 < best2:
-                            best2 = d2
+                        i0, i1 = ib * block, min(ib * block + block, cols)
+                        dxb = max(i0 * res - half - x, x - ((i1 - 1) * res + half), 0.0)
+                        dzb = max(z - bmax[jb, ib], 0.0)
+                        if dxb * dxb + dyb * dyb + dzb * dzb >= best2:
+                            continue
+                        for j in range(j0, j1):
+                            dy = max(abs(y - j * res) - half, 0.0)
+                            dy2 = dy * dy
+                            if dy2 >= best2:
+                                continue
+                            for i in range(i0, i1):
+                                dx = max(abs(x - i * res) - half, 0.0)
+                                dzz = max(z - h[j, i], 0.0)
+                                d2 = dx * dx + dy2 + dzz * dzz
+                                if d2 < best2:
+                                    best2 = d2
         out[k] = np.sqrt(best2)
     return out
 

@@ -9,7 +9,15 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from ..errors import MissionError
 
@@ -38,16 +46,24 @@ class MapSettings(Section):
 
 class VehicleSettings(Section):
     clearance_m: Positive = 2.0
+    """Radius kept free around the vehicle: matter, ground and ceiling are inflated by it."""
     max_speed_m_s: Positive = 8.0
+    """Horizontal speed limit."""
     max_climb_m_s: Positive = 3.0
+    """Vertical speed limit going up."""
     max_descent_m_s: Positive = 2.0
+    """Vertical speed limit going down."""
     max_accel_m_s2: Positive = 3.0
+    """Acceleration limit, any direction."""
     max_yaw_rate_deg_s: Positive = 90.0
+    """Yaw rate limit."""
 
 
 class HomeSettings(Section):
     lat_deg: Annotated[float, Field(ge=-90, le=90)] = -0.3142
+    """WGS84 latitude of the map origin (x = y = 0); the default is ESPE, Sangolqui."""
     lon_deg: Annotated[float, Field(ge=-180, le=180)] = -78.4437
+    """WGS84 longitude of the map origin."""
     alt_m: float = 2500.0
     """Altitude of the map origin's ground above mean sea level."""
 
@@ -122,37 +138,12 @@ class LinkSettings(Section):
 
 class MqttSettings(Section):
     url: str = "mqtt://127.0.0.1:1883"
-    prefix: str = "gcs"
-    vehicle: str = "uav1"
-    telemetry_hz: Positive = 5.0
-
-
-class Mission(Section):
-    name: str = ""
-    map: MapSettings
-    vehicle: VehicleSettings = VehicleSettings()
-    start: Point3 | Literal["vehicle"]
-    """Map-frame metres, or `vehicle`: plan from where the vehicle is at connect time."""
-    goal: Point3
-    home: HomeSettings = HomeSettings()
-    planner: PlannerSettings = PlannerSettings()
-    ga: GaSettings = GaSettings()
-    smoothing: SmoothingSettings = SmoothingSettings()
-    controller: ControllerSettings = ControllerSettings()
-    link: LinkSettings = LinkSettings()
-    mqtt: MqttSettings | None = None
-
-    @field_validator("start", mode="before")
-    @classmethod
-    def _start_form(cls, value: object) -> object:
-        if isinstance(value, str) and value != "vehicle":
-            raise ValueError("must be [x, y, z] in metres or 'vehicle'")
     """Broker: mqtt://[user[:password]@]host[:port] (port 1883), or mqtts:// for TLS (8883)."""
-        return value
+    prefix: str = "gcs"
     """Leading topic levels (may contain '/'): topics are PREFIX/VEHICLE/{telemetry,status,...}."""
-
+    vehicle: str = "uav1"
     """This vehicle's topic level (one level, no '/')."""
-    @model_validator(mode="after")
+    telemetry_hz: Positive = 5.0
     """Telemetry publishing rate; only the latest sample is sent, never a backlog."""
     keepalive_s: Annotated[int, Field(ge=1, le=65535)] = 10
     """MQTT keepalive and acknowledgement timeout; a silent broker is dropped after about 2x it."""
@@ -190,6 +181,39 @@ class Mission(Section):
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be at least reconnect_min_s")
         return self
+
+
+class Mission(Section):
+    name: str = ""
+    """Shown in reports; defaults to the file's stem."""
+    map: MapSettings
+    vehicle: VehicleSettings = VehicleSettings()
+    start: Point3 | Literal["vehicle"]
+    """Map-frame metres, or `vehicle`: plan from where the vehicle is at connect time."""
+    goal: Point3
+    home: HomeSettings = HomeSettings()
+    planner: PlannerSettings = PlannerSettings()
+    ga: GaSettings = GaSettings()
+    smoothing: SmoothingSettings = SmoothingSettings()
+    controller: ControllerSettings = ControllerSettings()
+    link: LinkSettings = LinkSettings()
+    mqtt: MqttSettings | None = None
+    """MQTT telemetry bridge; absent: no MQTT."""
+    _source: str | None = PrivateAttr(default=None)
+
+    @property
+    def source(self) -> str:
+        """Where this mission came from, for error messages: its file, else its name."""
+        return self._source or self.name or "mission"
+
+    @field_validator("start", mode="before")
+    @classmethod
+    def _start_form(cls, value: object) -> object:
+        if isinstance(value, str) and value != "vehicle":
+            raise ValueError("must be [x, y, z] in metres or 'vehicle'")
+        return value
+
+    @model_validator(mode="after")
     def _ceiling_above_clearance(self) -> "Mission":
         if self.map.ceiling_m <= 2 * self.vehicle.clearance_m:
             raise ValueError("map.ceiling_m must exceed twice vehicle.clearance_m")
@@ -203,40 +227,79 @@ class Mission(Section):
                 data[section].update(fields)
             else:
                 data[section] = fields
-        return Mission.model_validate(data)
+        mission = Mission.model_validate(data)
+        mission._source = self._source
+        return mission
+
+
+_POINT_ERRORS = {"tuple_type", "too_long", "too_short", "missing", "literal_error"}
 
 
 def _describe(error: dict) -> str:
     # Union branches add their type names ("tuple[float, ...]") to loc: keep field names only.
-    loc = ".".join(str(p) for p in error["loc"] if isinstance(p, int) or str(p).isidentifier())
+    parts = [p for p in error["loc"] if isinstance(p, int) or str(p).isidentifier()]
+    loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".")
     msg = error["msg"].removeprefix("Value error, ")
-    if error["type"] == "extra_forbidden":
+    kind = error["type"]
+    if kind == "extra_forbidden":
         msg = "unknown key"
-    elif error["type"] == "missing":
+    elif parts and parts[0] in ("start", "goal") and kind in _POINT_ERRORS:
+        loc = str(parts[0])
+        msg = "must be [x, y, z] in metres" + (" or 'vehicle'" if loc == "start" else "")
+    elif kind == "missing":
         msg = "required field missing"
+    elif kind == "model_type":
+        msg = "must be a mapping of fields"
+    elif kind == "path_type":
+        msg = "must be a file path"
     return f"{loc}: {msg}" if loc else msg
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """Safe YAML, except that a key given twice is an error rather than a silent override."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, (str, int, float, bool)):
+                continue  # unhashable keys are left for the model to reject
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep)
 
 
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission file; image path resolved against the file's folder."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError(f"{path}: cannot read mission file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise MissionError(f"{path}: not a text file (expected YAML)") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
-        raise MissionError(f"{path}: not valid YAML{where}") from None
+        problem = getattr(exc, "problem", None)
+        raise MissionError(f"{path}: not valid YAML{where}{f': {problem}' if problem else ''}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: expected a mapping of sections at the top level")
-    if isinstance(data.get("map"), dict) and "image" in data["map"]:
-        image = Path(str(data["map"]["image"]))
+    if isinstance(data.get("map"), dict) and isinstance(data["map"].get("image"), str):
+        image = Path(data["map"]["image"])
         data["map"]["image"] = image if image.is_absolute() else (path.parent / image)
     data.setdefault("name", path.stem)
     try:
-        return Mission.model_validate(data)
+        mission = Mission.model_validate(data)
     except ValidationError as exc:
-        raise MissionError(f"{path}: {_describe(exc.errors()[0])}") from None
+        # dict.fromkeys: a union reports one mistake once per branch; say it once.
+        found = list(dict.fromkeys(_describe(e) for e in exc.errors()))
+        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+        raise MissionError(f"{path}: {found[0]}{more}") from None
+    mission._source = str(path)
+    return mission
