@@ -1,0 +1,389 @@
+"""`MavlinkConnection`: pymavlink's codec over an asyncio transport, with message fan-out.
+
+One reader task parses what the transport receives (surviving garbage and bad CRCs) and hands
+every message to synchronous listeners and to any number of `Subscription` queues, so several
+consumers see the same message. The first autopilot HEARTBEAT fixes the target system and the
+flavor (PX4 or ArduPilot); afterwards a missing heartbeat for `heartbeat_timeout_s` sets
+`link_lost`. We send a MAV_TYPE_GCS heartbeat every `heartbeat_interval_s`. Sending never blocks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import deque
+from typing import Callable, Iterable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ..errors import LinkError
+from .framing import FrameParser
+from .transport import Transport, UdpTransport, make_transport
+from .urls import parse_url
+
+log = logging.getLogger("gcs_planner.link")
+
+Message = mavlink.MAVLink_message
+Predicate = Callable[[Message], bool]
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+GENERIC = "generic"
+_FLAVORS = {mavlink.MAV_AUTOPILOT_PX4: PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
+_SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
+_STATUSTEXT_KEPT = 200
+
+
+class Subscription:
+    """A queue of the messages of some types (all types if none given), oldest dropped when full.
+
+    Use as a context manager (sync or async) so it unsubscribes; iterate with `async for`.
+    """
+
+    def __init__(self, conn: "MavlinkConnection", types: frozenset[str] | None, maxsize: int) -> None:
+        self.types = types
+        self.dropped = 0
+        self.closed = False
+        self._conn = conn
+        self._queue: deque[Message] = deque(maxlen=maxsize)
+        self._waiter: asyncio.Future[None] | None = None
+
+    def _put(self, msg: Message) -> None:
+        if len(self._queue) == self._queue.maxlen:
+            self.dropped += 1
+        self._queue.append(msg)
+        self._wake()
+
+    def _wake(self) -> None:
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    async def get(self, timeout: float | None = None, predicate: Predicate | None = None) -> Message | None:
+        """The next queued message passing `predicate` (others are discarded); None on timeout or close."""
+        loop = asyncio.get_running_loop()
+        deadline = None if timeout is None else loop.time() + timeout
+        while True:
+            while self._queue:
+                msg = self._queue.popleft()
+                if predicate is None or predicate(msg):
+                    return msg
+            if self.closed:
+                return None
+            remaining = None if deadline is None else deadline - loop.time()
+            if remaining is not None and remaining <= 0:
+                return None
+            self._waiter = loop.create_future()
+            timer = None if remaining is None else loop.call_later(remaining, self._wake)
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+                if timer is not None:
+                    timer.cancel()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._conn._unsubscribe(self)
+            self._wake()
+
+    def __enter__(self) -> "Subscription":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    async def __aenter__(self) -> "Subscription":
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    def __aiter__(self) -> "Subscription":
+        return self
+
+    async def __anext__(self) -> Message:
+        msg = await self.get()
+        if msg is None:
+            raise StopAsyncIteration
+        return msg
+
+
+class _TransportWriter:
+    """The file-like object pymavlink's codec writes packed frames to."""
+
+    def __init__(self, conn: "MavlinkConnection") -> None:
+        self.conn = conn
+
+    def write(self, data: bytes) -> None:
+        if self.conn.transport is not None:
+            self.conn.transport.send(data)
+
+
+class MavlinkConnection:
+    """An open MAVLink link to one vehicle. `async with MavlinkConnection(url) as conn: ...`"""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        system_id: int = 255,
+        component_id: int = 190,
+        heartbeat_interval_s: float = 1.0,
+        heartbeat_timeout_s: float = 3.0,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        accept_unsigned: bool = False,
+        target_system: int | None = None,
+        target_component: int | None = None,
+    ) -> None:
+        self.url = parse_url(url)
+        self.system_id = system_id
+        self.component_id = component_id
+        self.heartbeat_interval_s = heartbeat_interval_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.target_system = target_system
+        """System id of the autopilot: given, or taken from its first HEARTBEAT."""
+        self.target_component = target_component
+        self.flavor: str | None = None
+        """"px4", "ardupilot" or "generic", from the autopilot's HEARTBEAT; None before it."""
+        self.autopilot: int | None = None
+        self.vehicle_type: int | None = None
+        self.last_heartbeat: Message | None = None
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=_STATUSTEXT_KEPT)
+        """(loop time, severity, text) of the target's STATUSTEXT messages, newest last."""
+        self.link_alive = asyncio.Event()
+        """Set while the target's heartbeats arrive within heartbeat_timeout_s."""
+        self.link_lost = asyncio.Event()
+        """Set once heartbeats stopped for heartbeat_timeout_s (cleared when they resume)."""
+        self.transport: Transport | None = None
+        self.codec = mavlink.MAVLink(_TransportWriter(self), system_id, component_id)
+        self._signing = signing_key is not None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise LinkError(f"MAVLink signing key must be 32 bytes, got {len(signing_key)}")
+            signing = self.codec.signing
+            signing.secret_key = bytes(signing_key)
+            signing.sign_outgoing = True
+            signing.link_id = signing_link_id
+            signing.allow_unsigned_callback = (lambda _mav, _msg_id: True) if accept_unsigned else None
+        self._parser = FrameParser(self.codec)
+        self._listeners: dict[str | None, list[Callable[[Message], None]]] = {}
+        self._subscriptions: dict[str | None, set[Subscription]] = {}
+        self._target_found = asyncio.Event()
+        self._tasks: list[asyncio.Task[None]] = []
+        self._loss_timer: asyncio.TimerHandle | None = None
+        self._t0 = time.monotonic()
+        self._heartbeat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    async def open(self) -> "MavlinkConnection":
+        self.transport = make_transport(self.url)
+        await self.transport.open()
+        self._tasks = [asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),
+                       asyncio.create_task(self._heartbeat_loop(), name=f"mavlink-heartbeat {self.url}")]
+        return self
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):
+                pass
+        self._tasks = []
+        if self._loss_timer is not None:
+            self._loss_timer.cancel()
+        if self.transport is not None:
+            self.transport.close()
+        for subs in list(self._subscriptions.values()):
+            for sub in list(subs):
+                sub.close()
+
+    async def __aenter__(self) -> "MavlinkConnection":
+        return await self.open()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """Bound (host, port) of a udp/tcp link: with port 0 in the URL, where to point the peer."""
+        return None if self.transport is None else self.transport.local_address
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters: messages received and sent, bytes skipped, frames rejected, sends dropped."""
+        return {"received": self._parser.messages, "sent": self.codec.total_packets_sent,
+                "skipped_bytes": self._parser.skipped_bytes,
+                "rejected_frames": self._parser.rejected_frames,
+                "dropped_tx": 0 if self.transport is None else self.transport.dropped_tx}
+
+    def time_boot_ms(self) -> int:
+        """Our own uptime in ms, for time_boot_ms fields of what we send."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    # --- sending ---------------------------------------------------------------------------
+
+    def send(self, msg: Message) -> None:
+        """Pack with our ids (and signature) and hand to the transport; never blocks."""
+        if self._signing:
+            # Keep the signing clock near wall time so a peer that restarts accepts our stream.
+            now = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+            self.codec.signing.timestamp = max(self.codec.signing.timestamp, now)
+        self.codec.send(msg)
+
+    # --- receiving -------------------------------------------------------------------------
+
+    def subscribe(self, *types: str, maxsize: int = 256) -> Subscription:
+        """A queue of every message of these types (every message if none) from now on."""
+        sub = Subscription(self, frozenset(types) if types else None, maxsize)
+        for key in types or (None,):
+            self._subscriptions.setdefault(key, set()).add(sub)
+        return sub
+
+    def _unsubscribe(self, sub: Subscription) -> None:
+        for key in sub.types or (None,):
+            self._subscriptions.get(key, set()).discard(sub)
+
+    def add_listener(self, callback: Callable[[Message], None], *types: str) -> Callable[[], None]:
+        """Call `callback(msg)` synchronously for each message of these types (all if none).
+        Returns a function that removes the listener."""
+        keys: Iterable[str | None] = types or (None,)
+        for key in keys:
+            self._listeners.setdefault(key, []).append(callback)
+
+        def remove() -> None:
+            for key in keys:
+                if callback in self._listeners.get(key, []):
+                    self._listeners[key].remove(callback)
+
+        return remove
+
+    def require_target(self) -> tuple[int, int]:
+        """(system, component) of the vehicle; LinkError before its first heartbeat."""
+        if self.target_system is None:
+            raise LinkError(f"{self.url}: no vehicle yet (wait for its heartbeat first)")
+        return self.target_system, self.target_component or mavlink.MAV_COMP_ID_AUTOPILOT1
+
+    def is_from_target(self, msg: Message) -> bool:
+        """True if msg comes from the autopilot (any sender while the target is unknown)."""
+        if self.target_system is None:
+            return True
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        return self.target_component is None or msg.get_srcComponent() == self.target_component
+
+    def is_for_us(self, msg: Message) -> bool:
+        """False for messages addressed to another system or component (target fields, if any)."""
+        system = getattr(msg, "target_system", 0)
+        component = getattr(msg, "target_component", 0)
+        return system in (0, self.system_id) and component in (0, self.component_id)
+
+    async def recv(self, types: str | tuple[str, ...], predicate: Predicate | None = None,
+                   timeout: float = 1.0, from_target: bool = True) -> Message:
+        """The next message of `types` (arriving after this call) passing the filters.
+        LinkError on timeout. To avoid missing a reply, subscribe before sending the request."""
+        names = (types,) if isinstance(types, str) else tuple(types)
+        with self.subscribe(*names) as sub:
+            msg = await sub.get(timeout, self._filter(predicate, from_target))
+        if msg is None:
+            raise LinkError(f"no {'/'.join(names)} from {self.url} within {timeout:g} s")
+        return msg
+
+    def _filter(self, predicate: Predicate | None, from_target: bool) -> Predicate:
+        def accept(msg: Message) -> bool:
+            if from_target and not self.is_from_target(msg):
+                return False
+            return self.is_for_us(msg) and (predicate is None or predicate(msg))
+        return accept
+
+    async def wait_heartbeat(self, timeout: float) -> Message:
+        """Wait for the autopilot's first HEARTBEAT (sets target and flavor); LinkError on timeout."""
+        try:
+            await asyncio.wait_for(self._target_found.wait(), timeout)
+        except (asyncio.TimeoutError, TimeoutError):
+            hint = "" if self.transport is None or self.transport.connected else f" ({self.transport.status})"
+            raise LinkError(f"no heartbeat from {self.url} within {timeout:g} s{hint}") from None
+        assert self.last_heartbeat is not None
+        return self.last_heartbeat
+
+    def statustext_since(self, t: float) -> str | None:
+        """The newest STATUSTEXT received after loop time t, if any (to explain a refusal)."""
+        for when, _severity, text in reversed(self.statustexts):
+            if when >= t:
+                return text
+            break
+        return None
+
+    # --- internals -------------------------------------------------------------------------
+
+    async def _read_loop(self) -> None:
+        assert self.transport is not None
+        datagram = isinstance(self.transport, UdpTransport)
+        while True:
+            try:
+                chunk = await self.transport.receive()
+            except LinkError:
+                return
+            for msg in self._parser.feed(chunk, datagram):
+                self._dispatch(msg)
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self.send(self._heartbeat)
+            await asyncio.sleep(self.heartbeat_interval_s)  # the 1 Hz GCS heartbeat period
+
+    def _dispatch(self, msg: Message) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(msg)
+        elif kind == "STATUSTEXT" and self.is_from_target(msg):
+            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
+            self.statustexts.append((asyncio.get_running_loop().time(), msg.severity, text))
+        for key in (kind, None):
+            for callback in tuple(self._listeners.get(key, ())):
+                try:
+                    callback(msg)
+                except Exception:  # one faulty consumer must not stop the link
+                    log.exception("listener %r failed on %s", callback, kind)
+            for sub in tuple(self._subscriptions.get(key, ())):
+                sub._put(msg)
+
+    def _on_heartbeat(self, msg: Message) -> None:
+        if self.flavor is None:
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
+                return
+            if self.target_system is not None and msg.get_srcSystem() != self.target_system:
+                return
+            if self.target_component is not None and msg.get_srcComponent() != self.target_component:
+                return
+            self.target_system = msg.get_srcSystem()
+            self.target_component = msg.get_srcComponent()
+            self.autopilot = msg.autopilot
+            self.vehicle_type = msg.type
+            self.flavor = _FLAVORS.get(msg.autopilot, GENERIC)
+            log.info("%s: target %d/%d, flavor %s", self.url, self.target_system,
+                     self.target_component, self.flavor)
+        elif not self.is_from_target(msg):
+            return
+        self.last_heartbeat = msg
+        self._target_found.set()
+        if self._loss_timer is not None:
+            self._loss_timer.cancel()
+        self._loss_timer = asyncio.get_running_loop().call_later(
+            self.heartbeat_timeout_s, self._declare_lost)
+        if not self.link_alive.is_set():
+            if self.link_lost.is_set():
+                log.warning("%s: link regained", self.url)
+            self.link_lost.clear()
+            self.link_alive.set()
+
+    def _declare_lost(self) -> None:
+        log.warning("%s: no heartbeat for %g s: link lost", self.url, self.heartbeat_timeout_s)
+        self.link_alive.clear()
+        self.link_lost.set()
