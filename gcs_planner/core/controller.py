@@ -37,9 +37,11 @@ import numpy as np
 
 from ..mission.model import ControllerSettings, VehicleSettings
 from .geometry import (
+    ClosestPoints,
     arc_length,
     closest_point_on_polyline,
     drop_repeated_points,
+    heading_rad,
     point_at,
     vertex_tangents,
     wrap_angle,
@@ -137,7 +139,9 @@ class PathFollower:
     """Follows one path with one speed profile; create a new one for a new path.
 
     points: (N, 3) map-frame path (the smoothed, verified plan); speed_m_s: (N,) speed at
-    each point (the time parameterisation's profile, >= 0).
+    each point (the time parameterisation's profile, >= 0). The reference starts moving with
+    the first update, so start updating when the vehicle can follow (offboard active); until
+    then stream a hold.
     """
 
     def __init__(
@@ -230,7 +234,7 @@ class PathFollower:
 
     # -- internals ---------------------------------------------------------------------
 
-    def _closest(self, position: np.ndarray):
+    def _closest(self, position: np.ndarray) -> ClosestPoints:
         window = self.settings.search_window_m
         s_ref = self.s_ref_m
         first = int(np.searchsorted(self.s_m, min(self._s_vehicle, s_ref) - window)) - 1
@@ -320,7 +324,7 @@ def _vertex_headings(tangents: np.ndarray) -> np.ndarray | None:
     defined = horizontal > 1e-3
     if not defined.any():
         return None
-    heading = np.arctan2(tangents[:, 1], tangents[:, 0])
+    heading = heading_rad(tangents)
     index = np.where(defined, np.arange(len(heading)), 0)
     np.maximum.accumulate(index, out=index)  # forward fill
     first = int(np.argmax(defined))

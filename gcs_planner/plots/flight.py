@@ -12,18 +12,21 @@ from ..core.heightmap import HeightMap
 from ..report import FlightSamples
 from .map import draw_endpoints, draw_matter_3d, save_figure
 
-__all__ = ["flight_figure", "plot_flight"]
+__all__ = ["plot_flight"]
 
 
-def flight_figure(
+def plot_flight(
+    path: str | Path,
     samples: FlightSamples,
     planned: np.ndarray,
     *,
     height_map: HeightMap | None = None,
     cross_track_limit_m: float | None = None,
     title: str = "",
-) -> Figure:
-    """(a) planned path and flown track in 3D (over the matter when a map is given);
+) -> Path:
+    """Write the flight figure to `path` (PNG by suffix) and return the path.
+
+    (a) planned path and flown track in 3D (over the matter when a map is given);
     (b) cross-track error over time with its maximum and RMS (and a limit line, e.g. the
     1 m target)."""
     planned = np.asarray(planned, dtype=np.float64)
@@ -67,19 +70,4 @@ def flight_figure(
     error.set_title("b) navigation error")
     if title:
         figure.suptitle(title)
-    return figure
-
-
-def plot_flight(
-    path: str | Path,
-    samples: FlightSamples,
-    planned: np.ndarray,
-    *,
-    height_map: HeightMap | None = None,
-    cross_track_limit_m: float | None = None,
-    title: str = "",
-) -> Path:
-    """Write the flight figure to `path` (PNG by suffix); returns the path."""
-    figure = flight_figure(samples, planned, height_map=height_map,
-                           cross_track_limit_m=cross_track_limit_m, title=title)
     return save_figure(figure, path)
