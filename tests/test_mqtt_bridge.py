@@ -263,8 +263,14 @@ def test_commands_arrive_typed_and_malformed_or_retained_ones_are_dropped(
                 received = [await asyncio.wait_for(bridge.commands.get(), 5) for _ in range(4)]
                 await sub.wait_for(TOPICS.status, lambda d: "'dance'" in (d["error"] or ""))
                 queued_after_all = bridge.commands.qsize()
+                # An empty message (clearing a retained one) is neither a command nor an error.
+                await operator.publish(TOPICS.command, b"", qos=1)
+                await operator.publish(TOPICS.command, b'{"command": "pause"}', qos=1)
+                last = await asyncio.wait_for(bridge.commands.get(), 5)
+                error_after_empty = bridge.status["error"]
         assert received == [Abort(), Pause(), Goto((1.0, 2.0, 3.0)), Resume()]
         assert queued_after_all == 0
+        assert last == Pause() and "'dance'" in error_after_empty
         errors = [m.data["error"] for m in sub.on(TOPICS.status) if m.data["error"]]
         assert any("not valid UTF-8 JSON" in e for e in errors)
         assert any("three finite numbers" in e for e in errors)
@@ -335,3 +341,57 @@ def test_a_frozen_broker_neither_blocks_the_caller_nor_holds_up_close(broker: Mo
         run(scenario())
     finally:
         broker.freeze(False)
+
+
+async def fake_broker(reply: bytes, accepted: list[float],
+                      arrived: asyncio.Event) -> asyncio.Server:
+    """A TCP listener that reads the CONNECT, answers `reply` and hangs up."""
+    loop = asyncio.get_running_loop()
+
+    async def handle(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        accepted.append(loop.time())
+        arrived.set()
+        await reader.read(1024)
+        writer.write(reply)
+        await writer.drain()
+        writer.close()
+
+    return await asyncio.start_server(handle, "127.0.0.1", 0)
+
+
+def test_refused_connections_are_retried_with_capped_exponential_backoff() -> None:
+    async def scenario() -> None:
+        accepted, arrived = [], asyncio.Event()
+        not_authorised = bytes([0x20, 0x02, 0x00, 0x05])  # CONNACK, return code 5
+        server = await fake_broker(not_authorised, accepted, arrived)
+        port = server.sockets[0].getsockname()[1]
+        async with server, MqttBridge(settings(f"mqtt://127.0.0.1:{port}")) as bridge:
+            while len(accepted) < 6:
+                arrived.clear()
+                await asyncio.wait_for(arrived.wait(), 5)
+            error = bridge.last_connection_error
+        intervals = np.diff(accepted)
+        for interval, expected in zip(intervals, [0.1, 0.2, 0.4, 0.4, 0.4], strict=True):
+            assert expected * 0.9 <= interval <= expected + 0.2, intervals
+        assert error and "authori" in error.lower()
+    run(scenario())
+
+
+def test_garbage_from_the_broker_port_costs_retries_not_the_caller() -> None:
+    async def scenario() -> None:
+        accepted, arrived = [], asyncio.Event()
+        garbage = bytes(np.random.default_rng(7).integers(0, 256, 300, dtype=np.uint8))
+        server = await fake_broker(garbage, accepted, arrived)
+        port = server.sockets[0].getsockname()[1]
+        stop, intervals, calls = asyncio.Event(), [], []
+        quick = settings(f"mqtt://127.0.0.1:{port}", keepalive_s=1)  # CONNACK timeout 1 s
+        async with server, MqttBridge(quick) as bridge:
+            caller = asyncio.create_task(publish_at_50_hz(bridge, stop, intervals, calls))
+            while len(accepted) < 3:
+                arrived.clear()
+                await asyncio.wait_for(arrived.wait(), 5)
+            stop.set()
+            await caller
+            assert not bridge.connected and bridge.last_connection_error
+        assert max(intervals) < 0.02 + 0.05, max(intervals)
+    run(scenario())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import itertools
 import logging
 import math
@@ -18,7 +19,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Mapping
-from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
@@ -37,7 +37,7 @@ CLOSE_TIMEOUT_S = 2.0
 COMMAND_QUEUE_SIZE = 64
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class _Status:
     phase: str
     progress: float
@@ -45,9 +45,7 @@ class _Status:
     time: float
 
     def payload(self) -> bytes:
-        return encode_json(
-            {"phase": self.phase, "progress": self.progress, "error": self.error, "time": self.time}
-        )
+        return encode_json(dataclasses.asdict(self))
 
 
 class MqttBridge:
@@ -123,6 +121,11 @@ class MqttBridge:
         """`async for command in bridge.iter_commands():` the same values as `bridge.commands`."""
         while True:
             yield await self.commands.get()
+
+    @property
+    def status(self) -> dict[str, Any]:
+        """The current status as published: phase, progress, error, time."""
+        return dataclasses.asdict(self._status)
 
     @property
     def connected(self) -> bool:
@@ -270,6 +273,8 @@ class MqttBridge:
             self._accept_command(message.payload, retained=message.retain)
 
     def _accept_command(self, payload: object, *, retained: bool) -> None:
+        if payload in (b"", "", None):
+            return  # an empty message is how MQTT clears a retained one: not a command
         if retained:
             self._reject(f"ignored a retained command: clear the retained message on "
                          f"{self.topics.command}")
