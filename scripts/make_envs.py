@@ -86,7 +86,7 @@ def downtown(rng: np.random.Generator) -> Canvas:
     for x0, x1 in xs:
         for y0, y1 in ys:
             c.lots(rng, x0, y0, min(x1, WIDTH - 6), y1, 8.0, 38.0)
-    # The canyon: an 8 m street between two rows of tall blocks, 300 m long.
+    # The canyon: an 8 m street between two rows of tall blocks, 280 m long.
     for k, (x0, x1) in enumerate(xs[2:5]):
         c.lots(rng, x0, 178, x1, 250, 48.0, 58.0, min_lot=25)
         c.lots(rng, x0, 258, x1, 330, 48.0, 58.0, min_lot=25)

@@ -341,3 +341,14 @@ def test_sample_free_on_a_full_map_raises():
     assert free.free_fraction() == 0.0
     with pytest.raises(ValueError, match="free space is empty"):
         free.sample_free(np.random.default_rng(0), 10)
+
+
+def test_block_max_equals_a_loop():
+    from gcs_planner.core.heightmap import block_max
+
+    h = np.random.default_rng(3).uniform(0, 50, (19, 30)).astype(np.float32)
+    for factor in (1, 4, 7, 40):
+        coarse = block_max(h, factor)
+        assert coarse.shape == (-(-19 // factor), -(-30 // factor))
+        for j, i in np.ndindex(*coarse.shape):
+            assert coarse[j, i] == h[j * factor:(j + 1) * factor, i * factor:(i + 1) * factor].max()

@@ -24,6 +24,7 @@ from numba import njit
 __all__ = [
     "HeightMap",
     "InflatedMap",
+    "block_max",
     "heights_from_image",
     "inflation_footprint",
     "load_height_map",
@@ -66,6 +67,16 @@ def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
     footprint = gap < clearance_m
     keep_rows = footprint.any(axis=1)
     return footprint[keep_rows][:, keep_rows].astype(np.uint8)
+
+
+def block_max(heights: np.ndarray, factor: int) -> np.ndarray:
+    """Tallest cell of each factor x factor block (the last row / column of blocks may be partial)."""
+    rows = -(-heights.shape[0] // factor) * factor
+    cols = -(-heights.shape[1] // factor) * factor
+    pad = ((0, rows - heights.shape[0]), (0, cols - heights.shape[1]))
+    padded = np.pad(heights, pad, constant_values=-np.inf)
+    blocks = padded.reshape(rows // factor, factor, cols // factor, factor)
+    return np.ascontiguousarray(blocks.max(axis=(1, 3)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,13 +145,8 @@ class HeightMap:
 
     @cached_property
     def _block_max(self) -> np.ndarray:
-        """Tallest cell of each _BLOCK x _BLOCK block of _north_up: prunes the distance search."""
-        h = self._north_up
-        rows, cols = -(-h.shape[0] // _BLOCK) * _BLOCK, -(-h.shape[1] // _BLOCK) * _BLOCK
-        padded = np.pad(h, ((0, rows - h.shape[0]), (0, cols - h.shape[1])), constant_values=-np.inf)
-        return np.ascontiguousarray(
-            padded.reshape(rows // _BLOCK, _BLOCK, cols // _BLOCK, _BLOCK).max(axis=(1, 3))
-        )
+        # Coarse layout of _north_up that prunes the distance search.
+        return block_max(self._north_up, _BLOCK)
 
 
 class InflatedMap:

@@ -32,6 +32,8 @@ class Section(BaseModel):
 
 
 class MapSettings(Section):
+    """The top-view image and how its grey levels become heights."""
+
     image: Path
     """Top-view image, relative to the mission file."""
     resolution_m: Positive = 1.0
@@ -45,6 +47,8 @@ class MapSettings(Section):
 
 
 class VehicleSettings(Section):
+    """The multirotor's size and limits."""
+
     clearance_m: Positive = 2.0
     """Radius kept free around the vehicle: matter, ground and ceiling are inflated by it."""
     max_speed_m_s: Positive = 8.0
@@ -60,6 +64,8 @@ class VehicleSettings(Section):
 
 
 class HomeSettings(Section):
+    """Where the map origin is on Earth (anchors MAVLink global coordinates)."""
+
     lat_deg: Annotated[float, Field(ge=-90, le=90)] = -0.3142
     """WGS84 latitude of the map origin (x = y = 0); the default is ESPE, Sangolqui."""
     lon_deg: Annotated[float, Field(ge=-180, le=180)] = -78.4437
@@ -191,6 +197,7 @@ class Mission(Section):
     start: Point3 | Literal["vehicle"]
     """Map-frame metres, or `vehicle`: plan from where the vehicle is at connect time."""
     goal: Point3
+    """Map-frame metres: where the flight ends."""
     home: HomeSettings = HomeSettings()
     planner: PlannerSettings = PlannerSettings()
     ga: GaSettings = GaSettings()
@@ -220,14 +227,17 @@ class Mission(Section):
         return self
 
     def with_overrides(self, **sections: dict) -> "Mission":
-        """A copy with some fields of some sections replaced, validated again."""
+        """A copy with some fields of some sections replaced, validated again (MissionError)."""
         data = self.model_dump()
         for section, fields in sections.items():
             if isinstance(data.get(section), dict):
                 data[section].update(fields)
             else:
                 data[section] = fields
-        mission = Mission.model_validate(data)
+        try:
+            mission = Mission.model_validate(data)
+        except ValidationError as exc:
+            raise MissionError(f"{self.source}: {_first_error(exc)}") from None
         mission._source = self._source
         return mission
 
@@ -253,6 +263,13 @@ def _describe(error: dict) -> str:
     elif kind == "path_type":
         msg = "must be a file path"
     return f"{loc}: {msg}" if loc else msg
+
+
+def _first_error(exc: ValidationError) -> str:
+    # dict.fromkeys: a union reports one mistake once per branch; say it once.
+    found = list(dict.fromkeys(_describe(e) for e in exc.errors()))
+    more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+    return f"{found[0]}{more}"
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -297,9 +314,6 @@ def load_mission(path: str | Path) -> Mission:
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
-        # dict.fromkeys: a union reports one mistake once per branch; say it once.
-        found = list(dict.fromkeys(_describe(e) for e in exc.errors()))
-        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
-        raise MissionError(f"{path}: {found[0]}{more}") from None
+        raise MissionError(f"{path}: {_first_error(exc)}") from None
     mission._source = str(path)
     return mission

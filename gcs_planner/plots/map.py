@@ -10,7 +10,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 
-from ..core.heightmap import HeightMap
+from ..core.heightmap import HeightMap, block_max
 from ..errors import GcsPlannerError
 
 HEIGHT_CMAP = "viridis"
@@ -40,18 +40,10 @@ def draw_height_map(ax: Axes, height_map: HeightMap, vmax: float | None = None) 
     return image
 
 
-def _block_max(heights: np.ndarray, factor: int) -> np.ndarray:
-    """Downsample by taking the tallest cell of each factor x factor block (keeps towers)."""
-    rows = -(-heights.shape[0] // factor) * factor
-    cols = -(-heights.shape[1] // factor) * factor
-    padded = np.pad(heights, ((0, rows - heights.shape[0]), (0, cols - heights.shape[1])), mode="edge")
-    return padded.reshape(rows // factor, factor, cols // factor, factor).max(axis=(1, 3))
-
-
 def draw_matter_3d(ax: Axes, height_map: HeightMap, max_cells: int = 140) -> None:
     """The matter as a surface over the map, downsampled to at most max_cells per side."""
     factor = max(1, int(np.ceil(max(height_map.rows, height_map.cols) / max_cells)))
-    coarse = _block_max(height_map.heights, factor)[::-1]  # [north, east]
+    coarse = block_max(height_map.heights[::-1], factor)  # [north, east] from y = 0; keeps towers
     step = factor * height_map.resolution_m
     x = np.arange(coarse.shape[1]) * step
     y = np.arange(coarse.shape[0]) * step

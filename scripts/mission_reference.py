@@ -1,0 +1,154 @@
+#!/usr/bin/env python3
+"""Print the mission file reference (every field, type, default, unit, meaning) as Markdown.
+
+Read from the pydantic model and the one-line docstrings under each field in
+gcs_planner/mission/model.py, so the README cannot drift from the code:
+
+    python scripts/mission_reference.py          # print the tables
+    python scripts/mission_reference.py --write  # replace them in README.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import inspect
+import sys
+import types
+import typing
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pydantic import BaseModel  # noqa: E402
+from pydantic.fields import FieldInfo  # noqa: E402
+from pydantic_core import PydanticUndefined  # noqa: E402
+
+from gcs_planner.mission import model  # noqa: E402
+
+BEGIN = "<!-- mission-reference:begin (scripts/mission_reference.py --write) -->"
+END = "<!-- mission-reference:end -->"
+# Longest suffix first: `_m_s2` before `_m_s` before `_m`.
+UNITS = [("_m_s2", "m/s²"), ("_deg_s", "deg/s"), ("_m_s", "m/s"), ("_deg", "deg"),
+         ("_hz", "Hz"), ("_m", "m"), ("_s", "s")]
+BOUNDS = {"gt": ">", "ge": "≥", "lt": "<", "le": "≤"}
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The string literal right under each annotated field of a class, by field name."""
+    tree = ast.parse(inspect.getsource(cls)).body[0]
+    docs: dict[str, str] = {}
+    body = tree.body
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = " ".join(after.value.value.split()).replace("|", "\\|")
+    return docs
+
+
+def bounds(metadata: list) -> str:
+    parts = []
+    for item in metadata:
+        for key, sign in BOUNDS.items():
+            value = getattr(item, key, None)
+            if value is not None:
+                parts.append(f"{sign} {value:g}")
+        if isinstance(item, FieldInfo):
+            parts.append(bounds(item.metadata))
+    return ", ".join(p for p in parts if p)
+
+
+def type_text(annotation: object, metadata: list | None = None) -> str:
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return type_text(args[0], list(args[1:]))
+    if origin in (typing.Union, types.UnionType):
+        names = [type_text(a) for a in args if a is not type(None)]
+        return " or ".join(names) + (" or null" if type(None) in args else "")
+    if origin is typing.Literal:
+        return " \\| ".join(f"`{a}`" for a in args)
+    if origin is tuple:
+        items = {type_text(a) for a in args}
+        return f"[{len(args)} × {items.pop()}]" if len(items) == 1 else "list"
+    names = {float: "number", int: "integer", bool: "true/false", str: "text", Path: "path"}
+    name = names.get(annotation, getattr(annotation, "__name__", str(annotation)))
+    limits = bounds(metadata or [])
+    return f"{name} {limits}" if limits else name
+
+
+def default_text(value: object) -> str:
+    if value is PydanticUndefined:
+        return "**required**"
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str):
+        return f"`{value}`" if value else '""'
+    return str(value)
+
+
+def unit_of(name: str) -> str:
+    if name in ("start", "goal"):  # points: [x, y, z] in metres
+        return "m"
+    return next((unit for suffix, unit in UNITS if name.endswith(suffix)), "")
+
+
+def rows_of(cls: type[BaseModel], prefix: str) -> list[str]:
+    docs = field_docs(cls)
+    rows = []
+    for name, info in cls.model_fields.items():
+        rows.append(f"| `{prefix}{name}` | {type_text(info.annotation, info.metadata)} | "
+                    f"{default_text(info.default)} | {unit_of(name)} | {docs.get(name, '')} |")
+    return rows
+
+
+def section_class(info: FieldInfo) -> type[BaseModel] | None:
+    for candidate in (info.annotation, *typing.get_args(info.annotation)):
+        if isinstance(candidate, type) and issubclass(candidate, BaseModel):
+            return candidate
+    return None
+
+
+def markdown() -> str:
+    header = ["| field | type | default | unit | meaning |", "|---|---|---|---|---|"]
+    top_docs = field_docs(model.Mission)
+    top = [f"| `{n}` | {type_text(i.annotation, i.metadata)} | {default_text(i.default)} | "
+           f"{unit_of(n)} | {top_docs.get(n, '')} |"
+           for n, i in model.Mission.model_fields.items() if section_class(i) is None]
+    out = ["Top level:", "", *header, *top]
+    for name, info in model.Mission.model_fields.items():
+        cls = section_class(info)
+        if cls is None:
+            continue
+        optional = " (optional: absent means off)" if info.default is None else ""
+        out += ["", f"`{name}`{optional}: {' '.join((cls.__doc__ or '').split())}".rstrip(": "), "",
+                *header, *rows_of(cls, f"{name}.")]
+    return "\n".join(out) + "\n"
+
+
+def replace_in(text: str, tables: str) -> str:
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{tables}{END}{tail}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write", action="store_true", help="update README.md in place")
+    args = parser.parse_args()
+    if args.write:
+        readme = REPO / "README.md"
+        readme.write_text(replace_in(readme.read_text(), markdown()))
+    else:
+        sys.stdout.write(markdown())
+
+
+if __name__ == "__main__":
+    main()
