@@ -51,6 +51,7 @@ class FakeVehicle:
                                                      "FENCE_ALT_MAX": (100.0, 9)}
         self.remote: tuple | None = None
         self.learn_remote = False
+        self._arrival = asyncio.Event()
         self._incoming: list | None = None
         self._incoming_type = 0
         self._writer = None
@@ -136,6 +137,14 @@ class FakeVehicle:
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, base,
                                                  self.custom_mode, status, 3)
 
+    async def wait_for(self, kind: str, count: int, timeout: float = 3.0) -> None:
+        """Wait until `count` messages of `kind` have arrived in total."""
+        async def arrived() -> None:
+            while len(self.arrivals[kind]) < count:
+                self._arrival.clear()
+                await self._arrival.wait()
+        await asyncio.wait_for(arrived(), timeout)
+
     # --- protocol --------------------------------------------------------------------------
     def feed(self, data: bytes) -> None:
         for msg in self.mav.parse_buffer(data) or []:
@@ -144,6 +153,7 @@ class FakeVehicle:
                 continue
             self.received.append(msg)
             self.arrivals[kind].append(asyncio.get_running_loop().time())
+            self._arrival.set()
             handler = getattr(self, f"_on_{kind.lower()}", None)
             if handler is not None:
                 handler(msg)
@@ -200,9 +210,7 @@ class FakeVehicle:
             return
         expected = self._incoming.index(None) if None in self._incoming else len(self._incoming)
         if msg.seq != expected:
-            if expected < len(self._incoming):
-                self._request(expected)
-            return
+            return  # a duplicate: the GCS resends on its timeout if our request was lost
         if self.flavor == "ardupilot" and msg.frame == mavlink.MAV_FRAME_LOCAL_NED:
             self._incoming = None
             self.send(mavlink.MAVLink_mission_ack_message(

@@ -13,7 +13,7 @@ import asyncio
 import logging
 import time
 from collections import deque
-from typing import Callable, Iterable
+from typing import TYPE_CHECKING, Callable, Iterable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -21,6 +21,9 @@ from ..errors import LinkError
 from .framing import FrameParser
 from .transport import Transport, UdpTransport, make_transport
 from .urls import parse_url
+
+if TYPE_CHECKING:
+    from ..mission.model import LinkSettings
 
 log = logging.getLogger("gcs_planner.link")
 
@@ -178,9 +181,26 @@ class MavlinkConnection:
         self._heartbeat = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
 
+    @classmethod
+    def from_settings(cls, settings: "LinkSettings", url: str | None = None, *,
+                      speedup: float = 1.0) -> "MavlinkConnection":
+        """Configured from a mission's link section (url overrides link.url). `speedup` is the
+        built-in SITL's: our heartbeat period is in vehicle time, so it is divided by it."""
+        url = url or settings.url
+        if url is None:
+            raise LinkError("no link URL: set link.url or pass --connect")
+        key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
+        return cls(url, system_id=settings.system_id, component_id=settings.component_id,
+                   heartbeat_interval_s=settings.heartbeat_interval_s / speedup,
+                   heartbeat_timeout_s=settings.heartbeat_timeout_s, signing_key=key,
+                   accept_unsigned=settings.accept_unsigned)
+
     # --- lifecycle -------------------------------------------------------------------------
 
     async def open(self) -> "MavlinkConnection":
+        """Open the transport and start the reader and heartbeat tasks (again: no-op)."""
+        if self._tasks:
+            return self
         self.transport = make_transport(self.url)
         await self.transport.open()
         self._tasks = [asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),

@@ -221,13 +221,11 @@ class MissionTransfer:
             seq = msg.seq
             if not 0 <= seq < len(self._upload):
                 return
-            asked = self._requests.get(seq, 0) + 1
-            if asked > self.retries + 1:
-                self._fail(f"{self._name()}: item {seq} requested {asked} times")
-                return
+            # However often an item is asked for, answer: the vehicle gives up (with an error
+            # ACK or silence, our timeout) if our replies do not reach it.
             if seq not in self._requests:
                 self._timeouts = 0  # progress
-            self._requests[seq] = asked
+            self._requests[seq] = self._requests.get(seq, 0) + 1
             waiting = "MISSION_ACK" if len(self._requests) == len(self._upload) else "MISSION_REQUEST"
             self._transmit(self._upload[seq].to_message(self._system, self._component), waiting)
         elif kind == "MISSION_ACK" and len(self._requests) == len(self._upload):

@@ -135,6 +135,8 @@ class Telemetry:
         self._power_at: tuple[float, float] | None = None
         self._waiters: dict[str, list[asyncio.Future[Any]]] = {}
         self._remove = conn.add_listener(self._on_message)
+        if conn.last_heartbeat is not None:
+            self._heartbeat(conn.last_heartbeat)
 
     def close(self) -> None:
         """Stop listening."""

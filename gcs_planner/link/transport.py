@@ -24,6 +24,9 @@ _BACKOFF_MAX_S = 2.0
 
 
 def _reason(exc: BaseException) -> str:
+    errno = getattr(exc, "errno", None)
+    if isinstance(exc, OSError) and not isinstance(exc, socket.gaierror) and errno and errno > 0:
+        return os.strerror(errno)  # asyncio's "Connect call failed (...)" hides the reason
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
 
@@ -145,7 +148,9 @@ class UdpTransport(Transport):
                 lambda: _DatagramProtocol(self), local_addr=local)
         except OSError as exc:
             raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
-        self.status = f"bound {self.local_address}" if self.url.listens else f"sending to {self.url}"
+        host, port = self.local_address
+        self.status = f"listening on {host}:{port}, nothing received" if self.url.listens \
+            else f"sending to {self.url}"
 
     @property
     def connected(self) -> bool:
@@ -267,7 +272,8 @@ class TcpInTransport(_StreamTransport):
                 lambda: _StreamProtocol(self), self.url.host, self.url.port)
         except OSError as exc:
             raise LinkError(f"cannot listen on {self.url}: {_reason(exc)}") from None
-        self.status = f"listening on {self.local_address}"
+        host, port = self.local_address
+        self.status = f"listening on {host}:{port}, no client"
 
     @property
     def local_address(self) -> tuple[str, int] | None:
