@@ -1,15 +1,74 @@
-"""`gcs-planner plan` (not built yet)."""
+"""`gcs-planner plan`: plan, optimise, smooth and verify a path; write plan.json, a figure,
+a QGroundControl .plan and a QGC WPL 110 file. Progress on stderr, one summary line on stdout.
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..errors import GcsPlannerError
+from . import add_mission_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    add_mission_argument(parser)
+    parser.add_argument("--out", type=Path, help="write plan.json (map-frame metres) here")
+    parser.add_argument("--plot", type=Path, help="draw tree, candidates and final path (PNG, SVG, PDF)")
+    parser.add_argument("--qgc", type=Path, help="write a QGroundControl .plan mission")
+    parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
+    parser.add_argument("--seed", type=int, help="random seed (default: the mission's planner.seed)")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GcsPlannerError("'plan' is not built yet")
+    import numpy as np
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..errors import MissionError
+    from ..mission import load_mission
+    from ..planning import STAGES, plan_path
+    from ..world import load_world
+
+    mission = load_mission(args.mission)
+    if mission.start == "vehicle":
+        raise MissionError(
+            f"{args.mission}: start is 'vehicle': planning offline needs start: [x, y, z] "
+            "(or use `gcs-planner fly`)"
+        )
+    world = load_world(mission)
+    console = Console(stderr=True)
+    columns = (TextColumn("{task.description:<13}"), BarColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("loading", total=len(STAGES))
+
+        def progress(stage: str, fraction: float) -> None:
+            bar.update(task, description=stage, completed=STAGES.index(stage) + fraction)
+
+        result = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
+                           seed=args.seed, progress=progress)
+    _write_outputs(args, world, result)
+    print(
+        f"{mission.name}: {result.length_m:.1f} m path, {result.timed.duration_s:.1f} s to fly, "
+        f"min clearance {result.min_clearance_m:.2f} m, {len(result.mission_waypoints)} mission "
+        f"waypoints, chosen {result.chosen} (RRT* {result.rrt.length_m:.1f} m), planned in "
+        f"{result.timings_s['total']:.2f} s, seed {result.seed}"
+    )
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, world, result) -> None:
+    from ..export import write_plan_json, write_qgc_plan, write_wpl
+
+    home = world.mission.home
+    if args.out:
+        write_plan_json(args.out, result, home)
+    if args.qgc:
+        write_qgc_plan(args.qgc, result, home, firmware=world.mission.link.flavor,
+                       cruise_speed_m_s=world.mission.vehicle.max_speed_m_s)
+    if args.wpl:
+        write_wpl(args.wpl, result, home)
+    if args.plot:
+        from ..plots.map import save_figure
+        from ..plots.plan import plan_figure
+
+        save_figure(plan_figure(world, result, title=world.mission.name), args.plot)

@@ -1,0 +1,227 @@
+"""The planning pipeline: RRT* -> genetic optimisation -> local search -> smoothing -> verify
+-> time parameterisation. Pure computation on a loaded World; no I/O.
+
+    result = plan_path(world, start, goal, seed=0)
+
+Every path that leaves (the three candidates, the chosen one, the smoothed waypoints and the
+sparse mission waypoints) passed the inflated map's exact segment check; min_clearance_m is
+measured independently with HeightMap.distance on a dense resampling.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .core.genetic import OPERATORS, GaParams, evolve
+from .core.geometry import resample_polyline
+from .core.rrt_star import RrtResult, alternative_routes, rrt_star
+from .core.shortcut import local_search, path_length, shortcut
+from .core.smoothing import smooth_path
+from .core.thinning import thin_path
+from .core.timing import TimedPath, time_parameterize
+from .errors import GcsPlannerError, UnreachableGoalError
+from .world import World, require_free
+
+__all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "plan_path"]
+
+Progress = Callable[[str, float], None]
+STAGES = ("rrt", "ga", "local_search", "smoothing", "verify", "timing")
+
+
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    """One of the thesis's three trajectories, after the local search."""
+
+    name: str
+    path: np.ndarray
+    length_m: float
+
+    def to_json_dict(self) -> dict:
+        return {"name": self.name, "length_m": round(self.length_m, 3),
+                "path": np.round(self.path, 3).tolist()}
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    """A verified plan.
+
+    waypoints (N, 3): the final smoothed, verified path, map metres, about
+    smoothing.resample_step_m apart. mission_waypoints (M, 3): the same path thinned to the
+    few straight legs an autopilot flies in mission mode (each leg verified, within 0.5 m of
+    the smoothed path). timed: waypoints with the speed profile. candidates: mutation,
+    evolution, reproduction, each after the local search; chosen names the shortest
+    (tau = min(P, V, D)). rrt: the RRT* path, tree and stats. timings_s: seconds per stage
+    and "total".
+    """
+
+    waypoints: np.ndarray
+    mission_waypoints: np.ndarray
+    timed: TimedPath
+    length_m: float
+    min_clearance_m: float
+    candidates: tuple[Candidate, ...]
+    chosen: str
+    rrt: RrtResult
+    timings_s: dict[str, float]
+    seed: int
+    smoothing_repaired_fraction: float = 0.0
+    ga_evaluations: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def chosen_candidate(self) -> Candidate:
+        return next(c for c in self.candidates if c.name == self.chosen)
+
+    def to_json_dict(self) -> dict:
+        """plan.json content (map-frame metres): see the README's Planning section."""
+        return {
+            "waypoints": np.round(self.waypoints, 3).tolist(),
+            "mission_waypoints": np.round(self.mission_waypoints, 3).tolist(),
+            "length_m": round(self.length_m, 3),
+            "min_clearance_m": round(self.min_clearance_m, 3),
+            "duration_s": round(self.timed.duration_s, 3),
+            "candidates": [c.to_json_dict() for c in self.candidates],
+            "chosen": self.chosen,
+            "rrt": {
+                "length_m": round(self.rrt.length_m, 3),
+                "path": np.round(self.rrt.path, 3).tolist(),
+                "stats": self.rrt.stats.to_json_dict(),
+            },
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+            "seed": self.seed,
+            "smoothing_repaired_fraction": round(self.smoothing_repaired_fraction, 4),
+            "ga_evaluations": self.ga_evaluations,
+            "timed": self.timed.to_json_dict(),
+        }
+
+
+def default_step_m(world: World) -> float:
+    """RRT* steering distance: the mission's, else a tenth of the map's diagonal (>= 10 cells)."""
+    if world.mission.planner.step_m:
+        return float(world.mission.planner.step_m)
+    hm = world.height_map
+    return max(0.1 * math.hypot(hm.x_max, hm.y_max), 10.0 * hm.resolution_m)
+
+
+def measure_clearance(world: World, path: np.ndarray) -> float:
+    """Least distance from the path to matter (columns or ground), on a resampling at a
+    quarter cell: an independent check of the clearance the inflated map guarantees."""
+    dense = resample_polyline(path, 0.25 * world.height_map.resolution_m)
+    cap = 4.0 * world.free.clearance_m + world.height_map.resolution_m
+    return float(world.height_map.distance(dense, max_distance_m=cap).min())
+
+
+def plan_path(
+    world: World,
+    start: np.ndarray,
+    goal: np.ndarray,
+    *,
+    seed: int | None = None,
+    progress: Progress | None = None,
+) -> PlanResult:
+    """Plan, optimise, smooth, verify and time a path from start to goal ((3,) map metres).
+
+    seed None takes the mission's planner.seed. progress(stage, fraction) is called as
+    stages advance (stages: rrt, ga, local_search, smoothing, verify, timing).
+    Raises MissionError when start or goal is outside the map or not free with clearance,
+    UnreachableGoalError when RRT* spends its budget without reaching the goal.
+    """
+    mission = world.mission
+    free = world.free
+    start = require_free(world, "start", start)
+    goal = require_free(world, "goal", goal)
+    seed = mission.planner.seed if seed is None else int(seed)
+    rng = np.random.default_rng(seed)
+    report = progress or (lambda stage, fraction: None)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(stage: str, since: float) -> float:
+        now = time.perf_counter()
+        timings[stage] = now - since
+        report(stage, 1.0)
+        return now
+
+    planner = mission.planner
+    step = default_step_m(world)
+    report("rrt", 0.0)
+    rrt = rrt_star(
+        free, start, goal, rng,
+        max_iterations=planner.max_iterations, step_m=step, goal_bias=planner.goal_bias,
+        radius_m=planner.radius_m, informed=planner.informed,
+        time_budget_s=planner.time_budget_s, progress=lambda f: report("rrt", f),
+    )
+    t = lap("rrt", clock)
+    if not rrt.success:
+        raise UnreachableGoalError(
+            f"{mission.name}: no collision-free path from start to goal after "
+            f"{rrt.stats.iterations} RRT* iterations ({rrt.stats.time_s:.2f} s, "
+            f"{rrt.stats.nodes} nodes): the goal looks enclosed"
+        )
+
+    ga_settings = mission.ga
+    seeds = [rrt.path, shortcut(rrt.path, free)]
+    for route in alternative_routes(rrt, free, ga_settings.seed_routes, step, 2.0 * step / 3.0):
+        seeds += [route, shortcut(route, free)]
+    ga = evolve(free, seeds, rng, _ga_params(world))
+    t = lap("ga", t)
+
+    candidates = []
+    for k, name in enumerate(OPERATORS):
+        report("local_search", k / len(OPERATORS))
+        refined = local_search(ga.candidates[name][0], free, ga_settings.local_search_iterations)
+        candidates.append(Candidate(name, refined, path_length(refined)))
+    chosen = min(candidates, key=lambda c: c.length_m)
+    t = lap("local_search", t)
+
+    smoothing = mission.smoothing
+    smooth = smooth_path(chosen.path, free, smoothing.resample_step_m, smoothing.window_m,
+                         smoothing.polyorder)
+    t = lap("smoothing", t)
+
+    waypoints = smooth.points
+    sparse = waypoints[thin_path(waypoints, free)]
+    for label, path in (("smoothed path", waypoints), ("mission waypoints", sparse),
+                        *((f"candidate {c.name}", c.path) for c in candidates)):
+        if not free.path_free(path):  # cannot happen: every stage only keeps free segments
+            raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
+    clearance = measure_clearance(world, waypoints)
+    t = lap("verify", t)
+
+    v = mission.vehicle
+    timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
+                              v.max_accel_m_s2, max_step_m=smoothing.resample_step_m)
+    t = lap("timing", t)
+    timings["total"] = t - clock
+    return PlanResult(
+        waypoints=waypoints,
+        mission_waypoints=sparse,
+        timed=timed,
+        length_m=path_length(waypoints),
+        min_clearance_m=clearance,
+        candidates=tuple(candidates),
+        chosen=chosen.name,
+        rrt=rrt,
+        timings_s=timings,
+        seed=seed,
+        smoothing_repaired_fraction=smooth.repaired_fraction,
+        ga_evaluations=ga.evaluations,
+    )
+
+
+def _ga_params(world: World) -> GaParams:
+    ga, v = world.mission.ga, world.mission.vehicle
+    return GaParams(
+        population=ga.population, generations=ga.generations, crossover_rate=ga.crossover_rate,
+        mutation_rate=ga.mutation_rate, mutation_sigma_m=ga.mutation_sigma_m,
+        selection=ga.selection, tournament_size=ga.tournament_size, elite=ga.elite,
+        weight_length=ga.weight_length, weight_climb=ga.weight_climb,
+        weight_time=ga.weight_time, collision_penalty=ga.collision_penalty,
+        max_speed_m_s=v.max_speed_m_s, max_climb_m_s=v.max_climb_m_s,
+        max_descent_m_s=v.max_descent_m_s,
+    )

@@ -1,0 +1,84 @@
+"""The plan over the map: RRT* tree, the GA's three candidates, the chosen and the smoothed
+path (thesis figures 3.11, 4.4 and 4.12), as a top view, a 3D view and an altitude profile."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+
+from ..core.geometry import arc_length
+from ..planning import PlanResult
+from ..world import World
+from .map import draw_endpoints, draw_height_map, draw_matter_3d
+
+CANDIDATE_COLORS = {"mutation": "tab:orange", "evolution": "tab:purple", "reproduction": "tab:cyan"}
+RRT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
+FINAL_STYLE = {"color": "black", "linewidth": 2.2}
+
+
+def _tree_segments(result: PlanResult) -> np.ndarray:
+    nodes, parents = result.rrt.nodes, result.rrt.parents
+    child = np.flatnonzero(parents >= 0)
+    return np.stack([nodes[parents[child]], nodes[child]], axis=1)  # (E, 2, 3)
+
+
+def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
+    """Top view (tree, RRT* path, candidates, final), 3D view and altitude profile."""
+    figure = Figure(figsize=(16.0, 9.0), dpi=100, layout="constrained")
+    grid = figure.add_gridspec(2, 2, height_ratios=(3, 1.3))
+    top = figure.add_subplot(grid[0, 0])
+    space = figure.add_subplot(grid[0, 1], projection="3d")
+    profile = figure.add_subplot(grid[1, :])
+    start, goal = result.waypoints[0], result.waypoints[-1]
+
+    image = draw_height_map(top, world.height_map)
+    figure.colorbar(image, ax=top, label="height of matter [m]", shrink=0.8)
+    edges = _tree_segments(result)
+    top.add_collection(LineCollection(edges[:, :, :2], colors="white", linewidths=0.3,
+                                      alpha=0.5, label=f"RRT* tree ({len(edges)} edges)"))
+    space.add_collection3d(_tree_3d(edges))
+    rrt = result.rrt.path
+    lines = [(rrt, f"RRT* {result.rrt.length_m:.1f} m", RRT_STYLE)]
+    for c in result.candidates:
+        mark = " (chosen)" if c.name == result.chosen else ""
+        lines.append((c.path, f"{c.name} {c.length_m:.1f} m{mark}",
+                      {"color": CANDIDATE_COLORS[c.name], "linewidth": 1.4}))
+    lines.append((result.waypoints, f"smoothed {result.length_m:.1f} m", FINAL_STYLE))
+    for path, label, style in lines:
+        top.plot(path[:, 0], path[:, 1], label=label, **style)
+    draw_endpoints(top, start, goal)  # also draws the legend
+
+    draw_matter_3d(space, world.height_map)
+    for path, _, style in lines[:1] + lines[-1:]:
+        space.plot(path[:, 0], path[:, 1], path[:, 2], zorder=8, **style)
+    draw_endpoints(space, start, goal)
+    space.view_init(elev=35, azim=-120)
+
+    s = arc_length(result.waypoints)
+    ground = world.height_map.height_at(result.waypoints[:, :2])
+    inflated = world.free.height_at(result.waypoints[:, :2])
+    profile.fill_between(s, 0.0, ground, color="0.6", step="mid", label="matter under the path")
+    profile.plot(s, inflated, color="0.35", linewidth=0.8, linestyle=":",
+                 label=f"matter + clearance {world.free.clearance_m:g} m")
+    profile.plot(s, result.waypoints[:, 2], label="smoothed path", **FINAL_STYLE)
+    speed = profile.twinx()
+    speed.plot(result.timed.s_m, result.timed.speed_m_s, color="tab:blue", linewidth=1.0)
+    speed.set_ylabel("speed profile [m/s]", color="tab:blue")
+    profile.set_xlabel("distance along the path [m]")
+    profile.set_ylabel("altitude [m]")
+    profile.set_xlim(0.0, s[-1])
+    profile.set_ylim(0.0, world.height_map.ceiling_m)
+    profile.legend(loc="upper left", fontsize="small")
+    profile.set_title(
+        f"{result.length_m:.1f} m, {result.timed.duration_s:.1f} s, min clearance "
+        f"{result.min_clearance_m:.2f} m, planned in {result.timings_s['total']:.2f} s", fontsize="medium")
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+def _tree_3d(edges: np.ndarray):
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    return Line3DCollection(edges, colors="0.3", linewidths=0.2, alpha=0.35, zorder=2)
