@@ -145,10 +145,37 @@ class LinkSettings(Section):
     flavor: Literal["px4", "ardupilot"] = "px4"
     """Flavor of the built-in SITL (a real autopilot is detected from its HEARTBEAT)."""
     heartbeat_timeout_s: Positive = 3.0
+    """The link counts as lost after this long (wall clock) without the vehicle's HEARTBEAT."""
+    heartbeat_interval_s: Positive = 1.0
+    """Period of our GCS HEARTBEAT, in vehicle time (divide by the SITL speedup for wall time)."""
     connect_timeout_s: Positive = 20.0
     start_tolerance_m: Positive = 5.0
     system_id: Annotated[int, Field(ge=1, le=255)] = 255
     component_id: Annotated[int, Field(ge=0, le=255)] = 190
+    signing_key_hex: str | None = None
+    """MAVLink 2 signing secret as 64 hex digits (32 bytes); None: unsigned link."""
+    accept_unsigned: bool = False
+    """With a signing key, still accept unsigned frames from the vehicle."""
+    mission_timeout_s: Positive = 1.5
+    """Mission protocol: wait per step before resending (MAVLink guide default 1.5 s)."""
+    mission_retries: Annotated[int, Field(ge=0)] = 5
+    """Mission protocol: resends per step before the transfer fails."""
+    arm_timeout_s: Positive = 60.0
+    """Keep retrying arming this long while the vehicle is not ready (ArduPilot's estimator)."""
+    setpoint_rate_hz: Annotated[float, Field(ge=10)] = 20.0
+    """Offboard setpoint re-send rate in vehicle time (PX4 fails safe under 2 Hz)."""
+
+    @field_validator("signing_key_hex")
+    @classmethod
+    def _signing_key_is_32_bytes(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                key = bytes.fromhex(value)
+            except ValueError:
+                raise ValueError("must be hexadecimal digits") from None
+            if len(key) != 32:
+                raise ValueError(f"must be 64 hex digits (32 bytes), got {len(value)}")
+        return value
 
 
 class MqttSettings(Section):
