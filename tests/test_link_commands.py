@@ -11,29 +11,19 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.errors import LinkError
-from gcs_planner.link import (ARDUPILOT, PX4, CommandError, MavlinkConnection, OffboardStreamer,
+from gcs_planner.link import (ARDUPILOT, PX4, CommandError, OffboardStreamer,
                               PositionNed, Telemetry, VelocityBody, VelocityNed, arm, command_int,
                               command_long, custom_mode, disarm, get_param, mode_name,
                               request_intervals, set_mode, set_param, setpoint_message,
                               start_mission, takeoff)
 from gcs_planner.link.commands import decode_param, encode_param, fence_altitude_params
 from gcs_planner.link.modes import ARDUPILOT_COPTER_MODES, PX4_MODES
-from test_link_peer import FakeVehicle
+from test_link_peer import FakeVehicle, connected, run
 
 pytestmark = pytest.mark.timeout(30)
 R = mavlink
 
 
-async def connected(flavor: str = "px4") -> tuple[MavlinkConnection, FakeVehicle]:
-    conn = await MavlinkConnection("udpin://127.0.0.1:0").open()
-    vehicle = FakeVehicle(flavor)
-    await vehicle.connect_udp(conn.local_address[1])
-    await conn.wait_heartbeat(5)
-    return conn, vehicle
-
-
-def run(coro) -> object:
-    return asyncio.run(asyncio.wait_for(coro, 25))
 
 
 def commands_received(vehicle: FakeVehicle, command: int) -> list:

@@ -14,26 +14,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long
-from test_link_peer import FakeVehicle
+from test_link_peer import FakeVehicle, connected, run
 
 pytestmark = pytest.mark.timeout(30)
 
 
-def run(coro) -> object:
-    return asyncio.run(asyncio.wait_for(coro, 20))
-
-
-async def udp_pair(flavor: str = "px4", **conn_options) -> tuple[MavlinkConnection, FakeVehicle]:
-    conn = await MavlinkConnection("udpin://127.0.0.1:0", **conn_options).open()
-    vehicle = FakeVehicle(flavor)
-    await vehicle.connect_udp(conn.local_address[1])
-    return conn, vehicle
 
 
 @pytest.mark.parametrize("flavor, expected", [("px4", PX4), ("ardupilot", ARDUPILOT)])
 def test_first_autopilot_heartbeat_sets_target_and_flavor(flavor: str, expected: str) -> None:
     async def scenario() -> None:
-        conn, vehicle = await udp_pair(flavor)
+        conn, vehicle = await connected(flavor, wait=False)
         async with conn, vehicle:
             beat = await conn.wait_heartbeat(5)
             assert beat.autopilot in (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -89,7 +80,7 @@ def test_tcpout_to_nobody_says_why() -> None:
 
 def test_gcs_heartbeat_identifies_as_gcs_at_its_rate() -> None:
     async def scenario() -> list:
-        conn, vehicle = await udp_pair(heartbeat_interval_s=0.05)
+        conn, vehicle = await connected(wait=False, heartbeat_interval_s=0.05)
         async with conn, vehicle:
             await conn.wait_heartbeat(5)
             await asyncio.sleep(0.5)  # let a known number of our heartbeats go out
@@ -103,7 +94,7 @@ def test_gcs_heartbeat_identifies_as_gcs_at_its_rate() -> None:
 
 def test_link_loss_is_detected_and_recovery_noticed() -> None:
     async def scenario() -> float:
-        conn, vehicle = await udp_pair(heartbeat_timeout_s=0.3)
+        conn, vehicle = await connected(wait=False, heartbeat_timeout_s=0.3)
         async with conn, vehicle:
             await conn.wait_heartbeat(5)
             vehicle.heartbeats = False
@@ -158,7 +149,7 @@ def test_garbage_and_bad_crcs_do_not_lose_valid_messages(url_kind: str) -> None:
 
 def test_every_consumer_sees_every_message() -> None:
     async def scenario() -> None:
-        conn, vehicle = await udp_pair()
+        conn, vehicle = await connected(wait=False)
         async with conn, vehicle:
             await conn.wait_heartbeat(5)
             heard: list[int] = []
@@ -187,7 +178,7 @@ def test_every_consumer_sees_every_message() -> None:
 
 def test_recv_times_out_and_ignores_other_systems() -> None:
     async def scenario() -> None:
-        conn, vehicle = await udp_pair()
+        conn, vehicle = await connected(wait=False)
         async with conn, vehicle:
             await conn.wait_heartbeat(5)
             stranger = FakeVehicle(system_id=7)
@@ -205,7 +196,7 @@ def test_signed_link_accepts_only_frames_signed_with_the_key() -> None:
     key = os.urandom(32)
 
     async def scenario(vehicle_key: bytes | None) -> tuple[bool, list]:
-        conn, vehicle = await udp_pair(signing_key=key, heartbeat_interval_s=0.05)
+        conn, vehicle = await connected(wait=False, signing_key=key, heartbeat_interval_s=0.05)
         if vehicle_key is not None:
             vehicle.mav.signing.secret_key = vehicle_key
             vehicle.mav.signing.sign_outgoing = True

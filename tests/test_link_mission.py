@@ -4,17 +4,16 @@ against the pymavlink peer for both flavors."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_planner.link import (ARDUPILOT, FENCE, MISSION, PX4, MavlinkConnection, MissionItem,
+from gcs_planner.link import (ARDUPILOT, FENCE, MISSION, PX4, MissionItem,
                               MissionTransfer, MissionTransferError, clear_mission,
                               download_mission, fence_polygon, mission_differences,
                               missions_equal, set_current_item, upload_mission)
-from test_link_peer import FakeVehicle
+from test_link_peer import connected, run
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -331,16 +330,6 @@ def test_fence_and_do_items_compare_what_autopilots_keep() -> None:
 
 # --- the async driver against a real peer over UDP -----------------------------------------
 
-async def connected(flavor: str) -> tuple[MavlinkConnection, FakeVehicle]:
-    conn = await MavlinkConnection("udpin://127.0.0.1:0").open()
-    vehicle = FakeVehicle(flavor)
-    await vehicle.connect_udp(conn.local_address[1])
-    await conn.wait_heartbeat(5)
-    return conn, vehicle
-
-
-def run(coro) -> object:
-    return asyncio.run(asyncio.wait_for(coro, 25))
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])

@@ -13,6 +13,8 @@ from collections import defaultdict, deque
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs_planner.link import MavlinkConnection
+
 PX4_LOITER = (4 << 16) | (3 << 24)
 
 
@@ -269,6 +271,22 @@ class FakeVehicle:
         if msg.param_id in self.params:
             self.params[msg.param_id] = (min(msg.param_value, 500.0), msg.param_type)  # clamps
             self._param_value(msg.param_id)
+
+
+async def connected(flavor: str = "px4", wait: bool = True,
+                    **conn_options) -> tuple[MavlinkConnection, FakeVehicle]:
+    """A GCS connection on udpin://127.0.0.1:0 and a FakeVehicle sending to it (heartbeat seen)."""
+    conn = await MavlinkConnection("udpin://127.0.0.1:0", **conn_options).open()
+    vehicle = FakeVehicle(flavor)
+    await vehicle.connect_udp(conn.local_address[1])
+    if wait:
+        await conn.wait_heartbeat(5)
+    return conn, vehicle
+
+
+def run(coro, timeout_s: float = 25.0) -> object:
+    """Run a test scenario with a bound on its wall time."""
+    return asyncio.run(asyncio.wait_for(coro, timeout_s))
 
 
 # --- tests of the peer itself -----------------------------------------------------------------

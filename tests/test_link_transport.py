@@ -11,6 +11,7 @@ import pytest
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link.transport import make_transport
+from test_link_peer import run
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -28,10 +29,6 @@ async def udp_socket() -> tuple[asyncio.DatagramTransport, Datagrams, int]:
     protocol = Datagrams()
     transport, _ = await loop.create_datagram_endpoint(lambda: protocol, local_addr=("127.0.0.1", 0))
     return transport, protocol, transport.get_extra_info("sockname")[1]
-
-
-def run(coro) -> object:
-    return asyncio.run(asyncio.wait_for(coro, 20))
 
 
 def test_udpin_round_trip_replies_to_the_latest_sender() -> None:
