@@ -1,15 +1,72 @@
-"""`gcs-planner fly` (not built yet)."""
+"""`gcs-planner fly`: plan and fly a mission, on the built-in SITL unless --connect is given."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..errors import GcsPlannerError
+from . import add_mission_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    add_mission_argument(parser)
+    parser.add_argument("--connect", metavar="URL",
+                        help="vehicle URL, MAVSDK scheme: udpin://0.0.0.0:14540 (PX4 SITL), "
+                             "tcpout://127.0.0.1:5760 (ArduPilot SITL), udpout://, tcpin://, "
+                             "serial:///dev/ttyACM0:57600; default: start the built-in SITL")
+    parser.add_argument("--mode", choices=("offboard", "mission"),
+                        help="stream the path-following controller's setpoints (offboard) or "
+                             "upload the path as a mission (default: the mission file's link.mode)")
+    parser.add_argument("--backend", choices=("pymavlink", "mavsdk"),
+                        help="MAVLink client (default: link.backend)")
+    parser.add_argument("--flavor", choices=("px4", "ardupilot"),
+                        help="built-in SITL flavor (default: link.flavor)")
+    parser.add_argument("--speedup", type=float, default=1.0,
+                        help="built-in SITL: simulated time runs S times faster (default 1)")
+    parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
+    parser.add_argument("--report", type=Path, metavar="DIR",
+                        help="write report.json, flight.csv and flight.png here")
+    parser.add_argument("--seed", type=int, help="planner seed (default: planner.seed)")
+    parser.add_argument("--compare-candidates", action="store_true",
+                        help="fly the three GA candidates in turn and print the thesis's table")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise GcsPlannerError("'fly' is not built yet")
+    import asyncio
+
+    from ..errors import MissionError
+    from ..mission import load_mission
+    from ..world import check_mission, load_world
+    from ._progress import console, plan_progress
+
+    mission = load_mission(args.mission)
+    link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),
+                              ("backend", args.backend), ("flavor", args.flavor)) if v}
+    overrides: dict = {"link": link} if link else {}
+    if args.mqtt:
+        overrides["mqtt"] = {"url": args.mqtt}
+    if overrides:
+        mission = mission.with_overrides(**overrides)
+    if args.speedup <= 0:
+        raise MissionError("--speedup must be positive")
+    world = load_world(mission)
+    check_mission(world)
+    from ..agent import FlyOptions, fly
+
+    options = FlyOptions(connect=args.connect, speedup=args.speedup, report_dir=args.report,
+                         seed=args.seed)
+    out = console()
+    with plan_progress(out) as progress:
+        outcome = asyncio.run(fly(world, options, say=out.print, progress=progress))
+    report = outcome.report
+    out.print(
+        f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
+        f"{'goal reached' if report.reached_goal else 'goal NOT reached'}, "
+        f"{report.collisions} collisions, {report.traverse_time_s:.1f} s "
+        f"(plan {outcome.plan.timed.duration_s:.1f} s), flown {report.flown_length_m:.1f} m "
+        f"of {report.planned_length_m:.1f} m, cross-track max {report.max_cross_track_m:.2f} m "
+        f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh")
+    if args.report:
+        out.print(f"report: {args.report}/report.json, flight.csv, flight.png")
+    ok = report.reached_goal and report.collisions == 0 and not outcome.aborted
+    return 0 if ok else 5

@@ -1,0 +1,30 @@
+"""Terminal progress shared by the commands (rich, on stderr)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+
+def console() -> Console:
+    return Console(stderr=True, highlight=False)
+
+
+@contextlib.contextmanager
+def plan_progress(out: Console) -> Iterator[Callable[[str, float], None]]:
+    """A progress(stage, fraction) callback drawing one bar over the planner's stages.
+
+    Safe to call from the planner's worker thread (rich locks its live display)."""
+    from ..planning import STAGES
+
+    columns = (TextColumn("{task.description:<13}"), BarColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=out, transient=True) as bar:
+        task = bar.add_task("planning", total=len(STAGES))
+
+        def progress(stage: str, fraction: float) -> None:
+            bar.update(task, description=stage, completed=STAGES.index(stage) + fraction)
+
+        yield progress

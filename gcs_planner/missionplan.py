@@ -1,0 +1,83 @@
+"""A verified plan as MAVLink mission and fence items (pure: no I/O).
+
+Mission mode flies straight legs between `PlanResult.mission_waypoints`, each leg already
+verified with the clearance. Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
+start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_WAYPOINT per
+kept point, NAV_LAND at the goal. Frames are GLOBAL_RELATIVE_ALT_INT (map z = height above
+home's ground).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .core.geometry import closest_point_on_polyline
+from .core.timing import TimedPath
+from .geo import Home, map_to_global
+from .link.connection import ARDUPILOT
+from .link.mission import FENCE, MissionItem, fence_polygon
+
+_SPEED_STEP_M_S = 0.5
+"""A new speed item only when a leg's speed differs by more than this from the last one."""
+
+
+def leg_speeds(waypoints: np.ndarray, timed: TimedPath) -> np.ndarray:
+    """The planned cruise speed of each leg waypoints[i] -> waypoints[i + 1]: the median of
+    the profile along it (the profile is at rest at the path's ends; the autopilot does its
+    own acceleration, so the speed item only caps the cruise)."""
+    s = closest_point_on_polyline(timed.points, waypoints).s_m
+    speeds = np.empty(len(s) - 1)
+    for k, (a, b) in enumerate(zip(s[:-1], s[1:])):
+        inside = (timed.s_m >= a) & (timed.s_m <= b)
+        speeds[k] = np.median(timed.speed_m_s[inside]) if inside.any() else np.interp(
+            0.5 * (a + b), timed.s_m, timed.speed_m_s)
+    return speeds
+
+
+def mission_items(
+    waypoints: np.ndarray,
+    timed: TimedPath,
+    home: Home,
+    flavor: str | None,
+    *,
+    acceptance_radius_m: float = 1.0,
+    min_speed_m_s: float = 1.0,
+) -> list[MissionItem]:
+    """Mission items for a path (M, 3) in map metres whose first point is the takeoff point."""
+    wp = np.asarray(waypoints, dtype=np.float64)
+    lat, lon, alt = map_to_global(wp, home)
+    items: list[MissionItem] = []
+
+    def add(command: int, k: int, params: tuple[float, ...] = (), alt_m: float | None = None,
+            frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) -> None:
+        items.append(MissionItem.at(len(items), command, float(lat[k]), float(lon[k]),
+                                    float(alt[k] if alt_m is None else alt_m), frame=frame,
+                                    params=params))
+
+    if flavor == ARDUPILOT:
+        # Seq 0 is home on ArduPilot: it overwrites whatever is sent there.
+        add(mavlink.MAV_CMD_NAV_WAYPOINT, 0, alt_m=0.0, frame=mavlink.MAV_FRAME_GLOBAL)
+    add(mavlink.MAV_CMD_NAV_TAKEOFF, 0, (0.0, 0.0, 0.0, float("nan")))
+    last_speed = None
+    for k, speed in enumerate(leg_speeds(wp, timed), start=1):
+        speed = max(float(speed), min_speed_m_s)
+        if last_speed is None or abs(speed - last_speed) > _SPEED_STEP_M_S:
+            items.append(MissionItem(len(items), mavlink.MAV_FRAME_MISSION,
+                                     mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=speed,
+                                     param3=-1.0))
+            last_speed = speed
+        add(mavlink.MAV_CMD_NAV_WAYPOINT, k, (0.0, acceptance_radius_m, 0.0, float("nan")))
+    add(mavlink.MAV_CMD_NAV_LAND, len(wp) - 1, (0.0, 0.0, 0.0, float("nan")), alt_m=0.0)
+    return items
+
+
+def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]:
+    """The map's bounds as one inclusion polygon (mission type FENCE)."""
+    corners = np.array([[0.0, 0.0, 0.0], [x_max_m, 0.0, 0.0], [x_max_m, y_max_m, 0.0],
+                        [0.0, y_max_m, 0.0]])
+    lat, lon, _ = map_to_global(corners, home)
+    return fence_polygon(list(zip(lat.tolist(), lon.tolist())), inclusion=True)
+
+
+__all__ = ["FENCE", "fence_items", "leg_speeds", "mission_items"]
