@@ -325,20 +325,18 @@ class Agent:
     async def _connection(self) -> AsyncIterator[MavlinkConnection]:
         link = self.mission.link
         url = self.options.connect or link.url
+        # A simulator's failsafes run on simulated time: keep our heartbeat at 1 Hz of it.
+        ids = dict(system_id=link.system_id, component_id=link.component_id,
+                   heartbeat_interval_s=1.0 / max(self.options.speedup, 1.0),
+                   heartbeat_timeout_s=link.heartbeat_timeout_s)
         if url is not None:
-            async with MavlinkConnection(url, system_id=link.system_id,
-                                         component_id=link.component_id,
-                                         heartbeat_timeout_s=link.heartbeat_timeout_s) as conn:
+            async with MavlinkConnection(url, **ids) as conn:
                 yield conn
             return
         from .sitl_process import builtin_sitl
 
         port = free_udp_port()
-        # The stub's failsafes run on simulated time: keep our heartbeat at 1 Hz of it.
-        async with MavlinkConnection(f"udpin://127.0.0.1:{port}", system_id=link.system_id,
-                                     component_id=link.component_id,
-                                     heartbeat_interval_s=1.0 / max(self.options.speedup, 1.0),
-                                     heartbeat_timeout_s=link.heartbeat_timeout_s) as conn:
+        async with MavlinkConnection(f"udpin://127.0.0.1:{port}", **ids) as conn:
             self.say(f"starting the built-in SITL ({link.flavor}, speedup "
                      f"{self.options.speedup:g}) on udp 127.0.0.1:{port}")
             async with builtin_sitl(f"udpout://127.0.0.1:{port}",

@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--flavor", choices=("px4", "ardupilot"),
                         help="built-in SITL flavor (default: link.flavor)")
     parser.add_argument("--speedup", type=float, default=1.0,
-                        help="built-in SITL: simulated time runs S times faster (default 1)")
+                        help="simulated time runs S times faster than wall time: the built-in "
+                             "SITL is started so, and heartbeats and timeouts scale for an "
+                             "external simulator run so (default 1)")
     parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="write report.json, flight.csv and flight.png here")

@@ -1,0 +1,134 @@
+"""End to end: `gcs-planner fly` plans, starts the built-in SITL stub (a separate process that
+talks MAVLink over loopback UDP) and flies every shipped mission in both modes; both stub
+flavors are covered (env1/env3 are PX4, env2/env4 ArduPilot).
+
+Targets (issue 5): offboard reaches the goal within 1 m with no collision, cross-track at
+most 1.0 m and traverse time at most 1.15 x the plan's duration; mission mode reaches the
+goal with no collision.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import MISSIONS, REPO, run_cli
+
+SPEEDUP = "20"
+
+
+def fly(tmp_path: Path, mission: str, *extra: str, timeout_s: float = 240.0):
+    report = tmp_path / "report"
+    result = run_cli("fly", "--mission", str(MISSIONS / mission), "--speedup", SPEEDUP,
+                     "--report", str(report), *extra, timeout_s=timeout_s)
+    return result, report
+
+
+def read_report(report: Path) -> dict:
+    return json.loads((report / "report.json").read_text())
+
+
+@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+def test_offboard_meets_tracking_targets(tmp_path: Path, env: str) -> None:
+    result, report = fly(tmp_path, f"{env}.yaml", "--mode", "offboard")
+    assert result.returncode == 0, result.stderr[-2000:]
+    r = read_report(report)
+    assert r["reached_goal"] and r["collisions"] == 0
+    assert r["goal_error_m"] <= 1.0
+    assert r["max_cross_track_m"] <= 1.0, r
+    assert r["traverse_time_s"] <= 1.15 * r["planned_duration_s"], r
+    assert r["flown_length_m"] >= 0.95 * r["planned_length_m"]
+    assert r["energy_wh"] > 0
+    rows = list(csv.DictReader((report / "flight.csv").open()))
+    assert len(rows) > 100
+    assert {"OFFBOARD", "GUIDED"} & {row["mode"] for row in rows}
+    assert (report / "flight.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+def test_mission_mode_reaches_goal(tmp_path: Path, env: str) -> None:
+    result, report = fly(tmp_path, f"{env}.yaml", "--mode", "mission")
+    assert result.returncode == 0, result.stderr[-2000:]
+    r = read_report(report)
+    assert r["reached_goal"] and r["collisions"] == 0, r
+    assert "mission uploaded and verified" in result.stdout + result.stderr
+    modes = {row["mode"] for row in csv.DictReader((report / "flight.csv").open())}
+    assert modes & {"AUTO.MISSION", "AUTO"}
+
+
+class StubProcess:
+    """`python -m sitl_stub` listening on TCP like ArduPilot SITL on 5760 (a free port here)."""
+
+    def __init__(self, mission: str, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl_stub", "--mavlink", "tcpin://127.0.0.1:0",
+             "--mission", str(MISSIONS / mission), "--speedup", SPEEDUP, *extra],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        ready = self.proc.stdout.readline()
+        if "ready" not in ready:
+            self.close()
+            raise RuntimeError(f"stub did not start: {ready!r}")
+        listen = next(word for word in ready.split() if word.startswith("tcpin://"))
+        self.url = listen.replace("tcpin://", "tcpout://")
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
+def test_fly_over_tcp_to_a_separately_started_stub(tmp_path: Path) -> None:
+    stub = StubProcess("env2.yaml")
+    try:
+        result, report = fly(tmp_path, "env2.yaml", "--connect", stub.url)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert read_report(report)["reached_goal"]
+        assert "ardupilot" in result.stdout + result.stderr
+    finally:
+        stub.close()
+
+
+def test_vehicle_far_from_start_is_refused(tmp_path: Path) -> None:
+    """The stub boots 100 m east of the mission's start: the agent must not fly it."""
+    stub = StubProcess("env3.yaml", "--spawn", "450,10")
+    try:
+        result, report = fly(tmp_path, "env3.yaml", "--connect", stub.url, timeout_s=120)
+    finally:
+        stub.close()
+    assert result.returncode == 5, result.stderr[-2000:]
+    last = result.stderr.strip().splitlines()[-1]
+    assert "100.0 m from the mission's start" in last, last
+    assert "Traceback" not in result.stderr
+    assert not (report / "report.json").exists()
+
+
+def test_link_that_never_answers_is_a_one_line_error() -> None:
+    start = time.monotonic()
+    result = run_cli("fly", "--mission", str(MISSIONS / "env3.yaml"), "--connect",
+                     "udpout://127.0.0.1:9", timeout_s=90)
+    assert result.returncode == 4, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1].startswith("gcs-planner fly: error: no heartbeat"), lines
+    assert "Traceback" not in result.stderr
+    assert time.monotonic() - start < 60
+
+
+def test_report_traverse_matches_flight_csv(tmp_path: Path) -> None:
+    """report.json is computed from the samples in flight.csv (no separate bookkeeping)."""
+    result, report = fly(tmp_path, "env3.yaml")
+    assert result.returncode == 0, result.stderr[-2000:]
+    r = read_report(report)
+    rows = list(csv.DictReader((report / "flight.csv").open()))
+    xyz = np.array([[float(row[k]) for k in "xyz"] for row in rows])
+    goal = np.array([5.0, 250.0, 5.0])
+    near = np.flatnonzero(np.linalg.norm(xyz - goal, axis=1) <= 1.0)
+    assert len(near), "flight.csv never comes within 1 m of the goal"
+    t = np.array([float(row["t_s"]) for row in rows])
+    assert abs((t[near[0]] - t[0]) - r["traverse_time_s"]) < 0.05
+    cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
+    assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
