@@ -3,22 +3,27 @@
 
     result = plan_path(world, start, goal, seed=0)
 
-Every path that leaves (the three candidates, the chosen one, the smoothed waypoints and the
-sparse mission waypoints) passed the inflated map's exact segment check; min_clearance_m is
-measured independently with HeightMap.distance on a dense resampling.
+RRT*, the GA and the local search plan with the vehicle's clearance plus smoothing.margin_m
+(falling back to the bare clearance when only that connects start and goal), so the
+Savitzky-Golay filter can round corners by up to the margin and stay clear. Every path that
+leaves (the three candidates, the chosen one, the smoothed waypoints and the sparse mission
+waypoints) passed the exact segment check of the vehicle-clearance map (world.free);
+min_clearance_m is measured independently with HeightMap.distance on a dense resampling.
 """
 
 from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .core.genetic import OPERATORS, GaParams, evolve
 from .core.geometry import resample_polyline
+from .core.heightmap import HeightMap, InflatedMap
 from .core.rrt_star import RrtResult, alternative_routes, rrt_star
 from .core.shortcut import local_search, path_length, shortcut
 from .core.smoothing import smooth_path
@@ -69,9 +74,11 @@ class PlanResult:
     rrt: RrtResult
     timings_s: dict[str, float]
     seed: int
+    planning_clearance_m: float = 0.0
+    """Clearance RRT*, GA and local search kept: the vehicle's plus smoothing.margin_m, or
+    the bare clearance when only that connects start and goal."""
     smoothing_repaired_fraction: float = 0.0
     ga_evaluations: int = 0
-    extra: dict = field(default_factory=dict)
 
     @property
     def chosen_candidate(self) -> Candidate:
@@ -94,6 +101,7 @@ class PlanResult:
             },
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
             "seed": self.seed,
+            "planning_clearance_m": round(self.planning_clearance_m, 3),
             "smoothing_repaired_fraction": round(self.smoothing_repaired_fraction, 4),
             "ga_evaluations": self.ga_evaluations,
             "timed": self.timed.to_json_dict(),
@@ -129,7 +137,8 @@ def plan_path(
     seed None takes the mission's planner.seed. progress(stage, fraction) is called as
     stages advance (stages: rrt, ga, local_search, smoothing, verify, timing).
     Raises MissionError when start or goal is outside the map or not free with clearance,
-    UnreachableGoalError when RRT* spends its budget without reaching the goal.
+    UnreachableGoalError when RRT* spends its budget (max_iterations, then up to
+    planner.time_budget_s looking for a first solution) without reaching the goal.
     """
     mission = world.mission
     free = world.free
@@ -150,31 +159,46 @@ def plan_path(
     planner = mission.planner
     step = default_step_m(world)
     report("rrt", 0.0)
-    rrt = rrt_star(
-        free, start, goal, rng,
-        max_iterations=planner.max_iterations, step_m=step, goal_bias=planner.goal_bias,
-        radius_m=planner.radius_m, informed=planner.informed,
-        time_budget_s=planner.time_budget_s, progress=lambda f: report("rrt", f),
-    )
+
+    def grow(space: InflatedMap) -> RrtResult:
+        return rrt_star(
+            space, start, goal, rng,
+            max_iterations=planner.max_iterations, step_m=step, goal_bias=planner.goal_bias,
+            radius_m=planner.radius_m, informed=planner.informed,
+            time_budget_s=planner.time_budget_s, until_solution=space is free,
+            progress=lambda f: report("rrt", f),
+        )
+
+    # Plan with the smoothing margin when start, goal and a path allow it, else with the
+    # bare clearance; only that last attempt may run past max_iterations to a first solution.
+    space = free
+    if mission.smoothing.margin_m > 0:
+        wide = _inflated(world.height_map, free.clearance_m + mission.smoothing.margin_m)
+        if wide.points_free(np.stack([start, goal])).all():
+            space = wide
+    rrt = grow(space)
+    if not rrt.success and space is not free:
+        space = free
+        rrt = grow(space)
     t = lap("rrt", clock)
     if not rrt.success:
         raise UnreachableGoalError(
             f"{mission.name}: no collision-free path from start to goal after "
             f"{rrt.stats.iterations} RRT* iterations ({rrt.stats.time_s:.2f} s, "
-            f"{rrt.stats.nodes} nodes): the goal looks enclosed"
+            f"{rrt.stats.nodes} nodes): the goal looks enclosed (or raise planner.time_budget_s)"
         )
 
     ga_settings = mission.ga
-    seeds = [rrt.path, shortcut(rrt.path, free)]
-    for route in alternative_routes(rrt, free, ga_settings.seed_routes, step, 2.0 * step / 3.0):
-        seeds += [route, shortcut(route, free)]
-    ga = evolve(free, seeds, rng, _ga_params(world))
+    seeds = [rrt.path, shortcut(rrt.path, space)]
+    for route in alternative_routes(rrt, space, ga_settings.seed_routes, step, 2.0 * step / 3.0):
+        seeds += [route, shortcut(route, space)]
+    ga = evolve(space, seeds, rng, _ga_params(world))
     t = lap("ga", t)
 
     candidates = []
     for k, name in enumerate(OPERATORS):
         report("local_search", k / len(OPERATORS))
-        refined = local_search(ga.candidates[name][0], free, ga_settings.local_search_iterations)
+        refined = local_search(ga.candidates[name][0], space, ga_settings.local_search_iterations)
         candidates.append(Candidate(name, refined, path_length(refined)))
     chosen = min(candidates, key=lambda c: c.length_m)
     t = lap("local_search", t)
@@ -209,9 +233,22 @@ def plan_path(
         rrt=rrt,
         timings_s=timings,
         seed=seed,
+        planning_clearance_m=space.clearance_m,
         smoothing_repaired_fraction=smooth.repaired_fraction,
         ga_evaluations=ga.evaluations,
     )
+
+
+_inflated_cache: "weakref.WeakKeyDictionary[HeightMap, dict[float, InflatedMap]]" = (
+    weakref.WeakKeyDictionary())
+
+
+def _inflated(height_map: HeightMap, clearance_m: float) -> InflatedMap:
+    """height_map.inflate(clearance_m), kept while the height map lives (replanning reuses it)."""
+    maps = _inflated_cache.setdefault(height_map, {})
+    if clearance_m not in maps:
+        maps[clearance_m] = height_map.inflate(clearance_m)
+    return maps[clearance_m]
 
 
 def _ga_params(world: World) -> GaParams:

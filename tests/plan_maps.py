@@ -13,7 +13,7 @@ CEILING_M = 40.0
 WALL_M = 100.0  # above the ceiling: nothing flies over it
 
 FAST = {
-    "planner": {"max_iterations": 1500, "time_budget_s": 5.0},
+    "planner": {"max_iterations": 1500, "time_budget_s": 0.3},
     "ga": {"population": 16, "generations": 15, "local_search_iterations": 60},
 }
 

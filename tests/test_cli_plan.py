@@ -31,6 +31,7 @@ start: {start}
 goal: {goal}
 planner:
   max_iterations: 1500
+  time_budget_s: 0.3
 ga:
   population: 16
   generations: 15

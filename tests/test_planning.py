@@ -43,6 +43,8 @@ def test_every_returned_path_keeps_the_clearance(seed: int) -> None:
         assert dense_clearance(world, path) >= clearance - 1e-6, name
         assert np.all(path[:, 2] <= world.height_map.ceiling_m - clearance + 1e-9), name
     assert result.min_clearance_m >= clearance - 1e-6
+    # Planned with the smoothing margin, so smoothing never had to fall back here.
+    assert result.planning_clearance_m == clearance + world.mission.smoothing.margin_m
     assert result.min_clearance_m == pytest.approx(dense_clearance(world, result.waypoints), abs=0.05)
     assert result.length_m == pytest.approx(path_length(result.waypoints))
     assert [c.name for c in result.candidates] == list(OPERATORS)
@@ -63,6 +65,7 @@ def test_threads_a_gap_just_wider_than_twice_the_clearance() -> None:
     result = _plan(world)
     for name, path in _all_paths(result):
         assert dense_clearance(world, path) >= world.free.clearance_m - 1e-6, name
+    assert result.planning_clearance_m == world.free.clearance_m  # the margin does not fit
     crossing = result.waypoints[np.abs(result.waypoints[:, 0] - 34.0) < 0.5]
     np.testing.assert_allclose(crossing[:, 1], 20.0, atol=0.5)
 

@@ -87,6 +87,22 @@ def test_time_budget_is_a_cap_reported_in_the_stats() -> None:
     assert 0 < result.stats.iterations < 200_000
 
 
+def test_until_solution_runs_past_max_iterations_and_grows_the_tree() -> None:
+    world = world_of(wall_with_gap(6), (5, 5, 10), (65, 5, 10))
+    strict = _run(world.free, (5, 5, 10), (65, 5, 10), max_iterations=8)
+    assert not strict.success and strict.stats.iterations == 8
+    extended = _run(world.free, (5, 5, 10), (65, 5, 10), max_iterations=8,
+                    until_solution=True, time_budget_s=10.0)
+    assert extended.success and not extended.stats.budget_hit
+    assert extended.stats.first_solution_iteration >= 8
+    assert extended.stats.nodes > 10  # past the 8 + 2 nodes planned for
+    assert world.free.path_free(extended.path)
+    enclosed_world = world_of(enclosed(), (5, 20, 10), (45, 20, 10))
+    capped = _run(enclosed_world.free, (5, 20, 10), (45, 20, 10), max_iterations=8,
+                  until_solution=True, time_budget_s=0.2)
+    assert not capped.success and capped.stats.budget_hit and capped.stats.iterations > 8
+
+
 def test_fixed_radius_and_theory_radius() -> None:
     world = world_of(blocks(6), (3, 45, 8), (136, 45, 8))
     fixed = _run(world.free, (3, 45, 8), (136, 45, 8), radius_m=6.0)

@@ -14,17 +14,27 @@ import numpy as np
 from .heightmap import InflatedMap
 from .heightmap import _segment_free as segment_free
 
-__all__ = ["checker_arrays", "segment_free"]
+__all__ = ["checker_arrays", "free_volume_m3", "segment_free"]
 
-_cache: "weakref.WeakKeyDictionary[InflatedMap, tuple]" = weakref.WeakKeyDictionary()
+# Derived per-map values, computed once per InflatedMap (replanning on one map reuses them).
+_cache: "weakref.WeakKeyDictionary[InflatedMap, dict]" = weakref.WeakKeyDictionary()
+
+
+def _cached(free: InflatedMap, key: str, compute):
+    values = _cache.setdefault(free, {})
+    if key not in values:
+        values[key] = compute()
+    return values[key]
 
 
 def checker_arrays(free: InflatedMap) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     """(heights [north, east] float32, resolution_m, lo (3,), hi (3,)) for `segment_free`."""
-    arrays = _cache.get(free)
-    if arrays is None:
-        heights = np.ascontiguousarray(free.heights[::-1], dtype=np.float32)
-        arrays = (heights, float(free.resolution_m), free.lo.astype(np.float64),
-                  free.hi.astype(np.float64))
-        _cache[free] = arrays
-    return arrays
+    return _cached(free, "arrays", lambda: (
+        np.ascontiguousarray(free.heights[::-1], dtype=np.float32), float(free.resolution_m),
+        free.lo.astype(np.float64), free.hi.astype(np.float64)))
+
+
+def free_volume_m3(free: InflatedMap) -> float:
+    """Volume of free space: the flyable box times its free fraction."""
+    return _cached(free, "volume", lambda: float(np.prod(np.maximum(free.hi - free.lo, 0.0)))
+                   * free.free_fraction())

@@ -150,29 +150,35 @@ def _record(best: dict, pop: _Population) -> None:
             best[label] = (float(pop.cost[i]), pop.paths[i].copy())
 
 
-def _selection_probabilities(cost: np.ndarray) -> np.ndarray:
+def _selection_cdf(cost: np.ndarray) -> np.ndarray:
+    """Cumulative roulette-wheel probabilities on the windowed fitness."""
     spread = cost.max() - cost.min()
     fitness = cost.max() - cost + 0.1 * spread + 1e-12
-    return fitness / fitness.sum()
+    cdf = np.cumsum(fitness)
+    return cdf / cdf[-1]
 
 
-def _pick(pop: _Population, rng, params, probabilities) -> int:
+def _pick(pop: _Population, rng, params, cdf) -> int:
     if params.selection == "tournament":
         entrants = rng.integers(0, len(pop.paths), params.tournament_size)
         return int(entrants[np.argmin(pop.cost[entrants])])
-    return int(rng.choice(len(pop.paths), p=probabilities))
+    return min(int(np.searchsorted(cdf, rng.random(), side="right")), len(cdf) - 1)
 
 
 def _next_generation(pop: _Population, rng, params: GaParams, lo, hi) -> _Population:
     order = np.argsort(pop.cost, kind="stable")
     paths = [pop.paths[i].copy() for i in order[: params.elite]]
     labels = [pop.labels[i] for i in order[: params.elite]]
-    probabilities = _selection_probabilities(pop.cost)
+    cdf = _selection_cdf(pop.cost)
+    fractions = _fractions(pop.paths)
+
     while len(paths) < params.population:
-        first = _pick(pop, rng, params, probabilities)
+        first = _pick(pop, rng, params, cdf)
         if rng.random() < params.crossover_rate:
-            second = _pick(pop, rng, params, probabilities)
-            child = _crossover(pop.paths[first], pop.paths[second], rng)
+            second = _pick(pop, rng, params, cdf)
+            cut = rng.uniform(0.2, 0.8)
+            child = np.concatenate([pop.paths[first][fractions[first] < cut],
+                                    pop.paths[second][fractions[second] >= cut]])
             label = _EVOLUTION
         else:
             child = pop.paths[first].copy()
@@ -186,16 +192,20 @@ def _next_generation(pop: _Population, rng, params: GaParams, lo, hi) -> _Popula
     return _Population(paths, labels)
 
 
-def _fractions(path: np.ndarray) -> np.ndarray:
-    """Arc-length fraction (0..1) of each vertex of a full path."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-    return s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(path))
-
-
-def _crossover(a: np.ndarray, b: np.ndarray, rng) -> np.ndarray:
-    """One cut at a common arc-length fraction: a's head, b's tail (start and goal kept)."""
-    cut = rng.uniform(0.2, 0.8)
-    return np.concatenate([a[_fractions(a) < cut], b[_fractions(b) >= cut]])
+def _fractions(paths: list[np.ndarray]) -> list[np.ndarray]:
+    """Arc-length fraction (0..1) of each vertex of each full path, in one batch: crossover
+    cuts both parents at one fraction, keeping the first's head and the second's tail."""
+    counts = np.array([len(p) for p in paths])
+    ends = np.cumsum(counts)
+    starts = ends - counts
+    step = np.concatenate([[0.0], np.linalg.norm(np.diff(np.concatenate(paths), axis=0), axis=1)])
+    step[starts] = 0.0  # no step across two paths
+    s = np.cumsum(step)
+    out = []
+    for a, b in zip(starts, ends):
+        span = s[b - 1] - s[a]
+        out.append((s[a:b] - s[a]) / span if span > 0 else np.linspace(0.0, 1.0, b - a))
+    return out
 
 
 def _mutate(path: np.ndarray, rng, sigma: float, lo, hi) -> np.ndarray:

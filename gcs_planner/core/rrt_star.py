@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
 
-from .checker import checker_arrays, segment_free
+from .checker import checker_arrays, free_volume_m3, segment_free
 from .geometry import arc_length, point_at
 from .heightmap import InflatedMap
 
@@ -91,7 +91,7 @@ class RrtResult:
 def rrt_star_gamma(free: InflatedMap) -> float:
     """gamma for r_n = gamma (log n / n)^(1/3): 2 (1 + 1/d)^(1/d) (mu(X_free) / zeta_d)^(1/d), d = 3,
     with 10 % margin over the theoretical bound."""
-    volume = float(np.prod(np.maximum(free.hi - free.lo, 0.0))) * free.free_fraction()
+    volume = free_volume_m3(free)
     unit_ball = 4.0 / 3.0 * math.pi
     return 1.1 * 2.0 * (4.0 / 3.0) ** (1.0 / 3.0) * (volume / unit_ball) ** (1.0 / 3.0)
 
@@ -108,25 +108,23 @@ def rrt_star(
     radius_m: float | None = None,
     informed: bool = True,
     time_budget_s: float | None = None,
+    until_solution: bool = False,
     progress=None,
 ) -> RrtResult:
     """Grow an RRT* tree from start towards goal (both (3,) free points, map metres).
 
     Runs all max_iterations (RRT* keeps improving after the first solution) unless the
     straight segment start-goal is free, or time_budget_s runs out (checked every 256
-    iterations). progress(fraction) is called between chunks.
+    iterations). until_solution: with no solution after max_iterations, keep going until
+    the first one or the time budget (without a budget: at most 50 x max_iterations). progress(fraction) is
+    called between chunks.
     """
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
     clock = time.perf_counter()
-    capacity = max_iterations + 2
-    nodes = np.zeros((capacity, 3))
-    parent = np.full(capacity, -1, dtype=np.int64)
-    cost = np.full(capacity, np.inf)
-    first_child = np.full(capacity, -1, dtype=np.int64)
-    next_sibling = np.full(capacity, -1, dtype=np.int64)
-    nodes[_START], nodes[_GOAL] = start, goal
-    cost[_START] = 0.0
+    tree = _TreeArrays(max_iterations + 2)
+    tree.nodes[_START], tree.nodes[_GOAL] = start, goal
+    tree.cost[_START] = 0.0
     state = np.array([2, -1], dtype=np.int64)  # node count, first-solution iteration
     heights, res, lo, hi = checker_arrays(free)
     c_min = float(np.linalg.norm(goal - start))
@@ -136,32 +134,32 @@ def rrt_star(
     last_radius = np.zeros(1)
 
     if segment_free(heights, res, lo, hi, *start, *goal):
-        parent[_GOAL], cost[_GOAL], first_child[_START] = _START, c_min, _GOAL
+        tree.parent[_GOAL], tree.cost[_GOAL], tree.first_child[_START] = _START, c_min, _GOAL
         state[1] = 0
     done = 0 if state[1] < 0 else max_iterations
+    hard_cap = math.inf if time_budget_s is not None else 50 * max_iterations
     budget_hit = False
-    while done < max_iterations:
-        k = min(_CHUNK, max_iterations - done)
+    while done < max_iterations or (until_solution and state[1] < 0 and done < hard_cap):
+        k = _CHUNK if done >= max_iterations else min(_CHUNK, max_iterations - done)
+        tree.reserve(int(state[0]) + k)
         u_goal = rng.random(k)
         box = lo + (hi - lo) * rng.random((k, 3))
         ball = _unit_ball(rng, k * _BALL_TRIES).reshape(k, _BALL_TRIES, 3)
         _grow(
-            heights, res, lo, hi, nodes, parent, cost, first_child, next_sibling,
-            state, done, u_goal, box, ball, goal_bias, informed, frame, c_min, step_m,
-            fixed_radius, gamma, last_radius,
+            heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
+            tree.next_sibling, state, done, u_goal, box, ball, goal_bias, informed, frame,
+            c_min, step_m, fixed_radius, gamma, last_radius,
         )
         done += k
         if progress is not None:
-            progress(done / max_iterations)
-        if cost[_GOAL] <= c_min * (1.0 + 1e-9):
+            progress(min(done / max_iterations, 1.0))
+        if tree.cost[_GOAL] <= c_min * (1.0 + 1e-9):
             break  # the straight line: nothing left to improve
         if time_budget_s is not None and time.perf_counter() - clock > time_budget_s:
-            budget_hit = done < max_iterations
+            budget_hit = done < max_iterations or (until_solution and state[1] < 0)
             break
 
     n = int(state[0])
-    result_nodes = nodes[:n].copy()
-    result_parents = parent[:n].copy()
     stats = RrtStats(
         iterations=done,
         time_s=time.perf_counter() - clock,
@@ -170,11 +168,11 @@ def rrt_star(
         budget_hit=budget_hit,
         radius_m=float(last_radius[0]) if last_radius[0] > 0 else float(fixed_radius or step_m),
     )
-    tree = RrtResult(None, math.inf, result_nodes, result_parents, cost[:n].copy(), stats)
-    if not np.isfinite(cost[_GOAL]):
-        return tree
-    return RrtResult(tree.branch_to(_GOAL), float(cost[_GOAL]), tree.nodes, tree.parents,
-                     tree.costs, stats)
+    result = RrtResult(None, math.inf, tree.nodes[:n].copy(), tree.parent[:n].copy(),
+                       tree.cost[:n].copy(), stats)
+    if not np.isfinite(tree.cost[_GOAL]):
+        return result
+    return replace(result, path=result.branch_to(_GOAL), length_m=float(tree.cost[_GOAL]))
 
 
 def alternative_routes(
@@ -215,6 +213,28 @@ def alternative_routes(
 def _signature(route: np.ndarray) -> np.ndarray:
     s = arc_length(route)
     return point_at(route, s, np.linspace(0.0, s[-1], 32))
+
+
+class _TreeArrays:
+    """The tree's contiguous arrays, grown by doubling when iterations run past the plan."""
+
+    def __init__(self, capacity: int) -> None:
+        self.nodes = np.zeros((capacity, 3))
+        self.parent = np.full(capacity, -1, dtype=np.int64)
+        self.cost = np.full(capacity, np.inf)
+        self.first_child = np.full(capacity, -1, dtype=np.int64)
+        self.next_sibling = np.full(capacity, -1, dtype=np.int64)
+
+    def reserve(self, needed: int) -> None:
+        have = len(self.parent)
+        if needed <= have:
+            return
+        extra = max(needed, 2 * have) - have
+        self.nodes = np.concatenate([self.nodes, np.zeros((extra, 3))])
+        for name, fill in (("parent", -1), ("cost", np.inf), ("first_child", -1),
+                           ("next_sibling", -1)):
+            old = getattr(self, name)
+            setattr(self, name, np.concatenate([old, np.full(extra, fill, dtype=old.dtype)]))
 
 
 def _unit_ball(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -115,8 +115,13 @@ class GaSettings(Section):
 
 class SmoothingSettings(Section):
     resample_step_m: Positive = 1.0
+    """Spacing of the smoothed path's points (each segment split into equal pieces)."""
     window_m: Positive = 15.0
+    """Savitzky-Golay window length along the path."""
     polyorder: Annotated[int, Field(ge=1, le=5)] = 3
+    """Savitzky-Golay polynomial order."""
+    margin_m: NonNegative = 0.5
+    """Extra clearance planned with, so smoothing can round corners (0 if only bare clearance fits)."""
 
 
 class ControllerSettings(Section):
