@@ -74,8 +74,25 @@ def free_udp_port() -> int:
 
 async def plan_in_thread(world: World, start: np.ndarray, goal: np.ndarray, seed: int | None,
                          progress: Callable[[str, float], None] | None) -> PlanResult:
-    """plan_path off the event loop, so heartbeats, setpoints and MQTT keep flowing."""
+    """plan_path off the event loop, before the vehicle is connected (with progress)."""
     return await asyncio.to_thread(plan_path, world, start, goal, seed=seed, progress=progress)
+
+
+def _plan_quietly(world: World, start: np.ndarray, goal: np.ndarray,
+                  seed: int | None) -> PlanResult:
+    return plan_path(world, start, goal, seed=seed)
+
+
+async def plan_in_process(world: World, start: np.ndarray, goal: np.ndarray,
+                          seed: int | None) -> PlanResult:
+    """plan_path in a child process, while a vehicle is connected: compiled planner loops
+    may hold the GIL for longer than a sped-up autopilot waits for a setpoint or heartbeat."""
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
+        return await asyncio.wrap_future(pool.submit(_plan_quietly, world, start, goal, seed))
 
 
 # --- the flight recorder ------------------------------------------------------------------------
@@ -362,8 +379,7 @@ class Agent:
         start = self._start_point(here)
         if self.plan is None:
             self.status("plan")
-            self.plan = await plan_in_thread(self.world, start, goal, self.options.seed,
-                                             self._plan_progress)
+            self.plan = await plan_in_process(self.world, start, goal, self.options.seed)
             self._announce_plan()
         self.status("fence")
         await vehicle.upload_fence(self.world)
@@ -415,12 +431,15 @@ class Agent:
         async with OffboardStreamer(conn, rate_hz=rate, initial=hold) as stream:
             # PX4 refuses OFFBOARD without a setpoint stream; give it a second of vehicle time.
             await vehicle.hold_vehicle_time(1.0, self.timeout_s)
+            path = self.plan.timed
+            follower = self._follower(path)
+            # Load the compiled kernels now: at a high speedup, the first call's delay would
+            # outlast the autopilot's setpoint timeout.
+            self._follower(path).update(vehicle.time_s, path.points[0], vehicle.yaw_rad)
             follow_mode = FOLLOW_MODES.get(vehicle.flavor, "OFFBOARD")
             await set_mode(conn, follow_mode)
             self.say(f"following the path in {follow_mode}")
             done = asyncio.Event()
-            path = self.plan.timed
-            follower = self._follower(path)
             vehicle.recorder.recording = True
 
             def control(t: float, p: np.ndarray, yaw: float) -> None:
@@ -472,8 +491,7 @@ class Agent:
         self.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
                  f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
         try:
-            self.plan = await plan_in_thread(self.world, here, goal, self.options.seed,
-                                             self._plan_progress)
+            self.plan = await plan_in_process(self.world, here, goal, self.options.seed)
         except (MissionError, FlightError) as exc:
             self.status("fly", error=f"goto refused: {exc}")
             self.say(f"goto refused: {exc}")
@@ -489,8 +507,10 @@ class Agent:
     async def _fly_mission(self, vehicle: Vehicle, start: np.ndarray) -> None:
         assert self.plan is not None
         conn = vehicle.conn
+        v = self.mission.vehicle
         items = mission_items(self.plan.mission_waypoints, self.plan.timed, self.mission.home,
-                              vehicle.flavor)
+                              vehicle.flavor, max_climb_m_s=v.max_climb_m_s,
+                              max_descent_m_s=v.max_descent_m_s)
         self.status("upload")
         await upload_mission(conn, items)
         back = await download_mission(conn)

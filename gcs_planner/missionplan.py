@@ -22,16 +22,28 @@ _SPEED_STEP_M_S = 0.5
 """A new speed item only when a leg's speed differs by more than this from the last one."""
 
 
-def leg_speeds(waypoints: np.ndarray, timed: TimedPath) -> np.ndarray:
-    """The planned cruise speed of each leg waypoints[i] -> waypoints[i + 1]: the median of
-    the profile along it (the profile is at rest at the path's ends; the autopilot does its
-    own acceleration, so the speed item only caps the cruise)."""
+def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
+               max_descent_m_s: float) -> np.ndarray:
+    """Horizontal speed for each leg waypoints[i] -> waypoints[i + 1] (what DO_CHANGE_SPEED
+    sets): the median planned speed along the leg, projected on the ground, and slow enough
+    that the leg's climb or descent stays within the vertical limit. An autopilot that
+    saturates horizontal and vertical speed separately then still flies the straight leg
+    (too fast horizontally and it would fly level first and cut the verified corridor)."""
     s = closest_point_on_polyline(timed.points, waypoints).s_m
-    speeds = np.empty(len(s) - 1)
+    legs = np.diff(waypoints, axis=0)
+    run = np.hypot(legs[:, 0], legs[:, 1])
+    rise = legs[:, 2]
+    speeds = np.empty(len(legs))
     for k, (a, b) in enumerate(zip(s[:-1], s[1:])):
         inside = (timed.s_m >= a) & (timed.s_m <= b)
-        speeds[k] = np.median(timed.speed_m_s[inside]) if inside.any() else np.interp(
+        along = np.median(timed.speed_m_s[inside]) if inside.any() else np.interp(
             0.5 * (a + b), timed.s_m, timed.speed_m_s)
+        length = float(np.hypot(run[k], rise[k]))
+        horizontal = along * run[k] / length if length > 0 else 0.0
+        vertical_limit = max_climb_m_s if rise[k] > 0 else max_descent_m_s
+        if abs(rise[k]) > 1e-9:
+            horizontal = min(horizontal, vertical_limit * run[k] / abs(rise[k]))
+        speeds[k] = horizontal
     return speeds
 
 
@@ -41,8 +53,10 @@ def mission_items(
     home: Home,
     flavor: str | None,
     *,
+    max_climb_m_s: float,
+    max_descent_m_s: float,
     acceptance_radius_m: float = 1.0,
-    min_speed_m_s: float = 1.0,
+    min_speed_m_s: float = 0.5,
 ) -> list[MissionItem]:
     """Mission items for a path (M, 3) in map metres whose first point is the takeoff point."""
     wp = np.asarray(waypoints, dtype=np.float64)
@@ -60,7 +74,7 @@ def mission_items(
         add(mavlink.MAV_CMD_NAV_WAYPOINT, 0, alt_m=0.0, frame=mavlink.MAV_FRAME_GLOBAL)
     add(mavlink.MAV_CMD_NAV_TAKEOFF, 0, (0.0, 0.0, 0.0, float("nan")))
     last_speed = None
-    for k, speed in enumerate(leg_speeds(wp, timed), start=1):
+    for k, speed in enumerate(leg_speeds(wp, timed, max_climb_m_s, max_descent_m_s), start=1):
         speed = max(float(speed), min_speed_m_s)
         if last_speed is None or abs(speed - last_speed) > _SPEED_STEP_M_S:
             items.append(MissionItem(len(items), mavlink.MAV_FRAME_MISSION,
