@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core.genetic import OPERATORS, GaParams, evolve
+from .core.genetic import OPERATORS, GaParams, evolve, path_costs
 from .core.geometry import resample_polyline
 from .core.heightmap import HeightMap, InflatedMap
 from .core.rrt_star import RrtResult, alternative_routes, rrt_star
@@ -40,15 +40,17 @@ STAGES = ("rrt", "ga", "local_search", "smoothing", "verify", "timing")
 
 @dataclass(frozen=True, eq=False)
 class Candidate:
-    """One of the thesis's three trajectories, after the local search."""
+    """One of the thesis's three trajectories, after the local search; cost is the GA's
+    (the length unless ga.weight_climb / weight_time are set)."""
 
     name: str
     path: np.ndarray
     length_m: float
+    cost: float
 
     def to_json_dict(self) -> dict:
         return {"name": self.name, "length_m": round(self.length_m, 3),
-                "path": np.round(self.path, 3).tolist()}
+                "cost": round(self.cost, 3), "path": np.round(self.path, 3).tolist()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,10 +60,10 @@ class PlanResult:
     waypoints (N, 3): the final smoothed, verified path, map metres, about
     smoothing.resample_step_m apart. mission_waypoints (M, 3): the same path thinned to the
     few straight legs an autopilot flies in mission mode (each leg verified, within 0.5 m of
-    the smoothed path). timed: waypoints with the speed profile. candidates: mutation,
-    evolution, reproduction, each after the local search; chosen names the shortest
-    (tau = min(P, V, D)). rrt: the RRT* path, tree and stats. timings_s: seconds per stage
-    and "total".
+    the smoothed path). timed: the speed profile over exactly these waypoints. candidates:
+    mutation, evolution, reproduction, each after the local search; chosen names the one of
+    least cost, the shortest by default (tau = min(P, V, D)). rrt: the RRT* path, tree and
+    stats. timings_s: seconds per stage and "total".
     """
 
     waypoints: np.ndarray
@@ -192,15 +194,19 @@ def plan_path(
     seeds = [rrt.path, shortcut(rrt.path, space)]
     for route in alternative_routes(rrt, space, ga_settings.seed_routes, step, 2.0 * step / 3.0):
         seeds += [route, shortcut(route, space)]
-    ga = evolve(space, seeds, rng, _ga_params(world))
+    params = _ga_params(world)
+    ga = evolve(space, seeds, rng, params)
     t = lap("ga", t)
 
-    candidates = []
+    refined = []
     for k, name in enumerate(OPERATORS):
         report("local_search", k / len(OPERATORS))
-        refined = local_search(ga.candidates[name][0], space, ga_settings.local_search_iterations)
-        candidates.append(Candidate(name, refined, path_length(refined)))
-    chosen = min(candidates, key=lambda c: c.length_m)
+        refined.append(local_search(ga.candidates[name][0], space,
+                                    ga_settings.local_search_iterations))
+    costs, _ = path_costs(refined, space, params)
+    candidates = [Candidate(name, path, path_length(path), float(cost))
+                  for name, path, cost in zip(OPERATORS, refined, costs)]
+    chosen = min(candidates, key=lambda c: c.cost)
     t = lap("local_search", t)
 
     smoothing = mission.smoothing
@@ -218,8 +224,9 @@ def plan_path(
     t = lap("verify", t)
 
     v = mission.vehicle
+    spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
     timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
-                              v.max_accel_m_s2, max_step_m=smoothing.resample_step_m)
+                              v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m))
     t = lap("timing", t)
     timings["total"] = t - clock
     return PlanResult(

@@ -49,11 +49,13 @@ def test_every_returned_path_keeps_the_clearance(seed: int) -> None:
     assert result.length_m == pytest.approx(path_length(result.waypoints))
     assert [c.name for c in result.candidates] == list(OPERATORS)
     assert result.chosen_candidate.length_m == min(c.length_m for c in result.candidates)
+    assert all(c.cost == pytest.approx(c.length_m) for c in result.candidates)
     # Never longer than what the GA started from, the RRT* path.
     assert result.chosen_candidate.length_m <= result.rrt.length_m + 1e-9
     assert {stage for stage, _ in seen} == set(STAGES)
     assert set(result.timings_s) == set(STAGES) | {"total"}
     np.testing.assert_allclose(result.timed.speed_m_s[[0, -1]], 0.0)
+    np.testing.assert_array_equal(result.timed.points, result.waypoints)
 
 
 def test_threads_a_gap_just_wider_than_twice_the_clearance() -> None:
@@ -91,6 +93,15 @@ def test_bad_start_is_a_mission_error(start, message) -> None:
     world = world_of(enclosed(), start, (20, 20, 10))
     with pytest.raises(MissionError, match=message):
         _plan(world)
+
+
+def test_climb_weight_picks_the_candidate_of_least_cost() -> None:
+    world = world_of(blocks(3), START, GOAL, ga={"weight_climb": 50.0})
+    result = _plan(world)
+    assert result.chosen_candidate.cost == min(c.cost for c in result.candidates)
+    for c in result.candidates:
+        climb = np.maximum(np.diff(c.path[:, 2]), 0.0).sum()
+        assert c.cost == pytest.approx(c.length_m + 50.0 * climb)
 
 
 def test_same_seed_same_plan_and_json() -> None:

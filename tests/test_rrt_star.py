@@ -24,7 +24,7 @@ def test_open_space_is_the_straight_line() -> None:
     assert result.success
     np.testing.assert_array_equal(result.path, [[3, 3, 5], [45, 25, 20]])
     assert result.length_m == pytest.approx(np.linalg.norm([42, 22, 15]))
-    assert result.stats.first_solution_iteration == 0
+    assert result.stats.first_solution_iteration == 0 and result.stats.iterations == 0
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

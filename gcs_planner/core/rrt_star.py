@@ -133,13 +133,15 @@ def rrt_star(
     fixed_radius = float(radius_m) if radius_m else 0.0
     last_radius = np.zeros(1)
 
-    if segment_free(heights, res, lo, hi, *start, *goal):
+    direct = segment_free(heights, res, lo, hi, *start, *goal)
+    if direct:  # the straight line: nothing to search, nothing to improve
         tree.parent[_GOAL], tree.cost[_GOAL], tree.first_child[_START] = _START, c_min, _GOAL
         state[1] = 0
-    done = 0 if state[1] < 0 else max_iterations
+    done = 0
     hard_cap = math.inf if time_budget_s is not None else 50 * max_iterations
     budget_hit = False
-    while done < max_iterations or (until_solution and state[1] < 0 and done < hard_cap):
+    while not direct and (done < max_iterations
+                          or (until_solution and state[1] < 0 and done < hard_cap)):
         k = _CHUNK if done >= max_iterations else min(_CHUNK, max_iterations - done)
         tree.reserve(int(state[0]) + k)
         u_goal = rng.random(k)

@@ -93,14 +93,23 @@ class PlannerSettings(Section):
 
 class GaSettings(Section):
     population: Annotated[int, Field(ge=4)] = 40
+    """Individuals per generation (seed paths first, then perturbations of them)."""
     generations: Annotated[int, Field(ge=1)] = 60
+    """Generations after the initial population."""
     crossover_rate: Fraction = 0.8
+    """Probability a child comes from crossover ("evolution") rather than a copy."""
     mutation_rate: Fraction = 0.3
+    """Probability a child then gets one mutation (move, insert or delete a via point)."""
     mutation_sigma_m: Positive = 4.0
+    """Standard deviation of Gaussian via-point moves and of the initial perturbations."""
     selection: Literal["roulette", "tournament"] = "roulette"
+    """Parent selection: fitness-proportional roulette wheel (thesis eq. 10) or tournament."""
     tournament_size: Annotated[int, Field(ge=2)] = 3
+    """Entrants per tournament (selection: tournament)."""
     elite: Annotated[int, Field(ge=0)] = 2
+    """Best individuals copied unchanged into the next generation."""
     weight_length: NonNegative = 1.0
+    """Cost per metre of path."""
     weight_climb: NonNegative = 0.0
     """Extra cost per metre climbed (energy)."""
     weight_time: NonNegative = 0.0
