@@ -1,0 +1,202 @@
+"""Command line of the stub: `python -m sitl_stub` and `gcs-planner sitl` share this parser.
+
+Prints one line when listening, e.g.
+`sitl_stub ready: udpin://127.0.0.1:14540 flavor=px4 sysid=1 speedup=20`, and exits 0 on
+SIGTERM / SIGINT. Bad input: one line on stderr, exit 2; a port that cannot be bound: exit 4.
+Heavy imports wait until `run`, so building the parser stays cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+GCS_LOSS_PARAMS = {
+    "px4": ("NAV_DLL_ACT", {"none": 0, "hold": 1, "rtl": 2, "land": 3}),
+    "ardupilot": ("FS_GCS_ENABLE", {"none": 0, "rtl": 1, "land": 5}),
+}
+OFFBOARD_LOSS = {"hold": 5, "rtl": 3, "land": 4, "disarm": 7}  # PX4 COM_OBL_RC_ACT
+
+
+def _floats(count: tuple[int, ...], what: str):
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) not in count or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return values
+    return parse
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability 0..1, got {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (value >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        sep = ""
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    return name, number
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The stub's options (shared by `python -m sitl_stub` and `gcs-planner sitl`)."""
+    parser.add_argument("--mavlink", action="append", metavar="URL",
+                        help="udpin://HOST:PORT (bind, answer every sender), udpout://HOST:PORT "
+                             "(send to a ground station), tcpin://HOST:PORT (TCP server); "
+                             "repeatable; port 0 picks a free port "
+                             "(default udpin://127.0.0.1:14540)")
+    parser.add_argument("--flavor", choices=("px4", "ardupilot"),
+                        help="autopilot to imitate (default: the mission's link.flavor, or px4)")
+    parser.add_argument("--home", type=_floats((3,), "LAT,LON,ALT"), metavar="LAT,LON,ALT",
+                        help="map origin in degrees and metres AMSL (write --home=-0.93,-78.6,2800 "
+                             "for southern or western coordinates)")
+    parser.add_argument("--mission", type=Path, metavar="YAML",
+                        help="mission file: its map (collisions), home, flavor, start, limits")
+    parser.add_argument("--spawn", type=_floats((2, 3), "X,Y[,Z]"), metavar="X,Y[,Z]",
+                        help="boot position in map metres (default: under the mission's start)")
+    parser.add_argument("--speedup", type=_positive, default=1.0,
+                        help="simulated time runs this many times faster than wall time")
+    parser.add_argument("--seed", type=int, default=0, help="seed of faults and gusts")
+    parser.add_argument("--loss", type=_probability, default=0.0, help="packet loss, each way")
+    parser.add_argument("--duplicate", type=_probability, default=0.0,
+                        help="packet duplication probability, each way")
+    parser.add_argument("--reorder", type=_probability, default=0.0,
+                        help="probability that a packet is swapped with the next, each way")
+    parser.add_argument("--latency-ms", type=_non_negative, default=0.0,
+                        help="one-way latency (simulated milliseconds)")
+    parser.add_argument("--wind", type=_floats((3, 4), "N,E,D[,GUST]"), metavar="N,E,D[,GUST]",
+                        help="mean wind towards N, E, D in m/s, and a gust standard deviation")
+    parser.add_argument("--log", type=Path, metavar="CSV", help="write the true state as CSV")
+    parser.add_argument("--log-hz", type=_positive, default=20.0, help="CSV rows per sim second")
+    parser.add_argument("--physics-hz", type=_positive, default=100.0,
+                        help="physics rate in simulated Hz (>= 100)")
+    parser.add_argument("--sysid", type=int, default=1, choices=range(1, 256), metavar="N",
+                        help="MAVLink system id")
+    parser.add_argument("--estimator-delay", type=_non_negative, metavar="S",
+                        help="seconds until the position estimate is ready "
+                             "(default px4 5, ardupilot 10)")
+    parser.add_argument("--gcs-loss", choices=("rtl", "land", "hold", "none"),
+                        help="action when GCS heartbeats stop (default rtl; sets NAV_DLL_ACT or "
+                             "FS_GCS_ENABLE)")
+    parser.add_argument("--offboard-loss", choices=tuple(OFFBOARD_LOSS),
+                        help="px4: action when offboard setpoints stop (COM_OBL_RC_ACT, "
+                             "default hold)")
+    parser.add_argument("--param", type=_param, action="append", default=[],
+                        metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The SitlConfig of parsed arguments."""
+    from .server import SitlConfig
+    from .transport import FaultSettings
+    from .world import SitlError, load_mission_world
+
+    flavor = args.flavor
+    if flavor is None and args.mission is not None:
+        flavor = load_mission_world(args.mission).flavor
+    flavor = flavor or "px4"
+    params = dict(args.param)
+    if args.gcs_loss is not None:
+        name, values = GCS_LOSS_PARAMS[flavor]
+        if args.gcs_loss not in values:
+            raise SitlError(f"--gcs-loss {args.gcs_loss}: not available on {flavor}")
+        params[name] = values[args.gcs_loss]
+    if args.offboard_loss is not None:
+        if flavor != "px4":
+            raise SitlError("--offboard-loss applies to the px4 flavor only")
+        params["COM_OBL_RC_ACT"] = OFFBOARD_LOSS[args.offboard_loss]
+    wind = args.wind or (0.0, 0.0, 0.0)
+    return SitlConfig(
+        urls=tuple(args.mavlink or ("udpin://127.0.0.1:14540",)), flavor=flavor,
+        home=args.home, mission=args.mission, spawn=args.spawn, speedup=args.speedup,
+        seed=args.seed, faults=FaultSettings(args.loss, args.duplicate, args.reorder,
+                                             args.latency_ms),
+        wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
+        log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
+        estimator_delay_s=args.estimator_delay, params=params)
+
+
+def ready_line(sitl) -> str:
+    c = sitl.config
+    return (f"sitl_stub ready: {' '.join(sitl.bound_urls)} flavor={sitl.settings.flavor} "
+            f"sysid={c.system_id} speedup={c.speedup:g}")
+
+
+async def _serve(config) -> None:
+    import asyncio
+    import signal
+
+    from .server import Sitl
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    async with Sitl(config) as sitl:
+        print(ready_line(sitl), flush=True)
+        stopper = asyncio.create_task(stop.wait())
+        runner = asyncio.create_task(sitl.wait())
+        done, _ = await asyncio.wait({stopper, runner}, return_when=asyncio.FIRST_COMPLETED)
+        stopper.cancel()
+        if runner in done:
+            runner.result()  # the main loop ended by itself: surface why
+        runner.cancel()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run until SIGTERM / SIGINT. Raises SitlError on bad input or an unbindable port."""
+    import asyncio
+
+    config = config_from_args(args)
+    try:
+        asyncio.run(_serve(config))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sitl_stub", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    from .world import SitlError
+
+    try:
+        return run(args)
+    except SitlError as exc:
+        print(f"sitl_stub: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except BrokenPipeError:
+        return 0

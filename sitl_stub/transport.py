@@ -1,0 +1,286 @@
+"""asyncio MAVLink endpoints (udpin, udpout, tcpin) with seeded fault injection both ways.
+
+An endpoint is one *link* (own stream rates, own sequence numbers); the ground stations on it
+are its *peers*. Bytes are parsed with pymavlink's generated codec per peer, with robust
+parsing, so garbage, truncated frames and bad CRCs are dropped without disturbing the stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .world import SitlError
+
+TCP_BACKLOG_LIMIT = 1 << 20
+"""Bytes queued for a TCP peer that does not read, beyond which its data is dropped."""
+REORDER_HOLD_S = 0.05
+"""Longest simulated time a packet chosen for reordering waits for the next one."""
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    """Probabilities per packet (each direction) and a fixed one-way latency."""
+
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    latency_ms: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return bool(self.loss or self.duplicate or self.reorder or self.latency_ms)
+
+
+class FaultInjector:
+    """Drops, duplicates, swaps and delays packets; `time_scale` turns simulated seconds into
+    wall seconds (1 / speedup)."""
+
+    def __init__(self, faults: FaultSettings, rng: random.Random, time_scale: float) -> None:
+        self.faults = faults
+        self.rng = rng
+        self.time_scale = time_scale
+        self._held: tuple[bytes, Callable[[bytes], None]] | None = None
+        self._held_timer: asyncio.TimerHandle | None = None
+
+    def push(self, data: bytes, deliver: Callable[[bytes], None]) -> None:
+        f = self.faults
+        if not f.active:
+            deliver(data)
+            return
+        if self.rng.random() < f.loss:
+            return
+        copies = 2 if self.rng.random() < f.duplicate else 1
+        for _ in range(copies):
+            if self._held is None and self.rng.random() < f.reorder:
+                self._held = (data, deliver)
+                self._held_timer = asyncio.get_running_loop().call_later(
+                    REORDER_HOLD_S * self.time_scale, self._release)
+                continue
+            self._deliver(data, deliver)
+            self._release()
+
+    def _release(self) -> None:
+        if self._held is not None:
+            data, deliver = self._held
+            self._held = None
+            if self._held_timer is not None:
+                self._held_timer.cancel()
+            self._deliver(data, deliver)
+
+    def _deliver(self, data: bytes, deliver: Callable[[bytes], None]) -> None:
+        if self.faults.latency_ms > 0:
+            asyncio.get_running_loop().call_later(
+                self.faults.latency_ms / 1000.0 * self.time_scale, deliver, data)
+        else:
+            deliver(data)
+
+
+@dataclass(frozen=True)
+class Peer:
+    """One ground station on a link: where replies to it go."""
+
+    link: "Endpoint"
+    address: Any
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of udpin:// udpout:// tcpin:// URLs (MAVSDK's scheme)."""
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in ("udpin", "udpout", "tcpin"):
+        raise SitlError(f"{url}: expected udpin://HOST:PORT, udpout://HOST:PORT or "
+                        f"tcpin://HOST:PORT")
+    host, colon, port_text = rest.rpartition(":")
+    try:
+        port = int(port_text)
+    except ValueError:
+        port = -1
+    if not colon or not 0 <= port <= 65535 or (scheme == "udpout" and port == 0):
+        raise SitlError(f"{url}: expected HOST:PORT with a port number")
+    return scheme, host or ("0.0.0.0" if scheme != "udpout" else "127.0.0.1"), port
+
+
+class Endpoint:
+    """Base link: sequence numbers, fault injection, per-peer parsers."""
+
+    def __init__(self, url: str, system_id: int, faults: FaultSettings, seed: int,
+                 time_scale: float, on_message: Callable[[Any, Peer], None]) -> None:
+        self.url = url
+        self.scheme, self.host, self.port = parse_url(url)
+        self.encoder = mavlink.MAVLink(None, srcSystem=system_id,
+                                       srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.on_message = on_message
+        self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
+        self._in = FaultInjector(faults, random.Random(f"{seed}:{url}:in"), time_scale)
+        self._parsers: dict[Any, mavlink.MAVLink] = {}
+        self.bytes_in = 0
+        self.bytes_out = 0
+
+    @property
+    def bound_url(self) -> str:
+        return f"{self.scheme}://{self.host}:{self.port}"
+
+    def send(self, msg: Any, peer: Peer | None = None) -> None:
+        """Pack once for this link; send to one peer or to all of them."""
+        targets = self._targets() if peer is None else [peer.address]
+        if not targets:
+            return
+        data = msg.pack(self.encoder)
+        for address in targets:
+            self._out.push(data, lambda d, a=address: self._write(d, a))
+
+    def _received(self, data: bytes, address: Any) -> None:
+        self.bytes_in += len(data)
+        self._in.push(data, lambda d: self._parse(d, address))
+
+    def _parse(self, data: bytes, address: Any) -> None:
+        parser = self._parsers.get(address)
+        if parser is None:
+            parser = self._parsers[address] = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input: drop it, keep going
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            return
+        peer = Peer(self, address)
+        for msg in messages:
+            if msg.get_type() not in ("BAD_DATA", "UNKNOWN"):
+                self.on_message(msg, peer)
+
+    def _forget(self, address: Any) -> None:
+        self._parsers.pop(address, None)
+
+    # -- per transport ---------------------------------------------------------------
+    def _targets(self) -> list[Any]:
+        raise NotImplementedError
+
+    def _write(self, data: bytes, address: Any) -> None:
+        raise NotImplementedError
+
+    async def start(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class _Datagrams(asyncio.DatagramProtocol):
+    def __init__(self, endpoint: "UdpEndpoint") -> None:
+        self.endpoint = endpoint
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.endpoint._datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        pass  # ICMP port unreachable from a vanished peer: keep serving the others
+
+
+class UdpEndpoint(Endpoint):
+    """udpin: bind and answer every sender. udpout: send to a ground station's port (and
+    answer whoever replies to our ephemeral port)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._transport: asyncio.DatagramTransport | None = None
+        self.peers: dict[Any, None] = {}
+        if self.scheme == "udpout":
+            self.peers[(self.host, self.port)] = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        local = (self.host, self.port) if self.scheme == "udpin" else ("0.0.0.0", 0)
+        try:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagrams(self), local_addr=local, family=socket.AF_INET)
+        except OSError as exc:
+            raise SitlError(f"{self.url}: cannot bind ({exc.strerror})", exit_code=4) from None
+        if self.scheme == "udpin":
+            self.port = self._transport.get_extra_info("sockname")[1]
+
+    def _datagram(self, data: bytes, addr: Any) -> None:
+        if addr not in self.peers:
+            self.peers[addr] = None
+        self._received(data, addr)
+
+    def _targets(self) -> list[Any]:
+        return list(self.peers)
+
+    def _write(self, data: bytes, address: Any) -> None:
+        if self._transport is not None and not self._transport.is_closing():
+            self.bytes_out += len(data)
+            self._transport.sendto(data, address)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+class TcpServerEndpoint(Endpoint):
+    """tcpin: a TCP server (as ArduPilot SITL on 5760); each connection is a peer."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._server: asyncio.base_events.Server | None = None
+        self._writers: dict[Any, asyncio.StreamWriter] = {}
+        self._tasks: set[asyncio.Task] = set()
+
+    async def start(self) -> None:
+        try:
+            self._server = await asyncio.start_server(self._serve, self.host, self.port,
+                                                      family=socket.AF_INET)
+        except OSError as exc:
+            raise SitlError(f"{self.url}: cannot listen ({exc.strerror})", exit_code=4) from None
+        self.port = self._server.sockets[0].getsockname()[1]
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._tasks.add(task)
+        address = writer.get_extra_info("peername")
+        self._writers[address] = writer
+        try:
+            while data := await reader.read(65536):
+                self._received(data, address)
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            self._writers.pop(address, None)
+            self._forget(address)
+            writer.close()
+            if task is not None:
+                self._tasks.discard(task)
+
+    def _targets(self) -> list[Any]:
+        return list(self._writers)
+
+    def _write(self, data: bytes, address: Any) -> None:
+        writer = self._writers.get(address)
+        if writer is None or writer.is_closing():
+            return
+        if writer.transport.get_write_buffer_size() > TCP_BACKLOG_LIMIT:
+            return  # the peer does not read: drop, as a full serial buffer would
+        self.bytes_out += len(data)
+        writer.write(data)
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for writer in list(self._writers.values()):
+            writer.close()
+        for task in list(self._tasks):
+            task.cancel()
+
+
+def make_endpoint(url: str, system_id: int, faults: FaultSettings, seed: int,
+                  time_scale: float, on_message: Callable[[Any, Peer], None]) -> Endpoint:
+    scheme, _, _ = parse_url(url)
+    cls = TcpServerEndpoint if scheme == "tcpin" else UdpEndpoint
+    return cls(url, system_id, faults, seed, time_scale, on_message)

@@ -1,0 +1,275 @@
+"""Pure kinematic multirotor model: the thesis's h_dot = J(psi) u with a lagged velocity response.
+
+No I/O, no asyncio, no MAVLink. Frames: ENU metres (x east, y north, z up); yaw `psi` in
+radians from east, counter-clockwise (the thesis's convention). The agent's controller tests
+import this module, the SITL stub integrates it at a fixed step.
+
+The model, per step of `dt` seconds:
+
+- The command is a velocity (ENU), optionally with a position target that a saturated
+  proportional law turns into a velocity (braking within `max_accel_m_s2`), plus a yaw target
+  or a yaw rate.
+- Achieved velocity follows the commanded one with a first-order lag (`tau_s`), its rate of
+  change capped by `max_accel_m_s2`, the result clipped to the horizontal / climb / descent
+  limits. Yaw rate follows the same lag and is clipped to `max_yaw_rate_rad_s`.
+- Position integrates the achieved velocity plus the part of the wind the autopilot has not
+  yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
+  push the vehicle and a steady wind costs only energy.
+- Ground contact: the vehicle does not sink below `ground_z`; while resting there it has no
+  horizontal speed.
+- Battery: electrical power = hover + drag term in airspeed squared + climb term, drained
+  from `battery_capacity_wh`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+GRAVITY_M_S2 = 9.80665
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Limits and constants of the kinematic vehicle (SI units)."""
+
+    tau_s: float = 0.3
+    """Time constant of the achieved velocity's first-order response to the command."""
+    max_accel_m_s2: float = 3.0
+    max_speed_m_s: float = 12.0
+    """Horizontal speed limit."""
+    max_climb_m_s: float = 3.0
+    max_descent_m_s: float = 2.0
+    max_yaw_rate_rad_s: float = math.radians(90.0)
+    position_gain_1_s: float = 1.0
+    """Proportional gain of the position-target law (m/s per m of error)."""
+    yaw_gain_1_s: float = 2.0
+    """Proportional gain of the yaw-target law (rad/s per rad of error)."""
+    wind_rejection_s: float = 2.0
+    """How fast the autopilot's wind estimate converges to the true wind."""
+    fall_speed_m_s: float = 15.0
+    """Terminal vertical speed when the motors are off in the air."""
+    battery_capacity_wh: float = 75.0
+    battery_cells: int = 4
+    hover_power_w: float = 180.0
+    drag_power_w_s2_m2: float = 1.2
+    """Extra power per (m/s of horizontal airspeed) squared."""
+    climb_power_w_s_m: float = 60.0
+    """Extra power per m/s of climb (about m g / efficiency for a 1.5 kg vehicle)."""
+    idle_power_w: float = 5.0
+    """Electronics' draw, armed or not."""
+
+
+@dataclass
+class VehicleState:
+    """True state of the vehicle. Arrays are (3,) float64 in ENU."""
+
+    position_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    velocity_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    on_ground: bool = True
+    energy_used_wh: float = 0.0
+    power_w: float = 0.0
+    acceleration_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    wind_estimate_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """The autopilot's current compensation of the wind (converges to the true wind)."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the autopilot asks of the vehicle for one step.
+
+    With `position_enu`, the velocity is the saturated pull towards it plus `velocity_enu` as
+    feed-forward; otherwise `velocity_enu` alone (None: stop). `yaw_rad` (a heading to turn
+    to) wins over `yaw_rate_rad_s` (None: keep the heading). `speed_m_s` caps the horizontal
+    speed below the vehicle's limit. `powered=False` is motors off: the vehicle falls.
+    """
+
+    velocity_enu: tuple[float, float, float] | None = None
+    position_enu: tuple[float, float, float] | None = None
+    yaw_rad: float | None = None
+    yaw_rate_rad_s: float | None = None
+    speed_m_s: float | None = None
+    powered: bool = True
+
+
+HOLD = Command()
+MOTORS_OFF = Command(powered=False)
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Angle in (-pi, pi]."""
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+def body_to_enu(forward: float, left: float, up: float, yaw_rad: float) -> np.ndarray:
+    """J(psi) applied to a body velocity u = (forward, left, up): the ENU velocity."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([c * forward - s * left, s * forward + c * left, up])
+
+
+def enu_to_body(velocity_enu: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """J(psi)^-1: (forward, left, up) body velocity of an ENU velocity."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    vx, vy, vz = (float(v) for v in velocity_enu)
+    return np.array([c * vx + s * vy, -s * vx + c * vy, vz])
+
+
+def battery_remaining(state: VehicleState, params: VehicleParams) -> float:
+    """Fraction of the battery's energy left, 0..1."""
+    return max(0.0, 1.0 - state.energy_used_wh / params.battery_capacity_wh)
+
+
+def battery_voltage_v(state: VehicleState, params: VehicleParams) -> float:
+    """Pack voltage: a LiPo's roughly linear 4.2 -> 3.5 V per cell, minus sag under load."""
+    cell = 3.5 + 0.7 * battery_remaining(state, params) - 0.0004 * state.power_w
+    return params.battery_cells * max(cell, 3.0)
+
+
+def _velocity_toward(
+    px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+    target: tuple[float, float, float], horizontal_cap: float, params: VehicleParams,
+) -> tuple[float, float, float]:
+    """Saturated P law that can still brake within the acceleration limit.
+
+    The error is taken from where the vehicle will be one time constant ahead, which
+    compensates the velocity lag (no overshoot from braking late)."""
+    tau = params.tau_s
+    dx, dy, dz = target[0] - px - vx * tau, target[1] - py - vy * tau, target[2] - pz - vz * tau
+    dist_h = math.hypot(dx, dy)
+    cx = cy = 0.0
+    if dist_h > 1e-6:
+        # sqrt(2 a d) keeps the stopping distance inside the remaining distance.
+        speed = min(horizontal_cap, params.position_gain_1_s * dist_h,
+                    math.sqrt(2.0 * params.max_accel_m_s2 * dist_h))
+        cx, cy = dx / dist_h * speed, dy / dist_h * speed
+    return cx, cy, params.position_gain_1_s * dz
+
+
+def step(
+    state: VehicleState,
+    command: Command,
+    dt: float,
+    params: VehicleParams,
+    wind_enu: tuple[float, float, float] | np.ndarray | None = None,
+    ground_z: float = 0.0,
+) -> VehicleState:
+    """Integrate one step of `dt` seconds; returns the new state (the input is not changed)."""
+    px, py, pz = (float(v) for v in state.position_enu)
+    vx, vy, vz = (float(v) for v in state.velocity_enu)
+    wx, wy, wz = (0.0, 0.0, 0.0) if wind_enu is None else (float(w) for w in wind_enu)
+    ex, ey, ez = (float(v) for v in state.wind_estimate_enu)
+    yaw, yaw_rate = state.yaw_rad, state.yaw_rate_rad_s
+    cap = params.max_speed_m_s if command.speed_m_s is None else min(
+        params.max_speed_m_s, max(command.speed_m_s, 0.0))
+
+    if command.powered:
+        cx = cy = cz = 0.0
+        if command.position_enu is not None:
+            cx, cy, cz = _velocity_toward(px, py, pz, vx, vy, vz, command.position_enu, cap,
+                                          params)
+        if command.velocity_enu is not None:
+            cx += command.velocity_enu[0]
+            cy += command.velocity_enu[1]
+            cz += command.velocity_enu[2]
+        ch = math.hypot(cx, cy)
+        if ch > cap:
+            cx, cy = cx * cap / ch, cy * cap / ch
+        cz = min(max(cz, -params.max_descent_m_s), params.max_climb_m_s)
+        # First-order lag, rate of change capped by the acceleration limit.
+        ax, ay, az = (cx - vx) / params.tau_s, (cy - vy) / params.tau_s, (cz - vz) / params.tau_s
+        ah = math.hypot(ax, ay)
+        if ah > params.max_accel_m_s2:
+            ax, ay = ax * params.max_accel_m_s2 / ah, ay * params.max_accel_m_s2 / ah
+        az = min(max(az, -params.max_accel_m_s2), params.max_accel_m_s2)
+        # Never step past the command (keeps the lag stable for any dt).
+        k = min(1.0, params.tau_s / dt)
+        vx, vy, vz = vx + ax * dt * k, vy + ay * dt * k, vz + az * dt * k
+        if command.yaw_rad is not None:
+            cr = params.yaw_gain_1_s * wrap_angle(command.yaw_rad - yaw)
+        elif command.yaw_rate_rad_s is not None:
+            cr = command.yaw_rate_rad_s
+        else:
+            cr = 0.0
+        cr = min(max(cr, -params.max_yaw_rate_rad_s), params.max_yaw_rate_rad_s)
+        yaw_rate += (cr - yaw_rate) * min(1.0, dt / params.tau_s)
+        # The autopilot learns the wind and cancels it.
+        blend = min(1.0, dt / params.wind_rejection_s)
+        ex, ey, ez = ex + (wx - ex) * blend, ey + (wy - ey) * blend, ez + (wz - ez) * blend
+    else:
+        # Motors off: horizontal drag towards the wind, free fall to a terminal speed.
+        decay = min(1.0, dt / 1.0)
+        vx, vy = vx + (wx - vx) * decay, vy + (wy - vy) * decay
+        vz = max(vz - GRAVITY_M_S2 * dt, -params.fall_speed_m_s)
+        ax, ay, az = (0.0, 0.0, -GRAVITY_M_S2)
+        yaw_rate = 0.0
+        ex = ey = ez = 0.0
+
+    drift_x, drift_y, drift_z = wx - ex, wy - ey, wz - ez
+    nx = px + (vx + drift_x) * dt
+    ny = py + (vy + drift_y) * dt
+    nz = pz + (vz + drift_z) * dt
+    on_ground = False
+    if nz <= ground_z:
+        nz = ground_z
+        if vz <= 0.0:
+            on_ground = True
+    if on_ground:
+        # Resting on a surface: no sliding, no sinking, no turning.
+        nx, ny = px, py
+        vx = vy = 0.0
+        vz = max(vz, 0.0)
+        yaw_rate = 0.0
+        ex = ey = ez = 0.0
+
+    power = params.idle_power_w
+    if command.powered:
+        air_h2 = (vx + drift_x - wx) ** 2 + (vy + drift_y - wy) ** 2
+        power += params.hover_power_w + params.drag_power_w_s2_m2 * air_h2
+        power += params.climb_power_w_s_m * max(vz, 0.0)
+        if on_ground and cz <= 0.0:
+            power = params.idle_power_w + 0.1 * params.hover_power_w  # armed, idling
+    return VehicleState(
+        position_enu=np.array((nx, ny, nz)),
+        velocity_enu=np.array((vx, vy, vz)),
+        yaw_rad=wrap_angle(yaw + yaw_rate * dt),
+        yaw_rate_rad_s=yaw_rate,
+        on_ground=on_ground,
+        energy_used_wh=state.energy_used_wh + power * dt / 3600.0,
+        power_w=power,
+        acceleration_enu=np.array((ax, ay, az)),
+        wind_estimate_enu=np.array((ex, ey, ez)),
+    )
+
+
+@dataclass
+class WindModel:
+    """Mean wind plus seeded gusts (a first-order Gauss-Markov process per axis), ENU m/s."""
+
+    mean_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_m_s: float = 0.0
+    """Standard deviation of the gust on each horizontal axis (vertical: a third of it)."""
+    correlation_s: float = 3.0
+    seed: int = 0
+    _gust: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    _rng: np.random.Generator | None = field(default=None, repr=False)
+
+    def sample(self, dt: float) -> np.ndarray:
+        """Wind for the next step of `dt` seconds."""
+        mean = np.asarray(self.mean_enu, dtype=float)
+        if self.gust_m_s <= 0.0:
+            return mean
+        if self._rng is None:
+            self._rng = np.random.default_rng(self.seed)
+        a = math.exp(-dt / self.correlation_s)
+        sigma = self.gust_m_s * np.array((1.0, 1.0, 1.0 / 3.0))
+        self._gust = a * self._gust + math.sqrt(1.0 - a * a) * sigma * self._rng.standard_normal(3)
+        return mean + self._gust
+
+
+def with_limits(params: VehicleParams, **limits: float) -> VehicleParams:
+    """A copy with some limits replaced (ignores None values)."""
+    return replace(params, **{k: v for k, v in limits.items() if v is not None})
