@@ -217,6 +217,7 @@ def plan_path(
     waypoints = smooth.points
     sparse = waypoints[thin_path(waypoints, free)]
     for label, path in (("smoothed path", waypoints), ("mission waypoints", sparse),
+                        ("RRT* path", rrt.path),
                         *((f"candidate {c.name}", c.path) for c in candidates)):
         if not free.path_free(path):  # cannot happen: every stage only keeps free segments
             raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
