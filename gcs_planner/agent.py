@@ -83,16 +83,22 @@ def _plan_quietly(world: World, start: np.ndarray, goal: np.ndarray,
     return plan_path(world, start, goal, seed=seed)
 
 
-async def plan_in_process(world: World, start: np.ndarray, goal: np.ndarray,
-                          seed: int | None) -> PlanResult:
-    """plan_path in a child process, while a vehicle is connected: compiled planner loops
-    may hold the GIL for longer than a sped-up autopilot waits for a setpoint or heartbeat."""
+def _plan_in_child(world: World, start: np.ndarray, goal: np.ndarray,
+                   seed: int | None) -> PlanResult:
     import concurrent.futures
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
-        return await asyncio.wrap_future(pool.submit(_plan_quietly, world, start, goal, seed))
+        return pool.submit(_plan_quietly, world, start, goal, seed).result()
+
+
+async def plan_in_process(world: World, start: np.ndarray, goal: np.ndarray,
+                          seed: int | None) -> PlanResult:
+    """plan_path in a child process, while a vehicle is connected: compiled planner loops
+    may hold the GIL for longer than a sped-up autopilot waits for a setpoint or heartbeat.
+    Starting and joining the child blocks, so that happens in a thread."""
+    return await asyncio.to_thread(_plan_in_child, world, start, goal, seed)
 
 
 # --- the flight recorder ------------------------------------------------------------------------
@@ -371,7 +377,8 @@ class Agent:
         refused = await request_intervals(conn, {
             "GLOBAL_POSITION_INT": fast, "ATTITUDE": fast, "SYS_STATUS": 2.0,
             "BATTERY_STATUS": 1.0, "GPS_RAW_INT": 2.0, "EXTENDED_SYS_STATE": 2.0,
-            "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0})
+            "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0,
+            "LOCAL_POSITION_NED": 0.0})  # unused (the map frame comes from GPS): PX4 streams it
         if refused:
             self.say(f"telemetry rates refused: {refused}")
         self.status("preflight")

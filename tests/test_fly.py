@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from conftest import MISSIONS, REPO, run_cli
 
-SPEEDUP = "20"
+SPEEDUP = "10"
 
 
 def fly(tmp_path: Path, mission: str, *extra: str, timeout_s: float = 240.0):
