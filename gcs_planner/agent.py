@@ -56,6 +56,18 @@ class FlyOptions:
     sitl_args: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True)
+class FlightRecord:
+    """What a backend hands back after a flight: the samples of the path-following phase
+    (map frame, vehicle time, cross-track to the plan), collisions the vehicle reported,
+    energy used (J) and the autopilot flavor."""
+
+    samples: FlightSamples
+    collisions: int
+    energy_j: float
+    flavor: str
+
+
 @dataclass
 class FlightOutcome:
     plan: PlanResult
@@ -299,6 +311,7 @@ class Agent:
         self._paused = False
         self._replan: np.ndarray | None = None
         """A `goto` goal waiting for the offboard loop to replan."""
+        self._pending_sitl: contextlib.AbstractAsyncContextManager | None = None
 
     def status(self, phase: str, progress: float = 0.0, error: str | None = None) -> None:
         if self.mqtt is not None:
@@ -322,6 +335,8 @@ class Agent:
             self.plan = await plan_in_thread(self.world, np.asarray(mission.start), goal,
                                              self.options.seed, self._plan_progress)
             self._announce_plan()
+        if mission.link.backend == "mavsdk":
+            return await self._run_mavsdk()
         async with self._connection() as conn:
             self.status("connect")
             heartbeat = await conn.wait_heartbeat(mission.link.connect_timeout_s)
@@ -330,9 +345,24 @@ class Agent:
                 try:
                     self.say(f"connected: {conn.flavor} autopilot, system {conn.target_system}, "
                              f"type {heartbeat.type}")
-                    return await self._fly(vehicle, goal)
+                    await self._fly(vehicle, goal)
                 finally:
                     vehicle.close()
+        return self._finish(FlightRecord(vehicle.recorder.samples(self.plan.waypoints),
+                                         vehicle.collisions,
+                                         vehicle.telemetry.energy_used_j, vehicle.flavor))
+
+    async def _run_mavsdk(self) -> FlightOutcome:
+        """The same plan flown through MAVSDK's plugins (link.backend: mavsdk)."""
+        from .mavsdk_backend import fly_with_mavsdk
+
+        if self.plan is None:
+            raise MissionError(f"{self.mission.source}: start: 'vehicle' needs link.backend "
+                               "pymavlink")
+        async with self._vehicle_url() as url:
+            self.status("connect")
+            record = await fly_with_mavsdk(self, url)
+        return self._finish(record)
 
     def _announce_plan(self) -> None:
         plan = self.plan
@@ -345,31 +375,49 @@ class Agent:
             self.mqtt.publish_plan(plan.to_json_dict())
 
     @contextlib.asynccontextmanager
-    async def _connection(self) -> AsyncIterator[MavlinkConnection]:
+    async def _vehicle_url(self) -> AsyncIterator[str]:
+        """The URL a client connects to: --connect / link.url, or the built-in SITL's, which
+        is started here (sending to a free loopback port, as PX4 SITL sends to 14540)."""
         link = self.mission.link
         url = self.options.connect or link.url
-        # A simulator's failsafes run on simulated time: keep our heartbeat at 1 Hz of it.
-        ids = dict(system_id=link.system_id, component_id=link.component_id,
-                   heartbeat_interval_s=1.0 / max(self.options.speedup, 1.0),
-                   heartbeat_timeout_s=link.heartbeat_timeout_s)
         if url is not None:
-            async with MavlinkConnection(url, **ids) as conn:
-                yield conn
+            yield url
             return
         from .sitl_process import builtin_sitl
 
         port = free_udp_port()
-        async with MavlinkConnection(f"udpin://127.0.0.1:{port}", **ids) as conn:
-            self.say(f"starting the built-in SITL ({link.flavor}, speedup "
-                     f"{self.options.speedup:g}) on udp 127.0.0.1:{port}")
-            async with builtin_sitl(f"udpout://127.0.0.1:{port}",
-                                    mission_path=self.mission.source, flavor=link.flavor,
-                                    speedup=self.options.speedup,
-                                    seed=self.options.seed or 0,
-                                    extra_args=self.options.sitl_args):
-                yield conn
+        self.say(f"starting the built-in SITL ({link.flavor}, speedup "
+                 f"{self.options.speedup:g}) on udp 127.0.0.1:{port}")
+        # The client binds first (it is a listening URL), the stub starts sending after.
+        self._pending_sitl = builtin_sitl(
+            f"udpout://127.0.0.1:{port}", mission_path=self.mission.source, flavor=link.flavor,
+            speedup=self.options.speedup, seed=self.options.seed or 0,
+            extra_args=self.options.sitl_args)
+        yield f"udpin://127.0.0.1:{port}"
 
-    async def _fly(self, vehicle: Vehicle, goal: np.ndarray) -> FlightOutcome:
+    @contextlib.asynccontextmanager
+    async def builtin_sitl_started(self) -> AsyncIterator[None]:
+        """Start the built-in SITL prepared by `_vehicle_url`, if any (after binding)."""
+        pending, self._pending_sitl = self._pending_sitl, None
+        if pending is None:
+            yield
+            return
+        async with pending:
+            yield
+
+    @contextlib.asynccontextmanager
+    async def _connection(self) -> AsyncIterator[MavlinkConnection]:
+        link = self.mission.link
+        async with self._vehicle_url() as url:
+            # A simulator's failsafes run on simulated time: keep our heartbeat at 1 Hz of it.
+            async with MavlinkConnection(
+                    url, system_id=link.system_id, component_id=link.component_id,
+                    heartbeat_interval_s=1.0 / max(self.options.speedup, 1.0),
+                    heartbeat_timeout_s=link.heartbeat_timeout_s) as conn:
+                async with self.builtin_sitl_started():
+                    yield conn
+
+    async def _fly(self, vehicle: Vehicle, goal: np.ndarray) -> None:
         mission = self.mission
         conn = vehicle.conn
         # Position at a rate the controller can use, capped in wall time when sped up.
@@ -398,7 +446,6 @@ class Agent:
                 await self._fly_offboard(vehicle, start)
         finally:
             commands.cancel()
-        return self._finish(vehicle)
 
     def _start_point(self, here: np.ndarray) -> np.ndarray:
         """The path's first point, checked against where the vehicle is."""
@@ -618,18 +665,17 @@ class Agent:
 
     # --- report ---------------------------------------------------------------------------------
 
-    def _finish(self, vehicle: Vehicle) -> FlightOutcome:
+    def _finish(self, record: "FlightRecord") -> FlightOutcome:
         assert self.plan is not None
         planned = self.plan.waypoints
-        samples = vehicle.recorder.samples(planned)
+        samples = record.samples
         if len(samples.t_s) == 0:
             raise FlightError("no position samples were recorded during the flight")
         goal = self.goal if self.goal is not None else np.asarray(self.mission.goal)
         report = flight_metrics(
             samples.t_s, samples.position, planned, goal=goal,
             goal_tolerance_m=self.mission.controller.goal_tolerance_m,
-            collisions=vehicle.collisions,
-            energy_wh=vehicle.telemetry.energy_used_j / 3600.0,
+            collisions=record.collisions, energy_wh=record.energy_j / 3600.0,
             planned_duration_s=self.plan.timed.duration_s)
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
@@ -639,7 +685,7 @@ class Agent:
                         height_map=self.world.height_map,
                         title=f"{self.mission.name}: {self.mission.link.mode} flight")
         self.status("done", 1.0)
-        return FlightOutcome(self.plan, report, samples, vehicle.flavor, self.mission.link.mode,
+        return FlightOutcome(self.plan, report, samples, record.flavor, self.mission.link.mode,
                              self.aborted)
 
 
