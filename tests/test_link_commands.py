@@ -199,6 +199,34 @@ def test_takeoff_altitude_reference_per_flavor(flavor: str) -> None:
     run(scenario())
 
 
+@pytest.mark.parametrize("climbs", [True, False])
+def test_takeoff_refused_on_a_resend_trusts_the_vehicles_climb(climbs: bool) -> None:
+    async def scenario() -> None:
+        conn, vehicle = await connected("ardupilot", speedup=10)
+        async with conn, vehicle:
+            # First copy works but its ack is lost; the resend is refused as "already flying".
+            vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].extend([(), (R.MAV_RESULT_FAILED,)])
+            if climbs:
+                async def stream_climb() -> None:
+                    while True:
+                        vehicle.send(R.MAVLink_global_position_int_message(
+                            100, 0, 0, 2500800, 800, 0, 0, -150, 0))
+                        await asyncio.sleep(0.01)  # a position stream at 100 Hz
+
+                streams: list[asyncio.Task] = []
+                vehicle.on_command[R.MAV_CMD_NAV_TAKEOFF] = lambda msg: streams or streams.append(
+                    asyncio.get_running_loop().create_task(stream_climb()))
+                await takeoff(conn, 10.0)
+                streams[0].cancel()
+            else:
+                with pytest.raises(CommandError, match="MAV_RESULT_FAILED") as info:
+                    await takeoff(conn, 10.0)
+                assert info.value.tries == 2
+            assert len(commands_received(vehicle, R.MAV_CMD_NAV_TAKEOFF)) == 2
+
+    run(scenario())
+
+
 def test_start_mission_retries_until_the_vehicle_has_the_mission() -> None:
     async def scenario() -> None:
         conn, vehicle = await connected()

@@ -251,7 +251,9 @@ def test_from_settings_uses_the_mission_link_section() -> None:
                             heartbeat_interval_s=1.0, signing_key_hex="ab" * 32)
     conn = MavlinkConnection.from_settings(settings, speedup=20)
     assert (conn.system_id, conn.component_id) == (250, 191)
-    assert conn.heartbeat_interval_s == pytest.approx(0.05)
+    assert conn.speedup == 20 and conn.heartbeat_interval_s == 1.0
+    assert conn.wall_s(conn.heartbeat_interval_s, 0.01) == pytest.approx(0.05)
+    assert conn.wall_s(1.0) == 0.2  # reply timeouts keep a floor against loop stalls
     assert conn.codec.signing.secret_key == bytes.fromhex("ab" * 32)
     assert str(MavlinkConnection.from_settings(settings, "tcpout://10.0.0.2:5760").url) == \
         "tcpout://10.0.0.2:5760"

@@ -44,6 +44,7 @@ class FakeVehicle:
         # results to send in order (() sends nothing: a lost ack). Default: ACCEPTED.
         self.command_script: dict[int, deque[tuple[int, ...]]] = defaultdict(deque)
         self.refusal_text: str | None = None
+        self.on_command: dict[int, object] = {}  # command -> callable(msg), run on each receipt
         self.missions: dict[int, list[mavlink.MAVLink_message]] = {0: [], 1: []}
         self.home = (47.3977419, 8.5455938, 488.0)
         self.legacy_requests = flavor == "ardupilot"
@@ -165,6 +166,8 @@ class FakeVehicle:
                                                       msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_command_long(self, msg) -> None:
+        if msg.command in self.on_command:
+            self.on_command[msg.command](msg)
         script = self.command_script[msg.command]
         results = script.popleft() if script else (mavlink.MAV_RESULT_ACCEPTED,)
         for result in results:

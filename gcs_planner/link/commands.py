@@ -3,6 +3,7 @@
 Each command is resent on timeout (COMMAND_LONG's confirmation field counts the resends); a
 MAV_RESULT_IN_PROGRESS ack extends the wait without resending; any result but ACCEPTED raises
 CommandError carrying the MAV_RESULT (and the vehicle's STATUSTEXT explaining it, if one came).
+Timeouts and retry intervals are vehicle seconds (see connection: divided by conn.speedup).
 """
 
 from __future__ import annotations
@@ -25,10 +26,13 @@ _NOT_READY = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED
 class CommandError(LinkError):
     """The vehicle refused a command (`result` is the MAV_RESULT) or never acknowledged it (None)."""
 
-    def __init__(self, message: str, command: int, result: int | None) -> None:
+    def __init__(self, message: str, command: int, result: int | None, tries: int = 1) -> None:
         super().__init__(message)
         self.command = command
         self.result = result
+        self.tries = tries
+        """How many times the command was sent: a refusal after a resend may mean that an
+        earlier copy, whose ack was lost, took effect."""
 
 
 def command_name(command: int) -> str:
@@ -52,21 +56,22 @@ async def _exchange(conn: MavlinkConnection, command: int, make: Callable[[int],
     with conn.subscribe("COMMAND_ACK") as acks:
         for attempt in range(retries + 1):
             conn.send(make(attempt))
-            ack = await acks.get(timeout_s, is_ack)
+            ack = await acks.get(conn.wall_s(timeout_s), is_ack)
             while ack is not None and ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                ack = await acks.get(in_progress_timeout_s, is_ack)  # working on it: do not resend
+                # The vehicle works on it: wait longer, do not resend.
+                ack = await acks.get(conn.wall_s(in_progress_timeout_s), is_ack)
                 if ack is None:
                     raise CommandError(f"{command_name(command)}: stuck in progress for "
-                                       f"{in_progress_timeout_s:g} s", command, None)
+                                       f"{in_progress_timeout_s:g} s", command, None, attempt + 1)
             if ack is None:
                 continue
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 why = conn.statustext_since(started)
                 raise CommandError(f"{command_name(command)} refused: {result_name(ack.result)}"
-                                   + (f" ({why})" if why else ""), command, ack.result)
+                                   + (f" ({why})" if why else ""), command, ack.result, attempt + 1)
             return ack
     raise CommandError(f"{command_name(command)}: no COMMAND_ACK from {conn.url} after "
-                       f"{retries + 1} tries", command, None)
+                       f"{retries + 1} tries", command, None, retries + 1)
 
 
 async def command_long(conn: MavlinkConnection, command: int, *params: float,
@@ -106,20 +111,21 @@ async def wait_armed(conn: MavlinkConnection, armed: bool = True, timeout_s: flo
     """Wait for a HEARTBEAT showing the vehicle armed (or disarmed); LinkError on timeout."""
     if is_armed(conn.last_heartbeat) == armed:
         return
-    await conn.recv("HEARTBEAT", lambda m: is_armed(m) == armed, timeout=timeout_s)
+    await conn.recv("HEARTBEAT", lambda m: is_armed(m) == armed, timeout=conn.wall_s(timeout_s))
 
 
 async def _retry_not_ready(conn: MavlinkConnection, timeout_s: float, retry_interval_s: float,
                            refusals: tuple[int, ...], command: int, *params: float) -> Message:
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout_s
+    deadline = loop.time() + conn.wall_s(timeout_s)
+    pause = conn.wall_s(retry_interval_s, 0.01)
     while True:
         try:
             return await command_long(conn, command, *params)
         except CommandError as exc:
-            if exc.result not in refusals or loop.time() + retry_interval_s > deadline:
+            if exc.result not in refusals or loop.time() + pause > deadline:
                 raise
-        await asyncio.sleep(retry_interval_s)  # pacing between attempts while the vehicle gets ready
+        await asyncio.sleep(pause)  # pacing between attempts while the vehicle gets ready
 
 
 async def arm(conn: MavlinkConnection, *, force: bool = False, timeout_s: float = 60.0,
@@ -153,7 +159,26 @@ async def takeoff(conn: MavlinkConnection, altitude_m: float, *, home_amsl_m: fl
     else:
         param7 = altitude_m
     here = _here(conn)
-    await command_long(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, yaw_deg, here, here, param7)
+    try:
+        await command_long(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, yaw_deg, here, here, param7)
+    except CommandError as exc:
+        # ArduPilot refuses a takeoff while already climbing: if a resend was refused, the
+        # first copy (its ack lost) may have worked. Believe the vehicle's state, not the ack.
+        if exc.tries == 1 or exc.result is None or not await _climbing(conn):
+            raise
+
+
+async def _climbing(conn: MavlinkConnection, within_s: float = 3.0) -> bool:
+    def airborne(msg: Message) -> bool:
+        if msg.get_type() == "EXTENDED_SYS_STATE":
+            return msg.landed_state in (mavlink.MAV_LANDED_STATE_TAKEOFF, mavlink.MAV_LANDED_STATE_IN_AIR)
+        return msg.relative_alt > 500 or msg.vz < -20  # above 0.5 m or climbing at 0.2 m/s
+    try:
+        await conn.recv(("EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT"), airborne,
+                        timeout=conn.wall_s(within_s))
+    except LinkError:
+        return False
+    return True
 
 
 async def land(conn: MavlinkConnection) -> None:
@@ -231,7 +256,8 @@ async def _param_exchange(conn: MavlinkConnection, name: str, make: Callable[[],
     with conn.subscribe("PARAM_VALUE") as values:
         for _ in range(retries + 1):
             conn.send(make())
-            reply = await values.get(timeout_s, lambda m: m.param_id == name and conn.is_from_target(m))
+            reply = await values.get(conn.wall_s(timeout_s),
+                                     lambda m: m.param_id == name and conn.is_from_target(m))
             if reply is not None:
                 return reply
     raise LinkError(f"parameter {name}: no PARAM_VALUE from {conn.url} after {retries + 1} tries")

@@ -5,6 +5,11 @@ every message to synchronous listeners and to any number of `Subscription` queue
 consumers see the same message. The first autopilot HEARTBEAT fixes the target system and the
 flavor (PX4 or ArduPilot); afterwards a missing heartbeat for `heartbeat_timeout_s` sets
 `link_lost`. We send a MAV_TYPE_GCS heartbeat every `heartbeat_interval_s`. Sending never blocks.
+
+Time: protocol durations (command and mission timeouts, retry pacing, our heartbeat period,
+setpoint rates) are in vehicle seconds and divided by `speedup` (the built-in SITL's, 1 for a
+real vehicle) via `wall_s`; plumbing waits (`wait_heartbeat`, `recv`, `Subscription.get`,
+`Telemetry.next`) and `heartbeat_timeout_s` are wall-clock seconds.
 """
 
 from __future__ import annotations
@@ -140,11 +145,17 @@ class MavlinkConnection:
         accept_unsigned: bool = False,
         target_system: int | None = None,
         target_component: int | None = None,
+        speedup: float = 1.0,
     ) -> None:
+        if not speedup > 0:
+            raise LinkError(f"speedup must be positive, got {speedup}")
         self.url = parse_url(url)
+        self.speedup = speedup
+        """How many times faster than wall time the vehicle's clock runs (SITL --speedup)."""
         self.system_id = system_id
         self.component_id = component_id
         self.heartbeat_interval_s = heartbeat_interval_s
+        """Our heartbeat period, vehicle seconds."""
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.target_system = target_system
         """System id of the autopilot: given, or taken from its first HEARTBEAT."""
@@ -184,16 +195,16 @@ class MavlinkConnection:
     @classmethod
     def from_settings(cls, settings: "LinkSettings", url: str | None = None, *,
                       speedup: float = 1.0) -> "MavlinkConnection":
-        """Configured from a mission's link section (url overrides link.url). `speedup` is the
-        built-in SITL's: our heartbeat period is in vehicle time, so it is divided by it."""
+        """Configured from a mission's link section (url overrides link.url); `speedup`: the
+        built-in SITL's (vehicle-time durations are divided by it)."""
         url = url or settings.url
         if url is None:
             raise LinkError("no link URL: set link.url or pass --connect")
         key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
         return cls(url, system_id=settings.system_id, component_id=settings.component_id,
-                   heartbeat_interval_s=settings.heartbeat_interval_s / speedup,
+                   heartbeat_interval_s=settings.heartbeat_interval_s,
                    heartbeat_timeout_s=settings.heartbeat_timeout_s, signing_key=key,
-                   accept_unsigned=settings.accept_unsigned)
+                   accept_unsigned=settings.accept_unsigned, speedup=speedup)
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -242,6 +253,11 @@ class MavlinkConnection:
                 "skipped_bytes": self._parser.skipped_bytes,
                 "rejected_frames": self._parser.rejected_frames,
                 "dropped_tx": 0 if self.transport is None else self.transport.dropped_tx}
+
+    def wall_s(self, vehicle_s: float, floor_s: float = 0.2) -> float:
+        """Wall-clock seconds for a duration in vehicle time, not below floor_s. The default floor
+        suits reply timeouts (a busy loop or machine must not look like loss); periods pass less."""
+        return max(vehicle_s / self.speedup, floor_s)
 
     def time_boot_ms(self) -> int:
         """Our own uptime in ms, for time_boot_ms fields of what we send."""
@@ -356,7 +372,7 @@ class MavlinkConnection:
     async def _heartbeat_loop(self) -> None:
         while True:
             self.send(self._heartbeat)
-            await asyncio.sleep(self.heartbeat_interval_s)  # the 1 Hz GCS heartbeat period
+            await asyncio.sleep(self.wall_s(self.heartbeat_interval_s, 0.01))  # our heartbeat period
 
     def _dispatch(self, msg: Message) -> None:
         kind = msg.get_type()

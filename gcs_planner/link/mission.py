@@ -5,7 +5,7 @@ I/O: feed it messages with `handle`, call `poll` when its `deadline` passes. The
 below drive it over a MavlinkConnection. Both MISSION_REQUEST_INT and the legacy MISSION_REQUEST
 are answered with MISSION_ITEM_INT (ArduPilot asks with the legacy one; PX4 for seq 0); any
 requested seq is answered, so duplicated and reordered requests are fine. Every step times out
-(1.5 s) and is retried (5 times) by resending the last message.
+(1.5 s of vehicle time) and is retried (5 times) by resending the last message.
 
 Fences: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items (param1 = vertex count) with
 mission_type FENCE, in a global frame; both PX4 and ArduPilot store only lat/lon (ArduPilot reads
@@ -282,7 +282,8 @@ async def _drive(conn: MavlinkConnection, start: Callable[[MissionTransfer], Non
     system, component = conn.require_target()
     loop = asyncio.get_running_loop()
     transfer = MissionTransfer(conn.send, loop.time, target_system=system,
-                               target_component=component, timeout_s=timeout_s, retries=retries)
+                               target_component=component, timeout_s=conn.wall_s(timeout_s),
+                               retries=retries)
 
     def ours(msg: Message) -> bool:
         return conn.is_from_target(msg) and conn.is_for_us(msg)

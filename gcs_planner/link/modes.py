@@ -107,13 +107,14 @@ async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0
                 raise
             fallback = True
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
+        deadline = loop.time() + conn.wall_s(timeout_s)
         while True:
             if fallback:
                 conn.send(mavlink.MAVLink_set_mode_message(
                     conn.target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, value))
             remaining = deadline - loop.time()
-            beat = await beats.get(min(remaining, 0.5) if fallback else remaining, in_mode)
+            beat = await beats.get(min(remaining, conn.wall_s(0.5, 0.01)) if fallback else remaining,
+                                   in_mode)
             if beat is not None:
                 return mode
             if loop.time() >= deadline:

@@ -4,8 +4,8 @@ Conventions are MAVLink's: NED, body frame forward-right-down, yaw clockwise fro
 positive turning right (clockwise seen from above). Local positions are relative to the vehicle's
 own local origin (LOCAL_POSITION_NED), not to the mission's map origin.
 PX4 leaves OFFBOARD when setpoints fall under 2 Hz and ArduPilot stops 3 s after the last one,
-so `OffboardStreamer` re-sends the latest setpoint at `rate_hz` (>= 10 Hz) and sends each update
-at once.
+so `OffboardStreamer` re-sends the latest setpoint at `rate_hz` (>= 10 Hz of vehicle time, i.e.
+times conn.speedup in wall time) and sends each update at once.
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ class OffboardStreamer:
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        period = 1.0 / self.rate_hz
+        period = self.conn.wall_s(1.0 / self.rate_hz, floor_s=0.002)
         while True:
             wait = self._last_sent + period - loop.time()
             if wait <= 0:

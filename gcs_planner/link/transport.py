@@ -19,6 +19,7 @@ from .urls import LinkUrl, parse_url
 
 _INBOX_CHUNKS = 4096
 _TX_BUFFER_LIMIT = 1 << 16
+_UDP_RECEIVE_BUFFER = 1 << 21
 _BACKOFF_FIRST_S = 0.05
 _BACKOFF_MAX_S = 2.0
 
@@ -148,6 +149,12 @@ class UdpTransport(Transport):
                 lambda: _DatagramProtocol(self), local_addr=local)
         except OSError as exc:
             raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
+        try:
+            # A burst (a vehicle catching up after a stall) must not overflow the default buffer.
+            self._transport.get_extra_info("socket").setsockopt(
+                socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RECEIVE_BUFFER)
+        except OSError:
+            pass  # the system's limit applies
         host, port = self.local_address
         self.status = f"listening on {host}:{port}, nothing received" if self.url.listens \
             else f"sending to {self.url}"
