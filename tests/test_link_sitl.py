@@ -13,7 +13,7 @@ from contextlib import asynccontextmanager
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_planner.link import (FENCE, MavlinkConnection, MissionItem, OffboardStreamer, Telemetry,
+from gcs_planner.link import (DEFAULT_RATES_HZ, FENCE, MavlinkConnection, MissionItem, OffboardStreamer, Telemetry,
                               VelocityNed, arm, download_mission, fence_polygon, land,
                               mission_differences, request_intervals, set_mode, start_mission,
                               takeoff, upload_mission)
@@ -180,20 +180,23 @@ def test_link_loss_when_the_stub_stops() -> None:
     run(scenario(), 20)
 
 
-def test_stub_subprocess_over_udp() -> None:
+def test_stub_subprocess_over_lossy_udp() -> None:
     async def scenario() -> None:
         async with MavlinkConnection("udpin://127.0.0.1:0", speedup=SPEEDUP) as conn:
             port = conn.local_address[1]
             stub = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "sitl_stub", "--mavlink", f"udpout://127.0.0.1:{port}",
-                "--flavor", "ardupilot", "--speedup", str(SPEEDUP),
+                "--flavor", "ardupilot", "--speedup", str(SPEEDUP), "--loss", "0.2",
+                "--param", "FS_GCS_ENABLE=0",
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             try:
                 ready = await asyncio.wait_for(stub.stdout.readline(), 20)
                 assert ready.startswith(b"sitl_stub ready:"), ready
                 await conn.wait_heartbeat(10)
                 assert conn.flavor == "ardupilot"
-                assert await request_intervals(conn) == {}
+                refused = await request_intervals(conn)  # with 20 % loss an ack may never come
+                if refused:
+                    await request_intervals(conn, {name: DEFAULT_RATES_HZ[name] for name in refused})
                 with Telemetry(conn) as telemetry:
                     home = telemetry.home or await telemetry.next("home", timeout=5)
                     items = mission_for("ardupilot", home.lat_deg, home.lon_deg)
