@@ -17,7 +17,7 @@ import math
 import time
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -209,42 +209,60 @@ def plan_path(
     chosen = min(candidates, key=lambda c: c.cost)
     t = lap("local_search", t)
 
-    smoothing = mission.smoothing
-    smooth = smooth_path(chosen.path, free, smoothing.resample_step_m, smoothing.window_m,
-                         smoothing.polyorder)
-    t = lap("smoothing", t)
-
-    waypoints = smooth.points
-    sparse = waypoints[thin_path(waypoints, free)]
-    for label, path in (("smoothed path", waypoints), ("mission waypoints", sparse),
-                        ("RRT* path", rrt.path),
+    finished = _finish(world, chosen.path)
+    for label, path in (("RRT* path", rrt.path),
                         *((f"candidate {c.name}", c.path) for c in candidates)):
         if not free.path_free(path):  # cannot happen: every stage only keeps free segments
             raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
-    clearance = measure_clearance(world, waypoints)
-    t = lap("verify", t)
-
-    v = mission.vehicle
-    spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
-    timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
-                              v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m))
-    t = lap("timing", t)
-    timings["total"] = t - clock
+    for stage, seconds in finished.pop("timings").items():
+        timings[stage] = seconds
+        report(stage, 1.0)
+    timings["total"] = time.perf_counter() - clock
     return PlanResult(
-        waypoints=waypoints,
-        mission_waypoints=sparse,
-        timed=timed,
-        length_m=path_length(waypoints),
-        min_clearance_m=clearance,
+        **finished,
         candidates=tuple(candidates),
         chosen=chosen.name,
         rrt=rrt,
         timings_s=timings,
         seed=seed,
         planning_clearance_m=space.clearance_m,
-        smoothing_repaired_fraction=smooth.repaired_fraction,
         ga_evaluations=ga.evaluations,
     )
+
+
+def _finish(world: World, path: np.ndarray) -> dict:
+    """Smooth, thin, verify and time one path: the PlanResult fields that depend on it."""
+    mission, free = world.mission, world.free
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    smoothing = mission.smoothing
+    smooth = smooth_path(path, free, smoothing.resample_step_m, smoothing.window_m,
+                         smoothing.polyorder)
+    timings["smoothing"], t = time.perf_counter() - t, time.perf_counter()
+    waypoints = smooth.points
+    sparse = waypoints[thin_path(waypoints, free)]
+    for label, checked in (("smoothed path", waypoints), ("mission waypoints", sparse)):
+        if not free.path_free(checked):  # cannot happen: every stage only keeps free segments
+            raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
+    clearance = measure_clearance(world, waypoints)
+    timings["verify"], t = time.perf_counter() - t, time.perf_counter()
+    v = mission.vehicle
+    spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
+    timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
+                              v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m))
+    timings["timing"] = time.perf_counter() - t
+    return dict(waypoints=waypoints, mission_waypoints=sparse, timed=timed,
+                length_m=path_length(waypoints), min_clearance_m=clearance,
+                smoothing_repaired_fraction=smooth.repaired_fraction, timings=timings)
+
+
+def with_candidate(world: World, result: PlanResult, name: str) -> PlanResult:
+    """The same plan with another of its GA candidates chosen, smoothed, verified and timed
+    (for flying the three candidates in turn, as the thesis's table does)."""
+    candidate = next(c for c in result.candidates if c.name == name)
+    finished = _finish(world, candidate.path)
+    timings = {**result.timings_s, **finished.pop("timings")}
+    return replace(result, **finished, chosen=name, timings_s=timings)
 
 
 _inflated_cache: "weakref.WeakKeyDictionary[HeightMap, dict[float, InflatedMap]]" = (
