@@ -177,7 +177,7 @@ class MissionServer:
             result = mavlink.MAV_MISSION_ACCEPTED if types else mavlink.MAV_MISSION_UNSUPPORTED
             self._ack(msg, origin, result, mission_type)
         elif kind == "MISSION_ACK":
-            pass  # the end of a download: nothing to do
+            self._on_ack(msg, origin, now)  # else the end of a download: nothing to do
         else:
             return False
         return True
@@ -236,6 +236,19 @@ class MissionServer:
             return
         self._upload = _Upload(source, mission_type, [], msg.count)
         self._request(self._upload, now)
+
+    def _on_ack(self, msg: Any, origin: Any, now: float) -> None:
+        """During an upload: the GCS cancels, or (as PX4 expects from MAVSDK) refuses the
+        legacy MISSION_REQUEST, asking for MISSION_REQUEST_INT instead."""
+        up = self._upload
+        if up is None or up.source != _source(msg, origin) or \
+                getattr(msg, "mission_type", MISSION) != up.mission_type:
+            return
+        if msg.type == mavlink.MAV_MISSION_OPERATION_CANCELLED:
+            self._upload = None
+        elif msg.type == mavlink.MAV_MISSION_UNSUPPORTED and not self.flavor.legacy_requests_only:
+            up.use_int = not up.use_int
+            self._request(up, now)
 
     def _on_item(self, msg: Any, origin: Any, now: float) -> None:
         source = _source(msg, origin)

@@ -26,6 +26,9 @@ from .world import DEFAULT_HOME, FLAT, SitlError, load_mission_world
 
 MIN_SLEEP_S = 0.002
 """Shortest wall-clock sleep of the main loop: at high speedups it runs several steps a wake."""
+MAX_CATCH_UP_S = 0.2
+"""Most simulated time run in one go without reading messages: a stalled loop (a busy machine)
+must not make setpoints or heartbeats look late to the vehicle's own failsafes."""
 TICK_S = 0.02
 """Simulated time between wakes of the main loop (physics still steps at its own rate):
 waking for every 10 ms step would cost more than the physics itself."""
@@ -139,6 +142,11 @@ class SimClock:
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.speedup
 
+    def slip(self, sim_s: float) -> None:
+        """Let simulated time fall behind by sim_s: under load the simulation slows down
+        rather than jumping ahead of the messages it has not read yet."""
+        self._t0 += sim_s / self.speedup
+
 
 class Sitl:
     """One stub vehicle serving MAVLink on its endpoints. Use `async with` or start/stop."""
@@ -229,6 +237,9 @@ class Sitl:
         ap, clock = self.autopilot, self.clock
         shortest = max(MIN_SLEEP_S, TICK_S / clock.speedup)
         while True:
+            behind = clock.now() - ap.t
+            if behind > MAX_CATCH_UP_S:
+                clock.slip(behind - MAX_CATCH_UP_S)
             ap.advance(clock.now())
             delay = (ap.next_event_s() - clock.now()) / clock.speedup
             await asyncio.sleep(max(delay, shortest))

@@ -49,21 +49,20 @@ class GeoFrame:
     """Map ENU <-> WGS84 around an origin (lat, lon, alt AMSL) with pymap3d.
 
     `to_global` runs at telemetry rates, and pymap3d's iterative ECEF -> geodetic costs about
-    0.3 ms: it is evaluated exactly at a reference point, re-taken whenever the vehicle is
-    more than `RELINEARISE_M` away, with pymap3d's Jacobian there in between (the neglected
-    second-order terms are below 0.1 mm, far under MAVLink's 1e-7 degree resolution).
+    0.3 ms: it is evaluated exactly at reference points, with pymap3d's Jacobian there for
+    points within `RELINEARISE_M` (the neglected second-order terms are below 0.1 mm, far
+    under MAVLink's 1e-7 degree resolution). A few references are kept (vehicle, home, ...).
     """
 
     RELINEARISE_M = 25.0
+    REFERENCES = 8
 
     def __init__(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         import pymap3d  # geodesy is only needed once the stub runs
 
         self.lat_deg, self.lon_deg, self.alt_m = float(lat_deg), float(lon_deg), float(alt_m)
         self._pm = pymap3d
-        self._ref: tuple[float, float, float] | None = None
-        self._ref_global = np.zeros(3)
-        self._jacobian = np.zeros((3, 3))
+        self._refs: list[tuple[tuple[float, float, float], np.ndarray, np.ndarray]] = []
 
     def exact_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) of an ENU point, straight from pymap3d."""
@@ -72,16 +71,17 @@ class GeoFrame:
 
     def to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) of an ENU point."""
-        ref = self._ref
-        if ref is None or abs(x - ref[0]) + abs(y - ref[1]) + abs(z - ref[2]) > self.RELINEARISE_M:
-            ref = self._ref = (x, y, z)
-            self._ref_global = np.array(self.exact_global(x, y, z))
+        for ref, g, jac in self._refs:
+            if abs(x - ref[0]) + abs(y - ref[1]) + abs(z - ref[2]) <= self.RELINEARISE_M:
+                break
+        else:
+            ref, g, jac = (x, y, z), np.array(self.exact_global(x, y, z)), np.zeros((3, 3))
             for axis in range(3):
                 step = [x, y, z]
                 step[axis] += 1.0
-                step_global = np.array(self.exact_global(*step))
-                self._jacobian[:, axis] = step_global - self._ref_global
-        g, jac = self._ref_global, self._jacobian
+                jac[:, axis] = np.array(self.exact_global(*step)) - g
+            self._refs.insert(0, (ref, g, jac))
+            del self._refs[self.REFERENCES:]
         dx, dy, dz = x - ref[0], y - ref[1], z - ref[2]
         return (float(g[0] + jac[0, 0] * dx + jac[0, 1] * dy + jac[0, 2] * dz),
                 float(g[1] + jac[1, 0] * dx + jac[1, 1] * dy + jac[1, 2] * dz),

@@ -317,6 +317,8 @@ def test_mission_upload_download_and_flight(flavor: str):
                 if msg.seq not in reached:
                     reached.append(msg.seq)
             assert reached == nav_seqs(items)
+            speeds = [math.hypot(m.vx, m.vy) / 100 for m in gcs.seen("GLOBAL_POSITION_INT")]
+            assert 7.0 < max(speeds) <= 8.05  # the DO_CHANGE_SPEED item: 8 m/s, not 5
             gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
             lat, lon = latlon(0, 30)
             final = gcs.wait("GLOBAL_POSITION_INT",  # hovering at the last item (0.2 m)
@@ -330,6 +332,42 @@ def test_mission_upload_download_and_flight(flavor: str):
                 assert len(gcs.seen("MISSION_ITEM_REACHED", lambda m: m.seq == last)) >= 2
             else:
                 assert gcs.mode_now() == "AUTO" and sitl.armed
+        finally:
+            gcs.close()
+
+
+def test_fence_and_rally_lists_and_vehicle_side_retries():
+    fence = [(M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, 0, 0, 0,
+              *latlon(x, y), 0.0) for x, y in ((-50, -50), (50, -50), (50, 50), (-50, 50))]
+    rally = [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0, 0, 0, 0,
+              *latlon(10, 10), 20.0)]
+    with stub("px4", speedup=20.0) as sitl:
+        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=20.0)
+        try:
+            gcs.wait("HEARTBEAT")
+            assert gcs.upload(mission_items("px4")) == M.MAV_MISSION_ACCEPTED
+            assert gcs.upload(fence, mission_type=M.MAV_MISSION_TYPE_FENCE) == 0
+            assert gcs.upload(rally, mission_type=M.MAV_MISSION_TYPE_RALLY) == 0
+            assert gcs.upload(fence[:1] + [(0, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0.0)],
+                              mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_UNSUPPORTED
+            back = gcs.download(M.MAV_MISSION_TYPE_FENCE)
+            assert [(b.command, b.x, b.y) for b in back] == [(f[1], f[6], f[7]) for f in fence]
+            assert len(gcs.download(M.MAV_MISSION_TYPE_RALLY)) == 1
+            assert len(gcs.download()) == len(mission_items("px4"))  # the mission is untouched
+            gcs.m.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_FENCE)
+            assert gcs.wait("MISSION_ACK", lambda m: m.mission_type == 1).type == 0
+            assert gcs.download(M.MAV_MISSION_TYPE_FENCE) == []
+            # A GCS that never answers: 1 request + 5 retries 1.5 s apart, then cancelled.
+            before = len(gcs.log)
+            gcs.m.mav.mission_count_send(1, 1, 3, 0)
+            ack = gcs.wait("MISSION_ACK", timeout=5)
+            assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
+            requests = [m for m in gcs.log[before:] if m.get_type() == "MISSION_REQUEST"]
+            assert {m.seq for m in requests} == {0}
+            assert len(requests) == 6
+            gaps = np.diff([m._timestamp for m in requests]) * 20.0  # wall -> simulated s
+            assert np.all((gaps > 1.0) & (gaps < 2.5))
+            assert len(gcs.download()) == len(mission_items("px4"))  # still the old mission
         finally:
             gcs.close()
 
@@ -495,6 +533,7 @@ def test_commands_acks_capabilities_rates_and_params():
             gcs.arm()
             assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2505.0) == 0
             gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -4.5)
+            assert gcs.set_mode("POSCTL") == M.MAV_RESULT_TEMPORARILY_REJECTED  # no RC
             for _ in range(5):
                 send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
             assert gcs.set_mode("OFFBOARD") == 0
