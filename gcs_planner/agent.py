@@ -54,6 +54,8 @@ class FlyOptions:
     report_dir: Path | None = None
     seed: int | None = None
     sitl_args: tuple[str, ...] = ()
+    plan: PlanResult | None = None
+    """Fly this verified plan instead of planning (e.g. one GA candidate after another)."""
 
 
 @dataclass(frozen=True)
@@ -330,7 +332,10 @@ class Agent:
     async def run(self) -> FlightOutcome:
         mission = self.mission
         goal = np.asarray(mission.goal, dtype=np.float64)
-        if mission.start != "vehicle":
+        if self.options.plan is not None:
+            self.plan = self.options.plan
+            self._announce_plan()
+        elif mission.start != "vehicle":
             self.status("plan")
             self.plan = await plan_in_thread(self.world, np.asarray(mission.start), goal,
                                              self.options.seed, self._plan_progress)

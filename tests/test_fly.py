@@ -132,3 +132,18 @@ def test_report_traverse_matches_flight_csv(tmp_path: Path) -> None:
     assert abs((t[near[0]] - t[0]) - r["traverse_time_s"]) < 0.05
     cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
     assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
+
+
+def test_compare_candidates_flies_all_three(tmp_path: Path) -> None:
+    result, report = fly(tmp_path, "env4.yaml", "--compare-candidates", timeout_s=400)
+    assert result.returncode == 0, result.stderr[-2000:]
+    lines = result.stdout.strip().splitlines()
+    header = next(line for line in lines if line.startswith("environment"))
+    assert header.split()[1:] == ["mutation", "evolution", "reproduction"]
+    row = next(line for line in lines if line.startswith("env4")).split()
+    times = [float(cell) for cell in row[1::2]]  # "76.1 (77)" cells: ours, then the thesis's
+    assert len(times) == 3 and all(t > 0 for t in times)
+    for name in ("mutation", "evolution", "reproduction"):
+        r = read_report(report / name)
+        assert r["reached_goal"] and r["collisions"] == 0
+        assert abs(r["traverse_time_s"] - times[("mutation", "evolution", "reproduction").index(name)]) < 0.06

@@ -58,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     options = FlyOptions(connect=args.connect, speedup=args.speedup, report_dir=args.report,
                          seed=args.seed)
     out = console()
+    if args.compare_candidates:
+        return _compare_candidates(world, options, out)
     with plan_progress(out) as progress:
         outcome = asyncio.run(fly(world, options, say=out.print, progress=progress))
     report = outcome.report
@@ -72,3 +74,34 @@ def run(args: argparse.Namespace) -> int:
         out.print(f"report: {args.report}/report.json, flight.csv, flight.png")
     ok = report.reached_goal and report.collisions == 0 and not outcome.aborted
     return 0 if ok else 5
+
+
+def _compare_candidates(world, options, out) -> int:
+    """Fly the three GA candidates in turn (each smoothed, verified and timed) and print the
+    thesis's table of traverse times."""
+    import asyncio
+    import dataclasses
+
+    import numpy as np
+
+    from ..agent import fly
+    from ..errors import MissionError
+    from ..planning import plan_path, with_candidate
+    from ..report import THESIS_TIMES_S, candidates_table
+
+    mission = world.mission
+    if mission.start == "vehicle":
+        raise MissionError(f"{mission.source}: --compare-candidates needs start: [x, y, z]")
+    base = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
+                     seed=options.seed)
+    rows = []
+    for candidate in base.candidates:
+        plan = with_candidate(world, base, candidate.name)
+        report_dir = None if options.report_dir is None else options.report_dir / candidate.name
+        out.print(f"candidate {candidate.name}: {plan.length_m:.1f} m")
+        outcome = asyncio.run(fly(world, dataclasses.replace(options, plan=plan,
+                                                             report_dir=report_dir),
+                                  say=out.print))
+        rows.append((mission.name, candidate.name, outcome.report))
+    print(candidates_table(rows, reference=THESIS_TIMES_S))
+    return 0 if all(r.reached_goal and r.collisions == 0 for _, _, r in rows) else 5
