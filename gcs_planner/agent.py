@@ -351,11 +351,25 @@ class Agent:
                     self.say(f"connected: {conn.flavor} autopilot, system {conn.target_system}, "
                              f"type {heartbeat.type}")
                     await self._fly(vehicle, goal)
+                except (FlightError, LinkError):
+                    self._report_failed_flight(vehicle)
+                    raise
                 finally:
                     vehicle.close()
-        return self._finish(FlightRecord(vehicle.recorder.samples(self.plan.waypoints),
-                                         vehicle.collisions,
-                                         vehicle.telemetry.energy_used_j, vehicle.flavor))
+        return self._finish(self._record(vehicle))
+
+    def _record(self, vehicle: Vehicle) -> FlightRecord:
+        assert self.plan is not None
+        return FlightRecord(vehicle.recorder.samples(self.plan.waypoints), vehicle.collisions,
+                            vehicle.telemetry.energy_used_j, vehicle.flavor)
+
+    def _report_failed_flight(self, vehicle: Vehicle) -> None:
+        """Still write the report of what was flown, when something was (for the post-mortem)."""
+        if self.plan is None or not vehicle.recorder.t_s or self.options.report_dir is None:
+            return
+        with contextlib.suppress(Exception):  # the flight's own error is the one to report
+            self._finish(self._record(vehicle))
+            self.say(f"report of the failed flight: {self.options.report_dir}")
 
     async def _run_mavsdk(self) -> FlightOutcome:
         """The same plan flown through MAVSDK's plugins (link.backend: mavsdk)."""
