@@ -21,13 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..errors import MissionError
     from ..mission import load_mission
-    from ..planning import STAGES, plan_path
+    from ..planning import plan_path
     from ..world import load_world
+    from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
     if mission.start == "vehicle":
@@ -36,14 +35,7 @@ def run(args: argparse.Namespace) -> int:
             "(or use `gcs-planner fly`)"
         )
     world = load_world(mission)
-    console = Console(stderr=True)
-    columns = (TextColumn("{task.description:<13}"), BarColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as bar:
-        task = bar.add_task("loading", total=len(STAGES))
-
-        def progress(stage: str, fraction: float) -> None:
-            bar.update(task, description=stage, completed=STAGES.index(stage) + fraction)
-
+    with plan_progress(console()) as progress:
         result = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
                            seed=args.seed, progress=progress)
     _write_outputs(args, world, result)
