@@ -9,21 +9,37 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_link_peer import FakeVehicle, connected, run
 
 from gcs_planner.errors import LinkError
-from gcs_planner.link import (ARDUPILOT, PX4, CommandError, OffboardStreamer,
-                              PositionNed, Telemetry, VelocityBody, VelocityNed, arm, command_int,
-                              command_long, custom_mode, disarm, get_param, mode_name,
-                              request_intervals, set_mode, set_param, setpoint_message,
-                              start_mission, takeoff)
+from gcs_planner.link import (
+    ARDUPILOT,
+    PX4,
+    CommandError,
+    OffboardStreamer,
+    PositionNed,
+    Telemetry,
+    VelocityBody,
+    VelocityNed,
+    arm,
+    command_int,
+    command_long,
+    custom_mode,
+    disarm,
+    get_param,
+    mode_name,
+    request_intervals,
+    set_mode,
+    set_param,
+    setpoint_message,
+    start_mission,
+    takeoff,
+)
 from gcs_planner.link.commands import decode_param, encode_param, fence_altitude_params
 from gcs_planner.link.modes import ARDUPILOT_COPTER_MODES, PX4_MODES
-from test_link_peer import FakeVehicle, connected, run
 
 pytestmark = pytest.mark.timeout(30)
 R = mavlink
-
-
 
 
 def commands_received(vehicle: FakeVehicle, command: int) -> list:
@@ -49,7 +65,8 @@ def test_in_progress_extends_the_wait_without_resending() -> None:
         conn, vehicle = await connected()
         async with conn, vehicle:
             vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].append(
-                (R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_ACCEPTED))
+                (R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_ACCEPTED)
+            )
             await command_long(conn, R.MAV_CMD_NAV_TAKEOFF, timeout_s=0.2)
             assert len(commands_received(vehicle, R.MAV_CMD_NAV_TAKEOFF)) == 1
 
@@ -65,8 +82,9 @@ def test_refusal_carries_result_and_the_vehicles_reason() -> None:
             with pytest.raises(CommandError) as info:
                 await command_long(conn, R.MAV_CMD_NAV_TAKEOFF)
             assert info.value.result == R.MAV_RESULT_DENIED
-            assert str(info.value) == ("MAV_CMD_NAV_TAKEOFF refused: MAV_RESULT_DENIED "
-                                       "(Takeoff denied: not armed)")
+            assert str(info.value) == (
+                "MAV_CMD_NAV_TAKEOFF refused: MAV_RESULT_DENIED (Takeoff denied: not armed)"
+            )
             assert info.value.exit_code == 4
 
     run(scenario())
@@ -77,8 +95,11 @@ def test_no_ack_at_all_is_an_error_after_the_retries() -> None:
         conn, vehicle = await connected()
         async with conn, vehicle:
             vehicle.command_script[R.MAV_CMD_NAV_LAND].extend([()] * 10)
-            with pytest.raises(CommandError, match="MAV_CMD_NAV_LAND: no COMMAND_ACK from "
-                                                   r"udpin://127.0.0.1:0 after 3 tries") as info:
+            with pytest.raises(
+                CommandError,
+                match="MAV_CMD_NAV_LAND: no COMMAND_ACK from "
+                r"udpin://127.0.0.1:0 after 3 tries",
+            ) as info:
                 await command_long(conn, R.MAV_CMD_NAV_LAND, timeout_s=0.05, retries=2)
             assert info.value.result is None
             assert len(commands_received(vehicle, R.MAV_CMD_NAV_LAND)) == 3
@@ -90,10 +111,22 @@ def test_command_int_sends_integer_coordinates() -> None:
     async def scenario() -> None:
         conn, vehicle = await connected()
         async with conn, vehicle:
-            await command_int(conn, R.MAV_CMD_DO_REPOSITION, frame=R.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                              param1=-1, x=473977419, y=85455938, z=15.0)
+            await command_int(
+                conn,
+                R.MAV_CMD_DO_REPOSITION,
+                frame=R.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                param1=-1,
+                x=473977419,
+                y=85455938,
+                z=15.0,
+            )
             sent = [m for m in vehicle.received if m.get_type() == "COMMAND_INT"]
-            assert (sent[0].x, sent[0].y, sent[0].z, sent[0].frame) == (473977419, 85455938, 15.0, 6)
+            assert (sent[0].x, sent[0].y, sent[0].z, sent[0].frame) == (
+                473977419,
+                85455938,
+                15.0,
+                6,
+            )
 
     run(scenario())
 
@@ -104,12 +137,33 @@ def test_arm_retries_while_not_ready_and_waits_for_the_heartbeat() -> None:
         async with conn, vehicle:
             vehicle.refusal_text = "PreArm: Need Position Estimate"
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].extend(
-                [(R.MAV_RESULT_FAILED,), (R.MAV_RESULT_TEMPORARILY_REJECTED,)])
+                [(R.MAV_RESULT_FAILED,), (R.MAV_RESULT_TEMPORARILY_REJECTED,)]
+            )
             await arm(conn, retry_interval_s=0.02)
             assert vehicle.armed and conn.last_heartbeat.base_mode & R.MAV_MODE_FLAG_SAFETY_ARMED
             assert len(commands_received(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM)) == 3
             await disarm(conn)
             assert not vehicle.armed
+
+    run(scenario())
+
+
+def test_arm_with_every_ack_lost_is_settled_by_the_heartbeat() -> None:
+    async def scenario() -> None:
+        conn, vehicle = await connected("px4", speedup=10)  # vehicle time: short timeouts
+        async with conn, vehicle:
+            lost = vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM]
+            vehicle.on_command[R.MAV_CMD_COMPONENT_ARM_DISARM] = lambda msg: vehicle._apply(msg)
+            lost.extend([()] * 4)
+            await arm(conn, retry_interval_s=0.02)  # armed, though no ack ever came
+            assert vehicle.armed
+            lost.extend([()] * 4)
+            await disarm(conn)
+            assert not vehicle.armed
+            vehicle.on_command.clear()
+            lost.extend([()] * 4)  # nothing happens and nothing answers: an error
+            with pytest.raises(CommandError, match="no COMMAND_ACK"):
+                await arm(conn, retry_interval_s=0.02)
 
     run(scenario())
 
@@ -120,7 +174,8 @@ def test_arm_gives_up_at_its_timeout_and_denial_is_final() -> None:
         async with conn, vehicle:
             vehicle.refusal_text = "PreArm: Need Position Estimate"
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].extend(
-                [(R.MAV_RESULT_FAILED,)] * 100)
+                [(R.MAV_RESULT_FAILED,)] * 100
+            )
             with pytest.raises(CommandError, match="MAV_RESULT_FAILED .PreArm: Need Position"):
                 await arm(conn, timeout_s=0.3, retry_interval_s=0.05)
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].clear()
@@ -133,11 +188,17 @@ def test_arm_gives_up_at_its_timeout_and_denial_is_final() -> None:
     run(scenario())
 
 
-@pytest.mark.parametrize("flavor, name, expected", [
-    ("px4", "offboard", "OFFBOARD"), ("px4", "AUTO.MISSION", "AUTO.MISSION"),
-    ("px4", "hold", "AUTO.LOITER"), ("ardupilot", "guided", "GUIDED"),
-    ("ardupilot", "mission", "AUTO"), ("ardupilot", "offboard", "GUIDED"),
-])
+@pytest.mark.parametrize(
+    "flavor, name, expected",
+    [
+        ("px4", "offboard", "OFFBOARD"),
+        ("px4", "AUTO.MISSION", "AUTO.MISSION"),
+        ("px4", "hold", "AUTO.LOITER"),
+        ("ardupilot", "guided", "GUIDED"),
+        ("ardupilot", "mission", "AUTO"),
+        ("ardupilot", "offboard", "GUIDED"),
+    ],
+)
 def test_set_mode_is_confirmed_by_heartbeat(flavor: str, name: str, expected: str) -> None:
     async def scenario() -> None:
         conn, vehicle = await connected(flavor)
@@ -160,12 +221,16 @@ def test_set_mode_falls_back_to_set_mode_message_and_reports_refusals() -> None:
             assert await set_mode(conn, "LAND") == "LAND"
             assert any(m.get_type() == "SET_MODE" and m.custom_mode == 9 for m in vehicle.received)
             vehicle.command_script[R.MAV_CMD_DO_SET_MODE].append((R.MAV_RESULT_DENIED,))
-            with pytest.raises(CommandError, match="MAV_CMD_DO_SET_MODE refused: MAV_RESULT_DENIED"):
+            with pytest.raises(
+                CommandError, match="MAV_CMD_DO_SET_MODE refused: MAV_RESULT_DENIED"
+            ):
                 await set_mode(conn, "AUTO")
             with pytest.raises(LinkError, match="unknown ardupilot mode 'OFFBOARDX'"):
                 await set_mode(conn, "OFFBOARDX")
             vehicle._apply = lambda msg: None  # accepts but never switches
-            with pytest.raises(LinkError, match="mode RTL not confirmed by HEARTBEAT within 0.3 s .mode: LAND"):
+            with pytest.raises(
+                LinkError, match="mode RTL not confirmed by HEARTBEAT within 0.3 s .mode: LAND"
+            ):
                 await set_mode(conn, "rtl", timeout_s=0.3)
 
     run(scenario())
@@ -177,7 +242,9 @@ def test_mode_tables_round_trip() -> None:
         assert value == (main << 16) | (sub << 24) and mode_name(PX4, value) == name
     for name, number in ARDUPILOT_COPTER_MODES.items():
         assert custom_mode(ARDUPILOT, name) == number and mode_name(ARDUPILOT, number) == name
-    assert custom_mode(PX4, "OFFBOARD") == 6 << 16 and custom_mode(PX4, "AUTO.LAND") == (4 << 16) | (6 << 24)
+    assert custom_mode(PX4, "OFFBOARD") == 6 << 16 and custom_mode(PX4, "AUTO.LAND") == (
+        4 << 16
+    ) | (6 << 24)
     assert mode_name(PX4, 99 << 16) == "PX4_MODE_99_0" and mode_name(ARDUPILOT, 99) == "MODE_99"
 
 
@@ -207,15 +274,21 @@ def test_takeoff_refused_on_a_resend_trusts_the_vehicles_climb(climbs: bool) -> 
             # First copy works but its ack is lost; the resend is refused as "already flying".
             vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].extend([(), (R.MAV_RESULT_FAILED,)])
             if climbs:
+
                 async def stream_climb() -> None:
                     while True:
-                        vehicle.send(R.MAVLink_global_position_int_message(
-                            100, 0, 0, 2500800, 800, 0, 0, -150, 0))
+                        vehicle.send(
+                            R.MAVLink_global_position_int_message(
+                                100, 0, 0, 2500800, 800, 0, 0, -150, 0
+                            )
+                        )
                         await asyncio.sleep(0.01)  # a position stream at 100 Hz
 
                 streams: list[asyncio.Task] = []
-                vehicle.on_command[R.MAV_CMD_NAV_TAKEOFF] = lambda msg: streams or streams.append(
-                    asyncio.get_running_loop().create_task(stream_climb()))
+                vehicle.on_command[R.MAV_CMD_NAV_TAKEOFF] = lambda msg: (
+                    streams
+                    or streams.append(asyncio.get_running_loop().create_task(stream_climb()))
+                )
                 await takeoff(conn, 10.0)
                 streams[0].cancel()
             else:
@@ -254,8 +327,12 @@ def test_parameters_read_set_and_clamped() -> None:
 
 
 def test_param_encoding_px4_bytewise_ardupilot_cast() -> None:
-    for kind, value in ((R.MAV_PARAM_TYPE_INT32, -7), (R.MAV_PARAM_TYPE_UINT8, 200),
-                        (R.MAV_PARAM_TYPE_INT16, -300), (R.MAV_PARAM_TYPE_REAL32, 2.5)):
+    for kind, value in (
+        (R.MAV_PARAM_TYPE_INT32, -7),
+        (R.MAV_PARAM_TYPE_UINT8, 200),
+        (R.MAV_PARAM_TYPE_INT16, -300),
+        (R.MAV_PARAM_TYPE_REAL32, 2.5),
+    ):
         wire = encode_param(PX4, value, kind)
         assert decode_param(PX4, wire, kind) == value
         assert encode_param(ARDUPILOT, value, kind) == float(value)
@@ -271,18 +348,24 @@ def test_telemetry_decodes_units_and_waits_for_updates() -> None:
             with Telemetry(conn) as telemetry, conn.subscribe("STATUSTEXT") as texts:
                 waiter = asyncio.create_task(telemetry.next("global_position", timeout=3))
                 await asyncio.sleep(0)
-                vehicle.send(R.MAVLink_global_position_int_message(
-                    1500, 473977419, 85455938, 498000, 10000, 150, -250, -50, 9000))
+                vehicle.send(
+                    R.MAVLink_global_position_int_message(
+                        1500, 473977419, 85455938, 498000, 10000, 150, -250, -50, 9000
+                    )
+                )
                 position = await waiter
-                assert position.lat_deg == pytest.approx(47.3977419) and position.alt_amsl_m == 498.0
+                assert (
+                    position.lat_deg == pytest.approx(47.3977419) and position.alt_amsl_m == 498.0
+                )
                 assert position.relative_alt_m == 10.0 and position.north_m_s == 1.5
                 assert position.east_m_s == -2.5 and position.heading_deg == 90.0
                 assert telemetry.vehicle_time_s == 1.5
                 for msg in (
                     R.MAVLink_local_position_ned_message(2000, 1.0, 2.0, -10.0, 0.5, 0, -0.1),
                     R.MAVLink_attitude_message(2000, 0.01, 0.02, 1.5, 0, 0, 0.3),
-                    R.MAVLink_home_position_message(473977419, 85455938, 488000, 0, 0, 0,
-                                                    [1, 0, 0, 0], 0, 0, 0),
+                    R.MAVLink_home_position_message(
+                        473977419, 85455938, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+                    ),
                     R.MAVLink_gps_raw_int_message(0, 3, 0, 0, 0, 0, 0, 0, 0, 12),
                     R.MAVLink_extended_sys_state_message(0, R.MAV_LANDED_STATE_IN_AIR),
                     R.MAVLink_mission_current_message(3, 7, 3, 0),
@@ -298,7 +381,10 @@ def test_telemetry_decodes_units_and_waits_for_updates() -> None:
                 # Listeners run before queues get a message, so once the last one is queued
                 # the telemetry has seen them all.
                 assert await texts.get(3) is not None
-                assert telemetry.local_position.down_m == -10.0 and telemetry.attitude.yaw_rad == pytest.approx(1.5)
+                assert (
+                    telemetry.local_position.down_m == -10.0
+                    and telemetry.attitude.yaw_rad == pytest.approx(1.5)
+                )
                 assert telemetry.home.alt_amsl_m == 488.0 and telemetry.gps_fix_ok
                 assert telemetry.landed_state == R.MAV_LANDED_STATE_IN_AIR
                 assert telemetry.mission.seq == 3 and telemetry.mission.total == 7
@@ -322,14 +408,18 @@ def test_request_intervals_reports_refusals_and_continues() -> None:
         conn, vehicle = await connected("ardupilot")
         async with conn, vehicle:
             vehicle.command_script[R.MAV_CMD_SET_MESSAGE_INTERVAL].extend(
-                [(R.MAV_RESULT_ACCEPTED,), (R.MAV_RESULT_UNSUPPORTED,)])
-            refused = await request_intervals(conn, {"GLOBAL_POSITION_INT": 50, "HOME_POSITION": 0.5,
-                                                     "ATTITUDE": 20})
+                [(R.MAV_RESULT_ACCEPTED,), (R.MAV_RESULT_UNSUPPORTED,)]
+            )
+            refused = await request_intervals(
+                conn, {"GLOBAL_POSITION_INT": 50, "HOME_POSITION": 0.5, "ATTITUDE": 20}
+            )
             assert refused == {"HOME_POSITION": "MAV_RESULT_UNSUPPORTED"}
             sent = commands_received(vehicle, R.MAV_CMD_SET_MESSAGE_INTERVAL)
             assert [(m.param1, m.param2) for m in sent] == [
                 (R.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20000.0),
-                (R.MAVLINK_MSG_ID_HOME_POSITION, 2e6), (R.MAVLINK_MSG_ID_ATTITUDE, 50000.0)]
+                (R.MAVLINK_MSG_ID_HOME_POSITION, 2e6),
+                (R.MAVLINK_MSG_ID_ATTITUDE, 50000.0),
+            ]
 
     run(scenario())
 
@@ -337,7 +427,13 @@ def test_request_intervals_reports_refusals_and_continues() -> None:
 def test_setpoint_packing() -> None:
     body = setpoint_message(VelocityBody(2.0, -1.0, 0.5, 0.2), 1, 1, 1234)
     assert (body.coordinate_frame, body.type_mask) == (R.MAV_FRAME_BODY_NED, 1479)
-    assert (body.vx, body.vy, body.vz, body.yaw_rate, body.time_boot_ms) == (2.0, -1.0, 0.5, 0.2, 1234)
+    assert (body.vx, body.vy, body.vz, body.yaw_rate, body.time_boot_ms) == (
+        2.0,
+        -1.0,
+        0.5,
+        0.2,
+        1234,
+    )
     ned = setpoint_message(VelocityNed(1.0, 2.0, 3.0), 1, 1, 0)
     assert (ned.coordinate_frame, ned.type_mask) == (R.MAV_FRAME_LOCAL_NED, 3527)
     hold = setpoint_message(PositionNed(5.0, 6.0, -7.0), 1, 1, 0)
@@ -352,7 +448,9 @@ def test_streamer_resends_at_its_rate_and_sends_updates_at_once() -> None:
         conn, vehicle = await connected()
         async with conn, vehicle:
             loop = asyncio.get_running_loop()
-            async with OffboardStreamer(conn, rate_hz=50, initial=VelocityNed(0, 0, 0, 0)) as stream:
+            async with OffboardStreamer(
+                conn, rate_hz=50, initial=VelocityNed(0, 0, 0, 0)
+            ) as stream:
                 await asyncio.sleep(0.5)  # measuring a rate needs wall time to pass
                 arrived = list(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"])
                 updated_at = loop.time()
@@ -361,14 +459,17 @@ def test_streamer_resends_at_its_rate_and_sends_updates_at_once() -> None:
                 latency = vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"][-1] - updated_at
             count = len(arrived)
             assert 20 <= count <= 30, count
-            gaps = [b - a for a, b in zip(arrived, arrived[1:])]
+            gaps = [b - a for a, b in zip(arrived, arrived[1:], strict=False)]
             assert max(gaps) < 0.1
             assert latency < 0.015
-            last = [m for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][-1]
+            last = [m for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][
+                -1
+            ]
             assert last.vx == 3.0 and last.coordinate_frame == R.MAV_FRAME_BODY_NED
             sent_after_stop = len(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"])
             await asyncio.sleep(0.1)
             assert len(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"]) == sent_after_stop
+
     with pytest.raises(ValueError, match="10 Hz"):
         OffboardStreamer(None, rate_hz=5)  # type: ignore[arg-type]
     run(scenario())

@@ -11,14 +11,12 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from test_link_peer import FakeVehicle, connected, run
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long
-from test_link_peer import FakeVehicle, connected, run
 
 pytestmark = pytest.mark.timeout(30)
-
-
 
 
 @pytest.mark.parametrize("flavor, expected", [("px4", PX4), ("ardupilot", ARDUPILOT)])
@@ -27,7 +25,10 @@ def test_first_autopilot_heartbeat_sets_target_and_flavor(flavor: str, expected:
         conn, vehicle = await connected(flavor, wait=False)
         async with conn, vehicle:
             beat = await conn.wait_heartbeat(5)
-            assert beat.autopilot in (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+            assert beat.autopilot in (
+                mavlink.MAV_AUTOPILOT_PX4,
+                mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            )
             assert (conn.target_system, conn.target_component) == (1, 1)
             assert conn.flavor == expected
             assert conn.link_alive.is_set() and not conn.link_lost.is_set()
@@ -41,7 +42,8 @@ def test_other_gcs_heartbeats_are_not_taken_for_the_vehicle() -> None:
         async with conn:
             other_gcs = FakeVehicle(system_id=254)
             other_gcs.heartbeat = lambda: mavlink.MAVLink_heartbeat_message(  # type: ignore[method-assign]
-                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
+            )
             await other_gcs.connect_udp(conn.local_address[1])
             with pytest.raises(LinkError, match="no heartbeat"):
                 await conn.wait_heartbeat(0.3)
@@ -59,8 +61,10 @@ def test_no_heartbeat_raises_quickly_with_the_url() -> None:
             elapsed = time.monotonic() - started
             assert elapsed < 1.0
             port = conn.local_address[1]
-            assert str(info.value) == (f"no heartbeat from udpin://127.0.0.1:0 within 0.3 s "
-                                       f"(listening on 127.0.0.1:{port}, nothing received)")
+            assert str(info.value) == (
+                f"no heartbeat from udpin://127.0.0.1:0 within 0.3 s "
+                f"(listening on 127.0.0.1:{port}, nothing received)"
+            )
 
     run(scenario())
 
@@ -88,8 +92,13 @@ def test_gcs_heartbeat_identifies_as_gcs_at_its_rate() -> None:
 
     beats = run(scenario())
     assert 6 <= len(beats) <= 13
-    assert all(b.type == mavlink.MAV_TYPE_GCS and b.autopilot == mavlink.MAV_AUTOPILOT_INVALID
-               and b.get_srcSystem() == 255 and b.get_srcComponent() == 190 for b in beats)
+    assert all(
+        b.type == mavlink.MAV_TYPE_GCS
+        and b.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+        and b.get_srcSystem() == 255
+        and b.get_srcComponent() == 190
+        for b in beats
+    )
 
 
 def test_link_loss_is_detected_and_recovery_noticed() -> None:
@@ -132,7 +141,9 @@ def test_garbage_and_bad_crcs_do_not_lose_valid_messages(url_kind: str) -> None:
             seen: list[int] = []
             with conn.subscribe("ATTITUDE") as sub:
                 for i in range(50):
-                    good = mavlink.MAVLink_attitude_message(i, 0, 0, 0.01 * i, 0, 0, 0).pack(vehicle.mav)
+                    good = mavlink.MAVLink_attitude_message(i, 0, 0, 0.01 * i, 0, 0, 0).pack(
+                        vehicle.mav
+                    )
                     broken = bytearray(good)
                     broken[-1] ^= 0xFF
                     vehicle.write(_garbage(rng, rng.randrange(1, 60)) + bytes(broken) + good)
@@ -155,7 +166,9 @@ def test_every_consumer_sees_every_message() -> None:
             heard: list[int] = []
             remove = conn.add_listener(lambda m: heard.append(m.seq), "MISSION_ITEM_REACHED")
             with conn.subscribe("MISSION_ITEM_REACHED") as a, conn.subscribe() as everything:
-                waiter = asyncio.create_task(conn.recv("MISSION_ITEM_REACHED", lambda m: m.seq == 2))
+                waiter = asyncio.create_task(
+                    conn.recv("MISSION_ITEM_REACHED", lambda m: m.seq == 2)
+                )
                 await asyncio.sleep(0)  # let recv subscribe before the messages go out
                 for seq in range(3):
                     vehicle.send(mavlink.MAVLink_mission_item_reached_message(seq))
@@ -247,15 +260,22 @@ def test_tcp_vehicle_restart_reconnects_and_link_comes_back() -> None:
 def test_from_settings_uses_the_mission_link_section() -> None:
     from gcs_planner.mission.model import LinkSettings
 
-    settings = LinkSettings(url="udpin://127.0.0.1:0", system_id=250, component_id=191,
-                            heartbeat_interval_s=1.0, signing_key_hex="ab" * 32)
+    settings = LinkSettings(
+        url="udpin://127.0.0.1:0",
+        system_id=250,
+        component_id=191,
+        heartbeat_interval_s=1.0,
+        signing_key_hex="ab" * 32,
+    )
     conn = MavlinkConnection.from_settings(settings, speedup=20)
     assert (conn.system_id, conn.component_id) == (250, 191)
     assert conn.speedup == 20 and conn.heartbeat_interval_s == 1.0
     assert conn.wall_s(conn.heartbeat_interval_s, 0.01) == pytest.approx(0.05)
     assert conn.wall_s(1.0) == 0.2  # reply timeouts keep a floor against loop stalls
     assert conn.codec.signing.secret_key == bytes.fromhex("ab" * 32)
-    assert str(MavlinkConnection.from_settings(settings, "tcpout://10.0.0.2:5760").url) == \
-        "tcpout://10.0.0.2:5760"
+    assert (
+        str(MavlinkConnection.from_settings(settings, "tcpout://10.0.0.2:5760").url)
+        == "tcpout://10.0.0.2:5760"
+    )
     with pytest.raises(LinkError, match="no link URL"):
         MavlinkConnection.from_settings(LinkSettings())

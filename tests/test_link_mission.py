@@ -8,12 +8,24 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-from gcs_planner.link import (ARDUPILOT, FENCE, MISSION, PX4, MissionItem,
-                              MissionTransfer, MissionTransferError, clear_mission,
-                              download_mission, fence_polygon, mission_differences,
-                              missions_equal, set_current_item, upload_mission)
 from test_link_peer import connected, run
+
+from gcs_planner.link import (
+    ARDUPILOT,
+    FENCE,
+    MISSION,
+    PX4,
+    MissionItem,
+    MissionTransfer,
+    MissionTransferError,
+    clear_mission,
+    download_mission,
+    fence_polygon,
+    mission_differences,
+    missions_equal,
+    set_current_item,
+    upload_mission,
+)
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -25,9 +37,17 @@ REL_INT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 def sample_items(n: int = 4, mission_type: int = MISSION) -> list[MissionItem]:
     items = [MissionItem.at(0, TAKEOFF, 47.3977, 8.5456, 10.0, mission_type=mission_type)]
     for seq in range(1, n):
-        items.append(MissionItem.at(seq, WAYPOINT, 47.3977 + 1e-4 * seq, 8.5456 - 1e-4 * seq,
-                                    10.0 + seq, params=(0, 0.5, 0, math.nan),
-                                    mission_type=mission_type))
+        items.append(
+            MissionItem.at(
+                seq,
+                WAYPOINT,
+                47.3977 + 1e-4 * seq,
+                8.5456 - 1e-4 * seq,
+                10.0 + seq,
+                params=(0, 0.5, 0, math.nan),
+                mission_type=mission_type,
+            )
+        )
     return items
 
 
@@ -37,8 +57,9 @@ class Harness:
     def __init__(self, **options) -> None:
         self.now = 0.0
         self.sent: list[mavlink.MAVLink_message] = []
-        self.transfer = MissionTransfer(self.sent.append, lambda: self.now, target_system=1,
-                                        target_component=1, **options)
+        self.transfer = MissionTransfer(
+            self.sent.append, lambda: self.now, target_system=1, target_component=1, **options
+        )
 
     def advance(self, seconds: float) -> None:
         self.now += seconds
@@ -68,6 +89,7 @@ def ack(result: int = mavlink.MAV_MISSION_ACCEPTED, mission_type: int = MISSION)
 
 
 # --- upload ----------------------------------------------------------------------------------
+
 
 def test_upload_answers_requests_and_finishes_on_ack() -> None:
     h = Harness()
@@ -164,12 +186,15 @@ def test_progress_resets_the_retry_budget() -> None:
     assert h.transfer.done and h.transfer.error is None and h.transfer.resends == 6
 
 
-@pytest.mark.parametrize("result, name", [
-    (mavlink.MAV_MISSION_UNSUPPORTED_FRAME, "MAV_MISSION_UNSUPPORTED_FRAME"),
-    (mavlink.MAV_MISSION_NO_SPACE, "MAV_MISSION_NO_SPACE"),
-    (mavlink.MAV_MISSION_INVALID_PARAM7, "MAV_MISSION_INVALID_PARAM7"),
-    (mavlink.MAV_MISSION_DENIED, "MAV_MISSION_DENIED"),
-])
+@pytest.mark.parametrize(
+    "result, name",
+    [
+        (mavlink.MAV_MISSION_UNSUPPORTED_FRAME, "MAV_MISSION_UNSUPPORTED_FRAME"),
+        (mavlink.MAV_MISSION_NO_SPACE, "MAV_MISSION_NO_SPACE"),
+        (mavlink.MAV_MISSION_INVALID_PARAM7, "MAV_MISSION_INVALID_PARAM7"),
+        (mavlink.MAV_MISSION_DENIED, "MAV_MISSION_DENIED"),
+    ],
+)
 def test_ack_errors_become_typed_errors(result: int, name: str) -> None:
     h = Harness()
     h.transfer.upload(sample_items(3))
@@ -224,6 +249,7 @@ def test_empty_upload_is_a_clear_by_count_zero() -> None:
 
 # --- download, clear, set current -----------------------------------------------------------
 
+
 def item_message(item: MissionItem):
     msg = item.to_message(255, 190)
     return msg
@@ -253,8 +279,11 @@ def test_download_accepts_legacy_float_items() -> None:
     h = Harness()
     h.transfer.download()
     h.vehicle(mavlink.MAVLink_mission_count_message(255, 190, 1, MISSION))
-    h.vehicle(mavlink.MAVLink_mission_item_message(255, 190, 0, 3, WAYPOINT, 0, 1, 0, 0, 0, 0,
-                                                   47.5, 8.25, 12.5, MISSION))
+    h.vehicle(
+        mavlink.MAVLink_mission_item_message(
+            255, 190, 0, 3, WAYPOINT, 0, 1, 0, 0, 0, 0, 47.5, 8.25, 12.5, MISSION
+        )
+    )
     item = h.transfer.items[0]
     assert (item.x, item.y, item.z, item.frame) == (475000000, 82500000, 12.5, 3)
 
@@ -288,10 +317,12 @@ def test_clear_and_set_current() -> None:
 
 # --- missions_equal --------------------------------------------------------------------------
 
+
 def test_missions_equal_tolerances_and_frame_equivalence() -> None:
     up = sample_items(3)
     assert missions_equal(up, list(up), PX4)
     from dataclasses import replace
+
     frame3 = [replace(i, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT) for i in up]
     assert missions_equal(up, frame3, ARDUPILOT) and missions_equal(up, frame3, PX4)
     assert missions_equal(up, [replace(up[0], x=up[0].x + 1), *up[1:]], PX4)
@@ -299,37 +330,50 @@ def test_missions_equal_tolerances_and_frame_equivalence() -> None:
     assert missions_equal(up, [*up[:2], replace(up[2], z=up[2].z + 0.009)], PX4)
     assert not missions_equal(up, [*up[:2], replace(up[2], z=up[2].z + 0.02)], PX4)
     assert not missions_equal(up, [*up[:2], replace(up[2], param4=0.0)], PX4)  # NaN vs 0
-    assert not missions_equal(up, [*up[:2], replace(up[2], frame=mavlink.MAV_FRAME_GLOBAL_INT)], PX4)
+    assert not missions_equal(
+        up, [*up[:2], replace(up[2], frame=mavlink.MAV_FRAME_GLOBAL_INT)], PX4
+    )
     assert not missions_equal(up, [*up[:2], replace(up[2], command=TAKEOFF)], PX4)
     assert mission_differences(up, up[:2], PX4) == ["3 items uploaded, 2 read back"]
 
 
 def test_ardupilot_home_at_seq0_is_a_placeholder_only_for_ardupilot() -> None:
     from dataclasses import replace
+
     up = sample_items(3)
-    back = [replace(up[0], x=1, y=2, z=488.0, frame=mavlink.MAV_FRAME_GLOBAL,
-                    command=WAYPOINT), *up[1:]]
+    back = [
+        replace(up[0], x=1, y=2, z=488.0, frame=mavlink.MAV_FRAME_GLOBAL, command=WAYPOINT),
+        *up[1:],
+    ]
     assert missions_equal(up, back, ARDUPILOT)
     problems = mission_differences(up, back, PX4)
-    assert len(problems) == 1 and problems[0].startswith("item 0: command, lat/lon, altitude, frame")
+    assert len(problems) == 1 and problems[0].startswith(
+        "item 0: command, lat/lon, altitude, frame"
+    )
 
 
 def test_fence_and_do_items_compare_what_autopilots_keep() -> None:
     from dataclasses import replace
+
     fence = fence_polygon([(47.0, 8.0), (47.0, 8.01), (47.01, 8.01), (47.01, 8.0)])
     assert [i.param1 for i in fence] == [4.0] * 4 and all(i.mission_type == FENCE for i in fence)
     assert fence[2].x == 470100000 and fence[2].y == 80100000
     assert missions_equal(fence, [replace(i, z=0.0, frame=5) for i in fence], ARDUPILOT)
     assert not missions_equal(fence, [replace(i, y=i.y + 5) for i in fence], PX4)
-    speed = MissionItem(1, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-                        param1=1, param2=5.0, param3=-1)
+    speed = MissionItem(
+        1,
+        mavlink.MAV_FRAME_MISSION,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        param1=1,
+        param2=5.0,
+        param3=-1,
+    )
     assert missions_equal([speed], [replace(speed, frame=mavlink.MAV_FRAME_GLOBAL)], PX4)
     with pytest.raises(MissionTransferError, match="at least 3 vertices"):
         fence_polygon([(47.0, 8.0), (47.0, 8.01)])
 
 
 # --- the async driver against a real peer over UDP -----------------------------------------
-
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])

@@ -19,7 +19,7 @@ PX4_LOITER = (4 << 16) | (3 << 24)
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, peer: "FakeVehicle") -> None:
+    def __init__(self, peer: FakeVehicle) -> None:
         self.peer = peer
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
@@ -29,8 +29,13 @@ class _Datagrams(asyncio.DatagramProtocol):
 
 
 class FakeVehicle:
-    def __init__(self, flavor: str = "px4", system_id: int = 1, component_id: int = 1,
-                 heartbeat_period_s: float = 0.05) -> None:
+    def __init__(
+        self,
+        flavor: str = "px4",
+        system_id: int = 1,
+        component_id: int = 1,
+        heartbeat_period_s: float = 0.05,
+    ) -> None:
         self.flavor = flavor
         self.mav = mavlink.MAVLink(None, system_id, component_id)
         self.mav.robust_parsing = True
@@ -48,10 +53,12 @@ class FakeVehicle:
         self.missions: dict[int, list[mavlink.MAVLink_message]] = {0: [], 1: []}
         self.home = (47.3977419, 8.5455938, 488.0)
         self.legacy_requests = flavor == "ardupilot"
-        self.drop_requests = 0       # lose this many of our next MISSION_REQUEST(_INT)s
+        self.drop_requests = 0  # lose this many of our next MISSION_REQUEST(_INT)s
         self.duplicate_requests = False
-        self.params: dict[str, tuple[float, int]] = {"GF_MAX_VER_DIST": (0.0, 9),
-                                                     "FENCE_ALT_MAX": (100.0, 9)}
+        self.params: dict[str, tuple[float, int]] = {
+            "GF_MAX_VER_DIST": (0.0, 9),
+            "FENCE_ALT_MAX": (100.0, 9),
+        }
         self.remote: tuple | None = None
         self.learn_remote = False
         self._arrival = asyncio.Event()
@@ -67,20 +74,23 @@ class FakeVehicle:
         """Send to a GCS listening on udpin://127.0.0.1:gcs_port."""
         loop = asyncio.get_running_loop()
         self.remote = ("127.0.0.1", gcs_port)
-        self._udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self),
-                                                           local_addr=("127.0.0.1", 0))
+        self._udp, _ = await loop.create_datagram_endpoint(
+            lambda: _Datagrams(self), local_addr=("127.0.0.1", 0)
+        )
         self._start()
 
     async def listen_udp(self) -> int:
         """Bind a port for a GCS using udpout://; reply to whoever sends."""
         loop = asyncio.get_running_loop()
-        self._udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self),
-                                                           local_addr=("127.0.0.1", 0))
+        self._udp, _ = await loop.create_datagram_endpoint(
+            lambda: _Datagrams(self), local_addr=("127.0.0.1", 0)
+        )
         self._start()
         return self._udp.get_extra_info("sockname")[1]
 
     async def listen_tcp(self, port: int = 0) -> int:
         """Accept a GCS using tcpout://."""
+
         async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
             self._writer = writer
             while data := await reader.read(4096):
@@ -111,7 +121,7 @@ class FakeVehicle:
         if self._udp is not None:
             self._udp.close()
 
-    async def __aenter__(self) -> "FakeVehicle":
+    async def __aenter__(self) -> FakeVehicle:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -134,18 +144,27 @@ class FakeVehicle:
             await asyncio.sleep(self.heartbeat_period_s)
 
     def heartbeat(self) -> mavlink.MAVLink_message:
-        autopilot = mavlink.MAV_AUTOPILOT_PX4 if self.flavor == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        autopilot = (
+            mavlink.MAV_AUTOPILOT_PX4
+            if self.flavor == "px4"
+            else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        )
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        )
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, base,
-                                                 self.custom_mode, status, 3)
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode, status, 3
+        )
 
     async def wait_for(self, kind: str, count: int, timeout: float = 3.0) -> None:
         """Wait until `count` messages of `kind` have arrived in total."""
+
         async def arrived() -> None:
             while len(self.arrivals[kind]) < count:
                 self._arrival.clear()
                 await self._arrival.wait()
+
         await asyncio.wait_for(arrived(), timeout)
 
     # --- protocol --------------------------------------------------------------------------
@@ -162,8 +181,11 @@ class FakeVehicle:
                 handler(msg)
 
     def _ack(self, msg, result: int) -> None:
-        self.send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0,
-                                                      msg.get_srcSystem(), msg.get_srcComponent()))
+        self.send(
+            mavlink.MAVLink_command_ack_message(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
 
     def _on_command_long(self, msg) -> None:
         if msg.command in self.on_command:
@@ -171,8 +193,11 @@ class FakeVehicle:
         script = self.command_script[msg.command]
         results = script.popleft() if script else (mavlink.MAV_RESULT_ACCEPTED,)
         for result in results:
-            if result != mavlink.MAV_RESULT_ACCEPTED and result != mavlink.MAV_RESULT_IN_PROGRESS \
-                    and self.refusal_text:
+            if (
+                result != mavlink.MAV_RESULT_ACCEPTED
+                and result != mavlink.MAV_RESULT_IN_PROGRESS
+                and self.refusal_text
+            ):
                 self.send(mavlink.MAVLink_statustext_message(3, self.refusal_text.encode(), 0, 0))
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 self._apply(msg)
@@ -196,8 +221,11 @@ class FakeVehicle:
         if self.drop_requests > 0:
             self.drop_requests -= 1
             return
-        kind = mavlink.MAVLink_mission_request_message if self.legacy_requests \
+        kind = (
+            mavlink.MAVLink_mission_request_message
+            if self.legacy_requests
             else mavlink.MAVLink_mission_request_int_message
+        )
         for _ in range(2 if self.duplicate_requests else 1):
             self.send(kind(255, 190, seq, self._incoming_type))
 
@@ -218,8 +246,11 @@ class FakeVehicle:
             return  # a duplicate: the GCS resends on its timeout if our request was lost
         if self.flavor == "ardupilot" and msg.frame == mavlink.MAV_FRAME_LOCAL_NED:
             self._incoming = None
-            self.send(mavlink.MAVLink_mission_ack_message(
-                255, 190, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, msg.mission_type))
+            self.send(
+                mavlink.MAVLink_mission_ack_message(
+                    255, 190, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, msg.mission_type
+                )
+            )
             return
         self._incoming[msg.seq] = msg
         if None in self._incoming:
@@ -230,8 +261,11 @@ class FakeVehicle:
             self.send(mavlink.MAVLink_mission_ack_message(255, 190, 0, msg.mission_type))
 
     def _on_mission_request_list(self, msg) -> None:
-        self.send(mavlink.MAVLink_mission_count_message(255, 190, len(self.missions[msg.mission_type]),
-                                                        msg.mission_type))
+        self.send(
+            mavlink.MAVLink_mission_count_message(
+                255, 190, len(self.missions[msg.mission_type]), msg.mission_type
+            )
+        )
 
     def _on_mission_request_int(self, msg) -> None:
         items = self.missions[msg.mission_type]
@@ -247,9 +281,25 @@ class FakeVehicle:
                 frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
         if msg.mission_type == 1 and self.flavor == "ardupilot":
             z = 0.0
-        self.send(mavlink.MAVLink_mission_item_int_message(
-            255, 190, item.seq, frame, item.command, 0, item.autocontinue, item.param1, item.param2,
-            item.param3, item.param4, x, y, z, msg.mission_type))
+        self.send(
+            mavlink.MAVLink_mission_item_int_message(
+                255,
+                190,
+                item.seq,
+                frame,
+                item.command,
+                0,
+                item.autocontinue,
+                item.param1,
+                item.param2,
+                item.param3,
+                item.param4,
+                x,
+                y,
+                z,
+                msg.mission_type,
+            )
+        )
 
     def _on_mission_ack(self, msg) -> None:
         pass
@@ -263,8 +313,11 @@ class FakeVehicle:
 
     def _param_value(self, name: str) -> None:
         value, kind = self.params[name]
-        self.send(mavlink.MAVLink_param_value_message(name.encode(), value, kind, len(self.params),
-                                                      list(self.params).index(name)))
+        self.send(
+            mavlink.MAVLink_param_value_message(
+                name.encode(), value, kind, len(self.params), list(self.params).index(name)
+            )
+        )
 
     def _on_param_request_read(self, msg) -> None:
         if msg.param_id in self.params:
@@ -276,8 +329,9 @@ class FakeVehicle:
             self._param_value(msg.param_id)
 
 
-async def connected(flavor: str = "px4", wait: bool = True,
-                    **conn_options) -> tuple[MavlinkConnection, FakeVehicle]:
+async def connected(
+    flavor: str = "px4", wait: bool = True, **conn_options
+) -> tuple[MavlinkConnection, FakeVehicle]:
     """A GCS connection on udpin://127.0.0.1:0 and a FakeVehicle sending to it (heartbeat seen)."""
     conn = await MavlinkConnection("udpin://127.0.0.1:0", **conn_options).open()
     vehicle = FakeVehicle(flavor)
@@ -294,6 +348,7 @@ def run(coro, timeout_s: float = 25.0) -> object:
 
 # --- tests of the peer itself -----------------------------------------------------------------
 
+
 def _pack(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
     return msg.pack(mav)
 
@@ -304,7 +359,9 @@ def test_peer_parses_what_pymavlink_packs_and_answers_with_valid_frames() -> Non
         sent: list[bytes] = []
         peer.write = sent.append  # type: ignore[method-assign]
         gcs = mavlink.MAVLink(None, 255, 190)
-        peer.feed(_pack(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), gcs))
+        peer.feed(
+            _pack(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), gcs)
+        )
         peer.feed(_pack(mavlink.MAVLink_mission_count_message(1, 1, 1, 0), gcs))
         reader = mavlink.MAVLink(None, 255, 190)
         return [reader.decode(bytearray(frame)).get_type() for frame in sent]
@@ -320,8 +377,14 @@ def test_peer_ardupilot_flavor_uses_legacy_requests_and_reports_home_at_seq0() -
         peer.write = out.append  # type: ignore[method-assign]
         gcs = mavlink.MAVLink(None, 255, 190)
         peer.feed(_pack(mavlink.MAVLink_mission_count_message(1, 1, 1, 0), gcs))
-        peer.feed(_pack(mavlink.MAVLink_mission_item_int_message(
-            1, 1, 0, 6, 16, 0, 1, 0, 0, 0, math.nan, 1, 2, 10.0, 0), gcs))
+        peer.feed(
+            _pack(
+                mavlink.MAVLink_mission_item_int_message(
+                    1, 1, 0, 6, 16, 0, 1, 0, 0, 0, math.nan, 1, 2, 10.0, 0
+                ),
+                gcs,
+            )
+        )
         peer.feed(_pack(mavlink.MAVLink_mission_request_int_message(1, 1, 0, 0), gcs))
         reader = mavlink.MAVLink(None, 255, 190)
         msgs = [reader.decode(bytearray(frame)) for frame in out]

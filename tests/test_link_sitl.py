@@ -12,30 +12,56 @@ from contextlib import asynccontextmanager
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-from gcs_planner.link import (DEFAULT_RATES_HZ, FENCE, MavlinkConnection, MissionItem, OffboardStreamer, Telemetry,
-                              VelocityNed, arm, download_mission, fence_polygon, land,
-                              mission_differences, request_intervals, set_mode, start_mission,
-                              takeoff, upload_mission)
-from sitl_stub import FaultSettings, Sitl, SitlConfig
 from test_link_peer import run
+
+from gcs_planner.link import (
+    DEFAULT_RATES_HZ,
+    FENCE,
+    MavlinkConnection,
+    MissionItem,
+    OffboardStreamer,
+    Telemetry,
+    VelocityNed,
+    arm,
+    download_mission,
+    fence_polygon,
+    land,
+    mission_differences,
+    request_intervals,
+    set_mode,
+    start_mission,
+    takeoff,
+    upload_mission,
+)
+from sitl_stub import FaultSettings, Sitl, SitlConfig
 
 pytestmark = pytest.mark.timeout(60)
 # Simulated time follows the wall clock times SPEEDUP, so a stall of this process (a loaded
 # machine) looks like silence to the in-process stub: keep it moderate, and switch off its
 # GCS-loss failsafe where link loss is not what a test is about.
 SPEEDUP = 10.0
+NO_FAULTS = FaultSettings()
 NO_GCS_FAILSAFE = {"px4": {"NAV_DLL_ACT": 0.0}, "ardupilot": {"FS_GCS_ENABLE": 0.0}}
 
 
 @asynccontextmanager
-async def flying_link(flavor: str, transport: str = "udp", faults: FaultSettings = FaultSettings(),
-                      speedup: float = SPEEDUP):
+async def flying_link(
+    flavor: str,
+    transport: str = "udp",
+    faults: FaultSettings = NO_FAULTS,
+    speedup: float = SPEEDUP,
+):
     """A stub of `flavor` and our connection to it, heartbeat seen, telemetry requested."""
     scheme = {"udp": "udpin", "tcp": "tcpin"}[transport]
-    config = SitlConfig(urls=(f"{scheme}://127.0.0.1:0",), flavor=flavor, speedup=speedup,
-                        faults=faults, estimator_delay_s=2.0, seed=3,
-                        params=NO_GCS_FAILSAFE[flavor])
+    config = SitlConfig(
+        urls=(f"{scheme}://127.0.0.1:0",),
+        flavor=flavor,
+        speedup=speedup,
+        faults=faults,
+        estimator_delay_s=2.0,
+        seed=3,
+        params=NO_GCS_FAILSAFE[flavor],
+    )
     async with Sitl(config) as sitl:
         ours = sitl.bound_urls[0].replace("udpin", "udpout").replace("tcpin", "tcpout")
         async with MavlinkConnection(ours, speedup=speedup) as conn:
@@ -53,12 +79,30 @@ def mission_for(flavor: str, lat: float, lon: float) -> list[MissionItem]:
     if flavor == "ardupilot":
         items.append(MissionItem.at(0, mavlink.MAV_CMD_NAV_WAYPOINT, lat, lon, 0.0))  # home slot
     items.append(MissionItem.at(len(items), mavlink.MAV_CMD_NAV_TAKEOFF, lat, lon, 10.0))
-    items.append(MissionItem(len(items), mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_CHANGE_SPEED,
-                             param1=1, param2=6.0, param3=-1))
+    items.append(
+        MissionItem(
+            len(items),
+            mavlink.MAV_FRAME_MISSION,
+            mavlink.MAV_CMD_DO_CHANGE_SPEED,
+            param1=1,
+            param2=6.0,
+            param3=-1,
+        )
+    )
     for k in range(1, 4):
-        items.append(MissionItem.at(len(items), mavlink.MAV_CMD_NAV_WAYPOINT,
-                                    lat + 1e-4 * k, lon - 5e-5 * k, 10.0 + k, params=(0, 1.0)))
-    items.append(MissionItem.at(len(items), mavlink.MAV_CMD_NAV_LAND, lat + 3e-4, lon - 1.5e-4, 0.0))
+        items.append(
+            MissionItem.at(
+                len(items),
+                mavlink.MAV_CMD_NAV_WAYPOINT,
+                lat + 1e-4 * k,
+                lon - 5e-5 * k,
+                10.0 + k,
+                params=(0, 1.0),
+            )
+        )
+    items.append(
+        MissionItem.at(len(items), mavlink.MAV_CMD_NAV_LAND, lat + 3e-4, lon - 1.5e-4, 0.0)
+    )
     return items
 
 
@@ -73,10 +117,14 @@ def test_mission_and_fence_round_trip(flavor: str, transport: str) -> None:
             await upload_mission(conn, items)
             back = await download_mission(conn)
             assert mission_differences(items, back, conn.flavor) == []
-            fence = fence_polygon([(home.lat_deg - 1e-3, home.lon_deg - 1e-3),
-                                   (home.lat_deg - 1e-3, home.lon_deg + 1e-3),
-                                   (home.lat_deg + 1e-3, home.lon_deg + 1e-3),
-                                   (home.lat_deg + 1e-3, home.lon_deg - 1e-3)])
+            fence = fence_polygon(
+                [
+                    (home.lat_deg - 1e-3, home.lon_deg - 1e-3),
+                    (home.lat_deg - 1e-3, home.lon_deg + 1e-3),
+                    (home.lat_deg + 1e-3, home.lon_deg + 1e-3),
+                    (home.lat_deg + 1e-3, home.lon_deg - 1e-3),
+                ]
+            )
             await upload_mission(conn, fence, mission_type=FENCE)
             back_fence = await download_mission(conn, mission_type=FENCE)
             assert mission_differences(fence, back_fence, conn.flavor) == []
@@ -114,8 +162,9 @@ def test_arm_take_off_hold_and_land(flavor: str) -> None:
             assert sitl.mode == telemetry.mode
             await land(conn)
             while telemetry.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND or telemetry.armed:
-                await telemetry.next("landed_state" if telemetry.armed is False else "armed",
-                                     timeout=10)
+                await telemetry.next(
+                    "landed_state" if telemetry.armed is False else "armed", timeout=10
+                )
             assert sitl.position_enu[2] < 0.5 and sitl.collisions == 0
 
     run(scenario(), 50)
@@ -134,9 +183,13 @@ def test_offboard_velocity_moves_the_vehicle_north(flavor: str) -> None:
             while (await telemetry.next("global_position", timeout=5)).relative_alt_m < 4.5:
                 pass
             start_north = sitl.position_enu[1]
-            async with OffboardStreamer(conn, rate_hz=20, initial=VelocityNed(0, 0, 0, 0)) as stream:
+            async with OffboardStreamer(
+                conn, rate_hz=20, initial=VelocityNed(0, 0, 0, 0)
+            ) as stream:
                 await asyncio.sleep(conn.wall_s(1.0))  # PX4 wants setpoints before the switch
-                assert await set_mode(conn, "offboard") == ("OFFBOARD" if flavor == "px4" else "GUIDED")
+                assert await set_mode(conn, "offboard") == (
+                    "OFFBOARD" if flavor == "px4" else "GUIDED"
+                )
                 stream.update(VelocityNed(3.0, 0.0, 0.0, 0.0))
                 while (await telemetry.next("local_position", timeout=5)).north_m_s < 2.5:
                     pass
@@ -156,7 +209,9 @@ def test_px4_mission_start_waits_for_the_new_mission_and_reports_items() -> None
             await upload_mission(conn, items)
             await start_mission(conn)  # denied until MISSION_CURRENT shows it: retried
             # PX4 reports the end in MISSION_CURRENT.mission_state.
-            while not (telemetry.mission and telemetry.mission.state == mavlink.MISSION_STATE_COMPLETE):
+            while not (
+                telemetry.mission and telemetry.mission.state == mavlink.MISSION_STATE_COMPLETE
+            ):
                 await telemetry.next("mission", timeout=10)
             waypoints = [i.seq for i in items if i.command == mavlink.MAV_CMD_NAV_WAYPOINT]
             assert [seq for seq in telemetry.reached if seq in waypoints] == waypoints
@@ -185,10 +240,22 @@ def test_stub_subprocess_over_lossy_udp() -> None:
         async with MavlinkConnection("udpin://127.0.0.1:0", speedup=SPEEDUP) as conn:
             port = conn.local_address[1]
             stub = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "sitl_stub", "--mavlink", f"udpout://127.0.0.1:{port}",
-                "--flavor", "ardupilot", "--speedup", str(SPEEDUP), "--loss", "0.2",
-                "--param", "FS_GCS_ENABLE=0",
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                sys.executable,
+                "-m",
+                "sitl_stub",
+                "--mavlink",
+                f"udpout://127.0.0.1:{port}",
+                "--flavor",
+                "ardupilot",
+                "--speedup",
+                str(SPEEDUP),
+                "--loss",
+                "0.2",
+                "--param",
+                "FS_GCS_ENABLE=0",
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+            )
             try:
                 ready = await asyncio.wait_for(stub.stdout.readline(), 20)
                 assert ready.startswith(b"sitl_stub ready:"), ready
@@ -196,12 +263,16 @@ def test_stub_subprocess_over_lossy_udp() -> None:
                 assert conn.flavor == "ardupilot"
                 refused = await request_intervals(conn)  # with 20 % loss an ack may never come
                 if refused:
-                    await request_intervals(conn, {name: DEFAULT_RATES_HZ[name] for name in refused})
+                    await request_intervals(
+                        conn, {name: DEFAULT_RATES_HZ[name] for name in refused}
+                    )
                 with Telemetry(conn) as telemetry:
                     home = telemetry.home or await telemetry.next("home", timeout=5)
                     items = mission_for("ardupilot", home.lat_deg, home.lon_deg)
                     await upload_mission(conn, items)
-                    assert mission_differences(items, await download_mission(conn), "ardupilot") == []
+                    assert (
+                        mission_differences(items, await download_mission(conn), "ardupilot") == []
+                    )
             finally:
                 stub.terminate()
                 await asyncio.wait_for(stub.wait(), 10)

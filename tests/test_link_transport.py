@@ -8,10 +8,10 @@ import os
 import socket
 
 import pytest
+from test_link_peer import run
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link.transport import make_transport
-from test_link_peer import run
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -27,7 +27,9 @@ class Datagrams(asyncio.DatagramProtocol):
 async def udp_socket() -> tuple[asyncio.DatagramTransport, Datagrams, int]:
     loop = asyncio.get_running_loop()
     protocol = Datagrams()
-    transport, _ = await loop.create_datagram_endpoint(lambda: protocol, local_addr=("127.0.0.1", 0))
+    transport, _ = await loop.create_datagram_endpoint(
+        lambda: protocol, local_addr=("127.0.0.1", 0)
+    )
     return transport, protocol, transport.get_extra_info("sockname")[1]
 
 
@@ -193,11 +195,14 @@ def test_serial_over_a_pseudo_terminal() -> None:
     run(scenario())
 
 
-@pytest.mark.parametrize("url, fragment", [
-    ("serial:///dev/does-not-exist:57600", "No such file"),
-    ("serial:///dev/null:57600", "not a serial device"),
-    ("serial:///dev/ttyS0:12345", "unsupported baud rate"),
-])
+@pytest.mark.parametrize(
+    "url, fragment",
+    [
+        ("serial:///dev/does-not-exist:57600", "No such file"),
+        ("serial:///dev/null:57600", "not a serial device"),
+        ("serial:///dev/ttyS0:12345", "unsupported baud rate"),
+    ],
+)
 def test_serial_errors_are_one_line(url: str, fragment: str) -> None:
     async def scenario() -> None:
         with pytest.raises(LinkError, match=fragment) as info:

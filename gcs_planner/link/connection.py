@@ -18,7 +18,8 @@ import asyncio
 import logging
 import time
 from collections import deque
-from typing import TYPE_CHECKING, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -43,13 +44,25 @@ _SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count 10 us units 
 _STATUSTEXT_KEPT = 200
 
 
+async def cancel_tasks(*tasks: asyncio.Task | None) -> None:
+    """Cancel tasks and wait until they are gone (whatever they raised)."""
+    live = [task for task in tasks if task is not None]
+    for task in live:
+        task.cancel()
+    for task in live:
+        try:
+            await task
+        except (asyncio.CancelledError, Exception):
+            pass
+
+
 class Subscription:
     """A queue of the messages of some types (all types if none given), oldest dropped when full.
 
     Use as a context manager (sync or async) so it unsubscribes; iterate with `async for`.
     """
 
-    def __init__(self, conn: "MavlinkConnection", types: frozenset[str] | None, maxsize: int) -> None:
+    def __init__(self, conn: MavlinkConnection, types: frozenset[str] | None, maxsize: int) -> None:
         self.types = types
         self.dropped = 0
         self.closed = False
@@ -67,8 +80,10 @@ class Subscription:
         if self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
 
-    async def get(self, timeout: float | None = None, predicate: Predicate | None = None) -> Message | None:
-        """The next queued message passing `predicate` (others are discarded); None on timeout or close."""
+    async def get(
+        self, timeout: float | None = None, predicate: Predicate | None = None
+    ) -> Message | None:
+        """The next queued message passing `predicate` (others dropped); None on timeout/close."""
         loop = asyncio.get_running_loop()
         deadline = None if timeout is None else loop.time() + timeout
         while True:
@@ -96,19 +111,19 @@ class Subscription:
             self._conn._unsubscribe(self)
             self._wake()
 
-    def __enter__(self) -> "Subscription":
+    def __enter__(self) -> Subscription:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    async def __aenter__(self) -> "Subscription":
+    async def __aenter__(self) -> Subscription:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         self.close()
 
-    def __aiter__(self) -> "Subscription":
+    def __aiter__(self) -> Subscription:
         return self
 
     async def __anext__(self) -> Message:
@@ -121,7 +136,7 @@ class Subscription:
 class _TransportWriter:
     """The file-like object pymavlink's codec writes packed frames to."""
 
-    def __init__(self, conn: "MavlinkConnection") -> None:
+    def __init__(self, conn: MavlinkConnection) -> None:
         self.conn = conn
 
     def write(self, data: bytes) -> None:
@@ -181,7 +196,9 @@ class MavlinkConnection:
             signing.secret_key = bytes(signing_key)
             signing.sign_outgoing = True
             signing.link_id = signing_link_id
-            signing.allow_unsigned_callback = (lambda _mav, _msg_id: True) if accept_unsigned else None
+            signing.allow_unsigned_callback = (
+                (lambda _mav, _msg_id: True) if accept_unsigned else None
+            )
         self._parser = FrameParser(self.codec)
         self._listeners: dict[str | None, list[Callable[[Message], None]]] = {}
         self._subscriptions: dict[str | None, set[Subscription]] = {}
@@ -190,42 +207,46 @@ class MavlinkConnection:
         self._loss_timer: asyncio.TimerHandle | None = None
         self._t0 = time.monotonic()
         self._heartbeat = mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
 
     @classmethod
-    def from_settings(cls, settings: "LinkSettings", url: str | None = None, *,
-                      speedup: float = 1.0) -> "MavlinkConnection":
+    def from_settings(
+        cls, settings: LinkSettings, url: str | None = None, *, speedup: float = 1.0
+    ) -> MavlinkConnection:
         """Configured from a mission's link section (url overrides link.url); `speedup`: the
         built-in SITL's (vehicle-time durations are divided by it)."""
         url = url or settings.url
         if url is None:
             raise LinkError("no link URL: set link.url or pass --connect")
         key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
-        return cls(url, system_id=settings.system_id, component_id=settings.component_id,
-                   heartbeat_interval_s=settings.heartbeat_interval_s,
-                   heartbeat_timeout_s=settings.heartbeat_timeout_s, signing_key=key,
-                   accept_unsigned=settings.accept_unsigned, speedup=speedup)
+        return cls(
+            url,
+            system_id=settings.system_id,
+            component_id=settings.component_id,
+            heartbeat_interval_s=settings.heartbeat_interval_s,
+            heartbeat_timeout_s=settings.heartbeat_timeout_s,
+            signing_key=key,
+            accept_unsigned=settings.accept_unsigned,
+            speedup=speedup,
+        )
 
     # --- lifecycle -------------------------------------------------------------------------
 
-    async def open(self) -> "MavlinkConnection":
+    async def open(self) -> MavlinkConnection:
         """Open the transport and start the reader and heartbeat tasks (again: no-op)."""
         if self._tasks:
             return self
         self.transport = make_transport(self.url)
         await self.transport.open()
-        self._tasks = [asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),
-                       asyncio.create_task(self._heartbeat_loop(), name=f"mavlink-heartbeat {self.url}")]
+        self._tasks = [
+            asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),
+            asyncio.create_task(self._heartbeat_loop(), name=f"mavlink-heartbeat {self.url}"),
+        ]
         return self
 
     async def close(self) -> None:
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
-            try:
-                await task
-            except (asyncio.CancelledError, Exception):
-                pass
+        await cancel_tasks(*self._tasks)
         self._tasks = []
         if self._loss_timer is not None:
             self._loss_timer.cancel()
@@ -235,7 +256,7 @@ class MavlinkConnection:
             for sub in list(subs):
                 sub.close()
 
-    async def __aenter__(self) -> "MavlinkConnection":
+    async def __aenter__(self) -> MavlinkConnection:
         return await self.open()
 
     async def __aexit__(self, *exc: object) -> None:
@@ -249,10 +270,13 @@ class MavlinkConnection:
     @property
     def stats(self) -> dict[str, int]:
         """Counters: messages received and sent, bytes skipped, frames rejected, sends dropped."""
-        return {"received": self._parser.messages, "sent": self.codec.total_packets_sent,
-                "skipped_bytes": self._parser.skipped_bytes,
-                "rejected_frames": self._parser.rejected_frames,
-                "dropped_tx": 0 if self.transport is None else self.transport.dropped_tx}
+        return {
+            "received": self._parser.messages,
+            "sent": self.codec.total_packets_sent,
+            "skipped_bytes": self._parser.skipped_bytes,
+            "rejected_frames": self._parser.rejected_frames,
+            "dropped_tx": 0 if self.transport is None else self.transport.dropped_tx,
+        }
 
     def wall_s(self, vehicle_s: float, floor_s: float = 0.2) -> float:
         """Wall-clock seconds for a duration in vehicle time, not below floor_s. The default floor
@@ -320,8 +344,13 @@ class MavlinkConnection:
         component = getattr(msg, "target_component", 0)
         return system in (0, self.system_id) and component in (0, self.component_id)
 
-    async def recv(self, types: str | tuple[str, ...], predicate: Predicate | None = None,
-                   timeout: float = 1.0, from_target: bool = True) -> Message:
+    async def recv(
+        self,
+        types: str | tuple[str, ...],
+        predicate: Predicate | None = None,
+        timeout: float = 1.0,
+        from_target: bool = True,
+    ) -> Message:
         """The next message of `types` (arriving after this call) passing the filters.
         LinkError on timeout. To avoid missing a reply, subscribe before sending the request."""
         names = (types,) if isinstance(types, str) else tuple(types)
@@ -336,24 +365,27 @@ class MavlinkConnection:
             if from_target and not self.is_from_target(msg):
                 return False
             return self.is_for_us(msg) and (predicate is None or predicate(msg))
+
         return accept
 
     async def wait_heartbeat(self, timeout: float) -> Message:
-        """Wait for the autopilot's first HEARTBEAT (sets target and flavor); LinkError on timeout."""
+        """Wait for the autopilot's first HEARTBEAT (sets target, flavor); LinkError on timeout."""
         try:
             await asyncio.wait_for(self._target_found.wait(), timeout)
-        except (asyncio.TimeoutError, TimeoutError):
-            hint = "" if self.transport is None or self.transport.connected else f" ({self.transport.status})"
+        except TimeoutError:
+            hint = (
+                ""
+                if self.transport is None or self.transport.connected
+                else f" ({self.transport.status})"
+            )
             raise LinkError(f"no heartbeat from {self.url} within {timeout:g} s{hint}") from None
         assert self.last_heartbeat is not None
         return self.last_heartbeat
 
     def statustext_since(self, t: float) -> str | None:
         """The newest STATUSTEXT received after loop time t, if any (to explain a refusal)."""
-        for when, _severity, text in reversed(self.statustexts):
-            if when >= t:
-                return text
-            break
+        if self.statustexts and self.statustexts[-1][0] >= t:
+            return self.statustexts[-1][2]
         return None
 
     # --- internals -------------------------------------------------------------------------
@@ -372,39 +404,42 @@ class MavlinkConnection:
     async def _heartbeat_loop(self) -> None:
         while True:
             self.send(self._heartbeat)
-            await asyncio.sleep(self.wall_s(self.heartbeat_interval_s, 0.01))  # our heartbeat period
+            period = self.wall_s(self.heartbeat_interval_s, floor_s=0.01)
+            await asyncio.sleep(period)  # our heartbeat period
 
     def _dispatch(self, msg: Message) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif kind == "STATUSTEXT" and self.is_from_target(msg):
-            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             self.statustexts.append((asyncio.get_running_loop().time(), msg.severity, text))
-        for key in (kind, None):
-            for callback in tuple(self._listeners.get(key, ())):
-                try:
-                    callback(msg)
-                except Exception:  # one faulty consumer must not stop the link
-                    log.exception("listener %r failed on %s", callback, kind)
-            for sub in tuple(self._subscriptions.get(key, ())):
-                sub._put(msg)
+        # Listeners first: a queue consumer then finds the telemetry already updated.
+        for callback in (*self._listeners.get(kind, ()), *self._listeners.get(None, ())):
+            try:
+                callback(msg)
+            except Exception:  # one faulty consumer must not stop the link
+                log.exception("listener %r failed on %s", callback, kind)
+        for sub in (*self._subscriptions.get(kind, ()), *self._subscriptions.get(None, ())):
+            sub._put(msg)
 
     def _on_heartbeat(self, msg: Message) -> None:
-        if self.flavor is None:
-            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
-                return
-            if self.target_system is not None and msg.get_srcSystem() != self.target_system:
-                return
-            if self.target_component is not None and msg.get_srcComponent() != self.target_component:
+        if self.flavor is None:  # the first autopilot heartbeat (of the given target, if any)
+            is_autopilot = msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            if not (is_autopilot and msg.type != mavlink.MAV_TYPE_GCS and self.is_from_target(msg)):
                 return
             self.target_system = msg.get_srcSystem()
             self.target_component = msg.get_srcComponent()
             self.autopilot = msg.autopilot
             self.vehicle_type = msg.type
             self.flavor = _FLAVORS.get(msg.autopilot, GENERIC)
-            log.info("%s: target %d/%d, flavor %s", self.url, self.target_system,
-                     self.target_component, self.flavor)
+            log.info(
+                "%s: target %d/%d, flavor %s",
+                self.url,
+                self.target_system,
+                self.target_component,
+                self.flavor,
+            )
         elif not self.is_from_target(msg):
             return
         self.last_heartbeat = msg
@@ -412,7 +447,8 @@ class MavlinkConnection:
         if self._loss_timer is not None:
             self._loss_timer.cancel()
         self._loss_timer = asyncio.get_running_loop().call_later(
-            self.heartbeat_timeout_s, self._declare_lost)
+            self.heartbeat_timeout_s, self._declare_lost
+        )
         if not self.link_alive.is_set():
             if self.link_lost.is_set():
                 log.warning("%s: link regained", self.url)

@@ -60,7 +60,7 @@ class FrameParser:
                 pos += 1
                 continue
             kind = mavlink.mavlink_map.get(msg_id)
-            frame = buf[pos:pos + frame_len]
+            frame = buf[pos : pos + frame_len]
             if kind is None or not _crc_ok(frame, signature_len, kind.crc_extra):
                 self.skipped_bytes += 1
                 pos += 1

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -30,15 +30,29 @@ MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 RALLY = mavlink.MAV_MISSION_TYPE_RALLY
 _TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
-_GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
-                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                  mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+_GLOBAL_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
 # The _INT frame variants mean the same datum; autopilots read back either (ArduPilot: 6 -> 3).
-_SAME_FRAME = {mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
-               mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-               mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT}
-PROTOCOL_MESSAGES = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT",
-                     "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_CURRENT")
+_SAME_FRAME = {
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+PROTOCOL_MESSAGES = (
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_ACK",
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+    "MISSION_ITEM",
+    "MISSION_CURRENT",
+)
 
 
 @dataclass(frozen=True)
@@ -61,13 +75,33 @@ class MissionItem:
     mission_type: int = MISSION
 
     @classmethod
-    def at(cls, seq: int, command: int, lat_deg: float, lon_deg: float, alt_m: float, *,
-           frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, params: Sequence[float] = (),
-           mission_type: int = MISSION, current: int = 0) -> "MissionItem":
+    def at(
+        cls,
+        seq: int,
+        command: int,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        *,
+        frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        params: Sequence[float] = (),
+        mission_type: int = MISSION,
+        current: int = 0,
+    ) -> MissionItem:
         """An item at a global position; params are param1..param4 (missing ones 0)."""
         p = [float(v) for v in params] + [0.0] * (4 - len(params))
-        return cls(seq, frame, command, current, 1, *p, round(lat_deg * 1e7), round(lon_deg * 1e7),
-                   float(alt_m), mission_type)
+        return cls(
+            seq,
+            frame,
+            command,
+            current,
+            1,
+            *p,
+            round(lat_deg * 1e7),
+            round(lon_deg * 1e7),
+            float(alt_m),
+            mission_type,
+        )
 
     @property
     def lat_deg(self) -> float:
@@ -79,24 +113,49 @@ class MissionItem:
 
     def to_message(self, target_system: int, target_component: int) -> Message:
         return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x, self.y, self.z, self.mission_type)
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
 
     @classmethod
-    def from_message(cls, msg: Message) -> "MissionItem":
+    def from_message(cls, msg: Message) -> MissionItem:
         """From MISSION_ITEM_INT, or the legacy float MISSION_ITEM (global x, y scaled to 1e7)."""
         x, y = msg.x, msg.y
         if msg.get_type() == "MISSION_ITEM":
             scale = 1e7 if msg.frame in _GLOBAL_FRAMES else 1e4
             x, y = round(x * scale), round(y * scale)
-        return cls(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
-                   msg.param2, msg.param3, msg.param4, int(x), int(y), float(msg.z),
-                   getattr(msg, "mission_type", MISSION))
+        return cls(
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            int(x),
+            int(y),
+            float(msg.z),
+            getattr(msg, "mission_type", MISSION),
+        )
 
 
 class MissionTransferError(LinkError):
-    """A mission transfer failed: refused (`result` is the MAV_MISSION_RESULT) or timed out (None)."""
+    """A mission transfer failed: refused (`result`: the MAV_MISSION_RESULT) or timed out (None)."""
 
     def __init__(self, message: str, result: int | None = None) -> None:
         super().__init__(message)
@@ -112,9 +171,16 @@ class MissionTransfer:
     """One mission-protocol operation at a time; `done`, then `error` (None on success) and, after
     a download, `items`. `deadline` is the clock time at which `poll` must next be called."""
 
-    def __init__(self, send: Callable[[Message], None], clock: Callable[[], float], *,
-                 target_system: int, target_component: int, timeout_s: float = 1.5,
-                 retries: int = 5) -> None:
+    def __init__(
+        self,
+        send: Callable[[Message], None],
+        clock: Callable[[], float],
+        *,
+        target_system: int,
+        target_component: int,
+        timeout_s: float = 1.5,
+        retries: int = 5,
+    ) -> None:
         self._send = send
         self._clock = clock
         self._system = target_system
@@ -149,27 +215,38 @@ class MissionTransfer:
         self._start("upload", mission_type)
         self._upload = items
         self._requests = {}
-        self._transmit(mavlink.MAVLink_mission_count_message(
-            self._system, self._component, len(items), mission_type),
-            "MISSION_REQUEST" if items else "MISSION_ACK")
+        self._transmit(
+            mavlink.MAVLink_mission_count_message(
+                self._system, self._component, len(items), mission_type
+            ),
+            "MISSION_REQUEST" if items else "MISSION_ACK",
+        )
 
     def download(self, mission_type: int = MISSION) -> None:
         self._start("download", mission_type)
         self._received = []
         self._count = -1
-        self._transmit(mavlink.MAVLink_mission_request_list_message(
-            self._system, self._component, mission_type), "MISSION_COUNT")
+        self._transmit(
+            mavlink.MAVLink_mission_request_list_message(
+                self._system, self._component, mission_type
+            ),
+            "MISSION_COUNT",
+        )
 
     def clear(self, mission_type: int = MISSION) -> None:
         self._start("clear", mission_type)
-        self._transmit(mavlink.MAVLink_mission_clear_all_message(
-            self._system, self._component, mission_type), "MISSION_ACK")
+        self._transmit(
+            mavlink.MAVLink_mission_clear_all_message(self._system, self._component, mission_type),
+            "MISSION_ACK",
+        )
 
     def set_current(self, seq: int) -> None:
         self._start("set current", MISSION)
         self._current_seq = seq
-        self._transmit(mavlink.MAVLink_mission_set_current_message(
-            self._system, self._component, seq), f"MISSION_CURRENT with seq {seq}")
+        self._transmit(
+            mavlink.MAVLink_mission_set_current_message(self._system, self._component, seq),
+            f"MISSION_CURRENT with seq {seq}",
+        )
 
     def _start(self, operation: str, mission_type: int) -> None:
         self._operation = operation
@@ -197,8 +274,11 @@ class MissionTransfer:
             self._on_download(kind, msg)
         elif self._operation == "clear" and kind == "MISSION_ACK":
             self._finish()
-        elif self._operation == "set current" and kind == "MISSION_CURRENT" \
-                and msg.seq == self._current_seq:
+        elif (
+            self._operation == "set current"
+            and kind == "MISSION_CURRENT"
+            and msg.seq == self._current_seq
+        ):
             self._finish()
 
     def poll(self) -> None:
@@ -226,7 +306,9 @@ class MissionTransfer:
             if seq not in self._requests:
                 self._timeouts = 0  # progress
             self._requests[seq] = self._requests.get(seq, 0) + 1
-            waiting = "MISSION_ACK" if len(self._requests) == len(self._upload) else "MISSION_REQUEST"
+            waiting = (
+                "MISSION_ACK" if len(self._requests) == len(self._upload) else "MISSION_REQUEST"
+            )
             self._transmit(self._upload[seq].to_message(self._system, self._component), waiting)
         elif kind == "MISSION_ACK" and len(self._requests) == len(self._upload):
             self._finish()
@@ -237,8 +319,11 @@ class MissionTransfer:
             self._count = msg.count
             self._timeouts = 0
             self._request_next()
-        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and self._count >= 0 \
-                and msg.seq == len(self._received):
+        elif (
+            kind in ("MISSION_ITEM_INT", "MISSION_ITEM")
+            and self._count >= 0
+            and msg.seq == len(self._received)
+        ):
             self._received.append(MissionItem.from_message(msg))
             self._timeouts = 0
             self._request_next()
@@ -247,11 +332,18 @@ class MissionTransfer:
     def _request_next(self) -> None:
         seq = len(self._received)
         if seq < self._count:
-            self._transmit(mavlink.MAVLink_mission_request_int_message(
-                self._system, self._component, seq, self._type), f"MISSION_ITEM_INT {seq}")
+            self._transmit(
+                mavlink.MAVLink_mission_request_int_message(
+                    self._system, self._component, seq, self._type
+                ),
+                f"MISSION_ITEM_INT {seq}",
+            )
             return
-        self._send(mavlink.MAVLink_mission_ack_message(
-            self._system, self._component, mavlink.MAV_MISSION_ACCEPTED, self._type))
+        self._send(
+            mavlink.MAVLink_mission_ack_message(
+                self._system, self._component, mavlink.MAV_MISSION_ACCEPTED, self._type
+            )
+        )
         self.items = self._received
         self._finish()
 
@@ -277,13 +369,23 @@ class MissionTransfer:
 
 # --- async drivers over a connection ----------------------------------------------------------
 
-async def _drive(conn: MavlinkConnection, start: Callable[[MissionTransfer], None],
-                 timeout_s: float, retries: int) -> MissionTransfer:
+
+async def _drive(
+    conn: MavlinkConnection,
+    start: Callable[[MissionTransfer], None],
+    timeout_s: float,
+    retries: int,
+) -> MissionTransfer:
     system, component = conn.require_target()
     loop = asyncio.get_running_loop()
-    transfer = MissionTransfer(conn.send, loop.time, target_system=system,
-                               target_component=component, timeout_s=conn.wall_s(timeout_s),
-                               retries=retries)
+    transfer = MissionTransfer(
+        conn.send,
+        loop.time,
+        target_system=system,
+        target_component=component,
+        timeout_s=conn.wall_s(timeout_s),
+        retries=retries,
+    )
 
     def ours(msg: Message) -> bool:
         return conn.is_from_target(msg) and conn.is_for_us(msg)
@@ -300,37 +402,59 @@ async def _drive(conn: MavlinkConnection, start: Callable[[MissionTransfer], Non
     return transfer
 
 
-async def upload_mission(conn: MavlinkConnection, items: Sequence[MissionItem], *,
-                         mission_type: int = MISSION, timeout_s: float = 1.5, retries: int = 5) -> None:
+async def upload_mission(
+    conn: MavlinkConnection,
+    items: Sequence[MissionItem],
+    *,
+    mission_type: int = MISSION,
+    timeout_s: float = 1.5,
+    retries: int = 5,
+) -> None:
     """Upload items (numbered 0..N-1; for ArduPilot missions item 0 is the home placeholder)."""
     await _drive(conn, lambda t: t.upload(items, mission_type), timeout_s, retries)
 
 
-async def download_mission(conn: MavlinkConnection, *, mission_type: int = MISSION,
-                           timeout_s: float = 1.5, retries: int = 5) -> list[MissionItem]:
+async def download_mission(
+    conn: MavlinkConnection,
+    *,
+    mission_type: int = MISSION,
+    timeout_s: float = 1.5,
+    retries: int = 5,
+) -> list[MissionItem]:
     """Read the vehicle's items back."""
     transfer = await _drive(conn, lambda t: t.download(mission_type), timeout_s, retries)
     assert transfer.items is not None
     return transfer.items
 
 
-async def clear_mission(conn: MavlinkConnection, *, mission_type: int = MISSION,
-                        timeout_s: float = 1.5, retries: int = 5) -> None:
+async def clear_mission(
+    conn: MavlinkConnection,
+    *,
+    mission_type: int = MISSION,
+    timeout_s: float = 1.5,
+    retries: int = 5,
+) -> None:
     await _drive(conn, lambda t: t.clear(mission_type), timeout_s, retries)
 
 
-async def set_current_item(conn: MavlinkConnection, seq: int, *, timeout_s: float = 1.5,
-                           retries: int = 5) -> None:
+async def set_current_item(
+    conn: MavlinkConnection, seq: int, *, timeout_s: float = 1.5, retries: int = 5
+) -> None:
     """MISSION_SET_CURRENT, confirmed by MISSION_CURRENT."""
     await _drive(conn, lambda t: t.set_current(seq), timeout_s, retries)
 
 
 # --- comparing and building --------------------------------------------------------------------
 
+
 def _has_location(command: int) -> bool:
     # NAV commands (< 96) and fence/rally points carry a position; DO/CONDITION commands do not,
     # and autopilots read their frame back as they like.
     return command < 96 or 5000 <= command < 5200
+
+
+def _params(item: MissionItem) -> tuple[float, float, float, float]:
+    return item.param1, item.param2, item.param3, item.param4
 
 
 def _same_param(a: float, b: float) -> bool:
@@ -339,8 +463,9 @@ def _same_param(a: float, b: float) -> bool:
     return float(np.float32(a)) == float(np.float32(b))
 
 
-def mission_differences(uploaded: Sequence[MissionItem], read_back: Sequence[MissionItem],
-                        flavor: str | None) -> list[str]:
+def mission_differences(
+    uploaded: Sequence[MissionItem], read_back: Sequence[MissionItem], flavor: str | None
+) -> list[str]:
     """What differs between an upload and its read-back (empty: the same mission). Frames 3/6,
     0/5, 10/11 are the same; ArduPilot's mission item 0 (home) is a placeholder; lat/lon must match
     to 1e-7 deg, altitudes to 1 cm, params to float32 precision. Fence items compare command,
@@ -348,39 +473,61 @@ def mission_differences(uploaded: Sequence[MissionItem], read_back: Sequence[Mis
     if len(uploaded) != len(read_back):
         return [f"{len(uploaded)} items uploaded, {len(read_back)} read back"]
     problems: list[str] = []
-    for up, back in zip(uploaded, read_back):
+    for up, back in zip(uploaded, read_back, strict=True):
         if up.seq == 0 and up.mission_type == MISSION and flavor == ARDUPILOT:
             continue
         fence = up.mission_type == FENCE
-        checks = [("command", up.command == back.command),
-                  ("autocontinue", up.autocontinue == back.autocontinue or fence),
-                  ("params", all(_same_param(a, b) for a, b in zip(
-                      (up.param1, up.param2, up.param3, up.param4),
-                      (back.param1, back.param2, back.param3, back.param4)))),
-                  ("lat/lon", abs(up.x - back.x) <= 1 and abs(up.y - back.y) <= 1)]
+        checks = [
+            ("command", up.command == back.command),
+            ("autocontinue", up.autocontinue == back.autocontinue or fence),
+            ("params", all(map(_same_param, _params(up), _params(back)))),
+            ("lat/lon", abs(up.x - back.x) <= 1 and abs(up.y - back.y) <= 1),
+        ]
         if not fence:
             checks.append(("altitude", abs(up.z - back.z) <= 0.01))
             if _has_location(up.command):
-                checks.append(("frame", _SAME_FRAME.get(up.frame, up.frame)
-                               == _SAME_FRAME.get(back.frame, back.frame)))
+                checks.append(
+                    (
+                        "frame",
+                        _SAME_FRAME.get(up.frame, up.frame)
+                        == _SAME_FRAME.get(back.frame, back.frame),
+                    )
+                )
         bad = [name for name, ok in checks if not ok]
         if bad:
             problems.append(f"item {up.seq}: {', '.join(bad)} differ ({up} vs {back})")
     return problems
 
 
-def missions_equal(uploaded: Sequence[MissionItem], read_back: Sequence[MissionItem],
-                   flavor: str | None) -> bool:
+def missions_equal(
+    uploaded: Sequence[MissionItem], read_back: Sequence[MissionItem], flavor: str | None
+) -> bool:
     return not mission_differences(uploaded, read_back, flavor)
 
 
-def fence_polygon(vertices_deg: Sequence[tuple[float, float]], *, inclusion: bool = True,
-                  first_seq: int = 0) -> list[MissionItem]:
+def fence_polygon(
+    vertices_deg: Sequence[tuple[float, float]], *, inclusion: bool = True, first_seq: int = 0
+) -> list[MissionItem]:
     """FENCE items for one polygon given as (lat_deg, lon_deg) vertices (at least 3)."""
     if len(vertices_deg) < 3:
-        raise MissionTransferError(f"a fence polygon needs at least 3 vertices, got {len(vertices_deg)}")
-    command = (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if inclusion
-               else mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
-    return [MissionItem.at(first_seq + i, command, lat, lon, 0.0, frame=mavlink.MAV_FRAME_GLOBAL,
-                           params=(len(vertices_deg),), mission_type=FENCE)
-            for i, (lat, lon) in enumerate(vertices_deg)]
+        raise MissionTransferError(
+            f"a fence polygon needs at least 3 vertices, got {len(vertices_deg)}"
+        )
+    command = (
+        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        if inclusion
+        else mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+    )
+    return [
+        MissionItem.at(
+            first_seq + i,
+            command,
+            lat,
+            lon,
+            0.0,
+            frame=mavlink.MAV_FRAME_GLOBAL,
+            params=(len(vertices_deg),),
+            mission_type=FENCE,
+        )
+        for i, (lat, lon) in enumerate(vertices_deg)
+    ]

@@ -1,4 +1,4 @@
-"""Flight modes: PX4 custom_mode encoding and ArduPilot Copter mode numbers, both ways, and set_mode.
+"""Flight modes: PX4 custom_mode encoding, ArduPilot Copter mode numbers (both ways), set_mode.
 
 PX4 packs custom_mode = main_mode << 16 | sub_mode << 24. ArduPilot Copter's custom_mode is the
 mode number. Flavor-neutral aliases (lower case: offboard, mission, hold, takeoff, land, rtl,
@@ -16,18 +16,49 @@ from .commands import CommandError, command_long
 from .connection import ARDUPILOT, PX4, MavlinkConnection
 
 PX4_MODES: dict[str, tuple[int, int]] = {
-    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0),
-    "AUTO.READY": (4, 1), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
-    "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "AUTO.FOLLOW_TARGET": (4, 8), "AUTO.PRECLAND": (4, 9),
-    "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
+    "MANUAL": (1, 0),
+    "ALTCTL": (2, 0),
+    "POSCTL": (3, 0),
+    "AUTO.READY": (4, 1),
+    "AUTO.TAKEOFF": (4, 2),
+    "AUTO.LOITER": (4, 3),
+    "AUTO.MISSION": (4, 4),
+    "AUTO.RTL": (4, 5),
+    "AUTO.LAND": (4, 6),
+    "AUTO.FOLLOW_TARGET": (4, 8),
+    "AUTO.PRECLAND": (4, 9),
+    "ACRO": (5, 0),
+    "OFFBOARD": (6, 0),
+    "STABILIZED": (7, 0),
 }
 """PX4 mode name -> (main mode, sub mode)."""
 
 ARDUPILOT_COPTER_MODES: dict[str, int] = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-    "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21,
-    "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27,
+    "STABILIZE": 0,
+    "ACRO": 1,
+    "ALT_HOLD": 2,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "CIRCLE": 7,
+    "LAND": 9,
+    "DRIFT": 11,
+    "SPORT": 13,
+    "FLIP": 14,
+    "AUTOTUNE": 15,
+    "POSHOLD": 16,
+    "BRAKE": 17,
+    "THROW": 18,
+    "AVOID_ADSB": 19,
+    "GUIDED_NOGPS": 20,
+    "SMART_RTL": 21,
+    "FLOWHOLD": 22,
+    "FOLLOW": 23,
+    "ZIGZAG": 24,
+    "SYSTEMID": 25,
+    "AUTOROTATE": 26,
+    "AUTO_RTL": 27,
 }
 """ArduPilot Copter mode name -> custom_mode."""
 
@@ -52,7 +83,9 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
 def resolve_mode(flavor: str | None, name: str) -> str:
     """The flavor's own mode name for `name` (a mode of that flavor in any case, or an alias)."""
     if flavor not in (PX4, ARDUPILOT):
-        raise LinkError(f"mode {name!r}: flight modes are known only for PX4 and ArduPilot, not {flavor}")
+        raise LinkError(
+            f"mode {name!r}: flight modes are known only for PX4 and ArduPilot, not {flavor}"
+        )
     table = PX4_MODES if flavor == PX4 else ARDUPILOT_COPTER_MODES
     upper = name.upper()
     if upper in table:
@@ -60,8 +93,10 @@ def resolve_mode(flavor: str | None, name: str) -> str:
     alias = MODE_ALIASES.get(name.lower())
     if alias is not None:
         return alias[flavor]
-    raise LinkError(f"unknown {flavor} mode {name!r} (known: {', '.join(table)}; aliases: "
-                    f"{', '.join(MODE_ALIASES)})")
+    raise LinkError(
+        f"unknown {flavor} mode {name!r} (known: {', '.join(table)}; aliases: "
+        f"{', '.join(MODE_ALIASES)})"
+    )
 
 
 def custom_mode(flavor: str | None, name: str) -> int:
@@ -110,15 +145,20 @@ async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0
         deadline = loop.time() + conn.wall_s(timeout_s)
         while True:
             if fallback:
-                conn.send(mavlink.MAVLink_set_mode_message(
-                    conn.target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, value))
+                conn.send(
+                    mavlink.MAVLink_set_mode_message(
+                        conn.target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, value
+                    )
+                )
             remaining = deadline - loop.time()
-            beat = await beats.get(min(remaining, conn.wall_s(0.5, 0.01)) if fallback else remaining,
-                                   in_mode)
+            beat = await beats.get(
+                min(remaining, conn.wall_s(0.5, 0.01)) if fallback else remaining, in_mode
+            )
             if beat is not None:
                 return mode
             if loop.time() >= deadline:
                 current = conn.last_heartbeat
                 now = mode_name(flavor, current.custom_mode) if current is not None else "unknown"
-                raise LinkError(f"mode {mode} not confirmed by HEARTBEAT within {timeout_s:g} s (mode: {now})")
-
+                raise LinkError(
+                    f"mode {mode} not confirmed by HEARTBEAT within {timeout_s:g} s (mode: {now})"
+                )

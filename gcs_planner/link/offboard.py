@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .connection import MavlinkConnection, Message
+from .connection import MavlinkConnection, Message, cancel_tasks
 
 IGNORE_POSITION = 0b000000000111
 IGNORE_VELOCITY = 0b000000111000
@@ -24,7 +24,9 @@ IGNORE_ACCELERATION = 0b000111000000
 IGNORE_YAW = 0b010000000000
 IGNORE_YAW_RATE = 0b100000000000
 TYPE_MASK_VELOCITY_YAW_RATE = IGNORE_POSITION | IGNORE_ACCELERATION | IGNORE_YAW  # 1479
-TYPE_MASK_VELOCITY = TYPE_MASK_VELOCITY_YAW_RATE | IGNORE_YAW_RATE  # 3527, ArduPilot's "velocity only"
+TYPE_MASK_VELOCITY = (
+    TYPE_MASK_VELOCITY_YAW_RATE | IGNORE_YAW_RATE
+)  # 3527, ArduPilot's "velocity only"
 TYPE_MASK_POSITION_YAW = IGNORE_VELOCITY | IGNORE_ACCELERATION | IGNORE_YAW_RATE  # 2552
 TYPE_MASK_POSITION = TYPE_MASK_POSITION_YAW | IGNORE_YAW  # 3576
 
@@ -62,8 +64,9 @@ class PositionNed:
 Setpoint = VelocityNed | VelocityBody | PositionNed
 
 
-def setpoint_message(setpoint: Setpoint, target_system: int, target_component: int,
-                     time_boot_ms: int) -> Message:
+def setpoint_message(
+    setpoint: Setpoint, target_system: int, target_component: int, time_boot_ms: int
+) -> Message:
     """The SET_POSITION_TARGET_LOCAL_NED message for a setpoint."""
     position = velocity = (0.0, 0.0, 0.0)
     yaw = yaw_rate = 0.0
@@ -85,8 +88,19 @@ def setpoint_message(setpoint: Setpoint, target_system: int, target_component: i
     if not all(math.isfinite(v) for v in (*position, *velocity, yaw, yaw_rate)):
         raise ValueError(f"setpoint must be finite: {setpoint}")
     return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms, target_system, target_component, frame, mask,
-        *position, *velocity, 0.0, 0.0, 0.0, yaw, yaw_rate)
+        time_boot_ms,
+        target_system,
+        target_component,
+        frame,
+        mask,
+        *position,
+        *velocity,
+        0.0,
+        0.0,
+        0.0,
+        yaw,
+        yaw_rate,
+    )
 
 
 class OffboardStreamer:
@@ -95,8 +109,9 @@ class OffboardStreamer:
     `async with OffboardStreamer(conn, rate_hz=20, initial=VelocityNed(0, 0, 0, 0)) as stream:`
     """
 
-    def __init__(self, conn: MavlinkConnection, rate_hz: float = 20.0,
-                 initial: Setpoint | None = None) -> None:
+    def __init__(
+        self, conn: MavlinkConnection, rate_hz: float = 20.0, initial: Setpoint | None = None
+    ) -> None:
         if rate_hz < 10:
             raise ValueError("stream setpoints at 10 Hz or more")
         self.conn = conn
@@ -129,22 +144,17 @@ class OffboardStreamer:
                 wait = period
             await asyncio.sleep(wait)  # until the next re-send is due
 
-    async def start(self) -> "OffboardStreamer":
+    async def start(self) -> OffboardStreamer:
         if self._task is None:
             self._send()
             self._task = asyncio.create_task(self._run(), name="offboard-streamer")
         return self
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
+        await cancel_tasks(self._task)
+        self._task = None
 
-    async def __aenter__(self) -> "OffboardStreamer":
+    async def __aenter__(self) -> OffboardStreamer:
         return await self.start()
 
     async def __aexit__(self, *exc: object) -> None:

@@ -9,8 +9,9 @@ the next update of a field and returns it.
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -92,14 +93,32 @@ class MissionProgress:
     state: int | None
 
 
-FIELDS = ("local_position", "global_position", "home", "attitude", "battery", "gps", "armed",
-          "mode", "system_status", "landed_state", "mission", "reached")
+FIELDS = (
+    "local_position",
+    "global_position",
+    "home",
+    "attitude",
+    "battery",
+    "gps",
+    "armed",
+    "mode",
+    "system_status",
+    "landed_state",
+    "mission",
+    "reached",
+)
 """Names `Telemetry.next` accepts."""
 
 DEFAULT_RATES_HZ: dict[str, float] = {
-    "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0,
-    "SYS_STATUS": 2.0, "BATTERY_STATUS": 1.0, "GPS_RAW_INT": 2.0, "EXTENDED_SYS_STATE": 2.0,
-    "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE": 50.0,
+    "SYS_STATUS": 2.0,
+    "BATTERY_STATUS": 1.0,
+    "GPS_RAW_INT": 2.0,
+    "EXTENDED_SYS_STATE": 2.0,
+    "HOME_POSITION": 0.5,
+    "MISSION_CURRENT": 2.0,
 }
 """What the agent needs, in vehicle-time Hz (ArduPilot streams nothing until asked)."""
 
@@ -124,7 +143,7 @@ class Telemetry:
         self.system_status: int | None = None
         """MAV_STATE of the autopilot's HEARTBEAT (3 standby, 4 active, 5 critical...)."""
         self.landed_state: int | None = None
-        """MAV_LANDED_STATE from EXTENDED_SYS_STATE (1 on ground, 2 in air, 3 takeoff, 4 landing)."""
+        """MAV_LANDED_STATE of EXTENDED_SYS_STATE (1 on ground, 2 in air, 3 takeoff, 4 landing)."""
         self.mission: MissionProgress | None = None
         self.reached: list[int] = []
         """MISSION_ITEM_REACHED seqs in arrival order, each once (PX4 repeats them)."""
@@ -142,7 +161,7 @@ class Telemetry:
         """Stop listening."""
         self._remove()
 
-    def __enter__(self) -> "Telemetry":
+    def __enter__(self) -> Telemetry:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -176,8 +195,10 @@ class Telemetry:
         self._waiters.setdefault(field, []).append(future)
         try:
             return await asyncio.wait_for(future, timeout)
-        except (asyncio.TimeoutError, TimeoutError):
-            raise LinkError(f"no {field} update from {self.conn.url} within {timeout:g} s") from None
+        except TimeoutError:
+            raise LinkError(
+                f"no {field} update from {self.conn.url} within {timeout:g} s"
+            ) from None
         finally:
             waiters = self._waiters.get(field, [])
             if future in waiters:
@@ -213,19 +234,34 @@ class Telemetry:
 
     def _local_position(self, m: Message) -> None:
         self._clock(m.time_boot_ms)
-        self._publish("local_position", LocalPosition(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+        self._publish(
+            "local_position", LocalPosition(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        )
 
     def _global_position(self, m: Message) -> None:
         self._clock(m.time_boot_ms)
         heading = None if m.hdg == 65535 else m.hdg / 100.0
-        self._publish("global_position", GlobalPosition(
-            m.time_boot_ms, m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0, m.relative_alt / 1000.0,
-            m.vx / 100.0, m.vy / 100.0, m.vz / 100.0, heading))
+        self._publish(
+            "global_position",
+            GlobalPosition(
+                m.time_boot_ms,
+                m.lat / 1e7,
+                m.lon / 1e7,
+                m.alt / 1000.0,
+                m.relative_alt / 1000.0,
+                m.vx / 100.0,
+                m.vy / 100.0,
+                m.vz / 100.0,
+                heading,
+            ),
+        )
 
     def _attitude(self, m: Message) -> None:
         self._clock(m.time_boot_ms)
-        self._publish("attitude", Attitude(m.time_boot_ms, m.roll, m.pitch, m.yaw,
-                                           m.rollspeed, m.pitchspeed, m.yawspeed))
+        self._publish(
+            "attitude",
+            Attitude(m.time_boot_ms, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed),
+        )
 
     def _home(self, m: Message) -> None:
         self._publish("home", Home(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0))
@@ -247,7 +283,8 @@ class Telemetry:
             None if voltage is None else voltage / 1000.0,
             None if current is None else current / 100.0,
             None if remaining is None else remaining / 100.0,
-            None if previous is None else previous.consumed_energy_j)
+            None if previous is None else previous.consumed_energy_j,
+        )
         self._power(battery.voltage_v, battery.current_a)
         self._publish("battery", battery)
 
@@ -257,9 +294,12 @@ class Telemetry:
         current = _or_none(m.current_battery, -1)
         remaining = _or_none(m.battery_remaining, -1)
         energy = _or_none(m.energy_consumed, -1)
-        battery = Battery(voltage, None if current is None else current / 100.0,
-                          None if remaining is None else remaining / 100.0,
-                          None if energy is None else energy * 100.0)
+        battery = Battery(
+            voltage,
+            None if current is None else current / 100.0,
+            None if remaining is None else remaining / 100.0,
+            None if energy is None else energy * 100.0,
+        )
         self._power(battery.voltage_v, battery.current_a)
         self._publish("battery", battery)
 
@@ -273,8 +313,9 @@ class Telemetry:
     def _mission_current(self, m: Message) -> None:
         total = getattr(m, "total", None)
         state = getattr(m, "mission_state", None)
-        progress = MissionProgress(m.seq, None if total in (None, 65535) else total,
-                                   None if state in (None, 0) else state)
+        progress = MissionProgress(
+            m.seq, None if total in (None, 65535) else total, None if state in (None, 0) else state
+        )
         if progress != self.mission:
             self._publish("mission", progress)
 
@@ -298,8 +339,9 @@ _HANDLERS = {
 }
 
 
-async def request_intervals(conn: MavlinkConnection,
-                            rates_hz: Mapping[str, float] = DEFAULT_RATES_HZ) -> dict[str, str]:
+async def request_intervals(
+    conn: MavlinkConnection, rates_hz: Mapping[str, float] = DEFAULT_RATES_HZ
+) -> dict[str, str]:
     """Ask for each message at its rate with MAV_CMD_SET_MESSAGE_INTERVAL. A refusal of one message
     does not stop the others; returns {message: MAV_RESULT name or "no ack"} for those refused."""
     refused: dict[str, str] = {}
@@ -309,4 +351,3 @@ async def request_intervals(conn: MavlinkConnection,
         except CommandError as exc:
             refused[name] = "no ack" if exc.result is None else result_name(exc.result)
     return refused
-

@@ -12,7 +12,7 @@ import asyncio
 import os
 import socket
 from collections import deque
-from typing import Awaitable, Callable
+from collections.abc import Awaitable, Callable
 
 from ..errors import LinkError
 from .urls import LinkUrl, parse_url
@@ -114,7 +114,7 @@ class Transport:
 
 
 class _DatagramProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: "UdpTransport") -> None:
+    def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
@@ -126,7 +126,7 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
 
 
 class UdpTransport(Transport):
-    """udpin: bind HOST:PORT, reply to the last sender. udpout: send to HOST:PORT from an ephemeral port."""
+    """udpin: bind HOST:PORT, reply to the last sender; udpout: send to HOST:PORT."""
 
     def __init__(self, url: LinkUrl) -> None:
         super().__init__(url)
@@ -146,18 +146,23 @@ class UdpTransport(Transport):
             local = ("::" if family == socket.AF_INET6 else "0.0.0.0", 0)
         try:
             self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _DatagramProtocol(self), local_addr=local)
+                lambda: _DatagramProtocol(self), local_addr=local
+            )
         except OSError as exc:
             raise LinkError(f"cannot open {self.url}: {_reason(exc)}") from None
         try:
             # A burst (a vehicle catching up after a stall) must not overflow the default buffer.
             self._transport.get_extra_info("socket").setsockopt(
-                socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RECEIVE_BUFFER)
+                socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RECEIVE_BUFFER
+            )
         except OSError:
             pass  # the system's limit applies
         host, port = self.local_address
-        self.status = f"listening on {host}:{port}, nothing received" if self.url.listens \
+        self.status = (
+            f"listening on {host}:{port}, nothing received"
+            if self.url.listens
             else f"sending to {self.url}"
+        )
 
     @property
     def connected(self) -> bool:
@@ -192,7 +197,7 @@ class UdpTransport(Transport):
 
 
 class _StreamProtocol(asyncio.Protocol):
-    def __init__(self, owner: "_StreamTransport") -> None:
+    def __init__(self, owner: _StreamTransport) -> None:
         self.owner = owner
         self.transport: asyncio.Transport | None = None
 
@@ -253,13 +258,15 @@ class _StreamTransport(Transport):
 
 
 class TcpOutTransport(_StreamTransport):
-    """Connect to HOST:PORT; reconnect with backoff (50 ms doubling to 2 s) whenever the peer goes away."""
+    """Connect to HOST:PORT; reconnect with backoff (50 ms doubling to 2 s) if the peer goes."""
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
 
         async def connect() -> None:
-            await loop.create_connection(lambda: _StreamProtocol(self), self.url.host, self.url.port)
+            await loop.create_connection(
+                lambda: _StreamProtocol(self), self.url.host, self.url.port
+            )
 
         self.status = f"connecting to {self.url}"
         self._task = asyncio.create_task(self._keep_connected(connect))
@@ -276,7 +283,8 @@ class TcpInTransport(_StreamTransport):
         loop = asyncio.get_running_loop()
         try:
             self._server = await loop.create_server(
-                lambda: _StreamProtocol(self), self.url.host, self.url.port)
+                lambda: _StreamProtocol(self), self.url.host, self.url.port
+            )
         except OSError as exc:
             raise LinkError(f"cannot listen on {self.url}: {_reason(exc)}") from None
         host, port = self.local_address

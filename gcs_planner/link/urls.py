@@ -14,12 +14,15 @@ Scheme = Literal["udpin", "udpout", "tcpin", "tcpout", "serial"]
 _ALIASES = {"udp": "udpin", "tcp": "tcpout"}
 _HOST_PORT = re.compile(r"^(?:\[(?P<v6>[0-9A-Fa-f:.]+)\]|(?P<host>[^:\[\]/]*)):(?P<port>\d{1,5})$")
 _DEVICE_BAUD = re.compile(r"^(?P<device>.+):(?P<baud>\d+)$")
-_EXPECTED = "expected udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT or serial:///dev/DEVICE:BAUD"
+_EXPECTED = (
+    "expected udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT or "
+    "serial:///dev/DEVICE:BAUD"
+)
 
 
 @dataclass(frozen=True)
 class LinkUrl:
-    """A parsed link address. For serial links `host` is the device path and `port` the baud rate."""
+    """A parsed link address; for serial links `host` is the device path and `port` the baud."""
 
     scheme: Scheme
     host: str
