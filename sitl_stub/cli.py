@@ -32,31 +32,21 @@ def _floats(count: tuple[int, ...], what: str):
     return parse
 
 
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability 0..1, got {text!r}")
-    return value
+def _number(low: float, high: float, what: str, low_open: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (low < value if low_open else low <= value) or not value <= high:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+    return parse
 
 
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not (value >= 0.0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _non_negative(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+_probability = _number(0.0, 1.0, "a probability 0..1")
+_non_negative = _number(0.0, 1e12, "a number >= 0")
+_positive = _number(0.0, 1e12, "a positive number", low_open=True)
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -68,6 +58,16 @@ def _param(text: str) -> tuple[str, float]:
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
     return name, number
+
+
+def _signing_key(text: str) -> bytes:
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise argparse.ArgumentTypeError("expected 64 hex digits (a 32-byte key)")
+    return key
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -115,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default hold)")
     parser.add_argument("--param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    parser.add_argument("--signing-key", type=_signing_key, metavar="HEX",
+                        help="MAVLink 2 signing secret, 64 hex digits: sign everything sent, "
+                             "drop unsigned input")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -145,7 +148,7 @@ def config_from_args(args: argparse.Namespace):
                                              args.latency_ms),
         wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
         log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
-        estimator_delay_s=args.estimator_delay, params=params)
+        estimator_delay_s=args.estimator_delay, params=params, signing_key=args.signing_key)
 
 
 def ready_line(sitl) -> str:

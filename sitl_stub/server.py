@@ -58,6 +58,8 @@ class SitlConfig:
     estimator_delay_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)
     vehicle: VehicleParams | None = None
+    signing_key: bytes | None = None
+    """MAVLink 2 signing secret (32 bytes): sign everything, drop unsigned input."""
 
 
 def build_settings(config: SitlConfig) -> AutopilotSettings:
@@ -70,6 +72,8 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
         raise SitlError("--speedup must be a positive number")
     if not config.physics_hz >= 100.0:
         raise SitlError("--physics-hz must be at least 100")
+    if config.signing_key is not None and len(config.signing_key) != 32:
+        raise SitlError("the signing key must be 32 bytes (64 hex digits)")
     grid, origin, flavor, spawn_xy, vehicle = FLAT, DEFAULT_HOME, None, (0.0, 0.0), VehicleParams()
     if config.mission is not None:
         world = load_mission_world(config.mission)
@@ -191,7 +195,8 @@ class Sitl:
         try:
             for url in self.config.urls:
                 endpoint = make_endpoint(url, self.config.system_id, self.config.faults,
-                                         self.config.seed, scale, self._on_message)
+                                         self.config.seed, scale, self._on_message,
+                                         self.config.signing_key)
                 await endpoint.start()
                 self.endpoints.append(endpoint)
                 self.autopilot.add_link(endpoint)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import random
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +19,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .world import SitlError
 
+SIGNING_EPOCH_S = 1420070400
+"""MAVLink 2 signing timestamps count 10 us units from 2015-01-01."""
 TCP_BACKLOG_LIMIT = 1 << 20
 """Bytes queued for a TCP peer that does not read, beyond which its data is dropped."""
 REORDER_HOLD_S = 0.05
@@ -106,15 +109,26 @@ def parse_url(url: str) -> tuple[str, str, int]:
     return scheme, host or ("0.0.0.0" if scheme != "udpout" else "127.0.0.1"), port
 
 
+def signing_now() -> int:
+    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
 class Endpoint:
-    """Base link: sequence numbers, fault injection, per-peer parsers."""
+    """Base link: sequence numbers, fault injection, per-peer parsers, optional signing
+    (with a key, everything sent is signed and unsigned or badly signed input is dropped)."""
 
     def __init__(self, url: str, system_id: int, faults: FaultSettings, seed: int,
-                 time_scale: float, on_message: Callable[[Any, Peer], None]) -> None:
+                 time_scale: float, on_message: Callable[[Any, Peer], None],
+                 signing_key: bytes | None = None) -> None:
         self.url = url
         self.scheme, self.host, self.port = parse_url(url)
         self.encoder = mavlink.MAVLink(None, srcSystem=system_id,
                                        srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.signing_key = signing_key
+        if signing_key is not None:
+            self.encoder.signing.secret_key = signing_key
+            self.encoder.signing.sign_outgoing = True
+            self.encoder.signing.link_id = 1
         self.on_message = on_message
         self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
         self._in = FaultInjector(faults, random.Random(f"{seed}:{url}:in"), time_scale)
@@ -131,6 +145,8 @@ class Endpoint:
         targets = self._targets() if peer is None else [peer.address]
         if not targets:
             return
+        if self.signing_key is not None:
+            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, signing_now())
         data = msg.pack(self.encoder)
         for address in targets:
             self._out.push(data, lambda d, a=address: self._write(d, a))
@@ -144,6 +160,9 @@ class Endpoint:
         if parser is None:
             parser = self._parsers[address] = mavlink.MAVLink(None)
             parser.robust_parsing = True
+            if self.signing_key is not None:
+                parser.signing.secret_key = self.signing_key
+                parser.signing.timestamp = signing_now()
         try:
             messages = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input: drop it, keep going
@@ -280,7 +299,8 @@ class TcpServerEndpoint(Endpoint):
 
 
 def make_endpoint(url: str, system_id: int, faults: FaultSettings, seed: int,
-                  time_scale: float, on_message: Callable[[Any, Peer], None]) -> Endpoint:
+                  time_scale: float, on_message: Callable[[Any, Peer], None],
+                  signing_key: bytes | None = None) -> Endpoint:
     scheme, _, _ = parse_url(url)
     cls = TcpServerEndpoint if scheme == "tcpin" else UdpEndpoint
-    return cls(url, system_id, faults, seed, time_scale, on_message)
+    return cls(url, system_id, faults, seed, time_scale, on_message, signing_key)

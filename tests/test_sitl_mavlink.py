@@ -14,7 +14,8 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import numpy as np
 import pymap3d
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_stub import FaultSettings, SitlConfig, ThreadedSitl
 
@@ -54,6 +56,9 @@ class Gcs:
 
     def __init__(self, url: str, speedup: float = 1.0, sysid: int = 255) -> None:
         self.m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190)
+        # MAVLink 2 from the start (mavutil speaks 1 unless MAVLINK20 is set at import).
+        self.m.mav = mavlink2.MAVLink(self.m, srcSystem=sysid, srcComponent=190)
+        self.m.mav.robust_parsing = True
         self.sysid = sysid
         self.heartbeat_s = 1.0 / speedup
         self._next_heartbeat = 0.0
@@ -78,6 +83,12 @@ class Gcs:
             if msg is not None and msg.get_type() != "BAD_DATA":
                 self.log.append(msg)
                 return msg
+
+    def pump(self, seconds: float) -> None:
+        """Receive (and heartbeat) for a while."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.recv(end - time.monotonic())
 
     def wait(self, kind: str | tuple[str, ...], cond: Callable[[Any], bool] = lambda m: True,
              timeout: float = 10.0) -> Any:
@@ -115,8 +126,8 @@ class Gcs:
         raise AssertionError(f"no COMMAND_ACK for {command}")
 
     def set_mode(self, name: str) -> int:
-        autopilot = self.wait("HEARTBEAT").autopilot
-        if autopilot == M.MAV_AUTOPILOT_PX4:
+        heartbeats = self.seen("HEARTBEAT") or [self.wait("HEARTBEAT")]
+        if heartbeats[-1].autopilot == M.MAV_AUTOPILOT_PX4:
             base, main, sub = mavutil.px4_map[name]
             return self.command(M.MAV_CMD_DO_SET_MODE, base, main, sub)
         number = {v: k for k, v in mavutil.mode_mapping_acm.items()}[name]
@@ -206,6 +217,17 @@ def stub(flavor: str = "px4", speedup: float = 20.0, url: str = "udpin://127.0.0
     return ThreadedSitl(SitlConfig(urls=(url,), flavor=flavor, speedup=speedup, **kwargs))
 
 
+@contextmanager
+def session(flavor: str = "px4", speedup: float = 20.0, **kwargs: Any) -> Iterator[tuple]:
+    """A threaded stub on udpin and a Gcs talking to it: yields (sitl, gcs)."""
+    with stub(flavor, speedup, **kwargs) as sitl:
+        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup)
+        try:
+            yield sitl, gcs
+        finally:
+            gcs.close()
+
+
 def mission_items(flavor: str) -> list[tuple]:
     rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     items = [
@@ -270,70 +292,66 @@ def test_several_ground_stations_at_once():
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_mission_upload_download_and_flight(flavor: str):
     items = mission_items(flavor)
-    with stub(flavor, speedup=10.0, estimator_delay_s=3.0) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            if flavor == "ardupilot":
-                time.sleep(0.3)
-                assert {m.get_type() for m in gcs.log} == {"HEARTBEAT"}  # nothing unasked
-                gcs.request_streams(10, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                    M.MAVLINK_MSG_ID_MISSION_CURRENT,
-                                    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
-            seen: list[str] = []
-            assert gcs.upload(items, seen=seen) == M.MAV_MISSION_ACCEPTED
-            if flavor == "px4":
-                assert seen[0] == "MISSION_REQUEST" and set(seen[1:]) == {"MISSION_REQUEST_INT"}
-            else:
-                assert set(seen) == {"MISSION_REQUEST"}
-            back = gcs.download()
-            assert len(back) == len(items)
-            for got, sent in list(zip(back, items))[1 if flavor == "ardupilot" else 0:]:
-                assert (got.command, got.x, got.y, got.z) == (sent[1], sent[6], sent[7], sent[8])
-                if got.command != M.MAV_CMD_DO_CHANGE_SPEED:
-                    expected = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT if flavor == "ardupilot"
-                                else sent[0])
-                    assert got.frame == expected
-            if flavor == "ardupilot":
-                home = back[0]
-                assert (home.x, home.y) == latlon(0, 0) and home.frame == M.MAV_FRAME_GLOBAL
-                assert gcs.set_mode("AUTO") == 0
-                assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-                assert gcs.set_mode("GUIDED") == 0
-                gcs.arm()
-                assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
-                gcs.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 4500)
-                assert gcs.set_mode("AUTO") == 0
-            else:
-                gcs.wait("MISSION_CURRENT", lambda m: m.total == len(items))
-                assert not sitl.armed
-                gcs.arm()  # MISSION_START arms too; arming first checks the estimator wait
-                assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == 0
-            reached: list[int] = []
-            last = len(items) - 1
-            deadline = time.monotonic() + 30
-            while last not in reached and time.monotonic() < deadline:
-                msg = gcs.wait("MISSION_ITEM_REACHED", timeout=30)
-                if msg.seq not in reached:
-                    reached.append(msg.seq)
-            assert reached == nav_seqs(items)
-            speeds = [math.hypot(m.vx, m.vy) / 100 for m in gcs.seen("GLOBAL_POSITION_INT")]
-            assert 7.0 < max(speeds) <= 8.05  # the DO_CHANGE_SPEED item: 8 m/s, not 5
-            gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
-            lat, lon = latlon(0, 30)
-            final = gcs.wait("GLOBAL_POSITION_INT",  # hovering at the last item (0.2 m)
-                             lambda m: abs(m.lat - lat) < 20 and abs(m.lon - lon) < 20)
-            assert final.relative_alt == pytest.approx(15000, abs=300)
-            assert sitl.position_enu == pytest.approx([0.0, 30.0, 15.0], abs=0.5)
-            if flavor == "px4":
-                assert gcs.mode_now() == "LOITER"
-                assert gcs.seen("STATUSTEXT", lambda m: "Mission finished" in m.text)
-                gcs.wait("MISSION_ITEM_REACHED", lambda m: m.seq == last, timeout=5)
-                assert len(gcs.seen("MISSION_ITEM_REACHED", lambda m: m.seq == last)) >= 2
-            else:
-                assert gcs.mode_now() == "AUTO" and sitl.armed
-        finally:
-            gcs.close()
+    with session(flavor, speedup=10.0, estimator_delay_s=3.0) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        if flavor == "ardupilot":
+            time.sleep(0.3)
+            assert {m.get_type() for m in gcs.log} == {"HEARTBEAT"}  # nothing unasked
+            gcs.request_streams(10, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                M.MAVLINK_MSG_ID_MISSION_CURRENT,
+                                M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+        seen: list[str] = []
+        assert gcs.upload(items, seen=seen) == M.MAV_MISSION_ACCEPTED
+        if flavor == "px4":
+            assert seen[0] == "MISSION_REQUEST" and set(seen[1:]) == {"MISSION_REQUEST_INT"}
+        else:
+            assert set(seen) == {"MISSION_REQUEST"}
+        back = gcs.download()
+        assert len(back) == len(items)
+        for got, sent in list(zip(back, items))[1 if flavor == "ardupilot" else 0:]:
+            assert (got.command, got.x, got.y, got.z) == (sent[1], sent[6], sent[7], sent[8])
+            if got.command != M.MAV_CMD_DO_CHANGE_SPEED:
+                expected = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT if flavor == "ardupilot"
+                            else sent[0])
+                assert got.frame == expected
+        if flavor == "ardupilot":
+            home = back[0]
+            assert (home.x, home.y) == latlon(0, 0) and home.frame == M.MAV_FRAME_GLOBAL
+            assert gcs.set_mode("AUTO") == 0
+            assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+            assert gcs.set_mode("GUIDED") == 0
+            gcs.arm()
+            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
+            gcs.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 4500)
+            assert gcs.set_mode("AUTO") == 0
+        else:
+            gcs.wait("MISSION_CURRENT", lambda m: m.total == len(items))
+            assert not sitl.armed
+            gcs.arm()  # MISSION_START arms too; arming first checks the estimator wait
+            assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == 0
+        reached: list[int] = []
+        last = len(items) - 1
+        deadline = time.monotonic() + 30
+        while last not in reached and time.monotonic() < deadline:
+            msg = gcs.wait("MISSION_ITEM_REACHED", timeout=30)
+            if msg.seq not in reached:
+                reached.append(msg.seq)
+        assert reached == nav_seqs(items)
+        speeds = [math.hypot(m.vx, m.vy) / 100 for m in gcs.seen("GLOBAL_POSITION_INT")]
+        assert 7.0 < max(speeds) <= 8.05  # the DO_CHANGE_SPEED item: 8 m/s, not 5
+        gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
+        lat, lon = latlon(0, 30)
+        final = gcs.wait("GLOBAL_POSITION_INT",  # hovering at the last item (0.2 m)
+                         lambda m: abs(m.lat - lat) < 20 and abs(m.lon - lon) < 20)
+        assert final.relative_alt == pytest.approx(15000, abs=300)
+        assert sitl.position_enu == pytest.approx([0.0, 30.0, 15.0], abs=0.5)
+        if flavor == "px4":
+            assert gcs.mode_now() == "LOITER"
+            assert gcs.seen("STATUSTEXT", lambda m: "Mission finished" in m.text)
+            gcs.wait("MISSION_ITEM_REACHED", lambda m: m.seq == last, timeout=5)
+            assert len(gcs.seen("MISSION_ITEM_REACHED", lambda m: m.seq == last)) >= 2
+        else:
+            assert gcs.mode_now() == "AUTO" and sitl.armed
 
 
 def test_fence_and_rally_lists_and_vehicle_side_retries():
@@ -341,74 +359,62 @@ def test_fence_and_rally_lists_and_vehicle_side_retries():
               *latlon(x, y), 0.0) for x, y in ((-50, -50), (50, -50), (50, 50), (-50, 50))]
     rally = [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0, 0, 0, 0,
               *latlon(10, 10), 20.0)]
-    with stub("px4", speedup=20.0) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=20.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            assert gcs.upload(mission_items("px4")) == M.MAV_MISSION_ACCEPTED
-            assert gcs.upload(fence, mission_type=M.MAV_MISSION_TYPE_FENCE) == 0
-            assert gcs.upload(rally, mission_type=M.MAV_MISSION_TYPE_RALLY) == 0
-            assert gcs.upload(fence[:1] + [(0, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0.0)],
-                              mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_UNSUPPORTED
-            back = gcs.download(M.MAV_MISSION_TYPE_FENCE)
-            assert [(b.command, b.x, b.y) for b in back] == [(f[1], f[6], f[7]) for f in fence]
-            assert len(gcs.download(M.MAV_MISSION_TYPE_RALLY)) == 1
-            assert len(gcs.download()) == len(mission_items("px4"))  # the mission is untouched
-            gcs.m.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_FENCE)
-            assert gcs.wait("MISSION_ACK", lambda m: m.mission_type == 1).type == 0
-            assert gcs.download(M.MAV_MISSION_TYPE_FENCE) == []
-            # A GCS that never answers: 1 request + 5 retries 1.5 s apart, then cancelled.
-            before = len(gcs.log)
-            gcs.m.mav.mission_count_send(1, 1, 3, 0)
-            ack = gcs.wait("MISSION_ACK", timeout=5)
-            assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
-            requests = [m for m in gcs.log[before:] if m.get_type() == "MISSION_REQUEST"]
-            assert {m.seq for m in requests} == {0}
-            assert len(requests) == 6
-            gaps = np.diff([m._timestamp for m in requests]) * 20.0  # wall -> simulated s
-            assert np.all((gaps > 1.0) & (gaps < 2.5))
-            assert len(gcs.download()) == len(mission_items("px4"))  # still the old mission
-        finally:
-            gcs.close()
+    with session("px4", speedup=20.0) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        assert gcs.upload(mission_items("px4")) == M.MAV_MISSION_ACCEPTED
+        assert gcs.upload(fence, mission_type=M.MAV_MISSION_TYPE_FENCE) == 0
+        assert gcs.upload(rally, mission_type=M.MAV_MISSION_TYPE_RALLY) == 0
+        assert gcs.upload(fence[:1] + [(0, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0.0)],
+                          mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_UNSUPPORTED
+        back = gcs.download(M.MAV_MISSION_TYPE_FENCE)
+        assert [(b.command, b.x, b.y) for b in back] == [(f[1], f[6], f[7]) for f in fence]
+        assert len(gcs.download(M.MAV_MISSION_TYPE_RALLY)) == 1
+        assert len(gcs.download()) == len(mission_items("px4"))  # the mission is untouched
+        gcs.m.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_FENCE)
+        assert gcs.wait("MISSION_ACK", lambda m: m.mission_type == 1).type == 0
+        assert gcs.download(M.MAV_MISSION_TYPE_FENCE) == []
+        # A GCS that never answers: 1 request + 5 retries 1.5 s apart, then cancelled.
+        before = len(gcs.log)
+        gcs.m.mav.mission_count_send(1, 1, 3, 0)
+        ack = gcs.wait("MISSION_ACK", timeout=5)
+        assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
+        requests = [m for m in gcs.log[before:] if m.get_type() == "MISSION_REQUEST"]
+        assert {m.seq for m in requests} == {0}
+        assert len(requests) == 6
+        gaps = np.diff([m._timestamp for m in requests]) * 20.0  # wall -> simulated s
+        assert np.all((gaps > 1.0) & (gaps < 2.5))
+        assert len(gcs.download()) == len(mission_items("px4"))  # still the old mission
 
 
 def test_px4_mission_start_waits_for_activation_and_arms():
     items = mission_items("px4")[:2]
-    with stub("px4", speedup=2.0, estimator_delay_s=0.5) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=2.0)
-        try:
-            gcs.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health
-                     & M.MAV_SYS_STATUS_PREARM_CHECK, timeout=5)
-            assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
-            assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_DENIED
-            gcs.wait("MISSION_CURRENT", lambda m: m.total == len(items), timeout=5)
-            assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
-            gcs.wait("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            assert sitl.mode == "AUTO.MISSION"
-        finally:
-            gcs.close()
+    with session("px4", speedup=2.0, estimator_delay_s=0.5) as (sitl, gcs):
+        gcs.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health
+                 & M.MAV_SYS_STATUS_PREARM_CHECK, timeout=5)
+        assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
+        assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_DENIED
+        gcs.wait("MISSION_CURRENT", lambda m: m.total == len(items), timeout=5)
+        assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+        gcs.wait("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert sitl.mode == "AUTO.MISSION"
 
 
 def test_ardupilot_refuses_local_frames_and_waits_for_its_estimator():
-    with stub("ardupilot", speedup=10.0, estimator_delay_s=5.0) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            gcs.request_streams(5, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
-            early = gcs.wait("GLOBAL_POSITION_INT")
-            assert early.lat == 0 and early.lon == 0 and sitl.sim_time_s < 5.0
-            assert gcs.set_mode("GUIDED") != 0  # needs a position estimate
-            assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-            assert gcs.seen("STATUSTEXT", lambda m: "Need Position Estimate" in m.text)
-            local = [(M.MAV_FRAME_GLOBAL, 16, 0, 0, 0, 0, 0, 0, 0.0),
-                     (M.MAV_FRAME_LOCAL_NED, 16, 0, 0, 0, 0, 10000, 0, -10.0)]
-            assert gcs.upload(local) == M.MAV_MISSION_UNSUPPORTED_FRAME
-            gcs.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=5)
-            gcs.arm(timeout=5)
-            gcs.wait("STATUSTEXT", lambda m: "Disarming" in m.text, timeout=5)  # 10 s, no takeoff
-            assert not sitl.armed and 14.0 < sitl.sim_time_s < 25.0
-        finally:
-            gcs.close()
+    with session("ardupilot", speedup=10.0, estimator_delay_s=5.0) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        gcs.request_streams(5, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+        early = gcs.wait("GLOBAL_POSITION_INT")
+        assert early.lat == 0 and early.lon == 0 and sitl.sim_time_s < 5.0
+        assert gcs.set_mode("GUIDED") != 0  # needs a position estimate
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+        assert gcs.seen("STATUSTEXT", lambda m: "Need Position Estimate" in m.text)
+        local = [(M.MAV_FRAME_GLOBAL, 16, 0, 0, 0, 0, 0, 0, 0.0),
+                 (M.MAV_FRAME_LOCAL_NED, 16, 0, 0, 0, 0, 10000, 0, -10.0)]
+        assert gcs.upload(local) == M.MAV_MISSION_UNSUPPORTED_FRAME
+        gcs.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=5)
+        gcs.arm(timeout=5)
+        gcs.wait("STATUSTEXT", lambda m: "Disarming" in m.text, timeout=5)  # 10 s, no takeoff
+        assert not sitl.armed and 14.0 < sitl.sim_time_s < 25.0
 
 
 # ======================================================================================
@@ -423,151 +429,135 @@ def send_velocity(gcs: Gcs, frame: int, vn: float, ve: float, vd: float) -> None
 
 
 def test_px4_offboard_entry_rule_following_and_failsafe():
-    with stub("px4", speedup=5.0, estimator_delay_s=0.5) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=5.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            gcs.arm()
-            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2510.0) == 0
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -9.5, timeout=10)
-            assert gcs.set_mode("OFFBOARD") == M.MAV_RESULT_TEMPORARILY_REJECTED
-            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 0, 0)
-            assert gcs.set_mode("OFFBOARD") == M.MAV_RESULT_ACCEPTED
-            start, t0 = sitl.position_enu, sitl.sim_time_s
-            t_end = time.monotonic() + 1.0  # ~5 s simulated at 2 m/s north
-            while time.monotonic() < t_end:
-                send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 2.0, 0.0, 0.0)
-                gcs.recv(0.02)
-            moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
-            # The lag and the acceleration limit cost under a second of travel.
-            assert 2.0 * (elapsed - 1.0) < moved[1] < 2.0 * elapsed and abs(moved[0]) < 0.3
-            yaw = sitl.autopilot.state.yaw_rad  # px4 keeps its heading (yaw ignored)
-            start, t0 = sitl.position_enu, sitl.sim_time_s
-            t_end = time.monotonic() + 1.0
-            while time.monotonic() < t_end:
-                send_velocity(gcs, M.MAV_FRAME_BODY_NED, 0.0, 2.0, 0.0)  # to the right
-                gcs.recv(0.02)
-            moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
-            right = np.array([math.sin(yaw), -math.cos(yaw)])
-            assert 2.0 * (elapsed - 1.5) < moved[:2] @ right < 2.0 * elapsed
-            assert sitl.autopilot.state.yaw_rad == pytest.approx(yaw, abs=1e-6)
-            assert sitl.mode == "OFFBOARD"
-            gcs.wait("STATUSTEXT", lambda m: "offboard" in m.text, timeout=3)  # ~1 s sim
-            assert gcs.mode_now() == "LOITER"
-            hb = gcs.wait("HEARTBEAT")
-            assert hb.system_status == M.MAV_STATE_CRITICAL  # in failsafe until a new mode
-            stopped = sitl.position_enu
-            gcs.recv(0.6)
-            assert np.linalg.norm(sitl.position_enu - stopped) < 2.0
-        finally:
-            gcs.close()
+    with session("px4", speedup=5.0, estimator_delay_s=0.5) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        gcs.arm()
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2510.0) == 0
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -9.5, timeout=10)
+        assert gcs.set_mode("OFFBOARD") == M.MAV_RESULT_TEMPORARILY_REJECTED
+        send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 0, 0)
+        assert gcs.set_mode("OFFBOARD") == M.MAV_RESULT_ACCEPTED
+        start, t0 = sitl.position_enu, sitl.sim_time_s
+        t_end = time.monotonic() + 1.0  # ~5 s simulated at 2 m/s north
+        while time.monotonic() < t_end:
+            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 2.0, 0.0, 0.0)
+            gcs.recv(0.02)
+        moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
+        # The lag and the acceleration limit cost under a second of travel.
+        assert 2.0 * (elapsed - 1.0) < moved[1] < 2.0 * elapsed and abs(moved[0]) < 0.3
+        yaw = sitl.autopilot.state.yaw_rad  # px4 keeps its heading (yaw ignored)
+        start, t0 = sitl.position_enu, sitl.sim_time_s
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            send_velocity(gcs, M.MAV_FRAME_BODY_NED, 0.0, 2.0, 0.0)  # to the right
+            gcs.recv(0.02)
+        moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
+        right = np.array([math.sin(yaw), -math.cos(yaw)])
+        assert 2.0 * (elapsed - 1.5) < moved[:2] @ right < 2.0 * elapsed
+        assert sitl.autopilot.state.yaw_rad == pytest.approx(yaw, abs=1e-6)
+        assert sitl.mode == "OFFBOARD"
+        gcs.wait("STATUSTEXT", lambda m: "offboard" in m.text, timeout=3)  # ~1 s sim
+        assert gcs.mode_now() == "LOITER"
+        hb = gcs.wait("HEARTBEAT")
+        assert hb.system_status == M.MAV_STATE_CRITICAL  # in failsafe until a new mode
+        stopped = sitl.position_enu
+        gcs.pump(0.6)  # 3 s simulated holding
+        assert np.linalg.norm(sitl.position_enu - stopped) < 1.0 and sitl.armed
 
 
 def test_ardupilot_guided_velocity_stops_after_three_seconds():
-    with stub("ardupilot", speedup=5.0, estimator_delay_s=0.5) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=5.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            gcs.request_streams(10, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-            gcs.recv(0.3)
-            assert gcs.set_mode("GUIDED") == 0
-            gcs.arm()
-            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0) == 0
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -7.5, timeout=10)
-            send_velocity(gcs, M.MAV_FRAME_BODY_OFFSET_NED, 3.0, 0.0, 0.0)
-            sent_t = sitl.sim_time_s
-            gcs.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) > 2.5, timeout=3)
-            gcs.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) < 0.2, timeout=5)
-            assert 3.0 < sitl.sim_time_s - sent_t < 5.5
-            assert sitl.armed and sitl.mode == "GUIDED"
-        finally:
-            gcs.close()
+    with session("ardupilot", speedup=5.0, estimator_delay_s=0.5) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        gcs.request_streams(10, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        gcs.first("STATUSTEXT", lambda m: "is using GPS" in m.text)  # estimator ready
+        assert gcs.set_mode("GUIDED") == 0
+        gcs.arm()
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0) == 0
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -7.5, timeout=10)
+        send_velocity(gcs, M.MAV_FRAME_BODY_OFFSET_NED, 3.0, 0.0, 0.0)
+        sent_t = sitl.sim_time_s
+        gcs.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) > 2.5, timeout=3)
+        gcs.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) < 0.2, timeout=5)
+        assert 3.0 < sitl.sim_time_s - sent_t < 5.5
+        assert sitl.armed and sitl.mode == "GUIDED"
 
 
 # ======================================================================================
 # Commands, telemetry, parameters, failsafes
 # ======================================================================================
 def test_commands_acks_capabilities_rates_and_params():
-    with stub("px4", speedup=10.0, estimator_delay_s=0.5) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            assert gcs.command(31999) == M.MAV_RESULT_UNSUPPORTED
-            assert gcs.command(31999, use_int=True) == M.MAV_RESULT_UNSUPPORTED
-            assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                               use_int=True) == 0
-            caps = gcs.wait("AUTOPILOT_VERSION").capabilities
-            for bit in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
-                        M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-                        M.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
-                assert caps & bit
-            gcs.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health
-                     & M.MAV_SYS_STATUS_PREARM_CHECK)
-            assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
-            home = gcs.wait("HOME_POSITION")
-            assert (home.latitude, home.longitude) == latlon(0, 0)
-            gps = gcs.wait("GPS_RAW_INT")
-            assert gps.fix_type >= 3 and gps.satellites_visible >= 8
-            # Rates are in simulated time: 2 Hz asked -> 20 per wall second at speedup 10.
-            assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_BATTERY_STATUS,
-                               500_000) == 0
-            gcs.wait("BATTERY_STATUS")
-            n0, t0 = len(gcs.log), time.monotonic()
-            while time.monotonic() - t0 < 1.0:
-                gcs.recv(0.1)
-            count = sum(1 for m in gcs.log[n0:] if m.get_type() == "BATTERY_STATUS")
-            assert 14 <= count <= 26
-            # Parameters: list, set; the speed limit changes how fast the vehicle goes.
-            gcs.m.mav.param_request_list_send(1, 1)
-            names = {gcs.wait("PARAM_VALUE").param_id}
-            while len(names) < len(sitl.autopilot.params.values):
-                names.add(gcs.wait("PARAM_VALUE").param_id)
-            assert {"MPC_XY_VEL_MAX", "NAV_ACC_RAD", "COM_OBL_RC_ACT", "NAV_DLL_ACT"} <= names
-            gcs.m.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", 3.0, M.MAV_PARAM_TYPE_REAL32)
-            echo = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_XY_VEL_MAX")
-            assert echo.param_value == pytest.approx(3.0)
-            gcs.m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
-            value = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
-            assert value.param_type == M.MAV_PARAM_TYPE_INT32
-            assert int.from_bytes(np.float32(value.param_value).tobytes(), "little") == 5
-            gcs.arm()
-            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2505.0) == 0
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -4.5)
-            assert gcs.set_mode("POSCTL") == M.MAV_RESULT_TEMPORARILY_REJECTED  # no RC
-            for _ in range(5):
-                send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
-            assert gcs.set_mode("OFFBOARD") == 0
-            t_end = time.monotonic() + 0.8
-            while time.monotonic() < t_end:
-                send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
-                gcs.recv(0.02)
-            speed = gcs.wait("LOCAL_POSITION_NED").vx
-            assert speed == pytest.approx(3.0, abs=0.05)
-        finally:
-            gcs.close()
+    with session("px4", speedup=10.0, estimator_delay_s=0.5) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        assert gcs.command(31999) == M.MAV_RESULT_UNSUPPORTED
+        assert gcs.command(31999, use_int=True) == M.MAV_RESULT_UNSUPPORTED
+        assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                           use_int=True) == 0
+        caps = gcs.wait("AUTOPILOT_VERSION").capabilities
+        for bit in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                    M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                    M.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
+            assert caps & bit
+        gcs.wait("SYS_STATUS", lambda m: m.onboard_control_sensors_health
+                 & M.MAV_SYS_STATUS_PREARM_CHECK)
+        assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
+        home = gcs.wait("HOME_POSITION")
+        assert (home.latitude, home.longitude) == latlon(0, 0)
+        gps = gcs.wait("GPS_RAW_INT")
+        assert gps.fix_type >= 3 and gps.satellites_visible >= 8
+        # Rates are in simulated time: 2 Hz asked (PX4's default is 0.5 Hz).
+        assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_BATTERY_STATUS,
+                           500_000) == 0
+        gcs.wait("BATTERY_STATUS")
+        n0, t0 = len(gcs.log), sitl.sim_time_s
+        gcs.pump(1.0)
+        elapsed = sitl.sim_time_s - t0
+        count = sum(1 for m in gcs.log[n0:] if m.get_type() == "BATTERY_STATUS")
+        assert 2.0 * elapsed - 2 <= count <= 2.0 * elapsed + 1
+        # Parameters: list, set; the speed limit changes how fast the vehicle goes.
+        gcs.m.mav.param_request_list_send(1, 1)
+        names = {gcs.wait("PARAM_VALUE").param_id}
+        while len(names) < len(sitl.autopilot.params.values):
+            names.add(gcs.wait("PARAM_VALUE").param_id)
+        assert {"MPC_XY_VEL_MAX", "NAV_ACC_RAD", "COM_OBL_RC_ACT", "NAV_DLL_ACT"} <= names
+        gcs.m.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", 3.0, M.MAV_PARAM_TYPE_REAL32)
+        echo = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_XY_VEL_MAX")
+        assert echo.param_value == pytest.approx(3.0)
+        gcs.m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
+        value = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+        assert value.param_type == M.MAV_PARAM_TYPE_INT32
+        assert int.from_bytes(np.float32(value.param_value).tobytes(), "little") == 5
+        gcs.arm()
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2505.0) == 0
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -4.5)
+        assert gcs.set_mode("POSCTL") == M.MAV_RESULT_TEMPORARILY_REJECTED  # no RC
+        for _ in range(5):
+            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
+        assert gcs.set_mode("OFFBOARD") == 0
+        t_end = time.monotonic() + 0.8
+        while time.monotonic() < t_end:
+            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
+            gcs.recv(0.02)
+        speed = gcs.wait("LOCAL_POSITION_NED").vx
+        assert speed == pytest.approx(3.0, abs=0.05)
 
 
 def test_gcs_heartbeat_loss_triggers_rtl_and_landing():
-    with stub("px4", speedup=10.0, estimator_delay_s=0.5) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            gcs.arm()
-            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2508.0) == 0
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -7.5)
-            assert gcs.set_mode("LOITER") == 0
-            deadline = time.monotonic() + 5
-            while sitl.mode != "AUTO.RTL" and time.monotonic() < deadline:
-                gcs.m.recv_match(blocking=True, timeout=0.05)  # read, but no heartbeats
-            assert sitl.mode == "AUTO.RTL"
-            lost = [s for s in sitl.autopilot.statustexts if "GCS connection lost" in s.text]
-            assert len(lost) == 1
-            assert lost[0].t - sitl.autopilot.last_gcs_heartbeat_s == pytest.approx(10.0, abs=0.02)
-            gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-                     timeout=10)
-            assert sitl.position_enu == pytest.approx([0.0, 0.0, 0.0], abs=0.3)
-        finally:
-            gcs.close()
+    with session("px4", speedup=10.0, estimator_delay_s=0.5) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        gcs.arm()
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2508.0) == 0
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -7.5)
+        assert gcs.set_mode("LOITER") == 0
+        deadline = time.monotonic() + 5
+        while sitl.mode != "AUTO.RTL" and time.monotonic() < deadline:
+            gcs.m.recv_match(blocking=True, timeout=0.05)  # read, but no heartbeats
+        assert sitl.mode == "AUTO.RTL"
+        lost = [s for s in sitl.autopilot.statustexts if "GCS connection lost" in s.text]
+        assert len(lost) == 1
+        assert lost[0].t - sitl.autopilot.last_gcs_heartbeat_s == pytest.approx(10.0, abs=0.02)
+        gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+                 timeout=10)
+        assert sitl.position_enu == pytest.approx([0.0, 0.0, 0.0], abs=0.3)
 
 
 # ======================================================================================
@@ -576,19 +566,34 @@ def test_gcs_heartbeat_loss_triggers_rtl_and_landing():
 def test_mission_upload_survives_20_percent_loss_both_ways():
     faults = FaultSettings(loss=0.2, duplicate=0.05, reorder=0.05, latency_ms=20.0)
     items = mission_items("px4") * 4  # 20 items
-    with stub("px4", speedup=5.0, faults=faults, seed=3) as sitl:
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=5.0)
+    with session("px4", speedup=5.0, faults=faults, seed=3) as (sitl, gcs):
+        gcs.wait("HEARTBEAT")
+        assert gcs.upload(items, timeout=60) == M.MAV_MISSION_ACCEPTED
+        stored = sitl.autopilot.missions.items()
+        assert [(i.command, round(i.x * 1e7), round(i.y * 1e7), i.z) for i in stored] == \
+            [(it[1], it[6], it[7], it[8]) for it in items]
+        back = gcs.download(timeout=60)
+        assert [(b.command, b.x, b.y, b.z) for b in back] == \
+            [(it[1], it[6], it[7], it[8]) for it in items]
+
+
+def test_signed_link_answers_signed_frames_only():
+    key = bytes(range(32))
+    with stub("ardupilot", speedup=10.0, signing_key=key) as sitl:
+        signed = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0, sysid=250)
+        signed.m.setup_signing(key, sign_outgoing=True)
+        plain = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0, sysid=251)
         try:
-            gcs.wait("HEARTBEAT")
-            assert gcs.upload(items, timeout=60) == M.MAV_MISSION_ACCEPTED
-            stored = sitl.autopilot.missions.items()
-            assert [(i.command, round(i.x * 1e7), round(i.y * 1e7), i.z) for i in stored] == \
-                [(it[1], it[6], it[7], it[8]) for it in items]
-            back = gcs.download(timeout=60)
-            assert [(b.command, b.x, b.y, b.z) for b in back] == \
-                [(it[1], it[6], it[7], it[8]) for it in items]
+            assert signed.command(M.MAV_CMD_REQUEST_MESSAGE,
+                                  M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+            hb = signed.wait("HEARTBEAT")
+            assert hb._signed  # pymavlink verified the stub's signature
+            with pytest.raises(AssertionError):
+                plain.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                              tries=1)  # unsigned: dropped, never answered
         finally:
-            gcs.close()
+            signed.close()
+            plain.close()
 
 
 def test_garbage_bytes_do_not_disturb_the_stub():
@@ -616,30 +621,26 @@ def test_collision_with_a_building_is_reported_and_ends_the_flight(tmp_path: Pat
     (tmp_path / "m.yaml").write_text(
         "map: {image: block.png, resolution_m: 1.0, max_height_m: 30.0}\n"
         "start: [20.0, 30.0, 10.0]\ngoal: [70.0, 30.0, 10.0]\n")
-    with stub("px4", speedup=10.0, mission=tmp_path / "m.yaml", estimator_delay_s=0.5) as sitl:
+    with session("px4", speedup=10.0, mission=tmp_path / "m.yaml",
+                 estimator_delay_s=0.5) as (sitl, gcs):
         assert sitl.position_enu == pytest.approx([20.0, 30.0, 0.0])
-        gcs = Gcs(client_url(sitl.bound_urls[0]), speedup=10.0)
-        try:
-            gcs.wait("HEARTBEAT")
-            gcs.arm()
-            assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2510.0) == 0
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -9.5)
-            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 4.0, 0)
-            assert gcs.set_mode("OFFBOARD") == 0
-            deadline = time.monotonic() + 3
-            while sitl.collisions == 0 and time.monotonic() < deadline:
-                send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 4.0, 0)  # east, into the block
-                gcs.recv(0.02)
-            text = gcs.first("STATUSTEXT", lambda m: "Collision" in m.text, timeout=2)
-            assert text.severity == M.MAV_SEVERITY_CRITICAL
-            gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            assert sitl.collisions == 1 and not sitl.armed
-            x, _, z = sitl.position_enu
-            assert 39.0 < x < 39.6  # stopped at the wall (x 39.5), then fell to the ground
-            gcs.wait("LOCAL_POSITION_NED", lambda m: m.z > -0.01, timeout=5)
-            assert sitl.collisions == 1
-        finally:
-            gcs.close()
+        gcs.wait("HEARTBEAT")
+        gcs.arm()
+        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2510.0) == 0
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -9.5)
+        send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 4.0, 0)
+        assert gcs.set_mode("OFFBOARD") == 0
+        deadline = time.monotonic() + 3
+        while sitl.collisions == 0 and time.monotonic() < deadline:
+            send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 0, 4.0, 0)  # east, into the block
+            gcs.recv(0.02)
+        text = gcs.first("STATUSTEXT", lambda m: "Collision" in m.text, timeout=2)
+        assert text.severity == M.MAV_SEVERITY_CRITICAL
+        gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert sitl.collisions == 1 and not sitl.armed
+        assert 39.0 < sitl.position_enu[0] < 39.6  # stopped at the wall (x 39.5), then fell to the ground
+        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z > -0.01, timeout=5)
+        assert sitl.collisions == 1
 
 
 # ======================================================================================
