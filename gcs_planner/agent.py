@@ -274,7 +274,7 @@ class Vehicle:
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         if self.flavor == ARDUPILOT:
             await set_mode(self.conn, "GUIDED")
-        await arm(self.conn, timeout_s=timeout_s)
+        await arm(self.conn, timeout_s=self.mission.link.arm_timeout_s)
         home = self.telemetry.home
         await takeoff(self.conn, altitude_m, home_amsl_m=None if home is None else home.alt_amsl_m)
         await self.wait_until(lambda: self.position is not None
@@ -428,11 +428,10 @@ class Agent:
     async def _connection(self) -> AsyncIterator[MavlinkConnection]:
         link = self.mission.link
         async with self._vehicle_url() as url:
-            # A simulator's failsafes run on simulated time: keep our heartbeat at 1 Hz of it.
-            async with MavlinkConnection(
-                    url, system_id=link.system_id, component_id=link.component_id,
-                    heartbeat_interval_s=1.0 / max(self.options.speedup, 1.0),
-                    heartbeat_timeout_s=link.heartbeat_timeout_s) as conn:
+            # Protocol timeouts, our heartbeat and setpoint rates are in vehicle time: a
+            # simulator's failsafes run on its clock.
+            async with MavlinkConnection.from_settings(link, url,
+                                                       speedup=self.options.speedup) as conn:
                 async with self.builtin_sitl_started():
                     yield conn
 
@@ -500,8 +499,8 @@ class Agent:
         self.status("takeoff")
         await vehicle.takeoff(float(start[2]), self.timeout_s)
         hold = VelocityNed(0.0, 0.0, 0.0, 0.0)
-        rate = min(200.0, max(20.0, 4.0 * self.options.speedup))
-        async with OffboardStreamer(conn, rate_hz=rate, initial=hold) as stream:
+        async with OffboardStreamer(conn, rate_hz=self.mission.link.setpoint_rate_hz,
+                                    initial=hold) as stream:
             # PX4 refuses OFFBOARD without a setpoint stream; give it a second of vehicle time.
             await vehicle.hold_vehicle_time(1.0, self.timeout_s)
             path = self.plan.timed
@@ -598,7 +597,7 @@ class Agent:
             await vehicle.takeoff(float(start[2]), self.timeout_s)
             await set_mode(conn, MISSION_MODES[ARDUPILOT])
         else:
-            await arm(conn, timeout_s=self.timeout_s)
+            await arm(conn, timeout_s=self.mission.link.arm_timeout_s)
             await start_mission(conn)
         last_waypoint = len(items) - 2  # the item before the final NAV_LAND
         telem = vehicle.telemetry
