@@ -266,7 +266,7 @@ def main() -> int:
     if not args.quick:
         step("fly mission mode")
         mission = fly_cli("--mode", "mission")
-    peer = "n/a (gcs_planner/mavsdk_backend.py does not exist)"
+    peer, mavsdk = "n/a (gcs_planner/mavsdk_backend.py does not exist)", None
     if (REPO / "gcs_planner" / "mavsdk_backend.py").exists():
         step("fly offboard --backend mavsdk")
         mavsdk = fly_cli("--backend", "mavsdk")
@@ -305,8 +305,9 @@ def main() -> int:
           f"bench took {time.perf_counter() - t_start:.0f} s")
     if offboard.ok:
         print(f"offboard: {offboard.summary}")
-    if mission is not None and mission.ok:
-        print(f"mission:  {mission.summary}")
+    for label, run in (("mission", mission), ("mavsdk", mavsdk)):
+        if run is not None and run.ok:
+            print(f"{label + ':':9} {run.summary}")
     return 0 if len(lat) and offboard.ok else 1
 
 
