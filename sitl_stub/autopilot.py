@@ -432,7 +432,7 @@ class Autopilot:
             item = items[self.mission_seq]
             cmd = item.command
             if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-                self._change_speed(item.param2)
+                self._change_speed(item.param1, item.param2)
             elif cmd == mavlink.MAV_CMD_DO_JUMP:
                 done = self._jumps_done.get(item.seq, 0)
                 if item.param2 < 0 or done < item.param2:
@@ -953,14 +953,16 @@ class Autopilot:
             self._restart_mission_if_done()
         return result
 
-    def _change_speed(self, speed: float) -> None:
+    def _change_speed(self, speed_type: float, speed: float) -> None:
+        if speed_type in (2.0, 3.0):  # climb / descent speed: the vertical limits stay
+            return
         if math.isfinite(speed) and speed > 0:
             self._speed_override = min(speed, self.vparams.max_speed_m_s)
         elif speed == -1 or speed == -2:
             self._speed_override = None
 
     def _cmd_change_speed(self, p: list[float], frame: int, origin: Any) -> int:
-        self._change_speed(p[1])
+        self._change_speed(p[0], p[1])
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_message_interval(self, p: list[float], frame: int, origin: Any) -> int:
