@@ -499,15 +499,15 @@ class Agent:
         self.status("takeoff")
         await vehicle.takeoff(float(start[2]), self.timeout_s)
         hold = VelocityNed(0.0, 0.0, 0.0, 0.0)
+        path = self.plan.timed
+        follower = self._follower(path)
+        # Load the compiled kernels before the setpoint stream starts: at a high speedup the
+        # first call's delay (0.2 s with an empty numba cache) would leave the stream stale.
+        self._follower(path).update(vehicle.time_s, path.points[0], vehicle.yaw_rad)
         async with OffboardStreamer(conn, rate_hz=self.mission.link.setpoint_rate_hz,
                                     initial=hold) as stream:
             # PX4 refuses OFFBOARD without a setpoint stream; give it a second of vehicle time.
             await vehicle.hold_vehicle_time(1.0, self.timeout_s)
-            path = self.plan.timed
-            follower = self._follower(path)
-            # Load the compiled kernels now: at a high speedup, the first call's delay would
-            # outlast the autopilot's setpoint timeout.
-            self._follower(path).update(vehicle.time_s, path.points[0], vehicle.yaw_rad)
             follow_mode = FOLLOW_MODES.get(vehicle.flavor, "OFFBOARD")
             await set_mode(conn, follow_mode)
             self.say(f"following the path in {follow_mode}")
