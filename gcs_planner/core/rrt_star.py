@@ -137,6 +137,14 @@ def rrt_star(
     if direct:  # the straight line: nothing to search, nothing to improve
         tree.parent[_GOAL], tree.cost[_GOAL], tree.first_child[_START] = _START, c_min, _GOAL
         state[1] = 0
+    if not direct:
+        # Compile (or load from numba's cache) before the clock starts: the time budget is a
+        # safety cap on search, and spending it on JIT would change the result of a seed.
+        _grow(heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
+              tree.next_sibling, state, 0, np.empty(0), np.empty((0, 3)),
+              np.empty((0, _BALL_TRIES, 3)), goal_bias, informed, frame, c_min, step_m,
+              fixed_radius, gamma, last_radius)
+        clock = time.perf_counter()
     done = 0
     hard_cap = math.inf if time_budget_s is not None else 50 * max_iterations
     budget_hit = False
