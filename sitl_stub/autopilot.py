@@ -46,6 +46,8 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
            | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+_LEG_CROSS_TRACK_GAIN_1_S = 1.5
+"""How hard the waypoint follower pulls back onto the line between waypoints."""
 NAV_WITH_POSITION = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
                      mavlink.MAV_CMD_NAV_LOITER_TURNS, mavlink.MAV_CMD_NAV_LOITER_TIME,
                      mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TO_ALT}
@@ -96,6 +98,10 @@ class _Nav:
     phase: str = ""
     arrived_t: float | None = None
     altitude: float = 0.0
+    origin: tuple[float, float, float] | None = None
+    """Start of a waypoint leg: autopilots fly the straight line from the previous waypoint."""
+    end_speed_m_s: float = 0.0
+    """Speed to arrive with: 0 before a stop, more where the next leg goes on straight."""
 
 
 @dataclass
@@ -453,10 +459,13 @@ class Autopilot:
             elif cmd in NAV_WITH_POSITION:
                 hold = item.param1 if cmd in (mavlink.MAV_CMD_NAV_WAYPOINT,
                                               mavlink.MAV_CMD_NAV_LOITER_TIME) else 0.0
-                self._nav = _Nav("goto", item.seq, self._item_position(item),
+                target = self._item_position(item)
+                self._nav = _Nav("goto", item.seq, target,
                                  self._acceptance_m(item), max(hold, 0.0),
                                  forever=cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM,
-                                 yaw=self._item_yaw(item))
+                                 yaw=self._item_yaw(item), origin=self._leg_origin(),
+                                 end_speed_m_s=0.0 if hold > 0 else
+                                 self._corner_speed(target, item.seq))
             elif cmd == mavlink.MAV_CMD_NAV_DELAY:
                 self._nav = _Nav("wait", item.seq, hold_s=max(item.param1, 0.0))
             if self._nav is not None:
@@ -514,6 +523,8 @@ class Autopilot:
             if nav.arrived_t is not None and not nav.forever and \
                     self.t - nav.arrived_t >= nav.hold_s:
                 self._nav_reached(nav)
+            if nav.origin is not None and nav.arrived_t is None:
+                return self._follow_leg(nav)
             return self._goto(nav.target, nav.yaw)
         if nav.kind == "wait":
             nav.arrived_t = self.t if nav.arrived_t is None else nav.arrived_t
@@ -524,6 +535,64 @@ class Autopilot:
             self._land = nav
             return self._land_command(nav)
         return self._rtl_command(self._rtl_leg())
+
+    def _leg_origin(self) -> tuple[float, float, float]:
+        """The previous waypoint if the vehicle is near it (it was just accepted), else here."""
+        here = tuple(float(v) for v in self.state.position_enu)
+        held = self._hold_point
+        if held is not None and math.dist(held, here) <= 5.0:
+            return held
+        return here
+
+    def _corner_speed(self, target: tuple[float, float, float], seq: int) -> float:
+        """Speed at `target`: cruise where the next leg goes straight on, 0 for a stop or a
+        turn of 90 degrees or more (as PX4's and ArduPilot's corner handling slows down)."""
+        items = self._mission_items()
+        origin = self._leg_origin()
+        for item in items[seq + 1:]:
+            if item.command in NAV_WITH_POSITION:
+                after = self._item_position(item)
+                incoming = np.subtract(target, origin)
+                outgoing = np.subtract(after, target)
+                norms = np.linalg.norm(incoming) * np.linalg.norm(outgoing)
+                if norms < 1e-9:
+                    return 0.0
+                cos_turn = float(np.dot(incoming, outgoing) / norms)
+                return self._cruise_m_s() * max(cos_turn, 0.0)
+            if item.command >= 16 and item.command < 100:  # another NAV item: land, RTL...
+                return 0.0
+        return 0.0
+
+    def _follow_leg(self, nav: _Nav) -> Command:
+        """Fly the straight line origin -> target at cruise speed (horizontal, as
+        DO_CHANGE_SPEED sets it), within the vertical limits, braking to the end speed, with
+        a cross-track correction back onto the line."""
+        assert nav.target is not None and nav.origin is not None
+        p = self.state.position_enu
+        a = np.asarray(nav.origin, dtype=float)
+        b = np.asarray(nav.target, dtype=float)
+        leg = b - a
+        length = float(np.linalg.norm(leg))
+        if length < 1e-6:
+            return self._goto(nav.target, nav.yaw)
+        u = leg / length
+        along = float(np.clip(np.dot(p - a, u), 0.0, length))
+        closest = a + along * u
+        run = math.hypot(u[0], u[1])
+        speed = self._cruise_m_s() / run if run > 1e-6 else math.inf
+        if abs(u[2]) > 1e-9:
+            vp = self.vparams
+            speed = min(speed, (vp.max_climb_m_s if u[2] > 0 else vp.max_descent_m_s) / abs(u[2]))
+        remaining = length - along
+        brake = 0.8 * self.vparams.max_accel_m_s2
+        speed = min(speed, math.sqrt(nav.end_speed_m_s ** 2 + 2.0 * brake * remaining))
+        speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
+        velocity = speed * u + _LEG_CROSS_TRACK_GAIN_1_S * (closest - p)
+        yaw = nav.yaw
+        if yaw is None:
+            yaw = math.atan2(u[1], u[0]) if run > 0.1 else self._hold_yaw
+            self._hold_yaw = yaw
+        return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw)
 
     def _nav_reached(self, nav: _Nav) -> None:
         self._send(self.mav.mission_item_reached_encode(nav.seq), None)

@@ -203,6 +203,7 @@ PX4 = Flavor(
         ParamSpec("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0),
         ParamSpec("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=20.0),
         _int("SYS_HITL", 0, 0, 2, mavlink.MAV_PARAM_TYPE_INT32),
+        ParamSpec("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10000.0),  # stored, not enforced
     ),
     default_streams_hz={
         mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
@@ -262,6 +263,10 @@ ARDUPILOT = Flavor(
         ParamSpec("GUID_TIMEOUT", 3.0, minimum=0.1, maximum=5.0),
         _int("DISARM_DELAY", 10, 0, 127, mavlink.MAV_PARAM_TYPE_INT8),
         ParamSpec("ATC_RATE_Y_MAX", 90.0, minimum=1.0, maximum=1080.0),
+        # Geofence: stored (a ground station sets them with the fence), not enforced.
+        ParamSpec("FENCE_ALT_MAX", 100.0, minimum=10.0, maximum=1000.0),
+        _int("FENCE_TYPE", 7, 0, 15, mavlink.MAV_PARAM_TYPE_INT8),
+        _int("FENCE_ENABLE", 0, 0, 1, mavlink.MAV_PARAM_TYPE_INT8),
     ),
     default_streams_hz={},
     estimator_delay_s=10.0,
