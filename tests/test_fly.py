@@ -57,6 +57,9 @@ def test_mission_mode_reaches_goal(tmp_path: Path, env: str) -> None:
     assert result.returncode == 0, result.stderr[-2000:]
     r = read_report(report)
     assert r["reached_goal"] and r["collisions"] == 0, r
+    # The autopilot flies the straight legs between the thinned waypoints (each verified):
+    # it stays close to the planned path, corners included.
+    assert r["max_cross_track_m"] <= 3.0, r
     assert "mission uploaded and verified" in result.stdout + result.stderr
     modes = {row["mode"] for row in csv.DictReader((report / "flight.csv").open())}
     assert modes & {"AUTO.MISSION", "AUTO"}
