@@ -32,3 +32,14 @@ def run_cli(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def broker(tmp_path: Path):
+    """A real Mosquitto on a free loopback port, killed at the end of the test."""
+    from mqtt_broker import Mosquitto
+
+    server = Mosquitto(tmp_path)
+    server.start()
+    yield server
+    server.kill()

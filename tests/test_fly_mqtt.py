@@ -24,14 +24,6 @@ from gcs_planner.world import load_world, require_free
 PREFIX = "gcs/uav1"
 
 
-@pytest.fixture
-def broker(tmp_path: Path):
-    server = Mosquitto(tmp_path)
-    server.start()
-    yield server
-    server.kill()
-
-
 class Watcher:
     """A paho subscriber on PREFIX/#: collects every message, in order, in a thread."""
 

@@ -29,14 +29,6 @@ VEHICLE = "uav-test"
 TOPICS = Topics.of("gcs", VEHICLE)
 
 
-@pytest.fixture
-def broker(tmp_path: Path):
-    mosquitto = Mosquitto(tmp_path)
-    mosquitto.start()
-    yield mosquitto
-    mosquitto.kill()
-
-
 def settings(url: str, **fields: Any) -> MqttSettings:
     return MqttSettings(url=url, vehicle=VEHICLE, reconnect_min_s=0.1, reconnect_max_s=0.4,
                         **fields)

@@ -136,7 +136,9 @@ async def fly(flavor: str) -> None:
         await asyncio.sleep(2.0)
         moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
         forward = moved[0] * math.cos(yaw) + moved[1] * math.sin(yaw)
-        assert 2.0 * (elapsed - 1.0) < forward < 2.0 * elapsed
+        # Position and clock are read one after the other from the running stub's thread:
+        # allow one physics step of 2 m/s between them (0.02 m), and a little more.
+        assert 2.0 * (elapsed - 1.0) < forward < 2.0 * elapsed + 0.1
         assert sitl.mode == ("OFFBOARD" if flavor == "px4" else "GUIDED")
         await offboard.stop()
 
