@@ -150,3 +150,20 @@ def test_compare_candidates_flies_all_three(tmp_path: Path) -> None:
         r = read_report(report / name)
         assert r["reached_goal"] and r["collisions"] == 0
         assert abs(r["traverse_time_s"] - times[("mutation", "evolution", "reproduction").index(name)]) < 0.06
+
+
+def test_start_vehicle_plans_from_where_the_vehicle_is(tmp_path: Path) -> None:
+    text = (MISSIONS / "env3.yaml").read_text()
+    mission = tmp_path / "from_vehicle.yaml"
+    mission.write_text(text.replace("image: env3.png", f"image: {MISSIONS / 'env3.png'}")
+                       .replace("start: [550, 10, 5]", "start: vehicle"))
+    assert "start: vehicle" in mission.read_text()
+    report = tmp_path / "report"
+    result = run_cli("fly", "--mission", str(mission), "--speedup", SPEEDUP, "--report",
+                     str(report), timeout_s=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = list(csv.DictReader((report / "flight.csv").open()))
+    first = np.array([float(rows[0][k]) for k in "xy"])
+    # The stub boots at the map origin (no start to spawn under): the path starts there.
+    assert np.linalg.norm(first) < 2.0
+    assert read_report(report)["reached_goal"]
