@@ -33,7 +33,7 @@ from .mission import Mission
 from .missionplan import fence_items, mission_items
 from .planning import PlanResult, plan_path
 from .report import FlightReport, FlightSamples, flight_metrics, write_report
-from .world import World, require_free
+from .world import World, column_clear, require_free
 
 Say = Callable[[str], None]
 
@@ -454,6 +454,7 @@ class Agent:
             self.status("plan")
             self.plan = await plan_in_process(self.world, start, goal, self.options.seed)
             self._announce_plan()
+        self._check_vertical_legs(start)
         self.status("fence")
         await vehicle.upload_fence(self.world)
         commands = asyncio.create_task(self._commands(vehicle))
@@ -481,6 +482,17 @@ class Agent:
                 f"{start[1]:g}); tolerance {mission.link.start_tolerance_m:g} m "
                 f"(link.start_tolerance_m), or set start: vehicle")
         return start
+
+    def _check_vertical_legs(self, start: np.ndarray) -> None:
+        """The take-off climb and the landing descent are flown vertically: they must keep
+        the clearance from everything but the ground they leave or land on."""
+        goal = self.goal if self.goal is not None else np.asarray(self.mission.goal)
+        for label, point in (("take-off climb at the start", start),
+                             ("landing descent at the goal", goal)):
+            if not column_clear(self.world, point):
+                raise FlightError(
+                    f"the {label} ({point[0]:g}, {point[1]:g}) passes within the "
+                    f"{self.world.free.clearance_m:g} m clearance of nearby matter")
 
     # --- offboard (the thesis's controller) ---------------------------------------------------
 

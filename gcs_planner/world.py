@@ -55,3 +55,13 @@ def check_mission(world: World) -> None:
     if world.mission.start != "vehicle":
         require_free(world, "start", world.mission.start)
     require_free(world, "goal", world.mission.goal)
+
+
+def column_clear(world: World, xy: np.ndarray) -> bool:
+    """Can the vehicle climb from (or descend to) the matter at xy vertically without coming
+    within the clearance of anything else? True when the inflated height there is only the
+    matter's own height plus the clearance (nothing taller within reach)."""
+    xy = np.asarray(xy, dtype=np.float64)[None, :2]
+    floor = float(world.free.height_at(xy)[0])
+    ground = float(world.height_map.height_at(xy)[0])
+    return floor <= ground + world.free.clearance_m + 1e-6

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS, REPO, run_cli
+from conftest import MISSIONS, REPO, run_cli, write_png
 
 SPEEDUP = "10"
 
@@ -167,3 +167,17 @@ def test_start_vehicle_plans_from_where_the_vehicle_is(tmp_path: Path) -> None:
     # The stub boots at the map origin (no start to spawn under): the path starts there.
     assert np.linalg.norm(first) < 2.0
     assert read_report(report)["reached_goal"]
+
+
+def test_take_off_next_to_a_wall_is_refused(tmp_path: Path) -> None:
+    """A start 1.5 m from a 20 m wall: the vertical climb would pass within the 2 m
+    clearance, so nothing is flown (the start itself, above the wall, is free)."""
+    image = np.full((60, 80), 255, dtype=np.uint8)
+    image[:, 40:43] = 255 - int(255 * 20 / 60)  # a 20 m wall, columns 40-42 (x 40..42 m)
+    write_png(tmp_path / "wall.png", image)
+    mission = tmp_path / "wall.yaml"
+    mission.write_text("map: {image: wall.png}\nstart: [38.5, 30, 25]\ngoal: [70, 30, 5]\n")
+    result = run_cli("fly", "--mission", str(mission), "--speedup", SPEEDUP, timeout_s=120)
+    assert result.returncode == 5, result.stderr[-2000:]
+    last = result.stderr.strip().splitlines()[-1]
+    assert "take-off climb at the start" in last and "clearance" in last, last
