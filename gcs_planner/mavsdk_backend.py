@@ -1,10 +1,11 @@
 """The MAVSDK backend of `fly` (link.backend: mavsdk): the same verified plan flown through
 MAVSDK v4's native binding (`mavsdk.asyncio`) instead of our pymavlink link.
 
-Plugins: Telemetry (position, attitude, velocity, mode, armed, landed state, health, status
-text, battery), Action (arm, take-off, land, disarm), MissionRaw (upload, read back, start,
-progress; MAVSDK's Mission plugin does not support ArduPilot), Offboard (velocity setpoints),
-Param (fence altitude) and MavlinkDirect (extra GCS heartbeats, below).
+Plugins: Telemetry (attitude, mode, armed, landed state, health, status text, battery; the
+rates of every stream), Action (arm, take-off, land, disarm), MissionRaw (upload, read back,
+start, progress; MAVSDK's Mission plugin does not support ArduPilot), Offboard (velocity
+setpoints), Param (fence altitude) and MavlinkDirect (positions with their timestamps and extra
+GCS heartbeats, below).
 
 Flows, both flavors:
 - mission: `missionplan.mission_items` as MissionRaw items (ArduPilot: home placeholder at seq
@@ -18,10 +19,11 @@ Flows, both flavors:
   VelocityNedYaw (frame local; MAVSDK's NED setpoint takes an absolute yaw, so the follower's
   reference heading is sent); at the goal: hold, Offboard stop, Action land, wait disarmed.
 
-Vehicle time: Telemetry's Position has no timestamp, but its attitude (EulerAngle.timestamp_us,
-from ATTITUDE.time_boot_ms) has: a position is stamped with the latest attitude time plus the
-wall time since that attitude arrived times `--speedup` (so the extrapolation is at most one
-attitude period; with no attitude yet, wall time times speedup).
+Vehicle time: Telemetry's Position carries no timestamp, and pairing it with another stream's
+(the attitude's, or wall time x speedup) gave stamps off by up to a sample period at speedup
+10. So positions come from GLOBAL_POSITION_INT itself through MavlinkDirect's subscription:
+lat/lon/relative_alt (-> map frame with geo.global_to_map), vx/vy/vz and time_boot_ms, the
+vehicle's own clock, which stamps the recorder, drives the follower and integrates the energy.
 
 Speedup: MAVSDK sends its own GCS HEARTBEAT at 1 Hz of wall time, so at `--speedup S` a
 simulator would see one every S simulated seconds: PX4's COM_DL_LOSS_T (10 s) and ArduPilot's
@@ -42,7 +44,6 @@ import asyncio
 import contextlib
 import json
 import math
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
@@ -72,6 +73,8 @@ if TYPE_CHECKING:
 
 FLAVORS = {Autopilot.PX4: PX4, Autopilot.ARDUPILOT: ARDUPILOT}
 AIRBORNE = (LandedState.IN_AIR, LandedState.TAKING_OFF)
+INTEGER_PARAMS = frozenset({"FENCE_TYPE", "FENCE_ENABLE"})
+"""ArduPilot's integer fence parameters (MAVSDK's Param sets a value by its exact type)."""
 RETRY_PAUSE_S = 0.5
 """Vehicle time between retries of a refused arm, take-off or mission start."""
 _GCS_HEARTBEAT = json.dumps({"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0,
@@ -108,6 +111,25 @@ def ned_setpoint(cmd: VelocityCommand) -> VelocityNedYaw:
     return VelocityNedYaw(north, east, down, math.degrees(yaw_enu_from_ned(cmd.yaw_ref_rad)))
 
 
+def position_fields(fields_json: str) -> tuple[float, float, float, float, float,
+                                               tuple[float, float, float]] | None:
+    """GLOBAL_POSITION_INT's JSON (MavlinkDirect) as (vehicle time s, lat deg, lon deg, altitude
+    above home m, altitude AMSL m, map-frame ENU velocity m/s); None if malformed or before a
+    position estimate (ArduPilot reports lat = lon = 0 until then)."""
+    try:
+        f = json.loads(fields_json)
+        t = f["time_boot_ms"] / 1000.0
+        lat, lon = f["lat"] / 1e7, f["lon"] / 1e7
+        alt_rel, alt_amsl = f["relative_alt"] / 1000.0, f["alt"] / 1000.0
+        v = (f["vy"] / 100.0, f["vx"] / 100.0, -f["vz"] / 100.0)
+    except (ValueError, KeyError, TypeError):
+        return None
+    values = (t, lat, lon, alt_rel, alt_amsl, *v)
+    if not all(math.isfinite(x) for x in values) or (lat == 0 and lon == 0):
+        return None
+    return t, lat, lon, alt_rel, alt_amsl, v
+
+
 def _why(exc: MavsdkError) -> str:
     result = getattr(exc, "result", None)
     return getattr(result, "name", None) or str(exc) or type(exc).__name__
@@ -118,10 +140,11 @@ def _why(exc: MavsdkError) -> str:
 class MavsdkVehicle:
     """Telemetry in the map frame, the recorder, failure flags; waits re-check on every update."""
 
-    def __init__(self, system: System, agent: "Agent", flavor: str) -> None:
+    def __init__(self, system: System, system_id: int, agent: "Agent", flavor: str) -> None:
         from .agent import Recorder
 
         self.system = system
+        self.system_id = system_id
         self.agent = agent
         self.flavor = flavor
         self.speedup = max(agent.options.speedup, 1.0)
@@ -132,12 +155,18 @@ class MavsdkVehicle:
         self.param = ParamAsync(system)
         self.direct = MavlinkDirectAsync(system)
         self.recorder = Recorder()
+        self.record_from_mode: str | None = None
+        """Start recording at the first position in this flight mode (the command's ack may come
+        late, or be lost while the vehicle already flies)."""
         self.position: np.ndarray | None = None
         """Latest map-frame position (m)."""
         self.position_count = 0
         self.time_s = 0.0
         """Vehicle time of the latest position (s)."""
         self.velocity = (0.0, 0.0, 0.0)
+        """Latest map-frame velocity (m/s)."""
+        self.home_amsl_m: float | None = None
+        """Home altitude above sea level (alt - relative_alt of the latest position)."""
         self.yaw_rad = 0.0
         """Map-frame yaw (counter-clockwise from east)."""
         self.mode = "?"
@@ -149,20 +178,16 @@ class MavsdkVehicle:
         self.collisions = 0
         self.energy_j = 0.0
         self.link_lost = False
-        self.global_position: Any = None
+        self.lat_lon_deg = (math.nan, math.nan)
         self._battery: Any = None
         self._power_at: tuple[float, float] | None = None
-        self._attitude_clock: tuple[float, float] | None = None
-        """(vehicle time of the latest attitude, wall time it arrived)."""
-        self._wall0 = time.monotonic()
         self._tick = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
 
     async def __aenter__(self) -> "MavsdkVehicle":
         t = self.telemetry
         follow = [(t.subscribe_attitude_euler(), self._on_attitude),
-                  (t.subscribe_position(), self._on_position),
-                  (t.subscribe_velocity_ned(), self._on_velocity),
+                  (self.direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_position),
                   (t.subscribe_flight_mode(), lambda v: setattr(self, "mode", v.name)),
                   (t.subscribe_armed(), lambda v: setattr(self, "armed", v)),
                   (t.subscribe_landed_state(), lambda v: setattr(self, "landed", v)),
@@ -194,35 +219,32 @@ class MavsdkVehicle:
         self._tick.set()
         self._tick = asyncio.Event()
 
-    def vehicle_time(self) -> float:
-        wall = time.monotonic()
-        if self._attitude_clock is None:
-            return (wall - self._wall0) * self.speedup
-        t, at = self._attitude_clock
-        return t + (wall - at) * self.speedup
-
     def _on_attitude(self, angle: Any) -> None:
         if math.isfinite(angle.yaw_deg):
             self.yaw_rad = float(yaw_enu_from_ned(math.radians(angle.yaw_deg)))
-        if angle.timestamp_us:
-            self._attitude_clock = (angle.timestamp_us / 1e6, time.monotonic())
 
-    def _on_position(self, pos: Any) -> None:
-        lat, lon, alt = pos.latitude_deg, pos.longitude_deg, pos.relative_altitude_m
-        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+    def _on_position(self, message: MavlinkMessage) -> None:
+        """GLOBAL_POSITION_INT from the autopilot: map position, velocity, vehicle time."""
+        if message.system_id != self.system_id:
             return
-        if lat == 0 and lon == 0:
-            return  # ArduPilot reports 0, 0 until its estimator has a position
-        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(alt),
+        fields = position_fields(message.fields_json)
+        if fields is None:
+            return
+        t, lat, lon, alt_rel, alt_amsl, v = fields
+        if self.position is not None and t <= self.time_s:
+            return  # a duplicated or reordered (older) sample
+        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(alt_rel),
                           self.agent.mission.home)
-        self.time_s = max(self.time_s, self.vehicle_time())
-        self.position, self.global_position = p, pos
+        self.time_s, self.position, self.velocity = t, p, v
+        self.lat_lon_deg, self.home_amsl_m = (lat, lon), alt_amsl - alt_rel
         self.position_count += 1
-        self.recorder.add(self.time_s, p, self.velocity, self.yaw_rad, self.mode)
+        if self.record_from_mode == self.mode:
+            self.recorder.recording, self.record_from_mode = True, None
+        self.recorder.add(t, p, v, self.yaw_rad, self.mode)
         if self.agent.mqtt is not None:
-            self._publish_telemetry(p, pos)
+            self._publish_telemetry(p, alt_amsl)
 
-    def _publish_telemetry(self, p: np.ndarray, pos: Any) -> None:
+    def _publish_telemetry(self, p: np.ndarray, alt_amsl_m: float) -> None:
         from .mqtt import telemetry_sample
 
         battery = self._battery
@@ -232,13 +254,10 @@ class MavsdkVehicle:
             else battery.voltage_v
         self.agent.mqtt.publish_telemetry(telemetry_sample(
             position_m=p.tolist(), velocity_m_s=self.velocity,
-            yaw_deg=math.degrees(self.yaw_rad), lat_deg=pos.latitude_deg,
-            lon_deg=pos.longitude_deg, alt_m=pos.absolute_altitude_m,
+            yaw_deg=math.degrees(self.yaw_rad), lat_deg=self.lat_lon_deg[0],
+            lon_deg=self.lat_lon_deg[1], alt_m=alt_amsl_m,
             battery_remaining=remaining, battery_voltage_v=voltage, mode=self.mode,
             armed=bool(self.armed)))
-
-    def _on_velocity(self, v: Any) -> None:
-        self.velocity = (v.east_m_s, v.north_m_s, -v.down_m_s)
 
     def _on_status_text(self, status: Any) -> None:
         if status.type >= StatusTextType.CRITICAL and "collision" in status.text.lower():
@@ -249,7 +268,7 @@ class MavsdkVehicle:
         """Energy: voltage x current integrated over vehicle time (MAVSDK drops energy_consumed)."""
         self._battery = battery
         power = battery.voltage_v * battery.current_battery_a
-        now = self.vehicle_time()
+        now = self.time_s
         if not math.isfinite(power):
             return
         if self._power_at is not None and now > self._power_at[0]:
@@ -281,7 +300,6 @@ class MavsdkVehicle:
         refused = []
         for name, call, rate in (("position", t.set_rate_position, fast),
                                  ("attitude", t.set_rate_attitude_euler, fast),
-                                 ("velocity", t.set_rate_velocity_ned, fast),
                                  ("battery", t.set_rate_battery, 1.0),
                                  ("home", t.set_rate_home, 0.5),
                                  ("GPS", t.set_rate_gps_info, 2.0),
@@ -357,6 +375,20 @@ class MavsdkVehicle:
                 raise FlightError(f"{what} refused for {timeout_s:g} s: {why}")
             await self.hold_vehicle_time(RETRY_PAUSE_S, timeout_s)
 
+    async def transfer(self, what: str, call: Callable[[], Awaitable[Any]]) -> Any:
+        """A mission transfer, tried again as a whole when MAVSDK gives up on it (it may, on a
+        lossy link with duplicated or reordered packets: PROTOCOL_ERROR, TIMEOUT)."""
+        attempts = 1 + self.agent.mission.link.mission_retries
+        for attempt in range(1, attempts + 1):
+            try:
+                return await call()
+            except MavsdkError as exc:
+                why = _why(exc)
+            self._check(what, fail_on_collision=True)
+            if attempt < attempts:
+                self.agent.say(f"{what} failed ({why}): trying again")
+        raise LinkError(f"{what} failed {attempts} times: {why}")
+
     # --- phases -------------------------------------------------------------------------------
 
     async def preflight(self, timeout_s: float) -> np.ndarray:
@@ -375,20 +407,25 @@ class MavsdkVehicle:
         agent = self.agent
         hm = agent.world.height_map
         items = fence_items(hm.x_max, hm.y_max, agent.mission.home)
-        try:
-            await self.mission_raw.upload_geofence([to_raw_item(i) for i in items])
-        except MavsdkError as exc:
-            raise LinkError(f"geofence upload failed: {_why(exc)}") from None
+        raw = [to_raw_item(i) for i in items]
+        await self.transfer("geofence upload", lambda: self.mission_raw.upload_geofence(raw))
         for name, value in fence_altitude_params(self.flavor, agent.mission.map.ceiling_m).items():
+            as_int = name in INTEGER_PARAMS
             try:
                 try:
-                    await self.param.set_param_float(name, value)
+                    await self._set_param(name, value, as_int)
                 except ParamError as exc:
                     if exc.result != ParamResult.WRONG_TYPE:
                         raise
-                    await self.param.set_param_int(name, int(value))
+                    await self._set_param(name, value, not as_int)
             except MavsdkError as exc:  # an autopilot without that parameter still gets the polygon
                 agent.say(f"fence: {name} not set ({_why(exc)})")
+
+    async def _set_param(self, name: str, value: float, as_int: bool) -> None:
+        if as_int:
+            await self.param.set_param_int(name, int(value))
+        else:
+            await self.param.set_param_float(name, value)
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         """Arm (retrying while the vehicle is not ready) and take off to altitude_m above home.
@@ -405,20 +442,37 @@ class MavsdkVehicle:
             except MavsdkError:
                 raise FlightError(f"take-off altitude {altitude_m:g} m refused: "
                                   f"{_why(exc)}") from None
-        arm_s = max(timeout_s, self.agent.mission.link.arm_timeout_s / self.speedup)
-        await self.retry("arming", self.action.arm, arm_s, done=lambda: self.armed is True)
-        await self.retry("take-off", self.action.takeoff, timeout_s,
-                         done=lambda: self.landed in AIRBORNE)
+        await self._arm_and_lift_off(timeout_s)
         await self.wait_altitude(min(first_m, altitude_m), timeout_s)
         if first_m < altitude_m - 0.5:
-            here = self.global_position
-            home_amsl_m = here.absolute_altitude_m - here.relative_altitude_m
+            assert self.home_amsl_m is not None  # set with the first position (preflight)
+            lat, lon = self.lat_lon_deg
             try:
-                await self.action.goto_location(here.latitude_deg, here.longitude_deg,
-                                                home_amsl_m + altitude_m, math.nan)
+                await self.action.goto_location(lat, lon, self.home_amsl_m + altitude_m,
+                                                math.nan)
             except MavsdkError as exc:
                 raise FlightError(f"climb to {altitude_m:g} m refused: {_why(exc)}") from None
             await self.wait_altitude(altitude_m, timeout_s)
+
+    async def _arm_and_lift_off(self, timeout_s: float) -> None:
+        """Arm and command the take-off until the vehicle is airborne. A sped-up autopilot may
+        disarm itself (no take-off within 10-12 s of its time) while MAVSDK still waits, in
+        wall time, for a lost acknowledgement: then arm again."""
+        arm_s = max(timeout_s, self.agent.mission.link.arm_timeout_s / self.speedup)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + arm_s
+        while True:
+            await self.retry("arming", self.action.arm, arm_s, done=lambda: self.armed is True)
+            await self.wait_until(lambda: self.armed is True, "the armed state", timeout_s)
+            await self.retry("take-off", self.action.takeoff, timeout_s,
+                             done=lambda: self.landed in AIRBORNE)
+            await self.wait_until(lambda: self.landed in AIRBORNE or self.armed is False,
+                                  "lift-off", timeout_s)
+            if self.armed is not False:
+                return
+            if loop.time() >= deadline:
+                raise FlightError(f"the vehicle kept disarming before take-off for {arm_s:g} s")
+            self.agent.say("the vehicle disarmed before taking off: arming again")
 
     async def wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
         await self.wait_until(lambda: self.position is not None
@@ -426,10 +480,8 @@ class MavsdkVehicle:
                               f"take-off to {altitude_m:g} m", timeout_s)
 
     async def land_and_disarm(self, timeout_s: float) -> None:
-        try:
-            await self.action.land()
-        except MavsdkError as exc:
-            raise FlightError(f"landing refused: {_why(exc)}") from None
+        await self.retry("landing", self.action.land, timeout_s,
+                         done=lambda: self.mode == FlightMode.LAND.name)
         await self.wait_landed(timeout_s)
 
     async def wait_landed(self, timeout_s: float) -> None:
@@ -485,11 +537,10 @@ async def _connect_and_fly(agent: "Agent", url: str) -> "FlightRecord":
             system = await mavsdk.first_autopilot(timeout_s=link.connect_timeout_s)
             if system is None:
                 raise LinkError(f"no autopilot on {url} within {link.connect_timeout_s:g} s")
-            kind = await system.autopilot_type()
-            flavor = FLAVORS.get(kind, PX4)
-            agent.say(f"connected (MAVSDK): {flavor} autopilot, system "
-                      f"{await system.get_system_id()}")
-            async with MavsdkVehicle(system, agent, flavor) as vehicle:
+            flavor = FLAVORS.get(await system.autopilot_type(), PX4)
+            system_id = await system.get_system_id()
+            agent.say(f"connected (MAVSDK): {flavor} autopilot, system {system_id}")
+            async with MavsdkVehicle(system, system_id, agent, flavor) as vehicle:
                 await _fly(agent, vehicle)
                 samples = vehicle.recorder.samples(agent.plan.waypoints)
                 return FlightRecord(samples, vehicle.collisions, vehicle.energy_j, flavor)
@@ -520,20 +571,20 @@ async def _fly_mission(agent: "Agent", vehicle: MavsdkVehicle, start: np.ndarray
                           vehicle.flavor, max_climb_m_s=v.max_climb_m_s,
                           max_descent_m_s=v.max_descent_m_s)
     agent.status("upload")
-    try:
-        await vehicle.mission_raw.upload_mission([to_raw_item(i) for i in items])
-        back = [from_raw_item(raw) for raw in await vehicle.mission_raw.download_mission()]
-    except MavsdkError as exc:
-        raise LinkError(f"mission transfer failed: {_why(exc)}") from None
+    raw = [to_raw_item(i) for i in items]
+    mission_raw = vehicle.mission_raw
+    await vehicle.transfer("mission upload", lambda: mission_raw.upload_mission(raw))
+    back = [from_raw_item(r) for r in
+            await vehicle.transfer("mission download", mission_raw.download_mission)]
     problems = mission_differences(items, back, vehicle.flavor)
     if problems:
         raise FlightError(f"mission read back differs from the upload: {problems[0]}")
     agent.say(f"mission uploaded and verified: {len(items)} items")
     agent.status("takeoff")
     await vehicle.takeoff(float(start[2]), agent.timeout_s)
+    vehicle.record_from_mode = FlightMode.MISSION.name
     await vehicle.retry("mission start", vehicle.mission_raw.start_mission, agent.timeout_s,
                         done=lambda: vehicle.mode == FlightMode.MISSION.name)
-    vehicle.recorder.recording = True
     agent.say("flying the mission")
     land_seq = len(items) - 1
 
@@ -580,13 +631,14 @@ async def _fly_offboard(agent: "Agent", vehicle: MavsdkVehicle, start: np.ndarra
         await send(None)
         # PX4 refuses OFFBOARD without a setpoint stream; give it a second of vehicle time.
         await vehicle.hold_vehicle_time(1.0, agent.timeout_s)
-        await offboard.start()
     except MavsdkError as exc:
-        raise FlightError(f"offboard start refused: {_why(exc)}") from None
+        raise FlightError(f"offboard setpoint refused: {_why(exc)}") from None
+    vehicle.record_from_mode = FlightMode.OFFBOARD.name
+    await vehicle.retry("offboard start", offboard.start, agent.timeout_s,
+                        done=lambda: vehicle.mode == FlightMode.OFFBOARD.name)
     await vehicle.wait_until(lambda: vehicle.mode == FlightMode.OFFBOARD.name,
                              "offboard mode", agent.timeout_s)
     agent.say(f"following the path in offboard ({vehicle.mode})")
-    vehicle.recorder.recording = True
     timeout_s = _flight_timeout_s(agent)
     deadline = asyncio.get_running_loop().time() + timeout_s
     try:
