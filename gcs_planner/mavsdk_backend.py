@@ -34,6 +34,10 @@ GCS HEARTBEAT through MavlinkDirect at 1 Hz of simulated time (S Hz wall) whenev
 pymavlink link does. Offboard setpoints go out on every position update (and MAVSDK resends the
 last one at 20 Hz wall), well within PX4's 1 s COM_OF_LOSS_T and ArduPilot's 3 s GUID_TIMEOUT.
 
+Lossy links: MAVSDK retries each message, and this backend retries what MAVSDK gives up on
+(a whole mission transfer, arming, take-off, mode changes, landing), believing the vehicle's
+state over a lost acknowledgement; duplicated or reordered positions are dropped.
+
 Not supported here (pymavlink backend only): `start: vehicle` and the MQTT commands (abort,
 pause, resume, goto); MQTT status and telemetry are published.
 """
@@ -537,9 +541,11 @@ async def _connect_and_fly(agent: "Agent", url: str) -> "FlightRecord":
             system = await mavsdk.first_autopilot(timeout_s=link.connect_timeout_s)
             if system is None:
                 raise LinkError(f"no autopilot on {url} within {link.connect_timeout_s:g} s")
-            flavor = FLAVORS.get(await system.autopilot_type(), PX4)
+            kind = await system.autopilot_type()
+            flavor = FLAVORS.get(kind, PX4)
             system_id = await system.get_system_id()
-            agent.say(f"connected (MAVSDK): {flavor} autopilot, system {system_id}")
+            agent.say(f"connected (MAVSDK): {flavor} autopilot, system {system_id}"
+                      + ("" if kind in FLAVORS else f" (MAVSDK says {kind.name}: flown as PX4)"))
             async with MavsdkVehicle(system, system_id, agent, flavor) as vehicle:
                 await _fly(agent, vehicle)
                 samples = vehicle.recorder.samples(agent.plan.waypoints)

@@ -20,9 +20,11 @@ import pytest
 import yaml
 from conftest import MISSIONS, run_cli
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
+from mqtt_broker import Mosquitto
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_fly import SPEEDUP as STUB_SPEEDUP
 from test_fly import StubProcess
+from test_fly_mqtt import Watcher, finish, start_fly
 
 from gcs_planner.agent import free_udp_port
 from gcs_planner.core.controller import VelocityCommand
@@ -107,6 +109,28 @@ def test_mavsdk_mission_survives_loss_duplication_and_reordering(tmp_path: Path)
     t = [float(row["t_s"]) for row in csv.DictReader((report / "flight.csv").open())]
     assert all(b > a for a, b in zip(t, t[1:]))
     assert r["flown_length_m"] <= 1.02 * r["planned_length_m"], r
+
+
+def test_mavsdk_flight_is_mirrored_on_mqtt(tmp_path: Path) -> None:
+    broker = Mosquitto(tmp_path)
+    broker.start()
+    watcher = Watcher(broker.port)
+    try:
+        code, out = finish(start_fly(tmp_path, broker.url, "--backend", "mavsdk"))
+        assert code == 0, out[-2000:]
+        assert "connected (MAVSDK)" in out
+        telemetry = watcher.on("telemetry")
+        assert len(telemetry) >= 10
+        assert set(telemetry[-1]) >= {"local", "global", "velocity", "yaw_deg", "battery",
+                                      "mode", "armed"}
+        assert "OFFBOARD" in {sample["mode"] for sample in telemetry}
+        phases = [p["phase"] for p in watcher.on("status")]
+        for phase in ("connect", "preflight", "takeoff", "fly", "land", "done"):
+            assert phase in phases, phases
+        assert watcher.on("plan")
+    finally:
+        watcher.close()
+        broker.kill()
 
 
 def test_mavsdk_without_an_autopilot_is_a_one_line_link_error(tmp_path: Path) -> None:
