@@ -352,7 +352,7 @@ class Agent:
                              f"type {heartbeat.type}")
                     await self._fly(vehicle, goal)
                 except (FlightError, LinkError):
-                    self._report_failed_flight(vehicle)
+                    self._report_failed_flight(self._record(vehicle))
                     raise
                 finally:
                     vehicle.close()
@@ -363,12 +363,12 @@ class Agent:
         return FlightRecord(vehicle.recorder.samples(self.plan.waypoints), vehicle.collisions,
                             vehicle.telemetry.energy_used_j, vehicle.flavor)
 
-    def _report_failed_flight(self, vehicle: Vehicle) -> None:
+    def _report_failed_flight(self, record: "FlightRecord") -> None:
         """Still write the report of what was flown, when something was (for the post-mortem)."""
-        if self.plan is None or not vehicle.recorder.t_s or self.options.report_dir is None:
+        if self.plan is None or not len(record.samples.t_s) or self.options.report_dir is None:
             return
         with contextlib.suppress(Exception):  # the flight's own error is the one to report
-            self._finish(self._record(vehicle))
+            self._finish(record)
             self.say(f"report of the failed flight: {self.options.report_dir}")
 
     async def _run_mavsdk(self) -> FlightOutcome:

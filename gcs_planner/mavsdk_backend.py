@@ -547,9 +547,16 @@ async def _connect_and_fly(agent: "Agent", url: str) -> "FlightRecord":
             agent.say(f"connected (MAVSDK): {flavor} autopilot, system {system_id}"
                       + ("" if kind in FLAVORS else f" (MAVSDK says {kind.name}: flown as PX4)"))
             async with MavsdkVehicle(system, system_id, agent, flavor) as vehicle:
-                await _fly(agent, vehicle)
-                samples = vehicle.recorder.samples(agent.plan.waypoints)
-                return FlightRecord(samples, vehicle.collisions, vehicle.energy_j, flavor)
+                def record() -> FlightRecord:
+                    samples = vehicle.recorder.samples(agent.plan.waypoints)
+                    return FlightRecord(samples, vehicle.collisions, vehicle.energy_j, flavor)
+
+                try:
+                    await _fly(agent, vehicle)
+                except (FlightError, LinkError):
+                    agent._report_failed_flight(record())
+                    raise
+                return record()
 
 
 async def _fly(agent: "Agent", vehicle: MavsdkVehicle) -> None:
@@ -557,6 +564,7 @@ async def _fly(agent: "Agent", vehicle: MavsdkVehicle) -> None:
     agent.status("preflight")
     here = await vehicle.preflight(max(60.0, mission.link.connect_timeout_s))
     start = agent._start_point(here)
+    agent._check_vertical_legs(start)
     agent.status("fence")
     await vehicle.upload_fence()
     if mission.link.mode == "mission":

@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS, REPO, run_cli, write_png
-
-SPEEDUP = "10"
-
+from conftest import MISSIONS, run_cli, write_png
+from flight_helpers import SPEEDUP, StubProcess
 
 def fly(tmp_path: Path, mission: str, *extra: str, timeout_s: float = 240.0):
     report = tmp_path / "report"
@@ -63,26 +59,6 @@ def test_mission_mode_reaches_goal(tmp_path: Path, env: str) -> None:
     assert "mission uploaded and verified" in result.stdout + result.stderr
     modes = {row["mode"] for row in csv.DictReader((report / "flight.csv").open())}
     assert modes & {"AUTO.MISSION", "AUTO"}
-
-
-class StubProcess:
-    """`python -m sitl_stub` listening on TCP like ArduPilot SITL on 5760 (a free port here)."""
-
-    def __init__(self, mission: str, *extra: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl_stub", "--mavlink", "tcpin://127.0.0.1:0",
-             "--mission", str(MISSIONS / mission), "--speedup", SPEEDUP, *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
-        ready = self.proc.stdout.readline()
-        if "ready" not in ready:
-            self.close()
-            raise RuntimeError(f"stub did not start: {ready!r}")
-        listen = next(word for word in ready.split() if word.startswith("tcpin://"))
-        self.url = listen.replace("tcpin://", "tcpout://")
-
-    def close(self) -> None:
-        self.proc.terminate()
-        self.proc.wait(timeout=10)
 
 
 def test_fly_over_tcp_to_a_separately_started_stub(tmp_path: Path) -> None:

@@ -19,12 +19,11 @@ from pathlib import Path
 import pytest
 import yaml
 from conftest import MISSIONS, run_cli
+from flight_helpers import SPEEDUP as STUB_SPEEDUP
+from flight_helpers import StubProcess, Watcher, finish, start_fly
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mqtt_broker import Mosquitto
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_fly import SPEEDUP as STUB_SPEEDUP
-from test_fly import StubProcess
-from test_fly_mqtt import Watcher, finish, start_fly
 
 from gcs_planner.agent import free_udp_port
 from gcs_planner.core.controller import VelocityCommand
