@@ -242,16 +242,22 @@ class Sitl:
         ap, clock = self.autopilot, self.clock
         shortest = max(MIN_SLEEP_S, TICK_S / clock.speedup)
         while True:
-            behind = clock.now() - ap.t
-            if behind > MAX_CATCH_UP_S:
-                clock.slip(behind - MAX_CATCH_UP_S)
-            ap.advance(clock.now())
+            self._catch_up()
             delay = (ap.next_event_s() - clock.now()) / clock.speedup
             await asyncio.sleep(max(delay, shortest))
 
     # -- plumbing --------------------------------------------------------------------
+    def _catch_up(self) -> None:
+        """Run the simulation up to now, but never more than MAX_CATCH_UP_S in one go: after
+        a stall, messages that arrived meanwhile are handled before their timeouts expire."""
+        ap, clock = self.autopilot, self.clock
+        behind = clock.now() - ap.t
+        if behind > MAX_CATCH_UP_S:
+            clock.slip(behind - MAX_CATCH_UP_S)
+        ap.advance(clock.now())
+
     def _on_message(self, msg: Any, peer: Peer) -> None:
-        self.autopilot.advance(self.clock.now())
+        self._catch_up()
         self.autopilot.handle(msg, peer)
 
     def _send(self, msg: Any, dest: Any) -> None:

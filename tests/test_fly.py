@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS, run_cli, write_png
+from conftest import MISSIONS, REPO, run_cli, write_png
 from flight_helpers import SPEEDUP, StubProcess
+
 
 def fly(tmp_path: Path, mission: str, *extra: str, timeout_s: float = 240.0):
     report = tmp_path / "report"
@@ -157,3 +160,30 @@ def test_take_off_next_to_a_wall_is_refused(tmp_path: Path) -> None:
     assert result.returncode == 5, result.stderr[-2000:]
     last = result.stderr.strip().splitlines()[-1]
     assert "take-off climb at the start" in last and "clearance" in last, last
+
+
+def test_vehicle_vanishing_mid_flight_is_a_link_error_with_a_report(tmp_path: Path) -> None:
+    """The autopilot process dies while the path is being followed: `fly` ends with exit 4
+    and one line naming the lost link, and still writes the report of what was flown."""
+    stub = StubProcess("env3.yaml")
+    report = tmp_path / "report"
+    fly_proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs_planner", "fly", "--mission", str(MISSIONS / "env3.yaml"),
+         "--speedup", SPEEDUP, "--connect", stub.url, "--report", str(report)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    try:
+        for line in fly_proc.stdout:
+            if "following the path" in line:
+                break
+        time.sleep(1.0)  # let it fly a little (10 s of simulated time)
+        stub.proc.kill()
+        out, _ = fly_proc.communicate(timeout=60)
+    finally:
+        stub.close()
+        if fly_proc.poll() is None:
+            fly_proc.kill()
+    assert fly_proc.returncode == 4, out[-2000:]
+    last = out.strip().splitlines()[-1]
+    assert "lost" in last and "Traceback" not in out, last
+    r = read_report(report)
+    assert not r["reached_goal"] and r["samples"] > 10
