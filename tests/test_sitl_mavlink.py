@@ -684,7 +684,9 @@ def test_cli_subprocess_serves_and_stops_cleanly(tmp_path: Path, kind: str):
     rows = [r.split(",") for r in (tmp_path / "f.csv").read_text().splitlines()]
     assert rows[0][:4] == ["t_s", "x_m", "y_m", "z_m"]
     times = [float(r[0]) for r in rows[1:]]
-    assert times[-1] > 5.0 and np.allclose(np.diff(times), 0.05, atol=0.006)
+    # The GCS saw a position stamped after 5 s; the log's last row is the last 0.05 s step
+    # written before the stop, which may be exactly the 5.0 s one.
+    assert times[-1] >= 5.0 and np.allclose(np.diff(times), 0.05, atol=0.006)
     assert {r[rows[0].index("mode")] for r in rows[1:]} == {"STABILIZE"}
 
 
