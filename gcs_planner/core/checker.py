@@ -12,7 +12,7 @@ import weakref
 import numpy as np
 
 from .heightmap import InflatedMap
-from .heightmap import _segment_free as segment_free
+from .heightmap import segment_free_kernel as segment_free
 
 __all__ = ["checker_arrays", "free_volume_m3", "segment_free"]
 

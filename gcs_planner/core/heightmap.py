@@ -269,6 +269,11 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
     return min(az + dz * t, bz) > h[cn, ce]
 
 
+segment_free_kernel = _segment_free
+"""The exact cell-traversal test of one segment, for other numba kernels (the planner's):
+(h, res, lo, hi, ax, ay, az, bx, by, bz) -> bool, h the inflated heights north-up."""
+
+
 @njit(cache=True, nogil=True)
 def _segments_free(h, res, lo, hi, a, b):
     n = a.shape[0]
