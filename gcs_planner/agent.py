@@ -227,16 +227,20 @@ class Vehicle:
 
     # --- waiting ------------------------------------------------------------------------------
 
+    def check_alive(self, when: str, *, collisions: bool = True) -> None:
+        """Raise if the link is lost or (unless told otherwise) the vehicle reported a collision."""
+        if self.conn.link_lost.is_set():
+            raise LinkError(f"link to the vehicle lost {when}")
+        if collisions and self.collided.is_set():
+            raise FlightError(f"collision reported by the vehicle {when}")
+
     async def wait_until(self, condition: Callable[[], bool], what: str, timeout_s: float,
                          *, fail_on_collision: bool = True) -> None:
         """Wait (wall time) for a condition re-checked on every position update and heartbeat."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while not condition():
-            if self.conn.link_lost.is_set():
-                raise LinkError(f"link to the vehicle lost while waiting for {what}")
-            if fail_on_collision and self.collided.is_set():
-                raise FlightError(f"collision reported by the vehicle while waiting for {what}")
+            self.check_alive(f"while waiting for {what}", collisions=fail_on_collision)
             left = deadline - loop.time()
             if left <= 0:
                 raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
@@ -281,16 +285,23 @@ class Vehicle:
                               and self.position[2] >= altitude_m - 0.5,
                               f"take-off to {altitude_m:g} m", timeout_s)
 
-    async def land_and_disarm(self, timeout_s: float) -> None:
-        await land(self.conn)
+    async def wait_landed(self, what: str, timeout_s: float) -> None:
         telem = self.telemetry
         await self.wait_until(lambda: telem.landed_state == ON_GROUND or telem.armed is False,
-                              "landing", timeout_s, fail_on_collision=False)
+                              what, timeout_s, fail_on_collision=False)
+
+    async def settle_disarmed(self, timeout_s: float) -> None:
+        """On the ground: let the autopilot disarm itself, else disarm it."""
         with contextlib.suppress(FlightError):
-            await self.wait_until(lambda: telem.armed is False, "auto-disarm", timeout_s / 4,
-                                  fail_on_collision=False)
-        if telem.armed:
+            await self.wait_until(lambda: self.telemetry.armed is False, "auto-disarm",
+                                  timeout_s, fail_on_collision=False)
+        if self.telemetry.armed:
             await disarm(self.conn)
+
+    async def land_and_disarm(self, timeout_s: float) -> None:
+        await land(self.conn)
+        await self.wait_landed("landing", timeout_s)
+        await self.settle_disarmed(timeout_s / 4)
 
 
 # --- the supervisor -----------------------------------------------------------------------------
@@ -539,10 +550,7 @@ class Agent:
             try:
                 while not done.is_set():
                     self.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
-                    if vehicle.collided.is_set():
-                        raise FlightError("collision reported by the vehicle")
-                    if conn.link_lost.is_set():
-                        raise LinkError("link to the vehicle lost in flight")
+                    vehicle.check_alive("in flight")
                     if self.aborted:
                         break
                     if not self._paused and vehicle.mode != follow_mode:
@@ -625,8 +633,7 @@ class Agent:
             if self.aborted:
                 await self._abort(vehicle)
                 return
-            if vehicle.collided.is_set():
-                raise FlightError("collision reported by the vehicle")
+            vehicle.check_alive("in flight")
             reached = max(telem.reached, default=0)
             self.status("fly", reached / max(last_waypoint, 1))
             left = deadline - loop.time()
@@ -634,18 +641,11 @@ class Agent:
                 raise FlightError(f"mission not finished within {flight_timeout:.0f} s")
             with contextlib.suppress(LinkError):
                 await telem.next("reached", min(left, 0.25))
-            if conn.link_lost.is_set():
-                raise LinkError("link to the vehicle lost in flight")
         self.status("land")
         self.say("last waypoint reached: landing")
-        await vehicle.wait_until(lambda: telem.landed_state == ON_GROUND or telem.armed is False,
-                                 "landing", self.timeout_s, fail_on_collision=False)
+        await vehicle.wait_landed("landing", self.timeout_s)
         vehicle.recorder.recording = False
-        with contextlib.suppress(FlightError):
-            await vehicle.wait_until(lambda: telem.armed is False, "disarm", self.timeout_s / 4,
-                                     fail_on_collision=False)
-        if telem.armed:
-            await disarm(conn)
+        await vehicle.settle_disarmed(self.timeout_s / 4)
 
     # --- MQTT commands --------------------------------------------------------------------------
 
@@ -688,9 +688,7 @@ class Agent:
         await self._safe(set_mode(vehicle.conn, HOLD_MODES[vehicle.flavor]))
         await vehicle.hold_vehicle_time(1.0, self.timeout_s)
         await return_to_launch(vehicle.conn)
-        telem = vehicle.telemetry
-        await vehicle.wait_until(lambda: telem.landed_state == ON_GROUND or telem.armed is False,
-                                 "return to launch", 4 * self.timeout_s, fail_on_collision=False)
+        await vehicle.wait_landed("return to launch", 4 * self.timeout_s)
         vehicle.recorder.recording = False
 
     # --- report ---------------------------------------------------------------------------------
