@@ -15,12 +15,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
 
 from .autopilot import Autopilot, AutopilotSettings
-from .transport import Endpoint, FaultSettings, Peer, make_endpoint, parse_url
+from .transport import Endpoint, FaultSettings, MemoryEndpoint, Peer, make_endpoint, parse_url
 from .vehicle import VehicleParams, battery_remaining, with_limits
 from .world import DEFAULT_HOME, FLAT, SitlError, load_mission_world
 
@@ -66,8 +67,6 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
     """Resolve a config (and its mission file) into the autopilot's settings."""
     for url in config.urls:
         parse_url(url)
-    if not config.urls:
-        raise SitlError("no --mavlink URL given")
     if not config.speedup > 0 or not math.isfinite(config.speedup):
         raise SitlError("--speedup must be a positive number")
     if not config.physics_hz >= 100.0:
@@ -137,14 +136,16 @@ class CsvLog:
 
 
 class SimClock:
-    """Simulated seconds since start: wall time times the speedup."""
+    """Simulated seconds since start: the event loop's time (wall time, or the tests' virtual
+    time) times the speedup."""
 
-    def __init__(self, speedup: float) -> None:
+    def __init__(self, speedup: float, wall: Callable[[], float] = time.monotonic) -> None:
         self.speedup = speedup
-        self._t0 = time.monotonic()
+        self._wall = wall
+        self._t0 = wall()
 
     def now(self) -> float:
-        return (time.monotonic() - self._t0) * self.speedup
+        return (self._wall() - self._t0) * self.speedup
 
     def slip(self, sim_s: float) -> None:
         """Let simulated time fall behind by sim_s: under load the simulation slows down
@@ -190,6 +191,19 @@ class Sitl:
         return self.autopilot.t
 
     # -- lifecycle ---------------------------------------------------------------------
+    def attach_memory_link(self, to_gcs: Callable[[bytes], None],
+                           name: str = "gcs") -> Callable[[bytes], None]:
+        """An in-process link (no socket): every frame the stub sends is handed to `to_gcs`
+        (later, from the event loop); returns the function that takes the GCS's bytes. With
+        `urls=()` and a VirtualTimeLoop, a GCS and the stub fly on virtual time."""
+        c = self.config
+        endpoint = MemoryEndpoint(f"memory://{name}", c.system_id, c.faults, c.seed,
+                                  1.0 / c.speedup, self._on_message, c.signing_key,
+                                  to_gcs=to_gcs)
+        self.endpoints.append(endpoint)
+        self.autopilot.add_link(endpoint)
+        return endpoint.feed
+
     async def start(self) -> None:
         scale = 1.0 / self.config.speedup
         try:
@@ -206,7 +220,7 @@ class Sitl:
         except BaseException:
             self._close()
             raise
-        self.clock = SimClock(self.config.speedup)
+        self.clock = SimClock(self.config.speedup, asyncio.get_running_loop().time)
         self._task = asyncio.create_task(self._run(), name="sitl-stub")
 
     async def stop(self) -> None:

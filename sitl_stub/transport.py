@@ -96,6 +96,8 @@ class Peer:
 def parse_url(url: str) -> tuple[str, str, int]:
     """(scheme, host, port) of udpin:// udpout:// tcpin:// URLs (MAVSDK's scheme)."""
     scheme, sep, rest = url.partition("://")
+    if scheme == "memory" and sep:
+        return scheme, rest, 0
     if not sep or scheme not in ("udpin", "udpout", "tcpin"):
         raise SitlError(f"{url}: expected udpin://HOST:PORT, udpout://HOST:PORT or "
                         f"tcpin://HOST:PORT")
@@ -296,6 +298,40 @@ class TcpServerEndpoint(Endpoint):
             writer.close()
         for task in list(self._tasks):
             task.cancel()
+
+
+class MemoryEndpoint(Endpoint):
+    """memory://NAME: one in-process ground station, no socket (see Sitl.attach_memory_link).
+    Frames go out through `to_gcs` on the next loop iteration, in order."""
+
+    ADDRESS = "memory"
+
+    def __init__(self, *args: Any, to_gcs: Callable[[bytes], None], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._to_gcs = to_gcs
+        self._closed = False
+
+    @property
+    def bound_url(self) -> str:
+        return f"memory://{self.host}"
+
+    def feed(self, data: bytes) -> None:
+        """Bytes from the ground station."""
+        if not self._closed:
+            self._received(data, self.ADDRESS)
+
+    def _targets(self) -> list[Any]:
+        return [] if self._closed else [self.ADDRESS]
+
+    def _write(self, data: bytes, address: Any) -> None:
+        self.bytes_out += len(data)
+        asyncio.get_running_loop().call_soon(self._to_gcs, data)
+
+    async def start(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._closed = True
 
 
 def make_endpoint(url: str, system_id: int, faults: FaultSettings, seed: int,

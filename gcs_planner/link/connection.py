@@ -25,7 +25,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
 from .framing import FrameParser
-from .transport import Transport, UdpTransport, make_transport
+from .clock import VehicleClock
+from .transport import Transport, make_transport
 from .urls import parse_url
 
 if TYPE_CHECKING:
@@ -149,8 +150,10 @@ class MavlinkConnection:
 
     def __init__(
         self,
-        url: str,
+        url: str | None = None,
         *,
+        transport: Transport | None = None,
+        clock: VehicleClock | None = None,
         system_id: int = 255,
         component_id: int = 190,
         heartbeat_interval_s: float = 1.0,
@@ -162,10 +165,16 @@ class MavlinkConnection:
         target_component: int | None = None,
         speedup: float = 1.0,
     ) -> None:
-        if not speedup > 0:
-            raise LinkError(f"speedup must be positive, got {speedup}")
-        self.url = parse_url(url)
-        self.speedup = speedup
+        if clock is None:
+            if not speedup > 0:
+                raise LinkError(f"speedup must be positive, got {speedup}")
+            clock = VehicleClock(speedup)
+        self.clock = clock
+        """Vehicle time from the event loop's: every protocol duration goes through it."""
+        if transport is None and url is None:
+            raise LinkError("no link URL and no transport")
+        self.url = transport.url if transport is not None else parse_url(url)
+        self.speedup = clock.speedup
         """How many times faster than wall time the vehicle's clock runs (SITL --speedup)."""
         self.system_id = system_id
         self.component_id = component_id
@@ -186,7 +195,7 @@ class MavlinkConnection:
         """Set while the target's heartbeats arrive within heartbeat_timeout_s."""
         self.link_lost = asyncio.Event()
         """Set once heartbeats stopped for heartbeat_timeout_s (cleared when they resume)."""
-        self.transport: Transport | None = None
+        self.transport: Transport | None = transport
         self.codec = mavlink.MAVLink(_TransportWriter(self), system_id, component_id)
         self._signing = signing_key is not None
         if signing_key is not None:
@@ -237,7 +246,8 @@ class MavlinkConnection:
         """Open the transport and start the reader and heartbeat tasks (again: no-op)."""
         if self._tasks:
             return self
-        self.transport = make_transport(self.url)
+        if self.transport is None:
+            self.transport = make_transport(self.url)
         await self.transport.open()
         self._tasks = [
             asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),
@@ -281,7 +291,7 @@ class MavlinkConnection:
     def wall_s(self, vehicle_s: float, floor_s: float = 0.2) -> float:
         """Wall-clock seconds for a duration in vehicle time, not below floor_s. The default floor
         suits reply timeouts (a busy loop or machine must not look like loss); periods pass less."""
-        return max(vehicle_s / self.speedup, floor_s)
+        return self.clock.loop_s(vehicle_s, floor_s)
 
     def time_boot_ms(self) -> int:
         """Our own uptime in ms, for time_boot_ms fields of what we send."""
@@ -392,7 +402,7 @@ class MavlinkConnection:
 
     async def _read_loop(self) -> None:
         assert self.transport is not None
-        datagram = isinstance(self.transport, UdpTransport)
+        datagram = self.transport.datagram
         while True:
             try:
                 chunk = await self.transport.receive()

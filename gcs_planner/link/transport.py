@@ -34,6 +34,9 @@ def _reason(exc: BaseException) -> str:
 class Transport:
     """Base: an inbox of received chunks (oldest dropped when full) and the common lifecycle."""
 
+    datagram = False
+    """True when every received chunk is whole frames (UDP, memory), not a byte stream."""
+
     def __init__(self, url: LinkUrl) -> None:
         self.url = url
         self.status = "not opened"
@@ -127,6 +130,8 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
 
 class UdpTransport(Transport):
     """udpin: bind HOST:PORT, reply to the last sender; udpout: send to HOST:PORT."""
+
+    datagram = True
 
     def __init__(self, url: LinkUrl) -> None:
         super().__init__(url)
@@ -403,6 +408,37 @@ class SerialTransport(Transport):
     def close(self) -> None:
         super().close()
         self._drop_device(None)
+
+
+class MemoryTransport(Transport):
+    """An in-process link (no socket): `send` hands each frame to `to_peer` on the next loop
+    iteration, in order; `feed` takes the peer's bytes. Frames arrive whole, as datagrams."""
+
+    datagram = True
+
+    def __init__(self, to_peer: Callable[[bytes], None] | None = None,
+                 name: str = "memory") -> None:
+        super().__init__(LinkUrl("memory", name, 0))
+        self.to_peer = to_peer
+        self.status = "in memory"
+
+    async def open(self) -> None:
+        pass
+
+    @property
+    def connected(self) -> bool:
+        return self.to_peer is not None and not self._closed
+
+    def feed(self, data: bytes) -> None:
+        """Bytes from the peer."""
+        if not self._closed:
+            self._deliver(data)
+
+    def send(self, data: bytes) -> None:
+        if not self.connected:
+            self.dropped_tx += 1
+            return
+        asyncio.get_running_loop().call_soon(self.to_peer, bytes(data))
 
 
 def make_transport(url: str | LinkUrl) -> Transport:

@@ -8,7 +8,8 @@ from typing import Literal
 
 from ..errors import LinkError
 
-Scheme = Literal["udpin", "udpout", "tcpin", "tcpout", "serial"]
+Scheme = Literal["udpin", "udpout", "tcpin", "tcpout", "serial", "memory"]
+"""memory: an in-process transport (tests, simulation); never parsed from a URL."""
 
 # MAVSDK's older spellings: udp://:14540 listened, tcp://host:port connected.
 _ALIASES = {"udp": "udpin", "tcp": "tcpout"}
@@ -36,6 +37,8 @@ class LinkUrl:
     def __str__(self) -> str:
         if self.scheme == "serial":
             return f"serial://{self.host}:{self.port}"
+        if self.scheme == "memory":
+            return f"memory://{self.host}"
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"{self.scheme}://{host}:{self.port}"
 
