@@ -28,6 +28,7 @@ from .link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, OffboardStreamer,
                    Telemetry, VelocityBody, VelocityNed, arm, disarm, download_mission,
                    fence_altitude_params, land, mission_differences, return_to_launch, set_mode,
                    set_param, start_mission, takeoff, upload_mission)
+from .link.clock import VehicleClock
 from .link.telemetry import request_intervals
 from .mission import Mission
 from .missionplan import fence_items, mission_items
@@ -441,8 +442,8 @@ class Agent:
         async with self._vehicle_url() as url:
             # Protocol timeouts, our heartbeat and setpoint rates are in vehicle time: a
             # simulator's failsafes run on its clock.
-            async with MavlinkConnection.from_settings(link, url,
-                                                       speedup=self.options.speedup) as conn:
+            clock = VehicleClock(self.options.speedup)
+            async with MavlinkConnection.from_settings(link, url, clock=clock) as conn:
                 async with self.builtin_sitl_started():
                     yield conn
 

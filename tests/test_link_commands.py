@@ -35,6 +35,7 @@ from gcs_planner.link import (
     start_mission,
     takeoff,
 )
+from gcs_planner.link.clock import VehicleClock
 from gcs_planner.link.commands import decode_param, encode_param, fence_altitude_params
 from gcs_planner.link.modes import ARDUPILOT_COPTER_MODES, PX4_MODES
 
@@ -150,7 +151,7 @@ def test_arm_retries_while_not_ready_and_waits_for_the_heartbeat() -> None:
 
 def test_arm_with_every_ack_lost_is_settled_by_the_heartbeat() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("px4", speedup=10)  # vehicle time: short timeouts
+        conn, vehicle = await connected("px4", clock=VehicleClock(10))  # short timeouts
         async with conn, vehicle:
             lost = vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM]
             vehicle.on_command[R.MAV_CMD_COMPONENT_ARM_DISARM] = lambda msg: vehicle._apply(msg)
@@ -269,7 +270,7 @@ def test_takeoff_altitude_reference_per_flavor(flavor: str) -> None:
 @pytest.mark.parametrize("climbs", [True, False])
 def test_takeoff_refused_on_a_resend_trusts_the_vehicles_climb(climbs: bool) -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("ardupilot", speedup=10)
+        conn, vehicle = await connected("ardupilot", clock=VehicleClock(10))
         async with conn, vehicle:
             # First copy works but its ack is lost; the resend is refused as "already flying".
             vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].extend([(), (R.MAV_RESULT_FAILED,)])

@@ -15,6 +15,7 @@ from test_link_peer import FakeVehicle, connected, run
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long
+from gcs_planner.link.clock import REPLY_FLOOR_S, VehicleClock
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -267,11 +268,11 @@ def test_from_settings_uses_the_mission_link_section() -> None:
         heartbeat_interval_s=1.0,
         signing_key_hex="ab" * 32,
     )
-    conn = MavlinkConnection.from_settings(settings, speedup=20)
+    conn = MavlinkConnection.from_settings(settings, clock=VehicleClock(20))
     assert (conn.system_id, conn.component_id) == (250, 191)
-    assert conn.speedup == 20 and conn.heartbeat_interval_s == 1.0
-    assert conn.wall_s(conn.heartbeat_interval_s, 0.01) == pytest.approx(0.05)
-    assert conn.wall_s(1.0) == 0.2  # reply timeouts keep a floor against loop stalls
+    assert conn.clock.speedup == 20 and conn.heartbeat_interval_s == 1.0
+    assert conn.clock.loop_s(conn.heartbeat_interval_s) == pytest.approx(0.05)
+    assert conn.clock.loop_s(1.0, REPLY_FLOOR_S) == 0.2  # reply timeouts keep a floor
     assert conn.codec.signing.secret_key == bytes.fromhex("ab" * 32)
     assert (
         str(MavlinkConnection.from_settings(settings, "tcpout://10.0.0.2:5760").url)

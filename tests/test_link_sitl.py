@@ -33,6 +33,7 @@ from gcs_planner.link import (
     takeoff,
     upload_mission,
 )
+from gcs_planner.link.clock import VehicleClock
 from sitl_stub import FaultSettings, Sitl, SitlConfig
 
 pytestmark = pytest.mark.timeout(60)
@@ -64,7 +65,7 @@ async def flying_link(
     )
     async with Sitl(config) as sitl:
         ours = sitl.bound_urls[0].replace("udpin", "udpout").replace("tcpin", "tcpout")
-        async with MavlinkConnection(ours, speedup=speedup) as conn:
+        async with MavlinkConnection(ours, clock=VehicleClock(speedup)) as conn:
             await conn.wait_heartbeat(5)
             with Telemetry(conn) as telemetry:
                 refused = await request_intervals(conn)
@@ -186,14 +187,14 @@ def test_offboard_velocity_moves_the_vehicle_north(flavor: str) -> None:
             async with OffboardStreamer(
                 conn, rate_hz=20, initial=VelocityNed(0, 0, 0, 0)
             ) as stream:
-                await asyncio.sleep(conn.wall_s(1.0))  # PX4 wants setpoints before the switch
+                await conn.clock.sleep(1.0)  # PX4 wants setpoints before the switch
                 assert await set_mode(conn, "offboard") == (
                     "OFFBOARD" if flavor == "px4" else "GUIDED"
                 )
                 stream.update(VelocityNed(3.0, 0.0, 0.0, 0.0))
                 while (await telemetry.next("local_position", timeout=5)).north_m_s < 2.5:
                     pass
-                await asyncio.sleep(conn.wall_s(3.0))  # fly north for 3 s of vehicle time
+                await conn.clock.sleep(3.0)  # fly north for 3 s of vehicle time
                 assert sitl.mode == telemetry.mode
             assert sitl.position_enu[1] - start_north > 6.0
             assert stream.sent > 40
@@ -226,7 +227,8 @@ def test_link_loss_when_the_stub_stops() -> None:
         sitl = Sitl(config)
         await sitl.start()
         ours = sitl.bound_urls[0].replace("udpin", "udpout")
-        async with MavlinkConnection(ours, speedup=SPEEDUP, heartbeat_timeout_s=0.5) as conn:
+        clock = VehicleClock(SPEEDUP)
+        async with MavlinkConnection(ours, clock=clock, heartbeat_timeout_s=0.5) as conn:
             await conn.wait_heartbeat(5)
             await sitl.stop()
             await asyncio.wait_for(conn.link_lost.wait(), 3)
@@ -237,7 +239,7 @@ def test_link_loss_when_the_stub_stops() -> None:
 
 def test_stub_subprocess_over_lossy_udp() -> None:
     async def scenario() -> None:
-        async with MavlinkConnection("udpin://127.0.0.1:0", speedup=SPEEDUP) as conn:
+        async with MavlinkConnection("udpin://127.0.0.1:0", clock=VehicleClock(SPEEDUP)) as conn:
             port = conn.local_address[1]
             stub = await asyncio.create_subprocess_exec(
                 sys.executable,

@@ -22,6 +22,13 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+REPLY_FLOOR_S = 0.2
+"""Loop seconds: the shortest wait for a reply (an ack, a mission request), however fast the
+vehicle's clock runs; a busy loop or machine must not look like loss."""
+PERIOD_FLOOR_S = 0.002
+"""Loop seconds: the shortest period of anything we send periodically (heartbeats, setpoints,
+retries), so a very high speedup does not turn a stream into a busy loop."""
+
 
 class VehicleClock:
     """The vehicle's time seen from the event loop: vehicle seconds = loop seconds x speedup."""
@@ -94,4 +101,4 @@ def run_virtual(main: Awaitable[T] | Callable[[], Awaitable[T]]) -> T:
         return runner.run(main() if callable(main) else main)  # type: ignore[arg-type]
 
 
-__all__ = ["VehicleClock", "VirtualTimeLoop", "run_virtual"]
+__all__ = ["PERIOD_FLOOR_S", "REPLY_FLOOR_S", "VehicleClock", "VirtualTimeLoop", "run_virtual"]

@@ -3,12 +3,12 @@
 Each command is resent on timeout (COMMAND_LONG's confirmation field counts the resends); a
 MAV_RESULT_IN_PROGRESS ack extends the wait without resending; any result but ACCEPTED raises
 CommandError carrying the MAV_RESULT (and the vehicle's STATUSTEXT explaining it, if one came).
-Timeouts and retry intervals are vehicle seconds (see connection: divided by conn.speedup).
+Timeouts and retry intervals are vehicle seconds, turned into loop seconds by `conn.clock`;
+reply timeouts never go below REPLY_FLOOR_S of loop time, retry pauses below PERIOD_FLOOR_S.
 """
 
 from __future__ import annotations
 
-import asyncio
 import math
 import struct
 from collections.abc import Callable
@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
+from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S
 from .connection import ARDUPILOT, PX4, MavlinkConnection, Message
 
 _FORCE_MAGIC = 21196  # param2 of ARM_DISARM that skips the autopilot's checks
@@ -53,8 +54,9 @@ async def _exchange(
     retries: int,
     in_progress_timeout_s: float,
 ) -> Message:
-    loop = asyncio.get_running_loop()
-    started = loop.time()
+    started = conn.clock.now()
+    reply_s = conn.clock.loop_s(timeout_s, REPLY_FLOOR_S)
+    in_progress_s = conn.clock.loop_s(in_progress_timeout_s, REPLY_FLOOR_S)
 
     def is_ack(msg: Message) -> bool:
         return msg.command == command and conn.is_from_target(msg) and conn.is_for_us(msg)
@@ -62,10 +64,10 @@ async def _exchange(
     with conn.subscribe("COMMAND_ACK") as acks:
         for attempt in range(retries + 1):
             conn.send(make(attempt))
-            ack = await acks.get(conn.wall_s(timeout_s), is_ack)
+            ack = await acks.get(reply_s, is_ack)
             while ack is not None and ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
                 # The vehicle works on it: wait longer, do not resend.
-                ack = await acks.get(conn.wall_s(in_progress_timeout_s), is_ack)
+                ack = await acks.get(in_progress_s, is_ack)
                 if ack is None:
                     raise CommandError(
                         f"{command_name(command)}: stuck in progress for "
@@ -157,7 +159,11 @@ async def wait_armed(conn: MavlinkConnection, armed: bool = True, timeout_s: flo
     """Wait for a HEARTBEAT showing the vehicle armed (or disarmed); LinkError on timeout."""
     if is_armed(conn.last_heartbeat) == armed:
         return
-    await conn.recv("HEARTBEAT", lambda m: is_armed(m) == armed, timeout=conn.wall_s(timeout_s))
+    await conn.recv(
+        "HEARTBEAT",
+        lambda m: is_armed(m) == armed,
+        timeout=conn.clock.loop_s(timeout_s, REPLY_FLOOR_S),
+    )
 
 
 async def _retry_not_ready(
@@ -168,16 +174,16 @@ async def _retry_not_ready(
     command: int,
     *params: float,
 ) -> Message:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + conn.wall_s(timeout_s)
-    pause = conn.wall_s(retry_interval_s, 0.01)
+    clock = conn.clock
+    deadline = clock.deadline(timeout_s, REPLY_FLOOR_S)
+    pause_s = clock.loop_s(retry_interval_s, PERIOD_FLOOR_S)
     while True:
         try:
             return await command_long(conn, command, *params)
         except CommandError as exc:
-            if exc.result not in refusals or loop.time() + pause > deadline:
+            if exc.result not in refusals or clock.left(deadline) < pause_s:
                 raise
-        await asyncio.sleep(pause)  # pacing between attempts while the vehicle gets ready
+        await clock.sleep(retry_interval_s, PERIOD_FLOOR_S)  # while the vehicle gets ready
 
 
 async def arm(
@@ -268,7 +274,9 @@ async def _climbing(conn: MavlinkConnection, within_s: float = 3.0) -> bool:
 
     try:
         await conn.recv(
-            ("EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT"), airborne, timeout=conn.wall_s(within_s)
+            ("EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT"),
+            airborne,
+            timeout=conn.clock.loop_s(within_s, REPLY_FLOOR_S),
         )
     except LinkError:
         return False
@@ -366,11 +374,12 @@ def decode_param(flavor: str | None, value: float, param_type: int) -> float:
 async def _param_exchange(
     conn: MavlinkConnection, name: str, make: Callable[[], Message], timeout_s: float, retries: int
 ) -> Message:
+    reply_s = conn.clock.loop_s(timeout_s, REPLY_FLOOR_S)
     with conn.subscribe("PARAM_VALUE") as values:
         for _ in range(retries + 1):
             conn.send(make())
             reply = await values.get(
-                conn.wall_s(timeout_s), lambda m: m.param_id == name and conn.is_from_target(m)
+                reply_s, lambda m: m.param_id == name and conn.is_from_target(m)
             )
             if reply is not None:
                 return reply

@@ -6,10 +6,12 @@ consumers see the same message. The first autopilot HEARTBEAT fixes the target s
 flavor (PX4 or ArduPilot); afterwards a missing heartbeat for `heartbeat_timeout_s` sets
 `link_lost`. We send a MAV_TYPE_GCS heartbeat every `heartbeat_interval_s`. Sending never blocks.
 
-Time: protocol durations (command and mission timeouts, retry pacing, our heartbeat period,
-setpoint rates) are in vehicle seconds and divided by `speedup` (the built-in SITL's, 1 for a
-real vehicle) via `wall_s`; plumbing waits (`wait_heartbeat`, `recv`, `Subscription.get`,
-`Telemetry.next`) and `heartbeat_timeout_s` are wall-clock seconds.
+Time: everything reads the event loop's clock through `conn.clock` (a `VehicleClock`), never
+`time.monotonic`, so a test's virtual-time loop drives it all. Protocol durations (command and
+mission timeouts, retry pacing, `heartbeat_interval_s`, setpoint rates) are vehicle seconds,
+turned into loop seconds by `conn.clock.loop_s` (divided by the speedup of a sped-up SITL).
+`heartbeat_timeout_s` and plumbing waits (`wait_heartbeat`, `recv`, `Subscription.get`,
+`Telemetry.next`) are loop seconds. Only MAVLink 2 signing timestamps use wall time, as they must.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
+from .clock import PERIOD_FLOOR_S, VehicleClock
 from .framing import FrameParser
-from .clock import VehicleClock
 from .transport import Transport, make_transport
 from .urls import parse_url
 
@@ -84,9 +86,11 @@ class Subscription:
     async def get(
         self, timeout: float | None = None, predicate: Predicate | None = None
     ) -> Message | None:
-        """The next queued message passing `predicate` (others dropped); None on timeout/close."""
+        """The next queued message passing `predicate` (others dropped); None on timeout (loop
+        seconds) or close."""
         loop = asyncio.get_running_loop()
-        deadline = None if timeout is None else loop.time() + timeout
+        clock = self._conn.clock
+        deadline = None if timeout is None else clock.now() + timeout
         while True:
             while self._queue:
                 msg = self._queue.popleft()
@@ -94,7 +98,7 @@ class Subscription:
                     return msg
             if self.closed:
                 return None
-            remaining = None if deadline is None else deadline - loop.time()
+            remaining = None if deadline is None else clock.left(deadline)
             if remaining is not None and remaining <= 0:
                 return None
             self._waiter = loop.create_future()
@@ -163,24 +167,18 @@ class MavlinkConnection:
         accept_unsigned: bool = False,
         target_system: int | None = None,
         target_component: int | None = None,
-        speedup: float = 1.0,
     ) -> None:
-        if clock is None:
-            if not speedup > 0:
-                raise LinkError(f"speedup must be positive, got {speedup}")
-            clock = VehicleClock(speedup)
-        self.clock = clock
+        self.clock = clock or VehicleClock()
         """Vehicle time from the event loop's: every protocol duration goes through it."""
         if transport is None and url is None:
             raise LinkError("no link URL and no transport")
         self.url = transport.url if transport is not None else parse_url(url)
-        self.speedup = clock.speedup
-        """How many times faster than wall time the vehicle's clock runs (SITL --speedup)."""
         self.system_id = system_id
         self.component_id = component_id
         self.heartbeat_interval_s = heartbeat_interval_s
         """Our heartbeat period, vehicle seconds."""
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        """Silence after which the link counts as lost, loop seconds."""
         self.target_system = target_system
         """System id of the autopilot: given, or taken from its first HEARTBEAT."""
         self.target_component = target_component
@@ -214,30 +212,36 @@ class MavlinkConnection:
         self._target_found = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self._loss_timer: asyncio.TimerHandle | None = None
-        self._t0 = time.monotonic()
+        self._opened_at = 0.0
         self._heartbeat = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
 
     @classmethod
     def from_settings(
-        cls, settings: LinkSettings, url: str | None = None, *, speedup: float = 1.0
+        cls,
+        settings: LinkSettings,
+        url: str | None = None,
+        *,
+        clock: VehicleClock | None = None,
+        transport: Transport | None = None,
     ) -> MavlinkConnection:
-        """Configured from a mission's link section (url overrides link.url); `speedup`: the
-        built-in SITL's (vehicle-time durations are divided by it)."""
+        """Configured from a mission's link section (url overrides link.url, a transport both);
+        `clock`: the vehicle's (a sped-up SITL's: VehicleClock(speedup)), real time if None."""
         url = url or settings.url
-        if url is None:
+        if url is None and transport is None:
             raise LinkError("no link URL: set link.url or pass --connect")
         key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
         return cls(
             url,
+            transport=transport,
+            clock=clock,
             system_id=settings.system_id,
             component_id=settings.component_id,
             heartbeat_interval_s=settings.heartbeat_interval_s,
             heartbeat_timeout_s=settings.heartbeat_timeout_s,
             signing_key=key,
             accept_unsigned=settings.accept_unsigned,
-            speedup=speedup,
         )
 
     # --- lifecycle -------------------------------------------------------------------------
@@ -249,6 +253,7 @@ class MavlinkConnection:
         if self.transport is None:
             self.transport = make_transport(self.url)
         await self.transport.open()
+        self._opened_at = self.clock.now()
         self._tasks = [
             asyncio.create_task(self._read_loop(), name=f"mavlink-read {self.url}"),
             asyncio.create_task(self._heartbeat_loop(), name=f"mavlink-heartbeat {self.url}"),
@@ -288,14 +293,9 @@ class MavlinkConnection:
             "dropped_tx": 0 if self.transport is None else self.transport.dropped_tx,
         }
 
-    def wall_s(self, vehicle_s: float, floor_s: float = 0.2) -> float:
-        """Wall-clock seconds for a duration in vehicle time, not below floor_s. The default floor
-        suits reply timeouts (a busy loop or machine must not look like loss); periods pass less."""
-        return self.clock.loop_s(vehicle_s, floor_s)
-
     def time_boot_ms(self) -> int:
-        """Our own uptime in ms, for time_boot_ms fields of what we send."""
-        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        """Loop time since we opened, in ms, for the time_boot_ms fields of what we send."""
+        return int((self.clock.now() - self._opened_at) * 1000) & 0xFFFFFFFF
 
     # --- sending ---------------------------------------------------------------------------
 
@@ -362,7 +362,8 @@ class MavlinkConnection:
         from_target: bool = True,
     ) -> Message:
         """The next message of `types` (arriving after this call) passing the filters.
-        LinkError on timeout. To avoid missing a reply, subscribe before sending the request."""
+        LinkError after `timeout` loop seconds. To avoid missing a reply, subscribe before
+        sending the request."""
         names = (types,) if isinstance(types, str) else tuple(types)
         with self.subscribe(*names) as sub:
             msg = await sub.get(timeout, self._filter(predicate, from_target))
@@ -379,7 +380,8 @@ class MavlinkConnection:
         return accept
 
     async def wait_heartbeat(self, timeout: float) -> Message:
-        """Wait for the autopilot's first HEARTBEAT (sets target, flavor); LinkError on timeout."""
+        """Wait for the autopilot's first HEARTBEAT (sets target, flavor); LinkError after
+        `timeout` loop seconds."""
         try:
             await asyncio.wait_for(self._target_found.wait(), timeout)
         except TimeoutError:
@@ -414,8 +416,7 @@ class MavlinkConnection:
     async def _heartbeat_loop(self) -> None:
         while True:
             self.send(self._heartbeat)
-            period = self.wall_s(self.heartbeat_interval_s, floor_s=0.01)
-            await asyncio.sleep(period)  # our heartbeat period
+            await self.clock.sleep(self.heartbeat_interval_s, PERIOD_FLOOR_S)
 
     def _dispatch(self, msg: Message) -> None:
         kind = msg.get_type()
@@ -423,7 +424,7 @@ class MavlinkConnection:
             self._on_heartbeat(msg)
         elif kind == "STATUSTEXT" and self.is_from_target(msg):
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            self.statustexts.append((asyncio.get_running_loop().time(), msg.severity, text))
+            self.statustexts.append((self.clock.now(), msg.severity, text))
         # Listeners first: a queue consumer then finds the telemetry already updated.
         for callback in (*self._listeners.get(kind, ()), *self._listeners.get(None, ())):
             try:
@@ -456,7 +457,7 @@ class MavlinkConnection:
         self._target_found.set()
         if self._loss_timer is not None:
             self._loss_timer.cancel()
-        self._loss_timer = asyncio.get_running_loop().call_later(
+        self._loss_timer = asyncio.get_running_loop().call_later(  # loop seconds
             self.heartbeat_timeout_s, self._declare_lost
         )
         if not self.link_alive.is_set():

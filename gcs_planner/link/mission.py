@@ -5,7 +5,8 @@ I/O: feed it messages with `handle`, call `poll` when its `deadline` passes. The
 below drive it over a MavlinkConnection. Both MISSION_REQUEST_INT and the legacy MISSION_REQUEST
 are answered with MISSION_ITEM_INT (ArduPilot asks with the legacy one; PX4 for seq 0); any
 requested seq is answered, so duplicated and reordered requests are fine. Every step times out
-(1.5 s of vehicle time) and is retried (5 times) by resending the last message.
+(1.5 s of vehicle time: `conn.clock` turns it into loop seconds, at least REPLY_FLOOR_S) and is
+retried (5 times) by resending the last message.
 
 Fences: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items (param1 = vertex count) with
 mission_type FENCE, in a global frame; both PX4 and ArduPilot store only lat/lon (ArduPilot reads
@@ -15,7 +16,6 @@ commands.fence_altitude_params.
 
 from __future__ import annotations
 
-import asyncio
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -24,6 +24,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
+from .clock import REPLY_FLOOR_S
 from .connection import ARDUPILOT, MavlinkConnection, Message
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
@@ -377,13 +378,13 @@ async def _drive(
     retries: int,
 ) -> MissionTransfer:
     system, component = conn.require_target()
-    loop = asyncio.get_running_loop()
+    clock = conn.clock
     transfer = MissionTransfer(
         conn.send,
-        loop.time,
+        clock.now,
         target_system=system,
         target_component=component,
-        timeout_s=conn.wall_s(timeout_s),
+        timeout_s=clock.loop_s(timeout_s, REPLY_FLOOR_S),
         retries=retries,
     )
 
@@ -393,7 +394,7 @@ async def _drive(
     with conn.subscribe(*PROTOCOL_MESSAGES, maxsize=1024) as messages:
         start(transfer)
         while not transfer.done:
-            msg = await messages.get(max(0.0, transfer.deadline - loop.time()), ours)
+            msg = await messages.get(max(0.0, clock.left(transfer.deadline)), ours)
             if msg is not None:
                 transfer.handle(msg)
             transfer.poll()

@@ -7,11 +7,10 @@ position, manual) map to each flavor's mode, so the agent need not know which au
 
 from __future__ import annotations
 
-import asyncio
-
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
+from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S
 from .commands import CommandError, command_long
 from .connection import ARDUPILOT, PX4, MavlinkConnection
 
@@ -72,6 +71,8 @@ MODE_ALIASES: dict[str, dict[str, str]] = {
     "position": {PX4: "POSCTL", ARDUPILOT: "LOITER"},
     "manual": {PX4: "MANUAL", ARDUPILOT: "STABILIZE"},
 }
+_SET_MODE_RESEND_S = 0.5
+"""Vehicle seconds between SET_MODE messages when falling back to them."""
 _PX4_BY_CODE = {main_sub: name for name, main_sub in PX4_MODES.items()}
 _ARDUPILOT_BY_CODE = {code: name for name, code in ARDUPILOT_COPTER_MODES.items()}
 
@@ -120,8 +121,9 @@ def mode_name(flavor: str | None, custom_mode_value: int) -> str:
 
 async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0) -> str:
     """Switch mode with MAV_CMD_DO_SET_MODE (SET_MODE messages if the command is unsupported or
-    unanswered) and wait for a HEARTBEAT in that mode. Returns the flavor's mode name; raises
-    CommandError if refused, LinkError if no heartbeat confirms it within timeout_s."""
+    unanswered, resent every 0.5 s) and wait for a HEARTBEAT in that mode. Returns the flavor's
+    mode name; raises CommandError if refused, LinkError if no heartbeat confirms it within
+    timeout_s. Durations are vehicle seconds."""
     flavor = conn.flavor
     mode = resolve_mode(flavor, name)
     value = custom_mode(flavor, mode)
@@ -141,8 +143,9 @@ async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0
             if exc.result not in (None, mavlink.MAV_RESULT_UNSUPPORTED):
                 raise
             fallback = True
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + conn.wall_s(timeout_s)
+        clock = conn.clock
+        deadline = clock.deadline(timeout_s, REPLY_FLOOR_S)
+        resend_s = clock.loop_s(_SET_MODE_RESEND_S, PERIOD_FLOOR_S)
         while True:
             if fallback:
                 conn.send(
@@ -150,13 +153,11 @@ async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0
                         conn.target_system, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, value
                     )
                 )
-            remaining = deadline - loop.time()
-            beat = await beats.get(
-                min(remaining, conn.wall_s(0.5, 0.01)) if fallback else remaining, in_mode
-            )
+            remaining = clock.left(deadline)
+            beat = await beats.get(min(remaining, resend_s) if fallback else remaining, in_mode)
             if beat is not None:
                 return mode
-            if loop.time() >= deadline:
+            if clock.left(deadline) <= 0:
                 current = conn.last_heartbeat
                 now = mode_name(flavor, current.custom_mode) if current is not None else "unknown"
                 raise LinkError(

@@ -4,8 +4,8 @@ Conventions are MAVLink's: NED, body frame forward-right-down, yaw clockwise fro
 positive turning right (clockwise seen from above). Local positions are relative to the vehicle's
 own local origin (LOCAL_POSITION_NED), not to the mission's map origin.
 PX4 leaves OFFBOARD when setpoints fall under 2 Hz and ArduPilot stops 3 s after the last one,
-so `OffboardStreamer` re-sends the latest setpoint at `rate_hz` (>= 10 Hz of vehicle time, i.e.
-times conn.speedup in wall time) and sends each update at once.
+so `OffboardStreamer` re-sends the latest setpoint at `rate_hz` (>= 10 Hz of vehicle time:
+`conn.clock` turns the period into loop seconds) and sends each update at once.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .clock import PERIOD_FLOOR_S
 from .connection import MavlinkConnection, Message, cancel_tasks
 
 IGNORE_POSITION = 0b000000000111
@@ -132,13 +133,13 @@ class OffboardStreamer:
         system, component = self.conn.require_target()
         self.conn.send(setpoint_message(self.latest, system, component, self.conn.time_boot_ms()))
         self.sent += 1
-        self._last_sent = asyncio.get_running_loop().time()
+        self._last_sent = self.conn.clock.now()
 
     async def _run(self) -> None:
-        loop = asyncio.get_running_loop()
-        period = self.conn.wall_s(1.0 / self.rate_hz, floor_s=0.002)
+        clock = self.conn.clock
+        period = clock.loop_s(1.0 / self.rate_hz, PERIOD_FLOOR_S)
         while True:
-            wait = self._last_sent + period - loop.time()
+            wait = clock.left(self._last_sent + period)
             if wait <= 0:
                 self._send()
                 wait = period

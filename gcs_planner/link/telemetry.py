@@ -2,8 +2,8 @@
 
 Units are SI and in the names; NED as MAVLink sends it (the agent converts to its map frame).
 `vehicle_time_s` follows the vehicle's own clock (time_boot_ms), so a controller can
-run on vehicle time at any simulation speed. `await telemetry.next("global_position")` waits for
-the next update of a field and returns it.
+run on vehicle time at any simulation speed. `await telemetry.next("global_position", timeout)`
+waits (timeout in loop seconds) for the next update of a field and returns it.
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ UDP (udpin binds and replies to whoever talked last; udpout sends to a fixed pee
 connects and reconnects with backoff; tcpin listens and serves the latest client) and serial
 (POSIX termios, reopened with backoff when the device goes away). `send` never blocks: it drops
 the bytes when there is no peer or the peer does not drain them; MAVLink tolerates loss.
+Reconnect backoffs are loop seconds (they pace socket calls, not the vehicle's protocol).
 """
 
 from __future__ import annotations
