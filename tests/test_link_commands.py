@@ -1,6 +1,8 @@
-"""Commands, modes, parameters, telemetry and the offboard streamer over UDP against the
-pymavlink peer: retries with the confirmation counter, IN_PROGRESS, refusals with the vehicle's
-reason, arming while the estimator is not ready, mode changes confirmed by HEARTBEAT."""
+"""Commands, modes, parameters, telemetry and the offboard streamer against the pymavlink peer,
+in memory on virtual time: retries with the confirmation counter and their pacing in vehicle
+time, IN_PROGRESS, refusals with the vehicle's reason, arming while the estimator is not ready,
+mode changes confirmed by HEARTBEAT, the setpoint stream's period. Times asserted are loop
+(virtual) seconds: exact, whatever the machine's load."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import FakeVehicle, connected, run
+from test_link_peer import FakeVehicle, connected, in_virtual_time
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import (
@@ -35,7 +37,7 @@ from gcs_planner.link import (
     start_mission,
     takeoff,
 )
-from gcs_planner.link.clock import VehicleClock
+from gcs_planner.link.clock import REPLY_FLOOR_S
 from gcs_planner.link.commands import decode_param, encode_param, fence_altitude_params
 from gcs_planner.link.modes import ARDUPILOT_COPTER_MODES, PX4_MODES
 
@@ -47,31 +49,65 @@ def commands_received(vehicle: FakeVehicle, command: int) -> list:
     return [m for m in vehicle.received if m.get_type() == "COMMAND_LONG" and m.command == command]
 
 
-def test_command_long_resends_with_confirmation_until_acked() -> None:
+def gaps(times: list[float]) -> list[float]:
+    return [b - a for a, b in zip(times, times[1:], strict=False)]
+
+
+def command_times(vehicle: FakeVehicle, command: int) -> list[float]:
+    """Loop times at which the vehicle received COMMAND_LONG `command`."""
+    return [
+        t
+        for m, t in zip(vehicle.received, vehicle.arrival_times, strict=True)
+        if m.get_type() == "COMMAND_LONG" and m.command == command
+    ]
+
+
+@pytest.mark.parametrize(
+    "speedup, resend_after_s",
+    [(1.0, 1.0), (4.0, 0.25), (20.0, REPLY_FLOOR_S)],  # 1 s of vehicle time, floored
+)
+def test_command_long_resends_with_confirmation_until_acked(
+    speedup: float, resend_after_s: float
+) -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected()
+        conn, vehicle = await connected(speedup=speedup)
         async with conn, vehicle:
             vehicle.command_script[R.MAV_CMD_DO_CHANGE_SPEED].extend([(), ()])  # two acks lost
-            ack = await command_long(conn, R.MAV_CMD_DO_CHANGE_SPEED, 1, 5, -1, timeout_s=0.1)
+            ack = await command_long(conn, R.MAV_CMD_DO_CHANGE_SPEED, 1, 5, -1, timeout_s=1.0)
             assert ack.result == R.MAV_RESULT_ACCEPTED
             sent = commands_received(vehicle, R.MAV_CMD_DO_CHANGE_SPEED)
             assert [m.confirmation for m in sent] == [0, 1, 2]
             assert (sent[0].param1, sent[0].param2, sent[0].param3, sent[0].param7) == (1, 5, -1, 0)
+            times = command_times(vehicle, R.MAV_CMD_DO_CHANGE_SPEED)
+            assert gaps(times) == [pytest.approx(resend_after_s)] * 2
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_in_progress_extends_the_wait_without_resending() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected()
+        conn, vehicle = await connected(speedup=2.0)
         async with conn, vehicle:
-            vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].append(
-                (R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_IN_PROGRESS, R.MAV_RESULT_ACCEPTED)
+            loop = asyncio.get_running_loop()
+            vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].append((R.MAV_RESULT_IN_PROGRESS,))
+            # The final ACCEPTED comes 2.5 reply timeouts later (5 s of vehicle time).
+            vehicle.on_command[R.MAV_CMD_NAV_TAKEOFF] = lambda msg: loop.call_later(
+                2.5, vehicle._ack, msg, R.MAV_RESULT_ACCEPTED
             )
-            await command_long(conn, R.MAV_CMD_NAV_TAKEOFF, timeout_s=0.2)
+            started = loop.time()
+            await command_long(conn, R.MAV_CMD_NAV_TAKEOFF, timeout_s=2.0)
+            assert loop.time() - started == pytest.approx(2.5)
             assert len(commands_received(vehicle, R.MAV_CMD_NAV_TAKEOFF)) == 1
+            vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].append((R.MAV_RESULT_IN_PROGRESS,))
+            vehicle.on_command.clear()
+            started = loop.time()
+            with pytest.raises(CommandError, match="stuck in progress for 6 s"):
+                await command_long(
+                    conn, R.MAV_CMD_NAV_TAKEOFF, timeout_s=2.0, in_progress_timeout_s=6.0
+                )
+            assert loop.time() - started == pytest.approx(3.0)  # 6 s of vehicle time
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_refusal_carries_result_and_the_vehicles_reason() -> None:
@@ -88,7 +124,7 @@ def test_refusal_carries_result_and_the_vehicles_reason() -> None:
             )
             assert info.value.exit_code == 4
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_no_ack_at_all_is_an_error_after_the_retries() -> None:
@@ -98,14 +134,15 @@ def test_no_ack_at_all_is_an_error_after_the_retries() -> None:
             vehicle.command_script[R.MAV_CMD_NAV_LAND].extend([()] * 10)
             with pytest.raises(
                 CommandError,
-                match="MAV_CMD_NAV_LAND: no COMMAND_ACK from "
-                r"udpin://127.0.0.1:0 after 3 tries",
+                match="MAV_CMD_NAV_LAND: no COMMAND_ACK from memory://vehicle after 3 tries",
             ) as info:
-                await command_long(conn, R.MAV_CMD_NAV_LAND, timeout_s=0.05, retries=2)
-            assert info.value.result is None
+                started = asyncio.get_running_loop().time()
+                await command_long(conn, R.MAV_CMD_NAV_LAND, timeout_s=0.5, retries=2)
+            assert asyncio.get_running_loop().time() - started == pytest.approx(1.5)
+            assert info.value.result is None and info.value.tries == 3
             assert len(commands_received(vehicle, R.MAV_CMD_NAV_LAND)) == 3
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_command_int_sends_integer_coordinates() -> None:
@@ -129,34 +166,36 @@ def test_command_int_sends_integer_coordinates() -> None:
                 6,
             )
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_arm_retries_while_not_ready_and_waits_for_the_heartbeat() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("ardupilot")
+        conn, vehicle = await connected("ardupilot", speedup=2.0)
         async with conn, vehicle:
             vehicle.refusal_text = "PreArm: Need Position Estimate"
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].extend(
                 [(R.MAV_RESULT_FAILED,), (R.MAV_RESULT_TEMPORARILY_REJECTED,)]
             )
-            await arm(conn, retry_interval_s=0.02)
+            await arm(conn, retry_interval_s=1.5)
             assert vehicle.armed and conn.last_heartbeat.base_mode & R.MAV_MODE_FLAG_SAFETY_ARMED
-            assert len(commands_received(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM)) == 3
+            times = command_times(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM)
+            # Refused at once, retried 1.5 s of vehicle time later.
+            assert gaps(times) == [pytest.approx(0.75)] * 2
             await disarm(conn)
             assert not vehicle.armed
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_arm_with_every_ack_lost_is_settled_by_the_heartbeat() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("px4", clock=VehicleClock(10))  # short timeouts
+        conn, vehicle = await connected("px4", speedup=10)  # vehicle time: short timeouts
         async with conn, vehicle:
             lost = vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM]
             vehicle.on_command[R.MAV_CMD_COMPONENT_ARM_DISARM] = lambda msg: vehicle._apply(msg)
             lost.extend([()] * 4)
-            await arm(conn, retry_interval_s=0.02)  # armed, though no ack ever came
+            await arm(conn, retry_interval_s=1.0)  # armed, though no ack ever came
             assert vehicle.armed
             lost.extend([()] * 4)
             await disarm(conn)
@@ -164,9 +203,9 @@ def test_arm_with_every_ack_lost_is_settled_by_the_heartbeat() -> None:
             vehicle.on_command.clear()
             lost.extend([()] * 4)  # nothing happens and nothing answers: an error
             with pytest.raises(CommandError, match="no COMMAND_ACK"):
-                await arm(conn, retry_interval_s=0.02)
+                await arm(conn, retry_interval_s=1.0)
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_arm_gives_up_at_its_timeout_and_denial_is_final() -> None:
@@ -177,16 +216,21 @@ def test_arm_gives_up_at_its_timeout_and_denial_is_final() -> None:
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].extend(
                 [(R.MAV_RESULT_FAILED,)] * 100
             )
+            loop = asyncio.get_running_loop()
+            started = loop.time()
             with pytest.raises(CommandError, match="MAV_RESULT_FAILED .PreArm: Need Position"):
-                await arm(conn, timeout_s=0.3, retry_interval_s=0.05)
+                await arm(conn, timeout_s=3.5, retry_interval_s=1.0)
+            # Tried at 0, 1, 2 and 3 s; a fifth try would start after the 3.5 s timeout.
+            assert loop.time() - started == pytest.approx(3.0)
+            assert len(commands_received(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM)) == 4
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].clear()
             vehicle.command_script[R.MAV_CMD_COMPONENT_ARM_DISARM].append((R.MAV_RESULT_DENIED,))
             before = len(commands_received(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM))
             with pytest.raises(CommandError, match="MAV_RESULT_DENIED"):
-                await arm(conn, timeout_s=5, retry_interval_s=0.05)
+                await arm(conn, timeout_s=5, retry_interval_s=1.0)
             assert len(commands_received(vehicle, R.MAV_CMD_COMPONENT_ARM_DISARM)) == before + 1
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 @pytest.mark.parametrize(
@@ -211,7 +255,7 @@ def test_set_mode_is_confirmed_by_heartbeat(flavor: str, name: str, expected: st
             cmd = commands_received(vehicle, R.MAV_CMD_DO_SET_MODE)[-1]
             assert cmd.param1 == R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_set_mode_falls_back_to_set_mode_message_and_reports_refusals() -> None:
@@ -234,7 +278,28 @@ def test_set_mode_falls_back_to_set_mode_message_and_reports_refusals() -> None:
             ):
                 await set_mode(conn, "rtl", timeout_s=0.3)
 
-    run(scenario())
+    in_virtual_time(scenario())
+
+
+def test_set_mode_messages_are_resent_every_half_second_of_vehicle_time() -> None:
+    async def scenario() -> None:
+        conn, vehicle = await connected("ardupilot", speedup=2.0)
+        async with conn, vehicle:
+            loop = asyncio.get_running_loop()
+            vehicle.command_script[R.MAV_CMD_DO_SET_MODE].append((R.MAV_RESULT_UNSUPPORTED,))
+            vehicle._on_set_mode = lambda msg: None  # never switches
+            started = loop.time()
+            with pytest.raises(LinkError, match="mode LAND not confirmed by HEARTBEAT within 3 s"):
+                await set_mode(conn, "LAND", timeout_s=3.0)
+            assert loop.time() - started == pytest.approx(1.5)
+            times = [
+                t
+                for m, t in zip(vehicle.received, vehicle.arrival_times, strict=True)
+                if m.get_type() == "SET_MODE"
+            ]
+            assert len(times) >= 3 and gaps(times)[:2] == [pytest.approx(0.25)] * 2
+
+    in_virtual_time(scenario())
 
 
 def test_mode_tables_round_trip() -> None:
@@ -264,13 +329,13 @@ def test_takeoff_altitude_reference_per_flavor(flavor: str) -> None:
                 with pytest.raises(LinkError, match="PX4 takeoff needs the home altitude"):
                     await takeoff(conn, 10.0)
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 @pytest.mark.parametrize("climbs", [True, False])
 def test_takeoff_refused_on_a_resend_trusts_the_vehicles_climb(climbs: bool) -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("ardupilot", clock=VehicleClock(10))
+        conn, vehicle = await connected("ardupilot", speedup=10)
         async with conn, vehicle:
             # First copy works but its ack is lost; the resend is refused as "already flying".
             vehicle.command_script[R.MAV_CMD_NAV_TAKEOFF].extend([(), (R.MAV_RESULT_FAILED,)])
@@ -298,7 +363,7 @@ def test_takeoff_refused_on_a_resend_trusts_the_vehicles_climb(climbs: bool) -> 
                 assert info.value.tries == 2
             assert len(commands_received(vehicle, R.MAV_CMD_NAV_TAKEOFF)) == 2
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_start_mission_retries_until_the_vehicle_has_the_mission() -> None:
@@ -309,7 +374,7 @@ def test_start_mission_retries_until_the_vehicle_has_the_mission() -> None:
             await start_mission(conn, retry_interval_s=0.02)
             assert len(commands_received(vehicle, R.MAV_CMD_MISSION_START)) == 4
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_parameters_read_set_and_clamped() -> None:
@@ -324,7 +389,7 @@ def test_parameters_read_set_and_clamped() -> None:
             with pytest.raises(LinkError, match="parameter NOPE: no PARAM_VALUE"):
                 await get_param(conn, "NOPE", timeout_s=0.05, retries=1)
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_param_encoding_px4_bytewise_ardupilot_cast() -> None:
@@ -401,7 +466,7 @@ def test_telemetry_decodes_units_and_waits_for_updates() -> None:
                 with pytest.raises(LinkError, match="no home update"):
                     await telemetry.next("home", timeout=0.05)
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_request_intervals_reports_refusals_and_continues() -> None:
@@ -422,7 +487,7 @@ def test_request_intervals_reports_refusals_and_continues() -> None:
                 (R.MAVLINK_MSG_ID_ATTITUDE, 50000.0),
             ]
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_setpoint_packing() -> None:
@@ -446,31 +511,36 @@ def test_setpoint_packing() -> None:
 
 def test_streamer_resends_at_its_rate_and_sends_updates_at_once() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected()
+        conn, vehicle = await connected(speedup=4.0)
         async with conn, vehicle:
             loop = asyncio.get_running_loop()
+            period_s = 1.0 / 20 / 4.0  # 20 Hz of vehicle time at speedup 4, in loop seconds
             async with OffboardStreamer(
-                conn, rate_hz=50, initial=VelocityNed(0, 0, 0, 0)
+                conn, rate_hz=20, initial=VelocityNed(0, 0, 0, 0)
             ) as stream:
-                await asyncio.sleep(0.5)  # measuring a rate needs wall time to pass
-                arrived = list(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"])
+                started = loop.time()
+                await asyncio.sleep(0.25 + period_s / 2)  # 1 s of vehicle time and a bit
+                assert len(setpoint_times(vehicle)) == 21  # the first and 20 re-sends
+                await asyncio.sleep(period_s / 4)
                 updated_at = loop.time()
                 stream.update(VelocityBody(3.0, 0, 0, 0.1))
-                await vehicle.wait_for("SET_POSITION_TARGET_LOCAL_NED", len(arrived) + 1)
-                latency = vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"][-1] - updated_at
-            count = len(arrived)
-            assert 20 <= count <= 30, count
-            gaps = [b - a for a, b in zip(arrived, arrived[1:], strict=False)]
-            assert max(gaps) < 0.1
-            assert latency < 0.015
-            last = [m for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][
-                -1
-            ]
-            assert last.vx == 3.0 and last.coordinate_frame == R.MAV_FRAME_BODY_NED
-            sent_after_stop = len(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"])
+                await vehicle.wait_for("SET_POSITION_TARGET_LOCAL_NED", 22)
+                await asyncio.sleep(0.1)
+            stopped_at = loop.time()
+            times = setpoint_times(vehicle)
+            assert times[0] == started and updated_at in times  # sent at once, both
+            assert max(gaps(times)) <= period_s + 1e-9
+            resent = times[times.index(updated_at) + 1]
+            assert resent == pytest.approx(updated_at + period_s)  # the period restarts
+            last = [m for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+            assert last[-1].vx == 3.0 and last[-1].coordinate_frame == R.MAV_FRAME_BODY_NED
             await asyncio.sleep(0.1)
-            assert len(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"]) == sent_after_stop
+            assert setpoint_times(vehicle)[-1] <= stopped_at  # nothing after stop
 
     with pytest.raises(ValueError, match="10 Hz"):
         OffboardStreamer(None, rate_hz=5)  # type: ignore[arg-type]
-    run(scenario())
+    in_virtual_time(scenario())
+
+
+def setpoint_times(vehicle: FakeVehicle) -> list[float]:
+    return list(vehicle.arrivals["SET_POSITION_TARGET_LOCAL_NED"])

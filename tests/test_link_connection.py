@@ -1,6 +1,8 @@
-"""MavlinkConnection over real sockets against the pymavlink-built peer: target and flavor from
-the first HEARTBEAT, quick heartbeat timeouts, link loss and recovery, garbage and bad CRCs,
-fan-out to several consumers, MAVLink 2 signing, a TCP vehicle that restarts."""
+"""MavlinkConnection against the pymavlink-built peer. In memory on virtual time: target and
+flavor from the first HEARTBEAT, our heartbeat period in vehicle time, link loss and recovery
+timed to the heartbeat timeout, fan-out to several consumers, MAVLink 2 signing. Over real
+sockets: what the transport says when nothing answers, garbage and bad CRCs in UDP datagrams and
+a TCP stream, a TCP vehicle that restarts."""
 
 from __future__ import annotations
 
@@ -11,11 +13,12 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import FakeVehicle, connected, run
+from test_link_peer import FakeVehicle, connected, in_virtual_time, in_wall_time
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long
-from gcs_planner.link.clock import REPLY_FLOOR_S, VehicleClock
+from gcs_planner.link.clock import VehicleClock
+from gcs_planner.link.transport import MemoryTransport
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -34,40 +37,39 @@ def test_first_autopilot_heartbeat_sets_target_and_flavor(flavor: str, expected:
             assert conn.flavor == expected
             assert conn.link_alive.is_set() and not conn.link_lost.is_set()
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_other_gcs_heartbeats_are_not_taken_for_the_vehicle() -> None:
     async def scenario() -> None:
-        conn = await MavlinkConnection("udpin://127.0.0.1:0").open()
-        async with conn:
-            other_gcs = FakeVehicle(system_id=254)
+        transport = MemoryTransport(name="shared")
+        async with MavlinkConnection(transport=transport) as conn:
+            other_gcs = FakeVehicle(system_id=254, heartbeat_period_s=1.0)
             other_gcs.heartbeat = lambda: mavlink.MAVLink_heartbeat_message(  # type: ignore[method-assign]
                 mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
             )
-            await other_gcs.connect_udp(conn.local_address[1])
-            with pytest.raises(LinkError, match="no heartbeat"):
-                await conn.wait_heartbeat(0.3)
-            await other_gcs.close()
+            async with other_gcs:
+                other_gcs.attach(transport)
+                with pytest.raises(LinkError, match="no heartbeat from memory://shared within 5 s"):
+                    await conn.wait_heartbeat(5)
+                assert sum(m.get_type() == "HEARTBEAT" for m in other_gcs.received) >= 5
+                assert conn.target_system is None and conn.flavor is None
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
-def test_no_heartbeat_raises_quickly_with_the_url() -> None:
+def test_no_heartbeat_names_the_url_and_what_the_transport_saw() -> None:
     async def scenario() -> None:
         async with MavlinkConnection("udpin://127.0.0.1:0") as conn:
-            started = time.monotonic()
             with pytest.raises(LinkError) as info:
                 await conn.wait_heartbeat(0.3)
-            elapsed = time.monotonic() - started
-            assert elapsed < 1.0
             port = conn.local_address[1]
             assert str(info.value) == (
                 f"no heartbeat from udpin://127.0.0.1:0 within 0.3 s "
                 f"(listening on 127.0.0.1:{port}, nothing received)"
             )
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_tcpout_to_nobody_says_why() -> None:
@@ -80,19 +82,27 @@ def test_tcpout_to_nobody_says_why() -> None:
             with pytest.raises(LinkError, match="refused"):
                 await conn.wait_heartbeat(0.5)
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
-def test_gcs_heartbeat_identifies_as_gcs_at_its_rate() -> None:
-    async def scenario() -> list:
-        conn, vehicle = await connected(wait=False, heartbeat_interval_s=0.05)
+@pytest.mark.parametrize("speedup, interval_s, apart_s", [(1, 1.0, 1.0), (4, 1.0, 0.25)])
+def test_gcs_heartbeat_identifies_as_gcs_at_its_period_of_vehicle_time(
+    speedup: float, interval_s: float, apart_s: float
+) -> None:
+    async def scenario() -> tuple[list, list[float]]:
+        conn, vehicle = await connected(speedup=speedup, heartbeat_interval_s=interval_s)
         async with conn, vehicle:
-            await conn.wait_heartbeat(5)
-            await asyncio.sleep(0.5)  # let a known number of our heartbeats go out
-            return [m for m in vehicle.received if m.get_type() == "HEARTBEAT"]
+            await asyncio.sleep(10.5 * apart_s)
+            beats = [
+                (m, t)
+                for m, t in zip(vehicle.received, vehicle.arrival_times, strict=True)
+                if m.get_type() == "HEARTBEAT"
+            ]
+            return [m for m, _ in beats], [t for _, t in beats]
 
-    beats = run(scenario())
-    assert 6 <= len(beats) <= 13
+    beats, times = in_virtual_time(scenario())
+    assert len(beats) == 11
+    assert [b - a for a, b in zip(times, times[1:], strict=False)] == [pytest.approx(apart_s)] * 10
     assert all(
         b.type == mavlink.MAV_TYPE_GCS
         and b.autopilot == mavlink.MAV_AUTOPILOT_INVALID
@@ -102,23 +112,27 @@ def test_gcs_heartbeat_identifies_as_gcs_at_its_rate() -> None:
     )
 
 
-def test_link_loss_is_detected_and_recovery_noticed() -> None:
-    async def scenario() -> float:
-        conn, vehicle = await connected(wait=False, heartbeat_timeout_s=0.3)
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_link_loss_is_declared_the_timeout_after_the_last_heartbeat(speedup: float) -> None:
+    async def scenario() -> None:
+        # heartbeat_timeout_s is loop seconds, whatever the vehicle's speedup.
+        conn, vehicle = await connected(speedup=speedup, heartbeat_timeout_s=3.0)
+        loop = asyncio.get_running_loop()
+        heard: list[float] = []
+        conn.add_listener(lambda _msg: heard.append(loop.time()), "HEARTBEAT")
         async with conn, vehicle:
-            await conn.wait_heartbeat(5)
+            await asyncio.sleep(5.0)
+            assert not conn.link_lost.is_set()
             vehicle.heartbeats = False
-            stopped = time.monotonic()
-            await asyncio.wait_for(conn.link_lost.wait(), 3)
-            detected_after = time.monotonic() - stopped
+            await conn.link_lost.wait()
+            assert loop.time() - heard[-1] == pytest.approx(3.0)
             assert not conn.link_alive.is_set()
             vehicle.heartbeats = True
-            await asyncio.wait_for(conn.link_alive.wait(), 3)
+            await conn.link_alive.wait()
+            assert loop.time() == heard[-1]  # at the first heartbeat back
             assert not conn.link_lost.is_set()
-            return detected_after
 
-    detected_after = run(scenario())
-    assert 0.2 <= detected_after <= 1.0
+    in_virtual_time(scenario())
 
 
 def _garbage(rng: random.Random, n: int) -> bytes:
@@ -154,16 +168,15 @@ def test_garbage_and_bad_crcs_do_not_lose_valid_messages(url_kind: str) -> None:
                     seen.append(msg.time_boot_ms)
             return seen, conn.stats
 
-    seen, stats = run(scenario())
+    seen, stats = in_wall_time(scenario())
     assert seen == list(range(50))
     assert stats["skipped_bytes"] > 50 * 20
 
 
 def test_every_consumer_sees_every_message() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected(wait=False)
+        conn, vehicle = await connected()
         async with conn, vehicle:
-            await conn.wait_heartbeat(5)
             heard: list[int] = []
             remove = conn.add_listener(lambda m: heard.append(m.seq), "MISSION_ITEM_REACHED")
             with conn.subscribe("MISSION_ITEM_REACHED") as a, conn.subscribe() as everything:
@@ -187,50 +200,56 @@ def test_every_consumer_sees_every_message() -> None:
             await conn.recv("MISSION_ITEM_REACHED", timeout=2)
             assert heard == [0, 1, 2]
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_recv_times_out_and_ignores_other_systems() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected(wait=False)
-        async with conn, vehicle:
-            await conn.wait_heartbeat(5)
-            stranger = FakeVehicle(system_id=7)
-            stranger._udp, stranger.remote = vehicle._udp, vehicle.remote
+        conn, vehicle = await connected()
+        async with conn, vehicle, FakeVehicle(system_id=7) as stranger:
+            stranger.heartbeats = False
+            stranger.send_into(conn.transport.feed)
+            loop = asyncio.get_running_loop()
+            started = loop.time()
             waiter = asyncio.create_task(conn.recv("MISSION_ITEM_REACHED", timeout=0.3))
             await asyncio.sleep(0)
             stranger.send(mavlink.MAVLink_mission_item_reached_message(1))
-            with pytest.raises(LinkError, match="no MISSION_ITEM_REACHED from udpin://"):
+            with pytest.raises(
+                LinkError, match="no MISSION_ITEM_REACHED from memory://vehicle within 0.3 s"
+            ):
                 await waiter
+            assert loop.time() - started == pytest.approx(0.3)
+            vehicle.send(mavlink.MAVLink_mission_item_reached_message(1))
+            assert (await conn.recv("MISSION_ITEM_REACHED", timeout=0.3)).seq == 1
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_signed_link_accepts_only_frames_signed_with_the_key() -> None:
     key = os.urandom(32)
 
     async def scenario(vehicle_key: bytes | None) -> tuple[bool, list]:
-        conn, vehicle = await connected(wait=False, signing_key=key, heartbeat_interval_s=0.05)
+        conn, vehicle = await connected(wait=False, signing_key=key)
         if vehicle_key is not None:
             vehicle.mav.signing.secret_key = vehicle_key
             vehicle.mav.signing.sign_outgoing = True
             vehicle.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
         async with conn, vehicle:
             try:
-                await conn.wait_heartbeat(0.5)
+                await conn.wait_heartbeat(3)
             except LinkError:
-                await asyncio.sleep(0.3)  # proving an absence: give our heartbeats time to arrive
-                return False, vehicle.received
+                return False, vehicle.received  # three of our heartbeats went out meanwhile
             # The peer acks only what it could verify (its codec rejects bad signatures).
             await command_long(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, 148)
             return True, vehicle.received
 
-    accepted, received = run(scenario(key))
+    accepted, received = in_virtual_time(scenario(key))
     assert accepted
     assert received and all(m.get_signed() for m in received)
-    accepted, received = run(scenario(None))
+    accepted, received = in_virtual_time(scenario(None))
     assert not accepted  # unsigned frames are rejected
-    accepted, received = run(scenario(os.urandom(32)))
+    assert [m.get_type() for m in received][:3] == ["HEARTBEAT"] * 3  # ours went out
+    accepted, received = in_virtual_time(scenario(os.urandom(32)))
     assert not accepted and received == []  # a wrong key fails both ways
 
 
@@ -255,7 +274,7 @@ def test_tcp_vehicle_restart_reconnects_and_link_comes_back() -> None:
                 count = await conn.recv("MISSION_COUNT", timeout=3)
                 assert count.count == 0
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_from_settings_uses_the_mission_link_section() -> None:
@@ -268,12 +287,14 @@ def test_from_settings_uses_the_mission_link_section() -> None:
         heartbeat_interval_s=1.0,
         signing_key_hex="ab" * 32,
     )
-    conn = MavlinkConnection.from_settings(settings, clock=VehicleClock(20))
+    clock = VehicleClock(20)
+    conn = MavlinkConnection.from_settings(settings, clock=clock)
     assert (conn.system_id, conn.component_id) == (250, 191)
-    assert conn.clock.speedup == 20 and conn.heartbeat_interval_s == 1.0
-    assert conn.clock.loop_s(conn.heartbeat_interval_s) == pytest.approx(0.05)
-    assert conn.clock.loop_s(1.0, REPLY_FLOOR_S) == 0.2  # reply timeouts keep a floor
+    assert conn.clock is clock and conn.heartbeat_interval_s == 1.0
     assert conn.codec.signing.secret_key == bytes.fromhex("ab" * 32)
+    assert MavlinkConnection.from_settings(settings).clock.speedup == 1.0
+    memory = MavlinkConnection.from_settings(LinkSettings(), transport=MemoryTransport(name="m"))
+    assert str(memory.url) == "memory://m"
     assert (
         str(MavlinkConnection.from_settings(settings, "tcpout://10.0.0.2:5760").url)
         == "tcpout://10.0.0.2:5760"

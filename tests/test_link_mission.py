@@ -1,14 +1,15 @@
 """The mission micro-service: the state machine under a fake clock (loss, duplication, reordering,
-legacy requests, ACK errors, exhausted retries), missions_equal, and the async driver over UDP
-against the pymavlink peer for both flavors."""
+legacy requests, ACK errors, exhausted retries), missions_equal, and the async driver against the
+pymavlink peer for both flavors, in memory on virtual time (timeouts in vehicle time)."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import connected, run
+from test_link_peer import FakeVehicle, connected, in_virtual_time
 
 from gcs_planner.link import (
     ARDUPILOT,
@@ -26,6 +27,7 @@ from gcs_planner.link import (
     set_current_item,
     upload_mission,
 )
+from gcs_planner.link.clock import REPLY_FLOOR_S
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -373,40 +375,55 @@ def test_fence_and_do_items_compare_what_autopilots_keep() -> None:
         fence_polygon([(47.0, 8.0), (47.0, 8.01)])
 
 
-# --- the async driver against a real peer over UDP -----------------------------------------
+# --- the async driver against the peer, in memory on virtual time ---------------------------
+
+
+def sent_times(vehicle: FakeVehicle, kind: str) -> list[float]:
+    return list(vehicle.arrivals[kind])
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_upload_and_read_back_over_udp(flavor: str) -> None:
+def test_upload_and_read_back(flavor: str) -> None:
     async def scenario() -> None:
         conn, vehicle = await connected(flavor)
         async with conn, vehicle:
+            loop = asyncio.get_running_loop()
             items = sample_items(6)
             vehicle.duplicate_requests = True
-            await upload_mission(conn, items, timeout_s=0.2)
+            started = loop.time()
+            await upload_mission(conn, items)
+            assert loop.time() == started  # nothing lost: no timeout ran
             kinds = {m.get_type() for m in vehicle.received}
             assert ("MISSION_ITEM" in kinds) is False  # always the _INT form
-            back = await download_mission(conn, timeout_s=0.2)
+            assert len(vehicle.arrivals["MISSION_ITEM_INT"]) == 2 * len(items)  # each asked twice
+            back = await download_mission(conn)
             assert missions_equal(items, back, conn.flavor)
             if flavor == "ardupilot":
                 assert back[0].z == pytest.approx(488.0) and back[1].frame == 3
-            await set_current_item(conn, 2, timeout_s=0.2)
-            await clear_mission(conn, timeout_s=0.2)
-            assert await download_mission(conn, timeout_s=0.2) == []
+            await set_current_item(conn, 2)
+            await clear_mission(conn)
+            assert await download_mission(conn) == []
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
-def test_upload_survives_lost_requests() -> None:
+def test_upload_survives_lost_requests_resending_after_each_timeout() -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("ardupilot")
+        conn, vehicle = await connected("ardupilot", speedup=2.0)
         async with conn, vehicle:
+            loop = asyncio.get_running_loop()
             vehicle.drop_requests = 3  # the first three requests never reach us
             items = sample_items(4)
-            await upload_mission(conn, items, timeout_s=0.1)
-            assert missions_equal(items, await download_mission(conn, timeout_s=0.2), ARDUPILOT)
+            started = loop.time()
+            await upload_mission(conn, items, timeout_s=1.5)
+            assert loop.time() - started == pytest.approx(3 * 0.75)  # 1.5 s of vehicle time each
+            counts = sent_times(vehicle, "MISSION_COUNT")
+            assert [b - a for a, b in zip(counts, counts[1:], strict=False)] == [
+                pytest.approx(0.75)
+            ] * 3
+            assert missions_equal(items, await download_mission(conn), ARDUPILOT)
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 def test_refused_upload_raises_with_the_result_name() -> None:
@@ -415,24 +432,28 @@ def test_refused_upload_raises_with_the_result_name() -> None:
         async with conn, vehicle:
             local = [MissionItem(0, mavlink.MAV_FRAME_LOCAL_NED, WAYPOINT, x=10, y=20, z=-5)]
             with pytest.raises(MissionTransferError) as info:
-                await upload_mission(conn, local, timeout_s=0.2)
+                await upload_mission(conn, local)
             assert info.value.result == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
             assert str(info.value) == "mission upload refused: MAV_MISSION_UNSUPPORTED_FRAME"
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
-def test_silent_vehicle_times_out_with_retries() -> None:
+@pytest.mark.parametrize("speedup, step_s", [(4.0, 1.5 / 4), (20.0, REPLY_FLOOR_S)])
+def test_silent_vehicle_times_out_with_retries(speedup: float, step_s: float) -> None:
     async def scenario() -> None:
-        conn, vehicle = await connected("px4")
+        conn, vehicle = await connected("px4", speedup=speedup)
         async with conn, vehicle:
+            loop = asyncio.get_running_loop()
             vehicle.drop_requests = 100
+            started = loop.time()
             with pytest.raises(MissionTransferError, match="no MISSION_REQUEST after 3 tries"):
-                await upload_mission(conn, sample_items(2), timeout_s=0.05, retries=2)
-            counts = [m for m in vehicle.received if m.get_type() == "MISSION_COUNT"]
-            assert len(counts) == 3
+                await upload_mission(conn, sample_items(2), timeout_s=1.5, retries=2)
+            assert loop.time() - started == pytest.approx(3 * step_s)
+            counts = sent_times(vehicle, "MISSION_COUNT")
+            assert [t - started for t in counts] == [pytest.approx(k * step_s) for k in range(3)]
 
-    run(scenario())
+    in_virtual_time(scenario())
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -441,9 +462,9 @@ def test_fence_upload_and_read_back(flavor: str) -> None:
         conn, vehicle = await connected(flavor)
         async with conn, vehicle:
             fence = fence_polygon([(47.0, 8.0), (47.0, 8.01), (47.01, 8.01)])
-            await upload_mission(conn, fence, mission_type=FENCE, timeout_s=0.2)
-            back = await download_mission(conn, mission_type=FENCE, timeout_s=0.2)
+            await upload_mission(conn, fence, mission_type=FENCE)
+            back = await download_mission(conn, mission_type=FENCE)
             assert missions_equal(fence, back, conn.flavor)
             assert vehicle.missions[MISSION] == []  # a separate store
 
-    run(scenario())
+    in_virtual_time(scenario())

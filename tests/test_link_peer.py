@@ -1,7 +1,8 @@
-"""A small autopilot-side MAVLink peer for the link tests, built on pymavlink's own parser and plain
-asyncio sockets (not on the link code it tests). It answers heartbeats, commands, SET_MODE, the
-mission protocol (as the MAVLink guide describes it, with ArduPilot's legacy requests, home at
-seq 0 and frame 3 readback when flavor="ardupilot") and parameters; faults are opt-in.
+"""A small autopilot-side MAVLink peer for the link tests, built on pymavlink's own parser (not on
+the link code it tests), over an in-memory transport on virtual time or over plain asyncio
+sockets. It answers heartbeats, commands, SET_MODE, the mission protocol (as the MAVLink guide
+describes it, with ArduPilot's legacy requests, home at seq 0 and frame 3 readback when
+flavor="ardupilot") and parameters; faults are opt-in.
 The tests at the bottom check the peer itself against pymavlink's reference framing."""
 
 from __future__ import annotations
@@ -9,13 +10,18 @@ from __future__ import annotations
 import asyncio
 import math
 from collections import defaultdict, deque
+from collections.abc import Callable, Coroutine
+from typing import Any, TypeVar
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.link import MavlinkConnection
+from gcs_planner.link.clock import VehicleClock, run_virtual
+from gcs_planner.link.transport import MemoryTransport
 
 PX4_LOITER = (4 << 16) | (3 << 24)
+T = TypeVar("T")
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -36,6 +42,7 @@ class FakeVehicle:
         component_id: int = 1,
         heartbeat_period_s: float = 0.05,
     ) -> None:
+        """heartbeat_period_s: loop seconds."""
         self.flavor = flavor
         self.mav = mavlink.MAVLink(None, system_id, component_id)
         self.mav.robust_parsing = True
@@ -44,6 +51,8 @@ class FakeVehicle:
         self.armed = False
         self.custom_mode = PX4_LOITER if flavor == "px4" else 0
         self.received: list[mavlink.MAVLink_message] = []
+        self.arrival_times: list[float] = []
+        """Loop time at which each message of `received` arrived."""
         self.arrivals: dict[str, list[float]] = defaultdict(list)
         # Scripted COMMAND_ACK results per command, one entry per received command: a tuple of
         # results to send in order (() sends nothing: a lost ack). Default: ACCEPTED.
@@ -61,6 +70,7 @@ class FakeVehicle:
         }
         self.remote: tuple | None = None
         self.learn_remote = False
+        self._to_gcs: Callable[[bytes], None] | None = None
         self._arrival = asyncio.Event()
         self._incoming: list | None = None
         self._incoming_type = 0
@@ -69,7 +79,17 @@ class FakeVehicle:
         self._server = None
         self._tasks: list[asyncio.Task] = []
 
-    # --- sockets ---------------------------------------------------------------------------
+    # --- links -----------------------------------------------------------------------------
+    def attach(self, transport: MemoryTransport) -> None:
+        """Talk to a GCS over its in-memory transport (no socket)."""
+        transport.to_peer = self.feed
+        self.send_into(transport.feed)
+
+    def send_into(self, to_gcs: Callable[[bytes], None]) -> None:
+        """Send (only) into a GCS's in-memory transport, e.g. as a second system on its link."""
+        self._to_gcs = to_gcs
+        self._start()
+
     async def connect_udp(self, gcs_port: int) -> None:
         """Send to a GCS listening on udpin://127.0.0.1:gcs_port."""
         loop = asyncio.get_running_loop()
@@ -115,6 +135,7 @@ class FakeVehicle:
             self._tasks.append(asyncio.create_task(self._beat()))
 
     async def close(self) -> None:
+        self._to_gcs = None
         for task in self._tasks:
             task.cancel()
         await self.drop_tcp()
@@ -128,7 +149,9 @@ class FakeVehicle:
         await self.close()
 
     def write(self, data: bytes) -> None:
-        if self._writer is not None:
+        if self._to_gcs is not None:
+            self._to_gcs(data)
+        elif self._writer is not None:
             self._writer.write(data)
         elif self._udp is not None and self.remote is not None:
             self._udp.sendto(data, self.remote)
@@ -173,8 +196,10 @@ class FakeVehicle:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 continue
+            now = asyncio.get_running_loop().time()
             self.received.append(msg)
-            self.arrivals[kind].append(asyncio.get_running_loop().time())
+            self.arrival_times.append(now)
+            self.arrivals[kind].append(now)
             self._arrival.set()
             handler = getattr(self, f"_on_{kind.lower()}", None)
             if handler is not None:
@@ -330,20 +355,28 @@ class FakeVehicle:
 
 
 async def connected(
-    flavor: str = "px4", wait: bool = True, **conn_options
+    flavor: str = "px4", *, speedup: float = 1.0, wait: bool = True, **conn_options: Any
 ) -> tuple[MavlinkConnection, FakeVehicle]:
-    """A GCS connection on udpin://127.0.0.1:0 and a FakeVehicle sending to it (heartbeat seen)."""
-    conn = await MavlinkConnection("udpin://127.0.0.1:0", **conn_options).open()
-    vehicle = FakeVehicle(flavor)
-    await vehicle.connect_udp(conn.local_address[1])
+    """A GCS connection and a FakeVehicle joined in memory (its heartbeat seen, unless not
+    `wait`). The vehicle's clock runs `speedup` times faster than the loop's; it beats at 1 Hz."""
+    transport = MemoryTransport(name="vehicle")
+    conn = MavlinkConnection(transport=transport, clock=VehicleClock(speedup), **conn_options)
+    vehicle = FakeVehicle(flavor, heartbeat_period_s=1.0 / speedup)
+    vehicle.attach(transport)
+    await conn.open()
     if wait:
         await conn.wait_heartbeat(5)
     return conn, vehicle
 
 
-def run(coro, timeout_s: float = 25.0) -> object:
-    """Run a test scenario with a bound on its wall time."""
-    return asyncio.run(asyncio.wait_for(coro, timeout_s))
+def in_virtual_time(scenario: Coroutine[Any, Any, T], timeout_s: float = 600.0) -> T:
+    """Run a scenario on a VirtualTimeLoop, failing after timeout_s of virtual (loop) time."""
+    return run_virtual(asyncio.wait_for(scenario, timeout_s))
+
+
+def in_wall_time(scenario: Coroutine[Any, Any, T], timeout_s: float = 25.0) -> T:
+    """Run a scenario over real sockets on a normal loop, failing after timeout_s."""
+    return asyncio.run(asyncio.wait_for(scenario, timeout_s))
 
 
 # --- tests of the peer itself -----------------------------------------------------------------

@@ -12,7 +12,7 @@ from contextlib import asynccontextmanager
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import run
+from test_link_peer import in_wall_time
 
 from gcs_planner.link import (
     DEFAULT_RATES_HZ,
@@ -131,7 +131,7 @@ def test_mission_and_fence_round_trip(flavor: str, transport: str) -> None:
             assert mission_differences(fence, back_fence, conn.flavor) == []
             assert mission_differences(items, await download_mission(conn), conn.flavor) == []
 
-    run(scenario(), 40)
+    in_wall_time(scenario(), 40)
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -144,7 +144,7 @@ def test_upload_through_loss_duplication_and_reordering(flavor: str) -> None:
             await upload_mission(conn, items)
             assert mission_differences(items, await download_mission(conn), conn.flavor) == []
 
-    run(scenario(), 50)
+    in_wall_time(scenario(), 50)
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -168,7 +168,7 @@ def test_arm_take_off_hold_and_land(flavor: str) -> None:
                 )
             assert sitl.position_enu[2] < 0.5 and sitl.collisions == 0
 
-    run(scenario(), 50)
+    in_wall_time(scenario(), 50)
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -199,7 +199,7 @@ def test_offboard_velocity_moves_the_vehicle_north(flavor: str) -> None:
             assert sitl.position_enu[1] - start_north > 6.0
             assert stream.sent > 40
 
-    run(scenario(), 50)
+    in_wall_time(scenario(), 50)
 
 
 def test_px4_mission_start_waits_for_the_new_mission_and_reports_items() -> None:
@@ -218,7 +218,7 @@ def test_px4_mission_start_waits_for_the_new_mission_and_reports_items() -> None
             assert [seq for seq in telemetry.reached if seq in waypoints] == waypoints
             assert sitl.collisions == 0
 
-    run(scenario(), 50)
+    in_wall_time(scenario(), 50)
 
 
 def test_link_loss_when_the_stub_stops() -> None:
@@ -234,7 +234,7 @@ def test_link_loss_when_the_stub_stops() -> None:
             await asyncio.wait_for(conn.link_lost.wait(), 3)
             assert not conn.link_alive.is_set()
 
-    run(scenario(), 20)
+    in_wall_time(scenario(), 20)
 
 
 def test_stub_subprocess_over_lossy_udp() -> None:
@@ -280,4 +280,4 @@ def test_stub_subprocess_over_lossy_udp() -> None:
                 await asyncio.wait_for(stub.wait(), 10)
             assert stub.returncode == 0
 
-    run(scenario(), 50)
+    in_wall_time(scenario(), 50)

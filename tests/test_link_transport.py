@@ -1,5 +1,6 @@
 """Transports over real loopback sockets and a real pseudo-terminal: round trips, peer learning,
-a TCP peer that vanishes and comes back, bad addresses, sending with nobody to send to."""
+a TCP peer that vanishes and comes back, bad addresses, sending with nobody to send to; and the
+in-memory transport the other link tests use, on virtual time."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ import os
 import socket
 
 import pytest
-from test_link_peer import run
+from test_link_peer import in_virtual_time, in_wall_time
 
 from gcs_planner.errors import LinkError
-from gcs_planner.link.transport import make_transport
+from gcs_planner.link.transport import MemoryTransport, make_transport
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -58,7 +59,7 @@ def test_udpin_round_trip_replies_to_the_latest_sender() -> None:
         first.close()
         second.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_udpout_sends_to_its_peer_and_receives_replies() -> None:
@@ -74,7 +75,7 @@ def test_udpout_sends_to_its_peer_and_receives_replies() -> None:
         link.close()
         server.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_udpout_survives_a_peer_that_is_not_there() -> None:
@@ -95,7 +96,7 @@ def test_udpout_survives_a_peer_that_is_not_there() -> None:
         for item in (link, link2, server):
             item.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_udpin_on_a_busy_port_is_a_one_line_link_error() -> None:
@@ -107,7 +108,7 @@ def test_udpin_on_a_busy_port_is_a_one_line_link_error() -> None:
         assert f"udpin://127.0.0.1:{port}" in str(info.value) and "\n" not in str(info.value)
         busy.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_tcpout_reconnects_after_the_peer_vanishes() -> None:
@@ -147,7 +148,7 @@ def test_tcpout_reconnects_after_the_peer_vanishes() -> None:
         writer.close()
         server.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_tcpin_serves_the_latest_client() -> None:
@@ -170,7 +171,7 @@ def test_tcpin_serves_the_latest_client() -> None:
         writer.close()
         writer2.close()
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 def test_serial_over_a_pseudo_terminal() -> None:
@@ -192,7 +193,7 @@ def test_serial_over_a_pseudo_terminal() -> None:
         os.close(master)
         os.close(slave)
 
-    run(scenario())
+    in_wall_time(scenario())
 
 
 @pytest.mark.parametrize(
@@ -210,4 +211,29 @@ def test_serial_errors_are_one_line(url: str, fragment: str) -> None:
             await link.open()
         assert "\n" not in str(info.value)
 
-    run(scenario())
+    in_wall_time(scenario())
+
+
+def test_memory_transport_delivers_in_order_on_the_next_iteration_and_drops_when_closed() -> None:
+    async def scenario() -> None:
+        peer_got: list[bytes] = []
+        link = MemoryTransport(name="m")
+        link.send(b"nobody yet")
+        assert link.dropped_tx == 1 and not link.connected
+        link.to_peer = peer_got.append
+        link.send(b"one")
+        link.send(b"two")
+        assert peer_got == []  # handed over from the loop, never inside send
+        await asyncio.sleep(0)
+        assert peer_got == [b"one", b"two"]
+        link.feed(b"back")
+        assert await link.receive() == b"back" and link.datagram
+        link.close()
+        link.send(b"late")
+        link.feed(b"late")
+        await asyncio.sleep(0)
+        assert peer_got == [b"one", b"two"] and link.dropped_tx == 2
+        with pytest.raises(LinkError, match="memory://m: link closed"):
+            await link.receive()
+
+    in_virtual_time(scenario())
