@@ -135,6 +135,18 @@ def test_link_loss_is_declared_the_timeout_after_the_last_heartbeat(speedup: flo
     in_virtual_time(scenario())
 
 
+def test_time_boot_ms_counts_loop_time_since_open() -> None:
+    async def scenario() -> None:
+        await asyncio.sleep(7.0)  # the loop's clock is not ours
+        conn, vehicle = await connected(speedup=4.0)
+        async with conn, vehicle:
+            assert conn.time_boot_ms() == 0
+            await asyncio.sleep(2.5)
+            assert conn.time_boot_ms() == 2500
+
+    in_virtual_time(scenario())
+
+
 def _garbage(rng: random.Random, n: int) -> bytes:
     # Random bytes rich in start markers, plus frames with a broken CRC.
     return bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(n))

@@ -168,7 +168,7 @@ class MavlinkConnection:
         target_system: int | None = None,
         target_component: int | None = None,
     ) -> None:
-        self.clock = clock or VehicleClock()
+        self.clock = clock if clock is not None else VehicleClock()
         """Vehicle time from the event loop's: every protocol duration goes through it."""
         if transport is None and url is None:
             raise LinkError("no link URL and no transport")

@@ -3,6 +3,7 @@
 PX4 packs custom_mode = main_mode << 16 | sub_mode << 24. ArduPilot Copter's custom_mode is the
 mode number. Flavor-neutral aliases (lower case: offboard, mission, hold, takeoff, land, rtl,
 position, manual) map to each flavor's mode, so the agent need not know which autopilot it has.
+set_mode's timeout and its SET_MODE resend period are vehicle seconds (see `conn.clock`).
 """
 
 from __future__ import annotations
