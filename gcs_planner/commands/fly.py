@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise MissionError("--speedup must be positive")
     world = load_world(mission)
     check_mission(world)
-    from ..agent import FlyOptions, fly
+    from ..flight import FlyOptions, fly
 
     options = FlyOptions(connect=args.connect, speedup=args.speedup, report_dir=args.report,
                          seed=args.seed)
@@ -84,7 +84,7 @@ def _compare_candidates(world, options, out) -> int:
 
     import numpy as np
 
-    from ..agent import fly
+    from ..flight import fly
     from ..errors import MissionError
     from ..planning import plan_path, with_candidate
     from ..report import THESIS_TIMES_S, candidates_table

@@ -221,12 +221,13 @@ class MavlinkConnection:
 
     @classmethod
     def from_settings(
-        cls, settings: LinkSettings, url: str | None = None, *, speedup: float = 1.0
+        cls, settings: LinkSettings, url: str | None = None, *, clock: VehicleClock | None = None,
+        transport: Transport | None = None,
     ) -> MavlinkConnection:
         """Configured from a mission's link section (url overrides link.url); `speedup`: the
         built-in SITL's (vehicle-time durations are divided by it)."""
         url = url or settings.url
-        if url is None:
+        if url is None and transport is None:
             raise LinkError("no link URL: set link.url or pass --connect")
         key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
         return cls(
@@ -237,7 +238,8 @@ class MavlinkConnection:
             heartbeat_timeout_s=settings.heartbeat_timeout_s,
             signing_key=key,
             accept_unsigned=settings.accept_unsigned,
-            speedup=speedup,
+            clock=clock,
+            transport=transport,
         )
 
     # --- lifecycle -------------------------------------------------------------------------

@@ -1,0 +1,221 @@
+"""What the flight sequencer needs from a vehicle, and the state every backend keeps.
+
+`VehicleBackend` is the one cut between the sequencer (what to fly, when, and what to do when
+something goes wrong) and a MAVLink client (how to say it to the autopilot): our pymavlink
+link (`MavlinkBackend`) and MAVSDK (`MavsdkBackend`) implement it. A backend keeps a
+`VehicleState` up to date from its telemetry, in the map frame and the vehicle's own clock,
+and wakes waiters on every change; the waits below are shared. Durations are vehicle seconds
+(a SITL may run faster than wall time): `clock` turns them into loop seconds.
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import contextlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from ..core.controller import VelocityCommand
+from ..errors import FlightError, LinkError
+from ..link.clock import VehicleClock
+from ..link.mission import MissionItem
+
+ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
+"""What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
+PositionListener = Callable[["VehicleState"], None]
+
+LONG_WAIT_FLOOR_S = 20.0
+"""Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's
+clock runs: a busy machine must not look like a stuck vehicle."""
+
+
+@dataclass
+class VehicleState:
+    """The vehicle as its telemetry shows it: map frame (ENU, m), vehicle time (s)."""
+
+    position: np.ndarray | None = None
+    """Latest map-frame position; None before the first one."""
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    """Map-frame yaw, counter-clockwise from east."""
+    time_s: float = 0.0
+    """Vehicle time (time_boot_ms) of the latest position."""
+    positions: int = 0
+    """Positions received so far."""
+    mode: str = "?"
+    """The autopilot's own name of its flight mode."""
+    armed: bool | None = None
+    on_ground: bool | None = None
+    """From the landed state; None before it is known."""
+    mission_seq: int = -1
+    """The mission item the vehicle is on, as far as its telemetry tells (-1: unknown)."""
+    collisions: int = 0
+    link_lost: bool = False
+    lat_lon_alt: tuple[float, float, float] = (float("nan"),) * 3
+    """Latest WGS84 latitude, longitude (deg) and altitude AMSL (m)."""
+    battery_remaining: float | None = None
+    battery_voltage_v: float | None = None
+    listeners: list[PositionListener] = field(default_factory=list)
+    """Called on every new position (the recorder, telemetry publishing, the controller)."""
+    _changed: asyncio.Event | None = None
+
+    def new_position(self, t: float, p: np.ndarray, v: tuple[float, float, float],
+                     lat_lon_alt: tuple[float, float, float]) -> None:
+        self.time_s, self.position, self.velocity = t, p, v
+        self.lat_lon_alt = lat_lon_alt
+        self.positions += 1
+        for listener in list(self.listeners):
+            listener(self)
+        self.notify()
+
+    def notify(self) -> None:
+        """Wake every waiter: something changed."""
+        if self._changed is not None:
+            self._changed.set()
+            self._changed = None
+
+    async def changed(self, timeout: float) -> None:
+        """Until the next change, or `timeout` loop seconds."""
+        if self._changed is None:
+            self._changed = asyncio.Event()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._changed.wait(), timeout)
+
+
+class VehicleBackend(abc.ABC):
+    """One connected autopilot, seen by the sequencer. Subclasses feed `state` and implement
+    the commands; waiting is shared."""
+
+    flavor: str
+    """"px4" or "ardupilot" (anything else is flown as PX4)."""
+
+    def __init__(self, clock: VehicleClock, say: Callable[[str], None]) -> None:
+        self.clock = clock
+        self.say = say
+        self.state = VehicleState()
+
+    # --- waiting (shared) -------------------------------------------------------------------
+
+    def check_alive(self, when: str, *, collisions: bool = True) -> None:
+        """Raise if the link is lost or (unless told otherwise) the vehicle reported a collision."""
+        if self.state.link_lost:
+            raise LinkError(f"link to the vehicle lost {when}")
+        if collisions and self.state.collisions:
+            raise FlightError(f"collision reported by the vehicle {when}")
+
+    async def wait_until(self, condition: Callable[[], bool], what: str, timeout_s: float, *,
+                         fail_on_collision: bool = True) -> None:
+        """Until condition() holds, re-checked on every state change; `timeout_s` in vehicle
+        seconds (FlightError after it)."""
+        deadline = self.clock.deadline(timeout_s, min(timeout_s, LONG_WAIT_FLOOR_S))
+        while not condition():
+            self.check_alive(f"while waiting for {what}", collisions=fail_on_collision)
+            left = self.clock.left(deadline)
+            if left <= 0:
+                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await self.state.changed(min(left, self.clock.loop_s(0.5, 0.05)))
+
+    async def hold_vehicle_time(self, seconds: float, timeout_s: float) -> None:
+        """Let `seconds` of the vehicle's own time pass."""
+        until = self.state.time_s + seconds
+        await self.wait_until(lambda: self.state.time_s >= until,
+                              f"{seconds:g} s of vehicle time", timeout_s)
+
+    async def next_position(self, what: str, timeout_s: float) -> None:
+        seen = self.state.positions
+        await self.wait_until(lambda: self.state.positions > seen, what, timeout_s)
+
+    async def wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
+        state = self.state
+        await self.wait_until(lambda: state.position is not None
+                              and state.position[2] >= altitude_m - 0.5,
+                              f"take-off to {altitude_m:g} m", timeout_s)
+
+    async def wait_landed(self, what: str, timeout_s: float) -> None:
+        """Until on the ground (or disarmed)."""
+        state = self.state
+        await self.wait_until(lambda: state.on_ground is True or state.armed is False,
+                              what, timeout_s, fail_on_collision=False)
+
+    async def settle_disarmed(self, timeout_s: float) -> None:
+        """On the ground: let the autopilot disarm itself, else disarm it."""
+        state = self.state
+        with contextlib.suppress(FlightError):
+            await self.wait_until(lambda: state.armed is False, "auto-disarm", timeout_s / 4,
+                                  fail_on_collision=False)
+        if state.armed:
+            await self.disarm()
+
+    async def preflight(self, timeout_s: float) -> np.ndarray:
+        """Until the vehicle can fly (position, home, fix); its map position."""
+        await self.wait_until(self.ready_to_fly, "a global position and home", timeout_s)
+        assert self.state.position is not None
+        return self.state.position
+
+    # --- what each backend says its own way ---------------------------------------------------
+
+    @abc.abstractmethod
+    def ready_to_fly(self) -> bool:
+        """A position, home and a GPS fix (and on PX4 armable health)."""
+
+    @abc.abstractmethod
+    def is_mode(self, role: ModeRole) -> bool:
+        """Whether the vehicle is now in the flavor's mode for that role."""
+
+    @abc.abstractmethod
+    async def request_telemetry(self, position_hz: float) -> None:
+        """Ask for the streams the flight reads (ArduPilot streams nothing until asked)."""
+
+    @abc.abstractmethod
+    async def upload_fence(self, items: list[MissionItem],
+                           altitude_params: dict[str, float]) -> None:
+        """The inclusion polygon and the autopilot's altitude-limit parameters (a missing
+        parameter is said, not fatal)."""
+
+    @abc.abstractmethod
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        """Arm (retrying while the vehicle is not ready) and climb to altitude_m above home."""
+
+    @abc.abstractmethod
+    async def upload_mission(self, items: list[MissionItem]) -> None:
+        """Upload, read back and compare as the autopilot means it; FlightError on a mismatch."""
+
+    @abc.abstractmethod
+    async def start_mission(self, altitude_m: float, timeout_s: float) -> None:
+        """Get the uploaded mission flying from the ground (take-off as the flavor needs)."""
+
+    @abc.abstractmethod
+    async def start_offboard(self, timeout_s: float) -> None:
+        """Stream a hold setpoint, then switch to offboard (PX4) / guided (ArduPilot)."""
+
+    @abc.abstractmethod
+    async def send_velocity(self, command: VelocityCommand | None) -> None:
+        """The controller's setpoint (None: hold here), kept flowing until the next one."""
+
+    @abc.abstractmethod
+    async def end_offboard(self) -> None:
+        """Stop streaming setpoints."""
+
+    @abc.abstractmethod
+    async def set_mode(self, role: ModeRole, timeout_s: float) -> None:
+        """Switch to the flavor's mode for `role`; LinkError if refused."""
+
+    @abc.abstractmethod
+    async def land(self, timeout_s: float) -> None:
+        """Command a landing where the vehicle is (not waiting for it)."""
+
+    @abc.abstractmethod
+    async def return_to_launch(self) -> None:
+        """Command a return to launch (not waiting for it)."""
+
+    @abc.abstractmethod
+    async def disarm(self) -> None:
+        """Disarm (on the ground)."""
+
+    @abc.abstractmethod
+    def energy_used_j(self) -> float:
+        """Electrical energy the vehicle has used so far."""

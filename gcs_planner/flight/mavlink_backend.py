@@ -1,0 +1,231 @@
+"""The pymavlink backend: the flight said through our own asyncio MAVLink link (`link/`).
+
+The vehicle's GLOBAL_POSITION_INT is converted into the map frame (geo.global_to_map) and
+stamped with its own time_boot_ms; mode, armed, landed state and mission progress come from
+`link.Telemetry`. Offboard setpoints are re-sent by an `OffboardStreamer` at
+`link.setpoint_rate_hz` of vehicle time, so the vehicle never fails safe while we wait.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ..core.controller import VelocityCommand
+from ..core.geometry import yaw_enu_from_ned
+from ..errors import FlightError, LinkError
+from ..geo import Home, global_to_map
+from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, OffboardStreamer, Telemetry,
+                    VelocityBody, VelocityNed, arm, disarm, download_mission, land,
+                    mission_differences, resolve_mode, return_to_launch, set_mode, set_param,
+                    start_mission, takeoff, upload_mission)
+from ..link.clock import VehicleClock
+from ..link.mission import MissionItem
+from ..link.telemetry import request_intervals
+from ..link.transport import Transport
+from ..mission import Mission
+from .backend import ModeRole, VehicleBackend
+
+Say = Callable[[str], None]
+
+ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+_HOLD = VelocityNed(0.0, 0.0, 0.0, 0.0)
+
+
+@contextlib.asynccontextmanager
+async def connect_mavlink(target: str | Transport, mission: Mission, clock: VehicleClock,
+                          say: Say, after_bind: Any = None) -> AsyncIterator[MavlinkBackend]:
+    """Open the link (a URL or a transport), start `after_bind` (an async context manager:
+    the built-in SITL, once we listen), wait for the autopilot's heartbeat."""
+    link = mission.link
+    url, transport = (target, None) if isinstance(target, str) else (None, target)
+    conn = MavlinkConnection.from_settings(link, url, clock=clock, transport=transport)
+    async with conn, (after_bind or contextlib.nullcontext()):
+        heartbeat = await conn.wait_heartbeat(link.connect_timeout_s)
+        say(f"connected: {conn.flavor} autopilot, system {conn.target_system}, "
+            f"type {heartbeat.type}")
+        with Telemetry(conn) as telemetry:
+            backend = MavlinkBackend(conn, telemetry, mission, say)
+            try:
+                yield backend
+            finally:
+                await backend.close()
+
+
+class MavlinkBackend(VehicleBackend):
+    """One autopilot over our link; see the module docstring."""
+
+    def __init__(self, conn: MavlinkConnection, telemetry: Telemetry, mission: Mission,
+                 say: Say) -> None:
+        super().__init__(conn.clock, say)
+        self.conn = conn
+        self.telemetry = telemetry
+        self.flavor = conn.flavor if conn.flavor in (PX4, ARDUPILOT) else PX4
+        self.home: Home = mission.home
+        self.link_settings = mission.link
+        self.body_frame = mission.controller.frame == "body"
+        self._stream: OffboardStreamer | None = None
+        self._mission_total: int | None = None
+        """Items of the mission we uploaded (MISSION_CURRENT of another is not progress)."""
+        self._removers = [
+            conn.add_listener(self._on_position, "GLOBAL_POSITION_INT"),
+            conn.add_listener(self._on_statustext, "STATUSTEXT"),
+            conn.add_listener(self._on_status, "HEARTBEAT", "EXTENDED_SYS_STATE",
+                              "MISSION_CURRENT", "MISSION_ITEM_REACHED", "BATTERY_STATUS",
+                              "SYS_STATUS")]
+        self._watch = asyncio.create_task(self._watch_link())
+
+    async def close(self) -> None:
+        for remove in self._removers:
+            remove()
+        self._watch.cancel()
+        await self.end_offboard()
+
+    # --- telemetry into the state -------------------------------------------------------------
+
+    def _on_position(self, msg: Any) -> None:
+        if not self.conn.is_from_target(msg) or (msg.lat == 0 and msg.lon == 0):
+            return  # ArduPilot reports 0, 0 until its estimator has a position
+        lat, lon = msg.lat / 1e7, msg.lon / 1e7
+        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(msg.relative_alt / 1000.0),
+                          self.home)
+        attitude = self.telemetry.attitude
+        if attitude is not None:
+            self.state.yaw_rad = float(yaw_enu_from_ned(attitude.yaw_rad))
+        self.state.new_position(msg.time_boot_ms / 1000.0, p,
+                                (msg.vy / 100.0, msg.vx / 100.0, -msg.vz / 100.0),
+                                (lat, lon, msg.alt / 1000.0))
+
+    def _on_statustext(self, msg: Any) -> None:
+        if not self.conn.is_from_target(msg):
+            return
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        if msg.severity <= mavlink.MAV_SEVERITY_CRITICAL and "collision" in text.lower():
+            self.state.collisions += 1
+            self.say(f"vehicle: {text.strip()}")
+            self.state.notify()
+
+    def _on_status(self, msg: Any) -> None:
+        """Telemetry has taken the message in (its listener runs first): copy what the
+        sequencer reads."""
+        telem, state = self.telemetry, self.state
+        state.mode = telem.mode or "?"
+        state.armed = telem.armed
+        state.on_ground = None if telem.landed_state is None else telem.landed_state == ON_GROUND
+        progress = telem.mission
+        current = -1
+        if progress is not None and progress.total in (None, self._mission_total):
+            current = progress.seq  # not the count of an earlier mission
+        state.mission_seq = max(current, max(telem.reached, default=-2) + 1)
+        battery = telem.battery
+        if battery is not None:
+            state.battery_remaining = battery.remaining_fraction
+            state.battery_voltage_v = battery.voltage_v
+        state.notify()
+
+    async def _watch_link(self) -> None:
+        while True:
+            await self.conn.link_lost.wait()
+            self.state.link_lost = True
+            self.state.notify()
+            await self.conn.link_alive.wait()
+            self.state.link_lost = False
+
+    # --- the backend's operations -------------------------------------------------------------
+
+    def ready_to_fly(self) -> bool:
+        telem = self.telemetry
+        return telem.gps_fix_ok and telem.home is not None and self.state.position is not None
+
+    def is_mode(self, role: ModeRole) -> bool:
+        return self.state.mode == resolve_mode(self.flavor, role)
+
+    async def request_telemetry(self, position_hz: float) -> None:
+        refused = await request_intervals(self.conn, {
+            "GLOBAL_POSITION_INT": position_hz, "ATTITUDE": position_hz, "SYS_STATUS": 2.0,
+            "BATTERY_STATUS": 1.0, "GPS_RAW_INT": 2.0, "EXTENDED_SYS_STATE": 2.0,
+            "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0,
+            "LOCAL_POSITION_NED": 0.0})  # unused (the map frame comes from GPS): PX4 streams it
+        if refused:
+            self.say(f"telemetry rates refused: {refused}")
+
+    async def upload_fence(self, items: list[MissionItem],
+                           altitude_params: dict[str, float]) -> None:
+        await upload_mission(self.conn, items, mission_type=FENCE)
+        for name, value in altitude_params.items():
+            try:
+                await set_param(self.conn, name, value)
+            except LinkError as exc:  # an autopilot without that parameter still gets the polygon
+                self.say(f"fence: {name} not set ({exc})")
+
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        if self.flavor == ARDUPILOT:
+            await set_mode(self.conn, "GUIDED")
+        await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
+        home = self.telemetry.home
+        await takeoff(self.conn, altitude_m,
+                      home_amsl_m=None if home is None else home.alt_amsl_m)
+        await self.wait_altitude(altitude_m, timeout_s)
+
+    async def upload_mission(self, items: list[MissionItem]) -> None:
+        await upload_mission(self.conn, items)
+        problems = mission_differences(items, await download_mission(self.conn), self.flavor)
+        if problems:
+            raise FlightError(f"mission read back differs from the upload: {problems[0]}")
+        self.telemetry.clear_reached()
+        self._mission_total = len(items)
+
+    async def start_mission(self, altitude_m: float, timeout_s: float) -> None:
+        if self.flavor == ARDUPILOT:
+            # ArduPilot refuses to arm in AUTO: arm and take off in GUIDED, then AUTO.
+            await self.takeoff(altitude_m, timeout_s)
+            await set_mode(self.conn, "mission")
+        else:  # PX4 arms on MISSION_START and climbs by itself
+            await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
+            await start_mission(self.conn)
+        await self.wait_altitude(altitude_m, timeout_s)
+
+    async def start_offboard(self, timeout_s: float) -> None:
+        self._stream = OffboardStreamer(self.conn, rate_hz=self.link_settings.setpoint_rate_hz,
+                                        initial=_HOLD)
+        await self._stream.start()
+        await self.hold_vehicle_time(1.0, timeout_s)
+        await set_mode(self.conn, "offboard")
+        await self.wait_until(lambda: self.is_mode("offboard"), "offboard mode", timeout_s)
+
+    async def send_velocity(self, command: VelocityCommand | None) -> None:
+        if self._stream is None:
+            raise FlightError("no setpoint stream: offboard was not started")
+        if command is None:
+            self._stream.update(_HOLD)
+        elif self.body_frame:
+            self._stream.update(VelocityBody(*command.body_frd,
+                                             yaw_rate_rad_s=command.yaw_rate_ned_rad_s))
+        else:
+            self._stream.update(VelocityNed(*command.ned,
+                                            yaw_rate_rad_s=command.yaw_rate_ned_rad_s))
+
+    async def end_offboard(self) -> None:
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            await stream.stop()
+
+    async def set_mode(self, role: ModeRole, timeout_s: float) -> None:
+        await set_mode(self.conn, role)
+
+    async def land(self, timeout_s: float) -> None:
+        await land(self.conn)
+
+    async def return_to_launch(self) -> None:
+        await return_to_launch(self.conn)
+
+    async def disarm(self) -> None:
+        await disarm(self.conn)
+
+    def energy_used_j(self) -> float:
+        return self.telemetry.energy_used_j

@@ -1,0 +1,441 @@
+"""The flight sequencer: plan -> connect -> preflight -> start check -> fence -> fly (offboard
+or mission) -> land -> report, with the MQTT commands (abort, pause, resume, goto) on the way.
+
+It owns every decision and is written once for both vehicle backends (`VehicleBackend`: our
+pymavlink link or MAVSDK): a backend only says things to the autopilot its own way. The map
+frame is anchored at the mission's home; map z is the altitude above home. Durations are
+vehicle seconds (the backends' clock turns them into loop seconds for a sped-up SITL).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.controller import FollowerLimits, PathFollower
+from ..errors import FlightError, LinkError, MissionError
+from ..link.clock import VehicleClock
+from ..link.commands import fence_altitude_params
+from ..missionplan import fence_items, mission_items
+from ..planning import PlanResult, plan_path
+from ..report import FlightReport, FlightSamples, flight_metrics, write_report
+from ..world import World, column_clear, require_free
+from .backend import ModeRole, VehicleBackend, VehicleState
+from .options import FlyOptions
+from .recorder import FlightRecord, Recorder
+from .vehicles import open_backend
+
+Say = Callable[[str], None]
+Progress = Callable[[str, float], None]
+
+PHASE_S = 300.0
+"""Vehicle-time budget of one phase (take-off, landing, a mode change)."""
+PREFLIGHT_S = 60.0
+"""Vehicle-time budget for a position, home and a fix (ArduPilot's estimator takes ~30 s)."""
+SETPOINT_LEAD_S = 1.0
+"""Vehicle time a hold setpoint streams before OFFBOARD (PX4 refuses it without a stream)."""
+
+
+@dataclass
+class FlightOutcome:
+    plan: PlanResult
+    report: FlightReport
+    samples: FlightSamples
+    flavor: str
+    mode: str
+    aborted: bool = False
+
+
+async def plan_in_thread(world: World, start: np.ndarray, goal: np.ndarray, seed: int | None,
+                         progress: Progress | None) -> PlanResult:
+    """plan_path off the event loop, before the vehicle is connected (with progress)."""
+    return await asyncio.to_thread(plan_path, world, start, goal, seed=seed, progress=progress)
+
+
+def _plan_quietly(world: World, start: np.ndarray, goal: np.ndarray,
+                  seed: int | None) -> PlanResult:
+    return plan_path(world, start, goal, seed=seed)
+
+
+def _plan_in_child(world: World, start: np.ndarray, goal: np.ndarray,
+                   seed: int | None) -> PlanResult:
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
+        return pool.submit(_plan_quietly, world, start, goal, seed).result()
+
+
+async def plan_in_process(world: World, start: np.ndarray, goal: np.ndarray,
+                          seed: int | None) -> PlanResult:
+    """plan_path in a child process, while a vehicle is connected: compiled planner loops
+    may hold the GIL for longer than a sped-up autopilot waits for a setpoint or heartbeat.
+    Starting and joining the child blocks, so that happens in a thread."""
+    return await asyncio.to_thread(_plan_in_child, world, start, goal, seed)
+
+
+class FlightSequencer:
+    """Sequences one `fly` (see the module docstring). `say` prints a progress line."""
+
+    def __init__(self, world: World, options: FlyOptions, say: Say, mqtt: object | None = None,
+                 progress: Progress | None = None) -> None:
+        self.world = world
+        self.mission = world.mission
+        self.options = options
+        self.say = say
+        self.mqtt = mqtt
+        self.progress = progress
+        self.clock = VehicleClock(options.speedup)
+        self.plan: PlanResult | None = None
+        self.goal = np.asarray(self.mission.goal, dtype=np.float64)
+        """The goal flown to (a `goto` replaces the mission's)."""
+        self.recorder = Recorder()
+        self.aborted = False
+        self._paused = False
+        self._replan: np.ndarray | None = None
+        """A `goto` goal waiting for the offboard loop to replan."""
+
+    # --- status -------------------------------------------------------------------------------
+
+    def status(self, phase: str, progress: float = 0.0, error: str | None = None) -> None:
+        if self.mqtt is not None:
+            self.mqtt.publish_status(phase, progress, error)
+
+    def _plan_progress(self, stage: str, fraction: float) -> None:
+        self.status("plan", fraction)
+        if self.progress is not None:
+            self.progress(stage, fraction)
+
+    def _announce_plan(self) -> None:
+        plan = self.plan
+        assert plan is not None
+        self.say(f"plan: {plan.length_m:.1f} m ({plan.chosen}), clearance "
+                 f"{plan.min_clearance_m:.2f} m, {plan.timed.duration_s:.1f} s, "
+                 f"{len(plan.mission_waypoints)} mission waypoints, planned in "
+                 f"{plan.timings_s['total']:.2f} s")
+        if self.mqtt is not None:
+            self.mqtt.publish_plan(plan.to_json_dict())
+
+    def _publish_telemetry(self, state: VehicleState) -> None:
+        from ..mqtt import telemetry_sample
+
+        assert self.mqtt is not None and state.position is not None
+        lat, lon, alt = state.lat_lon_alt
+        self.mqtt.publish_telemetry(telemetry_sample(
+            position_m=state.position.tolist(), velocity_m_s=state.velocity,
+            yaw_deg=math.degrees(state.yaw_rad), lat_deg=lat, lon_deg=lon, alt_m=alt,
+            battery_remaining=state.battery_remaining,
+            battery_voltage_v=state.battery_voltage_v, mode=state.mode,
+            armed=bool(state.armed)))
+
+    # --- the flight ---------------------------------------------------------------------------
+
+    async def run(self) -> FlightOutcome:
+        mission = self.mission
+        if self.options.plan is not None:
+            self.plan = self.options.plan
+            self._announce_plan()
+        elif mission.start != "vehicle":
+            self.status("plan")
+            self.plan = await plan_in_thread(self.world, np.asarray(mission.start), self.goal,
+                                             self.options.seed, self._plan_progress)
+            self._announce_plan()
+        self.status("connect")
+        async with self._backend() as backend:
+            backend.state.listeners.append(self.recorder)
+            if self.mqtt is not None:
+                backend.state.listeners.append(self._publish_telemetry)
+            try:
+                await self._fly(backend)
+            except (FlightError, LinkError):
+                self._report_failed_flight(self._record(backend))
+                raise
+            record = self._record(backend)
+        return self._finish(record)
+
+    @contextlib.asynccontextmanager
+    async def _backend(self) -> AsyncIterator[VehicleBackend]:
+        async with open_backend(self.mission, self.options, self.clock, self.say) as backend:
+            yield backend
+
+    async def _fly(self, backend: VehicleBackend) -> None:
+        mission = self.mission
+        # Position at a rate the controller can use, capped in wall time when sped up.
+        await backend.request_telemetry(
+            min(mission.controller.rate_hz, max(10.0, 400.0 / self.clock.speedup)))
+        self.status("preflight")
+        here = await backend.preflight(max(PREFLIGHT_S, mission.link.connect_timeout_s))
+        start = self._start_point(here)
+        if self.plan is None:
+            self.status("plan")
+            self.plan = await plan_in_process(self.world, start, self.goal, self.options.seed)
+            self._announce_plan()
+        self._check_vertical_legs(start)
+        self.status("fence")
+        hm = self.world.height_map
+        await backend.upload_fence(fence_items(hm.x_max, hm.y_max, mission.home),
+                                   fence_altitude_params(backend.flavor, mission.map.ceiling_m))
+        commands = asyncio.create_task(self._commands(backend))
+        try:
+            if mission.link.mode == "mission":
+                await self._fly_mission(backend, start)
+            else:
+                await self._fly_offboard(backend, start)
+        finally:
+            commands.cancel()
+
+    def _start_point(self, here: np.ndarray) -> np.ndarray:
+        """The path's first point, checked against where the vehicle is."""
+        mission = self.mission
+        if mission.start == "vehicle":
+            xy = here[:2]
+            floor = float(self.world.free.height_at(xy[None])[0])
+            start = np.array([xy[0], xy[1], max(floor + 1.0, self.world.free.lo[2] + 1.0)])
+            return require_free(self.world, "start (from the vehicle)", start)
+        start = np.asarray(mission.start, dtype=np.float64)
+        off = float(np.linalg.norm(here[:2] - start[:2]))
+        if off > mission.link.start_tolerance_m:
+            raise FlightError(
+                f"the vehicle is {off:.1f} m from the mission's start ({start[0]:g}, "
+                f"{start[1]:g}); tolerance {mission.link.start_tolerance_m:g} m "
+                f"(link.start_tolerance_m), or set start: vehicle")
+        return start
+
+    def _check_vertical_legs(self, start: np.ndarray) -> None:
+        """The take-off climb and the landing descent are flown vertically: they must keep
+        the clearance from everything but the ground they leave or land on."""
+        for label, point in (("take-off climb at the start", start),
+                             ("landing descent at the goal", self.goal)):
+            if not column_clear(self.world, point):
+                raise FlightError(
+                    f"the {label} ({point[0]:g}, {point[1]:g}) passes within the "
+                    f"{self.world.free.clearance_m:g} m clearance of nearby matter")
+
+    def _record_from(self, backend: VehicleBackend, role: ModeRole, altitude_m: float) -> None:
+        """Record from the first position in the flight's mode at the start's altitude."""
+        self.recorder.start_when(lambda st: backend.is_mode(role) and st.position is not None
+                                 and st.position[2] >= altitude_m - 0.5)
+
+    def _flight_deadline(self) -> float:
+        """Loop time by which the path must be flown: four times its plan, plus a phase."""
+        assert self.plan is not None
+        return self.clock.deadline(4.0 * self.plan.timed.duration_s + PHASE_S, 60.0)
+
+    async def _landed(self, backend: VehicleBackend, what: str, timeout_s: float) -> None:
+        """Until on the ground: the recording ends there; then until disarmed."""
+        await backend.wait_landed(what, timeout_s)
+        self.recorder.stop()
+        await backend.settle_disarmed(timeout_s / 4)
+
+    # --- offboard (the thesis's controller) ---------------------------------------------------
+
+    def _follower(self, plan: PlanResult) -> PathFollower:
+        return PathFollower(plan.timed.points, plan.timed.speed_m_s, self.mission.controller,
+                            FollowerLimits.from_vehicle(self.mission.vehicle))
+
+    async def _fly_offboard(self, backend: VehicleBackend, start: np.ndarray) -> None:
+        assert self.plan is not None
+        state = backend.state
+        self.status("takeoff")
+        await backend.takeoff(float(start[2]), PHASE_S)
+        follower = self._follower(self.plan)
+        # Load the compiled kernels before the setpoint stream starts: at a high speedup the
+        # first call's delay (0.2 s with an empty numba cache) would leave the stream stale.
+        self._follower(self.plan).update(state.time_s, self.plan.timed.points[0], state.yaw_rad)
+        try:
+            await backend.start_offboard(PHASE_S)
+            # From here (ArduPilot took off in GUIDED already: not from the climb).
+            self._record_from(backend, "offboard", float(start[2]))
+            self.say(f"following the path in {state.mode}")
+            deadline = self._flight_deadline()
+            while not self.aborted:
+                await backend.next_position("a position in offboard", PHASE_S)
+                backend.check_alive("in flight")
+                if self.aborted:
+                    break
+                if not self._paused and not backend.is_mode("offboard"):
+                    raise FlightError(f"the vehicle left offboard (now {state.mode}): "
+                                      "failsafe or pilot override")
+                if self._replan is not None:
+                    follower = await self._replan_offboard(backend)
+                if self._paused:
+                    await backend.send_velocity(None)
+                    continue
+                assert state.position is not None
+                command = follower.update(state.time_s, state.position, state.yaw_rad)
+                await backend.send_velocity(None if command.done else command)
+                self.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
+                if command.done:
+                    break
+                if self.clock.left(deadline) <= 0:
+                    raise FlightError("the path was not finished within four times its plan")
+            if self.aborted:
+                await self._abort(backend)
+                return
+            self.say("goal reached: landing")
+            await backend.hold_vehicle_time(1.0, PHASE_S)
+            self.status("land")
+            await backend.land(PHASE_S)
+            await self._landed(backend, "landing", PHASE_S)
+        finally:
+            await backend.end_offboard()
+
+    async def _replan_offboard(self, backend: VehicleBackend) -> PathFollower:
+        """`goto`: hold, plan from here to the new goal, verify, and follow the new path."""
+        goal, self._replan = self._replan, None
+        self._paused = True
+        await backend.send_velocity(None)
+        assert backend.state.position is not None and goal is not None
+        here = backend.state.position.copy()
+        self.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
+                 f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
+        try:
+            self.plan = await plan_in_process(self.world, here, goal, self.options.seed)
+        except (MissionError, FlightError) as exc:
+            self.status("fly", error=f"goto refused: {exc}")
+            self.say(f"goto refused: {exc}")
+            raise FlightError(f"goto refused: {exc}") from None
+        finally:
+            self._paused = False
+        self._announce_plan()
+        self.goal = goal
+        return self._follower(self.plan)
+
+    # --- mission mode -------------------------------------------------------------------------
+
+    async def _fly_mission(self, backend: VehicleBackend, start: np.ndarray) -> None:
+        assert self.plan is not None
+        state = backend.state
+        v = self.mission.vehicle
+        items = mission_items(self.plan.mission_waypoints, self.plan.timed, self.mission.home,
+                              backend.flavor, max_climb_m_s=v.max_climb_m_s,
+                              max_descent_m_s=v.max_descent_m_s)
+        self.status("upload")
+        await backend.upload_mission(items)
+        self.say(f"mission uploaded and verified: {len(items)} items")
+        self.status("takeoff")
+        self._record_from(backend, "mission", float(start[2]))
+        await backend.start_mission(float(start[2]), PHASE_S)
+        self.say("flying the mission")
+        land_seq = len(items) - 1  # the final NAV_LAND: current once every waypoint is reached
+        deadline = self._flight_deadline()
+        while state.mission_seq < land_seq:
+            if self.aborted:
+                await self._abort(backend)
+                return
+            backend.check_alive("in flight")
+            if not self._paused and state.on_ground and not backend.is_mode("mission"):
+                raise FlightError(f"the vehicle landed in {state.mode} before the mission's end")
+            self.status("fly", max(state.mission_seq, 0) / land_seq)
+            left = self.clock.left(deadline)
+            if left <= 0:
+                raise FlightError("the mission was not finished within four times its plan")
+            await state.changed(min(left, self.clock.loop_s(0.25, 0.05)))
+        self.status("land")
+        self.say("last waypoint reached: landing")
+        await self._landed(backend, "landing", PHASE_S)
+
+    # --- MQTT commands --------------------------------------------------------------------------
+
+    async def _commands(self, backend: VehicleBackend) -> None:
+        if self.mqtt is None:
+            return
+        from ..mqtt import Abort, Goto, Pause, Resume
+
+        mission_mode = self.mission.link.mode == "mission"
+        while True:
+            command = await self.mqtt.commands.get()
+            self.say(f"command: {command}")
+            match command:
+                case Abort():
+                    self.aborted = True
+                    backend.state.notify()
+                case Pause():
+                    self._paused = True
+                    if mission_mode:
+                        await self._safe(backend.set_mode("hold", PHASE_S))
+                case Resume():
+                    self._paused = False
+                    if mission_mode:
+                        await self._safe(backend.set_mode("mission", PHASE_S))
+                case Goto(goal=goal):
+                    if mission_mode:
+                        self.status("fly", error="goto is supported in offboard mode only")
+                    else:
+                        self._replan = np.asarray(goal, dtype=np.float64)
+
+    async def _safe(self, operation: object) -> None:
+        try:
+            await operation  # type: ignore[misc]
+        except (LinkError, FlightError) as exc:
+            self.status("fly", error=str(exc))
+            self.say(f"command failed: {exc}")
+
+    async def _abort(self, backend: VehicleBackend) -> None:
+        """Hold, then return to launch and wait for the landing."""
+        self.status("abort")
+        self.say("abort: hold, then return to launch")
+        await self._safe(backend.set_mode("hold", PHASE_S))
+        await backend.hold_vehicle_time(1.0, PHASE_S)
+        await backend.return_to_launch()
+        await self._landed(backend, "return to launch", 4 * PHASE_S)
+
+    # --- report ---------------------------------------------------------------------------------
+
+    def _record(self, backend: VehicleBackend) -> FlightRecord:
+        assert self.plan is not None
+        return FlightRecord(self.recorder.samples(self.plan.waypoints), backend.state.collisions,
+                            backend.energy_used_j(), backend.flavor)
+
+    def _report_failed_flight(self, record: FlightRecord) -> None:
+        """Still write the report of what was flown, when something was (for the post-mortem)."""
+        if self.plan is None or not len(record.samples.t_s) or self.options.report_dir is None:
+            return
+        with contextlib.suppress(Exception):  # the flight's own error is the one to report
+            self._finish(record)
+            self.say(f"report of the failed flight: {self.options.report_dir}")
+
+    def _finish(self, record: FlightRecord) -> FlightOutcome:
+        assert self.plan is not None
+        planned = self.plan.waypoints
+        samples = record.samples
+        if len(samples.t_s) == 0:
+            raise FlightError("no position samples were recorded during the flight")
+        report = flight_metrics(
+            samples.t_s, samples.position, planned, goal=self.goal,
+            goal_tolerance_m=self.mission.controller.goal_tolerance_m,
+            collisions=record.collisions, energy_wh=record.energy_j / 3600.0,
+            planned_duration_s=self.plan.timed.duration_s)
+        if self.options.report_dir is not None:
+            write_report(self.options.report_dir, report, samples)
+            from ..plots.flight import plot_flight
+
+            plot_flight(Path(self.options.report_dir) / "flight.png", samples, planned,
+                        height_map=self.world.height_map,
+                        title=f"{self.mission.name}: {self.mission.link.mode} flight")
+        self.status("done", 1.0)
+        return FlightOutcome(self.plan, report, samples, record.flavor, self.mission.link.mode,
+                             self.aborted)
+
+
+async def fly(world: World, options: FlyOptions, say: Say,
+              progress: Progress | None = None) -> FlightOutcome:
+    """Plan and fly the world's mission; MQTT mirrors it when the mission has an mqtt section."""
+    mission = world.mission
+    if mission.mqtt is None:
+        return await FlightSequencer(world, options, say, None, progress).run()
+    from ..mqtt import MqttBridge
+
+    async with MqttBridge(mission.mqtt) as mqtt:
+        try:
+            return await FlightSequencer(world, options, say, mqtt, progress).run()
+        except Exception as exc:
+            mqtt.publish_status("failed", 0.0, str(exc))
+            raise
