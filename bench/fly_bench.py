@@ -45,7 +45,7 @@ sys.path.insert(0, str(REPO))
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gcs_planner.agent import Agent, FlyOptions  # noqa: E402
+from gcs_planner.flight import FlightSequencer, FlyOptions  # noqa: E402
 from gcs_planner.link.connection import MavlinkConnection  # noqa: E402
 from gcs_planner.link.framing import FrameParser  # noqa: E402
 from gcs_planner.link.transport import UdpTransport  # noqa: E402
@@ -173,7 +173,7 @@ async def measure_streaming(window_s: float) -> Streaming:
 
     probe = Probe()
     with probe.installed():
-        flight = asyncio.create_task(Agent(world, FlyOptions(speedup=1.0), say).run())
+        flight = asyncio.create_task(FlightSequencer(world, FlyOptions(speedup=1.0), say).run())
         started = asyncio.create_task(following.wait())
         await asyncio.wait({flight, started}, timeout=FLY_TIMEOUT_S,
                            return_when=asyncio.FIRST_COMPLETED)

@@ -6,7 +6,6 @@ import asyncio
 import contextlib
 import sys
 from collections.abc import AsyncIterator
-from pathlib import Path
 
 from .errors import LinkError
 
@@ -14,24 +13,9 @@ READY_TIMEOUT_S = 30.0
 
 
 @contextlib.asynccontextmanager
-async def builtin_sitl(
-    mavlink_url: str,
-    *,
-    mission_path: str | Path | None,
-    flavor: str,
-    speedup: float = 1.0,
-    seed: int = 0,
-    extra_args: tuple[str, ...] = (),
-) -> AsyncIterator[asyncio.subprocess.Process]:
-    """Start `python -m sitl_stub --mavlink URL ...`, wait for its ready line, stop it on exit.
-
-    The stub sends to `mavlink_url` (udpout), where the agent is already listening, as PX4
-    SITL sends to its ground-station port.
-    """
-    args = [sys.executable, "-m", "sitl_stub", "--mavlink", mavlink_url, "--flavor", flavor,
-            "--speedup", f"{speedup:g}", "--seed", str(seed), *extra_args]
-    if mission_path is not None:
-        args += ["--mission", str(mission_path)]
+async def builtin_sitl(arguments: list[str]) -> AsyncIterator[asyncio.subprocess.Process]:
+    """Start `python -m sitl_stub ARGUMENTS`, wait for its ready line, stop it on exit."""
+    args = [sys.executable, "-m", "sitl_stub", *arguments]
     proc = await asyncio.create_subprocess_exec(
         *args, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE)

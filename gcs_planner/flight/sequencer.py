@@ -27,6 +27,7 @@ from ..planning import PlanResult, plan_path
 from ..report import FlightReport, FlightSamples, flight_metrics, write_report
 from ..world import World, column_clear, require_free
 from .backend import ModeRole, VehicleBackend, VehicleState
+from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
 from .vehicles import open_backend
@@ -84,13 +85,13 @@ async def plan_in_process(world: World, start: np.ndarray, goal: np.ndarray,
 class FlightSequencer:
     """Sequences one `fly` (see the module docstring). `say` prints a progress line."""
 
-    def __init__(self, world: World, options: FlyOptions, say: Say, mqtt: object | None = None,
-                 progress: Progress | None = None) -> None:
+    def __init__(self, world: World, options: FlyOptions, say: Say,
+                 channel: GroundChannel | None = None, progress: Progress | None = None) -> None:
         self.world = world
         self.mission = world.mission
         self.options = options
         self.say = say
-        self.mqtt = mqtt
+        self.channel = channel
         self.progress = progress
         self.clock = VehicleClock(options.speedup)
         self.plan: PlanResult | None = None
@@ -105,8 +106,8 @@ class FlightSequencer:
     # --- status -------------------------------------------------------------------------------
 
     def status(self, phase: str, progress: float = 0.0, error: str | None = None) -> None:
-        if self.mqtt is not None:
-            self.mqtt.publish_status(phase, progress, error)
+        if self.channel is not None:
+            self.channel.publish_status(phase, progress, error)
 
     def _plan_progress(self, stage: str, fraction: float) -> None:
         self.status("plan", fraction)
@@ -120,15 +121,15 @@ class FlightSequencer:
                  f"{plan.min_clearance_m:.2f} m, {plan.timed.duration_s:.1f} s, "
                  f"{len(plan.mission_waypoints)} mission waypoints, planned in "
                  f"{plan.timings_s['total']:.2f} s")
-        if self.mqtt is not None:
-            self.mqtt.publish_plan(plan.to_json_dict())
+        if self.channel is not None:
+            self.channel.publish_plan(plan.to_json_dict())
 
     def _publish_telemetry(self, state: VehicleState) -> None:
         from ..mqtt import telemetry_sample
 
-        assert self.mqtt is not None and state.position is not None
+        assert self.channel is not None and state.position is not None
         lat, lon, alt = state.lat_lon_alt
-        self.mqtt.publish_telemetry(telemetry_sample(
+        self.channel.publish_telemetry(telemetry_sample(
             position_m=state.position.tolist(), velocity_m_s=state.velocity,
             yaw_deg=math.degrees(state.yaw_rad), lat_deg=lat, lon_deg=lon, alt_m=alt,
             battery_remaining=state.battery_remaining,
@@ -138,6 +139,13 @@ class FlightSequencer:
     # --- the flight ---------------------------------------------------------------------------
 
     async def run(self) -> FlightOutcome:
+        try:
+            return await self._run()
+        except Exception as exc:
+            self.status("failed", 0.0, str(exc))
+            raise
+
+    async def _run(self) -> FlightOutcome:
         mission = self.mission
         if self.options.plan is not None:
             self.plan = self.options.plan
@@ -150,7 +158,7 @@ class FlightSequencer:
         self.status("connect")
         async with self._backend() as backend:
             backend.state.listeners.append(self.recorder)
-            if self.mqtt is not None:
+            if self.channel is not None:
                 backend.state.listeners.append(self._publish_telemetry)
             try:
                 await self._fly(backend)
@@ -175,7 +183,7 @@ class FlightSequencer:
         start = self._start_point(here)
         if self.plan is None:
             self.status("plan")
-            self.plan = await plan_in_process(self.world, start, self.goal, self.options.seed)
+            self.plan = await self._plan_in_flight(start, self.goal)
             self._announce_plan()
         self._check_vertical_legs(start)
         self.status("fence")
@@ -190,6 +198,13 @@ class FlightSequencer:
                 await self._fly_offboard(backend, start)
         finally:
             commands.cancel()
+
+    async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
+        """Plan while a vehicle is connected: in a child process (see plan_in_process), or
+        inline on virtual time, where the vehicle waits for us."""
+        if self.clock.is_virtual():
+            return plan_path(self.world, start, goal, seed=self.options.seed)
+        return await plan_in_process(self.world, start, goal, self.options.seed)
 
     def _start_point(self, here: np.ndarray) -> np.ndarray:
         """The path's first point, checked against where the vehicle is."""
@@ -297,7 +312,7 @@ class FlightSequencer:
         self.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
                  f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
         try:
-            self.plan = await plan_in_process(self.world, here, goal, self.options.seed)
+            self.plan = await self._plan_in_flight(here, goal)
         except (MissionError, FlightError) as exc:
             self.status("fly", error=f"goto refused: {exc}")
             self.say(f"goto refused: {exc}")
@@ -342,16 +357,16 @@ class FlightSequencer:
         self.say("last waypoint reached: landing")
         await self._landed(backend, "landing", PHASE_S)
 
-    # --- MQTT commands --------------------------------------------------------------------------
+    # --- commands from the ground channel (MQTT) -------------------------------------------------
 
     async def _commands(self, backend: VehicleBackend) -> None:
-        if self.mqtt is None:
+        if self.channel is None:
             return
         from ..mqtt import Abort, Goto, Pause, Resume
 
         mission_mode = self.mission.link.mode == "mission"
         while True:
-            command = await self.mqtt.commands.get()
+            command = await self.channel.commands.get()
             self.say(f"command: {command}")
             match command:
                 case Abort():
@@ -425,17 +440,14 @@ class FlightSequencer:
                              self.aborted)
 
 
-async def fly(world: World, options: FlyOptions, say: Say,
-              progress: Progress | None = None) -> FlightOutcome:
-    """Plan and fly the world's mission; MQTT mirrors it when the mission has an mqtt section."""
-    mission = world.mission
-    if mission.mqtt is None:
-        return await FlightSequencer(world, options, say, None, progress).run()
+async def fly(world: World, options: FlyOptions, say: Say, progress: Progress | None = None,
+              channel: GroundChannel | None = None) -> FlightOutcome:
+    """Plan and fly the world's mission. Status, plan and telemetry go to `channel`, or to the
+    mission's MQTT broker when it has an mqtt section; commands come from there."""
+    mqtt_settings = world.mission.mqtt
+    if channel is not None or mqtt_settings is None:
+        return await FlightSequencer(world, options, say, channel, progress).run()
     from ..mqtt import MqttBridge
 
-    async with MqttBridge(mission.mqtt) as mqtt:
-        try:
-            return await FlightSequencer(world, options, say, mqtt, progress).run()
-        except Exception as exc:
-            mqtt.publish_status("failed", 0.0, str(exc))
-            raise
+    async with MqttBridge(mqtt_settings) as mqtt:
+        return await FlightSequencer(world, options, say, mqtt, progress).run()

@@ -47,19 +47,28 @@ async def open_backend(mission: Mission, options: FlyOptions, clock: VehicleCloc
     say(f"starting the built-in SITL ({link.flavor}, speedup {clock.speedup:g}) on udp "
         f"127.0.0.1:{port}")
     # The client binds first (it is a listening URL); the stub starts sending after.
-    sitl = builtin_sitl(f"udpout://127.0.0.1:{port}", mission_path=mission.source,
-                        flavor=link.flavor, speedup=clock.speedup,
-                        seed=options.seed or 0,
-                        extra_args=options.sitl_args)
+    sitl = builtin_sitl(["--mavlink", f"udpout://127.0.0.1:{port}",
+                         *sitl_arguments(mission, options, clock)])
     async with connect(f"udpin://127.0.0.1:{port}", mission, clock, say,
                        after_bind=sitl) as backend:
         yield backend
 
 
+def sitl_arguments(mission: Mission, options: FlyOptions, clock: VehicleClock) -> list[str]:
+    """The built-in SITL's command line (a child process's, or parsed for one in process)."""
+    args = ["--flavor", mission.link.flavor, "--speedup", f"{clock.speedup:g}",
+            "--seed", str(options.seed or 0), *options.sitl_args]
+    return args + ([] if mission.source is None else ["--mission", str(mission.source)])
+
+
 @contextlib.asynccontextmanager
 async def _in_process_sitl(mission: Mission, options: FlyOptions, clock: VehicleClock,
                            say: Say) -> AsyncIterator[VehicleBackend]:
-    from sitl_stub.server import Sitl, SitlConfig
+    import argparse
+    import dataclasses
+
+    from sitl_stub.cli import add_arguments, config_from_args
+    from sitl_stub.server import Sitl
 
     from ..errors import MissionError
     from ..link.transport import MemoryTransport
@@ -67,11 +76,13 @@ async def _in_process_sitl(mission: Mission, options: FlyOptions, clock: Vehicle
 
     if mission.link.backend != "pymavlink":
         raise MissionError("the in-process SITL talks to link.backend pymavlink only")
-    sitl = Sitl(SitlConfig(urls=(), flavor=mission.link.flavor, mission=mission.source,
-                           speedup=clock.speedup, seed=options.seed or 0))
+    parser = argparse.ArgumentParser(prog="built-in SITL")
+    add_arguments(parser)
+    config = config_from_args(parser.parse_args(sitl_arguments(mission, options, clock)))
+    sitl = Sitl(dataclasses.replace(config, urls=()))
     transport = MemoryTransport(name="sitl")
     transport.to_peer = sitl.attach_memory_link(transport.feed)
-    say(f"built-in SITL in process ({mission.link.flavor})")
+    say(f"built-in SITL in process ({sitl.settings.flavor})")
     async with sitl:
         async with connect_mavlink(transport, mission, clock, say) as backend:
             yield backend

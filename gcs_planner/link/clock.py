@@ -37,6 +37,12 @@ class VehicleClock:
         return max(vehicle_s / self.speedup, floor_s)
 
     @staticmethod
+    def is_virtual() -> bool:
+        """True on a VirtualTimeLoop: nothing moves while a task computes, so blocking the
+        loop (planning inline) costs no vehicle time."""
+        return isinstance(asyncio.get_running_loop(), VirtualTimeLoop)
+
+    @staticmethod
     def now() -> float:
         """The running loop's time (loop seconds): the base of every deadline."""
         return asyncio.get_running_loop().time()

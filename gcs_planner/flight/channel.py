@@ -1,0 +1,53 @@
+"""The ground channel: where a flight's status, plan and telemetry go and its commands come
+from. `MqttBridge` is one (a broker); `LocalChannel` keeps them in this process (a live view
+without a broker, the virtual-time tests)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
+
+from ..mqtt.protocol import Command
+
+
+class GroundChannel(Protocol):
+    commands: asyncio.Queue[Command]
+    """Typed commands (Abort, Pause, Resume, Goto) in arrival order."""
+
+    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None: ...
+
+    def publish_plan(self, plan: Mapping[str, Any]) -> None: ...
+
+    def publish_telemetry(self, sample: Mapping[str, Any]) -> None: ...
+
+
+class LocalChannel:
+    """A GroundChannel in memory: the latest telemetry, every status and plan, and `on_publish`
+    listeners called with (kind, value) on each (kind: "status", "plan", "telemetry")."""
+
+    def __init__(self) -> None:
+        self.commands: asyncio.Queue[Command] = asyncio.Queue()
+        self.statuses: list[dict[str, Any]] = []
+        self.plans: list[dict[str, Any]] = []
+        self.telemetry: dict[str, Any] | None = None
+        self.telemetry_count = 0
+        self.on_publish: list[Callable[[str, Mapping[str, Any]], None]] = []
+
+    def _publish(self, kind: str, value: Mapping[str, Any]) -> None:
+        for listener in list(self.on_publish):
+            listener(kind, value)
+
+    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
+        status = {"phase": phase, "progress": progress, "error": error}
+        self.statuses.append(status)
+        self._publish("status", status)
+
+    def publish_plan(self, plan: Mapping[str, Any]) -> None:
+        self.plans.append(dict(plan))
+        self._publish("plan", plan)
+
+    def publish_telemetry(self, sample: Mapping[str, Any]) -> None:
+        self.telemetry = dict(sample)
+        self.telemetry_count += 1
+        self._publish("telemetry", sample)

@@ -1,0 +1,209 @@
+"""Whole flights on virtual time: the flight sequencer and the pymavlink backend against the
+stub's autopilot in this process, over an in-memory MAVLink link, on a VirtualTimeLoop.
+
+Every byte goes through the real codec and the real link and stub code; only the sockets and
+the wall clock are gone, so a 90 s flight takes a few seconds of CPU and is deterministic.
+The same flights over real sockets and processes are the e2e tier (test_fly*.py).
+
+Targets (issue 5): offboard reaches the goal within 1 m with no collision, cross-track at
+most 1.0 m and traverse time at most 1.15 x the plan's duration; mission mode reaches the
+goal with no collision, within 3 m of the planned path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import MISSIONS
+
+from gcs_planner.errors import FlightError
+from gcs_planner.flight import FlightOutcome, FlyOptions, fly
+from gcs_planner.flight.channel import LocalChannel
+from gcs_planner.link.clock import run_virtual
+from gcs_planner.mission import load_mission
+from gcs_planner.mqtt import Abort, Goto, Pause, Resume
+from gcs_planner.planning import PlanResult, plan_path
+from gcs_planner.world import World, load_world
+
+
+@functools.cache
+def world_and_plan(env: str, mode: str) -> tuple[World, PlanResult]:
+    """The env's world with link.mode set, and its plan (computed once per session)."""
+    world = load_world(load_mission(MISSIONS / f"{env}.yaml").with_overrides(link={"mode": mode}))
+    return world, _plan(env)
+
+
+@functools.cache
+def _plan(env: str) -> PlanResult:
+    world = load_world(load_mission(MISSIONS / f"{env}.yaml"))
+    return plan_path(world, np.asarray(world.mission.start), np.asarray(world.mission.goal))
+
+
+def fly_virtual(world: World, plan: PlanResult | None = None, *,
+                during: Callable[[LocalChannel], Coroutine[Any, Any, None]] | None = None,
+                **options: Any) -> tuple[FlightOutcome, list[str], LocalChannel]:
+    """Fly on virtual time; `during(channel)` runs beside the flight (to send commands)."""
+    lines: list[str] = []
+    channel = LocalChannel()
+
+    async def main() -> FlightOutcome:
+        flight = fly(world, FlyOptions(plan=plan, in_process=True, **options), lines.append,
+                     channel=channel)
+        if during is None:
+            return await flight
+        helper = asyncio.create_task(during(channel))
+        flying = asyncio.create_task(flight)
+        await asyncio.wait({helper, flying}, return_when=asyncio.FIRST_COMPLETED)
+        if helper.done() and helper.exception() is not None:
+            flying.cancel()
+            raise helper.exception()
+        try:
+            return await flying
+        finally:
+            helper.cancel()
+
+    return run_virtual(main), lines, channel
+
+
+async def until_status(channel: LocalChannel, phase: str, progress: float = 0.0) -> None:
+    """Until the flight publishes `phase` with at least `progress`."""
+    seen = asyncio.Event()
+
+    def check(kind: str, value: Any) -> None:
+        if kind == "status" and value["phase"] == phase and value["progress"] >= progress:
+            seen.set()
+
+    channel.on_publish.append(check)
+    await seen.wait()
+
+
+def position(channel: LocalChannel) -> np.ndarray:
+    """The latest telemetry position, map frame."""
+    local = channel.telemetry["local"]
+    return np.array([local["x_m"], local["y_m"], local["z_m"]])
+
+
+FLAVOR = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
+
+
+@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+def test_offboard_meets_tracking_targets(env: str) -> None:
+    outcome, lines, channel = fly_virtual(*world_and_plan(env, "offboard"))
+    r = outcome.report
+    assert outcome.flavor == FLAVOR[env]
+    assert r.reached_goal and r.collisions == 0, lines[-3:]
+    assert r.goal_error_m <= 1.0
+    assert r.max_cross_track_m <= 1.0, r
+    assert r.traverse_time_s <= 1.15 * r.planned_duration_s, r
+    assert r.flown_length_m >= 0.95 * r.planned_length_m
+    assert r.energy_wh > 0
+    assert {"OFFBOARD", "GUIDED"} & set(outcome.samples.mode)
+    phases = [s["phase"] for s in channel.statuses]
+    for phase in ("connect", "preflight", "fence", "takeoff", "fly", "land", "done"):
+        assert phase in phases, phases
+    assert channel.telemetry_count > 100 and channel.telemetry["mode"]
+
+
+@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+def test_mission_mode_reaches_goal(env: str) -> None:
+    outcome, lines, _ = fly_virtual(*world_and_plan(env, "mission"))
+    r = outcome.report
+    assert r.reached_goal and r.collisions == 0, lines[-3:]
+    assert r.max_cross_track_m <= 3.0, r
+    assert any("mission uploaded and verified" in line for line in lines)
+    assert {"AUTO.MISSION", "AUTO"} & set(outcome.samples.mode)
+
+
+def test_a_flight_on_virtual_time_is_deterministic() -> None:
+    world, plan = world_and_plan("env3", "offboard")
+    first, _, _ = fly_virtual(world, plan)
+    second, _, _ = fly_virtual(world, plan)
+    assert len(first.samples.t_s) > 1000
+    np.testing.assert_array_equal(first.samples.t_s, second.samples.t_s)
+    np.testing.assert_array_equal(first.samples.position, second.samples.position)
+
+
+def test_pause_holds_then_resume_reaches_the_goal() -> None:
+    world, plan = world_and_plan("env3", "offboard")
+    held: list[np.ndarray] = []
+
+    async def pause_and_resume(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.3)
+        await channel.commands.put(Pause())
+        await asyncio.sleep(8.0)  # virtual seconds in hold
+        held.append(position(channel))
+        await asyncio.sleep(4.0)
+        held.append(position(channel))
+        await channel.commands.put(Resume())
+
+    outcome, _, _ = fly_virtual(world, plan, during=pause_and_resume)
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+    assert np.linalg.norm(held[1] - held[0]) < 0.5, held  # it held still
+    assert outcome.report.traverse_time_s > plan.timed.duration_s + 10.0
+
+
+@pytest.mark.parametrize("mode", ["offboard", "mission"])
+def test_abort_returns_to_launch_and_lands(mode: str) -> None:
+    world, plan = world_and_plan("env3", mode)
+
+    async def abort(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.2)
+        await channel.commands.put(Abort())
+
+    outcome, lines, channel = fly_virtual(world, plan, during=abort)
+    assert outcome.aborted and not outcome.report.reached_goal
+    assert any("abort" in line for line in lines)
+    assert "abort" in [s["phase"] for s in channel.statuses]
+    last = outcome.samples.position[-1]
+    assert np.linalg.norm(last[:2] - [550.0, 10.0]) < 3.0 and last[2] < 1.0
+
+
+def test_goto_replans_and_arrives_at_the_new_goal() -> None:
+    world, plan = world_and_plan("env3", "offboard")
+    new_goal = (300.0, 60.0, 30.0)
+
+    async def goto(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.1)
+        await channel.commands.put(Goto(new_goal))
+
+    outcome, lines, channel = fly_virtual(world, plan, during=goto)
+    assert any("replanning" in line for line in lines)
+    assert len(channel.plans) == 2 and np.allclose(channel.plans[-1]["waypoints"][-1], new_goal)
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+
+
+def test_mission_mode_refuses_goto_and_flies_on() -> None:
+    world, plan = world_and_plan("env3", "mission")
+
+    async def goto(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.1)
+        await channel.commands.put(Goto((300.0, 60.0, 30.0)))
+
+    outcome, _, channel = fly_virtual(world, plan, during=goto)
+    assert outcome.report.reached_goal
+    assert any(s["error"] and "offboard mode only" in s["error"] for s in channel.statuses)
+
+
+def test_vehicle_far_from_the_start_is_not_flown() -> None:
+    world, plan = world_and_plan("env3", "offboard")
+    with pytest.raises(FlightError, match="100.0 m from the mission's start"):
+        fly_virtual(world, plan, sitl_args=("--spawn", "450,10"))
+
+
+def test_start_vehicle_plans_from_where_the_vehicle_boots(tmp_path: Path) -> None:
+    text = (MISSIONS / "env3.yaml").read_text()
+    path = tmp_path / "from_vehicle.yaml"
+    path.write_text(text.replace("image: env3.png", f"image: {MISSIONS / 'env3.png'}")
+                    .replace("start: [550, 10, 5]", "start: vehicle"))
+    world = load_world(load_mission(path))
+    outcome, lines, _ = fly_virtual(world, None, sitl_args=("--spawn", "540,12"))
+    assert outcome.report.reached_goal, lines[-3:]
+    first = outcome.samples.position[0]
+    assert np.linalg.norm(first[:2] - [540.0, 12.0]) < 2.0
+    assert np.linalg.norm(outcome.plan.waypoints[0][:2] - [540.0, 12.0]) < 1.0
