@@ -1,10 +1,11 @@
-# Quick start: `make fly` (set up + fly env3 on the built-in SITL), `make test` (set up + tests).
+# Quick start: `make fly` (set up + fly env3 on the built-in SITL), `make test` (set up + the
+# fast tests); `make test-all` runs every tier.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 MISSION ?= missions/env3.yaml
 
-.PHONY: setup fly plan test bench clean
+.PHONY: setup fly plan test test-e2e test-autopilots test-all bench clean
 
 $(BIN)/gcs-planner: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,8 +21,18 @@ fly: setup
 plan: setup
 	$(BIN)/gcs-planner plan --mission $(MISSION) --out out/plan.json --plot out/plan.png
 
+# The fast tier (virtual time, in-process); the e2e tier flies over real sockets and processes;
+# the autopilots tier flies the real PX4 and ArduPilot SITL of ../shared/autopilots.
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not e2e and not autopilots"
+
+test-e2e: setup
+	$(BIN)/python -m pytest -q -m e2e
+
+test-autopilots: setup
+	$(BIN)/python -m pytest -q -m autopilots
+
+test-all: test test-e2e test-autopilots
 
 bench: setup
 	for b in bench/*_bench.py; do $(BIN)/python $$b || exit 1; done

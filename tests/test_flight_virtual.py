@@ -13,7 +13,9 @@ goal with no collision, within 3 m of the planned path.
 from __future__ import annotations
 
 import asyncio
+import csv
 import functools
+import json
 from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
@@ -207,3 +209,21 @@ def test_start_vehicle_plans_from_where_the_vehicle_boots(tmp_path: Path) -> Non
     first = outcome.samples.position[0]
     assert np.linalg.norm(first[:2] - [540.0, 12.0]) < 2.0
     assert np.linalg.norm(outcome.plan.waypoints[0][:2] - [540.0, 12.0]) < 1.0
+
+
+def test_report_files_agree_with_the_flight(tmp_path: Path) -> None:
+    """report.json is computed from the samples written to flight.csv (no separate
+    bookkeeping); flight.png is drawn."""
+    world, plan = world_and_plan("env3", "offboard")
+    outcome, _, _ = fly_virtual(world, plan, report_dir=tmp_path)
+    r = json.loads((tmp_path / "report.json").read_text())
+    assert r["reached_goal"] and r["samples"] == len(outcome.samples.t_s)
+    rows = list(csv.DictReader((tmp_path / "flight.csv").open()))
+    xyz = np.array([[float(row[k]) for k in "xyz"] for row in rows])
+    near = np.flatnonzero(np.linalg.norm(xyz - [5.0, 250.0, 5.0], axis=1) <= 1.0)
+    assert len(near), "flight.csv never comes within 1 m of the goal"
+    t = np.array([float(row["t_s"]) for row in rows])
+    assert abs((t[near[0]] - t[0]) - r["traverse_time_s"]) < 0.05
+    cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
+    assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
+    assert (tmp_path / "flight.png").stat().st_size > 10_000

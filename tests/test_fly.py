@@ -1,6 +1,7 @@
 """End to end: `gcs-planner fly` plans, starts the built-in SITL stub (a separate process that
-talks MAVLink over loopback UDP) and flies every shipped mission in both modes; both stub
-flavors are covered (env1/env3 are PX4, env2/env4 ArduPilot).
+talks MAVLink over loopback UDP) and flies; each stub flavor in each mode (env1/env3 are PX4,
+env2/env4 ArduPilot). Every mission in both modes flies on virtual time in
+test_flight_virtual.py; these are the same flights over real sockets, processes and clocks.
 
 Targets (issue 5): offboard reaches the goal within 1 m with no collision, cross-track at
 most 1.0 m and traverse time at most 1.15 x the plan's duration; mission mode reaches the
@@ -21,6 +22,8 @@ import pytest
 from conftest import MISSIONS, REPO, run_cli, write_png
 from flight_helpers import SPEEDUP, StubProcess
 
+pytestmark = pytest.mark.e2e
+
 
 def fly(tmp_path: Path, mission: str, *extra: str, timeout_s: float = 240.0):
     report = tmp_path / "report"
@@ -33,7 +36,7 @@ def read_report(report: Path) -> dict:
     return json.loads((report / "report.json").read_text())
 
 
-@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+@pytest.mark.parametrize("env", ["env3", "env4"])
 def test_offboard_meets_tracking_targets(tmp_path: Path, env: str) -> None:
     result, report = fly(tmp_path, f"{env}.yaml", "--mode", "offboard")
     assert result.returncode == 0, result.stderr[-2000:]
@@ -50,7 +53,7 @@ def test_offboard_meets_tracking_targets(tmp_path: Path, env: str) -> None:
     assert (report / "flight.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+@pytest.mark.parametrize("env", ["env1", "env2"])
 def test_mission_mode_reaches_goal(tmp_path: Path, env: str) -> None:
     result, report = fly(tmp_path, f"{env}.yaml", "--mode", "mission")
     assert result.returncode == 0, result.stderr[-2000:]
@@ -100,22 +103,6 @@ def test_link_that_never_answers_is_a_one_line_error() -> None:
     assert time.monotonic() - start < 60
 
 
-def test_report_traverse_matches_flight_csv(tmp_path: Path) -> None:
-    """report.json is computed from the samples in flight.csv (no separate bookkeeping)."""
-    result, report = fly(tmp_path, "env3.yaml")
-    assert result.returncode == 0, result.stderr[-2000:]
-    r = read_report(report)
-    rows = list(csv.DictReader((report / "flight.csv").open()))
-    xyz = np.array([[float(row[k]) for k in "xyz"] for row in rows])
-    goal = np.array([5.0, 250.0, 5.0])
-    near = np.flatnonzero(np.linalg.norm(xyz - goal, axis=1) <= 1.0)
-    assert len(near), "flight.csv never comes within 1 m of the goal"
-    t = np.array([float(row["t_s"]) for row in rows])
-    assert abs((t[near[0]] - t[0]) - r["traverse_time_s"]) < 0.05
-    cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
-    assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
-
-
 def test_compare_candidates_flies_all_three(tmp_path: Path) -> None:
     result, report = fly(tmp_path, "env4.yaml", "--compare-candidates", timeout_s=400)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -129,23 +116,6 @@ def test_compare_candidates_flies_all_three(tmp_path: Path) -> None:
         r = read_report(report / name)
         assert r["reached_goal"] and r["collisions"] == 0
         assert abs(r["traverse_time_s"] - times[("mutation", "evolution", "reproduction").index(name)]) < 0.06
-
-
-def test_start_vehicle_plans_from_where_the_vehicle_is(tmp_path: Path) -> None:
-    text = (MISSIONS / "env3.yaml").read_text()
-    mission = tmp_path / "from_vehicle.yaml"
-    mission.write_text(text.replace("image: env3.png", f"image: {MISSIONS / 'env3.png'}")
-                       .replace("start: [550, 10, 5]", "start: vehicle"))
-    assert "start: vehicle" in mission.read_text()
-    report = tmp_path / "report"
-    result = run_cli("fly", "--mission", str(mission), "--speedup", SPEEDUP, "--report",
-                     str(report), timeout_s=240)
-    assert result.returncode == 0, result.stderr[-2000:]
-    rows = list(csv.DictReader((report / "flight.csv").open()))
-    first = np.array([float(rows[0][k]) for k in "xy"])
-    # The stub boots at the map origin (no start to spawn under): the path starts there.
-    assert np.linalg.norm(first) < 2.0
-    assert read_report(report)["reached_goal"]
 
 
 def test_take_off_next_to_a_wall_is_refused(tmp_path: Path) -> None:

@@ -4,6 +4,8 @@ CLI in a subprocess, flying the built-in SITL stub."""
 
 from __future__ import annotations
 
+import pytest
+
 import json
 import time
 from pathlib import Path
@@ -15,6 +17,8 @@ from mqtt_broker import Mosquitto
 
 from gcs_planner.mission import load_mission
 from gcs_planner.world import load_world, require_free
+
+pytestmark = pytest.mark.e2e
 
 def test_subscriber_sees_telemetry_status_and_plan(tmp_path: Path, broker: Mosquitto) -> None:
     watcher = Watcher(broker.port)

@@ -25,12 +25,12 @@ from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mqtt_broker import Mosquitto
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_planner.flight.vehicles import free_udp_port
 from gcs_planner.core.controller import VelocityCommand
+from gcs_planner.flight.mavsdk_backend import (body_setpoint, from_raw_item, ned_setpoint,
+                                               position_fields, to_raw_item)
+from gcs_planner.flight.vehicles import free_udp_port
 from gcs_planner.link.connection import ARDUPILOT
 from gcs_planner.link.mission import MissionItem, mission_differences
-from gcs_planner.flight.mavsdk_backend import (body_setpoint, from_raw_item, ned_setpoint,
-                                        position_fields, to_raw_item)
 
 SPEEDUP = "10"
 FLAVOR = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
@@ -45,6 +45,7 @@ def fly(tmp_path: Path, mission: Path, *extra: str, speedup: str = SPEEDUP,
     return result, report, " ".join((result.stdout + result.stderr).split())
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("env, mode", [("env3", "offboard"), ("env3", "mission"),
                                        ("env2", "mission"), ("env4", "offboard")])
 def test_mavsdk_flies_the_plan_on_the_builtin_sitl(tmp_path: Path, env: str, mode: str) -> None:
@@ -72,6 +73,7 @@ def test_mavsdk_flies_the_plan_on_the_builtin_sitl(tmp_path: Path, env: str, mod
         assert "mission uploaded and verified" in text
 
 
+@pytest.mark.e2e
 def test_mavsdk_over_tcp_refuses_a_vehicle_far_from_the_start(tmp_path: Path) -> None:
     """A stub started on its own (TCP server) boots 100 m east of the start: no flight."""
     stub = StubProcess("env3.yaml", "--spawn", "450,10")
@@ -88,6 +90,7 @@ def test_mavsdk_over_tcp_refuses_a_vehicle_far_from_the_start(tmp_path: Path) ->
     assert not (report / "report.json").exists()
 
 
+@pytest.mark.e2e
 def test_mavsdk_mission_survives_loss_duplication_and_reordering(tmp_path: Path) -> None:
     """10 % loss, 5 % duplication and 5 % reordering each way, over UDP (as PX4 SITL sends to
     the ground station): the upload, read back, start and flight still work."""
@@ -110,6 +113,7 @@ def test_mavsdk_mission_survives_loss_duplication_and_reordering(tmp_path: Path)
     assert r["flown_length_m"] <= 1.02 * r["planned_length_m"], r
 
 
+@pytest.mark.e2e
 def test_mavsdk_flight_is_mirrored_on_mqtt(tmp_path: Path) -> None:
     broker = Mosquitto(tmp_path)
     broker.start()
@@ -132,6 +136,7 @@ def test_mavsdk_flight_is_mirrored_on_mqtt(tmp_path: Path) -> None:
         broker.kill()
 
 
+@pytest.mark.e2e
 def test_mavsdk_without_an_autopilot_is_a_one_line_link_error(tmp_path: Path) -> None:
     data = yaml.safe_load((MISSIONS / "env3.yaml").read_text())
     data["map"]["image"] = str(MISSIONS / data["map"]["image"])

@@ -26,6 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_stub import Sitl, SitlConfig
 
+pytestmark = pytest.mark.e2e
+
 HOME = (-0.3142, -78.4437, 2500.0)
 SPEEDUP = 3.0
 
