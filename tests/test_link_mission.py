@@ -468,3 +468,36 @@ def test_fence_upload_and_read_back(flavor: str) -> None:
             assert vehicle.missions[MISSION] == []  # a separate store
 
     in_virtual_time(scenario())
+
+
+def test_ardupilot_readback_as_its_sitl_returns_it_is_the_same_mission() -> None:
+    """Items and their read-back as the real ArduPilot Copter SITL (4.7-dev) returned them for
+    env2's mission: frame 6 -> 3, NaN yaw -> 0 (takeoff, waypoints) or 1 (land), the waypoint's
+    acceptance radius -> 0, altitudes cut to the centimetre, speed in float32."""
+    nan = float("nan")
+    land, change_speed = mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_DO_CHANGE_SPEED
+    up = [MissionItem(0, 0, WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0, -353596560, 1491663302, 0.0),
+          MissionItem(1, 6, TAKEOFF, 0, 1, 0.0, 0.0, 0.0, nan, -353596560, 1491663302, 5.0),
+          MissionItem(2, 2, change_speed, 0, 1, 1.0, 8.00189184502325, -1.0, 0.0, 0, 0, 0.0),
+          MissionItem(3, 6, WAYPOINT, 0, 1, 0.0, 1.0, 0.0, nan, -353609494, 1491687910,
+                      56.09810525361573),
+          MissionItem(4, 6, land, 0, 1, 0.0, 0.0, 0.0, nan, -353628102, 1491723814, 0.0)]
+    back = [MissionItem(0, 0, WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.0),
+            MissionItem(1, 3, TAKEOFF, 0, 1, 0.0, 0.0, 0.0, 0.0, -353596560, 1491663302, 5.0),
+            MissionItem(2, 0, change_speed, 0, 1, 1.0, 8.00189208984375, -1.0, 0.0, 0, 0, 0.0),
+            MissionItem(3, 3, WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0, -353609494, 1491687910,
+                        56.09000015258789),
+            MissionItem(4, 3, land, 0, 1, 0.0, 0.0, 0.0, 1.0, -353628102, 1491723814, 0.0)]
+    assert mission_differences(up, back, ARDUPILOT) == []
+    # PX4 keeps every param: the same read-back from PX4 would be a different mission.
+    assert [p.split(":")[0] for p in mission_differences(up, back, PX4)][1:] == [
+        "item 1", "item 3", "item 4"]
+    # What ArduPilot does keep still has to match: a waypoint's delay, a speed, a place.
+    from dataclasses import replace
+
+    assert mission_differences(up, [*back[:3], replace(back[3], param1=5.0), back[4]],
+                               ARDUPILOT)[0].startswith("item 3: params")
+    assert mission_differences(up, [*back[:2], replace(back[2], param2=6.0), *back[3:]],
+                               ARDUPILOT)[0].startswith("item 2: params")
+    assert mission_differences(up, [*back[:3], replace(back[3], x=back[3].x + 3), back[4]],
+                               ARDUPILOT)[0].startswith("item 3: lat/lon")

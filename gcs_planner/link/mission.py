@@ -458,6 +458,22 @@ def _params(item: MissionItem) -> tuple[float, float, float, float]:
     return item.param1, item.param2, item.param3, item.param4
 
 
+_ARDUPILOT_KEPT_PARAMS = {
+    mavlink.MAV_CMD_NAV_WAYPOINT: (0,),
+    mavlink.MAV_CMD_NAV_TAKEOFF: (0, 1, 2),
+    mavlink.MAV_CMD_NAV_LAND: (0, 1, 2),
+}
+"""Params ArduPilot Copter stores per command (0-based); of the rest it reads back its own
+values (seen on its SITL, 4.7-dev: NAV_WAYPOINT's acceptance radius and yaw read back 0, the
+takeoff's NaN yaw 0 and the landing's 1). Commands not listed keep all four."""
+
+
+def _kept_params(item: MissionItem, flavor: str | None) -> tuple[int, ...]:
+    if flavor == ARDUPILOT and item.mission_type == MISSION:
+        return _ARDUPILOT_KEPT_PARAMS.get(item.command, (0, 1, 2, 3))
+    return (0, 1, 2, 3)
+
+
 def _same_param(a: float, b: float) -> bool:
     if math.isnan(a) or math.isnan(b):
         return math.isnan(a) and math.isnan(b)
@@ -467,9 +483,10 @@ def _same_param(a: float, b: float) -> bool:
 def mission_differences(
     uploaded: Sequence[MissionItem], read_back: Sequence[MissionItem], flavor: str | None
 ) -> list[str]:
-    """What differs between an upload and its read-back (empty: the same mission). Frames 3/6,
-    0/5, 10/11 are the same; ArduPilot's mission item 0 (home) is a placeholder; lat/lon must match
-    to 1e-7 deg, altitudes to 1 cm, params to float32 precision. Fence items compare command,
+    """What differs between an upload and its read-back, as the autopilot means it (empty: the
+    same mission). Frames 3/6, 0/5, 10/11 are the same; ArduPilot's mission item 0 (home) is a
+    placeholder and it keeps only some params (_ARDUPILOT_KEPT_PARAMS); lat/lon must match to
+    1e-7 deg, altitudes to 1 cm, params to float32 precision. Fence items compare command,
     params and lat/lon only (ArduPilot drops their altitude and frame)."""
     if len(uploaded) != len(read_back):
         return [f"{len(uploaded)} items uploaded, {len(read_back)} read back"]
@@ -481,7 +498,8 @@ def mission_differences(
         checks = [
             ("command", up.command == back.command),
             ("autocontinue", up.autocontinue == back.autocontinue or fence),
-            ("params", all(map(_same_param, _params(up), _params(back)))),
+            ("params", all(_same_param(_params(up)[k], _params(back)[k])
+                           for k in _kept_params(up, flavor))),
             ("lat/lon", abs(up.x - back.x) <= 1 and abs(up.y - back.y) <= 1),
         ]
         if not fence:
