@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .core.controller import FollowerLimits, PathFollower, VelocityCommand
+from .core.controller import PathFollower, VelocityCommand
 from .core.geometry import closest_point_on_polyline, yaw_enu_from_ned
 from .core.timing import TimedPath
 from .errors import FlightError, LinkError, MissionError
@@ -33,7 +33,7 @@ from .mission import Mission
 from .missionplan import fence_items, mission_items
 from .planning import PlanResult, plan_path
 from .report import FlightReport, FlightSamples, flight_metrics, write_report
-from .world import World, column_clear, require_free
+from .world import World, column_clear, follower_settings, require_free
 
 Say = Callable[[str], None]
 
@@ -513,8 +513,7 @@ class Agent:
         return VelocityNed(*cmd.ned, yaw_rate_rad_s=cmd.yaw_rate_ned_rad_s)
 
     def _follower(self, timed: TimedPath) -> PathFollower:
-        return PathFollower(timed.points, timed.speed_m_s, self.mission.controller,
-                            FollowerLimits.from_vehicle(self.mission.vehicle))
+        return PathFollower(timed.points, timed.speed_m_s, follower_settings(self.mission))
 
     async def _fly_offboard(self, vehicle: Vehicle, start: np.ndarray) -> None:
         assert self.plan is not None

@@ -1,12 +1,20 @@
-"""A mission's world: its height map and the inflated map every stage checks against."""
+"""A mission's world: its height map and the inflated map every stage checks against.
+
+Where the mission file meets the pure core: the map image is read here, and the core's
+settings records are built here from the mission model.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
-from .core.heightmap import HeightMap, InflatedMap, load_height_map
+from .core.controller import FollowerLimits, FollowerSettings
+from .core.heightmap import HeightMap, InflatedMap, heights_from_image
 from .errors import MissionError
 from .mission import Mission
 
@@ -16,6 +24,29 @@ class World:
     mission: Mission
     height_map: HeightMap
     free: InflatedMap
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image not found: {path}")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"not a readable image: {path}")
+    return image
+
+
+def load_height_map(
+    path: str | Path,
+    resolution_m: float,
+    max_height_m: float,
+    ceiling_m: float,
+    invert: bool = True,
+) -> HeightMap:
+    """The height map of a top-view image file (see core.heightmap.heights_from_image)."""
+    heights = heights_from_image(read_image(path), max_height_m, invert)
+    return HeightMap(heights, float(resolution_m), float(ceiling_m))
 
 
 def load_world(mission: Mission) -> World:
@@ -65,3 +96,25 @@ def column_clear(world: World, xy: np.ndarray) -> bool:
     floor = float(world.free.height_at(xy)[0])
     ground = float(world.height_map.height_at(xy)[0])
     return floor <= ground + world.free.clearance_m + 1e-6
+
+
+def follower_settings(mission: Mission) -> FollowerSettings:
+    """The path follower's settings: the mission's controller tuning and vehicle limits."""
+    c, v = mission.controller, mission.vehicle
+    limits = FollowerLimits(
+        max_horizontal_m_s=v.max_speed_m_s,
+        max_climb_m_s=v.max_climb_m_s,
+        max_descent_m_s=v.max_descent_m_s,
+        max_accel_m_s2=v.max_accel_m_s2,
+        max_yaw_rate_rad_s=math.radians(v.max_yaw_rate_deg_s),
+    )
+    return FollowerSettings(
+        k_rho=c.k_rho,
+        gains=c.gains,
+        goal_tolerance_m=c.goal_tolerance_m,
+        lead_s=c.lead_s,
+        yaw_mode=c.yaw_mode,
+        search_window_m=c.search_window_m,
+        max_reference_lead_m=c.max_reference_lead_m,
+        limits=limits,
+    )

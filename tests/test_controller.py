@@ -9,13 +9,13 @@ and out-of-order samples mixed in, like telemetry over a lossy link.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from gcs_planner.core.controller import FollowerLimits, PathFollower, VelocityCommand
+from gcs_planner.core.controller import FollowerSettings, PathFollower, VelocityCommand
 from gcs_planner.core.geometry import (
     arc_length,
     closest_point_on_polyline,
@@ -23,12 +23,14 @@ from gcs_planner.core.geometry import (
     vertex_tangents,
 )
 from gcs_planner.core.timing import time_parameterize
-from gcs_planner.mission.model import ControllerSettings, VehicleSettings
+from gcs_planner.mission.model import Mission, VehicleSettings
+from gcs_planner.world import follower_settings
 from sitl_stub import vehicle as stub
 
-VEHICLE = VehicleSettings()
-LIMITS = FollowerLimits.from_vehicle(VEHICLE)
-SETTINGS = ControllerSettings()
+MISSION = Mission(map={"image": "unused.png"}, start=(0, 0, 5), goal=(9, 9, 5))  # defaults
+VEHICLE = MISSION.vehicle
+SETTINGS = follower_settings(MISSION)
+LIMITS = SETTINGS.limits
 
 
 # -- speed profiles and paths -------------------------------------------------------------
@@ -138,7 +140,7 @@ def _stub_command(command: VelocityCommand, frame: str, yaw_rad: float) -> stub.
                         yaw_rate_rad_s=command.yaw_rate_rad_s)
 
 
-def fly(points: np.ndarray, speed: np.ndarray, settings: ControllerSettings = SETTINGS, *,
+def fly(points: np.ndarray, speed: np.ndarray, settings: FollowerSettings = SETTINGS, *,
         frame: str = "body", seed: int = 0, start_offset=(0.0, 0.0, 0.0),
         params: stub.VehicleParams = VEHICLE_PARAMS, disturbed: bool = True,
         wind: stub.WindModel | None = None) -> Flight:
@@ -147,7 +149,7 @@ def fly(points: np.ndarray, speed: np.ndarray, settings: ControllerSettings = SE
     With wind, the vehicle starts as after a hover: its autopilot has learnt the mean wind.
     """
     rng = np.random.default_rng(seed)
-    follower = PathFollower(points, speed, settings, LIMITS)
+    follower = PathFollower(points, speed, settings)
     state = stub.VehicleState(position_enu=points[0] + np.asarray(start_offset), yaw_rad=0.3,
                               on_ground=False)
     if wind is not None:
@@ -205,7 +207,7 @@ def test_closed_loop_meets_the_targets(name: str, source: str) -> None:
 @pytest.mark.parametrize("yaw_mode", ["path", "fixed"])
 def test_closed_loop_in_either_frame_and_yaw_mode(frame: str, yaw_mode: str) -> None:
     points, speed = _profile(PATHS["planner-like"], "time_parameterize")
-    settings = SETTINGS.model_copy(update={"yaw_mode": yaw_mode})
+    settings = replace(SETTINGS, yaw_mode=yaw_mode)
     flight = fly(points, speed, settings, frame=frame)
     assert flight.done and flight.max_cross_track_m <= 1.0 and flight.time_ratio <= 1.15
 
@@ -228,10 +230,10 @@ def test_lag_compensation_is_what_meets_the_targets() -> None:
     # (the harness can tell), and with a strong k_rho the time target is missed.
     points, speed = _profile(PATHS["helix"], "trapezoid")
     with_lead = fly(points, speed)
-    without = fly(points, speed, SETTINGS.model_copy(update={"lead_s": 0.0}))
+    without = fly(points, speed, replace(SETTINGS, lead_s=0.0))
     assert without.time_ratio > with_lead.time_ratio + 0.05
     assert without.max_cross_track_m > 2 * with_lead.max_cross_track_m
-    timid = fly(points, speed, SETTINGS.model_copy(update={"lead_s": 0.0, "k_rho": 2.0}))
+    timid = fly(points, speed, replace(SETTINGS, lead_s=0.0, k_rho=2.0))
     assert timid.done and timid.time_ratio > 1.15
 
 
@@ -245,7 +247,7 @@ def _line(length_m: float = 50.0, speed_m_s: float = 5.0) -> tuple[np.ndarray, n
 
 def test_first_command_is_zero_then_it_accelerates_along_the_tangent() -> None:
     points, speed = _line()
-    follower = PathFollower(points, speed, SETTINGS, LIMITS)
+    follower = PathFollower(points, speed, SETTINGS)
     first = follower.update(10.0, points[0], 0.0)
     assert (first.east_m_s, first.north_m_s, first.up_m_s) == (0.0, 0.0, 0.0)
     command = first
@@ -259,7 +261,7 @@ def test_reference_speed_is_slowed_by_the_distance_to_the_path() -> None:
     points, speed = _line(speed_m_s=5.0)
     advanced = {}
     for rho in (0.0, 2.0):
-        follower = PathFollower(points, speed, SETTINGS, LIMITS)
+        follower = PathFollower(points, speed, SETTINGS)
         for k in range(51):  # 1 s; the vehicle moves with the reference, rho off the path
             follower.update(0.02 * k, [follower.s_ref_m, rho, 10.0], 0.0)
         advanced[rho] = follower.s_ref_m
@@ -269,7 +271,7 @@ def test_reference_speed_is_slowed_by_the_distance_to_the_path() -> None:
 
 def test_command_is_saturated_to_the_limits_keeping_its_direction() -> None:
     points = resample_polyline(np.array([[0, 0, 0], [30, 40, 25.0]]), 1.0)  # 3D diagonal
-    follower = PathFollower(points, np.full(len(points), 30.0), SETTINGS, LIMITS)
+    follower = PathFollower(points, np.full(len(points), 30.0), SETTINGS)
     command = follower.update(0.0, points[0], 0.0)
     for k in range(1, 200):
         command = follower.update(0.02 * k, points[0], 0.0)  # vehicle never moves
@@ -287,7 +289,7 @@ def test_command_is_saturated_to_the_limits_keeping_its_direction() -> None:
 
 def test_repeated_out_of_order_and_invalid_updates() -> None:
     points, speed = _line()
-    follower = PathFollower(points, speed, SETTINGS, LIMITS)
+    follower = PathFollower(points, speed, SETTINGS)
     for k in range(20):
         command = follower.update(0.02 * k, [0.1 * k, 0.2, 10.0], 0.0)
     s_ref = follower.s_ref_m
@@ -303,7 +305,7 @@ def test_repeated_out_of_order_and_invalid_updates() -> None:
 
 def test_done_needs_the_reference_at_the_end_and_the_vehicle_within_tolerance() -> None:
     points, speed = _line(length_m=10.0, speed_m_s=5.0)
-    follower = PathFollower(points, speed, SETTINGS, LIMITS)
+    follower = PathFollower(points, speed, SETTINGS)
     goal = points[-1]
     assert not follower.update(0.0, goal, 0.0).done  # at the goal, reference at the start
     assert not follower.update(1.0, goal, 0.0).done
@@ -318,22 +320,21 @@ def test_done_needs_the_reference_at_the_end_and_the_vehicle_within_tolerance() 
 
 def test_yaw_follows_the_path_heading_the_short_way_round() -> None:
     north = resample_polyline(np.array([[0, 0, 10], [0, 30, 10.0]]), 1.0)
-    follower = PathFollower(north, np.full(len(north), 3.0), SETTINGS, LIMITS)
+    follower = PathFollower(north, np.full(len(north), 3.0), SETTINGS)
     command = follower.update(0.0, north[0], 0.0)  # facing east, path heads north
     assert command.yaw_ref_rad == pytest.approx(math.pi / 2)
     assert command.yaw_rate_rad_s > 0 and command.yaw_rate_ned_rad_s < 0
     west = resample_polyline(np.array([[0, 0, 10], [-30, -1, 10.0]]), 1.0)  # heading ~ -pi
-    follower = PathFollower(west, np.full(len(west), 3.0), SETTINGS, LIMITS)
+    follower = PathFollower(west, np.full(len(west), 3.0), SETTINGS)
     assert follower.update(0.0, west[0], 3.0).yaw_rate_rad_s > 0  # 3.0 -> -3.1: turn left
-    fixed = PathFollower(north, np.full(len(north), 3.0),
-                         SETTINGS.model_copy(update={"yaw_mode": "fixed"}), LIMITS)
+    fixed = PathFollower(north, np.full(len(north), 3.0), replace(SETTINGS, yaw_mode="fixed"))
     hold = fixed.update(0.0, north[0], 0.7)
     assert hold.yaw_ref_rad == pytest.approx(0.7) and hold.yaw_rate_rad_s == pytest.approx(0.0)
 
 
 def test_vertical_path_holds_the_yaw_and_climbs() -> None:
     up = resample_polyline(np.array([[5, 5, 2], [5, 5, 20.0]]), 1.0)
-    follower = PathFollower(up, np.full(len(up), 2.0), SETTINGS, LIMITS)
+    follower = PathFollower(up, np.full(len(up), 2.0), SETTINGS)
     command = follower.update(0.0, up[0], -1.0)
     for k in range(1, 100):
         command = follower.update(0.02 * k, up[0] + [0, 0, 0.04 * k], -1.0)
@@ -343,7 +344,7 @@ def test_vertical_path_holds_the_yaw_and_climbs() -> None:
 
 def test_body_and_local_velocities_are_the_same_vector() -> None:
     points = resample_polyline(np.array([[0, 0, 10], [20, 15, 14.0]]), 1.0)
-    follower = PathFollower(points, np.full(len(points), 4.0), SETTINGS, LIMITS)
+    follower = PathFollower(points, np.full(len(points), 4.0), SETTINGS)
     yaw = 2.2
     for k in range(30):
         command = follower.update(0.02 * k, points[0] + [0.3, -0.4, 0.2], yaw)
@@ -359,11 +360,27 @@ def test_body_and_local_velocities_are_the_same_vector() -> None:
 
 def test_bad_paths_are_refused() -> None:
     with pytest.raises(ValueError):
-        PathFollower(np.zeros((1, 3)), np.zeros(1), SETTINGS, LIMITS)
+        PathFollower(np.zeros((1, 3)), np.zeros(1), SETTINGS)
     with pytest.raises(ValueError):
-        PathFollower(np.zeros((5, 3)), np.zeros(5), SETTINGS, LIMITS)  # zero length
+        PathFollower(np.zeros((5, 3)), np.zeros(5), SETTINGS)  # zero length
     points, speed = _line()
     with pytest.raises(ValueError):
-        PathFollower(points, speed[:-1], SETTINGS, LIMITS)
+        PathFollower(points, speed[:-1], SETTINGS)
     with pytest.raises(ValueError):
-        PathFollower(points, -speed, SETTINGS, LIMITS)
+        PathFollower(points, -speed, SETTINGS)
+
+
+def test_follower_settings_are_the_missions_controller_tuning_and_vehicle_limits() -> None:
+    mission = MISSION.with_overrides(
+        controller={"k_rho": 1.5, "yaw_mode": "fixed", "gains": (1.0, 2.0, 3.0, 4.0)},
+        vehicle={"max_speed_m_s": 5.0, "max_descent_m_s": 1.5, "max_yaw_rate_deg_s": 45.0})
+    settings = follower_settings(mission)
+    for field in fields(FollowerSettings):
+        if field.name != "limits":
+            assert getattr(settings, field.name) == getattr(mission.controller, field.name)
+    assert (settings.k_rho, settings.yaw_mode, settings.gains) == (1.5, "fixed", (1, 2, 3, 4))
+    limits = settings.limits
+    assert (limits.max_horizontal_m_s, limits.max_descent_m_s) == (5.0, 1.5)
+    assert (limits.max_climb_m_s, limits.max_accel_m_s2) == (VEHICLE.max_climb_m_s,
+                                                             VEHICLE.max_accel_m_s2)
+    assert limits.max_yaw_rate_rad_s == pytest.approx(math.pi / 4)

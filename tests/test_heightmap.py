@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import write_png
 
-from gcs_planner.core.heightmap import HeightMap, heights_from_image, load_height_map
+from gcs_planner.core.heightmap import HeightMap, heights_from_image
+from gcs_planner.world import load_height_map
 
 # --- image -> heights -> map frame -------------------------------------------------------
 

@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from ..mission.model import ControllerSettings, VehicleSettings
 from .geometry import (
     ClosestPoints,
     arc_length,
@@ -47,7 +47,8 @@ from .geometry import (
     wrap_angle,
 )
 
-__all__ = ["FollowerLimits", "PathFollower", "VelocityCommand", "path_time_law"]
+__all__ = ["FollowerLimits", "FollowerSettings", "PathFollower", "VelocityCommand",
+           "path_time_law"]
 
 # The command may change by at most this multiple of the vehicle's acceleration limit per
 # second: smooth setpoints without lagging a profile that itself uses the full limit (the
@@ -69,15 +70,25 @@ class FollowerLimits:
     max_accel_m_s2: float
     max_yaw_rate_rad_s: float
 
-    @classmethod
-    def from_vehicle(cls, vehicle: VehicleSettings) -> "FollowerLimits":
-        return cls(
-            max_horizontal_m_s=vehicle.max_speed_m_s,
-            max_climb_m_s=vehicle.max_climb_m_s,
-            max_descent_m_s=vehicle.max_descent_m_s,
-            max_accel_m_s2=vehicle.max_accel_m_s2,
-            max_yaw_rate_rad_s=math.radians(vehicle.max_yaw_rate_deg_s),
-        )
+
+@dataclass(frozen=True)
+class FollowerSettings:
+    """The law's tuning and the vehicle's limits (the mission's `controller` and `vehicle`)."""
+
+    k_rho: float
+    """Reference slow-down with the distance rho to the path: v_d = v_profile / (1 + k_rho rho)."""
+    gains: tuple[float, float, float, float]
+    """Diagonal of K_max for x, y, z, yaw."""
+    goal_tolerance_m: float
+    lead_s: float
+    """Feed-forward look-ahead on the time law (cancels a first-order velocity lag this long)."""
+    yaw_mode: Literal["path", "fixed"]
+    """path: face along the path tangent; fixed: hold the yaw of the first update."""
+    search_window_m: float
+    """The closest path point is searched this far behind and ahead of vehicle and reference."""
+    max_reference_lead_m: float
+    """Farthest the reference may run ahead of the vehicle's closest path point."""
+    limits: FollowerLimits
 
 
 @dataclass(frozen=True)
@@ -148,8 +159,7 @@ class PathFollower:
         self,
         points: np.ndarray,
         speed_m_s: np.ndarray,
-        settings: ControllerSettings,
-        limits: FollowerLimits,
+        settings: FollowerSettings,
     ) -> None:
         points = np.asarray(points, dtype=np.float64)
         speed = np.asarray(speed_m_s, dtype=np.float64)
@@ -165,7 +175,7 @@ class PathFollower:
         self.points = points[keep]
         self.speed_m_s = speed[keep]
         self.settings = settings
-        self.limits = limits
+        self.limits = settings.limits
         self.s_m = arc_length(self.points)
         self.length_m = float(self.s_m[-1])
         self.t_law_s = path_time_law(self.s_m, self.speed_m_s)

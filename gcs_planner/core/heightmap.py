@@ -1,4 +1,5 @@
 """Mapping layer (thesis 3.1.1): top-view image -> height field -> clearance-inflated map.
+The image arrives as an array (gcs_planner.world reads the file).
 
 Frames (DESIGN.md): map frame is ENU, x east = col * res, y north = (rows - 1 - row) * res,
 z up. Pixel (row, col) is the cell centred there. A point collides when z is at or below
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -27,20 +27,7 @@ __all__ = [
     "block_max",
     "heights_from_image",
     "inflation_footprint",
-    "load_height_map",
-    "read_image",
 ]
-
-
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image not found: {path}")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(f"not a readable image: {path}")
-    return image
 
 
 def heights_from_image(image: np.ndarray, max_height_m: float, invert: bool = True) -> np.ndarray:
@@ -341,13 +328,3 @@ def _distance_to_columns(h, bmax, block, res, p, cap):
         out[k] = np.sqrt(best2)
     return out
 
-
-def load_height_map(
-    path: str | Path,
-    resolution_m: float,
-    max_height_m: float,
-    ceiling_m: float,
-    invert: bool = True,
-) -> HeightMap:
-    heights = heights_from_image(read_image(path), max_height_m, invert)
-    return HeightMap(heights, float(resolution_m), float(ceiling_m))
