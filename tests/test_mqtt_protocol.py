@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from gcs_planner.errors import MissionError
-from gcs_planner.mission.model import MqttSettings, load_mission
+from gcs_planner.mission.model import MqttSettings, load_mission, parse_broker_url
 from gcs_planner.mqtt import (
     Abort,
     CommandError,
@@ -19,7 +19,6 @@ from gcs_planner.mqtt import (
     Resume,
     Topics,
     encode_json,
-    parse_broker_url,
     parse_command,
     telemetry_sample,
 )
@@ -122,6 +121,7 @@ def test_telemetry_sample_has_the_documented_schema() -> None:
 def test_broker_urls_parse(url: str, host: str, port: int, tls: bool, user: str | None,
                            password: str | None) -> None:
     address = parse_broker_url(url)
+    assert MqttSettings(url=url).address == address
     assert (address.host, address.port, address.tls) == (host, port, tls)
     assert (address.username, address.password) == (user, password)
     assert "cret" not in address.display

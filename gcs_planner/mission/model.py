@@ -5,8 +5,10 @@ Every validation error becomes one line: `FILE: section.field: what is wrong`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
+from urllib.parse import unquote, urlsplit
 
 import yaml
 from pydantic import (
@@ -192,6 +194,65 @@ class LinkSettings(Section):
         return value
 
 
+MQTT_DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
+
+
+@dataclass(frozen=True)
+class BrokerAddress:
+    """Where the MQTT broker is and how to log in; `display` never shows the password."""
+
+    host: str
+    port: int
+    tls: bool
+    username: str | None = None
+    password: str | None = None
+
+    @property
+    def display(self) -> str:
+        scheme = "mqtts" if self.tls else "mqtt"
+        user = f"{self.username}@" if self.username else ""
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{scheme}://{user}{host}:{self.port}"
+
+
+def parse_broker_url(url: str) -> BrokerAddress:
+    """`mqtt://[user[:password]@]host[:port]` (1883) or `mqtts://...` (TLS, 8883), else ValueError.
+
+    Error messages never repeat the URL: it may hold a password.
+    """
+    try:
+        parts = urlsplit(url.strip())
+        port = parts.port
+    except ValueError:
+        raise ValueError("port must be a number in 1..65535") from None
+    if parts.scheme not in MQTT_DEFAULT_PORTS:
+        raise ValueError("expected mqtt://host[:port] or mqtts://host[:port]")
+    if not parts.hostname:
+        raise ValueError("no broker host")
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        raise ValueError("a broker URL has no path, query or fragment")
+    if port == 0:
+        raise ValueError("port must be a number in 1..65535")
+    return BrokerAddress(
+        host=parts.hostname,
+        port=port or MQTT_DEFAULT_PORTS[parts.scheme],
+        tls=parts.scheme == "mqtts",
+        username=unquote(parts.username) if parts.username is not None else None,
+        password=unquote(parts.password) if parts.password is not None else None,
+    )
+
+
+def check_topic_levels(value: str, *, several: bool) -> str:
+    """A topic fragment we publish under: no wildcards or empty levels; one level unless several."""
+    if any(c in value for c in "+#\0"):
+        raise ValueError(f"{value!r}: MQTT wildcards (+ #) and NUL are not allowed in topic names")
+    if not several and "/" in value:
+        raise ValueError(f"{value!r}: must be a single topic level (no '/')")
+    if value and "" in value.split("/"):
+        raise ValueError(f"{value!r}: empty topic level (leading, trailing or double '/')")
+    return value
+
+
 class MqttSettings(Section):
     url: str = "mqtt://127.0.0.1:1883"
     """Broker: mqtt://[user[:password]@]host[:port] (port 1883), or mqtts:// for TLS (8883)."""
@@ -208,26 +269,24 @@ class MqttSettings(Section):
     reconnect_max_s: Positive = 10.0
     """Longest reconnection delay."""
 
+    @property
+    def address(self) -> BrokerAddress:
+        return parse_broker_url(self.url)
+
     @field_validator("url")
     @classmethod
     def _broker_url(cls, value: str) -> str:
-        from ..mqtt.address import parse_broker_url
-
         parse_broker_url(value)
         return value
 
     @field_validator("prefix")
     @classmethod
     def _topic_prefix(cls, value: str) -> str:
-        from ..mqtt.address import check_topic_levels
-
         return check_topic_levels(value, several=True)
 
     @field_validator("vehicle")
     @classmethod
     def _topic_vehicle(cls, value: str) -> str:
-        from ..mqtt.address import check_topic_levels
-
         if not value:
             raise ValueError("must not be empty")
         return check_topic_levels(value, several=False)

@@ -13,47 +13,35 @@ Topics (T = PREFIX/VEHICLE, from MqttSettings.prefix and .vehicle):
                Goto(goal) on MqttBridge.commands; malformed or retained ones are dropped and
                reported as the status error.
 
-Only `address` (standard library) is imported eagerly: the mission model validates with it, and
-importing the mission model must not pull in numpy or aiomqtt.
+Settings and broker URLs are the mission model's (gcs_planner.mission.model.MqttSettings).
 """
 
-from __future__ import annotations
+from .bridge import MqttBridge
+from .protocol import (
+    Abort,
+    Command,
+    CommandError,
+    Goto,
+    Pause,
+    Resume,
+    Topics,
+    encode_json,
+    parse_command,
+    telemetry_sample,
+    to_json_value,
+)
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
-
-from .address import BrokerAddress, Topics, parse_broker_url
-
-if TYPE_CHECKING:
-    from .bridge import MqttBridge
-    from .protocol import (
-        Abort,
-        Command,
-        CommandError,
-        Goto,
-        Pause,
-        Resume,
-        encode_json,
-        parse_command,
-        telemetry_sample,
-        to_json_value,
-    )
-
-_LAZY = {
-    "MqttBridge": ".bridge",
-    **dict.fromkeys(
-        ["Abort", "Command", "CommandError", "Goto", "Pause", "Resume", "encode_json",
-         "parse_command", "telemetry_sample", "to_json_value"], ".protocol"),
-}
-
-__all__ = [  # noqa: RUF022 - eager names first, then the lazy ones
-    "BrokerAddress", "Topics", "parse_broker_url",
-    "MqttBridge", "Abort", "Command", "CommandError", "Goto", "Pause", "Resume", "encode_json",
-    "parse_command", "telemetry_sample", "to_json_value",
+__all__ = [
+    "Abort",
+    "Command",
+    "CommandError",
+    "Goto",
+    "MqttBridge",
+    "Pause",
+    "Resume",
+    "Topics",
+    "encode_json",
+    "parse_command",
+    "telemetry_sample",
+    "to_json_value",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(import_module(_LAZY[name], __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -25,8 +25,7 @@ from typing import Any
 import aiomqtt
 
 from ..mission.model import MqttSettings
-from .address import Topics, parse_broker_url
-from .protocol import Command, CommandError, encode_json, parse_command
+from .protocol import Command, CommandError, Topics, encode_json, parse_command
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +56,7 @@ class MqttBridge:
 
     def __init__(self, settings: MqttSettings) -> None:
         self.settings = settings
-        self.address = parse_broker_url(settings.url)
+        self.address = settings.address
         self.topics = Topics.of(settings.prefix, settings.vehicle)
         self.commands: asyncio.Queue[Command] = asyncio.Queue(COMMAND_QUEUE_SIZE)
         """Typed commands (Abort, Pause, Resume, Goto) in arrival order."""

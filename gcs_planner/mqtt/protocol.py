@@ -1,4 +1,5 @@
-"""What travels over MQTT: typed commands parsed from JSON, and JSON payloads built from dicts.
+"""What travels over MQTT: the topics, typed commands parsed from JSON, and JSON payloads built
+from dicts.
 
 Pure: no sockets, no asyncio. Payload schemas are documented in gcs_planner/mqtt/__init__.py.
 """
@@ -15,6 +16,21 @@ from typing import Any
 import numpy as np
 
 MAX_COMMAND_BYTES = 4096
+
+
+@dataclass(frozen=True)
+class Topics:
+    """PREFIX/VEHICLE/{telemetry,status,plan,command}."""
+
+    telemetry: str
+    status: str
+    plan: str
+    command: str
+
+    @classmethod
+    def of(cls, prefix: str, vehicle: str) -> Topics:
+        base = f"{prefix}/{vehicle}" if prefix else vehicle
+        return cls(f"{base}/telemetry", f"{base}/status", f"{base}/plan", f"{base}/command")
 
 
 @dataclass(frozen=True, slots=True)
