@@ -1,48 +1,44 @@
 """Write a plan to disk: plan.json (map frame), QGroundControl .plan and QGC WPL 110 (global).
 
-Global coordinates come from the mission's home via gcs_planner.geo. Missions use the
-sparse `mission_waypoints` (straight legs, each verified): a takeoff item at the start,
-then one MAV_CMD_NAV_WAYPOINT per waypoint after it, in MAV_FRAME_GLOBAL_RELATIVE_ALT (3),
-altitude relative to home. The planned home (.plan) and WPL line 0 are the start's
-latitude/longitude on the ground at home's altitude above mean sea level.
+The .plan and .waypoints files hold the mission `fly --mode mission` uploads, item for item:
+what missionplan.mission_items builds for a flavor (takeoff, speed changes, waypoints, land).
+Each format keeps its own conventions:
+
+- .plan: home is `mission.plannedHomePosition` (lat, lon, alt AMSL), never an item, so
+  ArduPilot's seq-0 home placeholder is left out and doJumpId counts the items from 1;
+  NaN params are null; `firmwareType` is the flavor's MAV_AUTOPILOT.
+- WPL 110: line 0 is home (on ArduPilot, the placeholder itself), the items follow.
+
+Both store coordinates as floating-point degrees, so frames are written as QGroundControl
+writes them, without the _INT variant (GLOBAL_RELATIVE_ALT_INT 6 -> GLOBAL_RELATIVE_ALT 3).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .errors import GcsPlannerError
 from .geo import Home, map_to_global
+from .link import ARDUPILOT, PX4, MissionItem
 from .planning import PlanResult
 
-__all__ = ["mission_items", "write_plan_json", "write_qgc_plan", "write_wpl"]
+__all__ = ["write_plan_json", "write_qgc_plan", "write_wpl"]
 
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-MAV_AUTOPILOT = {"px4": 12, "ardupilot": 3}
-MAV_TYPE_QUADROTOR = 2
+_FILE_FRAME = {
+    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+"""Frame of an uploaded item -> the frame a mission file says for it (others unchanged)."""
 
-
-def mission_items(result: PlanResult, home: Home) -> list[dict]:
-    """Mission items as dicts: seq, command, frame, params (p1..p4), lat_deg, lon_deg, alt_m.
-
-    Item 0 is a takeoff to the start's altitude above the start; the rest are the mission
-    waypoints after the start.
-    """
-    points = result.mission_waypoints
-    lat, lon, alt = map_to_global(points, home)
-    items = [{"seq": 0, "command": MAV_CMD_NAV_TAKEOFF, "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
-              "params": [0.0, 0.0, 0.0, math.nan], "lat_deg": float(lat[0]),
-              "lon_deg": float(lon[0]), "alt_m": float(alt[0])}]
-    for k in range(1, len(points)):
-        items.append({"seq": k, "command": MAV_CMD_NAV_WAYPOINT,
-                      "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT, "params": [0.0, 0.0, 0.0, math.nan],
-                      "lat_deg": float(lat[k]), "lon_deg": float(lon[k]), "alt_m": float(alt[k])})
-    return items
+# QGroundControl's AltMode for an item with a position: 1 relative to home, 2 above sea level.
+_QGC_ALTITUDE_MODE = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: 1, mavlink.MAV_FRAME_GLOBAL: 2}
+_MAV_AUTOPILOT = {PX4: mavlink.MAV_AUTOPILOT_PX4, ARDUPILOT: mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
 
 
 def _write(path: str | Path, text: str) -> Path:
@@ -55,9 +51,13 @@ def _write(path: str | Path, text: str) -> Path:
     return path
 
 
-def _planned_home(result: PlanResult, home: Home) -> tuple[float, float, float]:
-    lat, lon, _ = map_to_global(result.waypoints[0], home)
-    return float(lat), float(lon), float(home.alt_m)
+def _after_home(items: Sequence[MissionItem], flavor: str) -> Sequence[MissionItem]:
+    """The items after ArduPilot's seq-0 home placeholder (PX4 has none: all of them)."""
+    return items[1:] if flavor == ARDUPILOT else items
+
+
+def _file_frame(item: MissionItem) -> int:
+    return _FILE_FRAME.get(item.frame, item.frame)
 
 
 def write_plan_json(path: str | Path, result: PlanResult, home: Home) -> Path:
@@ -71,57 +71,60 @@ def write_plan_json(path: str | Path, result: PlanResult, home: Home) -> Path:
     return _write(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
+def _qgc_item(item: MissionItem, jump_id: int) -> dict:
+    frame = _file_frame(item)
+    params = [item.param1, item.param2, item.param3, item.param4, item.lat_deg, item.lon_deg,
+              item.z]
+    entry = {
+        "type": "SimpleItem", "autoContinue": bool(item.autocontinue), "command": item.command,
+        "doJumpId": jump_id, "frame": frame,
+        "params": [None if math.isnan(p) else p for p in params],
+    }
+    if frame in _QGC_ALTITUDE_MODE:  # items with a position also carry QGC's altitude fields
+        entry |= {"AMSLAltAboveTerrain": None, "Altitude": item.z,
+                  "AltitudeMode": _QGC_ALTITUDE_MODE[frame]}
+    return entry
+
+
 def write_qgc_plan(
     path: str | Path,
-    result: PlanResult,
-    home: Home,
+    items: Sequence[MissionItem],
+    home: MissionItem,
+    flavor: str,
     *,
-    firmware: str = "px4",
-    cruise_speed_m_s: float = 8.0,
+    cruise_speed_m_s: float,
 ) -> Path:
-    """QGroundControl .plan (JSON, fileType Plan, mission version 2; NaN params as null)."""
-    items = []
-    for item in mission_items(result, home):
-        params = [None if math.isnan(p) else p for p in item["params"]]
-        items.append({
-            "type": "SimpleItem", "autoContinue": True, "command": item["command"],
-            "doJumpId": item["seq"] + 1, "frame": item["frame"],
-            "params": params + [item["lat_deg"], item["lon_deg"], item["alt_m"]],
-            "AMSLAltAboveTerrain": None, "Altitude": item["alt_m"], "AltitudeMode": 1,
-        })
+    """QGroundControl .plan (JSON, fileType Plan, mission version 2) of the items `fly` uploads
+    to a `flavor` autopilot; `home` is missionplan.planned_home."""
     plan = {
         "fileType": "Plan",
         "version": 1,
         "groundStation": "gcs-planner",
         "mission": {
             "version": 2,
-            "firmwareType": MAV_AUTOPILOT.get(firmware, MAV_AUTOPILOT["px4"]),
-            "vehicleType": MAV_TYPE_QUADROTOR,
+            "firmwareType": _MAV_AUTOPILOT[flavor],
+            "vehicleType": mavlink.MAV_TYPE_QUADROTOR,
             "cruiseSpeed": cruise_speed_m_s,
             "hoverSpeed": cruise_speed_m_s,
-            "plannedHomePosition": list(_planned_home(result, home)),
-            "items": items,
+            "plannedHomePosition": [home.lat_deg, home.lon_deg, home.z],
+            "items": [_qgc_item(item, k) for k, item in enumerate(_after_home(items, flavor), 1)],
         },
         "geoFence": {"version": 2, "circles": [], "polygons": []},
         "rallyPoints": {"version": 2, "points": []},
     }
-    return _write(path, json.dumps(plan, indent=2) + "\n")
+    return _write(path, json.dumps(plan, indent=2, allow_nan=False) + "\n")
 
 
-def write_wpl(path: str | Path, result: PlanResult, home: Home) -> Path:
-    """QGC WPL 110 text (what MAVProxy and pymavlink's mavwp read): line 0 is home (AMSL)."""
-    home_lat, home_lon, home_alt = _planned_home(result, home)
-    rows = [(0, 1, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0,
-             home_lat, home_lon, home_alt)]
-    for item in mission_items(result, home):
-        p = [0.0 if math.isnan(v) else v for v in item["params"]]
-        rows.append((item["seq"] + 1, 0, item["frame"], item["command"], *p,
-                     item["lat_deg"], item["lon_deg"], item["alt_m"]))
+def write_wpl(path: str | Path, items: Sequence[MissionItem], home: MissionItem,
+              flavor: str) -> Path:
+    """QGC WPL 110 text (what MAVProxy and pymavlink's mavwp read) of the items `fly` uploads
+    to a `flavor` autopilot: line 0 is `home` (missionplan.planned_home), the items follow."""
     lines = ["QGC WPL 110"]
-    for seq, current, frame, command, p1, p2, p3, p4, lat, lon, alt in rows:
+    for seq, item in enumerate([home, *_after_home(items, flavor)]):
+        # repr: the shortest text that reads back as the same float ("nan" included)
         lines.append("\t".join([
-            str(seq), str(current), str(frame), str(command),
-            *(f"{v:.8f}" for v in (p1, p2, p3, p4)),
-            f"{lat:.10f}", f"{lon:.10f}", f"{alt:.6f}", "1",
+            str(seq), str(item.current), str(_file_frame(item)), str(item.command),
+            *(repr(p) for p in (item.param1, item.param2, item.param3, item.param4)),
+            f"{item.lat_deg:.7f}", f"{item.lon_deg:.7f}", repr(item.z), str(item.autocontinue),
         ]))
     return _write(path, "\n".join(lines) + "\n")

@@ -4,7 +4,8 @@ Mission mode flies straight legs between `PlanResult.mission_waypoints`, each le
 verified with the clearance. Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
 start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_WAYPOINT per
 kept point, NAV_LAND at the goal. Frames are GLOBAL_RELATIVE_ALT_INT (map z = height above
-home's ground).
+home's ground). `mission_items` is the one builder: `fly --mode mission` uploads its items and
+`plan --qgc / --wpl` writes them (gcs_planner.export).
 """
 
 from __future__ import annotations
@@ -47,6 +48,15 @@ def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
     return speeds
 
 
+def planned_home(start: np.ndarray, home: Home) -> MissionItem:
+    """Home as a mission item (seq 0, MAV_FRAME_GLOBAL, altitude above mean sea level): the
+    start's latitude and longitude on the ground, which is at home's altitude (map z = 0).
+    ArduPilot's seq 0, a QGroundControl plan's planned home, WPL 110's line 0."""
+    lat, lon, _ = map_to_global(np.asarray(start, dtype=np.float64), home)
+    return MissionItem.at(0, mavlink.MAV_CMD_NAV_WAYPOINT, float(lat), float(lon),
+                          float(home.alt_m), frame=mavlink.MAV_FRAME_GLOBAL)
+
+
 def mission_items(
     waypoints: np.ndarray,
     timed: TimedPath,
@@ -63,15 +73,14 @@ def mission_items(
     lat, lon, alt = map_to_global(wp, home)
     items: list[MissionItem] = []
 
-    def add(command: int, k: int, params: tuple[float, ...] = (), alt_m: float | None = None,
-            frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) -> None:
+    def add(command: int, k: int, params: tuple[float, ...] = (),
+            alt_m: float | None = None) -> None:
         items.append(MissionItem.at(len(items), command, float(lat[k]), float(lon[k]),
-                                    float(alt[k] if alt_m is None else alt_m), frame=frame,
-                                    params=params))
+                                    float(alt[k] if alt_m is None else alt_m), params=params))
 
     if flavor == ARDUPILOT:
         # Seq 0 is home on ArduPilot: it overwrites whatever is sent there.
-        add(mavlink.MAV_CMD_NAV_WAYPOINT, 0, alt_m=0.0, frame=mavlink.MAV_FRAME_GLOBAL)
+        items.append(planned_home(wp[0], home))
     add(mavlink.MAV_CMD_NAV_TAKEOFF, 0, (0.0, 0.0, 0.0, float("nan")))
     last_speed = None
     for k, speed in enumerate(leg_speeds(wp, timed, max_climb_m_s, max_descent_m_s), start=1):
@@ -94,4 +103,4 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]
     return fence_polygon(list(zip(lat.tolist(), lon.tolist())), inclusion=True)
 
 
-__all__ = ["FENCE", "fence_items", "leg_speeds", "mission_items"]
+__all__ = ["FENCE", "fence_items", "leg_speeds", "mission_items", "planned_home"]

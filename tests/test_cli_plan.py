@@ -10,8 +10,15 @@ import pytest
 from conftest import run_cli, write_png
 from plan_maps import WALL_M, blocks, enclosed
 from pymavlink import mavwp
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.cli import main
+from gcs_planner.export import write_qgc_plan, write_wpl
+from gcs_planner.link import ARDUPILOT, PX4
+from gcs_planner.mission import load_mission
+from gcs_planner.missionplan import mission_items, planned_home
+from gcs_planner.planning import plan_path
+from gcs_planner.world import load_world
 
 MAX_HEIGHT_M = WALL_M
 
@@ -58,7 +65,37 @@ def test_plan_writes_every_output_and_one_summary_line(tmp_path, capsys) -> None
     assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "plan.plan").read_text())["fileType"] == "Plan"
     loader = mavwp.MAVWPLoader()
-    assert loader.load(str(out / "plan.waypoints")) == len(data["mission_waypoints"]) + 1
+    commands = [loader.wp(i).command for i in range(loader.load(str(out / "plan.waypoints")))]
+    # Home, takeoff, speed changes and one waypoint per leg, land at the goal.
+    assert commands[1] == mavlink.MAV_CMD_NAV_TAKEOFF and commands[-1] == mavlink.MAV_CMD_NAV_LAND
+    assert commands.count(mavlink.MAV_CMD_NAV_WAYPOINT) == len(data["mission_waypoints"])
+
+
+@pytest.mark.parametrize(("extra", "option", "flavor"), [
+    ("", [], PX4),
+    ("link: {flavor: ardupilot}", [], ARDUPILOT),
+    ("link: {flavor: ardupilot}", ["--flavor", "px4"], PX4),
+], ids=["default", "link-flavor", "flavor-option"])
+def test_mission_files_hold_what_fly_uploads_to_the_flavor(tmp_path, capsys, extra, option,
+                                                           flavor) -> None:
+    mission_file = _mission(tmp_path, blocks(7), "[3, 45, 8]", "[136, 80, 12]", extra)
+    qgc, wpl = tmp_path / "out.plan", tmp_path / "out.waypoints"
+    assert main(["plan", "-m", mission_file, "--qgc", str(qgc), "--wpl", str(wpl), "--seed", "1",
+                 *option]) == 0
+    capsys.readouterr()
+    # The same plan (same seed), and the builder call `fly --mode mission` makes for it.
+    mission = load_mission(mission_file)
+    plan = plan_path(load_world(mission), np.asarray(mission.start), np.asarray(mission.goal),
+                     seed=1)
+    v = mission.vehicle
+    items = mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
+                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
+    home = planned_home(plan.mission_waypoints[0], mission.home)
+    expected_qgc = write_qgc_plan(tmp_path / "expected.plan", items, home, flavor,
+                                  cruise_speed_m_s=v.max_speed_m_s)
+    assert qgc.read_text() == expected_qgc.read_text()
+    assert wpl.read_text() == write_wpl(tmp_path / "expected.waypoints", items, home,
+                                        flavor).read_text()
 
 
 def test_same_seed_same_plan_file(tmp_path, capsys) -> None:

@@ -16,6 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", type=Path, help="draw tree, candidates and final path (PNG, SVG, PDF)")
     parser.add_argument("--qgc", type=Path, help="write a QGroundControl .plan mission")
     parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
+    parser.add_argument("--flavor", choices=["px4", "ardupilot"],
+                        help="autopilot the --qgc / --wpl mission is for (default: link.flavor)")
     parser.add_argument("--seed", type=int, help="random seed (default: the mission's planner.seed)")
 
 
@@ -50,17 +52,24 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, world, result) -> None:
     from ..export import write_plan_json, write_qgc_plan, write_wpl
+    from ..missionplan import mission_items, planned_home
 
-    home = world.mission.home
+    mission = world.mission
     if args.out:
-        write_plan_json(args.out, result, home)
-    if args.qgc:
-        write_qgc_plan(args.qgc, result, home, firmware=world.mission.link.flavor,
-                       cruise_speed_m_s=world.mission.vehicle.max_speed_m_s)
-    if args.wpl:
-        write_wpl(args.wpl, result, home)
+        write_plan_json(args.out, result, mission.home)
+    if args.qgc or args.wpl:
+        # The items `fly --mode mission` uploads to this flavor, built by the same call.
+        flavor = args.flavor or mission.link.flavor
+        v = mission.vehicle
+        items = mission_items(result.mission_waypoints, result.timed, mission.home, flavor,
+                              max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
+        home = planned_home(result.mission_waypoints[0], mission.home)
+        if args.qgc:
+            write_qgc_plan(args.qgc, items, home, flavor, cruise_speed_m_s=v.max_speed_m_s)
+        if args.wpl:
+            write_wpl(args.wpl, items, home, flavor)
     if args.plot:
         from ..plots.map import save_figure
         from ..plots.plan import plan_figure
 
-        save_figure(plan_figure(world, result, title=world.mission.name), args.plot)
+        save_figure(plan_figure(world, result, title=mission.name), args.plot)

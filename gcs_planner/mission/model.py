@@ -159,7 +159,8 @@ class LinkSettings(Section):
     mode: Literal["offboard", "mission"] = "offboard"
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     flavor: Literal["px4", "ardupilot"] = "px4"
-    """Flavor of the built-in SITL (a real autopilot is detected from its HEARTBEAT)."""
+    """Flavor of the built-in SITL (a real autopilot is detected from its HEARTBEAT) and of the
+    mission `plan --qgc / --wpl` writes."""
     heartbeat_timeout_s: Positive = 3.0
     """The link counts as lost after this long (wall clock) without the vehicle's HEARTBEAT."""
     heartbeat_interval_s: Positive = 1.0
