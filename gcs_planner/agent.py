@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import math
 import socket
-import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,7 +167,6 @@ class Vehicle:
         self.collided = asyncio.Event()
         self.on_position: Callable[[float, np.ndarray, float], None] | None = None
         """Called on every new position (vehicle time, map position, map yaw): the control hook."""
-        self._mqtt_due = 0.0
         self._removers = [conn.add_listener(self._position, "GLOBAL_POSITION_INT"),
                           conn.add_listener(self._statustext, "STATUSTEXT")]
 
@@ -200,10 +198,7 @@ class Vehicle:
         if self.on_position is not None:
             self.on_position(t, p, yaw)
         if self.mqtt is not None:
-            now = time.monotonic()
-            if now >= self._mqtt_due:
-                self._mqtt_due = now + 1.0 / self.mission.mqtt.telemetry_hz
-                self._publish_telemetry(msg, p, v, yaw)
+            self._publish_telemetry(msg, p, v, yaw)
 
     def _publish_telemetry(self, msg: object, p: np.ndarray, v: tuple, yaw: float) -> None:
         from .mqtt import telemetry_sample

@@ -1,9 +1,14 @@
-"""MqttBridge against a real Mosquitto: telemetry rate, retained state, will, commands, outages."""
+"""MqttBridge against a real Mosquitto: telemetry rate, retained state, will, commands, outages.
+
+Times are the event loop's (the clock the bridge paces itself by); the rate rule itself is
+tested on an injected clock in test_mqtt_throttle.py.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import sys
@@ -21,6 +26,7 @@ from mqtt_broker import MOSQUITTO, Mosquitto
 from gcs_planner.mission.model import MqttSettings
 from gcs_planner.mqtt import Abort, Goto, MqttBridge, Pause, Resume, Topics, telemetry_sample
 from gcs_planner.mqtt.bridge import CLOSE_TIMEOUT_S
+from gcs_planner.mqtt.throttle import EARLY_S
 
 pytestmark = pytest.mark.skipif(not MOSQUITTO.exists(), reason="needs /usr/sbin/mosquitto")
 
@@ -41,6 +47,7 @@ def run(scenario: Coroutine[Any, Any, None], timeout_s: float = 20.0) -> None:
 @dataclass
 class Received:
     at: float
+    """Loop time of arrival."""
     topic: str
     data: Any
     retain: bool
@@ -71,7 +78,8 @@ class Subscriber:
     async def _collect(self) -> None:
         async for message in self.client.messages:
             data = json.loads(message.payload)
-            received = Received(time.monotonic(), str(message.topic), data, message.retain)
+            received = Received(asyncio.get_running_loop().time(), str(message.topic), data,
+                                message.retain)
             self.messages.append(received)
             self._arrived.set()
 
@@ -122,28 +130,33 @@ async def publish_at_50_hz(bridge: MqttBridge, stop: asyncio.Event, intervals: l
     return number
 
 
-def test_telemetry_goes_out_at_the_configured_rate_latest_sample_only(broker: Mosquitto) -> None:
+def test_telemetry_goes_out_at_most_at_the_rate_latest_sample_last(broker: Mosquitto) -> None:
     async def scenario() -> None:
+        loop = asyncio.get_running_loop()
         async with Subscriber(broker.url, TOPICS.telemetry) as sub, \
                 MqttBridge(settings(broker.url, telemetry_hz=10.0)) as bridge:
             await asyncio.wait_for(bridge.wait_connected(), 5)
             stop, intervals, calls = asyncio.Event(), [], []
+            started = loop.time()
             caller = asyncio.create_task(publish_at_50_hz(bridge, stop, intervals, calls))
-            await asyncio.sleep(2.0)  # the measurement window
+            await asyncio.sleep(2.0)
             stop.set()
-            last_number = await caller
-            stopped_at = time.monotonic()
-            await sub.wait_for(TOPICS.telemetry, lambda d: d["number"] == last_number)
-            await asyncio.sleep(0.5)  # a window in which nothing more may arrive
+            published = await caller
+            burst = range(published + 1, published + 11)
+            for number in burst:  # without yielding to the loop: only the last can go out
+                bridge.publish_telemetry(sample(number))
+            last = await sub.wait_for(TOPICS.telemetry, lambda d: d["number"] == burst[-1])
+            await asyncio.sleep(0.5)  # what a backlog would still send arrives meanwhile
 
         received = sub.on(TOPICS.telemetry)
-        span = received[-1].at - received[0].at
-        rate = (len(received) - 1) / span
-        assert 8.0 <= rate <= 12.0, rate
+        # Sent no faster than 10 Hz of loop time from the first publish call to the arrival of
+        # the last sample (the first goes out at once): however slow the machine, never more.
+        allowed = math.floor((last.at - started) / (0.1 - EARLY_S)) + 1
+        assert 2 <= len(received) <= allowed, (len(received), allowed)
         numbers = [m.data["number"] for m in received]
         assert numbers == sorted(set(numbers))
-        assert np.mean(np.diff(numbers)) > 3  # 50 Hz in, 10 Hz out: intermediate samples skipped
-        assert not [m for m in received if m.at > stopped_at + 0.25]  # no backlog drains later
+        # The latest sample wins: the burst's others were replaced, and nothing drains after it.
+        assert numbers[-1] == burst[-1] and not set(burst[:-1]) & set(numbers)
         first = received[0].data
         assert first["local"]["y_m"] == 2.0 and first["armed"] is True
         assert first["battery"]["remaining"] == pytest.approx(0.9)
@@ -296,15 +309,14 @@ def test_broker_down_at_start_and_killed_mid_flight_never_blocks_the_caller(
                 resumed_next = await sub.wait_for(
                     TOPICS.telemetry, lambda d: d["number"] > resumed.data["number"])
             stop.set()
-            iterations = await caller
+            await caller
             connections = bridge.connection_count
 
         assert connections == 2
         # The restarted broker had no retained state: both were published again on reconnect.
         assert (status.data["phase"], status.data["progress"]) == ("fly", 0.5)
         assert plan.data["waypoints"] == [[0, 0, 5], [9, 9, 9]]
-        assert resumed_next.data["number"] > resumed.data["number"]
-        assert iterations == len(intervals) > 100
+        assert resumed_next.data["number"] > resumed.data["number"]  # the caller flew on
         assert max(intervals) < 0.02 + 0.05, max(intervals)
         assert max(calls) < 0.005, max(calls)
     try:

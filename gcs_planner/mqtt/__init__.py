@@ -1,7 +1,8 @@
 """MQTT bridge: telemetry, retained status and plan out; typed commands in.
 
 Topics (T = PREFIX/VEHICLE, from MqttSettings.prefix and .vehicle):
-  T/telemetry  QoS 0, not retained, at most telemetry_hz, latest sample only, only new samples:
+  T/telemetry  QoS 0, not retained, at most telemetry_hz of the event loop's clock, latest sample
+               only, only new samples (callers publish every sample):
                the dict given to publish_telemetry, plus "time" (Unix s) if absent;
                telemetry_sample() builds the documented schema.
   T/status     QoS 1, retained: {"phase": str, "progress": 0..1, "error": str | null, "time": s};

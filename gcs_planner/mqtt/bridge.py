@@ -2,7 +2,9 @@
 
 The caller only ever touches in-memory state (latest telemetry sample, pending status
 snapshots, latest plan); one background task owns the broker connection, reconnecting
-with capped exponential backoff for as long as the bridge is open.
+with capped exponential backoff for as long as the bridge is open. The bridge is the one
+place telemetry is rate-limited: callers publish every sample. All pacing uses the event
+loop's clock (loop.time(), asyncio.sleep), so it follows a virtual-time loop.
 """
 
 from __future__ import annotations
@@ -10,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import itertools
 import logging
 import math
 import secrets
@@ -26,6 +27,7 @@ import aiomqtt
 
 from ..mission.model import MqttSettings
 from .protocol import Command, CommandError, Topics, encode_json, parse_command
+from .throttle import LatestThrottle
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +47,40 @@ class _Status:
 
     def payload(self) -> bytes:
         return encode_json(dataclasses.asdict(self))
+
+
+class _ThreadsafeEvent:
+    """An asyncio.Event any thread may set; sets from other threads are coalesced."""
+
+    def __init__(self) -> None:
+        self.event = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread: int | None = None
+        self._lock = threading.Lock()
+        self._scheduled = False
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Called on the loop's thread: later sets from other threads go through `loop`."""
+        self._loop, self._loop_thread = loop, threading.get_ident()
+
+    def set(self) -> None:
+        loop = self._loop
+        if loop is None:
+            return  # not started: the first connection publishes everything anyway
+        if threading.get_ident() == self._loop_thread:
+            self.event.set()
+            return
+        with self._lock:
+            if self._scheduled:
+                return
+            self._scheduled = True
+        with contextlib.suppress(RuntimeError):  # the loop has closed: nothing left to wake
+            loop.call_soon_threadsafe(self._set_in_loop)
+
+    def _set_in_loop(self) -> None:
+        with self._lock:
+            self._scheduled = False
+        self.event.set()
 
 
 class MqttBridge:
@@ -74,13 +110,10 @@ class MqttBridge:
         self._plan: dict[str, Any] | None = None
         self._plan_version = 0
         self._plan_sent_version = 0
-        self._telemetry_counter = itertools.count(1)
-        self._telemetry: tuple[int, dict[str, Any]] = (0, {})
-        self._telemetry_sent = 0
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._loop_thread: int | None = None
-        self._wake = asyncio.Event()
-        self._wake_scheduled = False
+        self._telemetry: LatestThrottle[dict[str, Any]] = LatestThrottle(settings.telemetry_hz)
+        self._telemetry_offered = _ThreadsafeEvent()
+        self._wake = _ThreadsafeEvent()
+        """Set when there is retained state (status, plan) to send, or the bridge is closing."""
         self._connected = asyncio.Event()
         self._stopping = False
         self._runner: asyncio.Task[None] | None = None
@@ -88,10 +121,13 @@ class MqttBridge:
     # ----- the caller's side: cheap, synchronous, thread-safe -----
 
     def publish_telemetry(self, sample: Mapping[str, Any]) -> None:
-        """Replace the latest sample (shallow copy, stamped with "time" if it has none)."""
+        """Offer a sample (shallow copy, stamped with "time" if it has none); call it for every
+        sample: the latest goes out, at most telemetry_hz of the event loop's clock."""
         copy = dict(sample)
         copy.setdefault("time", time.time())
-        self._telemetry = (next(self._telemetry_counter), copy)
+        with self._lock:
+            self._telemetry.offer(copy)
+        self._telemetry_offered.set()
 
     def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
         """Set the retained status; `error` None keeps the last error, a string replaces it."""
@@ -105,7 +141,7 @@ class MqttBridge:
             else:
                 self._status_pending.append(status)
             self._status = status
-        self._wake_sender()
+        self._wake.set()
 
     def publish_plan(self, plan: Mapping[str, Any]) -> None:
         """Set the retained plan (shallow copy, stamped with "time" if it has none)."""
@@ -114,7 +150,7 @@ class MqttBridge:
         with self._lock:
             self._plan = copy
             self._plan_version += 1
-        self._wake_sender()
+        self._wake.set()
 
     async def iter_commands(self) -> AsyncIterator[Command]:
         """`async for command in bridge.iter_commands():` the same values as `bridge.commands`."""
@@ -137,8 +173,9 @@ class MqttBridge:
     # ----- lifetime -----
 
     async def __aenter__(self) -> MqttBridge:
-        self._loop = asyncio.get_running_loop()
-        self._loop_thread = threading.get_ident()
+        loop = asyncio.get_running_loop()
+        self._wake.bind(loop)
+        self._telemetry_offered.bind(loop)
         self._runner = asyncio.create_task(self._run(), name=f"mqtt-bridge-{self.settings.vehicle}")
         return self
 
@@ -244,8 +281,8 @@ class MqttBridge:
 
     async def _send_retained(self, client: aiomqtt.Client) -> None:
         while True:
-            await self._wake.wait()
-            self._wake.clear()
+            await self._wake.event.wait()
+            self._wake.event.clear()
             await self._publish_retained(client, republish=False)
             with self._lock:
                 if self._stopping and not self._status_pending:
@@ -254,18 +291,18 @@ class MqttBridge:
 
     async def _send_telemetry(self, client: aiomqtt.Client) -> None:
         loop = asyncio.get_running_loop()
-        period = 1.0 / self.settings.telemetry_hz
-        deadline = loop.time()
+        offered = self._telemetry_offered.event
         while True:
-            deadline += period
-            if deadline < loop.time() - period:
-                deadline = loop.time()  # fell behind: skip ticks, never burst to catch up
-            await asyncio.sleep(deadline - loop.time())
-            number, sample = self._telemetry
-            if number == self._telemetry_sent:
-                continue  # no new sample: repeating an old one would look like fresh data
-            self._telemetry_sent = number
-            await client.publish(self.topics.telemetry, encode_json(sample), qos=0)
+            offered.clear()  # before looking: a sample offered from now on sets it again
+            with self._lock:
+                now = loop.time()
+                sample, wait_s = self._telemetry.take(now), self._telemetry.wait_s(now)
+            if sample is not None:
+                await client.publish(self.topics.telemetry, encode_json(sample), qos=0)
+            elif wait_s is None:
+                await offered.wait()  # nothing new: repeating a sample would look like fresh data
+            else:
+                await asyncio.sleep(wait_s)  # samples offered meanwhile replace the pending one
 
     async def _receive_commands(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
@@ -295,22 +332,3 @@ class MqttBridge:
     def _reject(self, message: str) -> None:
         log.warning("MQTT %s", message)
         self.publish_status(self._status.phase, self._status.progress, message)
-
-    def _wake_sender(self) -> None:
-        loop = self._loop
-        if loop is None:
-            return  # not started: the first connection publishes everything anyway
-        if threading.get_ident() == self._loop_thread:
-            self._wake.set()
-            return
-        with self._lock:
-            if self._wake_scheduled:
-                return
-            self._wake_scheduled = True
-        with contextlib.suppress(RuntimeError):  # the loop has closed: nothing left to wake
-            loop.call_soon_threadsafe(self._wake_from_thread)
-
-    def _wake_from_thread(self) -> None:
-        with self._lock:
-            self._wake_scheduled = False
-        self._wake.set()
