@@ -91,15 +91,18 @@ class MavlinkBackend(VehicleBackend):
     def _on_position(self, msg: Any) -> None:
         if not self.conn.is_from_target(msg) or (msg.lat == 0 and msg.lon == 0):
             return  # ArduPilot reports 0, 0 until its estimator has a position
-        lat, lon = msg.lat / 1e7, msg.lon / 1e7
-        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(msg.relative_alt / 1000.0),
-                          self.home)
+        lat, lon, alt_amsl = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0
+        home = self.telemetry.home
+        # Height above home as alt (AMSL) minus home's: PX4's relative_alt jumps by about
+        # 1.3 m and back between consecutive samples (seen on its SIH SITL) while alt is smooth.
+        above_home = msg.relative_alt / 1000.0 if home is None else alt_amsl - home.alt_amsl_m
+        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
         attitude = self.telemetry.attitude
         if attitude is not None:
             self.state.yaw_rad = float(yaw_enu_from_ned(attitude.yaw_rad))
         self.state.new_position(msg.time_boot_ms / 1000.0, p,
                                 (msg.vy / 100.0, msg.vx / 100.0, -msg.vz / 100.0),
-                                (lat, lon, msg.alt / 1000.0))
+                                (lat, lon, alt_amsl))
 
     def _on_statustext(self, msg: Any) -> None:
         if not self.conn.is_from_target(msg):

@@ -211,7 +211,7 @@ class MavsdkBackend(VehicleBackend):
         self.param = ParamAsync(system)
         self.direct = MavlinkDirectAsync(system)
         self.home_amsl_m: float | None = None
-        """Home altitude above sea level (alt - relative_alt of the latest position)."""
+        """Home's altitude above sea level (Telemetry.home)."""
         self.landed: LandedState | None = None
         self.health: Any = None
         self.mission_total = 0
@@ -228,6 +228,7 @@ class MavsdkBackend(VehicleBackend):
                   (t.subscribe_armed(), self._on_armed),
                   (t.subscribe_landed_state(), self._on_landed),
                   (t.subscribe_health(), lambda v: setattr(self, "health", v)),
+                  (t.subscribe_home(), self._on_home),
                   (t.subscribe_status_text(), self._on_status_text),
                   (t.subscribe_battery(), self._on_battery),
                   (self.mission_raw.subscribe_mission_progress(), self._on_mission_progress),
@@ -263,9 +264,15 @@ class MavsdkBackend(VehicleBackend):
         t, lat, lon, alt_rel, alt_amsl, v = fields
         if self.state.position is not None and t <= self.state.time_s:
             return  # a duplicated or reordered (older) sample
-        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(alt_rel), self.home)
-        self.home_amsl_m = alt_amsl - alt_rel
+        # Height above home as alt (AMSL) minus home's: PX4's relative_alt jumps by about
+        # 1.3 m and back between consecutive samples (seen on its SIH SITL) while alt is smooth.
+        above_home = alt_rel if self.home_amsl_m is None else alt_amsl - self.home_amsl_m
+        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
         self.state.new_position(t, p, v, (lat, lon, alt_amsl))
+
+    def _on_home(self, home: Any) -> None:
+        if math.isfinite(home.absolute_altitude_m):
+            self.home_amsl_m = home.absolute_altitude_m
 
     def _on_mode(self, mode: Any) -> None:
         self.state.mode = mode.name
@@ -421,7 +428,8 @@ class MavsdkBackend(VehicleBackend):
         await self._arm_and_lift_off(timeout_s)
         await self.wait_altitude(min(first_m, altitude_m), timeout_s)
         if first_m < altitude_m - 0.5:
-            assert self.home_amsl_m is not None  # set with the first position (preflight)
+            if self.home_amsl_m is None:
+                raise FlightError(f"climb to {altitude_m:g} m: the vehicle reported no home")
             lat, lon, _ = self.state.lat_lon_alt
             try:
                 await self.action.goto_location(lat, lon, self.home_amsl_m + altitude_m,

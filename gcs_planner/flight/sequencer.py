@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.controller import FollowerLimits, PathFollower
+from ..core.controller import PathFollower
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
 from ..missionplan import fence_items, mission_items
 from ..planning import PlanResult, plan_path
 from ..report import FlightReport, FlightSamples, flight_metrics, write_report
-from ..world import World, column_clear, require_free
+from ..world import World, column_clear, follower_settings, require_free
 from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
@@ -252,8 +252,8 @@ class FlightSequencer:
     # --- offboard (the thesis's controller) ---------------------------------------------------
 
     def _follower(self, plan: PlanResult) -> PathFollower:
-        return PathFollower(plan.timed.points, plan.timed.speed_m_s, self.mission.controller,
-                            FollowerLimits.from_vehicle(self.mission.vehicle))
+        return PathFollower(plan.timed.points, plan.timed.speed_m_s,
+                            follower_settings(self.mission))
 
     async def _fly_offboard(self, backend: VehicleBackend, start: np.ndarray) -> None:
         assert self.plan is not None
