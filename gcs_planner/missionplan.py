@@ -10,6 +10,8 @@ home's ground). `mission_items` is the one builder: `fly --mode mission` uploads
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -18,6 +20,10 @@ from .core.timing import TimedPath
 from .geo import Home, map_to_global
 from .link.connection import ARDUPILOT
 from .link.mission import FENCE, MissionItem, fence_polygon
+
+if TYPE_CHECKING:
+    from .mission import Mission
+    from .planning import PlanResult
 
 _SPEED_STEP_M_S = 0.5
 """A new speed item only when a leg's speed differs by more than this from the last one."""
@@ -93,6 +99,14 @@ def mission_items(
         add(mavlink.MAV_CMD_NAV_WAYPOINT, k, (0.0, acceptance_radius_m, 0.0, float("nan")))
     add(mavlink.MAV_CMD_NAV_LAND, len(wp) - 1, (0.0, 0.0, 0.0, float("nan")), alt_m=0.0)
     return items
+
+
+def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None) -> list[MissionItem]:
+    """The items `fly --mode mission` uploads for a verified plan (and `plan --qgc / --wpl`
+    write): mission_items at the mission vehicle's vertical limits."""
+    v = mission.vehicle
+    return mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
+                         max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
 
 
 def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]:

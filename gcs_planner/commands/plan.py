@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, world, result) -> None:
     from ..export import write_plan_json, write_qgc_plan, write_wpl
-    from ..missionplan import mission_items, planned_home
+    from ..missionplan import plan_mission_items, planned_home
 
     mission = world.mission
     if args.out:
@@ -60,12 +60,10 @@ def _write_outputs(args: argparse.Namespace, world, result) -> None:
     if args.qgc or args.wpl:
         # The items `fly --mode mission` uploads to this flavor, built by the same call.
         flavor = args.flavor or mission.link.flavor
-        v = mission.vehicle
-        items = mission_items(result.mission_waypoints, result.timed, mission.home, flavor,
-                              max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
+        items = plan_mission_items(result, mission, flavor)
         home = planned_home(result.mission_waypoints[0], mission.home)
         if args.qgc:
-            write_qgc_plan(args.qgc, items, home, flavor, cruise_speed_m_s=v.max_speed_m_s)
+            write_qgc_plan(args.qgc, items, home, flavor, cruise_speed_m_s=mission.vehicle.max_speed_m_s)
         if args.wpl:
             write_wpl(args.wpl, items, home, flavor)
     if args.plot:

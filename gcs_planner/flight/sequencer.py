@@ -22,7 +22,7 @@ from ..core.controller import PathFollower
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
-from ..missionplan import fence_items, mission_items
+from ..missionplan import fence_items, plan_mission_items
 from ..planning import PlanResult, plan_path
 from ..report import FlightReport, FlightSamples, flight_metrics, write_report
 from ..world import World, column_clear, follower_settings, require_free
@@ -328,10 +328,7 @@ class FlightSequencer:
     async def _fly_mission(self, backend: VehicleBackend, start: np.ndarray) -> None:
         assert self.plan is not None
         state = backend.state
-        v = self.mission.vehicle
-        items = mission_items(self.plan.mission_waypoints, self.plan.timed, self.mission.home,
-                              backend.flavor, max_climb_m_s=v.max_climb_m_s,
-                              max_descent_m_s=v.max_descent_m_s)
+        items = plan_mission_items(self.plan, self.mission, backend.flavor)
         self.status("upload")
         await backend.upload_mission(items)
         self.say(f"mission uploaded and verified: {len(items)} items")
