@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .core.energy import PowerModel
 from .core.geometry import arc_length, closest_point_on_polyline
 from .errors import GcsPlannerError
 
@@ -28,6 +30,7 @@ __all__ = [
     "THESIS_TIMES_S",
     "FlightReport",
     "FlightSamples",
+    "battery_or_model_energy_wh",
     "candidates_table",
     "energy_wh_from_battery",
     "flight_metrics",
@@ -62,7 +65,7 @@ class FlightReport:
     rms_cross_track_m: float
     """Root mean square of that distance over the traverse's position samples."""
     energy_wh: float | None
-    """Electrical energy used (None: the vehicle reported no battery data)."""
+    """Electrical energy used (None: unknown)."""
     goal_error_m: float
     """Closest the vehicle came to the goal."""
     mean_speed_m_s: float
@@ -71,6 +74,12 @@ class FlightReport:
     """Duration of the time-parameterised plan, when known."""
     time_ratio: float | None = None
     """traverse_time_s / planned_duration_s (the offboard target is <= 1.15)."""
+    traverse_samples: int = 0
+    """The first this many samples are the traverse (the rest: the landing at the goal); every
+    figure above and the flight figure's statistics cover these."""
+    energy_source: str | None = None
+    """"battery" (the vehicle's own count or V x I), "model" (its battery data were missing or
+    implausible: core.energy.PowerModel over the recorded velocities), None."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -122,6 +131,15 @@ def energy_wh_from_battery(t_s: np.ndarray, voltage_v: np.ndarray, current_a: np
     return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)) / 3600.0)
 
 
+def battery_or_model_energy_wh(battery_j: float, samples: FlightSamples) -> tuple[float, str]:
+    """The energy the vehicle's battery data give, or, when they are missing or implausible
+    (not positive: PX4's SIH reports a negative energy), the power model's over the samples;
+    with the source: "battery" or "model"."""
+    if math.isfinite(battery_j) and battery_j > 0.0:
+        return battery_j / 3600.0, "battery"
+    return PowerModel().energy_j(samples.t_s, samples.velocity) / 3600.0, "model"
+
+
 def flight_metrics(
     t_s: np.ndarray,
     flown: np.ndarray,
@@ -131,6 +149,7 @@ def flight_metrics(
     goal_tolerance_m: float,
     collisions: int = 0,
     energy_wh: float | None = None,
+    energy_source: str | None = None,
     battery: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     planned_duration_s: float | None = None,
 ) -> FlightReport:
@@ -156,7 +175,7 @@ def flight_metrics(
     flown_length = float(arc_length(traverse)[-1])
     cross_track = closest_point_on_polyline(planned, traverse).distance_m
     if energy_wh is None and battery is not None:
-        energy_wh = energy_wh_from_battery(*battery)
+        energy_wh, energy_source = energy_wh_from_battery(*battery), "battery"
     ratio = None
     if planned_duration_s is not None and planned_duration_s > 0:
         ratio = traverse_time / planned_duration_s
@@ -174,6 +193,8 @@ def flight_metrics(
         samples=int(len(t)),
         planned_duration_s=None if planned_duration_s is None else float(planned_duration_s),
         time_ratio=ratio,
+        traverse_samples=end + 1,
+        energy_source=None if energy_wh is None else energy_source,
     )
 
 

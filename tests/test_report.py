@@ -156,8 +156,47 @@ def test_flight_figure_is_written(tmp_path, with_map: bool) -> None:
     heights = np.zeros((60, 120), dtype=np.float32)
     heights[20:40, 40:60] = 25.0
     height_map = HeightMap(heights, 1.0, 40.0) if with_map else None
-    path = plot_flight(tmp_path / "plots" / "flight.png", _samples(t, flown), PLANNED,
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    path = plot_flight(tmp_path / "plots" / "flight.png", _samples(t, flown), PLANNED, report,
                        height_map=height_map, cross_track_limit_m=1.0, title="test flight")
     image = cv2.imread(str(path))
     assert image is not None and image.shape[:2] == (560, 1400)
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # something was drawn
+
+
+def test_report_marks_the_traverse_the_flight_figure_draws() -> None:
+    """The traverse ends at the first sample within tolerance of the goal: the report says
+    how many samples that is, so the figure's statistics cover the same ones."""
+    t, flown = _weaving_flight(arrive_s=20.0, hover_s=5.0)
+    report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
+    end = report.traverse_samples
+    assert 0 < end < len(t)
+    assert np.linalg.norm(flown[end - 1] - GOAL) <= 1.0 < np.linalg.norm(flown[end - 2] - GOAL)
+    assert report.traverse_time_s == pytest.approx(t[end - 1] - t[0])
+
+
+def test_power_model_energy_hover_climb_and_cruise() -> None:
+    from gcs_planner.core.energy import PowerModel
+
+    model = PowerModel(hover_w=100.0, drag_w_s2_m2=2.0, climb_w_s_m=50.0)
+    t = np.linspace(0.0, 10.0, 101)
+    still = np.zeros((101, 3))
+    assert model.energy_j(t, still) == pytest.approx(1000.0)
+    climbing = np.tile([0.0, 0.0, 2.0], (101, 1))
+    assert model.energy_j(t, climbing) == pytest.approx(2000.0)
+    assert model.energy_j(t, -climbing) == pytest.approx(1000.0)  # descending: hover only
+    cruising = np.tile([3.0, 4.0, 0.0], (101, 1))
+    assert model.energy_j(t, cruising) == pytest.approx(1000.0 + 10 * 2.0 * 25.0)
+
+
+def test_implausible_battery_energy_falls_back_to_the_power_model() -> None:
+    from gcs_planner.core.energy import PowerModel
+    from gcs_planner.report import battery_or_model_energy_wh
+
+    t, flown = _weaving_flight()
+    samples = _samples(t, flown)
+    assert battery_or_model_energy_wh(7200.0, samples) == (2.0, "battery")
+    model_wh = PowerModel().energy_j(samples.t_s, samples.velocity) / 3600.0
+    for reported_j in (-1980.0, 0.0, float("nan")):  # PX4 SIH: -0.55 Wh
+        energy_wh, source = battery_or_model_energy_wh(reported_j, samples)
+        assert source == "model" and energy_wh == pytest.approx(model_wh) and energy_wh > 0

@@ -24,7 +24,8 @@ from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
 from ..missionplan import fence_items, plan_mission_items
 from ..planning import PlanResult, plan_path
-from ..report import FlightReport, FlightSamples, flight_metrics, write_report
+from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
+                      write_report)
 from ..world import World, column_clear, follower_settings, require_free
 from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
@@ -420,16 +421,20 @@ class FlightSequencer:
         samples = record.samples
         if len(samples.t_s) == 0:
             raise FlightError("no position samples were recorded during the flight")
+        energy_wh, source = battery_or_model_energy_wh(record.energy_j, samples)
+        if source == "model":
+            self.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
+                     " Wh): energy from the power model")
         report = flight_metrics(
             samples.t_s, samples.position, planned, goal=self.goal,
             goal_tolerance_m=self.mission.controller.goal_tolerance_m,
-            collisions=record.collisions, energy_wh=record.energy_j / 3600.0,
+            collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
             planned_duration_s=self.plan.timed.duration_s)
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
             from ..plots.flight import plot_flight
 
-            plot_flight(Path(self.options.report_dir) / "flight.png", samples, planned,
+            plot_flight(Path(self.options.report_dir) / "flight.png", samples, planned, report,
                         height_map=self.world.height_map,
                         title=f"{self.mission.name}: {self.mission.link.mode} flight")
         self.status("done", 1.0)

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..core.heightmap import HeightMap
-from ..report import FlightSamples
+from ..report import FlightReport, FlightSamples
 from .map import draw_endpoints, draw_matter_3d, save_figure
 
 __all__ = ["plot_flight"]
@@ -19,6 +19,7 @@ def plot_flight(
     path: str | Path,
     samples: FlightSamples,
     planned: np.ndarray,
+    report: FlightReport,
     *,
     height_map: HeightMap | None = None,
     cross_track_limit_m: float | None = None,
@@ -28,7 +29,8 @@ def plot_flight(
 
     (a) planned path and flown track in 3D (over the matter when a map is given);
     (b) cross-track error over time with its maximum and RMS (and a limit line, e.g. the
-    1 m target)."""
+    1 m target). Statistics cover the report's traverse, as the report's do; the landing
+    after it is drawn apart and labelled excluded."""
     planned = np.asarray(planned, dtype=np.float64)
     flown = np.asarray(samples.position, dtype=np.float64)
     figure = Figure(figsize=(14.0, 5.6), dpi=100, layout="constrained")
@@ -53,12 +55,16 @@ def plot_flight(
     t = np.asarray(samples.t_s, dtype=np.float64)
     t = t - t[0] if len(t) else t
     cross = np.asarray(samples.cross_track_m, dtype=np.float64)
-    error.plot(t, cross, color="tab:orange", linewidth=1.2, label="distance to path")
-    if len(cross):
-        peak = float(np.nanmax(cross))
-        rms = float(np.sqrt(np.nanmean(cross**2)))
-        error.axhline(peak, color="tab:red", linestyle=":", label=f"max {peak:.2f} m")
-        error.axhline(rms, color="tab:green", linestyle=":", label=f"RMS {rms:.2f} m")
+    end = report.traverse_samples
+    error.plot(t[:end], cross[:end], color="tab:orange", linewidth=1.2,
+               label="distance to path (traverse)")
+    if end < len(t):
+        error.plot(t[end - 1:], cross[end - 1:], color="lightgrey", linewidth=1.0,
+                   label="landing at the goal (excluded)")
+    error.axhline(report.max_cross_track_m, color="tab:red", linestyle=":",
+                  label=f"max {report.max_cross_track_m:.2f} m")
+    error.axhline(report.rms_cross_track_m, color="tab:green", linestyle=":",
+                  label=f"RMS {report.rms_cross_track_m:.2f} m")
     if cross_track_limit_m is not None:
         error.axhline(cross_track_limit_m, color="grey", linestyle="--", linewidth=0.8,
                       label=f"limit {cross_track_limit_m:g} m")
