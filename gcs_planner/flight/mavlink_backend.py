@@ -155,7 +155,14 @@ class MavlinkBackend(VehicleBackend):
             "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0,
             "LOCAL_POSITION_NED": 0.0})  # unused (the map frame comes from GPS): PX4 streams it
         if refused:
-            self.say(f"telemetry rates refused: {refused}")
+            # PX4 refuses some rates of messages it streams anyway (MISSION_CURRENT): only a
+            # stream that does not come is worth a line.
+            with contextlib.suppress(FlightError):
+                await self.wait_until(lambda: refused.keys() <= self.conn.received_types,
+                                      "the refused streams", 2.0)
+            missing = {k: v for k, v in refused.items() if k not in self.conn.received_types}
+            if missing:
+                self.say(f"telemetry not streamed (rate refused): {missing}")
 
     async def upload_fence(self, items: list[MissionItem],
                            altitude_params: dict[str, float]) -> None:

@@ -187,6 +187,8 @@ class MavlinkConnection:
         self.autopilot: int | None = None
         self.vehicle_type: int | None = None
         self.last_heartbeat: Message | None = None
+        self.received_types: set[str] = set()
+        """Every message type received so far (from anyone)."""
         self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=_STATUSTEXT_KEPT)
         """(loop time, severity, text) of the target's STATUSTEXT messages, newest last."""
         self.link_alive = asyncio.Event()
@@ -420,6 +422,7 @@ class MavlinkConnection:
 
     def _dispatch(self, msg: Message) -> None:
         kind = msg.get_type()
+        self.received_types.add(kind)
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif kind == "STATUSTEXT" and self.is_from_target(msg):
