@@ -1,0 +1,84 @@
+"""Flying the real PX4 and ArduPilot SITL of ../shared/autopilots (through its `with-autopilot`
+wrapper, which runs each inside a loopback-only network namespace), for the `autopilots` test
+tier and bench/autopilot_bench.py.
+
+`fly_on_autopilot` boots the mission's autopilot at the mission's start (so the vehicle stands
+where the path begins) and runs `gcs-planner fly --connect $AUTOPILOT_URL` next to it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+WRAPPER = REPO.parent / "shared" / "autopilots" / "with-autopilot"
+SPEEDUP = {"px4": 4, "ardupilot": 5}
+"""Speedups the wrapper's README found reliable on 2 cores."""
+
+
+def unavailable() -> str | None:
+    """Why the real autopilots cannot run here (None: they can)."""
+    if not WRAPPER.exists():
+        return f"no real autopilots here ({WRAPPER} is absent)"
+    if os.geteuid() != 0 or shutil.which("ip") is None or shutil.which("unshare") is None:
+        return "the real autopilots need root, ip (iproute2) and unshare for their namespaces"
+    return None
+
+
+def boot_home(mission_path: Path) -> str:
+    """LAT,LON,ALT where the autopilot boots: on the ground under the mission's start."""
+    sys.path.insert(0, str(REPO))
+    from gcs_planner.geo import map_to_global
+    from gcs_planner.mission import load_mission
+
+    mission = load_mission(mission_path)
+    start = np.array([mission.start[0], mission.start[1], 0.0])
+    lat, lon, _ = map_to_global(start, mission.home)
+    return f"{float(lat):.8f},{float(lon):.8f},{mission.home.alt_m:.2f}"
+
+
+@dataclass
+class AutopilotFlight:
+    returncode: int
+    output: str
+    report: dict | None
+    samples: np.ndarray | None
+    """flight.csv's x, y, z columns."""
+    console: str
+    """The end of the autopilot's own console log (its failsafe and mode decisions)."""
+
+
+def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
+                     timeout_s: float = 400.0) -> AutopilotFlight:
+    """`gcs-planner fly` on the real autopilot; the report goes to out_dir."""
+    speedup = SPEEDUP[autopilot]
+    console = out_dir / "autopilot.log"
+    fly = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
+           f'--connect "$AUTOPILOT_URL" --speedup {speedup} --report {out_dir / "report"} '
+           + " ".join(extra) + f'; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code')
+    # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
+    env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
+           "COLUMNS": "300", "PYTHONPATH": str(REPO)}
+    try:
+        result = subprocess.run([str(WRAPPER), autopilot, boot_home(mission_path), "--speedup",
+                                 str(speedup), "--", "sh", "-c", fly], cwd=REPO, env=env,
+                                capture_output=True, text=True, timeout=timeout_s)
+    finally:
+        shutil.rmtree(env["TMPDIR"], ignore_errors=True)
+    report_file = out_dir / "report" / "report.json"
+    csv_file = out_dir / "report" / "flight.csv"
+    return AutopilotFlight(
+        result.returncode, result.stdout + result.stderr,
+        json.loads(report_file.read_text()) if report_file.exists() else None,
+        np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(1, 2, 3), ndmin=2)
+        if csv_file.exists() else None,
+        console.read_text(errors="replace") if console.exists() else "")

@@ -1,0 +1,72 @@
+"""The real autopilots: every shipped mission on the autopilot it names (env1/env3 PX4 SITL,
+env2/env4 ArduPilot Copter SITL), both modes, plus the MAVSDK backend on each, flown as a
+user would (`gcs-planner fly --connect $AUTOPILOT_URL`) through ../shared/autopilots.
+Skipped, with the reason, where they are absent (as on a user's machine).
+
+Targets (issue 9): goal reached; the flown track keeps the vehicle clearance from the map
+outside the vertical take-off and landing legs; offboard max cross-track <= 1.0 m and
+traverse <= 1.15 x planned duration; mission mode <= 1.25 x.
+"""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from autopilots import AutopilotFlight, fly_on_autopilot, unavailable
+from conftest import MISSIONS
+
+from gcs_planner.mission import load_mission
+from gcs_planner.world import load_world
+
+pytestmark = [pytest.mark.autopilots,
+              pytest.mark.skipif(unavailable() is not None, reason=unavailable() or "")]
+
+AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
+FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
+FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
+
+
+@functools.cache
+def flight(env: str, mode: str, backend: str) -> AutopilotFlight:
+    """Each flight once per session (the goal and the target tests read the same one)."""
+    out = Path(tempfile.mkdtemp(prefix=f"{env}-{mode}-{backend}-"))
+    return fly_on_autopilot(MISSIONS / f"{env}.yaml", AUTOPILOT[env], out, "--mode", mode,
+                            "--backend", backend)
+
+
+def closest_approach_m(env: str, track: np.ndarray) -> float:
+    """Least distance from the flown track to the map's matter, outside the vertical legs
+    (within the clearance, horizontally, of the start or the goal)."""
+    world = load_world(load_mission(MISSIONS / f"{env}.yaml"))
+    m = world.mission
+    legs = np.array([m.start[:2], m.goal[:2]], dtype=np.float64)
+    near_leg = np.min(np.linalg.norm(track[:, None, :2] - legs[None], axis=2), axis=1)
+    away = track[near_leg > world.free.clearance_m]
+    return float(world.height_map.distance(away).min()) if len(away) else float("inf")
+
+
+@pytest.mark.parametrize("env, mode, backend", FLIGHTS)
+def test_reaches_the_goal_on_the_real_autopilot(env: str, mode: str, backend: str) -> None:
+    f = flight(env, mode, backend)
+    assert f.returncode == 0, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
+    assert f.report is not None and f.report["reached_goal"] and f.report["collisions"] == 0
+
+
+@pytest.mark.parametrize("env, mode, backend", FLIGHTS)
+def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: str) -> None:
+    f = flight(env, mode, backend)
+    assert f.report is not None and f.samples is not None, f.output[-2500:]
+    r = f.report
+    clearance = load_mission(MISSIONS / f"{env}.yaml").vehicle.clearance_m
+    assert closest_approach_m(env, f.samples) >= clearance, r
+    if mode == "offboard":
+        assert r["max_cross_track_m"] <= 1.0, r
+        assert r["time_ratio"] <= 1.15, r
+    else:
+        assert r["time_ratio"] <= 1.25, r
+    assert 0.95 * r["planned_length_m"] <= r["flown_length_m"] <= 1.1 * r["planned_length_m"], r
+    assert r["energy_wh"] is not None and r["energy_wh"] > 0, r
