@@ -19,6 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs_planner.geo import map_to_global
+from gcs_planner.mission import load_mission
+from gcs_planner.world import load_world
+
 REPO = Path(__file__).resolve().parents[1]
 WRAPPER = REPO.parent / "shared" / "autopilots" / "with-autopilot"
 SPEEDUP = {"px4": 4, "ardupilot": 5}
@@ -36,14 +40,21 @@ def unavailable() -> str | None:
 
 def boot_home(mission_path: Path) -> str:
     """LAT,LON,ALT where the autopilot boots: on the ground under the mission's start."""
-    sys.path.insert(0, str(REPO))
-    from gcs_planner.geo import map_to_global
-    from gcs_planner.mission import load_mission
-
     mission = load_mission(mission_path)
     start = np.array([mission.start[0], mission.start[1], 0.0])
     lat, lon, _ = map_to_global(start, mission.home)
     return f"{float(lat):.8f},{float(lon):.8f},{mission.home.alt_m:.2f}"
+
+
+def closest_approach_m(mission_path: Path, track: np.ndarray) -> float:
+    """Least distance from the flown track to the map's matter, outside the vertical legs
+    (within the clearance, horizontally, of the start or the goal)."""
+    world = load_world(load_mission(mission_path))
+    m = world.mission
+    legs = np.array([m.start[:2], m.goal[:2]], dtype=np.float64)
+    near_leg = np.min(np.linalg.norm(track[:, None, :2] - legs[None], axis=2), axis=1)
+    away = track[near_leg > world.free.clearance_m]
+    return float(world.height_map.distance(away).min()) if len(away) else float("inf")
 
 
 @dataclass

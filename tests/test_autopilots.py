@@ -16,11 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from autopilots import AutopilotFlight, fly_on_autopilot, unavailable
+from autopilots import AutopilotFlight, closest_approach_m, fly_on_autopilot, unavailable
 from conftest import MISSIONS
 
 from gcs_planner.mission import load_mission
-from gcs_planner.world import load_world
 
 pytestmark = [pytest.mark.autopilots,
               pytest.mark.skipif(unavailable() is not None, reason=unavailable() or "")]
@@ -38,17 +37,6 @@ def flight(env: str, mode: str, backend: str) -> AutopilotFlight:
                             "--backend", backend)
 
 
-def closest_approach_m(env: str, track: np.ndarray) -> float:
-    """Least distance from the flown track to the map's matter, outside the vertical legs
-    (within the clearance, horizontally, of the start or the goal)."""
-    world = load_world(load_mission(MISSIONS / f"{env}.yaml"))
-    m = world.mission
-    legs = np.array([m.start[:2], m.goal[:2]], dtype=np.float64)
-    near_leg = np.min(np.linalg.norm(track[:, None, :2] - legs[None], axis=2), axis=1)
-    away = track[near_leg > world.free.clearance_m]
-    return float(world.height_map.distance(away).min()) if len(away) else float("inf")
-
-
 @pytest.mark.parametrize("env, mode, backend", FLIGHTS)
 def test_reaches_the_goal_on_the_real_autopilot(env: str, mode: str, backend: str) -> None:
     f = flight(env, mode, backend)
@@ -62,7 +50,7 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
     assert f.report is not None and f.samples is not None, f.output[-2500:]
     r = f.report
     clearance = load_mission(MISSIONS / f"{env}.yaml").vehicle.clearance_m
-    assert closest_approach_m(env, f.samples) >= clearance, r
+    assert closest_approach_m(MISSIONS / f"{env}.yaml", f.samples) >= clearance, r
     if mode == "offboard":
         assert r["max_cross_track_m"] <= 1.0, r
         assert r["time_ratio"] <= 1.15, r
