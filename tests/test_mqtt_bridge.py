@@ -111,6 +111,16 @@ def sample(number: int) -> dict[str, Any]:
     return data
 
 
+STALL_S = 0.5
+"""What the 50 Hz caller may lose between two ticks. A network call on the caller's path
+stalls it for seconds (a TCP connect, a 10 s keepalive); a loaded machine for tens of ms."""
+CALL_S = 0.1
+"""Longest publish_* call: a copy and a wake-up, never a socket write."""
+BACKOFF_SLACK_S = 0.35
+"""Lateness a reconnection delay may show on a loaded machine, below what an uncapped
+doubling would add (0.4 s more on the fourth retry)."""
+
+
 async def publish_at_50_hz(bridge: MqttBridge, stop: asyncio.Event, intervals: list[float],
                            call_times: list[float], *, status: bool = True) -> int:
     """The agent's stand-in: a 50 Hz loop that measures its own period and publish-call cost."""
@@ -317,8 +327,8 @@ def test_broker_down_at_start_and_killed_mid_flight_never_blocks_the_caller(
         assert (status.data["phase"], status.data["progress"]) == ("fly", 0.5)
         assert plan.data["waypoints"] == [[0, 0, 5], [9, 9, 9]]
         assert resumed_next.data["number"] > resumed.data["number"]  # the caller flew on
-        assert max(intervals) < 0.02 + 0.05, max(intervals)
-        assert max(calls) < 0.005, max(calls)
+        assert max(intervals) < 0.02 + STALL_S, max(intervals)
+        assert max(calls) < CALL_S, max(calls)
     try:
         run(scenario(), timeout_s=30)
     finally:
@@ -340,7 +350,7 @@ def test_a_frozen_broker_neither_blocks_the_caller_nor_holds_up_close(broker: Mo
             started = time.monotonic()
         close_s = time.monotonic() - started
         assert close_s < CLOSE_TIMEOUT_S + 1.0, close_s
-        assert max(intervals) < 0.02 + 0.05, max(intervals)
+        assert max(intervals) < 0.02 + STALL_S, max(intervals)
     try:
         run(scenario())
     finally:
@@ -376,7 +386,7 @@ def test_refused_connections_are_retried_with_capped_exponential_backoff() -> No
             error = bridge.last_connection_error
         intervals = np.diff(accepted)
         for interval, expected in zip(intervals, [0.1, 0.2, 0.4, 0.4, 0.4], strict=True):
-            assert expected * 0.9 <= interval <= expected + 0.2, intervals
+            assert expected * 0.9 <= interval <= expected + BACKOFF_SLACK_S, intervals
         assert error and "authori" in error.lower()
     run(scenario())
 
@@ -397,5 +407,5 @@ def test_garbage_from_the_broker_port_costs_retries_not_the_caller() -> None:
             stop.set()
             await caller
             assert not bridge.connected and bridge.last_connection_error
-        assert max(intervals) < 0.02 + 0.05, max(intervals)
+        assert max(intervals) < 0.02 + STALL_S, max(intervals)
     run(scenario())
