@@ -16,6 +16,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import MISSIONS, run_cli
@@ -134,6 +135,46 @@ def test_mavsdk_flight_is_mirrored_on_mqtt(tmp_path: Path) -> None:
     finally:
         watcher.close()
         broker.kill()
+
+
+@pytest.mark.e2e
+def test_mavsdk_obeys_mqtt_abort_and_pause_like_the_pymavlink_backend(tmp_path: Path) -> None:
+    """The sequencer's commands reach the vehicle through MAVSDK too: pause holds in mission
+    mode, resume continues, abort returns to launch and lands there."""
+    broker = Mosquitto(tmp_path)
+    broker.start()
+    watcher = Watcher(broker.port)
+    try:
+        proc = start_fly(tmp_path, broker.url, "--backend", "mavsdk", "--mode", "mission")
+        watcher.wait_for("status", lambda p: p["phase"] == "fly" and p["progress"] > 0.2, 120)
+        watcher.send({"command": "pause"})
+        held = watcher.wait_for("telemetry", lambda p: p["mode"] == "HOLD", 30)
+        watcher.send({"command": "resume"})
+        watcher.wait_for("telemetry", lambda p: p["mode"] == "MISSION", 30)
+        watcher.send({"command": "abort"})
+        code, out = finish(proc)
+    finally:
+        watcher.close()
+        broker.kill()
+    assert code == 5, out[-2000:]
+    assert "connected (MAVSDK)" in out and "abort" in out and held
+    flown = np.loadtxt(tmp_path / "report" / "flight.csv", delimiter=",", skiprows=1,
+                       usecols=(1, 2, 3))
+    assert np.linalg.norm(flown[-1, :2] - [550.0, 10.0]) < 3.0 and flown[-1, 2] < 1.0
+
+
+@pytest.mark.e2e
+def test_mavsdk_plans_from_where_the_vehicle_is(tmp_path: Path) -> None:
+    data = yaml.safe_load((MISSIONS / "env3.yaml").read_text())
+    data["map"]["image"] = str(MISSIONS / data["map"]["image"])
+    data["start"] = "vehicle"
+    mission = tmp_path / "from_vehicle.yaml"
+    mission.write_text(yaml.safe_dump(data))
+    result, report, text = fly(tmp_path, mission, timeout_s=150)
+    assert result.returncode == 0, text[-2000:]
+    rows = list(csv.DictReader((report / "flight.csv").open()))
+    # The stub boots at the map origin (no start to spawn under): the path starts there.
+    assert np.hypot(float(rows[0]["x"]), float(rows[0]["y"])) < 2.0
 
 
 @pytest.mark.e2e
