@@ -22,13 +22,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .flavors import (
-    AP_GCS_ACTIONS, DATA_STREAM_GROUPS, FLAVORS, HOLD, LAND, MANUAL, MISSION, OFFBOARD,
-    PX4_DLL_ACTIONS, PX4_OBL_ACTIONS, RTL, STREAMABLE, TAKEOFF)
+    DATA_STREAM_GROUPS, FLAVORS, LAND, MANUAL, MISSION, OFFBOARD, RTL, STREAMABLE, TAKEOFF)
 from .mission import GLOBAL_FRAMES, Item, MissionServer, int_scale
 from .params import ParamStore
 from .vehicle import (
     HOLD as HOLD_COMMAND, MOTORS_OFF, Command, VehicleParams, VehicleState, WindModel,
-    battery_remaining, battery_voltage_v, step, with_limits, wrap_angle)
+    battery_remaining, battery_voltage_v, step, wrap_angle)
 from .world import DEFAULT_HOME, FLAT, GeoFrame, HeightGrid
 
 Send = Callable[[Any, Any], None]
@@ -36,8 +35,6 @@ Send = Callable[[Any, Any], None]
 
 FORCE_MAGIC = 21196.0
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
-STATUSTEXT_WINDOW_S = 2.5
-"""PX4 sends STATUSTEXT only to links that sent a GCS HEARTBEAT within this time."""
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -125,7 +122,6 @@ class Autopilot:
     def __init__(self, settings: AutopilotSettings, send: Send) -> None:
         self.settings = settings
         self.flavor = FLAVORS[settings.flavor]
-        self.px4 = self.flavor.name == "px4"
         self.sysid = settings.system_id
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
         self._send = send
@@ -135,9 +131,9 @@ class Autopilot:
         self.t = 0.0
         self.steps = 0
         self.boot_epoch_s = time.time()
-        self.params = ParamStore(self.flavor, {**self._params_from_vehicle(settings.vehicle),
+        self.params = ParamStore(self.flavor, {**self.flavor.params_from_vehicle(settings.vehicle),
                                                **settings.params})
-        self.vparams = self._vehicle_params()
+        self.vparams = self.flavor.vehicle_limits(self.params, settings.vehicle)
         x, y, z = settings.spawn_enu
         z = self.grid.height_at(x, y) if z is None else z
         self.state = VehicleState(position_enu=np.array((x, y, z), dtype=float))
@@ -291,9 +287,7 @@ class Autopilot:
     def _cruise_m_s(self) -> float:
         if self._speed_override is not None:
             return self._speed_override
-        if self.px4:
-            return self.params["MPC_XY_CRUISE"]
-        return self.params["WPNAV_SPEED"] / 100.0
+        return self.flavor.cruise_m_s(self.params)
 
     def _goto(self, target: tuple[float, float, float], yaw: float | None = None,
               speed: float | None = None) -> Command:
@@ -315,33 +309,29 @@ class Autopilot:
         return Command(position_enu=(x, y, self._takeoff_z), yaw_rad=self._hold_yaw)
 
     def _default_takeoff_alt(self) -> float:
-        return self.params["MIS_TAKEOFF_ALT"] if self.px4 else 2.5
+        return self.flavor.default_takeoff_alt_m(self.params)
 
     def _offboard_command(self) -> Command:
+        if self._takeoff_z is not None:  # a GUIDED takeoff, until a setpoint comes
+            return self._takeoff_command()
         sp = self._setpoint
-        if not self.px4:
-            if self._takeoff_z is not None:
-                return self._takeoff_command()
-            if sp is not None and sp.position is None and \
-                    self.t - sp.t > self.params["GUID_TIMEOUT"]:
-                # ArduPilot holds a velocity setpoint for GUID_TIMEOUT, then stops.
-                self._hold_here()
-                sp = self._setpoint = _Setpoint(self._hold_point, None, None, None, self.t)
+        hold_s = self.flavor.velocity_hold_s(self.params)
+        if hold_s is not None and sp is not None and sp.position is None and \
+                self.t - sp.t > hold_s:
+            self._hold_here()
+            sp = self._setpoint = _Setpoint(self._hold_point, None, None, None, self.t)
         if sp is None:
             return self._hold_command()
         yaw, yaw_rate = sp.yaw, sp.yaw_rate
         if yaw is None and yaw_rate is None:
-            if self.px4:
-                yaw = self._hold_yaw
-            else:
-                # ArduPilot turns to face its direction of travel.
+            if self.flavor.faces_travel_without_yaw:
                 vx, vy = (sp.velocity or (0.0, 0.0, 0.0))[:2]
                 if sp.position is not None and math.hypot(vx, vy) < 0.5:
                     x, y, _ = self.state.position_enu
                     vx, vy = sp.position[0] - x, sp.position[1] - y
                 if math.hypot(vx, vy) > 0.5:
                     self._hold_yaw = math.atan2(vy, vx)
-                yaw = self._hold_yaw
+            yaw = self._hold_yaw
         else:
             self._hold_yaw = self.state.yaw_rad
         return Command(velocity_enu=sp.velocity, position_enu=sp.position, yaw_rad=yaw,
@@ -362,10 +352,7 @@ class Autopilot:
                 return self._goto((tx, ty, leg.target[2]))
             leg.phase = "descend"
         height = z - self.grid.height_at(x, y)
-        if self.px4:
-            slow, fast = self.params["MPC_LAND_SPEED"], self.params["MPC_Z_VEL_MAX_DN"]
-        else:
-            slow, fast = self.params["LAND_SPEED"] / 100.0, self.params["WPNAV_SPEED_DN"] / 100.0
+        slow, fast = self.flavor.land_speeds_m_s(self.params)
         speed = fast if height > 10.0 else slow
         return Command(position_enu=(tx, ty, z), velocity_enu=(0.0, 0.0, -speed),
                        yaw_rad=self._hold_yaw)
@@ -374,7 +361,7 @@ class Autopilot:
         if self._rtl is None:
             x, y, z = (float(v) for v in self.state.position_enu)
             hx, hy, hz = self.home_enu or (x, y, z)
-            rtl_alt = self.params["RTL_RETURN_ALT"] if self.px4 else self.params["RTL_ALT"] / 100
+            rtl_alt = self.flavor.rtl_alt_m(self.params)
             self._rtl = _Nav("rtl", -1, (hx, hy, hz), altitude=max(z, hz + rtl_alt),
                              phase="climb")
             if self.state.on_ground or math.hypot(hx - x, hy - y) < 1.0:
@@ -411,7 +398,7 @@ class Autopilot:
     def _acceptance_m(self, item: Item) -> float:
         if item.param2 > 0 and item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
             return item.param2
-        return self.params["NAV_ACC_RAD"] if self.px4 else self.params["WPNAV_RADIUS"] / 100.0
+        return self.flavor.acceptance_m(self.params)
 
     def _item_position(self, item: Item) -> tuple[float, float, float]:
         x, y, z = (float(v) for v in self.state.position_enu)
@@ -476,9 +463,8 @@ class Autopilot:
 
     def _item_yaw(self, item: Item) -> float | None:
         yaw_deg = item.param4
-        # ArduPilot ignores it (WP_YAW_BEHAVIOR: face the next waypoint).
         if item.command != mavlink.MAV_CMD_NAV_WAYPOINT or not math.isfinite(yaw_deg) \
-                or not self.px4:
+                or not self.flavor.follows_item_yaw:
             return None
         return wrap_angle(math.pi / 2 - math.radians(yaw_deg))
 
@@ -497,9 +483,8 @@ class Autopilot:
         x, y, z = (float(v) for v in self.state.position_enu)
         ground = self.state.on_ground
         if ground and nav.kind not in ("takeoff", "land") and not self._landing_done:
-            if not self.px4:
-                return HOLD_COMMAND  # ArduPilot leaves the ground only with a takeoff item
-            # PX4 climbs by itself before the first leg.
+            if not self.flavor.mission_climbs_by_itself:
+                return HOLD_COMMAND  # it leaves the ground only with a takeoff item
             if self._takeoff_z is None:
                 self._takeoff_z = self._home_z() + self._default_takeoff_alt()
         if self._takeoff_z is not None and nav.kind != "takeoff":
@@ -596,8 +581,8 @@ class Autopilot:
 
     def _nav_reached(self, nav: _Nav) -> None:
         self._send(self.mav.mission_item_reached_encode(nav.seq), None)
-        if self.px4:
-            self._reached_repeat = (nav.seq, 9, self.t + 1.0)  # PX4 repeats it, up to 10 times
+        if self.flavor.reached_repeats:
+            self._reached_repeat = (nav.seq, self.flavor.reached_repeats, self.t + 1.0)
         self._hold_here()
         if nav.kind == "goto" and nav.target is not None:
             self._hold_point = nav.target  # loiter at the item, not where it was accepted
@@ -620,14 +605,14 @@ class Autopilot:
             return
         if self._hold_point is None:
             self._hold_here()
-        if self.px4:
-            self.statustext(mavlink.MAV_SEVERITY_INFO, "Mission finished, loitering")
+        if self.flavor.mission_finished_text is not None:
+            self.statustext(mavlink.MAV_SEVERITY_INFO, self.flavor.mission_finished_text)
             self.mode = self.flavor.hold_mode
 
     def _mission_changed(self, mission_type: int) -> None:
         if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
             return
-        self._mission_ready_t = self.t + (1.0 if self.px4 else 0.0)
+        self._mission_ready_t = self.t + self.flavor.mission_activation_s
         self.mission_seq = self._first_seq()
         self._nav = None
         self._jumps_done.clear()
@@ -674,8 +659,8 @@ class Autopilot:
             self.estimator_ready = True
             if self.home_enu is None:
                 self._set_home(tuple(float(v) for v in self.state.position_enu))
-            if not self.px4:
-                self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+            if self.flavor.estimator_ready_text is not None:
+                self.statustext(mavlink.MAV_SEVERITY_INFO, self.flavor.estimator_ready_text)
         if self._reached_repeat is not None and self.t >= self._reached_repeat[2]:
             seq, left, _ = self._reached_repeat
             self._send(self.mav.mission_item_reached_encode(seq), None)
@@ -713,33 +698,24 @@ class Autopilot:
             self._mission_complete()
 
     def _auto_disarm(self) -> None:
-        elapsed = self.t - self._ground_since
-        if self.px4:
-            limit = self.params["COM_DISARM_LAND" if self._flew_since_arm else "COM_DISARM_PRFLT"]
-            if limit > 0 and elapsed >= limit:
-                self._disarm("landed" if self._flew_since_arm else "auto preflight disarming")
-            return
-        if self._flew_since_arm and self._landing_done and (
-                self.behaviour in (LAND, RTL, MISSION)):
-            if elapsed >= 1.0:
-                self._disarm("landed")
-            return
-        limit = self.params["DISARM_DELAY"]
-        if limit > 0 and elapsed >= limit:
-            self._disarm("auto disarm")
+        reason = self.flavor.auto_disarm_reason(self.params, self.t - self._ground_since,
+                                                self._flew_since_arm, self._landing_done,
+                                                self.behaviour)
+        if reason is not None:
+            self._disarm(reason)
 
     def _failsafes(self) -> None:
-        if self.px4 and self.behaviour == OFFBOARD:
+        offboard_loss = self.flavor.offboard_loss(self.params) \
+            if self.behaviour == OFFBOARD else None
+        if offboard_loss is not None:
+            timeout, action = offboard_loss
             last = self._last_setpoint_t
-            if last is None or self.t - last > self.params["COM_OF_LOSS_T"]:
-                action = PX4_OBL_ACTIONS.get(int(self.params["COM_OBL_RC_ACT"]), "hold")
+            if last is None or self.t - last > timeout:
                 self._failsafe_action("offboard", action, "offboard control lost")
         if self._gcs_heartbeat_t is not None and not self._gcs_lost:
-            timeout = self.params["COM_DL_LOSS_T"] if self.px4 else self.params["FS_GCS_TIMEOUT"]
+            timeout, action = self.flavor.gcs_loss(self.params)
             if self.t - self._gcs_heartbeat_t > timeout:
                 self._gcs_lost = True
-                action = (PX4_DLL_ACTIONS.get(int(self.params["NAV_DLL_ACT"])) if self.px4 else
-                          AP_GCS_ACTIONS.get(int(self.params["FS_GCS_ENABLE"])))
                 if action is not None and not self.state.on_ground and \
                         self.behaviour not in (RTL, LAND):
                     self._failsafe_action("gcs", action, "GCS connection lost")
@@ -767,11 +743,9 @@ class Autopilot:
         if not force:
             reason = None
             if not self.estimator_ready:
-                reason = ("Arming denied: Resolve system health failures first" if self.px4
-                          else "PreArm: Need Position Estimate")
+                reason = self.flavor.arm_no_estimate_text
             elif self.mode in self.flavor.not_armable_modes:
-                reason = "Arming denied: not possible in this mode" if self.px4 \
-                    else "Arm: Mode not armable"
+                reason = self.flavor.arm_mode_text
             elif self.behaviour == MISSION and not self._has_mission():
                 reason = "Arming denied: no valid mission"
             if reason is not None:
@@ -783,8 +757,7 @@ class Autopilot:
         self._ground_since = self.t
         self._set_home(tuple(float(v) for v in self.state.position_enu))
         self._hold_here()
-        self.statustext(mavlink.MAV_SEVERITY_INFO,
-                        "Armed by external command" if self.px4 else "Arming motors")
+        self.statustext(mavlink.MAV_SEVERITY_INFO, self.flavor.armed_text)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _disarm(self, reason: str, force: bool = True) -> int:
@@ -800,15 +773,13 @@ class Autopilot:
         self._rtl = None
         self._nav = None
         self._hold_point = None
-        if not self.px4 and self.mission_state in (mavlink.MISSION_STATE_COMPLETE,
-                                                   mavlink.MISSION_STATE_ACTIVE) \
-                and self._landing_done:
-            # ArduPilot rewinds its mission to the first item after landing.
+        if self.flavor.rewinds_mission_after_landing and self._landing_done and \
+                self.mission_state in (mavlink.MISSION_STATE_COMPLETE,
+                                       mavlink.MISSION_STATE_ACTIVE):
             self.mission_seq = self._first_seq()
             self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
             self._jumps_done.clear()
-        self.statustext(mavlink.MAV_SEVERITY_INFO, f"Disarmed ({reason})" if self.px4
-                        else f"Disarming motors ({reason})")
+        self.statustext(mavlink.MAV_SEVERITY_INFO, self.flavor.disarmed_text.format(reason))
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _mode_allowed(self, mode: str) -> str | None:
@@ -816,11 +787,11 @@ class Autopilot:
         behaviour = self.flavor.behaviour(mode)
         if behaviour != MANUAL and not self.estimator_ready:
             return "no position estimate"
-        if behaviour == MANUAL and self.px4 and self.armed:
+        if behaviour == MANUAL and self.flavor.manual_refused_when_armed and self.armed:
             return "no RC: position control modes are not available while armed"
-        if behaviour == OFFBOARD and self.px4 and (
-                self._last_setpoint_t is None or
-                self.t - self._last_setpoint_t > self.params["COM_OF_LOSS_T"]):
+        offboard_loss = self.flavor.offboard_loss(self.params) if behaviour == OFFBOARD else None
+        if offboard_loss is not None and (self._last_setpoint_t is None or
+                                          self.t - self._last_setpoint_t > offboard_loss[0]):
             return "no offboard setpoints"
         if behaviour == MISSION and not self._has_mission():
             return "no mission"
@@ -853,7 +824,7 @@ class Autopilot:
             self._land = None
         if behaviour != TAKEOFF:
             self._takeoff_z = None
-        if behaviour == OFFBOARD and not self.px4:
+        if behaviour == OFFBOARD and self.flavor.offboard_holds_on_entry:
             self._setpoint = _Setpoint(self._hold_point, None, None, None, self.t)
         if behaviour == MISSION:
             self._restart_mission_if_done()
@@ -921,7 +892,7 @@ class Autopilot:
             self._on_global_setpoint(msg)
         elif kind.startswith("PARAM_"):
             if self.params.handle(msg, origin, self.mav, self._send):
-                self.vparams = self._vehicle_params()
+                self.vparams = self.flavor.vehicle_limits(self.params, self.settings.vehicle)
         elif kind == "MISSION_SET_CURRENT":
             self._set_mission_current(msg.seq)
         elif kind.startswith("MISSION_"):
@@ -968,22 +939,17 @@ class Autopilot:
     def _cmd_takeoff(self, p: list[float], frame: int, origin: Any) -> int:
         if not self.estimator_ready:
             return self.flavor.mode_rejected_result
-        alt = p[6]
-        if self.px4:
-            home_z = self._home_z()
-            z = home_z + self._default_takeoff_alt()
-            if math.isfinite(alt):
-                requested = self.geo.to_enu(*self._global_now()[:2], alt)[2]
-                if requested > home_z + 0.5:
-                    z = requested
+        z = self.flavor.takeoff_z(p[6], self._home_z(),
+                                  lambda amsl: self.geo.to_enu(*self._global_now()[:2], amsl)[2],
+                                  self.params)
+        if self.flavor.takeoff_mode is None:  # a climb within GUIDED, armed, from the ground
+            if self.mode != self.flavor.offboard_mode or not self.armed or \
+                    not self.state.on_ground or z is None:
+                return mavlink.MAV_RESULT_FAILED
+            self._hold_here()
+        else:
             self._enter_mode(self.flavor.takeoff_mode)
-            self._takeoff_z = z
-            return mavlink.MAV_RESULT_ACCEPTED
-        if self.mode != "GUIDED" or not self.armed or not self.state.on_ground \
-                or not math.isfinite(alt) or alt <= 0:
-            return mavlink.MAV_RESULT_FAILED
-        self._hold_here()
-        self._takeoff_z = self._home_z() + alt
+        self._takeoff_z = z
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_land(self, p: list[float], frame: int, origin: Any) -> int:
@@ -998,16 +964,14 @@ class Autopilot:
         return self.set_mode(self.flavor.mode_from_command(p[1], p[2]))
 
     def _cmd_mission_start(self, p: list[float], frame: int, origin: Any) -> int:
-        if not self._has_mission():
-            return mavlink.MAV_RESULT_DENIED if self.px4 else mavlink.MAV_RESULT_FAILED
-        if self.px4 and self.t < self._mission_ready_t:
-            return mavlink.MAV_RESULT_DENIED  # PX4 has not activated the new mission yet
-        if not self.px4 and not self.armed:
+        if not self._has_mission() or self.t < self._mission_ready_t:  # or not activated yet
+            return self.flavor.command_denied_result
+        if not self.armed and not self.flavor.mission_start_arms:
             return mavlink.MAV_RESULT_FAILED
         first = p[0]
         if math.isfinite(first) and first > 0 and first < len(self._mission_items()):
             self._set_mission_current(int(first))
-        if self.px4 and not self.armed:
+        if not self.armed:
             why = self._mode_allowed(self.flavor.mission_mode)
             if why is not None:
                 return self.flavor.mode_rejected_result
@@ -1104,7 +1068,7 @@ class Autopilot:
 
     def _cmd_reposition(self, p: list[float], frame: int, origin: Any) -> int:
         if not self.armed or self.state.on_ground:
-            return mavlink.MAV_RESULT_DENIED if self.px4 else mavlink.MAV_RESULT_FAILED
+            return self.flavor.command_denied_result
         x, y, z = (float(v) for v in self.state.position_enu)
         lat, lon, alt = p[4], p[5], p[6]
         if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
@@ -1115,23 +1079,20 @@ class Autopilot:
             z = self._home_z() + alt if relative else alt - self.geo.alt_m
         yaw = None if not math.isfinite(p[3]) else wrap_angle(math.pi / 2 - p[3])
         change_mode = math.isfinite(p[1]) and int(p[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-        if self.px4:
-            if change_mode or self.behaviour == HOLD:
-                self._enter_mode(self.flavor.hold_mode)
-                self._hold_point = (x, y, z)
-                self._hold_yaw = self.state.yaw_rad if yaw is None else yaw
-                return mavlink.MAV_RESULT_ACCEPTED
-            return mavlink.MAV_RESULT_DENIED
-        if self.mode != "GUIDED":
+        if self.mode != self.flavor.reposition_mode:
             if not change_mode:
-                return mavlink.MAV_RESULT_FAILED
-            self._enter_mode("GUIDED")
-        self._setpoint = _Setpoint((x, y, z), None, yaw, None, self.t)
+                return self.flavor.command_denied_result
+            self._enter_mode(self.flavor.reposition_mode)
+        if self.behaviour == OFFBOARD:  # a GUIDED position target
+            self._setpoint = _Setpoint((x, y, z), None, yaw, None, self.t)
+        else:  # the loiter point moves
+            self._hold_point = (x, y, z)
+            self._hold_yaw = self.state.yaw_rad if yaw is None else yaw
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_pause_continue(self, p: list[float], frame: int, origin: Any) -> int:
         if p[0] == 0.0:
-            return self.set_mode(self.flavor.hold_mode if self.px4 else "BRAKE")
+            return self.set_mode(self.flavor.pause_mode)
         if p[0] == 1.0:
             return self.set_mode(self.flavor.mission_mode)
         return mavlink.MAV_RESULT_DENIED
@@ -1157,9 +1118,9 @@ class Autopilot:
 
     # -- setpoints ----------------------------------------------------------------------
     def _accepts_setpoints(self) -> bool:
-        if self.px4:
-            return True  # stored in any mode: OFFBOARD needs them before the switch
-        return self.mode == "GUIDED" and self.armed and not self.state.on_ground
+        if self.flavor.setpoints_in_any_mode:
+            return True
+        return self.mode == self.flavor.offboard_mode and self.armed and not self.state.on_ground
 
     def _store_setpoint(self, position: tuple | None, velocity: tuple | None, mask: int,
                         yaw_ned: float, yaw_rate_ned: float) -> None:
@@ -1171,7 +1132,7 @@ class Autopilot:
             yaw_rate = -yaw_rate_ned
         self._setpoint = _Setpoint(position, velocity, yaw, yaw_rate, self.t)
         self._last_setpoint_t = self.t
-        if not self.px4:
+        if self.flavor.takeoff_mode is None:  # a setpoint ends a GUIDED takeoff
             self._takeoff_z = None
 
     def _on_local_setpoint(self, msg: Any) -> None:
@@ -1240,32 +1201,6 @@ class Autopilot:
                 state.due.pop(msg_id, None)
 
     # ==================================================================================
-    # Parameters -> vehicle limits
-    # ==================================================================================
-    def _params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
-        yaw_deg = math.degrees(v.max_yaw_rate_rad_s)
-        if self.flavor.name == "px4":
-            return {"MPC_XY_VEL_MAX": v.max_speed_m_s,
-                    "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
-                    "MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s,
-                    "MPC_ACC_HOR": v.max_accel_m_s2, "MPC_YAWRAUTO_MAX": yaw_deg}
-        return {"WPNAV_SPEED": 100 * min(5.0, v.max_speed_m_s),
-                "WPNAV_SPEED_UP": 100 * v.max_climb_m_s, "WPNAV_SPEED_DN": 100 * v.max_descent_m_s,
-                "WPNAV_ACCEL": 100 * v.max_accel_m_s2, "ATC_RATE_Y_MAX": yaw_deg}
-
-    def _vehicle_params(self) -> VehicleParams:
-        p, base = self.params, self.settings.vehicle
-        if self.px4:
-            return with_limits(
-                base, max_speed_m_s=p["MPC_XY_VEL_MAX"], max_climb_m_s=p["MPC_Z_VEL_MAX_UP"],
-                max_descent_m_s=p["MPC_Z_VEL_MAX_DN"], max_accel_m_s2=p["MPC_ACC_HOR"],
-                max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]))
-        return with_limits(
-            base, max_climb_m_s=p["WPNAV_SPEED_UP"] / 100, max_descent_m_s=p["WPNAV_SPEED_DN"] / 100,
-            max_accel_m_s2=p["WPNAV_ACCEL"] / 100,
-            max_yaw_rate_rad_s=math.radians(p["ATC_RATE_Y_MAX"]))
-
-    # ==================================================================================
     # Outgoing messages
     # ==================================================================================
     def statustext(self, severity: int, text: str) -> None:
@@ -1274,8 +1209,9 @@ class Autopilot:
         del self.statustexts[:-100]
         msg = self.mav.statustext_encode(severity, text.encode()[:50])
         for link, state in self.links.items():
-            if not self.px4 or (state.gcs_heartbeat_t is not None and
-                                self.t - state.gcs_heartbeat_t <= STATUSTEXT_WINDOW_S):
+            window = self.flavor.statustext_window_s
+            if window is None or (state.gcs_heartbeat_t is not None and
+                                  self.t - state.gcs_heartbeat_t <= window):
                 self._send(msg, link)
 
     def _send_mission_current(self, dest: Any) -> None:
@@ -1312,7 +1248,7 @@ class Autopilot:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.behaviour in (MISSION, RTL, LAND, TAKEOFF):
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if not self.px4 or self.behaviour == MANUAL:
+        if self.flavor.manual_input_in_every_mode or self.behaviour == MANUAL:
             base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -1320,7 +1256,7 @@ class Autopilot:
             status = mavlink.MAV_STATE_CRITICAL
         elif self.armed:
             status = mavlink.MAV_STATE_ACTIVE
-        elif self.px4 and not self.estimator_ready:
+        elif self.flavor.boot_state_until_ready and not self.estimator_ready:
             status = mavlink.MAV_STATE_BOOT
         else:
             status = mavlink.MAV_STATE_STANDBY
@@ -1389,7 +1325,7 @@ class Autopilot:
     def _global_position_int(self) -> Any:
         vx, vy, vz = self.state.velocity_enu
         hdg = int(math.degrees(wrap_angle(math.pi / 2 - self.state.yaw_rad)) * 100) % 36000
-        if not self.px4 and not self.estimator_ready:
+        if self.flavor.zero_position_until_ready and not self.estimator_ready:
             return self.mav.global_position_int_encode(self._time_boot_ms(), 0, 0, 0, 0,
                                                        0, 0, 0, hdg)
         lat, lon, alt = self._global_now()
@@ -1451,7 +1387,7 @@ class Autopilot:
             self._mission_total_shown = self._mission_total()
         total = self._mission_total_shown
         if total == 0:
-            total = 65535 if self.px4 else 0
+            total = self.flavor.no_mission_total
         mission_mode = 1 if self.behaviour == MISSION else 2
         return self.mav.mission_current_encode(self.mission_seq, total, self.mission_state,
                                                mission_mode)
@@ -1467,11 +1403,10 @@ class Autopilot:
                                                  int(self.t * 1e6))
 
     def _autopilot_version(self) -> Any:
-        version = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.px4 else \
-            (4 << 24) | (6 << 16) | (0 << 8) | 255
+        f = self.flavor
         return self.mav.autopilot_version_encode(
-            self.flavor.capabilities, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-            0x26AC if self.px4 else 0x1209, 0x0011 if self.px4 else 0x5740, 0x51715A0000 + self.sysid)
+            f.capabilities, f.firmware_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            f.vendor_id, f.product_id, 0x51715A0000 + self.sysid)
 
     _BUILDERS: dict[int, Callable[[Autopilot], Any]] = {
         mavlink.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,

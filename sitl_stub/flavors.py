@@ -1,14 +1,23 @@
 """What differs between the PX4 and ArduPilot Copter flavors: mode numbering, parameters,
-default telemetry, protocol details. Data only; the behaviour lives in autopilot.py.
+default telemetry, protocol details, and the policies where the two autopilots behave
+differently. The rest of the stub asks its flavor instead of testing which autopilot it is.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .vehicle import VehicleParams, with_limits
+
+if TYPE_CHECKING:
+    from .params import ParamStore
 
 # Behaviours the autopilot implements; each flavor's modes map onto one of them.
 HOLD, TAKEOFF, MISSION, RTL, LAND, OFFBOARD, MANUAL = (
@@ -47,7 +56,6 @@ DATA_STREAM_GROUPS = {
 DATA_STREAM_GROUPS[mavlink.MAV_DATA_STREAM_ALL] = tuple(
     m for group in DATA_STREAM_GROUPS.values() for m in group)
 
-
 @dataclass(frozen=True)
 class ParamSpec:
     """One parameter: its default, whether it is an integer, and its valid range."""
@@ -64,96 +72,9 @@ def _int(name: str, default: int, lo: float, hi: float, mav_type: int) -> ParamS
     return ParamSpec(name, float(default), True, lo, hi, mav_type)
 
 
-@dataclass(frozen=True)
-class Flavor:
-    """One autopilot's conventions."""
-
-    name: str
-    autopilot: int
-    modes: dict[str, tuple[int, str]]
-    """Mode name -> (custom_mode, behaviour)."""
-    boot_mode: str
-    hold_mode: str
-    offboard_mode: str
-    mission_mode: str
-    rtl_mode: str
-    land_mode: str
-    takeoff_mode: str | None
-    params: tuple[ParamSpec, ...]
-    default_streams_hz: dict[int, float]
-    """Sent on every link without being asked."""
-    estimator_delay_s: float
-    """Seconds after boot until GPS and position estimate are usable (arming possible)."""
-    mode_rejected_result: int
-    arm_rejected_result: int
-    set_mode_ack_command: int
-    """COMMAND_ACK.command answering a SET_MODE message."""
-    home_at_seq0: bool
-    legacy_requests_only: bool
-    """True: always MISSION_REQUEST; False: MISSION_REQUEST_INT after the first ITEM_INT."""
-    not_armable_modes: frozenset[str] = field(default_factory=frozenset)
-    offboard_frames: frozenset[int] = field(default_factory=frozenset)
-    capabilities: int = 0
-
-    def custom_mode(self, mode: str) -> int:
-        return self.modes[mode][0]
-
-    def behaviour(self, mode: str) -> str:
-        return self.modes[mode][1]
-
-    def mode_from_custom(self, custom_mode: int) -> str | None:
-        """Mode name of a full custom_mode (HEARTBEAT / SET_MODE encoding)."""
-        if self.name == "px4":
-            return self._px4_mode((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
-        for name, (number, _) in self.modes.items():
-            if number == custom_mode:
-                return name
-        return None
-
-    def mode_from_command(self, param2: float, param3: float) -> str | None:
-        """Mode name of MAV_CMD_DO_SET_MODE's custom mode / sub mode parameters."""
-        if not math.isfinite(param2):
-            return None
-        if self.name == "px4":
-            sub = int(param3) if math.isfinite(param3) else 0
-            return self._px4_mode(int(param2), sub)
-        return self.mode_from_custom(int(param2))
-
-    def _px4_mode(self, main: int, sub: int) -> str | None:
-        for name, (number, _) in self.modes.items():
-            m, s = (number >> 16) & 0xFF, (number >> 24) & 0xFF
-            if m == main and (main != PX4_MAIN_AUTO or s == sub or (sub == 0 and s == 3)):
-                return name
-        return None
-
-    def encode_param(self, spec: ParamSpec, value: float) -> float:
-        """PARAM_VALUE.param_value: PX4 sends integers bytewise, ArduPilot casts them."""
-        if spec.integer and self.name == "px4":
-            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return float(value)
-
-    def decode_param(self, spec: ParamSpec, raw: float, raw_type: int) -> float:
-        if spec.integer and self.name == "px4" and raw_type in _INT_TYPES:
-            return float(struct.unpack("<i", struct.pack("<f", raw))[0])
-        return float(raw)
-
-
 _INT_TYPES = {mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16,
               mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT8,
               mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_UINT32}
-
-PX4_MAIN_AUTO = 4
-
-
-def _px4(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
-
-# PX4 NAV_DLL_ACT / COM_OBL_RC_ACT values used by the stub (PX4's numbering).
-PX4_DLL_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land"}
-PX4_OBL_ACTIONS = {0: "hold", 1: "hold", 2: "hold", 3: "rtl", 4: "land", 5: "hold", 7: "disarm"}
-# ArduPilot FS_GCS_ENABLE values (1 RTL, 5 land; 0 disabled).
-AP_GCS_ACTIONS = {0: None, 1: "rtl", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land", 6: "land"}
 
 _CAPS_COMMON = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -163,29 +84,204 @@ _CAPS_COMMON = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 
-PX4 = Flavor(
-    name="px4",
-    autopilot=mavlink.MAV_AUTOPILOT_PX4,
-    modes={
-        "MANUAL": (_px4(1), MANUAL),
-        "ALTCTL": (_px4(2), MANUAL),
-        "POSCTL": (_px4(3), MANUAL),
-        "AUTO.TAKEOFF": (_px4(4, 2), TAKEOFF),
-        "AUTO.LOITER": (_px4(4, 3), HOLD),
-        "AUTO.MISSION": (_px4(4, 4), MISSION),
-        "AUTO.RTL": (_px4(4, 5), RTL),
-        "AUTO.LAND": (_px4(4, 6), LAND),
-        "OFFBOARD": (_px4(6), OFFBOARD),
-        "STABILIZED": (_px4(7), MANUAL),
-    },
-    boot_mode="AUTO.LOITER",
-    hold_mode="AUTO.LOITER",
-    offboard_mode="OFFBOARD",
-    mission_mode="AUTO.MISSION",
-    rtl_mode="AUTO.RTL",
-    land_mode="AUTO.LAND",
-    takeoff_mode="AUTO.TAKEOFF",
-    params=(
+
+def _px4_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+_PX4_MAIN_AUTO = 4
+# PX4 NAV_DLL_ACT / COM_OBL_RC_ACT values the stub implements (PX4's numbering).
+_PX4_DLL_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land"}
+_PX4_OBL_ACTIONS = {0: "hold", 1: "hold", 2: "hold", 3: "rtl", 4: "land", 5: "hold", 7: "disarm"}
+# ArduPilot FS_GCS_ENABLE values (1 RTL, 5 land; 0 disabled).
+_AP_GCS_ACTIONS = {0: None, 1: "rtl", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land", 6: "land"}
+
+
+class Flavor(ABC):
+    """One autopilot's conventions and policies (class attributes, shared by all vehicles)."""
+
+    name: ClassVar[str]
+    autopilot: ClassVar[int]
+    modes: ClassVar[dict[str, tuple[int, str]]]
+    """Mode name -> (custom_mode, behaviour)."""
+    boot_mode: ClassVar[str]
+    hold_mode: ClassVar[str]
+    offboard_mode: ClassVar[str]
+    mission_mode: ClassVar[str]
+    rtl_mode: ClassVar[str]
+    land_mode: ClassVar[str]
+    takeoff_mode: ClassVar[str | None]
+    """None: MAV_CMD_NAV_TAKEOFF climbs within the offboard (GUIDED) mode, armed and on the
+    ground, until a setpoint comes."""
+    pause_mode: ClassVar[str]
+    """Where MAV_CMD_DO_PAUSE_CONTINUE 0 goes."""
+    reposition_mode: ClassVar[str]
+    """Where MAV_CMD_DO_REPOSITION flies (with CHANGE_MODE, else only when already there)."""
+    not_armable_modes: ClassVar[frozenset[str]]
+    params: ClassVar[tuple[ParamSpec, ...]]
+    default_streams_hz: ClassVar[dict[int, float]]
+    """Sent on every link without being asked."""
+    estimator_delay_s: ClassVar[float]
+    """Seconds after boot until GPS and position estimate are usable (arming possible)."""
+    mode_rejected_result: ClassVar[int]
+    arm_rejected_result: ClassVar[int]
+    command_denied_result: ClassVar[int]
+    """MISSION_START without a mission, DO_REPOSITION on the ground and the like."""
+    set_mode_ack_command: ClassVar[int]
+    """COMMAND_ACK.command answering a SET_MODE message."""
+    home_at_seq0: ClassVar[bool]
+    float_frames_on_readback: ClassVar[bool]
+    """Items read back in the float frames (GLOBAL_RELATIVE_ALT = 3) even as MISSION_ITEM_INT."""
+    legacy_requests_only: ClassVar[bool]
+    """True: always MISSION_REQUEST; False: MISSION_REQUEST_INT after the first ITEM_INT."""
+    mission_activation_s: ClassVar[float]
+    """Delay between a mission's ACK and MISSION_CURRENT (and MISSION_START) knowing it."""
+    no_mission_total: ClassVar[int]
+    """MISSION_CURRENT.total without a mission."""
+    reached_repeats: ClassVar[int]
+    """MISSION_ITEM_REACHED sent again once a second this many times."""
+    mission_finished_text: ClassVar[str | None]
+    """Said at the end of a mission not ending in a landing, then it holds in hold_mode;
+    None: it hovers on in the mission mode."""
+    mission_climbs_by_itself: ClassVar[bool]
+    """A mission started on the ground climbs to the takeoff altitude before its first leg;
+    False: it stays on the ground without a takeoff item."""
+    follows_item_yaw: ClassVar[bool]
+    """NAV_WAYPOINT param4 sets the heading; False: it faces the next waypoint."""
+    rewinds_mission_after_landing: ClassVar[bool]
+    mission_start_arms: ClassVar[bool]
+    """MAV_CMD_MISSION_START while disarmed arms and flies; False: it fails."""
+    setpoints_in_any_mode: ClassVar[bool]
+    """Setpoints are stored in any mode (OFFBOARD needs them before the switch); False: only in
+    the offboard mode, armed and in the air."""
+    offboard_frames: ClassVar[frozenset[int]]
+    offboard_holds_on_entry: ClassVar[bool]
+    """Entering the offboard mode holds position until a setpoint comes."""
+    faces_travel_without_yaw: ClassVar[bool]
+    """Offboard setpoints that ignore yaw turn it towards the direction of travel."""
+    manual_refused_when_armed: ClassVar[bool]
+    """No RC: the manual (position control) modes are refused while armed."""
+    statustext_window_s: ClassVar[float | None]
+    """STATUSTEXT only to links that sent a GCS HEARTBEAT within this time; None: to all."""
+    estimator_ready_text: ClassVar[str | None]
+    boot_state_until_ready: ClassVar[bool]
+    """HEARTBEAT system_status BOOT (not STANDBY) until the estimator is ready."""
+    manual_input_in_every_mode: ClassVar[bool]
+    """HEARTBEAT MANUAL_INPUT_ENABLED in every mode, not only the manual ones."""
+    zero_position_until_ready: ClassVar[bool]
+    """GLOBAL_POSITION_INT reads lat = lon = 0 until the estimator is ready."""
+    arm_no_estimate_text: ClassVar[str]
+    arm_mode_text: ClassVar[str]
+    armed_text: ClassVar[str]
+    disarmed_text: ClassVar[str]
+    """A format with the reason."""
+    capabilities: ClassVar[int]
+    firmware_version: ClassVar[int]
+    vendor_id: ClassVar[int]
+    product_id: ClassVar[int]
+
+    def custom_mode(self, mode: str) -> int:
+        return self.modes[mode][0]
+
+    def behaviour(self, mode: str) -> str:
+        return self.modes[mode][1]
+
+    def mode_from_custom(self, custom_mode: int) -> str | None:
+        """Mode name of a full custom_mode (HEARTBEAT / SET_MODE encoding)."""
+        for name, (number, _) in self.modes.items():
+            if number == custom_mode:
+                return name
+        return None
+
+    def mode_from_command(self, param2: float, param3: float) -> str | None:
+        """Mode name of MAV_CMD_DO_SET_MODE's custom mode / sub mode parameters."""
+        if not math.isfinite(param2):
+            return None
+        return self.mode_from_custom(int(param2))
+
+    def encode_param(self, spec: ParamSpec, value: float) -> float:
+        """PARAM_VALUE.param_value of a value."""
+        return float(value)
+
+    def decode_param(self, spec: ParamSpec, raw: float, raw_type: int) -> float:
+        return float(raw)
+
+    @abstractmethod
+    def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
+        """Boot values of the parameters that set the vehicle's limits."""
+
+    @abstractmethod
+    def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        """The vehicle's limits as the parameters set them."""
+
+    @abstractmethod
+    def cruise_m_s(self, p: ParamStore) -> float:
+        """Horizontal speed of missions and goto legs."""
+
+    @abstractmethod
+    def default_takeoff_alt_m(self, p: ParamStore) -> float:
+        """Climb of a takeoff mode entered without an altitude, and of a mission's own climb."""
+
+    @abstractmethod
+    def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
+                  p: ParamStore) -> float | None:
+        """Target z of MAV_CMD_NAV_TAKEOFF with param7 `requested`; None: refused."""
+
+    @abstractmethod
+    def land_speeds_m_s(self, p: ParamStore) -> tuple[float, float]:
+        """Descent speed (below 10 m, above) of a landing."""
+
+    @abstractmethod
+    def rtl_alt_m(self, p: ParamStore) -> float:
+        """Return altitude above home."""
+
+    @abstractmethod
+    def acceptance_m(self, p: ParamStore) -> float:
+        """Waypoint acceptance radius unless the item gives one."""
+
+    @abstractmethod
+    def velocity_hold_s(self, p: ParamStore) -> float | None:
+        """How long a velocity setpoint holds before it stops; None: until the next one."""
+
+    @abstractmethod
+    def offboard_loss(self, p: ParamStore) -> tuple[float, str] | None:
+        """(timeout, action) of the offboard failsafe when setpoints stop; None: none."""
+
+    @abstractmethod
+    def gcs_loss(self, p: ParamStore) -> tuple[float, str | None]:
+        """(timeout, action or None) of the ground-station heartbeat failsafe."""
+
+    @abstractmethod
+    def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
+                           behaviour: str) -> str | None:
+        """Why it disarms by itself after `on_ground_s` on the ground (None: not yet).
+        flew: it left the ground since arming; landed: that flight ended in a landing."""
+
+
+class Px4(Flavor):
+    name = "px4"
+    autopilot = mavlink.MAV_AUTOPILOT_PX4
+    modes = {
+        "MANUAL": (_px4_mode(1), MANUAL),
+        "ALTCTL": (_px4_mode(2), MANUAL),
+        "POSCTL": (_px4_mode(3), MANUAL),
+        "AUTO.TAKEOFF": (_px4_mode(4, 2), TAKEOFF),
+        "AUTO.LOITER": (_px4_mode(4, 3), HOLD),
+        "AUTO.MISSION": (_px4_mode(4, 4), MISSION),
+        "AUTO.RTL": (_px4_mode(4, 5), RTL),
+        "AUTO.LAND": (_px4_mode(4, 6), LAND),
+        "OFFBOARD": (_px4_mode(6), OFFBOARD),
+        "STABILIZED": (_px4_mode(7), MANUAL),
+    }
+    boot_mode = hold_mode = pause_mode = reposition_mode = "AUTO.LOITER"
+    offboard_mode = "OFFBOARD"
+    mission_mode = "AUTO.MISSION"
+    rtl_mode = "AUTO.RTL"
+    land_mode = "AUTO.LAND"
+    takeoff_mode = "AUTO.TAKEOFF"
+    not_armable_modes = frozenset({"AUTO.RTL", "AUTO.LAND", "MANUAL", "ALTCTL", "POSCTL",
+                                   "STABILIZED"})
+    params = (
         ParamSpec("MPC_XY_VEL_MAX", 12.0, minimum=0.5, maximum=20.0),
         ParamSpec("MPC_XY_CRUISE", 5.0, minimum=0.5, maximum=20.0),
         ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.5, maximum=8.0),
@@ -204,8 +300,8 @@ PX4 = Flavor(
         ParamSpec("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=20.0),
         _int("SYS_HITL", 0, 0, 2, mavlink.MAV_PARAM_TYPE_INT32),
         ParamSpec("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10000.0),  # stored, not enforced
-    ),
-    default_streams_hz={
+    )
+    default_streams_hz = {
         mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 25.0,
         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 25.0,
@@ -216,23 +312,118 @@ PX4 = Flavor(
         mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
         mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
         mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
-    },
-    estimator_delay_s=5.0,
-    mode_rejected_result=mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-    arm_rejected_result=mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-    set_mode_ack_command=mavlink.MAV_CMD_DO_SET_MODE,
-    home_at_seq0=False,
-    legacy_requests_only=False,
-    not_armable_modes=frozenset({"AUTO.RTL", "AUTO.LAND", "MANUAL", "ALTCTL", "POSCTL",
-                                 "STABILIZED"}),
-    offboard_frames=frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED}),
-    capabilities=_CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
-)
+    }
+    estimator_delay_s = 5.0
+    mode_rejected_result = arm_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    command_denied_result = mavlink.MAV_RESULT_DENIED
+    set_mode_ack_command = mavlink.MAV_CMD_DO_SET_MODE
+    home_at_seq0 = float_frames_on_readback = legacy_requests_only = False
+    mission_activation_s = 1.0
+    no_mission_total = 65535
+    reached_repeats = 9  # sent up to 10 times
+    mission_finished_text = "Mission finished, loitering"
+    mission_climbs_by_itself = follows_item_yaw = mission_start_arms = True
+    rewinds_mission_after_landing = False
+    setpoints_in_any_mode = True
+    offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED})
+    offboard_holds_on_entry = faces_travel_without_yaw = False
+    manual_refused_when_armed = True
+    statustext_window_s = 2.5
+    estimator_ready_text = None
+    boot_state_until_ready = True
+    manual_input_in_every_mode = zero_position_until_ready = False
+    arm_no_estimate_text = "Arming denied: Resolve system health failures first"
+    arm_mode_text = "Arming denied: not possible in this mode"
+    armed_text = "Armed by external command"
+    disarmed_text = "Disarmed ({})"
+    capabilities = _CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    firmware_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+    vendor_id, product_id = 0x26AC, 0x0011
 
-ARDUPILOT = Flavor(
-    name="ardupilot",
-    autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-    modes={
+    def mode_from_custom(self, custom_mode: int) -> str | None:
+        return self._mode((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+    def mode_from_command(self, param2: float, param3: float) -> str | None:
+        if not math.isfinite(param2):
+            return None
+        return self._mode(int(param2), int(param3) if math.isfinite(param3) else 0)
+
+    def _mode(self, main: int, sub: int) -> str | None:
+        for name, (number, _) in self.modes.items():
+            m, s = (number >> 16) & 0xFF, (number >> 24) & 0xFF
+            if m == main and (main != _PX4_MAIN_AUTO or s == sub or (sub == 0 and s == 3)):
+                return name
+        return None
+
+    def encode_param(self, spec: ParamSpec, value: float) -> float:
+        """PX4 sends integers bytewise."""
+        if spec.integer:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(value)
+
+    def decode_param(self, spec: ParamSpec, raw: float, raw_type: int) -> float:
+        if spec.integer and raw_type in _INT_TYPES:
+            return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        return float(raw)
+
+    def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
+        return {"MPC_XY_VEL_MAX": v.max_speed_m_s, "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
+                "MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s,
+                "MPC_ACC_HOR": v.max_accel_m_s2,
+                "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
+
+    def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        return with_limits(
+            base, max_speed_m_s=p["MPC_XY_VEL_MAX"], max_climb_m_s=p["MPC_Z_VEL_MAX_UP"],
+            max_descent_m_s=p["MPC_Z_VEL_MAX_DN"], max_accel_m_s2=p["MPC_ACC_HOR"],
+            max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]))
+
+    def cruise_m_s(self, p: ParamStore) -> float:
+        return p["MPC_XY_CRUISE"]
+
+    def default_takeoff_alt_m(self, p: ParamStore) -> float:
+        return p["MIS_TAKEOFF_ALT"]
+
+    def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
+                  p: ParamStore) -> float | None:
+        """param7 is AMSL; NaN or not above home: MIS_TAKEOFF_ALT above home."""
+        z = home_z + p["MIS_TAKEOFF_ALT"]
+        if math.isfinite(requested):
+            requested_z = amsl_to_z(requested)
+            if requested_z > home_z + 0.5:
+                z = requested_z
+        return z
+
+    def land_speeds_m_s(self, p: ParamStore) -> tuple[float, float]:
+        return p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"]
+
+    def rtl_alt_m(self, p: ParamStore) -> float:
+        return p["RTL_RETURN_ALT"]
+
+    def acceptance_m(self, p: ParamStore) -> float:
+        return p["NAV_ACC_RAD"]
+
+    def velocity_hold_s(self, p: ParamStore) -> float | None:
+        return None  # the offboard failsafe handles setpoints that stop
+
+    def offboard_loss(self, p: ParamStore) -> tuple[float, str] | None:
+        return p["COM_OF_LOSS_T"], _PX4_OBL_ACTIONS.get(int(p["COM_OBL_RC_ACT"]), "hold")
+
+    def gcs_loss(self, p: ParamStore) -> tuple[float, str | None]:
+        return p["COM_DL_LOSS_T"], _PX4_DLL_ACTIONS.get(int(p["NAV_DLL_ACT"]))
+
+    def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
+                           behaviour: str) -> str | None:
+        limit = p["COM_DISARM_LAND" if flew else "COM_DISARM_PRFLT"]
+        if limit > 0 and on_ground_s >= limit:
+            return "landed" if flew else "auto preflight disarming"
+        return None
+
+
+class ArduPilot(Flavor):
+    name = "ardupilot"
+    autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    modes = {
         "STABILIZE": (0, MANUAL),
         "ALT_HOLD": (2, MANUAL),
         "AUTO": (3, MISSION),
@@ -242,15 +433,17 @@ ARDUPILOT = Flavor(
         "LAND": (9, LAND),
         "POSHOLD": (16, HOLD),
         "BRAKE": (17, HOLD),
-    },
-    boot_mode="STABILIZE",
-    hold_mode="LOITER",
-    offboard_mode="GUIDED",
-    mission_mode="AUTO",
-    rtl_mode="RTL",
-    land_mode="LAND",
-    takeoff_mode=None,
-    params=(
+    }
+    boot_mode = "STABILIZE"
+    hold_mode = "LOITER"
+    pause_mode = "BRAKE"
+    offboard_mode = reposition_mode = "GUIDED"
+    mission_mode = "AUTO"
+    rtl_mode = "RTL"
+    land_mode = "LAND"
+    takeoff_mode = None
+    not_armable_modes = frozenset({"AUTO", "RTL", "LAND"})
+    params = (
         ParamSpec("WPNAV_SPEED", 500.0, minimum=20.0, maximum=2000.0),
         ParamSpec("WPNAV_SPEED_UP", 250.0, minimum=10.0, maximum=1000.0),
         ParamSpec("WPNAV_SPEED_DN", 150.0, minimum=10.0, maximum=500.0),
@@ -267,18 +460,88 @@ ARDUPILOT = Flavor(
         ParamSpec("FENCE_ALT_MAX", 100.0, minimum=10.0, maximum=1000.0),
         _int("FENCE_TYPE", 7, 0, 15, mavlink.MAV_PARAM_TYPE_INT8),
         _int("FENCE_ENABLE", 0, 0, 1, mavlink.MAV_PARAM_TYPE_INT8),
-    ),
-    default_streams_hz={},
-    estimator_delay_s=10.0,
-    mode_rejected_result=mavlink.MAV_RESULT_FAILED,
-    arm_rejected_result=mavlink.MAV_RESULT_FAILED,
-    set_mode_ack_command=mavlink.MAVLINK_MSG_ID_SET_MODE,
-    home_at_seq0=True,
-    legacy_requests_only=True,
-    not_armable_modes=frozenset({"AUTO", "RTL", "LAND"}),
-    offboard_frames=frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
-                               mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}),
-    capabilities=_CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
-)
+    )
+    default_streams_hz = {}
+    estimator_delay_s = 10.0
+    mode_rejected_result = arm_rejected_result = mavlink.MAV_RESULT_FAILED
+    command_denied_result = mavlink.MAV_RESULT_FAILED
+    set_mode_ack_command = mavlink.MAVLINK_MSG_ID_SET_MODE
+    home_at_seq0 = float_frames_on_readback = legacy_requests_only = True
+    mission_activation_s = 0.0
+    no_mission_total = 0
+    reached_repeats = 0
+    mission_finished_text = None
+    mission_climbs_by_itself = follows_item_yaw = mission_start_arms = False
+    rewinds_mission_after_landing = True  # to item 1
+    setpoints_in_any_mode = False
+    offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+                                 mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})
+    offboard_holds_on_entry = faces_travel_without_yaw = True
+    manual_refused_when_armed = False
+    statustext_window_s = None
+    estimator_ready_text = "EKF3 IMU0 is using GPS"
+    boot_state_until_ready = False
+    manual_input_in_every_mode = zero_position_until_ready = True
+    arm_no_estimate_text = "PreArm: Need Position Estimate"
+    arm_mode_text = "Arm: Mode not armable"
+    armed_text = "Arming motors"
+    disarmed_text = "Disarming motors ({})"
+    capabilities = _CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    firmware_version = (4 << 24) | (6 << 16) | (0 << 8) | 255
+    vendor_id, product_id = 0x1209, 0x5740
 
-FLAVORS = {"px4": PX4, "ardupilot": ARDUPILOT}
+    def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
+        return {"WPNAV_SPEED": 100 * min(5.0, v.max_speed_m_s),
+                "WPNAV_SPEED_UP": 100 * v.max_climb_m_s,
+                "WPNAV_SPEED_DN": 100 * v.max_descent_m_s,
+                "WPNAV_ACCEL": 100 * v.max_accel_m_s2,
+                "ATC_RATE_Y_MAX": math.degrees(v.max_yaw_rate_rad_s)}
+
+    def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        return with_limits(
+            base, max_climb_m_s=p["WPNAV_SPEED_UP"] / 100,
+            max_descent_m_s=p["WPNAV_SPEED_DN"] / 100, max_accel_m_s2=p["WPNAV_ACCEL"] / 100,
+            max_yaw_rate_rad_s=math.radians(p["ATC_RATE_Y_MAX"]))
+
+    def cruise_m_s(self, p: ParamStore) -> float:
+        return p["WPNAV_SPEED"] / 100.0
+
+    def default_takeoff_alt_m(self, p: ParamStore) -> float:
+        return 2.5
+
+    def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
+                  p: ParamStore) -> float | None:
+        """param7 is above home and required."""
+        if not math.isfinite(requested) or requested <= 0:
+            return None
+        return home_z + requested
+
+    def land_speeds_m_s(self, p: ParamStore) -> tuple[float, float]:
+        return p["LAND_SPEED"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0
+
+    def rtl_alt_m(self, p: ParamStore) -> float:
+        return p["RTL_ALT"] / 100
+
+    def acceptance_m(self, p: ParamStore) -> float:
+        return p["WPNAV_RADIUS"] / 100.0
+
+    def velocity_hold_s(self, p: ParamStore) -> float | None:
+        return p["GUID_TIMEOUT"]
+
+    def offboard_loss(self, p: ParamStore) -> tuple[float, str] | None:
+        return None  # GUIDED stops after GUID_TIMEOUT instead
+
+    def gcs_loss(self, p: ParamStore) -> tuple[float, str | None]:
+        return p["FS_GCS_TIMEOUT"], _AP_GCS_ACTIONS.get(int(p["FS_GCS_ENABLE"]))
+
+    def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
+                           behaviour: str) -> str | None:
+        if flew and landed and behaviour in (LAND, RTL, MISSION):
+            return "landed" if on_ground_s >= 1.0 else None
+        limit = p["DISARM_DELAY"]
+        if limit > 0 and on_ground_s >= limit:
+            return "auto disarm"
+        return None
+
+
+FLAVORS: dict[str, Flavor] = {flavor.name: flavor for flavor in (Px4(), ArduPilot())}

@@ -165,7 +165,7 @@ class MissionServer:
                 self.send(item_message(
                     self.mav, items[msg.seq], kind == "MISSION_REQUEST_INT",
                     (msg.get_srcSystem(), msg.get_srcComponent()),
-                    keep_float_frames=self.flavor.home_at_seq0), origin)
+                    keep_float_frames=self.flavor.float_frames_on_readback), origin)
             else:
                 self._ack(msg, origin, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)
         elif kind == "MISSION_CLEAR_ALL":
