@@ -2,7 +2,7 @@
 
 Independent of gcs_planner. Public pieces (imported lazily, so `sitl_stub.cli` stays light):
 `Sitl`, `SitlConfig`, `ThreadedSitl`, `run_sitl` (server), `FaultSettings` (transport),
-`Autopilot`, `AutopilotSettings` (autopilot), `SitlError` (world); the pure kinematics in
+`Autopilot` (autopilot), `AutopilotSettings` (core), `SitlError` (world); the pure kinematics in
 `sitl_stub.vehicle`.
 """
 
@@ -13,7 +13,7 @@ from typing import Any
 
 _EXPORTS = {
     "Sitl": "server", "SitlConfig": "server", "ThreadedSitl": "server", "run_sitl": "server",
-    "FaultSettings": "transport", "Autopilot": "autopilot", "AutopilotSettings": "autopilot",
+    "FaultSettings": "transport", "Autopilot": "autopilot", "AutopilotSettings": "core",
     "SitlError": "world",
 }
 __all__ = list(_EXPORTS)

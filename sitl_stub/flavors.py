@@ -102,8 +102,7 @@ class Flavor(ABC):
 
     name: ClassVar[str]
     autopilot: ClassVar[int]
-    modes: ClassVar[dict[str, tuple[int, str]]]
-    """Mode name -> (custom_mode, behaviour)."""
+    modes: ClassVar[dict[str, tuple[int, str]]]  # mode name -> (custom_mode, behaviour)
     boot_mode: ClassVar[str]
     hold_mode: ClassVar[str]
     offboard_mode: ClassVar[str]
@@ -113,68 +112,51 @@ class Flavor(ABC):
     takeoff_mode: ClassVar[str | None]
     """None: MAV_CMD_NAV_TAKEOFF climbs within the offboard (GUIDED) mode, armed and on the
     ground, until a setpoint comes."""
-    pause_mode: ClassVar[str]
-    """Where MAV_CMD_DO_PAUSE_CONTINUE 0 goes."""
-    reposition_mode: ClassVar[str]
-    """Where MAV_CMD_DO_REPOSITION flies (with CHANGE_MODE, else only when already there)."""
+    pause_mode: ClassVar[str]  # where MAV_CMD_DO_PAUSE_CONTINUE 0 goes
+    reposition_mode: ClassVar[str]  # where DO_REPOSITION flies (entered with CHANGE_MODE)
     not_armable_modes: ClassVar[frozenset[str]]
     params: ClassVar[tuple[ParamSpec, ...]]
-    default_streams_hz: ClassVar[dict[int, float]]
-    """Sent on every link without being asked."""
+    default_streams_hz: ClassVar[dict[int, float]]  # sent on every link without being asked
     estimator_delay_s: ClassVar[float]
     """Seconds after boot until GPS and position estimate are usable (arming possible)."""
     mode_rejected_result: ClassVar[int]
     arm_rejected_result: ClassVar[int]
-    command_denied_result: ClassVar[int]
-    """MISSION_START without a mission, DO_REPOSITION on the ground and the like."""
-    set_mode_ack_command: ClassVar[int]
-    """COMMAND_ACK.command answering a SET_MODE message."""
+    command_denied_result: ClassVar[int]  # MISSION_START without a mission and the like
+    set_mode_ack_command: ClassVar[int]  # COMMAND_ACK.command answering a SET_MODE message
     home_at_seq0: ClassVar[bool]
-    float_frames_on_readback: ClassVar[bool]
-    """Items read back in the float frames (GLOBAL_RELATIVE_ALT = 3) even as MISSION_ITEM_INT."""
+    float_frames_on_readback: ClassVar[bool]  # GLOBAL_RELATIVE_ALT = 3 even in ITEM_INT
     legacy_requests_only: ClassVar[bool]
     """True: always MISSION_REQUEST; False: MISSION_REQUEST_INT after the first ITEM_INT."""
     mission_activation_s: ClassVar[float]
     """Delay between a mission's ACK and MISSION_CURRENT (and MISSION_START) knowing it."""
-    no_mission_total: ClassVar[int]
-    """MISSION_CURRENT.total without a mission."""
-    reached_repeats: ClassVar[int]
-    """MISSION_ITEM_REACHED sent again once a second this many times."""
+    no_mission_total: ClassVar[int]  # MISSION_CURRENT.total without a mission
+    reached_repeats: ClassVar[int]  # MISSION_ITEM_REACHED sent again, once a second
     mission_finished_text: ClassVar[str | None]
-    """Said at the end of a mission not ending in a landing, then it holds in hold_mode;
-    None: it hovers on in the mission mode."""
+    """Said when a mission ends in the air, then it holds in hold_mode; None: it hovers on in
+    the mission mode."""
     mission_climbs_by_itself: ClassVar[bool]
     """A mission started on the ground climbs to the takeoff altitude before its first leg;
     False: it stays on the ground without a takeoff item."""
-    follows_item_yaw: ClassVar[bool]
-    """NAV_WAYPOINT param4 sets the heading; False: it faces the next waypoint."""
+    follows_item_yaw: ClassVar[bool]  # NAV_WAYPOINT param4; False: faces the next waypoint
     rewinds_mission_after_landing: ClassVar[bool]
-    mission_start_arms: ClassVar[bool]
-    """MAV_CMD_MISSION_START while disarmed arms and flies; False: it fails."""
+    mission_start_arms: ClassVar[bool]  # MISSION_START while disarmed; False: it fails
     setpoints_in_any_mode: ClassVar[bool]
     """Setpoints are stored in any mode (OFFBOARD needs them before the switch); False: only in
     the offboard mode, armed and in the air."""
     offboard_frames: ClassVar[frozenset[int]]
-    offboard_holds_on_entry: ClassVar[bool]
-    """Entering the offboard mode holds position until a setpoint comes."""
-    faces_travel_without_yaw: ClassVar[bool]
-    """Offboard setpoints that ignore yaw turn it towards the direction of travel."""
-    manual_refused_when_armed: ClassVar[bool]
-    """No RC: the manual (position control) modes are refused while armed."""
+    offboard_holds_on_entry: ClassVar[bool]  # holds position until a setpoint comes
+    faces_travel_without_yaw: ClassVar[bool]  # setpoints that ignore yaw turn it to travel
+    manual_refused_when_armed: ClassVar[bool]  # no RC: position control modes refused
     statustext_window_s: ClassVar[float | None]
     """STATUSTEXT only to links that sent a GCS HEARTBEAT within this time; None: to all."""
     estimator_ready_text: ClassVar[str | None]
-    boot_state_until_ready: ClassVar[bool]
-    """HEARTBEAT system_status BOOT (not STANDBY) until the estimator is ready."""
-    manual_input_in_every_mode: ClassVar[bool]
-    """HEARTBEAT MANUAL_INPUT_ENABLED in every mode, not only the manual ones."""
-    zero_position_until_ready: ClassVar[bool]
-    """GLOBAL_POSITION_INT reads lat = lon = 0 until the estimator is ready."""
+    boot_state_until_ready: ClassVar[bool]  # HEARTBEAT system_status BOOT, not STANDBY
+    manual_input_in_every_mode: ClassVar[bool]  # HEARTBEAT MANUAL_INPUT_ENABLED
+    zero_position_until_ready: ClassVar[bool]  # GLOBAL_POSITION_INT lat = lon = 0
     arm_no_estimate_text: ClassVar[str]
     arm_mode_text: ClassVar[str]
     armed_text: ClassVar[str]
-    disarmed_text: ClassVar[str]
-    """A format with the reason."""
+    disarmed_text: ClassVar[str]  # a format with the reason
     capabilities: ClassVar[int]
     firmware_version: ClassVar[int]
     vendor_id: ClassVar[int]

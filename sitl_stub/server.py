@@ -20,7 +20,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from .autopilot import Autopilot, AutopilotSettings
+from .autopilot import Autopilot
+from .core import AutopilotSettings
 from .transport import Endpoint, FaultSettings, MemoryEndpoint, Peer, make_endpoint, parse_url
 from .vehicle import VehicleParams, battery_remaining, with_limits
 from .world import DEFAULT_HOME, FLAT, SitlError, load_mission_world

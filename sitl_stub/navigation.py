@@ -1,0 +1,556 @@
+"""Where the vehicle is told to go each physics step: `Guidance` (hold, goto, takeoff, land,
+RTL, offboard / guided setpoints, the straight-leg follower) and the `MissionExecutor` that
+flies the stored mission through it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .core import AutopilotCore
+from .flavors import LAND, MISSION, OFFBOARD, TAKEOFF
+from .mission import Item, MissionServer
+from .vehicle import HOLD as HOLD_COMMAND, Command, wrap_angle
+
+LEG_CROSS_TRACK_GAIN_1_S = 1.5
+"""How hard the waypoint follower pulls back onto the line between waypoints."""
+NAV_WITH_POSITION = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+                     mavlink.MAV_CMD_NAV_LOITER_TURNS, mavlink.MAV_CMD_NAV_LOITER_TIME,
+                     mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TO_ALT}
+
+
+@dataclass
+class Setpoint:
+    """The last offboard / guided setpoint (ENU; None: not set by it)."""
+
+    position: tuple[float, float, float] | None
+    velocity: tuple[float, float, float] | None
+    yaw: float | None
+    yaw_rate: float | None
+    t: float
+
+
+@dataclass
+class Leg:
+    """The mission (or RTL / land) leg being flown."""
+
+    kind: str  # goto | takeoff | land | rtl | wait
+    seq: int
+    target: tuple[float, float, float] | None = None
+    radius_m: float = 1.0
+    hold_s: float = 0.0
+    forever: bool = False
+    yaw: float | None = None
+    phase: str = ""
+    arrived_t: float | None = None
+    altitude: float = 0.0
+    origin: tuple[float, float, float] | None = None
+    """Start of a waypoint leg: autopilots fly the straight line from the previous waypoint."""
+    end_speed_m_s: float = 0.0
+    """Speed to arrive with: 0 before a stop, more where the next leg goes on straight."""
+
+
+class Guidance:
+    """Hold, goto, takeoff, land, RTL and setpoint following, with what they remember."""
+
+    def __init__(self, core: AutopilotCore) -> None:
+        self.core = core
+        self.hold_point: tuple[float, float, float] | None = None
+        self.hold_yaw = 0.0
+        self.takeoff_z: float | None = None
+        self.rtl: Leg | None = None
+        self.land: Leg | None = None
+        self.setpoint: Setpoint | None = None
+        self.last_setpoint_t: float | None = None
+        self.speed_override: float | None = None
+        """DO_CHANGE_SPEED's, until the mission changes."""
+
+    def hold_here(self) -> None:
+        self.hold_point = self.core.here()
+        self.hold_yaw = self.core.vehicle.yaw_rad
+
+    def hold_setpoint(self) -> None:
+        """A setpoint that holds the hold point (GUIDED with nothing else to do)."""
+        self.setpoint = Setpoint(self.hold_point, None, None, None, self.core.t)
+
+    def stop(self) -> None:
+        """Disarmed: forget every leg."""
+        self.takeoff_z = None
+        self.land = None
+        self.rtl = None
+        self.hold_point = None
+
+    def mode_changed(self, previous: str, behaviour: str) -> None:
+        """Leave the previous behaviour's legs and hold here until the new one says more."""
+        self.hold_here()
+        self.rtl = None
+        if behaviour != LAND or previous == MISSION:
+            self.land = None
+        if behaviour != TAKEOFF:
+            self.takeoff_z = None
+        if behaviour == OFFBOARD and self.core.flavor.offboard_holds_on_entry:
+            self.hold_setpoint()
+
+    def reposition(self, target: tuple[float, float, float], yaw: float | None) -> None:
+        """DO_REPOSITION: a GUIDED position target, else the loiter point moves."""
+        if self.core.behaviour == OFFBOARD:
+            self.setpoint = Setpoint(target, None, yaw, None, self.core.t)
+        else:
+            self.hold_point = target
+            self.hold_yaw = self.core.vehicle.yaw_rad if yaw is None else yaw
+
+    def change_speed(self, speed_type: float, speed: float) -> None:
+        if speed_type in (2.0, 3.0):  # climb / descent speed: the vertical limits stay
+            return
+        if math.isfinite(speed) and speed > 0:
+            self.speed_override = min(speed, self.core.vparams.max_speed_m_s)
+        elif speed == -1 or speed == -2:
+            self.speed_override = None
+
+    def store_setpoint(self, position: tuple | None, velocity: tuple | None, mask: int,
+                       yaw_ned: float, yaw_rate_ned: float) -> None:
+        yaw = None
+        if not mask & 1024 and math.isfinite(yaw_ned):
+            yaw = wrap_angle(math.pi / 2 - yaw_ned)
+        yaw_rate = None
+        if not mask & 2048 and math.isfinite(yaw_rate_ned):
+            yaw_rate = -yaw_rate_ned
+        self.setpoint = Setpoint(position, velocity, yaw, yaw_rate, self.core.t)
+        self.last_setpoint_t = self.core.t
+        if self.core.flavor.takeoff_mode is None:  # a setpoint ends a GUIDED takeoff
+            self.takeoff_z = None
+
+    def finish_takeoff(self) -> None:
+        """At the takeoff altitude: hold there (TAKEOFF: in the hold mode)."""
+        core = self.core
+        if not (self.takeoff_z is not None and core.behaviour in (TAKEOFF, OFFBOARD) and
+                core.vehicle.position_enu[2] >= self.takeoff_z - 0.3):
+            return
+        x, y, z = core.here()
+        self.hold_point = (x, y, max(z, self.takeoff_z))
+        self.takeoff_z = None
+        if core.behaviour == TAKEOFF:
+            core.mode = core.flavor.hold_mode
+        else:  # ArduPilot GUIDED: hold the takeoff altitude until told otherwise
+            self.hold_setpoint()
+
+    # -- commands ---------------------------------------------------------------------
+    def hold_command(self) -> Command:
+        if self.hold_point is None:
+            self.hold_here()
+        return Command(position_enu=self.hold_point, yaw_rad=self.hold_yaw)
+
+    def cruise_m_s(self) -> float:
+        if self.speed_override is not None:
+            return self.speed_override
+        return self.core.flavor.cruise_m_s(self.core.params)
+
+    def goto(self, target: tuple[float, float, float], yaw: float | None = None,
+             speed: float | None = None) -> Command:
+        """Fly to a point facing the direction of travel (unless given a yaw)."""
+        x, y, _ = self.core.vehicle.position_enu
+        if yaw is None:
+            dx, dy = target[0] - x, target[1] - y
+            yaw = math.atan2(dy, dx) if math.hypot(dx, dy) > 2.0 else self.hold_yaw
+            self.hold_yaw = yaw
+        return Command(position_enu=target, yaw_rad=yaw,
+                       speed_m_s=self.cruise_m_s() if speed is None else speed)
+
+    def takeoff_command(self) -> Command:
+        if self.takeoff_z is None:
+            self.takeoff_z = self.core.home_z() + \
+                self.core.flavor.default_takeoff_alt_m(self.core.params)
+        if self.hold_point is None:
+            self.hold_here()
+        x, y, _ = self.hold_point
+        return Command(position_enu=(x, y, self.takeoff_z), yaw_rad=self.hold_yaw)
+
+    def offboard_command(self) -> Command:
+        core = self.core
+        if self.takeoff_z is not None:  # a GUIDED takeoff, until a setpoint comes
+            return self.takeoff_command()
+        sp = self.setpoint
+        hold_s = core.flavor.velocity_hold_s(core.params)
+        if hold_s is not None and sp is not None and sp.position is None and \
+                core.t - sp.t > hold_s:
+            self.hold_here()
+            self.hold_setpoint()
+            sp = self.setpoint
+        if sp is None:
+            return self.hold_command()
+        yaw, yaw_rate = sp.yaw, sp.yaw_rate
+        if yaw is None and yaw_rate is None:
+            if core.flavor.faces_travel_without_yaw:
+                vx, vy = (sp.velocity or (0.0, 0.0, 0.0))[:2]
+                if sp.position is not None and math.hypot(vx, vy) < 0.5:
+                    x, y, _ = core.vehicle.position_enu
+                    vx, vy = sp.position[0] - x, sp.position[1] - y
+                if math.hypot(vx, vy) > 0.5:
+                    self.hold_yaw = math.atan2(vy, vx)
+            yaw = self.hold_yaw
+        else:
+            self.hold_yaw = core.vehicle.yaw_rad
+        return Command(velocity_enu=sp.velocity, position_enu=sp.position, yaw_rad=yaw,
+                       yaw_rate_rad_s=yaw_rate)
+
+    def land_leg(self) -> Leg:
+        if self.land is None:
+            self.land = Leg("land", -1, self.core.here(), phase="descend")
+        return self.land
+
+    def land_command(self, leg: Leg) -> Command:
+        core = self.core
+        x, y, z = core.here()
+        tx, ty, _ = leg.target
+        if leg.phase == "approach":
+            if math.hypot(tx - x, ty - y) > 1.0:
+                return self.goto((tx, ty, leg.target[2]))
+            leg.phase = "descend"
+        height = z - core.grid.height_at(x, y)
+        slow, fast = core.flavor.land_speeds_m_s(core.params)
+        speed = fast if height > 10.0 else slow
+        return Command(position_enu=(tx, ty, z), velocity_enu=(0.0, 0.0, -speed),
+                       yaw_rad=self.hold_yaw)
+
+    def rtl_leg(self) -> Leg:
+        core = self.core
+        if self.rtl is None:
+            x, y, z = core.here()
+            hx, hy, hz = core.home_enu or (x, y, z)
+            rtl_alt = core.flavor.rtl_alt_m(core.params)
+            self.rtl = Leg("rtl", -1, (hx, hy, hz), altitude=max(z, hz + rtl_alt), phase="climb")
+            if core.vehicle.on_ground or math.hypot(hx - x, hy - y) < 1.0:
+                self.rtl.phase = "land"
+        return self.rtl
+
+    def rtl_command(self, leg: Leg) -> Command:
+        x, y, z = self.core.here()
+        hx, hy, _ = leg.target
+        if leg.phase == "climb":
+            if z < leg.altitude - 0.5:
+                return Command(position_enu=(x, y, leg.altitude), yaw_rad=self.hold_yaw)
+            leg.phase = "return"
+            self.hold_point = None
+        if leg.phase == "return":
+            if math.hypot(hx - x, hy - y) > 1.0 or \
+                    math.hypot(*self.core.vehicle.velocity_enu[:2]) > 0.5:
+                return self.goto((hx, hy, leg.altitude))
+            leg.phase = "land"
+            self.land = Leg("land", -1, (hx, hy, leg.altitude), phase="descend")
+        return self.land_command(self.land_leg())
+
+    def follow_leg(self, leg: Leg) -> Command:
+        """Fly the straight line origin -> target at cruise speed (horizontal, as
+        DO_CHANGE_SPEED sets it), within the vertical limits, braking to the end speed, with
+        a cross-track correction back onto the line."""
+        assert leg.target is not None and leg.origin is not None
+        p = self.core.vehicle.position_enu
+        a = np.asarray(leg.origin, dtype=float)
+        b = np.asarray(leg.target, dtype=float)
+        line = b - a
+        length = float(np.linalg.norm(line))
+        if length < 1e-6:
+            return self.goto(leg.target, leg.yaw)
+        u = line / length
+        along = float(np.clip(np.dot(p - a, u), 0.0, length))
+        closest = a + along * u
+        run = math.hypot(u[0], u[1])
+        speed = self.cruise_m_s() / run if run > 1e-6 else math.inf
+        vp = self.core.vparams
+        if abs(u[2]) > 1e-9:
+            speed = min(speed, (vp.max_climb_m_s if u[2] > 0 else vp.max_descent_m_s) / abs(u[2]))
+        remaining = length - along
+        brake = 0.8 * vp.max_accel_m_s2
+        speed = min(speed, math.sqrt(leg.end_speed_m_s ** 2 + 2.0 * brake * remaining))
+        speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
+        velocity = speed * u + LEG_CROSS_TRACK_GAIN_1_S * (closest - p)
+        yaw = leg.yaw
+        if yaw is None:
+            yaw = math.atan2(u[1], u[0]) if run > 0.1 else self.hold_yaw
+            self.hold_yaw = yaw
+        return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw)
+
+
+class MissionExecutor:
+    """Flies the stored mission item by item and reports its progress (MISSION_CURRENT,
+    MISSION_ITEM_REACHED)."""
+
+    def __init__(self, core: AutopilotCore, guidance: Guidance, missions: MissionServer) -> None:
+        self.core = core
+        self.guidance = guidance
+        self.missions = missions
+        self.seq = self.first_seq()
+        self.mission_state = mavlink.MISSION_STATE_NO_MISSION
+        self.leg: Leg | None = None
+        self._total_shown = 0
+        self.ready_t = 0.0
+        """When the last uploaded mission becomes active (PX4: about 1 s after its ACK)."""
+        self._jumps_done: dict[int, int] = {}
+        self._reached_repeat: tuple[int, int, float] | None = None
+
+    def first_seq(self) -> int:
+        return 1 if self.core.flavor.home_at_seq0 else 0
+
+    def items(self) -> list[Item]:
+        return self.missions.items()
+
+    def has_mission(self) -> bool:
+        return len(self.items()) > self.first_seq()
+
+    def total(self) -> int:
+        count = len(self.items())
+        return max(count - 1, 0) if self.core.flavor.home_at_seq0 else count
+
+    # -- progress messages ------------------------------------------------------------
+    def current_message(self) -> Any:
+        core = self.core
+        if core.t >= self.ready_t:
+            self._total_shown = self.total()
+        total = self._total_shown
+        if total == 0:
+            total = core.flavor.no_mission_total
+        mission_mode = 1 if core.behaviour == MISSION else 2
+        return core.mav.mission_current_encode(self.seq, total, self.mission_state, mission_mode)
+
+    def send_current(self) -> None:
+        self.core.send(self.current_message(), None)
+
+    def repeat_reached(self) -> None:
+        """PX4 repeats MISSION_ITEM_REACHED about once a second."""
+        core = self.core
+        if self._reached_repeat is not None and core.t >= self._reached_repeat[2]:
+            seq, left, _ = self._reached_repeat
+            core.send(core.mav.mission_item_reached_encode(seq), None)
+            self._reached_repeat = (seq, left - 1, core.t + 1.0) if left > 1 else None
+
+    # -- mission changes from outside -------------------------------------------------
+    def changed(self) -> None:
+        """A new mission (or none) was uploaded."""
+        self.ready_t = self.core.t + self.core.flavor.mission_activation_s
+        self.seq = self.first_seq()
+        self.leg = None
+        self._jumps_done.clear()
+        self.guidance.speed_override = None
+        self.mission_state = (mavlink.MISSION_STATE_NOT_STARTED if self.has_mission()
+                              else mavlink.MISSION_STATE_NO_MISSION)
+
+    def set_current(self, seq: int) -> bool:
+        items = self.items()
+        if not 0 <= seq < len(items):
+            return False
+        if self.core.flavor.home_at_seq0:
+            seq = max(seq, 1)
+        self.seq = seq
+        self.leg = None
+        self._jumps_done.clear()
+        if self.mission_state == mavlink.MISSION_STATE_COMPLETE:
+            self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
+        self.send_current()
+        return True
+
+    def restart_if_done(self) -> None:
+        if self.mission_state == mavlink.MISSION_STATE_COMPLETE:
+            self.rewind()
+        self.leg = None
+        self.guidance.land = None
+        self.core.landing_done = False
+
+    def rewind(self) -> None:
+        self.seq = self.first_seq()
+        self._jumps_done.clear()
+        self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
+
+    def pause(self) -> None:
+        if self.mission_state == mavlink.MISSION_STATE_ACTIVE:
+            self.mission_state = mavlink.MISSION_STATE_PAUSED
+            self.leg = None
+
+    def touchdown(self) -> None:
+        """Landed: a land or RTL item is reached, and the mission is over."""
+        self.core.landing_done = True
+        leg = self.leg
+        if leg is not None and leg.kind in ("land", "rtl"):
+            self.core.send(self.core.mav.mission_item_reached_encode(leg.seq), None)
+            self.leg = None
+            self.seq = leg.seq
+            self.complete()
+
+    # -- flying it ----------------------------------------------------------------------
+    def command(self) -> Command:
+        core, g = self.core, self.guidance
+        if self.mission_state in (mavlink.MISSION_STATE_COMPLETE,
+                                  mavlink.MISSION_STATE_NO_MISSION):
+            if g.land is not None:
+                return g.land_command(g.land)
+            return g.hold_command()
+        if self.mission_state != mavlink.MISSION_STATE_ACTIVE:
+            self.mission_state = mavlink.MISSION_STATE_ACTIVE
+        if self.leg is None:
+            self._load_leg()
+            if self.leg is None:
+                return g.hold_command()
+        leg = self.leg
+        x, y, z = core.here()
+        ground = core.vehicle.on_ground
+        if ground and leg.kind not in ("takeoff", "land") and not core.landing_done:
+            if not core.flavor.mission_climbs_by_itself:
+                return HOLD_COMMAND  # it leaves the ground only with a takeoff item
+            if g.takeoff_z is None:
+                g.takeoff_z = core.home_z() + core.flavor.default_takeoff_alt_m(core.params)
+        if g.takeoff_z is not None and leg.kind != "takeoff":
+            if z < g.takeoff_z - 0.5:
+                g.hold_point = g.hold_point or (x, y, z)
+                return Command(position_enu=(g.hold_point[0], g.hold_point[1], g.takeoff_z),
+                               yaw_rad=g.hold_yaw)
+            g.takeoff_z = None
+        if leg.kind == "takeoff":
+            if g.hold_point is None or ground:
+                g.hold_point = (x, y, z)
+            if z >= leg.altitude - 0.5:
+                g.hold_point = (x, y, leg.altitude)
+                self._reached(leg)
+            return Command(position_enu=(g.hold_point[0], g.hold_point[1],
+                                         max(leg.altitude, z)), yaw_rad=g.hold_yaw)
+        if leg.kind == "goto":
+            assert leg.target is not None
+            if leg.arrived_t is None and math.dist((x, y, z), leg.target) <= leg.radius_m:
+                leg.arrived_t = core.t
+            if leg.arrived_t is not None and not leg.forever and \
+                    core.t - leg.arrived_t >= leg.hold_s:
+                self._reached(leg)
+            if leg.origin is not None and leg.arrived_t is None:
+                return g.follow_leg(leg)
+            return g.goto(leg.target, leg.yaw)
+        if leg.kind == "wait":
+            leg.arrived_t = core.t if leg.arrived_t is None else leg.arrived_t
+            if core.t - leg.arrived_t >= leg.hold_s:
+                self._reached(leg)
+            return g.hold_command()
+        if leg.kind == "land":
+            g.land = leg
+            return g.land_command(leg)
+        return g.rtl_command(g.rtl_leg())
+
+    def _load_leg(self) -> None:
+        """Execute DO items up to the next NAV item and make it the current leg."""
+        core = self.core
+        items = self.items()
+        for _ in range(4 * len(items) + 4):
+            if self.seq < self.first_seq():
+                self.seq = self.first_seq()
+            if self.seq >= len(items):
+                self.complete()
+                return
+            item = items[self.seq]
+            cmd = item.command
+            if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+                self.guidance.change_speed(item.param1, item.param2)
+            elif cmd == mavlink.MAV_CMD_DO_JUMP:
+                done = self._jumps_done.get(item.seq, 0)
+                if item.param2 < 0 or done < item.param2:
+                    self._jumps_done[item.seq] = done + 1
+                    self.seq = int(item.param1)
+                    continue
+            elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+                z = core.item_position(item)[2]
+                self.leg = Leg("takeoff", item.seq, altitude=z, yaw=self._item_yaw(item))
+            elif cmd == mavlink.MAV_CMD_NAV_LAND:
+                target = core.item_position(item)
+                self.leg = Leg("land", item.seq, (target[0], target[1],
+                                                 float(core.vehicle.position_enu[2])),
+                               phase="approach")
+            elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                self.guidance.rtl = None
+                self.leg = Leg("rtl", item.seq)
+            elif cmd in NAV_WITH_POSITION:
+                hold = item.param1 if cmd in (mavlink.MAV_CMD_NAV_WAYPOINT,
+                                              mavlink.MAV_CMD_NAV_LOITER_TIME) else 0.0
+                target = core.item_position(item)
+                self.leg = Leg("goto", item.seq, target, self._acceptance_m(item),
+                               max(hold, 0.0), forever=cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+                               yaw=self._item_yaw(item), origin=self._leg_origin(),
+                               end_speed_m_s=0.0 if hold > 0 else
+                               self._corner_speed(target, item.seq))
+            elif cmd == mavlink.MAV_CMD_NAV_DELAY:
+                self.leg = Leg("wait", item.seq, hold_s=max(item.param1, 0.0))
+            if self.leg is not None:
+                self.send_current()
+                return
+            self.seq += 1
+        self.complete()  # a jump loop without any NAV item
+
+    def _acceptance_m(self, item: Item) -> float:
+        if item.param2 > 0 and item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
+            return item.param2
+        return self.core.flavor.acceptance_m(self.core.params)
+
+    def _item_yaw(self, item: Item) -> float | None:
+        yaw_deg = item.param4
+        if item.command != mavlink.MAV_CMD_NAV_WAYPOINT or not math.isfinite(yaw_deg) \
+                or not self.core.flavor.follows_item_yaw:
+            return None
+        return wrap_angle(math.pi / 2 - math.radians(yaw_deg))
+
+    def _leg_origin(self) -> tuple[float, float, float]:
+        """The previous waypoint if the vehicle is near it (it was just accepted), else here."""
+        here = self.core.here()
+        held = self.guidance.hold_point
+        if held is not None and math.dist(held, here) <= 5.0:
+            return held
+        return here
+
+    def _corner_speed(self, target: tuple[float, float, float], seq: int) -> float:
+        """Speed at `target`: cruise where the next leg goes straight on, 0 for a stop or a
+        turn of 90 degrees or more (as PX4's and ArduPilot's corner handling slows down)."""
+        items = self.items()
+        origin = self._leg_origin()
+        for item in items[seq + 1:]:
+            if item.command in NAV_WITH_POSITION:
+                after = self.core.item_position(item)
+                incoming = np.subtract(target, origin)
+                outgoing = np.subtract(after, target)
+                norms = np.linalg.norm(incoming) * np.linalg.norm(outgoing)
+                if norms < 1e-9:
+                    return 0.0
+                cos_turn = float(np.dot(incoming, outgoing) / norms)
+                return self.guidance.cruise_m_s() * max(cos_turn, 0.0)
+            if item.command >= 16 and item.command < 100:  # another NAV item: land, RTL...
+                return 0.0
+        return 0.0
+
+    def _reached(self, leg: Leg) -> None:
+        core, g = self.core, self.guidance
+        core.send(core.mav.mission_item_reached_encode(leg.seq), None)
+        if core.flavor.reached_repeats:
+            self._reached_repeat = (leg.seq, core.flavor.reached_repeats, core.t + 1.0)
+        g.hold_here()
+        if leg.kind == "goto" and leg.target is not None:
+            g.hold_point = leg.target  # loiter at the item, not where it was accepted
+        self.leg = None
+        self.seq += 1
+        if self.seq >= len(self.items()):
+            self.seq = len(self.items()) - 1
+            self.complete()
+        else:
+            self.send_current()
+
+    def complete(self) -> None:
+        core, g = self.core, self.guidance
+        if self.mission_state == mavlink.MISSION_STATE_COMPLETE:
+            return
+        self.mission_state = mavlink.MISSION_STATE_COMPLETE
+        self.seq = max(len(self.items()) - 1, self.first_seq())
+        self.leg = None
+        self.send_current()
+        if g.land is not None or core.vehicle.on_ground:
+            return
+        if g.hold_point is None:
+            g.hold_here()
+        if core.flavor.mission_finished_text is not None:
+            core.statustext(mavlink.MAV_SEVERITY_INFO, core.flavor.mission_finished_text)
+            core.mode = core.flavor.hold_mode
