@@ -6,9 +6,10 @@ Times are simulated seconds since boot (`t`). Physics runs at a fixed step; tele
 timeouts and failsafes are all scheduled on the same clock, so `--speedup` scales everything.
 
 The parts share one `AutopilotCore` (core.py): `Guidance` and `MissionExecutor`
-(navigation.py) decide where to fly, `Modes` arm and switch modes, `Failsafes` react to
-losses, `Telemetry` (telemetry.py) reports, `Handlers` take the ground stations' messages;
-the flavor (flavors.py) carries what differs between PX4 and ArduPilot.
+(navigation.py) decide where to fly, `Modes` (modes.py) arm and switch modes, `Failsafes`
+(failsafes.py) react to losses, `Telemetry` (telemetry.py) reports, `Handlers` take the
+ground stations' messages; the flavor (flavors.py) carries what differs between PX4 and
+ArduPilot.
 """
 
 from __future__ import annotations
@@ -22,179 +23,14 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .core import COMPONENT_ID, AutopilotCore, AutopilotSettings, Send, StatusText
-from .flavors import (
-    DATA_STREAM_GROUPS, LAND, MANUAL, MISSION, OFFBOARD, RTL, STREAMABLE, TAKEOFF)
+from .failsafes import Failsafes
+from .flavors import DATA_STREAM_GROUPS, LAND, MISSION, OFFBOARD, RTL, STREAMABLE, TAKEOFF
 from .mission import GLOBAL_FRAMES, Item, MissionServer, int_scale
+from .modes import Modes
 from .navigation import Guidance, MissionExecutor
 from .params import ParamStore
 from .telemetry import Telemetry
-from .vehicle import (
-    MOTORS_OFF, Command, VehicleParams, VehicleState, WindModel, battery_remaining, step,
-    wrap_angle)
-
-
-class Modes:
-    """Mode changes, arming and disarming, by the flavor's rules."""
-
-    def __init__(self, core: AutopilotCore, guidance: Guidance, mission: MissionExecutor,
-                 telemetry: Telemetry) -> None:
-        self.core = core
-        self.guidance = guidance
-        self.mission = mission
-        self.telemetry = telemetry
-
-    def arm(self, force: bool) -> int:
-        """Returns the MAV_RESULT."""
-        core = self.core
-        if core.armed:
-            return mavlink.MAV_RESULT_ACCEPTED
-        if not force:
-            reason = None
-            if not core.estimator_ready:
-                reason = core.flavor.arm_no_estimate_text
-            elif core.mode in core.flavor.not_armable_modes:
-                reason = core.flavor.arm_mode_text
-            elif core.behaviour == MISSION and not self.mission.has_mission():
-                reason = "Arming denied: no valid mission"
-            if reason is not None:
-                core.statustext(mavlink.MAV_SEVERITY_CRITICAL, reason)
-                return core.flavor.arm_rejected_result
-        core.armed = True
-        core.flew_since_arm = False
-        core.landing_done = False
-        core.ground_since = core.t
-        self.telemetry.set_home(core.here())
-        self.guidance.hold_here()
-        core.statustext(mavlink.MAV_SEVERITY_INFO, core.flavor.armed_text)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def disarm(self, reason: str, force: bool = True) -> int:
-        """Returns the MAV_RESULT; without `force` only on the ground."""
-        core = self.core
-        if not core.armed:
-            return mavlink.MAV_RESULT_ACCEPTED
-        if not force and not core.vehicle.on_ground:
-            core.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
-            return core.flavor.mode_rejected_result
-        core.armed = False
-        core.failsafe = None
-        self.guidance.stop()
-        self.mission.leg = None
-        if core.flavor.rewinds_mission_after_landing and core.landing_done and \
-                self.mission.mission_state in (mavlink.MISSION_STATE_COMPLETE,
-                                               mavlink.MISSION_STATE_ACTIVE):
-            self.mission.rewind()
-        core.statustext(mavlink.MAV_SEVERITY_INFO, core.flavor.disarmed_text.format(reason))
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def auto_disarm(self) -> None:
-        core = self.core
-        reason = core.flavor.auto_disarm_reason(core.params, core.t - core.ground_since,
-                                                core.flew_since_arm, core.landing_done,
-                                                core.behaviour)
-        if reason is not None:
-            self.disarm(reason)
-
-    def allowed(self, mode: str) -> str | None:
-        """None if the mode can be entered now, else why not."""
-        core = self.core
-        behaviour = core.flavor.behaviour(mode)
-        if behaviour != MANUAL and not core.estimator_ready:
-            return "no position estimate"
-        if behaviour == MANUAL and core.flavor.manual_refused_when_armed and core.armed:
-            return "no RC: position control modes are not available while armed"
-        offboard_loss = core.flavor.offboard_loss(core.params) if behaviour == OFFBOARD else None
-        last = self.guidance.last_setpoint_t
-        if offboard_loss is not None and (last is None or core.t - last > offboard_loss[0]):
-            return "no offboard setpoints"
-        if behaviour == MISSION and not self.mission.has_mission():
-            return "no mission"
-        return None
-
-    def set_mode(self, mode: str | None) -> int:
-        """A ground station's mode request; returns the MAV_RESULT."""
-        core = self.core
-        if mode is None:
-            return core.flavor.mode_rejected_result
-        why = self.allowed(mode)
-        if why is not None:
-            core.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode change to {mode} refused: {why}")
-            return core.flavor.mode_rejected_result
-        core.failsafe = None
-        self.enter_mode(mode)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def enter_mode(self, mode: str) -> None:
-        core = self.core
-        previous = core.behaviour
-        core.mode = mode
-        behaviour = core.behaviour
-        if behaviour == previous and behaviour != MISSION:
-            return
-        if previous == MISSION:
-            self.mission.pause()
-        self.guidance.mode_changed(previous, behaviour)
-        if behaviour == MISSION:
-            self.mission.restart_if_done()
-
-    def mission_changed(self, mission_type: int) -> None:
-        """The mission server stored a new list of `mission_type`."""
-        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
-            return
-        self.mission.changed()
-        if self.core.behaviour == MISSION and not self.mission.has_mission():
-            self.enter_mode(self.core.flavor.hold_mode)
-
-
-class Failsafes:
-    """Checked every physics step while armed; each acts once per loss."""
-
-    def __init__(self, core: AutopilotCore, guidance: Guidance, modes: Modes) -> None:
-        self.core = core
-        self.guidance = guidance
-        self.modes = modes
-        self.gcs_heartbeat_t: float | None = None
-        """Simulated time of the last ground-station HEARTBEAT (None: never had one)."""
-        self._gcs_lost = False
-
-    def gcs_heartbeat(self) -> None:
-        self.gcs_heartbeat_t = self.core.t
-        self._gcs_lost = False
-        if self.core.failsafe == "gcs":
-            self.core.failsafe = None
-
-    def update(self) -> None:
-        core = self.core
-        offboard_loss = core.flavor.offboard_loss(core.params) \
-            if core.behaviour == OFFBOARD else None
-        if offboard_loss is not None:
-            timeout, action = offboard_loss
-            last = self.guidance.last_setpoint_t
-            if last is None or core.t - last > timeout:
-                self._act("offboard", action, "offboard control lost")
-        if self.gcs_heartbeat_t is not None and not self._gcs_lost:
-            timeout, action = core.flavor.gcs_loss(core.params)
-            if core.t - self.gcs_heartbeat_t > timeout:
-                self._gcs_lost = True
-                if action is not None and not core.vehicle.on_ground and \
-                        core.behaviour not in (RTL, LAND):
-                    self._act("gcs", action, "GCS connection lost")
-        if not core.vehicle.on_ground and battery_remaining(core.vehicle, core.vparams) < 0.05 \
-                and core.behaviour != LAND and core.failsafe != "battery":
-            self._act("battery", "land", "battery critical")
-
-    def _act(self, kind: str, action: str, why: str) -> None:
-        core = self.core
-        if action == "disarm":
-            core.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: {why}, disarming")
-            self.modes.disarm(why, force=True)
-            return
-        mode = {"hold": core.flavor.hold_mode, "rtl": core.flavor.rtl_mode,
-                "land": core.flavor.land_mode}[action]
-        self.modes.enter_mode(mode)
-        core.failsafe = kind if core.armed else None
-        core.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: {why}, switching to {mode}")
-
+from .vehicle import MOTORS_OFF, Command, VehicleParams, VehicleState, WindModel, step, wrap_angle
 
 FORCE_MAGIC = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that skips the checks."""
