@@ -200,9 +200,9 @@ class Flavor(ABC):
     def cruise_m_s(self, p: ParamStore) -> float:
         """Horizontal speed of missions and goto legs."""
 
-    @abstractmethod
     def default_takeoff_alt_m(self, p: ParamStore) -> float:
         """Climb of a takeoff mode entered without an altitude, and of a mission's own climb."""
+        return 2.5
 
     @abstractmethod
     def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
@@ -487,9 +487,6 @@ class ArduPilot(Flavor):
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["WPNAV_SPEED"] / 100.0
-
-    def default_takeoff_alt_m(self, p: ParamStore) -> float:
-        return 2.5
 
     def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
                   p: ParamStore) -> float | None:
