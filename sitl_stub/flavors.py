@@ -10,14 +10,18 @@ import struct
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleParams, with_limits
 
-if TYPE_CHECKING:
-    from .params import ParamStore
+
+class ParamStore(Protocol):
+    """What a flavor reads of the parameters (params.ParamStore): a value by name."""
+
+    def __getitem__(self, name: str) -> float: ...
+
 
 # Behaviours the autopilot implements; each flavor's modes map onto one of them.
 HOLD, TAKEOFF, MISSION, RTL, LAND, OFFBOARD, MANUAL = (

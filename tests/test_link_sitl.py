@@ -204,7 +204,7 @@ def test_arming_is_retried_until_the_estimator_is_ready() -> None:
             await arm(conn)
             arming = [c for c in commands if c[1].command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
             # Refused until the estimator is ready (5 s), tried every second of vehicle time.
-            assert sitl.autopilot.estimator_delay_s == 5.0 and 4 <= len(arming) <= 6
+            assert sitl.autopilot.core.estimator_delay_s == 5.0 and 4 <= len(arming) <= 6
             assert gaps(arming) == [pytest.approx(conn.clock.loop_s(1.0), abs=0.01)] * (
                 len(arming) - 1
             )
@@ -255,7 +255,7 @@ def test_offboard_velocity_moves_the_vehicle_north(flavor: str) -> None:
             assert 2.5 * 3.0 <= moved_m <= 3.0 * 3.0 + 0.2
             assert len(setpoints) > 4.0 * rate_hz  # 4 s of vehicle time and more
             assert max(gaps(setpoints)) <= 1.0 / rate_hz / speedup + 1e-9  # never later
-            assert sitl.autopilot.failsafe is None
+            assert sitl.autopilot.core.failsafe is None
 
     in_virtual_time(scenario())
 
