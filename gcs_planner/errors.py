@@ -29,3 +29,11 @@ class FlightError(GcsPlannerError):
     """The flight could not be completed (collision, failsafe, refused mode, abort)."""
 
     exit_code = 5
+
+
+class Interrupted(GcsPlannerError):
+    """A signal stopped the command (after the flight left the vehicle safe): exit 128 + N."""
+
+    def __init__(self, signal_number: int, message: str) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + signal_number

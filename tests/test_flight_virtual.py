@@ -227,3 +227,37 @@ def test_report_files_agree_with_the_flight(tmp_path: Path) -> None:
     cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
     assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
     assert (tmp_path / "flight.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("mode", ["offboard", "mission"])
+def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
+        tmp_path: Path, mode: str) -> None:
+    """What SIGINT/SIGTERM/SIGHUP do in the CLI: offboard holds and lands where it is; a
+    mission flies on to its own landing (we stop watching); the report of what was flown is
+    written either way."""
+    world, plan = world_and_plan("env3", mode)
+    lines: list[str] = []
+    channel = LocalChannel()
+    where: list[np.ndarray] = []
+
+    async def main() -> None:
+        flight = asyncio.create_task(fly(world, FlyOptions(plan=plan, in_process=True,
+                                                           report_dir=tmp_path),
+                                         lines.append, channel=channel))
+        await until_status(channel, "fly", 0.3)
+        where.append(position(channel))
+        flight.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await flight
+
+    run_virtual(main)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert not report["reached_goal"] and report["collisions"] == 0
+    assert "interrupted" in [s["phase"] for s in channel.statuses]
+    rows = np.loadtxt(tmp_path / "flight.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
+    if mode == "offboard":
+        assert any("land where the vehicle is" in line for line in lines)
+        assert np.linalg.norm(rows[-1, :2] - where[0][:2]) < 15.0  # braking, then down
+        assert rows[-1, 2] < 1.0 or rows[-1, 2] < rows[:, 2].max() - 5.0
+    else:
+        assert any("the mission's last item lands it" in line for line in lines)

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Coroutine
 from pathlib import Path
+from typing import Any, TypeVar
 
 from . import add_mission_argument
+
+T = TypeVar("T")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     if args.compare_candidates:
         return _compare_candidates(world, options, out)
     with plan_progress(out) as progress:
-        outcome = asyncio.run(fly(world, options, say=out.print, progress=progress))
+        outcome = asyncio.run(until_signal(fly(world, options, say=out.print, progress=progress)))
     report = outcome.report
     out.print(
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
@@ -74,6 +78,38 @@ def run(args: argparse.Namespace) -> int:
         out.print(f"report: {args.report}/report.json, flight.csv, flight.png")
     ok = report.reached_goal and report.collisions == 0 and not outcome.aborted
     return 0 if ok else 5
+
+
+async def until_signal(flight: Coroutine[Any, Any, T]) -> T:
+    """Await a flight; SIGINT, SIGTERM or SIGHUP cancels it, which leaves the vehicle safe and
+    writes the report of what was flown (a second signal stops at once); then Interrupted,
+    exit 128 + the signal's number."""
+    import asyncio
+    import signal
+
+    from ..errors import Interrupted
+
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    received: list[signal.Signals] = []
+    signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def stop(sig: signal.Signals) -> None:
+        received.append(sig)
+        if task is not None:
+            task.cancel()
+
+    for sig in signals:
+        loop.add_signal_handler(sig, stop, sig)
+    try:
+        return await flight
+    except asyncio.CancelledError:
+        if not received:
+            raise
+        raise Interrupted(received[0], f"interrupted by {received[0].name}") from None
+    finally:
+        for sig in signals:
+            loop.remove_signal_handler(sig)
 
 
 def _compare_candidates(world, options, out) -> int:
@@ -99,9 +135,8 @@ def _compare_candidates(world, options, out) -> int:
         plan = with_candidate(world, base, candidate.name)
         report_dir = None if options.report_dir is None else options.report_dir / candidate.name
         out.print(f"candidate {candidate.name}: {plan.length_m:.1f} m")
-        outcome = asyncio.run(fly(world, dataclasses.replace(options, plan=plan,
-                                                             report_dir=report_dir),
-                                  say=out.print))
+        outcome = asyncio.run(until_signal(fly(world, dataclasses.replace(
+            options, plan=plan, report_dir=report_dir), say=out.print)))
         rows.append((mission.name, candidate.name, outcome.report))
     print(candidates_table(rows, reference=THESIS_TIMES_S))
     return 0 if all(r.reached_goal and r.collisions == 0 for _, _, r in rows) else 5

@@ -166,6 +166,10 @@ class FlightSequencer:
             except (FlightError, LinkError):
                 self._report_failed_flight(self._record(backend))
                 raise
+            except asyncio.CancelledError:  # the ground station is being stopped
+                await self._leave_safely(backend)
+                self._report_failed_flight(self._record(backend))
+                raise
             record = self._record(backend)
         return self._finish(record)
 
@@ -249,6 +253,32 @@ class FlightSequencer:
         await backend.wait_landed(what, timeout_s)
         self.recorder.stop()
         await backend.settle_disarmed(timeout_s / 4)
+
+    async def _leave_safely(self, backend: VehicleBackend) -> None:
+        """Cancelled (SIGINT, SIGTERM, SIGHUP in the CLI): leave the vehicle safe before the
+        link closes. A mission flies on to its own landing; anything else (offboard, a
+        take-off) holds and lands where it is. A second cancellation stops at once."""
+        task = asyncio.current_task()
+        if task is not None:
+            task.uncancel()
+        state = backend.state
+        self.status("interrupted")
+        if state.armed is not True or state.on_ground:
+            self.say("interrupted on the ground")
+            with contextlib.suppress(FlightError, LinkError):
+                await backend.settle_disarmed(10.0)
+            return
+        if backend.is_mode("mission"):
+            self.say("interrupted: the vehicle flies on; the mission's last item lands it")
+            return
+        self.say("interrupted: hold, then land where the vehicle is")
+        try:
+            await self._safe(backend.set_mode("hold", PHASE_S))
+            await backend.hold_vehicle_time(1.0, PHASE_S)
+            await backend.land(PHASE_S)
+            await self._landed(backend, "the landing in place", PHASE_S)
+        except (FlightError, LinkError) as exc:
+            self.say(f"could not land the vehicle: {exc}")
 
     # --- offboard (the thesis's controller) ---------------------------------------------------
 
