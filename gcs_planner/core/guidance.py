@@ -1,0 +1,368 @@
+"""Global guidance: whether start and goal are connected at all, and a deterministic any-angle
+route between them, before RRT* refines it.
+
+Connectivity (exact, complete at map resolution). In a height map each cell's free space is
+one interval (inflated height, ceiling - r], and every such interval reaches the ceiling
+layer. So the free space is connected exactly where the cells with inflated height below
+the ceiling layer are 4-connected (the exact segment check walks cells 4-connected), and a
+path exists iff start's and goal's cells share a component: `connected` is that proof, one
+connected-components pass over the map.
+
+Route (coarse to fine). Lazy Theta* (Nash, Koenig & Tovey 2010) over a layered lattice the
+height map allows: the map is cut into stride x stride blocks, and each block has one node
+per altitude layer, placed on the block's free cell nearest its centre at that altitude
+(so nodes fall inside passages narrower than a block); the layers are the start's and
+goal's altitudes, the ceiling layer, altitudes just above the commonest roof heights and an
+even spread between. Nodes link to their 26 lattice neighbours; a node's parent is any
+earlier node it sees (exact segment check), so routes are any-angle. The cost is the
+objective's per-segment cost (core.objective) and the heuristic its straight-line cost, which
+is admissible. `guidance_route` starts coarse and halves the stride while nothing is found;
+at stride 1 the ceiling layer holds every free cell, so the search is complete there. The
+search is deterministic (no random numbers, ties broken by node index) and bounded by a
+count of node expansions, not by the clock.
+
+Alternatives: `alternative_routes` raises the map under a tube around each route found
+(the matter below the route plus a margin, beyond the start's and goal's surroundings) and
+searches again: the next route must pass over, around or through elsewhere.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+from .checker import checker_arrays, segment_free
+from .heightmap import InflatedMap
+from .objective import CostModel, edge_cost
+
+__all__ = ["GuidanceResult", "alternative_routes", "connected", "guidance_route",
+           "raise_under_route"]
+
+_SEARCHED, _NOT_FOUND, _BUDGET = 0, 1, 2
+
+
+@dataclass(frozen=True, eq=False)
+class GuidanceResult:
+    """path (K, 3) start..goal or None; cost under the objective; expansions over all strides
+    tried; stride and layer count of the last search; budget_hit: the expansion cap ended
+    the last search before it could say there is no route."""
+
+    path: np.ndarray | None
+    cost: float
+    expansions: int
+    stride: int
+    layers: int
+    budget_hit: bool
+
+
+def _north_cell(free: InflatedMap, point: np.ndarray) -> tuple[int, int]:
+    row, col = free.base.cell_of(np.asarray(point, dtype=np.float64)[None, :2])
+    return free.base.rows - 1 - int(row[0]), int(col[0])
+
+
+def connected(free: InflatedMap, start: np.ndarray, goal: np.ndarray,
+              heights: np.ndarray | None = None) -> bool:
+    """True iff a collision-free path joins start and goal (both free points) in `free`, or in
+    `heights` (north-up, at least free's) when given. Exact at map resolution."""
+    h = checker_arrays(free)[0] if heights is None else heights
+    passable = (h < free.hi[2]).astype(np.uint8)
+    _, labels = cv2.connectedComponents(passable, connectivity=4)
+    (rs, cs), (rg, cg) = _north_cell(free, start), _north_cell(free, goal)
+    return bool(labels[rs, cs] == labels[rg, cg] and passable[rs, cs])
+
+
+def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
+            count: int) -> np.ndarray:
+    """count altitudes in [lo_z, hi_z]: start, goal and ceiling, just above the commonest roof
+    heights, the rest evenly spread; ascending and at least a fiftieth of the span apart."""
+    span = hi_z - lo_z
+    fixed = [start_z, goal_z, hi_z]
+    roofs = h[(h > lo_z + 1e-3) & (h < hi_z)]
+    above: list[float] = []
+    if roofs.size:
+        values, counts = np.unique(np.round(roofs, 1), return_counts=True)
+        order = np.argsort(-counts, kind="stable")[: max(count // 2, 1)]
+        above = [min(float(values[k]) + 0.02 * span + 0.05, hi_z) for k in order]
+    even = list(np.linspace(lo_z + 0.02 * span, hi_z, max(count, 2)))
+    chosen: list[float] = []
+    for z in fixed + above + even:
+        if len(chosen) >= count:
+            break
+        if all(abs(z - c) >= span / 50.0 for c in chosen):
+            chosen.append(float(z))
+    return np.array(sorted(chosen))
+
+
+def _block_offsets(stride: int) -> np.ndarray:
+    """(stride^2, 2) (col, row) offsets inside a block, nearest the block centre first."""
+    c = (stride - 1) / 2.0
+    cells = [(dc, dr) for dr in range(stride) for dc in range(stride)]
+    cells.sort(key=lambda o: ((o[0] - c) ** 2 + (o[1] - c) ** 2, o[1], o[0]))
+    return np.array(cells, dtype=np.int64)
+
+
+def guidance_route(
+    free: InflatedMap,
+    start: np.ndarray,
+    goal: np.ndarray,
+    cost: CostModel,
+    *,
+    stride: int,
+    layers: int = 12,
+    max_expansions: int = 2_000_000,
+    max_nodes: int = 4_000_000,
+    heights: np.ndarray | None = None,
+) -> GuidanceResult:
+    """The least-cost any-angle route at `stride`, halving it while nothing is found (at most
+    max_nodes lattice nodes per search: the layers thin out at fine strides). heights: a
+    raised copy of free's (north-up) to search in instead (alternative routes)."""
+    h0, res, lo, hi = checker_arrays(free)
+    h = h0 if heights is None else np.ascontiguousarray(heights, dtype=np.float32)
+    start = np.asarray(start, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    w = cost.as_array()
+    if segment_free(h, res, lo, hi, *start, *goal):
+        return GuidanceResult(np.stack([start, goal]), cost.path_cost(np.stack([start, goal])),
+                              0, 0, 0, False)
+    ny, nx = h.shape
+    expansions = 0
+    s = max(int(stride), 1)
+    while True:
+        nj, ni = -(-ny // s), -(-nx // s)
+        count = int(min(layers, max(max_nodes // (nj * ni), 1)))
+        z = _layers(h, lo[2], hi[2], start[2], goal[2], count)
+        if s == 1:
+            z = np.unique(np.append(z, hi[2]))[-count:]  # the ceiling layer: complete
+        points, status, used = _lazy_theta_star(
+            h, res, lo, hi, z, s, nj, ni, _block_offsets(s), start, goal, w,
+            max(max_expansions - expansions, 1))
+        expansions += used
+        if status == _SEARCHED:
+            return GuidanceResult(points, cost.path_cost(points), expansions, s, len(z), False)
+        if status == _BUDGET or s == 1 or expansions >= max_expansions:
+            return GuidanceResult(None, math.inf, expansions, s, len(z), status == _BUDGET)
+        s = max(s // 2, 1)
+
+
+def raise_under_route(free: InflatedMap, heights: np.ndarray, route: np.ndarray,
+                      tube_m: float, keep_m: float) -> np.ndarray:
+    """heights (north-up) raised under a tube of radius tube_m around route: cells within
+    tube_m of it (horizontally) rise to just above the route's altitude there plus tube_m, so
+    another route must pass over it, around it or elsewhere; cells within keep_m of the
+    route's ends are left alone."""
+    res = free.resolution_m
+    raised = heights.copy()
+    dense = _densify(route, 0.5 * res)
+    ny, nx = heights.shape
+    ends = np.stack([route[0], route[-1]])
+    reach = int(math.ceil(tube_m / res))
+    for p in dense:
+        if np.min(np.linalg.norm(ends[:, :2] - p[:2], axis=1)) < keep_m:
+            continue
+        ci, cj = int(round(p[0] / res)), int(round(p[1] / res))
+        i0, i1 = max(ci - reach, 0), min(ci + reach + 1, nx)
+        j0, j1 = max(cj - reach, 0), min(cj + reach + 1, ny)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        jj, ii = np.mgrid[j0:j1, i0:i1]
+        inside = np.hypot(ii * res - p[0], jj * res - p[1]) <= tube_m
+        block = raised[j0:j1, i0:i1]
+        block[inside] = np.maximum(block[inside], np.float32(p[2] + tube_m))
+    return raised
+
+
+def alternative_routes(
+    free: InflatedMap,
+    start: np.ndarray,
+    goal: np.ndarray,
+    cost: CostModel,
+    first: np.ndarray,
+    count: int,
+    *,
+    stride: int,
+    tube_m: float,
+    keep_m: float,
+    layers: int = 12,
+    max_expansions: int = 2_000_000,
+) -> list[np.ndarray]:
+    """Up to `count` more routes, each kept out of a tube around every route before it."""
+    h = checker_arrays(free)[0]
+    routes = [np.asarray(first, dtype=np.float64)]
+    for _ in range(count):
+        h = raise_under_route(free, h, routes[-1], tube_m, keep_m)
+        if not connected(free, start, goal, h):
+            break
+        found = guidance_route(free, start, goal, cost, stride=stride, layers=layers,
+                               max_expansions=max_expansions, heights=h)
+        if found.path is None:
+            break
+        routes.append(found.path)
+    return routes[1:]
+
+
+def _densify(path: np.ndarray, step: float) -> np.ndarray:
+    pieces = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        k = max(int(math.ceil(float(np.linalg.norm(b - a)) / step)), 1)
+        pieces.append(a + (b - a) * (np.arange(1, k + 1)[:, None] / k))
+    return np.concatenate(pieces)
+
+
+# -- the search --------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def _rep(v, rep, h, z, stride, nj, ni, offsets):
+    """Cell (row * cols + col) of node v, or -1 when its block has no free cell at its layer."""
+    r = rep[v]
+    if r != -2:
+        return r
+    ny, nx = h.shape
+    layer = v // (nj * ni)
+    j = (v // ni) % nj
+    i = v % ni
+    top = z[layer]
+    rep[v] = -1
+    for k in range(offsets.shape[0]):
+        col = i * stride + offsets[k, 0]
+        row = j * stride + offsets[k, 1]
+        if col < nx and row < ny and h[row, col] < top:
+            rep[v] = row * nx + col
+            break
+    return rep[v]
+
+
+@njit(cache=True, nogil=True)
+def _xyz(v, rep, nx, res, z, plane):
+    r = rep[v]
+    return (r % nx) * res, (r // nx) * res, z[v // plane]
+
+
+@njit(cache=True, nogil=True)
+def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w, max_expansions):
+    ny, nx = h.shape
+    plane = nj * ni
+    nl = z.shape[0]
+    n = nl * plane
+    g = np.full(n, np.inf, dtype=np.float32)
+    parent = np.full(n, -1, dtype=np.int32)  # -2: the start point
+    closed = np.zeros(n, dtype=np.bool_)
+    rep = np.full(n, -2, dtype=np.int32)  # -2: not placed yet
+    sx, sy, sz = start[0], start[1], start[2]
+    gx, gy, gz = goal[0], goal[1], goal[2]
+    heap = [(0.0, np.int64(0))]
+    heap.pop()
+
+    # Seed: lattice nodes around the start that it sees.
+    js = min(max(int(math.floor(sy / res + 0.5)), 0), ny - 1) // stride
+    is_ = min(max(int(math.floor(sx / res + 0.5)), 0), nx - 1) // stride
+    jg = min(max(int(math.floor(gy / res + 0.5)), 0), ny - 1) // stride
+    ig = min(max(int(math.floor(gx / res + 0.5)), 0), nx - 1) // stride
+    for layer in range(nl):
+        for dj in range(-1, 2):
+            for di in range(-1, 2):
+                j, i = js + dj, is_ + di
+                if j < 0 or i < 0 or j >= nj or i >= ni:
+                    continue
+                v = layer * plane + j * ni + i
+                if _rep(v, rep, h, z, stride, nj, ni, offsets) < 0:
+                    continue
+                x, y, zz = _xyz(v, rep, nx, res, z, plane)
+                if segment_free(h, res, lo, hi, sx, sy, sz, x, y, zz):
+                    g[v] = edge_cost(w, sx, sy, sz, x, y, zz)
+                    parent[v] = -2
+                    heapq.heappush(heap, (g[v] + edge_cost(w, x, y, zz, gx, gy, gz), np.int64(v)))
+    best_goal = np.inf
+    goal_parent = -1
+    expansions = 0
+    status = 1  # not found
+    while len(heap) > 0:
+        f, v = heapq.heappop(heap)
+        if closed[v]:
+            continue
+        if f >= best_goal:
+            status = 0
+            break
+        if expansions >= max_expansions:
+            status = 2
+            break
+        vx, vy, vz = _xyz(v, rep, nx, res, z, plane)
+        if f > g[v] + edge_cost(w, vx, vy, vz, gx, gy, gz) + 1e-3:
+            continue  # stale entry
+        p = parent[v]
+        if p == -2:
+            px, py, pz = sx, sy, sz
+        else:
+            px, py, pz = _xyz(p, rep, nx, res, z, plane)
+        if not segment_free(h, res, lo, hi, px, py, pz, vx, vy, vz):
+            # Lazy Theta*: no line of sight to the parent; take the best closed neighbour.
+            best, best_u = np.inf, -1
+            layer, j, i = v // plane, (v // ni) % nj, v % ni
+            for dl in range(-1, 2):
+                for dj in range(-1, 2):
+                    for di in range(-1, 2):
+                        a, b, c = layer + dl, j + dj, i + di
+                        if a < 0 or b < 0 or c < 0 or a >= nl or b >= nj or c >= ni:
+                            continue
+                        u = a * plane + b * ni + c
+                        if u == v or not closed[u]:
+                            continue
+                        ux, uy, uz = _xyz(u, rep, nx, res, z, plane)
+                        d = g[u] + edge_cost(w, ux, uy, uz, vx, vy, vz)
+                        if d < best and segment_free(h, res, lo, hi, ux, uy, uz, vx, vy, vz):
+                            best, best_u = d, u
+            if best_u < 0:
+                g[v] = np.inf
+                parent[v] = -1
+                continue
+            parent[v], g[v] = best_u, best
+            p = best_u
+        closed[v] = True
+        expansions += 1
+        if p == -2:
+            px, py, pz, gp = sx, sy, sz, 0.0
+        else:
+            px, py, pz = _xyz(p, rep, nx, res, z, plane)
+            gp = g[p]
+        layer, j, i = v // plane, (v // ni) % nj, v % ni
+        if abs(j - jg) <= 1 and abs(i - ig) <= 1:
+            # Offer the goal, from the parent first (any-angle), else from v.
+            d = gp + edge_cost(w, px, py, pz, gx, gy, gz)
+            if d < best_goal and segment_free(h, res, lo, hi, px, py, pz, gx, gy, gz):
+                best_goal, goal_parent = d, p
+            d = g[v] + edge_cost(w, vx, vy, vz, gx, gy, gz)
+            if d < best_goal and segment_free(h, res, lo, hi, vx, vy, vz, gx, gy, gz):
+                best_goal, goal_parent = d, v
+        for dl in range(-1, 2):
+            for dj in range(-1, 2):
+                for di in range(-1, 2):
+                    a, b, c = layer + dl, j + dj, i + di
+                    if a < 0 or b < 0 or c < 0 or a >= nl or b >= nj or c >= ni:
+                        continue
+                    u = a * plane + b * ni + c
+                    if u == v or closed[u] or _rep(u, rep, h, z, stride, nj, ni, offsets) < 0:
+                        continue
+                    ux, uy, uz = _xyz(u, rep, nx, res, z, plane)
+                    d = gp + edge_cost(w, px, py, pz, ux, uy, uz)
+                    if d < g[u] - 1e-6:
+                        g[u], parent[u] = d, p
+                        heapq.heappush(heap, (d + edge_cost(w, ux, uy, uz, gx, gy, gz),
+                                              np.int64(u)))
+    if np.isfinite(best_goal):
+        status = 0
+    if status != 0:
+        return np.zeros((0, 3)), status, expansions
+    chain = [np.int64(goal_parent)]
+    while chain[-1] >= 0:
+        chain.append(np.int64(parent[chain[-1]]))
+    out = np.empty((len(chain) + 1, 3))
+    out[0] = start
+    for k in range(len(chain) - 1):
+        x, y, zz = _xyz(chain[len(chain) - 2 - k], rep, nx, res, z, plane)
+        out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = x, y, zz
+    out[len(chain)] = goal
+    return out, 0, expansions
