@@ -3,6 +3,12 @@
 Each subcommand lives in `gcs_planner/commands/<name>.py` with `add_arguments(parser)` and
 `run(args) -> int`; those modules import their heavy dependencies inside `run`, so
 `--help` stays fast.
+
+Exit codes (each error class in gcs_planner/errors.py carries its own; README's table):
+0 success; 1 other error; 2 bad mission (MissionError); 3 goal proven unreachable
+(UnreachableGoalError); 4 link error (LinkError); 5 flight not completed (FlightError);
+6 a path exists but none was found within the planning budget (PlanningBudgetError);
+130 interrupted.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ class MissionError(GcsPlannerError):
 
 
 class UnreachableGoalError(GcsPlannerError):
-    """The planner spent its budget without connecting start and goal."""
+    """Proven: no collision-free path joins start and goal (an exact search of every map cell
+    over the clearance-inflated map found them in different components)."""
 
     exit_code = 3
 
@@ -29,3 +30,10 @@ class FlightError(GcsPlannerError):
     """The flight could not be completed (collision, failsafe, refused mode, abort)."""
 
     exit_code = 5
+
+
+class PlanningBudgetError(GcsPlannerError):
+    """A path exists (the connectivity proof says so) but the planner found none within its
+    budget; the message says which setting to raise."""
+
+    exit_code = 6

@@ -1,14 +1,31 @@
-"""The planning pipeline: RRT* -> genetic optimisation -> local search -> smoothing -> verify
--> time parameterisation. Pure computation on a loaded World; no I/O.
+"""The planning pipeline: connectivity proof -> global guidance -> RRT* -> genetic optimisation
+-> local search -> route classes -> smoothing -> verify -> time parameterisation. Pure
+computation on a loaded World; no I/O.
 
     result = plan_path(world, start, goal, seed=0)
+
+First an exact search of every map cell (core.guidance.connected) decides whether start and
+goal are connected at all: if not, UnreachableGoalError (proven). Then a deterministic
+any-angle search over a layered lattice gives the least-cost route and routes through other
+homotopy classes; RRT* starts from the best one (its first solution, informed sampling,
+samples drawn around it) and improves it; the GA's population is seeded from all routes;
+the local search tightens the best individuals; they are sorted into route classes (two
+routes are one class when each point's counterpart at the same arc-length fraction is in
+sight, or they nearly coincide) and the best of each class is a candidate. The candidate of
+least cost under planner.objective is smoothed, verified and timed.
 
 RRT*, the GA and the local search plan with the vehicle's clearance plus smoothing.margin_m
 (falling back to the bare clearance when only that connects start and goal), so the
 Savitzky-Golay filter can round corners by up to the margin and stay clear. Every path that
-leaves (the three candidates, the chosen one, the smoothed waypoints and the sparse mission
+leaves (the candidates, the chosen one, the smoothed waypoints and the sparse mission
 waypoints) passed the exact segment check of the vehicle-clearance map (world.free);
 min_clearance_m is measured independently with HeightMap.distance on a dense resampling.
+
+Budget and determinism: every stage does a fixed amount of work for a seed (guidance node
+expansions, RRT* iterations, GA generations, local-search sweeps), so a seed gives the same
+plan on any machine; planner.time_budget_s only caps RRT* (a hit is reported). With
+planner.anytime RRT* spends what is left of that budget instead, trading repeatability for
+using the time.
 """
 
 from __future__ import annotations
@@ -20,37 +37,66 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .core.genetic import OPERATORS, GaParams, evolve, path_costs
-from .core.geometry import resample_polyline
+from .core.genetic import GaParams, evolve
+from .core.geometry import arc_length, point_at, resample_polyline
+from .core.guidance import GuidanceResult, alternative_routes, connected, guidance_route
 from .core.heightmap import HeightMap, InflatedMap
-from .core.rrt_star import RrtResult, alternative_routes, rrt_star
+from .core.objective import CostModel, cost_model, path_climb_m, path_energy_j
+from .core.rrt_star import RrtResult, rrt_star
+from .core.rrt_star import alternative_routes as tree_routes
 from .core.shortcut import local_search, path_length, shortcut
 from .core.smoothing import smooth_path
 from .core.thinning import thin_path
-from .core.timing import TimedPath, time_parameterize
-from .errors import GcsPlannerError, UnreachableGoalError
+from .core.timing import TimedPath, densify, time_parameterize
+from .errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
 from .world import World, require_free
 
 __all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "plan_path"]
 
 Progress = Callable[[str, float], None]
-STAGES = ("rrt", "ga", "local_search", "smoothing", "verify", "timing")
+STAGES = ("guidance", "rrt", "ga", "local_search", "smoothing", "verify", "timing")
+_LATTICE_BLOCKS = 30_000  # blocks of the first (coarsest) guidance lattice
 
 
 @dataclass(frozen=True, eq=False)
 class Candidate:
-    """One of the thesis's three trajectories, after the local search; cost is the GA's
-    (the length unless ga.weight_climb / weight_time are set)."""
+    """The best route of one homotopy class, after the local search. cost is under the plan's
+    objective; duration_s is its speed profile's (at rest at both ends), climb_m the metres it
+    climbs, energy_j the power model's energy at the speed limits; origin names what first
+    produced it (guidance, rrt, or the GA operator: mutation, evolution, reproduction)."""
 
     name: str
     path: np.ndarray
     length_m: float
     cost: float
+    duration_s: float
+    climb_m: float
+    energy_j: float
+    origin: str
 
     def to_json_dict(self) -> dict:
-        return {"name": self.name, "length_m": round(self.length_m, 3),
-                "cost": round(self.cost, 3), "path": np.round(self.path, 3).tolist()}
+        return {"name": self.name, "origin": self.origin, "length_m": round(self.length_m, 3),
+                "cost": round(self.cost, 3), "duration_s": round(self.duration_s, 3),
+                "climb_m": round(self.climb_m, 3), "energy_j": round(self.energy_j, 1),
+                "path": np.round(self.path, 3).tolist()}
+
+
+@dataclass(frozen=True)
+class GuidanceStats:
+    """The global search: node expansions (all routes), the stride and layer count of the
+    first route's lattice, how many routes it found, and whether it ran out of expansions."""
+
+    expansions: int
+    stride: int
+    layers: int
+    routes: int
+    budget_hit: bool
+
+    def to_json_dict(self) -> dict:
+        return {"expansions": self.expansions, "stride": self.stride, "layers": self.layers,
+                "routes": self.routes, "budget_hit": self.budget_hit}
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,9 +107,9 @@ class PlanResult:
     smoothing.resample_step_m apart. mission_waypoints (M, 3): the same path thinned to the
     few straight legs an autopilot flies in mission mode (each leg verified, within 0.5 m of
     the smoothed path). timed: the speed profile over exactly these waypoints. candidates:
-    mutation, evolution, reproduction, each after the local search; chosen names the one of
-    least cost, the shortest by default (tau = min(P, V, D)). rrt: the RRT* path, tree and
-    stats. timings_s: seconds per stage and "total".
+    the best route of each homotopy class found (route1 the cheapest, at most
+    planner.routes), each after the local search; chosen names the one of least cost under
+    `objective`. rrt: the RRT* path, tree and stats. timings_s: seconds per stage and "total".
     """
 
     waypoints: np.ndarray
@@ -76,6 +122,8 @@ class PlanResult:
     rrt: RrtResult
     timings_s: dict[str, float]
     seed: int
+    objective: str = "length"
+    guidance: GuidanceStats | None = None
     planning_clearance_m: float = 0.0
     """Clearance RRT*, GA and local search kept: the vehicle's plus smoothing.margin_m, or
     the bare clearance when only that connects start and goal."""
@@ -94,8 +142,10 @@ class PlanResult:
             "length_m": round(self.length_m, 3),
             "min_clearance_m": round(self.min_clearance_m, 3),
             "duration_s": round(self.timed.duration_s, 3),
+            "objective": self.objective,
             "candidates": [c.to_json_dict() for c in self.candidates],
             "chosen": self.chosen,
+            "guidance": None if self.guidance is None else self.guidance.to_json_dict(),
             "rrt": {
                 "length_m": round(self.rrt.length_m, 3),
                 "path": np.round(self.rrt.path, 3).tolist(),
@@ -126,6 +176,18 @@ def measure_clearance(world: World, path: np.ndarray) -> float:
     return float(world.height_map.distance(dense, max_distance_m=cap).min())
 
 
+def objective_model(world: World) -> CostModel:
+    """The cost model of the mission's planner.objective at its vehicle's speed limits."""
+    v = world.mission.vehicle
+    return cost_model(world.mission.planner.objective, v.max_speed_m_s, v.max_climb_m_s,
+                      v.max_descent_m_s)
+
+
+def guidance_stride(height_map: HeightMap) -> int:
+    """Cells per side of the first guidance lattice's blocks: about _LATTICE_BLOCKS blocks."""
+    return max(1, int(round(math.sqrt(height_map.rows * height_map.cols / _LATTICE_BLOCKS))))
+
+
 def plan_path(
     world: World,
     start: np.ndarray,
@@ -137,10 +199,10 @@ def plan_path(
     """Plan, optimise, smooth, verify and time a path from start to goal ((3,) map metres).
 
     seed None takes the mission's planner.seed. progress(stage, fraction) is called as
-    stages advance (stages: rrt, ga, local_search, smoothing, verify, timing).
-    Raises MissionError when start or goal is outside the map or not free with clearance,
-    UnreachableGoalError when RRT* spends its budget (max_iterations, then up to
-    planner.time_budget_s looking for a first solution) without reaching the goal.
+    stages advance (STAGES). Raises MissionError when start or goal is outside the map or not
+    free with clearance, UnreachableGoalError when no path exists (proven by an exact search
+    of every map cell), PlanningBudgetError when one exists but none was found within the
+    budget (possible only with planner.guidance off or its expansions spent).
     """
     mission = world.mission
     free = world.free
@@ -151,6 +213,8 @@ def plan_path(
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
+    planner = mission.planner
+    cost = objective_model(world)
 
     def lap(stage: str, since: float) -> float:
         now = time.perf_counter()
@@ -158,55 +222,71 @@ def plan_path(
         report(stage, 1.0)
         return now
 
-    planner = mission.planner
-    step = default_step_m(world)
-    report("rrt", 0.0)
-
-    def grow(space: InflatedMap) -> RrtResult:
-        return rrt_star(
-            space, start, goal, rng,
-            max_iterations=planner.max_iterations, step_m=step, goal_bias=planner.goal_bias,
-            radius_m=planner.radius_m, informed=planner.informed,
-            time_budget_s=planner.time_budget_s, until_solution=space is free,
-            progress=lambda f: report("rrt", f),
-        )
-
-    # Plan with the smoothing margin when start, goal and a path allow it, else with the
-    # bare clearance; only that last attempt may run past max_iterations to a first solution.
+    report("guidance", 0.0)
+    if not connected(free, start, goal):
+        raise UnreachableGoalError(
+            f"{mission.name}: the goal is unreachable: no collision-free path joins start and "
+            f"goal with {free.clearance_m:g} m clearance (an exact search of every map cell: the "
+            f"goal is enclosed, or every way to it is narrower than 2 x clearance + one cell)")
+    # Plan with the smoothing margin when start, goal and a path allow it, else with the bare
+    # clearance.
     space = free
     if mission.smoothing.margin_m > 0:
         wide = _inflated(world.height_map, free.clearance_m + mission.smoothing.margin_m)
-        if wide.points_free(np.stack([start, goal])).all():
+        if wide.points_free(np.stack([start, goal])).all() and connected(wide, start, goal):
             space = wide
-    rrt = grow(space)
-    if not rrt.success and space is not free:
-        space = free
-        rrt = grow(space)
-    t = lap("rrt", clock)
-    if not rrt.success:
-        raise UnreachableGoalError(
-            f"{mission.name}: no collision-free path from start to goal after "
-            f"{rrt.stats.iterations} RRT* iterations ({rrt.stats.time_s:.2f} s, "
-            f"{rrt.stats.nodes} nodes): the goal looks enclosed (or raise planner.time_budget_s)"
+    routes: list[np.ndarray] = []
+    stats = None
+    if planner.guidance:
+        routes, stats = _guidance(world, space, start, goal, cost)
+    t = lap("guidance", clock)
+
+    step = default_step_m(world)
+    budget = planner.time_budget_s
+
+    def grow(space: InflatedMap, initial: np.ndarray | None) -> RrtResult:
+        return rrt_star(
+            space, start, goal, rng,
+            max_iterations=planner.max_iterations, step_m=step, goal_bias=planner.goal_bias,
+            radius_m=planner.radius_m, informed=planner.informed, time_budget_s=budget,
+            until_solution=initial is None, anytime=planner.anytime, initial_path=initial,
+            path_bias=planner.path_bias, path_sigma_m=2.0 * space.resolution_m,
+            progress=lambda f: report("rrt", f),
         )
 
+    rrt = grow(space, shortcut(routes[0], space) if routes else None)
+    if not rrt.success and space is not free:
+        space = free
+        rrt = grow(space, None)
+    t = lap("rrt", t)
+    if not rrt.success:
+        spent = "" if stats is None else (
+            f" and {stats.expansions} guidance node expansions" if stats.budget_hit else "")
+        raise PlanningBudgetError(
+            f"{mission.name}: no path found within the planning budget ({rrt.stats.iterations} "
+            f"RRT* iterations, {rrt.stats.time_s:.2f} s{spent}), though one exists (an exact "
+            f"search of every map cell connects start and goal): raise planner.time_budget_s "
+            f"or planner.max_iterations, or turn planner.guidance on (or raise "
+            f"planner.guidance_expansions)")
+
     ga_settings = mission.ga
-    seeds = [rrt.path, shortcut(rrt.path, space)]
-    for route in alternative_routes(rrt, space, ga_settings.seed_routes, step, 2.0 * step / 3.0):
+    seeds = []
+    for route in [*routes, rrt.path,
+                  *tree_routes(rrt, space, ga_settings.seed_routes, step, 2.0 * step / 3.0)]:
         seeds += [route, shortcut(route, space)]
-    params = _ga_params(world)
+    params = _ga_params(world, cost)
     ga = evolve(space, seeds, rng, params)
     t = lap("ga", t)
 
-    refined = []
-    for k, name in enumerate(OPERATORS):
-        report("local_search", k / len(OPERATORS))
-        refined.append(local_search(ga.candidates[name][0], space,
-                                    ga_settings.local_search_iterations))
-    costs, _ = path_costs(refined, space, params)
-    candidates = [Candidate(name, path, path_length(path), float(cost))
-                  for name, path, cost in zip(OPERATORS, refined, costs)]
-    chosen = min(candidates, key=lambda c: c.cost)
+    origins = ["guidance"] * (2 * len(routes)) + ["rrt"] * (len(seeds) - 2 * len(routes))
+    pool = [(path, origin) for path, origin in zip(seeds, origins)]
+    pool += [(path, name) for path, _, name in ga.hall_of_fame]
+    refined = _refine(pool, space, cost, ga_settings.local_search_iterations,
+                      lambda f: report("local_search", f))
+    classes = _route_classes(refined, space, planner.routes)
+    candidates = [_candidate(world, f"route{k + 1}", path, path_cost, origin)
+                  for k, (path, path_cost, origin) in enumerate(classes)]
+    chosen = candidates[0]
     t = lap("local_search", t)
 
     finished = _finish(world, chosen.path)
@@ -225,9 +305,93 @@ def plan_path(
         rrt=rrt,
         timings_s=timings,
         seed=seed,
+        objective=cost.objective,
+        guidance=stats,
         planning_clearance_m=space.clearance_m,
         ga_evaluations=ga.evaluations,
     )
+
+
+def _guidance(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
+              cost: CostModel) -> tuple[list[np.ndarray], GuidanceStats]:
+    """The guidance's best route and up to planner.routes - 1 routes of other classes."""
+    planner = world.mission.planner
+    stride = guidance_stride(world.height_map)
+    found: GuidanceResult = guidance_route(space, start, goal, cost, stride=stride,
+                                           max_expansions=planner.guidance_expansions)
+    if found.path is None:
+        return [], GuidanceStats(found.expansions, found.stride, found.layers, 0,
+                                 found.budget_hit)
+    hm = world.height_map
+    # The tube a next route must avoid: a few clearances, at least two lattice blocks.
+    tube = max(3.0 * space.clearance_m, 2.0 * found.stride * hm.resolution_m)
+    # Coarser lattices for the alternatives: they only have to find the class; the local
+    # search tightens each route within it.
+    others = alternative_routes(
+        space, start, goal, cost, found.path, planner.routes, stride=2 * found.stride,
+        tube_m=tube, keep_m=2.0 * tube, max_expansions=planner.guidance_expansions)
+    routes = [found.path, *others]
+    return routes, GuidanceStats(found.expansions, found.stride, found.layers, len(routes),
+                                 found.budget_hit)
+
+
+def _refine(pool: list[tuple[np.ndarray, str]], space: InflatedMap, cost: CostModel,
+            sweeps: int, progress: Callable[[float], None]) -> list[tuple[np.ndarray, float, str]]:
+    """Local search on each distinct path of the pool (never raising its cost), cheapest first."""
+    out: list[tuple[np.ndarray, float, str]] = []
+    seen: set[bytes] = set()
+    for k, (path, origin) in enumerate(pool):
+        progress(k / max(len(pool), 1))
+        key = np.asarray(path).tobytes()
+        if key in seen:
+            continue
+        seen.add(key)
+        before = cost.path_cost(path)
+        better = local_search(path, space, sweeps)
+        after = cost.path_cost(better)
+        out.append((better, after, origin) if after <= before else (path, before, origin))
+    out.sort(key=lambda entry: entry[1])
+    return out
+
+
+def _same_route(a: np.ndarray, b: np.ndarray, space: InflatedMap) -> bool:
+    """One homotopy class, as far as can be told cheaply: the two nearly coincide, or every
+    point of one sees its counterpart on the other at the same arc-length fraction (the
+    straight-line deformation between them stays free)."""
+    res = space.resolution_m
+    dense_a, dense_b = resample_polyline(a, res), resample_polyline(b, res)
+    gap = max(cKDTree(dense_b).query(dense_a)[0].max(), cKDTree(dense_a).query(dense_b)[0].max())
+    if gap <= 2.0 * res + 0.5:
+        return True
+    fractions = np.linspace(0.0, 1.0, 65)[1:-1]
+    sa, sb = arc_length(a), arc_length(b)
+    pa = point_at(a, sa, fractions * sa[-1])
+    pb = point_at(b, sb, fractions * sb[-1])
+    return bool(space.segments_free(pa, pb).all())
+
+
+def _route_classes(refined: list[tuple[np.ndarray, float, str]], space: InflatedMap,
+                   count: int) -> list[tuple[np.ndarray, float, str]]:
+    """The cheapest path of each of up to `count` distinct classes, cheapest first."""
+    kept: list[tuple[np.ndarray, float, str]] = []
+    for entry in refined:
+        if all(not _same_route(entry[0], other[0], space) for other in kept):
+            kept.append(entry)
+            if len(kept) == count:
+                break
+    return kept
+
+
+def _candidate(world: World, name: str, path: np.ndarray, path_cost: float,
+               origin: str) -> Candidate:
+    v = world.mission.vehicle
+    dense = densify(path, world.mission.smoothing.resample_step_m)
+    timed = time_parameterize(dense, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
+                              v.max_accel_m_s2)
+    return Candidate(name, path, path_length(path), float(path_cost), timed.duration_s,
+                     path_climb_m(path),
+                     path_energy_j(path, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s),
+                     origin)
 
 
 def _finish(world: World, path: np.ndarray) -> dict:
@@ -277,14 +441,11 @@ def _inflated(height_map: HeightMap, clearance_m: float) -> InflatedMap:
     return maps[clearance_m]
 
 
-def _ga_params(world: World) -> GaParams:
-    ga, v = world.mission.ga, world.mission.vehicle
+def _ga_params(world: World, cost: CostModel) -> GaParams:
+    ga = world.mission.ga
     return GaParams(
         population=ga.population, generations=ga.generations, crossover_rate=ga.crossover_rate,
         mutation_rate=ga.mutation_rate, mutation_sigma_m=ga.mutation_sigma_m,
         selection=ga.selection, tournament_size=ga.tournament_size, elite=ga.elite,
-        weight_length=ga.weight_length, weight_climb=ga.weight_climb,
-        weight_time=ga.weight_time, collision_penalty=ga.collision_penalty,
-        max_speed_m_s=v.max_speed_m_s, max_climb_m_s=v.max_climb_m_s,
-        max_descent_m_s=v.max_descent_m_s,
+        collision_penalty=ga.collision_penalty, cost=cost,
     )

@@ -1,8 +1,8 @@
 """Flight report (thesis chapter 4): metrics from arrays, plus thin writers.
 
 `flight_metrics` is pure. `write_report` writes DIR/report.json and DIR/flight.csv;
-`read_flight_csv` reads the CSV back. `candidates_table` formats the thesis's table of
-traverse time per GA candidate and environment.
+`read_flight_csv` reads the CSV back. `candidates_table` formats the candidates flown in
+turn: each route's length, climb and planned time against its flown traverse time.
 
 Frames: positions and velocities are map-frame ENU metres (x east, y north, z up); the CSV's
 `yaw_deg` is the map-frame yaw, counter-clockwise from east (MAVLink's heading is
@@ -16,6 +16,7 @@ import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,9 @@ import numpy as np
 from .core.energy import PowerModel
 from .core.geometry import arc_length, closest_point_on_polyline
 from .errors import GcsPlannerError
+
+if TYPE_CHECKING:
+    from .planning import Candidate
 
 __all__ = [
     "CANDIDATE_ORDER",
@@ -249,35 +253,40 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
 
 
 def candidates_table(
-    rows: Iterable[tuple[str, str, FlightReport]],
+    rows: Iterable[tuple[str, "Candidate", FlightReport]],
     reference: Mapping[str, Mapping[str, float]] | None = None,
 ) -> str:
-    """The thesis's table: traverse time (s) per candidate (columns) and environment (rows).
+    """One line per flown candidate: its route's length, climb and planned flight time (the
+    speed profile's), and the traverse time flown. A time marked * did not reach the goal.
 
-    rows: (environment, candidate, report). With `reference` (e.g. THESIS_TIMES_S) each cell
-    also shows the reference time in parentheses. A time marked * did not reach the goal.
+    rows: (environment, candidate, report). With `reference` (e.g. THESIS_TIMES_S) a note per
+    environment gives the thesis's times per GA operator (its candidates were one per
+    operator, ours are the best route of each homotopy class, so they are not matched cell
+    by cell).
     """
-    cells: dict[str, dict[str, str]] = {}
-    candidates = list(CANDIDATE_ORDER)
+    header = ["environment", "candidate", "origin", "length_m", "climb_m", "planned_s",
+              "flown_s"]
+    table = [header]
     missed = False
+    environments: list[str] = []
     for environment, candidate, report in rows:
-        if candidate not in candidates:
-            candidates.append(candidate)
-        text = f"{report.traverse_time_s:.1f}" + ("" if report.reached_goal else "*")
+        flown = f"{report.traverse_time_s:.1f}" + ("" if report.reached_goal else "*")
         missed |= not report.reached_goal
-        known = (reference or {}).get(environment, {}).get(candidate)
-        if known is not None:
-            text += f" ({known:g})"
-        cells.setdefault(environment, {})[candidate] = text
-    used = [c for c in candidates if any(c in row for row in cells.values())]
-    header = ["environment", *used]
-    table = [header] + [[env, *(cells[env].get(c, "-") for c in used)] for env in cells]
+        table.append([environment, candidate.name, candidate.origin, f"{candidate.length_m:.1f}",
+                      f"{candidate.climb_m:.1f}", f"{candidate.duration_s:.1f}", flown])
+        if environment not in environments:
+            environments.append(environment)
     widths = [max(len(row[i]) for row in table) for i in range(len(header))]
-    lines = ["  ".join(cell.ljust(w) if i == 0 else cell.rjust(w)
+    lines = ["  ".join(cell.ljust(w) if i < 3 else cell.rjust(w)
                        for i, (cell, w) in enumerate(zip(row, widths))) for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    notes = ["traverse time per candidate, s"
-             + (" (reference in parentheses)" if reference else "")]
+    notes = []
     if missed:
         notes.append("* goal not reached")
+    for environment in environments:
+        known = (reference or {}).get(environment)
+        if known:
+            names = [c for c in CANDIDATE_ORDER if c in known]
+            notes.append(f"thesis, {environment} ({' / '.join(names)}): "
+                         + " / ".join(f"{known[c]:g}" for c in names) + " s")
     return "\n".join([*lines, *notes]) + "\n"

@@ -103,19 +103,19 @@ def test_link_that_never_answers_is_a_one_line_error() -> None:
     assert time.monotonic() - start < 60
 
 
-def test_compare_candidates_flies_all_three(tmp_path: Path) -> None:
+def test_compare_candidates_flies_every_route(tmp_path: Path) -> None:
     result, report = fly(tmp_path, "env4.yaml", "--compare-candidates", timeout_s=400)
     assert result.returncode == 0, result.stderr[-2000:]
     lines = result.stdout.strip().splitlines()
     header = next(line for line in lines if line.startswith("environment"))
-    assert header.split()[1:] == ["mutation", "evolution", "reproduction"]
-    row = next(line for line in lines if line.startswith("env4")).split()
-    times = [float(cell) for cell in row[1::2]]  # "76.1 (77)" cells: ours, then the thesis's
-    assert len(times) == 3 and all(t > 0 for t in times)
-    for name in ("mutation", "evolution", "reproduction"):
-        r = read_report(report / name)
+    assert header.split()[1:] == ["candidate", "origin", "length_m", "climb_m", "planned_s",
+                                  "flown_s"]
+    rows = [line.split() for line in lines if line.startswith("env4")]
+    assert 2 <= len(rows) <= 3
+    for row in rows:
+        r = read_report(report / row[1])
         assert r["reached_goal"] and r["collisions"] == 0
-        assert abs(r["traverse_time_s"] - times[("mutation", "evolution", "reproduction").index(name)]) < 0.06
+        assert abs(r["traverse_time_s"] - float(row[-1])) < 0.06
 
 
 def test_take_off_next_to_a_wall_is_refused(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ from plan_maps import CEILING_M, blocks, dense_clearance, world_of
 
 from gcs_planner.core.genetic import OPERATORS, GaParams, evolve, path_costs
 from gcs_planner.core.heightmap import HeightMap
+from gcs_planner.core.objective import cost_model
 from gcs_planner.core.rrt_star import rrt_star
 from gcs_planner.core.shortcut import local_search, path_length, prune, shortcut
 
@@ -57,14 +58,25 @@ def test_costs_count_collisions_and_weights() -> None:
     free = HeightMap(h, 1.0, CEILING_M).inflate(2.0)
     through = np.array([[5, 10, 10], [15, 10, 10], [30, 10, 10], [35, 10, 20]], float)
     clear = np.array([[5, 10, 10], [15, 10, 10]], float)
-    params = GaParams(collision_penalty=500.0, weight_climb=2.0)
+    params = GaParams(collision_penalty=500.0)
     cost, collisions = path_costs([through, clear], free, params)
     np.testing.assert_array_equal(collisions, [1, 0])
-    assert cost[0] == pytest.approx(path_length(through) + 500.0 + 2.0 * 10.0)
+    assert cost[0] == pytest.approx(path_length(through) + 500.0)
     assert cost[1] == pytest.approx(10.0)
-    timed = GaParams(weight_length=0.0, weight_time=1.0, max_speed_m_s=5.0, max_climb_m_s=1.0)
+    timed = GaParams(cost=cost_model("time", 5.0, 1.0, 2.0))
     climb = np.array([[5, 10, 10], [8, 14, 30]], float)  # 5 m across at 5 m/s, 20 m up at 1 m/s
     assert path_costs([climb], free, timed)[0][0] == pytest.approx(20.0)
+
+
+def test_hall_of_fame_is_distinct_collision_free_and_sorted() -> None:
+    world = world_of(blocks(2), START, GOAL)
+    result = evolve(world.free, _seeds(world, 2), np.random.default_rng(1),
+                    GaParams(population=12, generations=8, hall_of_fame=6))
+    costs = [cost for _, cost, _ in result.hall_of_fame]
+    assert len(costs) == 6 and costs == sorted(costs)
+    assert len({path.tobytes() for path, _, _ in result.hall_of_fame}) == 6
+    assert all(world.free.path_free(path) for path, _, _ in result.hall_of_fame)
+    assert {name for _, _, name in result.hall_of_fame} <= set(OPERATORS)
 
 
 def test_same_seed_same_candidates() -> None:

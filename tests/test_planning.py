@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from plan_maps import blocks, dense_clearance, enclosed, path_length, wall_with_gap, world_of
 
-from gcs_planner.core.genetic import OPERATORS
-from gcs_planner.errors import MissionError, UnreachableGoalError
+from gcs_planner.core.objective import cost_model
+from gcs_planner.errors import MissionError, PlanningBudgetError, UnreachableGoalError
 from gcs_planner.planning import STAGES, plan_path
 
 START, GOAL = (3.0, 45.0, 8.0), (136.0, 45.0, 8.0)
@@ -47,7 +47,9 @@ def test_every_returned_path_keeps_the_clearance(seed: int) -> None:
     assert result.planning_clearance_m == clearance + world.mission.smoothing.margin_m
     assert result.min_clearance_m == pytest.approx(dense_clearance(world, result.waypoints), abs=0.05)
     assert result.length_m == pytest.approx(path_length(result.waypoints))
-    assert [c.name for c in result.candidates] == list(OPERATORS)
+    assert [c.name for c in result.candidates] == [f"route{k + 1}"
+                                                   for k in range(len(result.candidates))]
+    assert result.chosen == "route1"
     assert result.chosen_candidate.length_m == min(c.length_m for c in result.candidates)
     assert all(c.cost == pytest.approx(c.length_m) for c in result.candidates)
     # Never longer than what the GA started from, the RRT* path.
@@ -74,8 +76,17 @@ def test_threads_a_gap_just_wider_than_twice_the_clearance() -> None:
 
 def test_a_gap_narrower_than_the_clearance_is_unreachable() -> None:
     world = world_of(wall_with_gap(4), (5, 3, 10), (65, 37, 10), planner={"max_iterations": 1500})
-    with pytest.raises(UnreachableGoalError, match="iterations"):
+    with pytest.raises(UnreachableGoalError, match="unreachable.*exact search"):
         _plan(world)
+
+
+def test_no_path_within_the_budget_is_not_called_unreachable() -> None:
+    # A path exists (gap 5), but RRT* alone with a few iterations and no time finds none.
+    world = world_of(wall_with_gap(5), (5, 3, 10), (65, 37, 10),
+                     planner={"guidance": False, "max_iterations": 10, "time_budget_s": 1e-4})
+    with pytest.raises(PlanningBudgetError, match="though one exists.*raise planner") as caught:
+        _plan(world)
+    assert caught.value.exit_code == 6 != UnreachableGoalError.exit_code
 
 
 def test_enclosed_goal_is_unreachable() -> None:
@@ -95,13 +106,29 @@ def test_bad_start_is_a_mission_error(start, message) -> None:
         _plan(world)
 
 
-def test_climb_weight_picks_the_candidate_of_least_cost() -> None:
-    world = world_of(blocks(3), START, GOAL, ga={"weight_climb": 50.0})
+@pytest.mark.parametrize("objective", ["time", "energy"])
+def test_objective_is_what_the_candidates_cost_and_the_choice_minimises(objective) -> None:
+    world = world_of(blocks(3), START, GOAL, planner={"objective": objective})
     result = _plan(world)
+    v = world.mission.vehicle
+    model = cost_model(objective, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s)
+    assert result.objective == objective == result.to_json_dict()["objective"]
     assert result.chosen_candidate.cost == min(c.cost for c in result.candidates)
     for c in result.candidates:
-        climb = np.maximum(np.diff(c.path[:, 2]), 0.0).sum()
-        assert c.cost == pytest.approx(c.length_m + 50.0 * climb)
+        assert c.cost == pytest.approx(model.path_cost(c.path))
+        assert c.climb_m == pytest.approx(np.maximum(np.diff(c.path[:, 2]), 0.0).sum())
+
+
+def test_climbing_over_costs_energy_so_energy_goes_around() -> None:
+    # A 24 m block (ceiling 40 m) across the middle: over it is shorter, around it flatter.
+    h = np.zeros((60, 90), np.float32)
+    h[8:52, 40:50] = 24.0
+    plans = {objective: _plan(world_of(h, (5, 30, 6), (85, 30, 6),
+                                       planner={"objective": objective}))
+             for objective in ("length", "energy")}
+    assert plans["length"].chosen_candidate.climb_m > 15.0
+    assert plans["energy"].chosen_candidate.climb_m < 1.0
+    assert plans["energy"].chosen_candidate.energy_j < plans["length"].chosen_candidate.energy_j
 
 
 def test_same_seed_same_plan_and_json() -> None:
@@ -117,6 +144,6 @@ def test_same_seed_same_plan_and_json() -> None:
     c = _plan(world, 5)
     assert not np.array_equal(a.rrt.nodes[:50], c.rrt.nodes[:50])
     data = json.loads(json.dumps(a.to_json_dict(), allow_nan=False))
-    assert data["seed"] == 4 and data["chosen"] in OPERATORS
-    assert len(data["candidates"]) == 3
+    assert data["seed"] == 4 and data["chosen"] == "route1"
+    assert 1 <= len(data["candidates"]) <= world.mission.planner.routes
     assert data["rrt"]["stats"]["iterations"] == world.mission.planner.max_iterations

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -131,23 +132,20 @@ def test_candidates_table() -> None:
     t, flown = _weaving_flight()
     done = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
     short = flight_metrics(t[:500], flown[:500], PLANNED, goal=GOAL, goal_tolerance_m=1.0)
-    rows = [
-        ("env1", "reproduction", done),
-        ("env1", "mutation", done),
-        ("env1", "evolution", short),
-        ("env3", "mutation", done),
-    ]
-    text = candidates_table(rows)
+    route = SimpleNamespace(name="route1", origin="guidance", length_m=512.34, climb_m=61.0,
+                            duration_s=75.25)
+    other = SimpleNamespace(name="route2", origin="evolution", length_m=530.0, climb_m=0.0,
+                            duration_s=80.0)
+    rows = [("env4", route, done), ("env4", other, short)]
+    text = candidates_table(rows, reference=THESIS_TIMES_S)
     lines = text.splitlines()
-    assert lines[0].split() == ["environment", "mutation", "evolution", "reproduction"]
-    env1 = lines[2].split()
-    assert env1[0] == "env1" and env1[1] == env1[3] == f"{done.traverse_time_s:.1f}"
-    assert env1[2] == f"{short.traverse_time_s:.1f}*"
-    assert lines[3].split() == ["env3", f"{done.traverse_time_s:.1f}", "-", "-"]
+    assert lines[0].split() == ["environment", "candidate", "origin", "length_m", "climb_m",
+                                "planned_s", "flown_s"]
+    assert lines[2].split() == ["env4", "route1", "guidance", "512.3", "61.0", "75.2",
+                                f"{done.traverse_time_s:.1f}"]
+    assert lines[3].split()[-1] == f"{short.traverse_time_s:.1f}*"
     assert "* goal not reached" in text
-    with_thesis = candidates_table(rows, reference=THESIS_TIMES_S)
-    assert f"{done.traverse_time_s:.1f} (48)" in with_thesis
-    assert f"{done.traverse_time_s:.1f} (45)" in with_thesis
+    assert "thesis, env4 (mutation / evolution / reproduction): 77 / 68 / 66 s" in text
 
 
 @pytest.mark.parametrize("with_map", [False, True])

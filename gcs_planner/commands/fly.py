@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write report.json, flight.csv and flight.png here")
     parser.add_argument("--seed", type=int, help="planner seed (default: planner.seed)")
     parser.add_argument("--compare-candidates", action="store_true",
-                        help="fly the three GA candidates in turn and print the thesis's table")
+                        help="fly the candidates (best route of each homotopy class) in turn "
+                             "and print their length, climb, planned and flown time")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _compare_candidates(world, options, out) -> int:
-    """Fly the three GA candidates in turn (each smoothed, verified and timed) and print the
-    thesis's table of traverse times."""
+    """Fly the candidates in turn (the best route of each homotopy class, each smoothed,
+    verified and timed) and print their length, climb, planned and flown time."""
     import asyncio
     import dataclasses
 
@@ -98,10 +99,11 @@ def _compare_candidates(world, options, out) -> int:
     for candidate in base.candidates:
         plan = with_candidate(world, base, candidate.name)
         report_dir = None if options.report_dir is None else options.report_dir / candidate.name
-        out.print(f"candidate {candidate.name}: {plan.length_m:.1f} m")
+        out.print(f"candidate {candidate.name} ({candidate.origin}): {plan.length_m:.1f} m, "
+                  f"{plan.timed.duration_s:.1f} s, climb {candidate.climb_m:.1f} m")
         outcome = asyncio.run(fly(world, dataclasses.replace(options, plan=plan,
                                                              report_dir=report_dir),
                                   say=out.print))
-        rows.append((mission.name, candidate.name, outcome.report))
+        rows.append((mission.name, candidate, outcome.report))
     print(candidates_table(rows, reference=THESIS_TIMES_S))
     return 0 if all(r.reached_goal and r.collisions == 0 for _, _, r in rows) else 5

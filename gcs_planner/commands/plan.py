@@ -13,7 +13,8 @@ from . import add_mission_argument
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_argument(parser)
     parser.add_argument("--out", type=Path, help="write plan.json (map-frame metres) here")
-    parser.add_argument("--plot", type=Path, help="draw tree, candidates and final path (PNG, SVG, PDF)")
+    parser.add_argument("--plot", type=Path, help="draw tree, candidate routes (length, time, climb) and final path "
+                        "(PNG, SVG, PDF)")
     parser.add_argument("--qgc", type=Path, help="write a QGroundControl .plan mission")
     parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
     parser.add_argument("--flavor", choices=["px4", "ardupilot"],
@@ -44,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{mission.name}: {result.length_m:.1f} m path, {result.timed.duration_s:.1f} s to fly, "
         f"min clearance {result.min_clearance_m:.2f} m, {len(result.mission_waypoints)} mission "
-        f"waypoints, chosen {result.chosen} (RRT* {result.rrt.length_m:.1f} m), planned in "
+        f"waypoints, objective {result.objective}, chosen {result.chosen} of "
+        f"{len(result.candidates)} routes (RRT* {result.rrt.length_m:.1f} m), planned in "
         f"{result.timings_s['total']:.2f} s, seed {result.seed}"
     )
     return 0

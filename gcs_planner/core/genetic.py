@@ -1,10 +1,12 @@
 """Genetic optimisation of via-point sequences (thesis 3.1.3, PseudoCode2, made sound).
 
 An individual is a path start..goal; its genes are the interior via points (start and goal
-never move). Its cost, to minimise, is
+never move). Its cost, to minimise, is the objective's (core.objective: length, flight time
+or energy) plus collision_penalty per segment that fails the clearance check.
 
-    w_length * length + w_climb * metres climbed + w_time * flight time at the speed limits
-    + collision_penalty * (number of segments that fail the clearance check).
+The population is seeded from several routes (the guidance's routes through different
+homotopy classes, the RRT* path, their shortcuts), so crossover can join the head of one
+route to the tail of another.
 
 Generation loop: elitist copy of the best `elite` individuals; then parents are drawn by
 roulette wheel (thesis eq. 10, P_k = f_k / sum f, on the windowed fitness f = c_max - c +
@@ -17,7 +19,8 @@ midpoint, or deletion of a via point.
 Every individual carries the operator that produced it: crossover makes "evolution",
 mutation of a copy makes "mutation", an unchanged copy keeps its parent's label (the
 initial population is "reproduction"). The best collision-free individual ever seen under
-each label is that operator's candidate: the thesis's three trajectories P, V, D.
+each label is that operator's best; `hall_of_fame` keeps the best distinct collision-free
+individuals ever seen, whatever made them, for the planner to sort into routes.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .heightmap import InflatedMap
+from .objective import CostModel, cost_model
 
 __all__ = ["OPERATORS", "GaParams", "GaResult", "evolve", "path_costs"]
 
@@ -44,22 +48,21 @@ class GaParams:
     selection: str = "roulette"
     tournament_size: int = 3
     elite: int = 2
-    weight_length: float = 1.0
-    weight_climb: float = 0.0
-    weight_time: float = 0.0
     collision_penalty: float = 1000.0
-    max_speed_m_s: float = 8.0
-    max_climb_m_s: float = 3.0
-    max_descent_m_s: float = 2.0
+    cost: CostModel = cost_model("length", 8.0, 3.0, 2.0)
+    hall_of_fame: int = 12
 
 
 @dataclass(frozen=True, eq=False)
 class GaResult:
-    """candidates: operator name -> (path (K, 3) start..goal, cost). best_cost per generation."""
+    """candidates: operator name -> (path (K, 3) start..goal, cost). best_cost per generation.
+    hall_of_fame: (path, cost, operator name) of the best distinct collision-free individuals
+    ever seen, cheapest first."""
 
     candidates: dict[str, tuple[np.ndarray, float]]
     best_cost: np.ndarray
     evaluations: int
+    hall_of_fame: list[tuple[np.ndarray, float, str]]
 
 
 def path_costs(paths: list[np.ndarray], free: InflatedMap, params: GaParams) -> tuple[np.ndarray, np.ndarray]:
@@ -67,18 +70,9 @@ def path_costs(paths: list[np.ndarray], free: InflatedMap, params: GaParams) -> 
     counts = np.array([len(p) - 1 for p in paths])
     a = np.concatenate([p[:-1] for p in paths])
     b = np.concatenate([p[1:] for p in paths])
-    delta = b - a
-    seg_len = np.linalg.norm(delta, axis=1)
     blocked = ~free.segments_free(a, b)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    per_seg = params.weight_length * seg_len + params.collision_penalty * blocked
-    if params.weight_climb:
-        per_seg = per_seg + params.weight_climb * np.maximum(delta[:, 2], 0.0)
-    if params.weight_time:
-        rate = np.where(delta[:, 2] > 0, params.max_climb_m_s, params.max_descent_m_s)
-        seconds = np.maximum(np.hypot(delta[:, 0], delta[:, 1]) / params.max_speed_m_s,
-                             np.abs(delta[:, 2]) / rate)
-        per_seg = per_seg + params.weight_time * seconds
+    per_seg = params.cost.delta_costs(b - a) + params.collision_penalty * blocked
     return np.add.reduceat(per_seg, starts), np.add.reduceat(blocked.astype(np.int64), starts)
 
 
@@ -118,14 +112,15 @@ def evolve(
     evaluations = _evaluate(pop, free, params)
 
     best: dict[int, tuple[float, np.ndarray]] = {}
+    fame: dict[bytes, tuple[float, np.ndarray, int]] = {}
     seed_cost, _ = path_costs(seeds, free, params)
     best_seed = int(np.argmin(seed_cost))
-    _record(best, pop)
+    _record(best, fame, pop, params.hall_of_fame)
     history = [float(pop.cost.min())]
     for _ in range(params.generations):
         pop = _next_generation(pop, rng, params, lo, hi)
         evaluations += _evaluate(pop, free, params)
-        _record(best, pop)
+        _record(best, fame, pop, params.hall_of_fame)
         history.append(float(pop.cost.min()))
 
     fallback = (float(seed_cost[best_seed]), seeds[best_seed])
@@ -133,7 +128,9 @@ def evolve(
     for label, name in enumerate(OPERATORS):
         cost, path = best.get(label, fallback)
         candidates[name] = (path.copy(), cost)
-    return GaResult(candidates, np.asarray(history), evaluations)
+    ranked = sorted(fame.values(), key=lambda entry: entry[0])
+    hall = [(path, cost, OPERATORS[label]) for cost, path, label in ranked]
+    return GaResult(candidates, np.asarray(history), evaluations, hall)
 
 
 def _evaluate(pop: _Population, free, params) -> int:
@@ -141,13 +138,20 @@ def _evaluate(pop: _Population, free, params) -> int:
     return len(pop.paths)
 
 
-def _record(best: dict, pop: _Population) -> None:
+def _record(best: dict, fame: dict, pop: _Population, fame_size: int) -> None:
     for i in np.argsort(pop.cost, kind="stable"):
         if pop.collisions[i]:
             continue
         label = pop.labels[i]
-        if label not in best or pop.cost[i] < best[label][0]:
-            best[label] = (float(pop.cost[i]), pop.paths[i].copy())
+        cost = float(pop.cost[i])
+        if label not in best or cost < best[label][0]:
+            best[label] = (cost, pop.paths[i].copy())
+        key = pop.paths[i].tobytes()
+        if key not in fame and (len(fame) < fame_size
+                                or cost < max(entry[0] for entry in fame.values())):
+            fame[key] = (cost, pop.paths[i].copy(), label)
+            if len(fame) > fame_size:
+                del fame[max(fame, key=lambda k: fame[k][0])]
 
 
 def _selection_cdf(cost: np.ndarray) -> np.ndarray:

@@ -156,24 +156,25 @@ def raise_under_route(free: InflatedMap, heights: np.ndarray, route: np.ndarray,
     another route must pass over it, around it or elsewhere; cells within keep_m of the
     route's ends are left alone."""
     res = free.resolution_m
-    raised = heights.copy()
-    dense = _densify(route, 0.5 * res)
-    ny, nx = heights.shape
-    ends = np.stack([route[0], route[-1]])
-    reach = int(math.ceil(tube_m / res))
-    for p in dense:
-        if np.min(np.linalg.norm(ends[:, :2] - p[:2], axis=1)) < keep_m:
-            continue
-        ci, cj = int(round(p[0] / res)), int(round(p[1] / res))
-        i0, i1 = max(ci - reach, 0), min(ci + reach + 1, nx)
-        j0, j1 = max(cj - reach, 0), min(cj + reach + 1, ny)
-        if i0 >= i1 or j0 >= j1:
-            continue
-        jj, ii = np.mgrid[j0:j1, i0:i1]
-        inside = np.hypot(ii * res - p[0], jj * res - p[1]) <= tube_m
-        block = raised[j0:j1, i0:i1]
-        block[inside] = np.maximum(block[inside], np.float32(p[2] + tube_m))
+    raised = np.ascontiguousarray(heights, dtype=np.float32).copy()
+    dense = _densify(np.asarray(route, dtype=np.float64), 0.5 * res)
+    _raise_tube(raised, res, dense, route[0], route[-1], float(tube_m), float(keep_m))
     return raised
+
+
+@njit(cache=True, nogil=True)
+def _raise_tube(h, res, dense, first, last, tube, keep):
+    ny, nx = h.shape
+    reach = int(math.ceil(tube / res))
+    for k in range(dense.shape[0]):
+        x, y, top = dense[k, 0], dense[k, 1], dense[k, 2] + tube
+        if min(math.hypot(x - first[0], y - first[1]), math.hypot(x - last[0], y - last[1])) < keep:
+            continue
+        ci, cj = int(round(x / res)), int(round(y / res))
+        for j in range(max(cj - reach, 0), min(cj + reach + 1, ny)):
+            for i in range(max(ci - reach, 0), min(ci + reach + 1, nx)):
+                if math.hypot(i * res - x, j * res - y) <= tube and h[j, i] < top:
+                    h[j, i] = top
 
 
 def alternative_routes(

@@ -50,7 +50,10 @@ class CostModel:
         return float(self.segment_costs(path).sum())
 
     def segment_costs(self, path: np.ndarray) -> np.ndarray:
-        delta = np.diff(np.asarray(path, dtype=np.float64), axis=0)
+        return self.delta_costs(np.diff(np.asarray(path, dtype=np.float64), axis=0))
+
+    def delta_costs(self, delta: np.ndarray) -> np.ndarray:
+        """Cost of each segment b - a given as (M, 3) deltas."""
         return (self.weight_length * np.linalg.norm(delta, axis=1)
                 + self.weight_time * _times(delta, self.max_speed_m_s, self.max_climb_m_s,
                                             self.max_descent_m_s)

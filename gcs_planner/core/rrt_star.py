@@ -29,6 +29,7 @@ from numba import njit
 from .checker import checker_arrays, free_volume_m3, segment_free
 from .geometry import arc_length, point_at
 from .heightmap import InflatedMap
+from .timing import densify
 
 __all__ = ["RrtResult", "RrtStats", "alternative_routes", "rrt_star", "rrt_star_gamma"]
 
@@ -109,6 +110,10 @@ def rrt_star(
     informed: bool = True,
     time_budget_s: float | None = None,
     until_solution: bool = False,
+    anytime: bool = False,
+    initial_path: np.ndarray | None = None,
+    path_bias: float = 0.0,
+    path_sigma_m: float = 1.0,
     progress=None,
 ) -> RrtResult:
     """Grow an RRT* tree from start towards goal (both (3,) free points, map metres).
@@ -116,8 +121,12 @@ def rrt_star(
     Runs all max_iterations (RRT* keeps improving after the first solution) unless the
     straight segment start-goal is free, or time_budget_s runs out (checked every 256
     iterations). until_solution: with no solution after max_iterations, keep going until
-    the first one or the time budget (without a budget: at most 50 x max_iterations). progress(fraction) is
-    called between chunks.
+    the first one or the time budget (without a budget: at most 50 x max_iterations).
+    anytime: keep iterating past max_iterations until time_budget_s (the result then depends
+    on the machine's speed). initial_path: a free path start..goal (the global guidance) put
+    into the tree as its first solution, so informed sampling starts at once; path_bias of
+    the samples are then drawn around it (a point at a uniform arc length, plus Gaussian
+    noise of path_sigma_m). progress(fraction) is called between chunks.
     """
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
@@ -134,6 +143,11 @@ def rrt_star(
     last_radius = np.zeros(1)
 
     direct = segment_free(heights, res, lo, hi, *start, *goal)
+    guide = None
+    if initial_path is not None and not direct:
+        guide = np.asarray(initial_path, dtype=np.float64)
+        _seed_tree(tree, densify(guide, step_m), state)
+        guide_s = arc_length(guide)
     if direct:  # the straight line: nothing to search, nothing to improve
         tree.parent[_GOAL], tree.cost[_GOAL], tree.first_child[_START] = _START, c_min, _GOAL
         state[1] = 0
@@ -142,23 +156,31 @@ def rrt_star(
         # safety cap on search, and spending it on JIT would change the result of a seed.
         _grow(heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
               tree.next_sibling, state, 0, np.empty(0), np.empty((0, 3)),
-              np.empty((0, _BALL_TRIES, 3)), goal_bias, informed, frame, c_min, step_m,
+              np.empty((0, _BALL_TRIES, 3)), np.empty(0, dtype=np.bool_), goal_bias, informed,
+              frame, c_min, step_m,
               fixed_radius, gamma, last_radius)
         clock = time.perf_counter()
     done = 0
     hard_cap = math.inf if time_budget_s is not None else 50 * max_iterations
+    anytime = anytime and time_budget_s is not None
     budget_hit = False
-    while not direct and (done < max_iterations
+    while not direct and (done < max_iterations or anytime
                           or (until_solution and state[1] < 0 and done < hard_cap)):
         k = _CHUNK if done >= max_iterations else min(_CHUNK, max_iterations - done)
         tree.reserve(int(state[0]) + k)
         u_goal = rng.random(k)
         box = lo + (hi - lo) * rng.random((k, 3))
         ball = _unit_ball(rng, k * _BALL_TRIES).reshape(k, _BALL_TRIES, 3)
+        biased = np.zeros(k, dtype=np.bool_)
+        if guide is not None and path_bias > 0:
+            biased = rng.random(k) < path_bias
+            along = point_at(guide, guide_s, rng.random(int(biased.sum())) * guide_s[-1])
+            noise = rng.normal(0.0, path_sigma_m, along.shape)
+            box[biased] = np.clip(along + noise, lo, hi)
         _grow(
             heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
-            tree.next_sibling, state, done, u_goal, box, ball, goal_bias, informed, frame,
-            c_min, step_m, fixed_radius, gamma, last_radius,
+            tree.next_sibling, state, done, u_goal, box, ball, biased, goal_bias, informed,
+            frame, c_min, step_m, fixed_radius, gamma, last_radius,
         )
         done += k
         if progress is not None:
@@ -223,6 +245,25 @@ def alternative_routes(
 def _signature(route: np.ndarray) -> np.ndarray:
     s = arc_length(route)
     return point_at(route, s, np.linspace(0.0, s[-1], 32))
+
+
+def _seed_tree(tree: "_TreeArrays", path: np.ndarray, state: np.ndarray) -> None:
+    """Put a free path start..goal into a fresh tree as a chain: its first solution."""
+    interior = path[1:-1]
+    k = len(interior)
+    tree.reserve(2 + k)
+    chain = np.arange(2, 2 + k)
+    tree.nodes[chain] = interior
+    lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    tree.cost[chain] = np.cumsum(lengths)[:-1]
+    parents = np.concatenate([[_START], chain])  # parent of chain nodes, then of the goal
+    for child, parent in zip(np.append(chain, _GOAL), parents):
+        tree.parent[child] = parent
+        tree.next_sibling[child] = tree.first_child[parent]
+        tree.first_child[parent] = child
+    tree.cost[_GOAL] = float(lengths.sum())
+    state[0] = 2 + k
+    state[1] = 0
 
 
 class _TreeArrays:
@@ -302,7 +343,7 @@ def _shift_subtree(root, delta, cost, first_child, next_sibling, stack):
 
 @njit(cache=True, nogil=True)
 def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state, iteration0,
-          u_goal, box, ball, goal_bias, informed, frame, c_min, step, fixed_radius, gamma,
+          u_goal, box, ball, biased, goal_bias, informed, frame, c_min, step, fixed_radius, gamma,
           last_radius):
     start = nodes[0]
     goal = nodes[1]
@@ -319,6 +360,8 @@ def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state,
         # --- sample
         if u_goal[it] < goal_bias:
             sample[:] = goal
+        elif biased[it]:
+            sample[:] = box[it]
         elif informed and np.isfinite(c_best):
             r1 = 0.5 * c_best
             r2 = 0.5 * math.sqrt(max(c_best * c_best - c_min * c_min, 0.0))

@@ -77,14 +77,28 @@ class HomeSettings(Section):
 
 
 class PlannerSettings(Section):
+    objective: Literal["length", "time", "energy"] = "length"
+    """What the plan minimises: path length (the thesis), flight time at the speed limits, or
+    energy (the power model's: hover and drag for the time flown, plus climbing)."""
+    guidance: bool = True
+    """Start from the global any-angle route (layered Lazy Theta*); off: RRT* alone."""
+    guidance_expansions: Annotated[int, Field(gt=0)] = 2_000_000
+    """Node expansions the global search may spend (deterministic, unlike a clock)."""
+    routes: Annotated[int, Field(ge=1, le=6)] = 3
+    """Candidates: the best route of up to this many distinct homotopy classes."""
     max_iterations: Annotated[int, Field(gt=0)] = 4500
     """RRT* iterations (the thesis used about 4500); it keeps improving after the first solution."""
     time_budget_s: Positive = 1.0
-    """Safety cap on RRT* wall time; the result is only seed-deterministic if it is not hit."""
+    """RRT*'s wall-clock budget: a safety cap (hitting it breaks seed determinism), or, with
+    anytime, the time RRT* spends."""
+    anytime: bool = False
+    """RRT* iterates past max_iterations until time_budget_s (results then vary by machine)."""
     step_m: Positive | None = None
     """Steering distance: the longest edge RRT* adds; None: a tenth of the map's diagonal."""
     goal_bias: Fraction = 0.05
     """Probability of sampling the goal itself."""
+    path_bias: Fraction = 0.3
+    """Probability of sampling around the guidance route (a Gaussian of two cells about it)."""
     radius_m: Positive | None = None
     """Choose-parent / rewire radius (the thesis's cost value); None follows RRT* theory."""
     informed: bool = True
@@ -110,16 +124,10 @@ class GaSettings(Section):
     """Entrants per tournament (selection: tournament)."""
     elite: Annotated[int, Field(ge=0)] = 2
     """Best individuals copied unchanged into the next generation."""
-    weight_length: NonNegative = 1.0
-    """Cost per metre of path."""
-    weight_climb: NonNegative = 0.0
-    """Extra cost per metre climbed (energy)."""
-    weight_time: NonNegative = 0.0
-    """Extra cost per second of flight at the vehicle's speed limits."""
     collision_penalty: Positive = 1000.0
     """Cost added per path segment that fails the clearance check."""
     local_search_iterations: Annotated[int, Field(ge=0)] = 100
-    """Gradient-descent sweeps refining each of the three candidates (thesis eq. 12)."""
+    """Gradient-descent sweeps refining each route (thesis eq. 12)."""
     seed_routes: Annotated[int, Field(ge=0)] = 4
     """Distinct RRT* tree routes to the goal seeded into the population besides the best path."""
 

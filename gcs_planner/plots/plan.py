@@ -1,5 +1,6 @@
-"""The plan over the map: RRT* tree, the GA's three candidates, the chosen and the smoothed
-path (thesis figures 3.11, 4.4 and 4.12), as a top view, a 3D view and an altitude profile."""
+"""The plan over the map: RRT* tree, the candidates (the best route of each homotopy class,
+with length, flight time and climb), the chosen and the smoothed path (thesis figures 3.11,
+4.4 and 4.12), as a top view, a 3D view and an altitude profile."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from ..planning import PlanResult
 from ..world import World
 from .map import draw_endpoints, draw_height_map, draw_matter_3d
 
-CANDIDATE_COLORS = {"mutation": "tab:orange", "evolution": "tab:purple", "reproduction": "tab:cyan"}
+CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
 RRT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
 FINAL_STYLE = {"color": "black", "linewidth": 2.2}
 
@@ -40,17 +41,18 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     space.add_collection3d(_tree_3d(edges))
     rrt = result.rrt.path
     lines = [(rrt, f"RRT* {result.rrt.length_m:.1f} m", RRT_STYLE)]
-    for c in result.candidates:
+    for k, c in enumerate(result.candidates):
         mark = " (chosen)" if c.name == result.chosen else ""
-        lines.append((c.path, f"{c.name} {c.length_m:.1f} m{mark}",
-                      {"color": CANDIDATE_COLORS[c.name], "linewidth": 1.4}))
+        lines.append((c.path, f"{c.name}: {c.length_m:.1f} m, {c.duration_s:.1f} s, "
+                              f"climb {c.climb_m:.1f} m{mark}",
+                      {"color": CANDIDATE_COLORS[k % len(CANDIDATE_COLORS)], "linewidth": 1.4}))
     lines.append((result.waypoints, f"smoothed {result.length_m:.1f} m", FINAL_STYLE))
     for path, label, style in lines:
         top.plot(path[:, 0], path[:, 1], label=label, **style)
     draw_endpoints(top, start, goal)  # also draws the legend
 
     draw_matter_3d(space, world.height_map)
-    for path, _, style in lines[:1] + lines[-1:]:
+    for path, _, style in lines:
         space.plot(path[:, 0], path[:, 1], path[:, 2], zorder=8, **style)
     draw_endpoints(space, start, goal)
     space.view_init(elev=35, azim=-120)
@@ -61,17 +63,22 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile.fill_between(s, 0.0, ground, color="0.6", step="mid", label="matter under the path")
     profile.plot(s, inflated, color="0.35", linewidth=0.8, linestyle=":",
                  label=f"matter + clearance {world.free.clearance_m:g} m")
+    for (path, label, style), c in zip(lines[1:-1], result.candidates):
+        if c.name != result.chosen:  # the chosen one is the smoothed path below
+            cs = arc_length(path)
+            profile.plot(cs, path[:, 2], label=label.split(":")[0], alpha=0.8, **style)
     profile.plot(s, result.waypoints[:, 2], label="smoothed path", **FINAL_STYLE)
     speed = profile.twinx()
     speed.plot(result.timed.s_m, result.timed.speed_m_s, color="tab:blue", linewidth=1.0)
     speed.set_ylabel("speed profile [m/s]", color="tab:blue")
     profile.set_xlabel("distance along the path [m]")
     profile.set_ylabel("altitude [m]")
-    profile.set_xlim(0.0, s[-1])
+    profile.set_xlim(0.0, max(s[-1], *(arc_length(c.path)[-1] for c in result.candidates)))
     profile.set_ylim(0.0, world.height_map.ceiling_m)
     profile.legend(loc="upper left", fontsize="small")
     profile.set_title(
-        f"{result.length_m:.1f} m, {result.timed.duration_s:.1f} s, min clearance "
+        f"objective {result.objective}: {result.length_m:.1f} m, "
+        f"{result.timed.duration_s:.1f} s, min clearance "
         f"{result.min_clearance_m:.2f} m, planned in {result.timings_s['total']:.2f} s", fontsize="medium")
     if title:
         figure.suptitle(title)
