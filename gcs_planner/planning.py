@@ -58,6 +58,7 @@ __all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "pl
 Progress = Callable[[str, float], None]
 STAGES = ("guidance", "rrt", "ga", "local_search", "smoothing", "verify", "timing")
 _LATTICE_BLOCKS = 30_000  # blocks of the first (coarsest) guidance lattice
+_MARGIN_WORTH = 0.99  # the bare clearance's route must be 1 % cheaper to drop the margin
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,7 +239,14 @@ def plan_path(
     routes: list[np.ndarray] = []
     stats = None
     if planner.guidance:
-        routes, stats = _guidance(world, space, start, goal, cost)
+        found = _first_route(world, space, start, goal, cost)
+        if space is not free:
+            # The margin may close the narrowest ways: plan with the bare clearance when its
+            # best route is clearly cheaper (smoothing then rounds fewer corners).
+            bare = _first_route(world, free, start, goal, cost)
+            if bare.path is not None and bare.cost < _MARGIN_WORTH * found.cost:
+                space, found = free, bare
+        routes, stats = _alternatives(world, space, start, goal, cost, found)
     t = lap("guidance", clock)
 
     step = default_step_m(world)
@@ -312,24 +320,28 @@ def plan_path(
     )
 
 
-def _guidance(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
-              cost: CostModel) -> tuple[list[np.ndarray], GuidanceStats]:
-    """The guidance's best route and up to planner.routes - 1 routes of other classes."""
+def _first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
+                 cost: CostModel) -> GuidanceResult:
+    return guidance_route(space, start, goal, cost, stride=guidance_stride(world.height_map),
+                          max_expansions=world.mission.planner.guidance_expansions)
+
+
+def _alternatives(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
+                  cost: CostModel, found: GuidanceResult) -> tuple[list[np.ndarray], GuidanceStats]:
+    """The guidance's best route and the routes of other classes it finds after it."""
     planner = world.mission.planner
-    stride = guidance_stride(world.height_map)
-    found: GuidanceResult = guidance_route(space, start, goal, cost, stride=stride,
-                                           max_expansions=planner.guidance_expansions)
     if found.path is None:
         return [], GuidanceStats(found.expansions, found.stride, found.layers, 0,
                                  found.budget_hit)
     hm = world.height_map
     # The tube a next route must avoid: a few clearances, at least two lattice blocks.
     tube = max(3.0 * space.clearance_m, 2.0 * found.stride * hm.resolution_m)
-    # Coarser lattices for the alternatives: they only have to find the class; the local
-    # search tightens each route within it.
+    # An alternative may cost a few times the first search, no more: where the map has no
+    # other way, the search would otherwise flood it.
     others = alternative_routes(
-        space, start, goal, cost, found.path, planner.routes, stride=2 * found.stride,
-        tube_m=tube, keep_m=2.0 * tube, max_expansions=planner.guidance_expansions)
+        space, start, goal, cost, found.path, planner.routes, stride=found.stride,
+        tube_m=tube, keep_m=2.0 * tube,
+        max_expansions=min(planner.guidance_expansions, 2 * found.expansions + 10_000))
     routes = [found.path, *others]
     return routes, GuidanceStats(found.expansions, found.stride, found.layers, len(routes),
                                  found.budget_hit)

@@ -246,6 +246,13 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
         t_exit = min(max(t_next_i if step_east else t_next_j, t), 1.0)
         if min(az + dz * t, az + dz * t_exit) <= h[cj, ci]:
             return False
+        if ci != ce and cj != cn and abs(t_next_i - t_next_j) <= 1e-9:
+            # Through a cell corner: it touches both cells beside the diagonal, and the walk
+            # visits one of them only; so whatever the rounding, a piece of this segment
+            # is never judged freer than the whole.
+            other_i, other_j = (ci, cj + step_j) if step_east else (ci + step_i, cj)
+            if az + dz * t_exit <= h[other_j, other_i]:
+                return False
         t = t_exit
         if step_east:
             ci += step_i
