@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -157,3 +158,48 @@ def test_vehicle_vanishing_mid_flight_is_a_link_error_with_a_report(tmp_path: Pa
     assert "lost" in last and "Traceback" not in out, last
     r = read_report(report)
     assert not r["reached_goal"] and r["samples"] > 10
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_a_signal_mid_flight_lands_reports_and_stops_the_builtin_sitl(
+        tmp_path: Path, sig: signal.Signals, code: int) -> None:
+    """A service manager stopping the ground station (SIGTERM), or its terminal going away
+    (SIGHUP): the vehicle holds and lands where it is, the report is written, the built-in
+    SITL is stopped with us (no orphan), exit 128 + the signal."""
+    report = tmp_path / "report"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs_planner", "fly", "--mission", str(MISSIONS / "env3.yaml"),
+         "--speedup", SPEEDUP, "--report", str(report)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    try:
+        for line in proc.stdout:
+            if "following the path" in line:
+                break
+        time.sleep(1.0)  # fly a little (10 s of simulated time)
+        stubs = _children(proc.pid)
+        assert stubs, "the built-in SITL should be running as our child"
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, out[-2000:]
+    assert "land where the vehicle is" in out and "Traceback" not in out
+    r = read_report(report)
+    assert not r["reached_goal"] and r["collisions"] == 0
+    z = np.loadtxt(report / "flight.csv", delimiter=",", skiprows=1, usecols=(3,))
+    assert z[-1] < 1.0  # landed
+    assert not [pid for pid in stubs if Path(f"/proc/{pid}").exists()]
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is pid (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found

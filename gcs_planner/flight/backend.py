@@ -82,8 +82,11 @@ class VehicleState:
         """Until the next change, or `timeout` loop seconds."""
         if self._changed is None:
             self._changed = asyncio.Event()
+        # asyncio.timeout, not wait_for: 3.11's wait_for loses a cancellation that arrives as
+        # the event fires (at 50 Hz of positions, a SIGTERM was lost that way).
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._changed.wait(), timeout)
+            async with asyncio.timeout(timeout):
+                await self._changed.wait()
 
 
 class VehicleBackend(abc.ABC):

@@ -385,7 +385,8 @@ class MavlinkConnection:
         """Wait for the autopilot's first HEARTBEAT (sets target, flavor); LinkError after
         `timeout` loop seconds."""
         try:
-            await asyncio.wait_for(self._target_found.wait(), timeout)
+            async with asyncio.timeout(timeout):  # wait_for may lose a cancellation (3.11)
+                await self._target_found.wait()
         except TimeoutError:
             hint = (
                 ""

@@ -194,7 +194,8 @@ class Telemetry:
         future: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._waiters.setdefault(field, []).append(future)
         try:
-            return await asyncio.wait_for(future, timeout)
+            async with asyncio.timeout(timeout):  # wait_for may lose a cancellation (3.11)
+                return await future
         except TimeoutError:
             raise LinkError(
                 f"no {field} update from {self.conn.url} within {timeout:g} s"
