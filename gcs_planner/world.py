@@ -15,7 +15,8 @@ import numpy as np
 
 from .core.controller import FollowerLimits, FollowerSettings
 from .core.heightmap import HeightMap, InflatedMap, heights_from_image
-from .errors import MissionError
+from .errors import LinkError, MissionError
+from .link.urls import parse_url
 from .mission import Mission
 
 
@@ -82,10 +83,17 @@ def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]
 
 
 def check_mission(world: World) -> None:
-    """Start (unless taken from the vehicle) and goal must be free with clearance."""
-    if world.mission.start != "vehicle":
-        require_free(world, "start", world.mission.start)
-    require_free(world, "goal", world.mission.goal)
+    """Start (unless taken from the vehicle) and goal must be free with clearance; a link URL
+    must parse (before any planning, not at connect time)."""
+    mission = world.mission
+    if mission.start != "vehicle":
+        require_free(world, "start", mission.start)
+    require_free(world, "goal", mission.goal)
+    if mission.link.url is not None:
+        try:
+            parse_url(mission.link.url)
+        except LinkError as exc:
+            raise MissionError(f"{mission.source}: link.url: {exc}") from None
 
 
 def column_clear(world: World, xy: np.ndarray) -> bool:

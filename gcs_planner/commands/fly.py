@@ -7,7 +7,7 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
-from . import add_mission_argument
+from . import add_force_argument, add_mission_argument, check_outputs, seed_number
 
 T = TypeVar("T")
 
@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="write report.json, flight.csv and flight.png here")
-    parser.add_argument("--seed", type=int, help="planner seed (default: planner.seed)")
+    parser.add_argument("--seed", type=seed_number, help="planner seed (default: planner.seed)")
+    add_force_argument(parser)
     parser.add_argument("--compare-candidates", action="store_true",
                         help="fly the candidates (best route of each homotopy class) in turn "
                              "and print their length, climb, planned and flown time")
@@ -40,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
+    import math
 
     from ..errors import MissionError
     from ..mission import load_mission
@@ -47,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
+    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+                  {"--report": args.report}, force=args.force, directories=("--report",))
     link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),
                               ("backend", args.backend), ("flavor", args.flavor)) if v}
     overrides: dict = {"link": link} if link else {}
@@ -54,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["mqtt"] = {"url": args.mqtt}
     if overrides:
         mission = mission.with_overrides(**overrides)
-    if args.speedup <= 0:
-        raise MissionError("--speedup must be positive")
+    if not (math.isfinite(args.speedup) and args.speedup > 0):
+        raise MissionError(f"--speedup {args.speedup:g}: expected a positive number")
     world = load_world(mission)
     check_mission(world)
     from ..flight import FlyOptions, fly

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import add_mission_argument
+from . import add_force_argument, add_mission_argument, check_outputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,6 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="image to write (PNG, SVG or PDF by suffix; default out/map.png)")
     parser.add_argument("--no-3d", dest="three_d", action="store_false",
                         help="top view only (faster)")
+    add_force_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -21,8 +22,10 @@ def run(args: argparse.Namespace) -> int:
     from ..plots import map_figure, save_figure
     from ..world import load_world
 
-    world = load_world(load_mission(args.mission))
-    mission = world.mission
+    mission = load_mission(args.mission)
+    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+                  {"--out": args.out}, force=args.force, figures=("--out",))
+    world = load_world(mission)
     start = None if mission.start == "vehicle" else mission.start
     hm = world.height_map
     title = (f"{mission.name}: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import add_mission_argument
+from . import add_force_argument, add_mission_argument, check_outputs, seed_number
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,7 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
     parser.add_argument("--flavor", choices=["px4", "ardupilot"],
                         help="autopilot the --qgc / --wpl mission is for (default: link.flavor)")
-    parser.add_argument("--seed", type=int, help="random seed (default: the mission's planner.seed)")
+    parser.add_argument("--seed", type=seed_number,
+                        help="random seed (default: the mission's planner.seed)")
+    add_force_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,6 +34,9 @@ def run(args: argparse.Namespace) -> int:
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
+    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+                  {"--out": args.out, "--plot": args.plot, "--qgc": args.qgc, "--wpl": args.wpl},
+                  force=args.force, figures=("--plot",))
     if mission.start == "vehicle":
         raise MissionError(
             f"{args.mission}: start is 'vehicle': planning offline needs start: [x, y, z] "

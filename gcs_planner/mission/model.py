@@ -103,7 +103,7 @@ class PlannerSettings(Section):
     """Choose-parent / rewire radius (the thesis's cost value); None follows RRT* theory."""
     informed: bool = True
     """Sample inside the ellipsoid that can still improve the best solution once one exists."""
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0)] = 0
     """Random seed; the same seed gives the same plan."""
 
 
