@@ -59,6 +59,8 @@ class VehicleState:
     """Latest WGS84 latitude, longitude (deg) and altitude AMSL (m)."""
     battery_remaining: float | None = None
     battery_voltage_v: float | None = None
+    home_amsl_m: float | None = None
+    """Home's altitude above sea level as it was when the vehicle armed (set_home_altitude)."""
     listeners: list[PositionListener] = field(default_factory=list)
     """Called on every new position (the recorder, telemetry publishing, the controller)."""
     _changed: asyncio.Event | None = None
@@ -71,6 +73,13 @@ class VehicleState:
         for listener in list(self.listeners):
             listener(self)
         self.notify()
+
+    def set_home_altitude(self, amsl_m: float) -> None:
+        """Take home's altitude while disarmed and keep it once armed: PX4 "corrects" its home
+        altitude in flight (commander's HomePosition with the GNSS height reference), on its SIH
+        SITL by about 1 m every 2 s, which made a level flight's recorded height jump."""
+        if self.home_amsl_m is None or not self.armed:
+            self.home_amsl_m = amsl_m
 
     def notify(self) -> None:
         """Wake every waiter: something changed."""

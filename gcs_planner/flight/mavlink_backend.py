@@ -93,9 +93,12 @@ class MavlinkBackend(VehicleBackend):
             return  # ArduPilot reports 0, 0 until its estimator has a position
         lat, lon, alt_amsl = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0
         home = self.telemetry.home
-        # Height above home as alt (AMSL) minus home's: PX4's relative_alt jumps by about
-        # 1.3 m and back between consecutive samples (seen on its SIH SITL) while alt is smooth.
-        above_home = msg.relative_alt / 1000.0 if home is None else alt_amsl - home.alt_amsl_m
+        if home is not None:
+            self.state.set_home_altitude(home.alt_amsl_m)
+        # Height above home as alt (AMSL) minus home's as it was at arming: PX4's relative_alt
+        # follows its in-flight home corrections (see VehicleState.set_home_altitude).
+        home_amsl_m = self.state.home_amsl_m
+        above_home = msg.relative_alt / 1000.0 if home_amsl_m is None else alt_amsl - home_amsl_m
         p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
         attitude = self.telemetry.attitude
         if attitude is not None:
@@ -177,9 +180,7 @@ class MavlinkBackend(VehicleBackend):
         if self.flavor == ARDUPILOT:
             await set_mode(self.conn, "GUIDED")
         await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
-        home = self.telemetry.home
-        await takeoff(self.conn, altitude_m,
-                      home_amsl_m=None if home is None else home.alt_amsl_m)
+        await takeoff(self.conn, altitude_m, home_amsl_m=self.state.home_amsl_m)
         await self.wait_altitude(altitude_m, timeout_s)
 
     async def upload_mission(self, items: list[MissionItem]) -> None:

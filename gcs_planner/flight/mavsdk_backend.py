@@ -210,8 +210,6 @@ class MavsdkBackend(VehicleBackend):
         self.offboard = OffboardAsync(system)
         self.param = ParamAsync(system)
         self.direct = MavlinkDirectAsync(system)
-        self.home_amsl_m: float | None = None
-        """Home's altitude above sea level (Telemetry.home)."""
         self.landed: LandedState | None = None
         self.health: Any = None
         self.mission_total = 0
@@ -264,15 +262,16 @@ class MavsdkBackend(VehicleBackend):
         t, lat, lon, alt_rel, alt_amsl, v = fields
         if self.state.position is not None and t <= self.state.time_s:
             return  # a duplicated or reordered (older) sample
-        # Height above home as alt (AMSL) minus home's: PX4's relative_alt jumps by about
-        # 1.3 m and back between consecutive samples (seen on its SIH SITL) while alt is smooth.
-        above_home = alt_rel if self.home_amsl_m is None else alt_amsl - self.home_amsl_m
+        # Height above home as alt (AMSL) minus home's as it was at arming: PX4's relative_alt
+        # follows its in-flight home corrections (see VehicleState.set_home_altitude).
+        home_amsl_m = self.state.home_amsl_m
+        above_home = alt_rel if home_amsl_m is None else alt_amsl - home_amsl_m
         p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
         self.state.new_position(t, p, v, (lat, lon, alt_amsl))
 
     def _on_home(self, home: Any) -> None:
         if math.isfinite(home.absolute_altitude_m):
-            self.home_amsl_m = home.absolute_altitude_m
+            self.state.set_home_altitude(home.absolute_altitude_m)
 
     def _on_mode(self, mode: Any) -> None:
         self.state.mode = mode.name
@@ -428,11 +427,11 @@ class MavsdkBackend(VehicleBackend):
         await self._arm_and_lift_off(timeout_s)
         await self.wait_altitude(min(first_m, altitude_m), timeout_s)
         if first_m < altitude_m - 0.5:
-            if self.home_amsl_m is None:
+            if self.state.home_amsl_m is None:
                 raise FlightError(f"climb to {altitude_m:g} m: the vehicle reported no home")
             lat, lon, _ = self.state.lat_lon_alt
             try:
-                await self.action.goto_location(lat, lon, self.home_amsl_m + altitude_m,
+                await self.action.goto_location(lat, lon, self.state.home_amsl_m + altitude_m,
                                                 math.nan)
             except MavsdkError as exc:
                 raise FlightError(f"climb to {altitude_m:g} m refused: {_why(exc)}") from None
