@@ -3,8 +3,9 @@
 Mission mode flies straight legs between `PlanResult.mission_waypoints`, each leg already
 verified with the clearance. Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
 start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_WAYPOINT per
-kept point, NAV_LAND at the goal. Frames are GLOBAL_RELATIVE_ALT_INT (map z = height above
-home's ground). `mission_items` is the one builder: `fly --mode mission` uploads its items and
+kept point, NAV_LAND at the goal. Frames: GLOBAL_RELATIVE_ALT_INT (map z = height above home's
+ground) on ArduPilot, GLOBAL_INT (above sea level: home's altitude + z) on PX4, whose relative
+waypoints move with its in-flight home corrections. `mission_items` is the one builder: `fly --mode mission` uploads its items and
 `plan --qgc / --wpl` writes them (gcs_planner.export).
 """
 
@@ -27,6 +28,10 @@ if TYPE_CHECKING:
 
 _SPEED_STEP_M_S = 0.5
 """A new speed item only when a leg's speed differs by more than this from the last one."""
+ACCEPTANCE_RADIUS_M = 2.0
+"""Waypoint acceptance radius (param2; ArduPilot reads WPNAV_RADIUS instead). Not less: PX4
+(FlightTaskAuto) treats a vehicle farther than it from the leg as off track and first flies to
+the closest point of the leg; with 1 m, the real PX4 stopped every 10 s on a straight leg."""
 
 
 def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
@@ -71,18 +76,27 @@ def mission_items(
     *,
     max_climb_m_s: float,
     max_descent_m_s: float,
-    acceptance_radius_m: float = 1.0,
+    acceptance_radius_m: float = ACCEPTANCE_RADIUS_M,
     min_speed_m_s: float = 0.5,
+    home_amsl_m: float | None = None,
 ) -> list[MissionItem]:
-    """Mission items for a path (M, 3) in map metres whose first point is the takeoff point."""
+    """Mission items for a path (M, 3) in map metres whose first point is the takeoff point.
+    home_amsl_m: the vehicle's home altitude above sea level, which PX4's GLOBAL_INT altitudes
+    are counted from (None: the mission's home.alt_m)."""
     wp = np.asarray(waypoints, dtype=np.float64)
-    lat, lon, alt = map_to_global(wp, home)
+    lat, lon, _ = map_to_global(wp, home)
     items: list[MissionItem] = []
+    if flavor == ARDUPILOT:
+        frame, base_m = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0.0
+    else:  # PX4: above sea level, fixed however PX4 corrects its home altitude in flight
+        frame = mavlink.MAV_FRAME_GLOBAL_INT
+        base_m = home.alt_m if home_amsl_m is None else home_amsl_m
 
     def add(command: int, k: int, params: tuple[float, ...] = (),
             alt_m: float | None = None) -> None:
+        above_home = float(wp[k, 2] if alt_m is None else alt_m)
         items.append(MissionItem.at(len(items), command, float(lat[k]), float(lon[k]),
-                                    float(alt[k] if alt_m is None else alt_m), params=params))
+                                    base_m + above_home, frame=frame, params=params))
 
     if flavor == ARDUPILOT:
         # Seq 0 is home on ArduPilot: it overwrites whatever is sent there.
@@ -101,12 +115,15 @@ def mission_items(
     return items
 
 
-def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None) -> list[MissionItem]:
+def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None,
+                       home_amsl_m: float | None = None) -> list[MissionItem]:
     """The items `fly --mode mission` uploads for a verified plan (and `plan --qgc / --wpl`
-    write): mission_items at the mission vehicle's vertical limits."""
+    write, with the mission's home altitude): mission_items at the mission vehicle's vertical
+    limits."""
     v = mission.vehicle
     return mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
-                         max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
+                         max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s,
+                         home_amsl_m=home_amsl_m)
 
 
 def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]:
@@ -117,4 +134,5 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]
     return fence_polygon(list(zip(lat.tolist(), lon.tolist())), inclusion=True)
 
 
-__all__ = ["FENCE", "fence_items", "leg_speeds", "mission_items", "planned_home"]
+__all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "fence_items", "leg_speeds", "mission_items",
+           "planned_home"]

@@ -24,6 +24,7 @@ HOMES = [HomeSettings(), HomeSettings(lat_deg=47.397742, lon_deg=8.545594, alt_m
          HomeSettings(lat_deg=-35.363261, lon_deg=149.16523, alt_m=584.0)]
 # Frames as QGroundControl and MAVProxy write files: no _INT variant (floats in the file).
 AS_WRITTEN = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+              mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
               mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL,
               mavlink.MAV_FRAME_MISSION: mavlink.MAV_FRAME_MISSION}
 
@@ -102,8 +103,10 @@ def test_wpl_holds_home_then_exactly_the_uploaded_items(tmp_path, planned, home,
     assert commands.count(mavlink.MAV_CMD_NAV_WAYPOINT) == len(plan.mission_waypoints) - 1
     nav = [loader.wp(i) for i in range(1, count)
            if loader.wp(i).command in (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_WAYPOINT)]
-    back = global_to_map(np.array([w.x for w in nav]), np.array([w.y for w in nav]),
-                         np.array([w.z for w in nav]), home)
+    # PX4's altitudes are above sea level (home's + z), ArduPilot's above home.
+    above_home = np.array([w.z for w in nav]) - (home.alt_m if flavor == PX4 else 0.0)
+    back = global_to_map(np.array([w.x for w in nav]), np.array([w.y for w in nav]), above_home,
+                         home)
     np.testing.assert_allclose(back, plan.mission_waypoints, atol=0.01)
 
 
@@ -135,7 +138,9 @@ def test_qgc_plan_holds_exactly_the_uploaded_items_after_home(tmp_path, planned,
         if item.frame == mavlink.MAV_FRAME_MISSION:  # no position: no altitude fields
             assert "Altitude" not in entry
         else:
-            assert (entry["Altitude"], entry["AltitudeMode"]) == (item.z, 1)  # 1: relative
+            # QGroundControl's AltitudeMode: 1 relative to home (ArduPilot), 2 above sea level (PX4)
+            assert (entry["Altitude"], entry["AltitudeMode"]) == (item.z, {PX4: 2,
+                                                                           ARDUPILOT: 1}[flavor])
     commands = [i["command"] for i in written]
     assert commands[0] == mavlink.MAV_CMD_NAV_TAKEOFF and commands[-1] == mavlink.MAV_CMD_NAV_LAND
     assert mavlink.MAV_CMD_DO_CHANGE_SPEED in commands

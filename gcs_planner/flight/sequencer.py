@@ -329,7 +329,8 @@ class FlightSequencer:
     async def _fly_mission(self, backend: VehicleBackend, start: np.ndarray) -> None:
         assert self.plan is not None
         state = backend.state
-        items = plan_mission_items(self.plan, self.mission, backend.flavor)
+        items = plan_mission_items(self.plan, self.mission, backend.flavor,
+                                   backend.state.home_amsl_m)
         self.status("upload")
         await backend.upload_mission(items)
         self.say(f"mission uploaded and verified: {len(items)} items")
