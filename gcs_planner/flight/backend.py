@@ -226,5 +226,13 @@ class VehicleBackend(abc.ABC):
         """Disarm (on the ground)."""
 
     @abc.abstractmethod
+    async def get_param(self, name: str) -> float:
+        """A parameter's value; LinkError if the vehicle does not answer for it."""
+
+    @abc.abstractmethod
+    async def set_param(self, name: str, value: float) -> None:
+        """Set a parameter; LinkError if it is refused or the vehicle keeps another value."""
+
+    @abc.abstractmethod
     def energy_used_j(self) -> float:
         """Electrical energy the vehicle has used so far."""

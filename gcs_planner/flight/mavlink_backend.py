@@ -21,7 +21,7 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
 from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, OffboardStreamer, Telemetry,
-                    VelocityBody, VelocityNed, arm, disarm, download_mission, land,
+                    VelocityBody, VelocityNed, arm, disarm, download_mission, get_param, land,
                     mission_differences, resolve_mode, return_to_launch, set_mode, set_param,
                     start_mission, takeoff, upload_mission)
 from ..link.clock import VehicleClock
@@ -237,6 +237,12 @@ class MavlinkBackend(VehicleBackend):
 
     async def disarm(self) -> None:
         await disarm(self.conn)
+
+    async def get_param(self, name: str) -> float:
+        return (await get_param(self.conn, name))[0]
+
+    async def set_param(self, name: str, value: float) -> None:
+        await set_param(self.conn, name, value)
 
     def energy_used_j(self) -> float:
         return self.telemetry.energy_used_j

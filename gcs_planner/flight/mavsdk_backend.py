@@ -405,6 +405,28 @@ class MavsdkBackend(VehicleBackend):
             except MavsdkError as exc:  # an autopilot without that parameter still gets the polygon
                 self.say(f"fence: {name} not set ({_why(exc)})")
 
+    async def get_param(self, name: str) -> float:
+        try:
+            try:
+                return float(await self.param.get_param_float(name))
+            except ParamError as exc:
+                if exc.result != ParamResult.WRONG_TYPE:
+                    raise
+                return float(await self.param.get_param_int(name))
+        except MavsdkError as exc:
+            raise LinkError(f"parameter {name}: {_why(exc)}") from None
+
+    async def set_param(self, name: str, value: float) -> None:
+        try:
+            try:
+                await self._set_param(name, value, False)
+            except ParamError as exc:
+                if exc.result != ParamResult.WRONG_TYPE:
+                    raise
+                await self._set_param(name, value, True)
+        except MavsdkError as exc:
+            raise LinkError(f"parameter {name}: set {value:g} refused ({_why(exc)})") from None
+
     async def _set_param(self, name: str, value: float, as_int: bool) -> None:
         if as_int:
             await self.param.set_param_int(name, int(value))

@@ -31,6 +31,7 @@ from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
+from .tuning import flight_parameters, reported_parameters
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -193,12 +194,51 @@ class FlightSequencer:
                                    fence_altitude_params(backend.flavor, mission.map.ceiling_m))
         commands = asyncio.create_task(self._commands(backend))
         try:
-            if mission.link.mode == "mission":
-                await self._fly_mission(backend, start)
-            else:
-                await self._fly_offboard(backend, start)
+            async with self._flight_parameters(backend):
+                if mission.link.mode == "mission":
+                    await self._fly_mission(backend, start)
+                else:
+                    await self._fly_offboard(backend, start)
         finally:
             commands.cancel()
+
+    @contextlib.asynccontextmanager
+    async def _flight_parameters(self, backend: VehicleBackend) -> AsyncIterator[None]:
+        """Fly with the autopilot parameters of tuning.flight_parameters; say what was read and
+        set; restore every value set however the flight ends (success, failure, abort)."""
+        reported = reported_parameters(backend.flavor, self.mission)
+        values = await asyncio.gather(*(backend.get_param(name) for name in reported),
+                                      return_exceptions=True)
+        read = [f"{name} {value:g}" for name, value in zip(reported, values)
+                if isinstance(value, float)]
+        if read:
+            self.say(f"autopilot parameters: {', '.join(read)}")
+        wanted = flight_parameters(backend.flavor, self.mission)
+        restore: dict[str, float] = {}
+        try:
+            for name, value in wanted.items():
+                try:
+                    before = await backend.get_param(name)
+                    if not math.isclose(before, value, rel_tol=1e-6, abs_tol=1e-6):
+                        await backend.set_param(name, value)
+                        restore[name] = before
+                except LinkError as exc:
+                    self.say(f"parameter {name} not set for the flight: {exc}")
+            if restore:
+                self.say("autopilot parameters set for the flight (restored after it): "
+                         + ", ".join(f"{name} {before:g} -> {wanted[name]:g}"
+                                     for name, before in restore.items()))
+            yield
+        finally:
+            restored = []
+            for name, before in restore.items():
+                try:
+                    await backend.set_param(name, before)
+                    restored.append(f"{name} {before:g}")
+                except LinkError as exc:  # the flight's own outcome stays the one reported
+                    self.say(f"parameter {name} NOT restored to {before:g}: {exc}")
+            if restored:
+                self.say(f"autopilot parameters restored: {', '.join(restored)}")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or

@@ -142,7 +142,10 @@ class ControllerSettings(Section):
     gains: tuple[Positive, Positive, Positive, Positive] = (2.0, 2.0, 2.0, 1.5)
     """Diagonal of K_max for x, y, z, yaw."""
     goal_tolerance_m: Positive = 1.0
-    frame: Literal["body", "local"] = "body"
+    frame: Literal["body", "local"] = "local"
+    """Velocity setpoint frame: local NED, or body (the thesis's J(psi)^-1, rotated by the yaw
+    measured here while the autopilot rotates by its own, later one; real PX4, env3: 0.74 m max
+    cross-track in local, 0.91 m in body)."""
     lead_s: NonNegative = 0.3
     """Feed-forward look-ahead on the path time law: cancels an autopilot velocity lag this long."""
     yaw_mode: Literal["path", "fixed"] = "path"
