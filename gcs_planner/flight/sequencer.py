@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import math
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.controller import PathFollower
+from ..core.timing import time_parameterize
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
@@ -31,7 +33,7 @@ from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
-from .tuning import flight_parameters, reported_parameters
+from .tuning import LIMIT_PARAMETERS, capped_limits, flight_parameters, reported_parameters
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -204,13 +206,13 @@ class FlightSequencer:
 
     @contextlib.asynccontextmanager
     async def _flight_parameters(self, backend: VehicleBackend) -> AsyncIterator[None]:
-        """Fly with the autopilot parameters of tuning.flight_parameters; say what was read and
-        set; restore every value set however the flight ends (success, failure, abort)."""
+        """Fly within the autopilot's limits and with the parameters of
+        tuning.flight_parameters; say what was read and set; restore every value set however
+        the flight ends (success, failure, abort)."""
+        await self._within_autopilot_limits(backend)
         reported = reported_parameters(backend.flavor, self.mission)
-        values = await asyncio.gather(*(backend.get_param(name) for name in reported),
-                                      return_exceptions=True)
-        read = [f"{name} {value:g}" for name, value in zip(reported, values)
-                if isinstance(value, float)]
+        read = [f"{name} {value:g}" for name, value in
+                zip(reported, await self._read_parameters(backend, reported)) if value is not None]
         if read:
             self.say(f"autopilot parameters: {', '.join(read)}")
         wanted = flight_parameters(backend.flavor, self.mission)
@@ -239,6 +241,36 @@ class FlightSequencer:
                     self.say(f"parameter {name} NOT restored to {before:g}: {exc}")
             if restored:
                 self.say(f"autopilot parameters restored: {', '.join(restored)}")
+
+    @staticmethod
+    async def _read_parameters(backend: VehicleBackend,
+                               names: tuple[str, ...]) -> list[float | None]:
+        """Each parameter's value, None where the vehicle has none by that name."""
+        values = await asyncio.gather(*(backend.get_param(name) for name in names),
+                                      return_exceptions=True)
+        return [v if isinstance(v, float) else None for v in values]
+
+    async def _within_autopilot_limits(self, backend: VehicleBackend) -> None:
+        """Where the autopilot is set slower than the mission's vehicle, fly (and re-time the
+        plan) with the autopilot's limits: it would cap the setpoints there anyway."""
+        names = tuple(LIMIT_PARAMETERS.get(backend.flavor, LIMIT_PARAMETERS["px4"]))
+        values = dict(zip(names, await self._read_parameters(backend, names)))
+        capped = capped_limits(backend.flavor, self.mission,
+                               {k: v for k, v in values.items() if v is not None})
+        if not capped or self.plan is None:
+            return
+        self.mission = self.mission.with_overrides(vehicle=capped)
+        self.world = dataclasses.replace(self.world, mission=self.mission)
+        v, plan = self.mission.vehicle, self.plan
+        spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
+        timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
+                                  v.max_descent_m_s, v.max_accel_m_s2,
+                                  max_step_m=max(spacing, self.mission.smoothing.resample_step_m))
+        self.plan = dataclasses.replace(plan, timed=timed)
+        self.say("the autopilot is set slower than the mission's vehicle ("
+                 + ", ".join(f"{field} {value:g}" for field, value in capped.items())
+                 + f"): flying with its limits, the plan re-timed {plan.timed.duration_s:.1f} -> "
+                 f"{timed.duration_s:.1f} s")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or

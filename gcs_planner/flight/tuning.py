@@ -1,10 +1,13 @@
-"""The autopilot parameters a flight sets for its duration, and those it only reads (pure).
+"""Autopilot parameters around a flight (pure): those set for its duration, those that cap the
+vehicle's limits, and those only read and said.
 
-The plan is timed with the mission's vehicle limits, and mission mode's corner check assumes the
-autopilot turns within the acceptance radius: the autopilot is made to enforce the same numbers
-for the flight (the sequencer restores every value afterwards, also after a failure). On the real
-PX4 the default MPC_Z_VEL_MAX_DN (1.5 m/s) under the mission's 2 m/s made the env1 descents lag
-the plan by 1.4 m in offboard.
+- Set (the sequencer restores every value afterwards, also after a failure): mission mode's
+  corner check assumes the autopilot turns within the acceptance radius, at the mission's
+  acceleration. ArduPilot ignores the items' own radius (reads it back 0): WPNAV_RADIUS.
+- Limits: the plan is timed with the mission's vehicle limits; where the autopilot is set
+  slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
+  MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
+  (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
 """
 
 from __future__ import annotations
@@ -13,23 +16,34 @@ from ..link.connection import ARDUPILOT
 from ..mission import Mission
 from ..missionplan import ACCEPTANCE_RADIUS_M
 
+LIMIT_PARAMETERS = {
+    "px4": {"MPC_XY_VEL_MAX": ("max_speed_m_s", 1.0), "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 1.0),
+            "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", 1.0)},
+    ARDUPILOT: {"WPNAV_SPEED_UP": ("max_climb_m_s", 0.01),
+                "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
+}
+"""Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
+
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
     """Parameter -> the value to fly with, in the autopilot's own units."""
-    v = mission.vehicle
+    if mission.link.mode != "mission":
+        return {}
+    accel = mission.vehicle.max_accel_m_s2
     if flavor == ARDUPILOT:  # centimetres
-        limits = {"WPNAV_SPEED_UP": 100 * v.max_climb_m_s,
-                  "WPNAV_SPEED_DN": 100 * v.max_descent_m_s}
-        if mission.link.mode == "mission":
-            # WPNAV_RADIUS: ArduPilot ignores the items' acceptance radius (reads back 0).
-            limits |= {"WPNAV_ACCEL": 100 * v.max_accel_m_s2,
-                       "WPNAV_RADIUS": 100 * ACCEPTANCE_RADIUS_M}
-        return limits
-    limits = {"MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s}
-    if mission.link.mode == "mission":
-        # NAV_ACC_RAD: items without their own radius (take-off, land).
-        limits |= {"MPC_ACC_HOR": v.max_accel_m_s2, "NAV_ACC_RAD": ACCEPTANCE_RADIUS_M}
-    return limits
+        return {"WPNAV_ACCEL": 100 * accel, "WPNAV_RADIUS": 100 * ACCEPTANCE_RADIUS_M}
+    # NAV_ACC_RAD: the items without their own radius (take-off, land).
+    return {"MPC_ACC_HOR": accel, "NAV_ACC_RAD": ACCEPTANCE_RADIUS_M}
+
+
+def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
+    """mission.vehicle fields -> the autopilot's lower value, from the LIMIT_PARAMETERS read."""
+    vehicle = mission.vehicle
+    capped: dict[str, float] = {}
+    for name, (field, scale) in LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]).items():
+        if name in values and 0 < values[name] * scale < getattr(vehicle, field):
+            capped[field] = values[name] * scale
+    return capped
 
 
 def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:

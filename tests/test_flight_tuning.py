@@ -1,0 +1,41 @@
+"""The autopilot parameters around a flight, and home's altitude as the recording uses it."""
+
+from __future__ import annotations
+
+from conftest import MISSIONS
+
+from gcs_planner.flight.backend import VehicleState
+from gcs_planner.flight.tuning import capped_limits, flight_parameters, reported_parameters
+from gcs_planner.mission import load_mission
+
+
+def test_only_limits_slower_than_the_mission_cap_it() -> None:
+    mission = load_mission(MISSIONS / "env1.yaml")  # 8 m/s, climb 3, descent 2
+    # PX4's defaults: 12 m/s horizontally (faster: kept), 3 up (same), 1.5 down (slower).
+    px4 = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5}
+    assert capped_limits("px4", mission, px4) == {"max_descent_m_s": 1.5}
+    # ArduPilot counts centimetres per second.
+    ardupilot = {"WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0}
+    assert capped_limits("ardupilot", mission, ardupilot) == {"max_climb_m_s": 2.5,
+                                                              "max_descent_m_s": 1.5}
+    assert capped_limits("px4", mission, {"MPC_Z_VEL_MAX_DN": 0.0}) == {}  # unset: no cap
+
+
+def test_mission_mode_sets_the_corner_parameters_in_the_autopilots_units() -> None:
+    offboard = load_mission(MISSIONS / "env2.yaml").with_overrides(link={"mode": "offboard"})
+    mission = offboard.with_overrides(link={"mode": "mission"})
+    assert flight_parameters("ardupilot", offboard) == {} == flight_parameters("px4", offboard)
+    assert flight_parameters("ardupilot", mission) == {"WPNAV_ACCEL": 300.0,
+                                                       "WPNAV_RADIUS": 200.0}
+    assert flight_parameters("px4", mission) == {"MPC_ACC_HOR": 3.0, "NAV_ACC_RAD": 2.0}
+    assert "MPC_JERK_AUTO" in reported_parameters("px4", mission)
+    assert reported_parameters("px4", offboard) == ()
+
+
+def test_home_altitude_is_frozen_once_armed() -> None:
+    state = VehicleState()
+    state.set_home_altitude(2499.6)
+    state.set_home_altitude(2499.8)  # on the ground: the latest
+    state.armed = True
+    state.set_home_altitude(2498.4)  # PX4's in-flight correction: ignored
+    assert state.home_amsl_m == 2499.8
