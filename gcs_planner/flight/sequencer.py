@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import math
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.controller import PathFollower
+from ..core.timing import time_parameterize
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
@@ -31,6 +33,7 @@ from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
+from .tuning import LIMIT_PARAMETERS, capped_limits, flight_parameters, reported_parameters
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -197,12 +200,81 @@ class FlightSequencer:
                                    fence_altitude_params(backend.flavor, mission.map.ceiling_m))
         commands = asyncio.create_task(self._commands(backend))
         try:
-            if mission.link.mode == "mission":
-                await self._fly_mission(backend, start)
-            else:
-                await self._fly_offboard(backend, start)
+            async with self._flight_parameters(backend):
+                if mission.link.mode == "mission":
+                    await self._fly_mission(backend, start)
+                else:
+                    await self._fly_offboard(backend, start)
         finally:
             commands.cancel()
+
+    @contextlib.asynccontextmanager
+    async def _flight_parameters(self, backend: VehicleBackend) -> AsyncIterator[None]:
+        """Fly within the autopilot's limits and with the parameters of
+        tuning.flight_parameters; say what was read and set; restore every value set however
+        the flight ends (success, failure, abort)."""
+        await self._within_autopilot_limits(backend)
+        reported = reported_parameters(backend.flavor, self.mission)
+        read = [f"{name} {value:g}" for name, value in
+                zip(reported, await self._read_parameters(backend, reported)) if value is not None]
+        if read:
+            self.say(f"autopilot parameters: {', '.join(read)}")
+        wanted = flight_parameters(backend.flavor, self.mission)
+        restore: dict[str, float] = {}
+        try:
+            for name, value in wanted.items():
+                try:
+                    before = await backend.get_param(name)
+                    if not math.isclose(before, value, rel_tol=1e-6, abs_tol=1e-6):
+                        await backend.set_param(name, value)
+                        restore[name] = before
+                except LinkError as exc:
+                    self.say(f"parameter {name} not set for the flight: {exc}")
+            if restore:
+                self.say("autopilot parameters set for the flight (restored after it): "
+                         + ", ".join(f"{name} {before:g} -> {wanted[name]:g}"
+                                     for name, before in restore.items()))
+            yield
+        finally:
+            restored = []
+            for name, before in restore.items():
+                try:
+                    await backend.set_param(name, before)
+                    restored.append(f"{name} {before:g}")
+                except LinkError as exc:  # the flight's own outcome stays the one reported
+                    self.say(f"parameter {name} NOT restored to {before:g}: {exc}")
+            if restored:
+                self.say(f"autopilot parameters restored: {', '.join(restored)}")
+
+    @staticmethod
+    async def _read_parameters(backend: VehicleBackend,
+                               names: tuple[str, ...]) -> list[float | None]:
+        """Each parameter's value, None where the vehicle has none by that name."""
+        values = await asyncio.gather(*(backend.get_param(name) for name in names),
+                                      return_exceptions=True)
+        return [v if isinstance(v, float) else None for v in values]
+
+    async def _within_autopilot_limits(self, backend: VehicleBackend) -> None:
+        """Where the autopilot is set slower than the mission's vehicle, fly (and re-time the
+        plan) with the autopilot's limits: it would cap the setpoints there anyway."""
+        names = tuple(LIMIT_PARAMETERS.get(backend.flavor, LIMIT_PARAMETERS["px4"]))
+        values = dict(zip(names, await self._read_parameters(backend, names)))
+        capped = capped_limits(backend.flavor, self.mission,
+                               {k: v for k, v in values.items() if v is not None})
+        if not capped or self.plan is None:
+            return
+        self.mission = self.mission.with_overrides(vehicle=capped)
+        self.world = dataclasses.replace(self.world, mission=self.mission)
+        v, plan = self.mission.vehicle, self.plan
+        spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
+        timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
+                                  v.max_descent_m_s, v.max_accel_m_s2,
+                                  max_step_m=max(spacing, self.mission.smoothing.resample_step_m))
+        self.plan = dataclasses.replace(plan, timed=timed)
+        self.say("the autopilot is set slower than the mission's vehicle ("
+                 + ", ".join(f"{field} {value:g}" for field, value in capped.items())
+                 + f"): flying with its limits, the plan re-timed {plan.timed.duration_s:.1f} -> "
+                 f"{timed.duration_s:.1f} s")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or
@@ -359,7 +431,8 @@ class FlightSequencer:
     async def _fly_mission(self, backend: VehicleBackend, start: np.ndarray) -> None:
         assert self.plan is not None
         state = backend.state
-        items = plan_mission_items(self.plan, self.mission, backend.flavor)
+        items = plan_mission_items(self.plan, self.mission, backend.flavor,
+                                   backend.state.home_amsl_m)
         self.status("upload")
         await backend.upload_mission(items)
         self.say(f"mission uploaded and verified: {len(items)} items")

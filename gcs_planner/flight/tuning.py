@@ -1,0 +1,56 @@
+"""Autopilot parameters around a flight (pure): those set for its duration, those that cap the
+vehicle's limits, and those only read and said.
+
+- Set (the sequencer restores every value afterwards, also after a failure): mission mode's
+  corner check assumes the autopilot turns within the acceptance radius, at the mission's
+  acceleration. ArduPilot ignores the items' own radius (reads it back 0): WPNAV_RADIUS.
+- Limits: the plan is timed with the mission's vehicle limits; where the autopilot is set
+  slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
+  MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
+  (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
+"""
+
+from __future__ import annotations
+
+from ..link.connection import ARDUPILOT
+from ..mission import Mission
+from ..missionplan import ACCEPTANCE_RADIUS_M
+
+LIMIT_PARAMETERS = {
+    "px4": {"MPC_XY_VEL_MAX": ("max_speed_m_s", 1.0), "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 1.0),
+            "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", 1.0)},
+    ARDUPILOT: {"WPNAV_SPEED_UP": ("max_climb_m_s", 0.01),
+                "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
+}
+"""Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
+
+
+def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
+    """Parameter -> the value to fly with, in the autopilot's own units."""
+    if mission.link.mode != "mission":
+        return {}
+    accel = mission.vehicle.max_accel_m_s2
+    if flavor == ARDUPILOT:  # centimetres
+        return {"WPNAV_ACCEL": 100 * accel, "WPNAV_RADIUS": 100 * ACCEPTANCE_RADIUS_M}
+    # NAV_ACC_RAD: the items without their own radius (take-off, land).
+    return {"MPC_ACC_HOR": accel, "NAV_ACC_RAD": ACCEPTANCE_RADIUS_M}
+
+
+def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
+    """mission.vehicle fields -> the autopilot's lower value, from the LIMIT_PARAMETERS read."""
+    vehicle = mission.vehicle
+    capped: dict[str, float] = {}
+    for name, (field, scale) in LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]).items():
+        if name in values and 0 < values[name] * scale < getattr(vehicle, field):
+            capped[field] = values[name] * scale
+    return capped
+
+
+def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:
+    """Parameters read and said, not set: how the autopilot shapes its corners in mission mode
+    (PX4's jerk-limited trajectory, ArduPilot's S-curves)."""
+    if mission.link.mode != "mission":
+        return ()
+    if flavor == ARDUPILOT:
+        return ("WPNAV_SPEED", "WPNAV_JERK")
+    return ("MPC_XY_CRUISE", "MPC_JERK_AUTO", "MPC_XY_TRAJ_P", "MPC_XY_ERR_MAX")
