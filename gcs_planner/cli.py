@@ -1,4 +1,6 @@
-"""`gcs-planner` command line. The only place that turns errors into exit codes.
+"""Plan and fly UAV paths through a city from a top-view picture of it, over MAVLink.
+
+The command line is the only place that turns errors into exit codes.
 
 Each subcommand lives in `gcs_planner/commands/<name>.py` with `add_arguments(parser)` and
 `run(args) -> int`; those modules import their heavy dependencies inside `run`, so

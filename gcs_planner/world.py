@@ -27,14 +27,29 @@ class World:
     free: InflatedMap
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause."""
+def read_image(path: str | Path, invert: bool = True) -> np.ndarray:
+    """Read an image as BGR uint8; raise FileNotFoundError / ValueError with a one-line cause.
+    Transparency means no matter: a pixel is laid over the ground's colour (white with
+    `invert`, the thesis's convention, black without) as far as it is transparent."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"image not found: {path}")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ValueError(f"not a readable image: {path}")
+    if image.dtype == np.uint16:  # 16-bit PNG / TIFF: the same grey levels in 8 bits
+        image = cv2.convertScaleAbs(image, alpha=255.0 / 65535.0)
+    elif image.dtype != np.uint8:
+        raise ValueError(f"{path}: {image.dtype} pixels; expected an 8- or 16-bit image")
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    elif image.shape[2] == 4:
+        alpha = image[:, :, 3:4].astype(np.float32) / 255.0
+        ground = 255.0 if invert else 0.0
+        image = (image[:, :, :3] * alpha + ground * (1.0 - alpha)).round().astype(np.uint8)
+    if min(image.shape[:2]) < 2:
+        raise ValueError(f"{path}: a map needs at least 2 x 2 pixels, got "
+                         f"{image.shape[1]} x {image.shape[0]}")
     return image
 
 
@@ -46,7 +61,7 @@ def load_height_map(
     invert: bool = True,
 ) -> HeightMap:
     """The height map of a top-view image file (see core.heightmap.heights_from_image)."""
-    heights = heights_from_image(read_image(path), max_height_m, invert)
+    heights = heights_from_image(read_image(path, invert), max_height_m, invert)
     return HeightMap(heights, float(resolution_m), float(ceiling_m))
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -99,3 +101,49 @@ def test_map_to_an_unwritable_place_is_exit_1(city, tmp_path):
     result = run_cli("map", "--mission", str(city / "m.yaml"), "--out", str(tmp_path / "file" / "x.png"))
     assert result.returncode == 1 and len(result.stderr.splitlines()) == 1
     assert "cannot write figure" in result.stderr
+
+
+def _bad_command_lines(city):
+    mission = str(city / "m.yaml")
+    return {
+        "plan --out is the mission": (["plan", "-m", mission, "--out", mission],
+                                      "--out", "would overwrite the mission file"),
+        "map --out is the map image": (["map", "-m", mission, "--out", str(city / "city.png")],
+                                       "--out", "would overwrite the map image"),
+        "plan --plot is --out": (["plan", "-m", mission, "--plot", str(city / "x.png"), "--out",
+                                  str(city / "x.png")], None, "one would overwrite the other"),
+        "map --out without a suffix": (["map", "-m", mission, "--out", str(city / "foo")], "foo",
+                                       "a figure needs a suffix"),
+        "fly --report is a file": (["fly", "-m", mission, "--report", mission], "--report",
+                                   "exists and is not a directory"),
+        "negative seed": (["plan", "-m", mission, "--seed", "-1"], "--seed",
+                          "expected a non-negative integer"),
+        "bad --connect URL": (["fly", "-m", mission, "--connect", "http://x"], "link.url",
+                              "unknown scheme 'http'"),
+        "speedup nan": (["fly", "-m", mission, "--speedup", "nan"], "--speedup",
+                        "expected a positive number"),
+        "speedup inf": (["fly", "-m", mission, "--speedup", "inf"], "--speedup",
+                        "expected a positive number"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_command_lines(Path("/x"))), ids=str)
+def test_bad_command_line_is_refused_up_front_and_loses_nothing(city, case):
+    """Refused in one line with exit 2 before anything is planned, flown or written; the
+    files the run would have overwritten are untouched."""
+    (city / "m.yaml").write_text(GOOD)
+    args, where, why = _bad_command_lines(city)[case]
+    before = {p.name: p.read_bytes() for p in city.iterdir()}
+    result = run_cli(*args, timeout_s=60)
+    assert result.returncode == 2, result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert why in last and (where is None or where in last), last
+    assert "Traceback" not in result.stderr
+    assert {p.name: p.read_bytes() for p in city.iterdir()} == before
+
+
+def test_force_writes_over_an_input(city):
+    (city / "m.yaml").write_text(GOOD)
+    result = run_cli("map", "-m", str(city / "m.yaml"), "--no-3d", "--out",
+                     str(city / "city.png"), "--force", timeout_s=60)
+    assert result.returncode == 0, result.stderr

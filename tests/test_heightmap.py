@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from conftest import write_png
@@ -353,3 +354,24 @@ def test_block_max_equals_a_loop():
         assert coarse.shape == (-(-19 // factor), -(-30 // factor))
         for j, i in np.ndindex(*coarse.shape):
             assert coarse[j, i] == h[j * factor:(j + 1) * factor, i * factor:(i + 1) * factor].max()
+
+
+def test_transparent_pixels_are_ground_and_tiny_maps_are_refused(tmp_path) -> None:
+    from gcs_planner.world import read_image
+
+    rgba = np.zeros((4, 5, 4), dtype=np.uint8)  # black (tallest with invert) ...
+    rgba[:, :, 3] = 255
+    rgba[1, 2, 3] = 0  # ... except one fully transparent pixel
+    rgba[2, 2, 3] = 128  # and one half transparent
+    cv2.imwrite(str(tmp_path / "rgba.png"), rgba)
+    with_invert = read_image(tmp_path / "rgba.png", invert=True)
+    assert with_invert.shape == (4, 5, 3)
+    assert (with_invert[1, 2] == 255).all() and (with_invert[0, 0] == 0).all()
+    assert abs(int(with_invert[2, 2, 0]) - 127) <= 1
+    assert (read_image(tmp_path / "rgba.png", invert=False)[1, 2] == 0).all()
+    grey16 = np.full((3, 3), 65535, dtype=np.uint16)
+    cv2.imwrite(str(tmp_path / "grey16.png"), grey16)
+    assert (read_image(tmp_path / "grey16.png") == 255).all()
+    cv2.imwrite(str(tmp_path / "dot.png"), np.zeros((1, 1), dtype=np.uint8))
+    with pytest.raises(ValueError, match="at least 2 x 2 pixels"):
+        read_image(tmp_path / "dot.png")

@@ -10,7 +10,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 
 def console() -> Console:
-    return Console(stderr=True, highlight=False)
+    """Progress lines on stderr, never wrapped mid-sentence off a terminal (a log keeps one
+    line per event)."""
+    return Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 @contextlib.contextmanager

@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     with plan_progress(out) as progress:
         outcome = asyncio.run(until_signal(fly(world, options, say=out.print, progress=progress)))
     report = outcome.report
-    out.print(
+    print(
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
         f"{'goal reached' if report.reached_goal else 'goal NOT reached'}, "
         f"{report.collisions} collisions, {report.traverse_time_s:.1f} s "
@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         f"of {report.planned_length_m:.1f} m, cross-track max {report.max_cross_track_m:.2f} m "
         f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh")
     if args.report:
-        out.print(f"report: {args.report}/report.json, flight.csv, flight.png")
+        print(f"report: {args.report}/report.json, flight.csv, flight.png")
     ok = report.reached_goal and report.collisions == 0 and not outcome.aborted
     return 0 if ok else 5
 

@@ -145,11 +145,13 @@ class SmoothingSettings(Section):
 
 class ControllerSettings(Section):
     rate_hz: Positive = 50.0
+    """Position telemetry asked for (the follower runs on every position: its rate)."""
     k_rho: NonNegative = 0.5
     """Reference speed v_d = v_profile / (1 + k_rho * rho), rho = distance to the path (1/m)."""
     gains: tuple[Positive, Positive, Positive, Positive] = (2.0, 2.0, 2.0, 1.5)
     """Diagonal of K_max for x, y, z, yaw."""
     goal_tolerance_m: Positive = 1.0
+    """The goal counts as reached within this distance (the traverse ends there)."""
     frame: Literal["body", "local"] = "local"
     """Velocity setpoint frame: local NED, or body (the thesis's J(psi)^-1, rotated by the yaw
     measured here while the autopilot rotates by its own, later one; real PX4, env3: 0.74 m max
@@ -168,7 +170,9 @@ class LinkSettings(Section):
     url: str | None = None
     """MAVSDK-style URL (udpin://, udpout://, tcpin://, tcpout://, serial://); None: built-in SITL."""
     mode: Literal["offboard", "mission"] = "offboard"
+    """offboard: stream the path follower's setpoints; mission: upload the path as a mission."""
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    """MAVLink client: our pymavlink link, or MAVSDK v4 (the same flight either way)."""
     flavor: Literal["px4", "ardupilot"] = "px4"
     """Flavor of the built-in SITL (a real autopilot is detected from its HEARTBEAT) and of the
     mission `plan --qgc / --wpl` writes."""
@@ -177,9 +181,13 @@ class LinkSettings(Section):
     heartbeat_interval_s: Positive = 1.0
     """Period of our GCS HEARTBEAT, in vehicle time (divide by the SITL speedup for wall time)."""
     connect_timeout_s: Positive = 20.0
+    """How long to wait for the vehicle's first HEARTBEAT (wall clock)."""
     start_tolerance_m: Positive = 5.0
+    """The vehicle must stand this close (horizontally) to `start`, or nothing is flown."""
     system_id: Annotated[int, Field(ge=1, le=255)] = 255
+    """Our MAVLink system id (ground stations use 255 by convention)."""
     component_id: Annotated[int, Field(ge=0, le=255)] = 190
+    """Our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER, a ground station)."""
     signing_key_hex: str | None = None
     """MAVLink 2 signing secret as 64 hex digits (32 bytes); None: unsigned link."""
     accept_unsigned: bool = False
