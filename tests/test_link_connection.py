@@ -81,6 +81,13 @@ def test_tcpout_to_nobody_says_why() -> None:
         async with MavlinkConnection(f"tcpout://127.0.0.1:{port}") as conn:
             with pytest.raises(LinkError, match="refused"):
                 await conn.wait_heartbeat(0.5)
+        # Refused all along: said after REFUSED_FOR_S, not at the end of a long timeout.
+        loop = asyncio.get_running_loop()
+        async with MavlinkConnection(f"tcpout://127.0.0.1:{port}") as conn:
+            started = loop.time()
+            with pytest.raises(LinkError, match="nothing listens there"):
+                await conn.wait_heartbeat(60.0)
+            assert loop.time() - started < 30.0
 
     in_wall_time(scenario())
 

@@ -17,6 +17,7 @@ turned into loop seconds by `conn.clock.loop_s` (divided by the speedup of a spe
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections import deque
@@ -45,6 +46,9 @@ GENERIC = "generic"
 _FLAVORS = {mavlink.MAV_AUTOPILOT_PX4: PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
 _SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
 _STATUSTEXT_KEPT = 200
+REFUSED_FOR_S = 5.0
+"""A TCP vehicle refusing connections this long (loop s) is not there: say so at once."""
+REFUSED_CHECK_S = 0.25
 
 
 async def cancel_tasks(*tasks: asyncio.Task | None) -> None:
@@ -384,9 +388,15 @@ class MavlinkConnection:
     async def wait_heartbeat(self, timeout: float) -> Message:
         """Wait for the autopilot's first HEARTBEAT (sets target, flavor); LinkError after
         `timeout` loop seconds."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
         try:
             async with asyncio.timeout(timeout):  # wait_for may lose a cancellation (3.11)
-                await self._target_found.wait()
+                while not self._target_found.is_set():
+                    self._raise_if_refused(timeout - (deadline - loop.time()))
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(REFUSED_CHECK_S):
+                            await self._target_found.wait()
         except TimeoutError:
             hint = (
                 ""
@@ -396,6 +406,14 @@ class MavlinkConnection:
             raise LinkError(f"no heartbeat from {self.url} within {timeout:g} s{hint}") from None
         assert self.last_heartbeat is not None
         return self.last_heartbeat
+
+    def _raise_if_refused(self, waited_s: float) -> None:
+        """A TCP peer that refuses every connection for REFUSED_FOR_S: nothing listens there,
+        no need to wait out the whole connect timeout."""
+        refused_since = None if self.transport is None else self.transport.refused_since
+        if refused_since is not None and self.clock.now() - refused_since >= REFUSED_FOR_S:
+            raise LinkError(f"{self.url}: connection refused for {waited_s:.0f} s: nothing "
+                            "listens there (is the vehicle or simulator running?)")
 
     def statustext_since(self, t: float) -> str | None:
         """The newest STATUSTEXT received after loop time t, if any (to explain a refusal)."""

@@ -44,6 +44,8 @@ class Transport:
         """Human-readable state, used in error messages ("connecting: Connection refused")."""
         self.dropped_tx = 0
         self.dropped_rx = 0
+        self.refused_since: float | None = None
+        """Loop time since when every connection attempt was refused (nothing listens)."""
         self._inbox: deque[bytes] = deque()
         self._waiter: asyncio.Future[None] | None = None
         self._closed = False
@@ -110,10 +112,14 @@ class Transport:
                 await connect()
             except OSError as exc:
                 self.status = f"connecting to {self.url}: {_reason(exc)}"
+                if isinstance(exc, ConnectionRefusedError):
+                    self.refused_since = self.refused_since or loop.time()
+                else:
+                    self.refused_since = None
                 await asyncio.sleep(delay)  # reconnect backoff, not synchronisation
                 delay = min(2 * delay, _BACKOFF_MAX_S)
                 continue
-            delay = _BACKOFF_FIRST_S
+            delay, self.refused_since = _BACKOFF_FIRST_S, None
             await self._lost
 
 
