@@ -20,6 +20,7 @@ COMMANDS = {
     "plan": "plan, optimise, smooth and verify a path",
     "sitl": "run the built-in kinematic SITL stub",
     "fly": "plan and fly a mission over MAVLink",
+    "web": "serve a live view of the vehicles publishing to an MQTT broker",
 }
 
 

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from . import add_mission_argument
+from .web import listen_address
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "SITL is started so, and heartbeats and timeouts scale for an "
                              "external simulator run so (default 1)")
     parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
+    parser.add_argument("--web", type=listen_address, metavar="HOST:PORT",
+                        help="serve a live view of the flight there, e.g. 127.0.0.1:8080")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="write report.json, flight.csv and flight.png here")
     parser.add_argument("--seed", type=int, help="planner seed (default: planner.seed)")
@@ -61,7 +64,13 @@ def run(args: argparse.Namespace) -> int:
     if args.compare_candidates:
         return _compare_candidates(world, options, out)
     with plan_progress(out) as progress:
-        outcome = asyncio.run(fly(world, options, say=out.print, progress=progress))
+        if args.web:
+            from ..web.flight import fly_with_live_view
+
+            outcome = asyncio.run(fly_with_live_view(world, options, out.print, *args.web,
+                                                     progress=progress))
+        else:
+            outcome = asyncio.run(fly(world, options, say=out.print, progress=progress))
     report = outcome.report
     out.print(
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "

@@ -51,3 +51,25 @@ class LocalChannel:
         self.telemetry = dict(sample)
         self.telemetry_count += 1
         self._publish("telemetry", sample)
+
+
+class TeeChannel:
+    """A GroundChannel publishing to several: commands come from the first (the MQTT bridge),
+    every status, plan and telemetry sample goes to all (the bridge and a live view's
+    LocalChannel)."""
+
+    def __init__(self, primary: GroundChannel, *mirrors: GroundChannel) -> None:
+        self.commands: asyncio.Queue[Command] = primary.commands
+        self.channels: tuple[GroundChannel, ...] = (primary, *mirrors)
+
+    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
+        for channel in self.channels:
+            channel.publish_status(phase, progress, error)
+
+    def publish_plan(self, plan: Mapping[str, Any]) -> None:
+        for channel in self.channels:
+            channel.publish_plan(plan)
+
+    def publish_telemetry(self, sample: Mapping[str, Any]) -> None:
+        for channel in self.channels:
+            channel.publish_telemetry(sample)

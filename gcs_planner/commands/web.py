@@ -1,0 +1,83 @@
+"""`gcs-planner web`: the live view of every vehicle publishing to an MQTT broker."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..mission.model import BrokerAddress
+    from ..web import MapImage
+
+DEFAULT_LISTEN = "127.0.0.1:8080"
+
+
+def listen_address(text: str) -> tuple[str, int]:
+    """argparse type of --listen / --web: HOST:PORT (IPv6 as [::1]:PORT); port 0 picks one."""
+    host, sep, port = text.strip().rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, e.g. {DEFAULT_LISTEN}")
+    return host, int(port)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mqtt", metavar="URL", default="mqtt://127.0.0.1:1883",
+                        help="broker to follow: mqtt://[user[:password]@]host[:port] or "
+                             "mqtts:// (default mqtt://127.0.0.1:1883)")
+    parser.add_argument("--prefix", default="gcs",
+                        help="topic prefix: vehicles publish PREFIX/VEHICLE/{status,plan,"
+                             "telemetry} (default gcs)")
+    parser.add_argument("--listen", type=listen_address, default=DEFAULT_LISTEN,
+                        metavar="HOST:PORT",
+                        help=f"address to serve the page on (default {DEFAULT_LISTEN}, this "
+                             "machine only; 0.0.0.0:8080 for every interface)")
+    parser.add_argument("--mission", "-m", type=Path,
+                        help="mission file whose height map is drawn under every vehicle "
+                             "(MQTT carries no map)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from ..errors import MissionError
+    from ..mission.model import check_topic_levels, parse_broker_url
+
+    try:
+        address = parse_broker_url(args.mqtt)
+        prefix = check_topic_levels(args.prefix, several=True)
+    except ValueError as exc:
+        raise MissionError(f"--mqtt/--prefix: {exc}") from None
+    image = None
+    if args.mission is not None:
+        from ..mission import load_mission
+        from ..web import height_map_image
+        from ..world import load_height_map
+
+        m = load_mission(args.mission).map
+        image = height_map_image(load_height_map(m.image, m.resolution_m, m.max_height_m,
+                                                 m.ceiling_m, m.invert))
+    host, port = args.listen
+    asyncio.run(_serve(address, prefix, host, port, image))
+    return 0
+
+
+async def _serve(address: BrokerAddress, prefix: str, host: str, port: int,
+                 image: MapImage | None) -> None:
+    import asyncio
+    import sys
+
+    from ..web import LiveServer, LiveState
+    from ..web.mqtt_feed import MqttFeed
+
+    def warn(line: str) -> None:
+        print(f"gcs-planner web: {line}", file=sys.stderr, flush=True)
+
+    state = LiveState()
+    if image is not None:
+        state.set_map(image)
+    async with MqttFeed(state, address, prefix, warn), LiveServer(state, host, port) as server:
+        print(f"live view: {server.url} (vehicles under {prefix or '(no prefix)'}/ on "
+              f"{address.display}; Ctrl-C stops)", flush=True)
+        await asyncio.Event().wait()  # serve until interrupted
