@@ -180,11 +180,11 @@ function drawVehicle(vehicle, toScreen) {
   context.strokeStyle = "#ffffff";
   context.stroke();
   const yaw = vehicle.summary.yaw_deg;
-  if (typeof yaw === "number") {  // heading: yaw_deg is clockwise from north
+  if (typeof yaw === "number") {  // heading: yaw_deg is map-frame ENU, anticlockwise from east
     const a = (yaw * Math.PI) / 180;
     context.beginPath();
-    context.moveTo(sx + 8 * Math.sin(a), sy - 8 * Math.cos(a));
-    context.lineTo(sx + 16 * Math.sin(a), sy - 16 * Math.cos(a));
+    context.moveTo(sx + 8 * Math.cos(a), sy - 8 * Math.sin(a));
+    context.lineTo(sx + 16 * Math.cos(a), sy - 16 * Math.sin(a));
     context.stroke();
   }
   context.font = "13px system-ui, sans-serif";
@@ -219,7 +219,7 @@ function renderList() {
   if (vehicles.size === 0) return;
   list.replaceChildren(...[...vehicles.values()].map(({ summary, plan }) => {
     const card = document.createElement("section");
-    card.className = "vehicle";
+    card.className = "vehicle-card";
     card.dataset.id = summary.id;
     const title = document.createElement("h2");
     title.textContent = summary.id;
