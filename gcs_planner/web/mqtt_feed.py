@@ -68,11 +68,14 @@ class MqttFeed:
         client = self._client()
         try:
             await client.__aenter__()
-            await self._subscribe(client)
         except (aiomqtt.MqttError, OSError) as exc:
-            with contextlib.suppress(Exception):
-                await client.__aexit__(None, None, None)
             raise LinkError(f"MQTT broker {self.address.display} unreachable: {exc}") from None
+        try:
+            await self._subscribe(client)
+        except aiomqtt.MqttError as exc:
+            await client.__aexit__(None, None, None)
+            raise LinkError(f"MQTT broker {self.address.display}: subscribing failed: "
+                            f"{exc}") from None
         self._runner = asyncio.create_task(self._run(client), name="live-view-mqtt")
         return self
 
