@@ -98,7 +98,7 @@ class MqttFeed:
                     if client is None:
                         client = await stack.enter_async_context(self._client())
                         await self._subscribe(client)
-                        log.info("MQTT reconnected to %s", self.address.display)
+                        self.warn(f"MQTT broker {self.address.display}: reconnected")
                     else:  # the first client, connected by __aenter__
                         stack.push_async_exit(client)
                     delay = RECONNECT_MIN_S
