@@ -297,3 +297,16 @@ def test_a_flight_on_virtual_time_fills_the_view() -> None:
     assert len(vehicle["trail"]) >= 0.8 * outcome.report.flown_length_m / 0.5
     assert np.linalg.norm(np.subtract(vehicle["position"], world.mission.goal)[:2]) < 1.0
     assert vehicle["cross_track_m"] is not None and vehicle["battery"]["remaining"] < 1.0
+
+
+def test_fly_web_on_a_port_in_use_fails_in_one_line_before_flying() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = run_cli("fly", "--mission", str(MISSIONS / "env3.yaml"), "--web",
+                         f"127.0.0.1:{port}", timeout_s=60)
+    assert result.returncode == 1, result.stderr
+    # (the blank line before it is the planning progress bar's, as for any error of fly)
+    assert result.stderr.strip() == (f"gcs-planner fly: error: cannot listen on 127.0.0.1:{port}: "
+                                     "address already in use")
