@@ -16,13 +16,12 @@ import contextlib
 import itertools
 import math
 import os
-import re
 import shutil
 import signal
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import aiohttp
 import cv2
@@ -49,6 +48,7 @@ class Chromium:
     def __init__(self) -> None:
         self._profile = tempfile.TemporaryDirectory(prefix="gcs-web-chromium-")
         self._process: subprocess.Popen[bytes] | None = None
+        self._log: BinaryIO | None = None
         self._session: aiohttp.ClientSession | None = None
         self._socket: aiohttp.ClientWebSocketResponse | None = None
         self._ids = itertools.count(1)
@@ -57,28 +57,35 @@ class Chromium:
         self.events: list[dict[str, Any]] = []
 
     async def __aenter__(self) -> Chromium:
+        profile = Path(self._profile.name)
+        self._log = (profile / "chromium.log").open("wb")
         # nice: the machine is shared; no network, sync or updates: it has no internet.
         self._process = subprocess.Popen(
             ["nice", "-n", "10", CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
              "--disable-quic", "--no-first-run", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", "--disable-extensions",
-             "--mute-audio", f"--user-data-dir={self._profile.name}",
+             "--mute-audio", f"--user-data-dir={profile}",
              "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
              "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-        url = await asyncio.wait_for(asyncio.to_thread(self._devtools_url), 60)
+            stdout=subprocess.DEVNULL, stderr=self._log, start_new_session=True)
+        url = await self._devtools_url(profile / "DevToolsActivePort")
         self._session = aiohttp.ClientSession()
         self._socket = await self._session.ws_connect(url, max_msg_size=0)
         self._reader = asyncio.create_task(self._read())
         return self
 
-    def _devtools_url(self) -> str:
-        assert self._process is not None and self._process.stderr is not None
-        for raw in self._process.stderr:
-            found = re.search(rb"DevTools listening on (ws://\S+)", raw)
-            if found:
-                return found.group(1).decode()
-        raise RuntimeError(f"chromium exited ({self._process.wait()}) without a DevTools URL")
+    async def _devtools_url(self, port_file: Path, timeout_s: float = 60.0) -> str:
+        """Chromium writes its port and browser path there once it listens."""
+        assert self._process is not None
+        async with asyncio.timeout(timeout_s):
+            while True:
+                if self._process.poll() is not None:
+                    raise RuntimeError(f"chromium exited ({self._process.returncode}): "
+                                       f"{(port_file.parent / 'chromium.log').read_text()[-500:]}")
+                lines = port_file.read_text().split() if port_file.exists() else []
+                if len(lines) == 2:
+                    return f"ws://127.0.0.1:{lines[0]}{lines[1]}"
+                await asyncio.sleep(0.05)
 
     async def __aexit__(self, *exc_info: object) -> None:
         if self._reader is not None:
@@ -93,8 +100,8 @@ class Chromium:
             except subprocess.TimeoutExpired:
                 os.killpg(self._process.pid, signal.SIGKILL)
                 await asyncio.to_thread(self._process.wait)
-            assert self._process.stderr is not None
-            self._process.stderr.close()
+        if self._log is not None:
+            self._log.close()
         self._profile.cleanup()
 
     async def _read(self) -> None:

@@ -52,8 +52,6 @@ class MqttFeed:
         self.address = address
         self.prefix = prefix
         self.warn = warn
-        self.messages = 0
-        """Messages fed to the state so far."""
         self._identifier = f"gcs-planner-web-{secrets.token_hex(4)}"
         self._tls = ssl.create_default_context() if address.tls else None
         self._runner: asyncio.Task[None] | None = None
@@ -103,7 +101,7 @@ class MqttFeed:
                         stack.push_async_exit(client)
                     delay = RECONNECT_MIN_S
                     await self._receive(client)
-            except aiomqtt.MqttError as exc:
+            except (aiomqtt.MqttError, OSError) as exc:
                 self.warn(f"MQTT broker {self.address.display}: {exc} (retrying in {delay:g} s)")
             client = None
             await asyncio.sleep(delay)
@@ -121,4 +119,3 @@ class MqttFeed:
                 continue
             if isinstance(payload, dict):
                 self.state.feed(*found, payload)
-                self.messages += 1

@@ -15,7 +15,6 @@ import asyncio
 import contextlib
 import errno
 import json
-import logging
 import weakref
 from importlib import resources
 from types import TracebackType
@@ -26,8 +25,6 @@ from aiohttp import WSMsgType, web
 from ..errors import GcsPlannerError
 from ..mqtt import to_json_value
 from .state import LiveState
-
-log = logging.getLogger(__name__)
 
 PUSH_HZ = 10.0
 """Updates pushed to the page per second: a map needs no more, and telemetry can arrive at

@@ -68,6 +68,8 @@ async function fetchVehicle(vehicle) {
       vehicle.fetchedVersion = full.plan_version;
       render();
     }
+  } catch {
+    // The server went away: the next summary after it is back fetches again.
   } finally {
     vehicle.fetching = false;
   }
