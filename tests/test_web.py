@@ -177,6 +177,22 @@ def test_the_page_its_files_and_the_map_are_served() -> None:
     asyncio.run(main())
 
 
+def test_a_vehicle_id_that_is_not_url_safe_still_has_its_map() -> None:
+    async def main() -> None:
+        state = LiveState()
+        state.set_map(height_map_image(HeightMap(np.zeros((4, 6), np.float32), 1.0, 50.0)))
+        state.feed("drone #2?", "status", {"phase": "plan"})
+        client = await _client(state)
+        try:
+            url = (await (await client.get("/api/vehicles")).json())[0]["map"]["url"]
+            assert url == "/api/vehicles/drone%20%232%3F/map.png"
+            assert (await client.get(url)).status == 200
+        finally:
+            await client.close()
+
+    asyncio.run(main())
+
+
 def test_the_websocket_sends_the_vehicles_then_each_change() -> None:
     async def main() -> None:
         state = fed_state()

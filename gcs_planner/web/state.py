@@ -15,6 +15,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 
@@ -167,7 +168,8 @@ class LiveState:
                 "plan_version": view.plan_version,
                 "trail_points": len(view.trail),
                 "map": None if image is None else {
-                    "url": f"/api/vehicles/{view.id}/map.png", "extent_m": list(image.extent_m)},
+                    "url": f"/api/vehicles/{quote(view.id, safe='')}/map.png",
+                    "extent_m": list(image.extent_m)},
                 "updated": view.updated,
             }
 
