@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import add_force_argument, add_mission_argument, check_outputs, seed_number
+from .web import listen_address
 
 T = TypeVar("T")
 
@@ -30,6 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "SITL is started so, and heartbeats and timeouts scale for an "
                              "external simulator run so (default 1)")
     parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
+    parser.add_argument("--web", type=listen_address, metavar="HOST:PORT",
+                        help="serve a live view of the flight there, e.g. 127.0.0.1:8080")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="write report.json, flight.csv and flight.png here")
     parser.add_argument("--seed", type=seed_number, help="planner seed (default: planner.seed)")
@@ -70,7 +73,13 @@ def run(args: argparse.Namespace) -> int:
     if args.compare_candidates:
         return _compare_candidates(world, options, out)
     with plan_progress(out) as progress:
-        outcome = asyncio.run(until_signal(fly(world, options, say=out.print, progress=progress)))
+        if args.web:
+            from ..web.flight import fly_with_live_view
+
+            flight = fly_with_live_view(world, options, out.print, *args.web, progress=progress)
+        else:
+            flight = fly(world, options, say=out.print, progress=progress)
+        outcome = asyncio.run(until_signal(flight))
     report = outcome.report
     print(
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
