@@ -48,7 +48,7 @@ from .core.rrt_star import RrtResult, rrt_star
 from .core.rrt_star import alternative_routes as tree_routes
 from .core.shortcut import local_search, path_length, shortcut
 from .core.smoothing import smooth_path
-from .core.thinning import thin_path
+from .core.thinning import AUTOPILOT_CORNER_CUT_M, thin_path
 from .core.timing import TimedPath, densify, time_parameterize
 from .errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
 from .world import World, require_free
@@ -416,7 +416,11 @@ def _finish(world: World, path: np.ndarray) -> dict:
                          smoothing.polyorder)
     timings["smoothing"], t = time.perf_counter() - t, time.perf_counter()
     waypoints = smooth.points
-    sparse = waypoints[thin_path(waypoints, free)]
+    # The vertical take-off and landing meet the first and last legs in corners too.
+    below = [np.append(p[:2], free.height_at(p[None, :2])[0] + 0.01)
+             for p in (waypoints[0], waypoints[-1])]
+    sparse = waypoints[thin_path(waypoints, free, corner_cut_m=AUTOPILOT_CORNER_CUT_M,
+                                 approach=below[0], departure=below[1])]
     for label, checked in (("smoothed path", waypoints), ("mission waypoints", sparse)):
         if not free.path_free(checked):  # cannot happen: every stage only keeps free segments
             raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")

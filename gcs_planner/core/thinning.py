@@ -1,10 +1,22 @@
-"""Thin a dense verified path to the waypoints an autopilot needs, staying in its corridor."""
+"""Thin a dense verified path to the waypoints an autopilot needs, staying in its corridor.
+
+An autopilot does not fly the straight legs through a corner: it turns early, within its
+acceptance radius, and steers onto the next leg some way along it (PX4 aims at a point at
+least 5 m down the next leg; ArduPilot blends legs with S-curves inside WPNAV_RADIUS). So the
+region a corner may cut, the triangle between the legs `corner_cut_m` either side of the
+waypoint, must be free with the clearance too, not just the legs.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .heightmap import InflatedMap
+
+AUTOPILOT_CORNER_CUT_M = 5.0
+"""How far along each leg an autopilot's turn at a waypoint may reach: PX4 switches legs
+within its 2 m acceptance radius and steers at a point at least 5 m down the next one (read in
+its PositionSmoothing; measured on its SITL: up to 0.7 m inside the legs)."""
 
 
 def _chord_deviation(points: np.ndarray, i: int, j: int) -> float:
@@ -19,19 +31,48 @@ def _chord_deviation(points: np.ndarray, i: int, j: int) -> float:
     return float(np.linalg.norm(inner - t[:, None] * ab, axis=1).max())
 
 
-def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.5) -> np.ndarray:
-    """Greedy: from each kept point, jump to the farthest point whose straight chord is free
-    with the clearance and stays within max_deviation_m of the dense path. Returns indices.
+def corner_free(free: InflatedMap, before: np.ndarray, corner: np.ndarray, after: np.ndarray,
+                cut_m: float) -> bool:
+    """Whether the triangle an autopilot may cut at `corner` (between the legs from `before`
+    and to `after`, up to cut_m along each) is free with the clearance: its three sides and a
+    fan from the corner to its far side, half a cell apart, each an exact segment check."""
+    legs = [np.asarray(before, dtype=np.float64) - corner,
+            np.asarray(after, dtype=np.float64) - corner]
+    ends = []
+    for leg in legs:
+        length = float(np.linalg.norm(leg))
+        ends.append(corner + leg * (min(cut_m, length) / length) if length > 0 else corner)
+    a, b = ends
+    count = int(np.ceil(float(np.linalg.norm(b - a)) / (0.5 * free.resolution_m))) + 1
+    far_side = a + (b - a) * np.linspace(0.0, 1.0, count)[:, None]
+    starts = np.vstack([np.repeat(corner[None], count, axis=0), a[None]])
+    return bool(free.segments_free(starts, np.vstack([far_side, b[None]])).all())
 
-    The straight chords between kept indices are what an autopilot flies in mission mode,
-    so they are what is verified here.
+
+def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.5, *,
+              corner_cut_m: float = 0.0, approach: np.ndarray | None = None,
+              departure: np.ndarray | None = None) -> np.ndarray:
+    """Greedy: from each kept point, jump to the farthest point whose straight chord is free
+    with the clearance, stays within max_deviation_m of the dense path and (corner_cut_m > 0)
+    leaves the corner at the kept point free to cut. Returns indices.
+
+    The straight chords between kept indices, corners cut, are what an autopilot flies in
+    mission mode, so they are what is verified here. `approach` and `departure`: where the
+    vehicle comes from before the first point and goes after the last (the vertical take-off
+    and landing): those two corners are checked too.
     """
     points = np.asarray(points, dtype=np.float64)
     n = len(points)
     if n <= 2:
         return np.arange(n)
+
+    def corner_ok(previous: np.ndarray | None, i: int, j: int) -> bool:
+        return (corner_cut_m <= 0 or previous is None
+                or corner_free(free, previous, points[i], points[j], corner_cut_m))
+
     kept = [0]
     i = 0
+    previous = approach
     while i < n - 1:
         best = i + 1
         for j in range(i + 2, n):
@@ -39,9 +80,15 @@ def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.
                 break
             best = j
         # The deviation test is monotone enough to stop at its first failure; the clearance
-        # test is not (a chord can clip a corner and clear again), so walk back until free.
-        while best > i + 1 and not free.segments_free(points[i][None], points[best][None])[0]:
+        # and corner tests are not (a chord can clip a corner and clear again), so walk back.
+        while best > i + 1 and not (free.segments_free(points[i][None], points[best][None])[0]
+                                    and corner_ok(previous, i, best)):
             best -= 1
         kept.append(best)
-        i = best
+        previous, i = points[i], best
+    if departure is not None and corner_cut_m > 0 and len(kept) > 1:
+        last, before = kept[-1], points[kept[-2]]
+        # The corner into the landing: where it cannot be cut, keep the dense path's points.
+        if not corner_free(free, before, points[last], departure, corner_cut_m):
+            kept[-2:-1] = range(kept[-2], last)
     return np.asarray(kept)
