@@ -157,3 +157,43 @@ def test_readme_mission_reference_is_current():
         "README mission reference is stale: run scripts/mission_reference.py --write")
     for name in Mission.model_fields:
         assert f"`{name}" in tables
+
+
+def _numeric_fields() -> list[tuple[str, str]]:
+    """(section, field) of every number in the mission model (floats, ints, tuples of them)."""
+    import typing
+
+    from gcs_planner.mission.model import Mission
+
+    found = []
+    for section, info in Mission.model_fields.items():
+        model = info.annotation
+        for arg in typing.get_args(model) or (model,):  # Optional sections
+            if isinstance(arg, type) and hasattr(arg, "model_fields"):
+                for name, field in arg.model_fields.items():
+                    text = str(field.annotation)
+                    if any(word in text for word in ("float", "int")) and "Path" not in text:
+                        found.append((section, name))
+    return found
+
+
+@pytest.mark.parametrize("section, name", _numeric_fields(),
+                         ids=[f"{s}.{n}" for s, n in _numeric_fields()])
+def test_every_numeric_field_refuses_what_is_not_a_finite_number(tmp_path, section, name):
+    """NaN and infinities are refused in one line naming the field, in every section; other
+    extremes (0, negative, tiny, huge) are either refused so or accepted, never a crash."""
+    from gcs_planner.errors import MissionError
+    from gcs_planner.mission import load_mission
+
+    mission = load_mission(MISSIONS / "env3.yaml").with_overrides(mqtt={})
+    current = getattr(getattr(mission, section), name)
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        value = tuple(bad for _ in current) if isinstance(current, tuple) else bad
+        with pytest.raises(MissionError, match=rf"{section}\.{name}"):
+            mission.with_overrides(**{section: {name: value}})
+    for extreme in (0, -1, 1e-12, 1e12):
+        value = tuple(extreme for _ in current) if isinstance(current, tuple) else extreme
+        try:
+            mission.with_overrides(**{section: {name: value}})
+        except MissionError as exc:
+            assert section in str(exc) and name in str(exc) and "\n" not in str(exc)

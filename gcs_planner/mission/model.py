@@ -30,7 +30,7 @@ Point3 = tuple[float, float, float]
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class MapSettings(Section):
