@@ -108,8 +108,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds until the position estimate is ready "
                              "(default px4 5, ardupilot 10)")
     parser.add_argument("--gcs-loss", choices=("rtl", "land", "hold", "none"),
-                        help="action when GCS heartbeats stop (default rtl; sets NAV_DLL_ACT or "
-                             "FS_GCS_ENABLE)")
+                        help="action when GCS heartbeats stop (default none, as PX4 and "
+                             "ArduPilot ship; sets NAV_DLL_ACT or FS_GCS_ENABLE)")
     parser.add_argument("--offboard-loss", choices=tuple(OFFBOARD_LOSS),
                         help="px4: action when offboard setpoints stop (COM_OBL_RC_ACT, "
                              "default hold)")

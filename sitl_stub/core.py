@@ -57,6 +57,7 @@ class LinkState:
     due: dict[int, float]
     heartbeat_due: float = 0.0
     gcs_heartbeat_t: float | None = None
+    """When a ground station last beat on this link, on the ground stations' clock (gcs_now)."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,10 @@ class AutopilotCore:
         self.ground_since = 0.0
         self.landing_done = False
         self.links: dict[Any, LinkState] = {}
+        self.gcs_clock: Callable[[], float] | None = None
+        """The clock ground stations beat in (seconds); None: simulated time. A sped-up stub
+        measures heartbeat gaps in wall time: a ground station beats in wall time (MAVSDK at
+        1 Hz whatever the speedup), so in simulated time its gaps would grow with the speedup."""
         self._global_now: tuple[float, float, float] | None = None
 
     @property
@@ -115,15 +120,20 @@ class AutopilotCore:
         """The vehicle's limits after a parameter change."""
         self.vparams = self.flavor.vehicle_limits(self.params, self.base_vehicle)
 
+    def gcs_now(self) -> float:
+        """Now on the ground stations' clock (see gcs_clock)."""
+        return self.t if self.gcs_clock is None else self.gcs_clock()
+
     def statustext(self, severity: int, text: str) -> None:
         """Send a STATUSTEXT (PX4: only to links with a recent GCS heartbeat) and keep it."""
         self.statustexts.append(StatusText(self.t, severity, text))
         del self.statustexts[:-100]
         msg = self.mav.statustext_encode(severity, text.encode()[:50])
         window = self.flavor.statustext_window_s
+        now = self.gcs_now() if window is not None else 0.0
         for link, state in self.links.items():
             if window is None or (state.gcs_heartbeat_t is not None and
-                                  self.t - state.gcs_heartbeat_t <= window):
+                                  now - state.gcs_heartbeat_t <= window):
                 self.send(msg, link)
 
     # -- where things are -----------------------------------------------------------------

@@ -20,10 +20,12 @@ class Failsafes:
         self.modes = modes
         self.gcs_heartbeat_t: float | None = None
         """Simulated time of the last ground-station HEARTBEAT (None: never had one)."""
+        self._gcs_heartbeat_clock = 0.0  # the same, on the ground stations' clock
         self._gcs_lost = False
 
     def gcs_heartbeat(self) -> None:
         self.gcs_heartbeat_t = self.core.t
+        self._gcs_heartbeat_clock = self.core.gcs_now()
         self._gcs_lost = False
         if self.core.failsafe == "gcs":
             self.core.failsafe = None
@@ -39,7 +41,7 @@ class Failsafes:
                 self._act("offboard", action, "offboard control lost")
         if self.gcs_heartbeat_t is not None and not self._gcs_lost:
             timeout, action = core.flavor.gcs_loss(core.params)
-            if core.t - self.gcs_heartbeat_t > timeout:
+            if core.gcs_now() - self._gcs_heartbeat_clock > timeout:
                 self._gcs_lost = True
                 if action is not None and not core.vehicle.on_ground and \
                         core.behaviour not in (RTL, LAND):

@@ -280,7 +280,8 @@ class Px4(Flavor):
         ParamSpec("RTL_RETURN_ALT", 60.0, minimum=0.0, maximum=150.0),
         _int("COM_OBL_RC_ACT", 5, 0, 7, mavlink.MAV_PARAM_TYPE_INT32),
         ParamSpec("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0),
-        _int("NAV_DLL_ACT", 2, 0, 3, mavlink.MAV_PARAM_TYPE_INT32),
+        # GCS-loss failsafe off, as PX4 ships (NAV_DLL_ACT 0 on the real SITL).
+        _int("NAV_DLL_ACT", 0, 0, 3, mavlink.MAV_PARAM_TYPE_INT32),
         _int("COM_DL_LOSS_T", 10, 5, 300, mavlink.MAV_PARAM_TYPE_INT32),
         ParamSpec("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0),
         ParamSpec("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=20.0),
@@ -437,7 +438,7 @@ class ArduPilot(Flavor):
         ParamSpec("WPNAV_RADIUS", 200.0, minimum=5.0, maximum=1000.0),
         ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
-        _int("FS_GCS_ENABLE", 1, 0, 7, mavlink.MAV_PARAM_TYPE_INT8),
+        _int("FS_GCS_ENABLE", 0, 0, 7, mavlink.MAV_PARAM_TYPE_INT8),  # off, as it ships
         ParamSpec("FS_GCS_TIMEOUT", 5.0, minimum=2.0, maximum=120.0),
         ParamSpec("GUID_TIMEOUT", 3.0, minimum=0.1, maximum=5.0),
         _int("DISARM_DELAY", 10, 0, 127, mavlink.MAV_PARAM_TYPE_INT8),

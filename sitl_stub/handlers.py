@@ -54,7 +54,7 @@ class Handlers:
         self.telemetry.add_link(link)
         if kind == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-                core.links[link].gcs_heartbeat_t = core.t
+                core.links[link].gcs_heartbeat_t = core.gcs_now()
                 self.failsafes.gcs_heartbeat()
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg, origin)

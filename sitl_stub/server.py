@@ -221,7 +221,10 @@ class Sitl:
         except BaseException:
             self._close()
             raise
-        self.clock = SimClock(self.config.speedup, asyncio.get_running_loop().time)
+        loop_time = asyncio.get_running_loop().time
+        self.clock = SimClock(self.config.speedup, loop_time)
+        if self.config.speedup > 1:
+            self.autopilot.core.gcs_clock = loop_time
         self._task = asyncio.create_task(self._run(), name="sitl-stub")
 
     async def stop(self) -> None:
