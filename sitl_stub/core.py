@@ -155,9 +155,11 @@ class AutopilotCore:
         return self.geo.to_global(hx, hy, hz)[2]
 
     def home_item(self) -> Item:
-        """Home as a mission item (ArduPilot's seq 0)."""
-        hx, hy, hz = self.home_enu if self.home_enu is not None else (0.0, 0.0, 0.0)
-        lat, lon, alt = self.geo.to_global(hx, hy, hz)
+        """Home as a mission item (ArduPilot's seq 0: lat, lon and altitude 0 until home is
+        set, as its SITL answers right after boot)."""
+        lat = lon = alt = 0.0
+        if self.home_enu is not None:
+            lat, lon, alt = self.geo.to_global(*self.home_enu)
         return Item(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
                     0.0, 0.0, 0.0, 0.0, lat, lon, alt)
 

@@ -9,12 +9,16 @@ import math
 import struct
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleParams, with_limits
+
+if TYPE_CHECKING:
+    from .mission import Item
 
 
 class ParamStore(Protocol):
@@ -94,11 +98,61 @@ def _px4_mode(main: int, sub: int = 0) -> int:
 
 
 _PX4_MAIN_AUTO = 4
+_PX4_LAND_DETECT_S = 1.0
+"""PX4's land detector confirms ground contact about a second after arming: its SITL disarmed
+11.0 s after arming without take-off with COM_DISARM_PRFLT 10."""
 # PX4 NAV_DLL_ACT / COM_OBL_RC_ACT values the stub implements (PX4's numbering).
 _PX4_DLL_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land"}
 _PX4_OBL_ACTIONS = {0: "hold", 1: "hold", 2: "hold", 3: "rtl", 4: "land", 5: "hold", 7: "disarm"}
 # ArduPilot FS_GCS_ENABLE values (1 RTL, 5 land; 0 disabled).
 _AP_GCS_ACTIONS = {0: None, 1: "rtl", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land", 6: "land"}
+
+# What ArduPilot Copter stores of a mission item (AP_Mission's mavlink_int_to_mission_cmd and
+# back): per command, the params it keeps, each a function of the uploaded (p1, p2, p3, p4);
+# every other param reads back 0. Seen on its SITL (4.7-dev): NAV_WAYPOINT's acceptance radius
+# and yaw read back 0 and its hold time in whole seconds, NAV_TAKEOFF's NaN yaw 0, NAV_LAND's
+# NaN yaw 1.0.
+_Params = tuple[float, float, float, float]
+
+
+def _whole(value: float) -> float:
+    """An integer field (uint16 and the like): the fraction is cut, NaN and negatives are 0."""
+    return float(int(value)) if math.isfinite(value) and value > 0 else 0.0
+
+
+_AP_KEPT_PARAMS: dict[int, Callable[[_Params], _Params]] = {
+    mavlink.MAV_CMD_NAV_WAYPOINT: lambda p: (_whole(p[0]), 0.0, 0.0, 0.0),
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM: lambda p: (0.0, 0.0, p[2], 0.0),
+    mavlink.MAV_CMD_NAV_LOITER_TIME: lambda p: (_whole(p[0]), 0.0, -1.0 if p[2] < 0 else 1.0,
+                                                _whole(p[3])),
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p: (0.0, 0.0, 0.0, 0.0),
+    mavlink.MAV_CMD_NAV_LAND: lambda p: (_whole(p[0]), 0.0, 0.0,
+                                         -1.0 if p[3] < 0 else 1.0),  # NaN < 0 is False: 1
+    mavlink.MAV_CMD_NAV_TAKEOFF: lambda p: (_whole(p[0]), 0.0, 0.0, 0.0),
+    mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT: lambda p: (_whole(p[0]), 0.0, 0.0, 0.0),
+    mavlink.MAV_CMD_NAV_DELAY: lambda p: p,
+    mavlink.MAV_CMD_DO_JUMP: lambda p: (_whole(p[0]), float(int(p[1])) if math.isfinite(p[1])
+                                        else 0.0, 0.0, 0.0),
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: lambda p: (_whole(p[0]), p[1], p[2], 0.0),
+}
+# Commands ArduPilot stores with a location (AP_Mission::stored_in_location).
+_AP_LOCATION_COMMANDS = frozenset({
+    mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+    mavlink.MAV_CMD_NAV_LOITER_TURNS, mavlink.MAV_CMD_NAV_LOITER_TIME,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LOITER_TO_ALT, mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT,
+    mavlink.MAV_CMD_DO_SET_HOME, mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_CMD_DO_SET_ROI})
+_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                              mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+_TERRAIN_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                             mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
+
+
+def _altitude_cm_cut(z: float) -> float:
+    """ArduPilot keeps altitudes as whole centimetres (int32(z * 100) in float32: cut, not
+    rounded; 12.3456 reads back 12.34, -0.0049 reads back 0.0), read back as float32 / 100."""
+    cm = np.float32(z) * np.float32(100.0)
+    return float(np.float32(int(cm)) / np.float32(100.0)) if math.isfinite(cm) else 0.0
 
 
 class Flavor(ABC):
@@ -188,6 +242,10 @@ class Flavor(ABC):
     def encode_param(self, spec: ParamSpec, value: float) -> float:
         """PARAM_VALUE.param_value of a value."""
         return float(value)
+
+    def stored_item(self, item: Item) -> Item:
+        """What the autopilot keeps of an uploaded mission or fence item (and reads back)."""
+        return item
 
     def decode_param(self, spec: ParamSpec, raw: float, raw_type: int) -> float:
         return float(raw)
@@ -322,7 +380,7 @@ class Px4(Flavor):
     arm_no_estimate_text = "Arming denied: Resolve system health failures first"
     arm_mode_text = "Arming denied: not possible in this mode"
     armed_text = "Armed by external command"
-    disarmed_text = "Disarmed ({})"
+    disarmed_text = "Disarmed by {}"  # "Disarmed by auto preflight disarming" on its SITL
     capabilities = _CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     firmware_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
     vendor_id, product_id = 0x26AC, 0x0011
@@ -401,9 +459,9 @@ class Px4(Flavor):
 
     def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
                            behaviour: str) -> str | None:
-        limit = p["COM_DISARM_LAND" if flew else "COM_DISARM_PRFLT"]
+        limit = p["COM_DISARM_LAND"] if flew else p["COM_DISARM_PRFLT"] + _PX4_LAND_DETECT_S
         if limit > 0 and on_ground_s >= limit:
-            return "landed" if flew else "auto preflight disarming"
+            return "landing" if flew else "auto preflight disarming"
         return None
 
 
@@ -476,6 +534,28 @@ class ArduPilot(Flavor):
     capabilities = _CAPS_COMMON | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     firmware_version = (4 << 24) | (6 << 16) | (0 << 8) | 255
     vendor_id, product_id = 0x1209, 0x5740
+
+    def stored_item(self, item: Item) -> Item:
+        """As AP_Mission stores it: the params its command keeps, frame 3 (relative), 0
+        (absolute, and every command without a location: DO_CHANGE_SPEED's frame 2 reads back
+        0) or 10 (terrain), the altitude cut to whole centimetres. Fence vertices keep their
+        count (param1) and lat/lon, in frame 0 at altitude 0."""
+        if item.mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            return replace(item, frame=mavlink.MAV_FRAME_GLOBAL, param2=0.0, param3=0.0,
+                           param4=0.0, z=0.0)
+        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            return item
+        keep = _AP_KEPT_PARAMS.get(item.command)
+        params = (item.param1, item.param2, item.param3, item.param4)
+        p1, p2, p3, p4 = keep(params) if keep is not None else params
+        frame, z = mavlink.MAV_FRAME_GLOBAL, 0.0
+        if item.command in _AP_LOCATION_COMMANDS:
+            frame = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if item.frame in _RELATIVE_FRAMES
+                     else mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT if item.frame in _TERRAIN_FRAMES
+                     else mavlink.MAV_FRAME_GLOBAL)
+            z = _altitude_cm_cut(item.z)
+        return replace(item, frame=frame, param1=p1, param2=p2, param3=p3, param4=p4, z=z,
+                       autocontinue=1)
 
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
         return {"WPNAV_SPEED": 100 * min(5.0, v.max_speed_m_s),

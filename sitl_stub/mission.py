@@ -277,7 +277,7 @@ class MissionServer:
             self._request(up, now)
             return
         self._upload = None
-        items = [replace(it, current=0) for it in up.items]
+        items = [self.flavor.stored_item(replace(it, current=0)) for it in up.items]
         self.lists[mission_type] = items
         self._finished = (source, mission_type, up.count)
         self._ack(msg, origin, mavlink.MAV_MISSION_ACCEPTED, mission_type)

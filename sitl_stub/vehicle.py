@@ -213,6 +213,8 @@ def step(
     ny = py + (vy + drift_y) * dt
     nz = pz + (vz + drift_z) * dt
     on_ground = False
+    if state.on_ground and vz <= 0.0:
+        nz = ground_z  # idling on the ground: no climb asked, so gusts do not lift it
     if nz <= ground_z:
         nz = ground_z
         if vz <= 0.0:

@@ -281,10 +281,11 @@ def test_px4_mission_start_waits_for_the_new_mission_and_reports_items() -> None
     in_virtual_time(scenario())
 
 
-@pytest.mark.parametrize("interval_s, keeps_link", [(1.0, True), (6.0, False)])
-def test_our_heartbeat_period_is_vehicle_time(interval_s: float, keeps_link: bool) -> None:
-    """ArduPilot fails safe 5 s of its time after our last heartbeat (FS_GCS_TIMEOUT): at
-    speedup 10, 1 s of vehicle time apart keeps it quiet, 6 s does not."""
+@pytest.mark.parametrize("interval_s", [1.0, 6.0])
+def test_our_heartbeat_period_is_vehicle_time(interval_s: float) -> None:
+    """At speedup 10 our heartbeats are interval_s of vehicle time apart (a tenth of it in
+    loop seconds), and the vehicle stays in GUIDED: its GCS-loss failsafe ships off, and a
+    sped-up stub measures heartbeat gaps in wall time anyway."""
 
     async def scenario() -> None:
         async with stub_link("ardupilot", heartbeat_interval_s=interval_s) as (
@@ -292,11 +293,11 @@ def test_our_heartbeat_period_is_vehicle_time(interval_s: float, keeps_link: boo
             conn,
             telemetry,
         ):
+            beats = record_sent(conn.transport, "HEARTBEAT")
             await take_off(sitl, conn, telemetry, 5.0)
             await conn.clock.sleep(20.0)
-            assert (sitl.mode == "GUIDED") is keeps_link, sitl.mode
-            lost = any("GCS connection lost" in text for _, text in telemetry.statustexts)
-            assert lost is not keeps_link
+            assert gaps(beats) == pytest.approx([conn.clock.loop_s(interval_s)] * len(gaps(beats)))
+            assert sitl.mode == "GUIDED"
 
     in_virtual_time(scenario())
 

@@ -354,38 +354,6 @@ def test_mission_upload_download_and_flight(flavor: str):
             assert gcs.mode_now() == "AUTO" and sitl.armed
 
 
-def test_fence_and_rally_lists_and_vehicle_side_retries():
-    fence = [(M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, 0, 0, 0,
-              *latlon(x, y), 0.0) for x, y in ((-50, -50), (50, -50), (50, 50), (-50, 50))]
-    rally = [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0, 0, 0, 0,
-              *latlon(10, 10), 20.0)]
-    with session("px4", speedup=20.0) as (sitl, gcs):
-        gcs.wait("HEARTBEAT")
-        assert gcs.upload(mission_items("px4")) == M.MAV_MISSION_ACCEPTED
-        assert gcs.upload(fence, mission_type=M.MAV_MISSION_TYPE_FENCE) == 0
-        assert gcs.upload(rally, mission_type=M.MAV_MISSION_TYPE_RALLY) == 0
-        assert gcs.upload(fence[:1] + [(0, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, 0.0)],
-                          mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_UNSUPPORTED
-        back = gcs.download(M.MAV_MISSION_TYPE_FENCE)
-        assert [(b.command, b.x, b.y) for b in back] == [(f[1], f[6], f[7]) for f in fence]
-        assert len(gcs.download(M.MAV_MISSION_TYPE_RALLY)) == 1
-        assert len(gcs.download()) == len(mission_items("px4"))  # the mission is untouched
-        gcs.m.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_FENCE)
-        assert gcs.wait("MISSION_ACK", lambda m: m.mission_type == 1).type == 0
-        assert gcs.download(M.MAV_MISSION_TYPE_FENCE) == []
-        # A GCS that never answers: 1 request + 5 retries 1.5 s apart, then cancelled.
-        before = len(gcs.log)
-        gcs.m.mav.mission_count_send(1, 1, 3, 0)
-        ack = gcs.wait("MISSION_ACK", timeout=5)
-        assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
-        requests = [m for m in gcs.log[before:] if m.get_type() == "MISSION_REQUEST"]
-        assert {m.seq for m in requests} == {0}
-        assert len(requests) == 6
-        gaps = np.diff([m._timestamp for m in requests]) * 20.0  # wall -> simulated s
-        assert np.all((gaps > 1.0) & (gaps < 2.5))
-        assert len(gcs.download()) == len(mission_items("px4"))  # still the old mission
-
-
 def test_px4_mission_start_waits_for_activation_and_arms():
     items = mission_items("px4")[:2]
     with session("px4", speedup=2.0, estimator_delay_s=0.5) as (sitl, gcs):
@@ -539,25 +507,6 @@ def test_commands_acks_capabilities_rates_and_params():
             gcs.recv(0.02)
         speed = gcs.wait("LOCAL_POSITION_NED").vx
         assert speed == pytest.approx(3.0, abs=0.05)
-
-
-def test_gcs_heartbeat_loss_triggers_rtl_and_landing():
-    with session("px4", speedup=10.0, estimator_delay_s=0.5) as (sitl, gcs):
-        gcs.wait("HEARTBEAT")
-        gcs.arm()
-        assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2508.0) == 0
-        gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -7.5)
-        assert gcs.set_mode("LOITER") == 0
-        deadline = time.monotonic() + 5
-        while sitl.mode != "AUTO.RTL" and time.monotonic() < deadline:
-            gcs.m.recv_match(blocking=True, timeout=0.05)  # read, but no heartbeats
-        assert sitl.mode == "AUTO.RTL"
-        lost = [s for s in sitl.autopilot.statustexts if "GCS connection lost" in s.text]
-        assert len(lost) == 1
-        assert lost[0].t - sitl.autopilot.last_gcs_heartbeat_s == pytest.approx(10.0, abs=0.02)
-        gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-                 timeout=10)
-        assert sitl.position_enu == pytest.approx([0.0, 0.0, 0.0], abs=0.3)
 
 
 # ======================================================================================

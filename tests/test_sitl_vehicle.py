@@ -85,6 +85,18 @@ def test_ground_contact_no_sinking_no_sliding():
     assert not s.on_ground and s.position_enu[2] > 1.0
 
 
+def test_idling_on_the_ground_in_gusts_stays_put():
+    """Armed on the ground and asked to hold there, gusts neither lift nor slide it (a real
+    copter idles below hover thrust), so the auto-disarm on the ground can happen."""
+    s = VehicleState(position_enu=np.array([1.0, 2.0, 0.0]), on_ground=True)
+    gust = WindModel((0.0, 0.0, 0.0), gust_m_s=3.0, seed=5)
+    hold = Command(position_enu=(1.0, 2.0, 0.0))
+    for _ in range(3000):
+        s = step(s, hold, DT, VehicleParams(), gust.sample(DT), 0.0)
+        assert s.on_ground
+    assert np.array_equal(s.position_enu, [1.0, 2.0, 0.0])
+
+
 def test_motors_off_falls_to_the_ground():
     s = fly(airborne(20.0), Command(powered=False), 5.0, ground_z=0.0)
     assert s.on_ground and s.position_enu[2] == 0.0
