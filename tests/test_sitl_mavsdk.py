@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import sys
 import time
 
 import pymap3d
@@ -25,6 +26,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_stub import Sitl, SitlConfig
+
+from conftest import REPO
 
 pytestmark = pytest.mark.e2e
 
@@ -155,3 +158,99 @@ async def fly(flavor: str) -> None:
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_mavsdk_connects_uploads_flies_mission_offboard_and_lands(flavor: str):
     asyncio.run(fly(flavor))
+
+
+# -- an independent client against the stub's command line, sped up -----------------------------
+RUNS = 20
+FAST_SPEEDUP = 10.0
+AT_ONCE = 4
+"""Flights in parallel (each stub process and MAVSDK instance is light at speedup 10)."""
+
+
+def short_mission(flavor: str) -> list[MissionItem]:
+    """Take-off to 10 m, two legs, land (ArduPilot: home placeholder first)."""
+    legs = [(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 10), (M.MAV_CMD_NAV_WAYPOINT, 20, 0, 10),
+            (M.MAV_CMD_NAV_WAYPOINT, 20, 15, 10), (M.MAV_CMD_NAV_LAND, 20, 15, 0)]
+    items = []
+    if flavor == "ardupilot":
+        items.append(MissionItem(0, 0, M.MAV_CMD_NAV_WAYPOINT, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0))
+    for command, x, y, z in legs:
+        items.append(item(len(items), command, x, y, z, p2=1.0))
+    return items
+
+
+async def fly_short_mission(flavor: str) -> tuple[float, set[str]]:
+    """One MissionRaw flight against `python -m sitl_stub --speedup 10` (a fresh process);
+    returns the highest relative altitude and every flight mode MAVSDK saw."""
+    kind = socket.SOCK_DGRAM if flavor == "px4" else socket.SOCK_STREAM
+    port = free_port(kind)
+    stub_url, client_url = ((f"udpout://127.0.0.1:{port}", f"udpin://127.0.0.1:{port}")
+                            if flavor == "px4" else
+                            (f"tcpin://127.0.0.1:{port}", f"tcpout://127.0.0.1:{port}"))
+    stub = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sitl_stub", "--flavor", flavor, "--speedup", str(FAST_SPEEDUP),
+        "--mavlink", stub_url, "--home=" + ",".join(map(str, HOME)),
+        stdout=asyncio.subprocess.PIPE, cwd=REPO)
+    highest, modes = 0.0, set()
+    try:
+        assert b"sitl_stub ready" in await asyncio.wait_for(stub.stdout.readline(), 20)
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(client_url)
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            telemetry, action = TelemetryAsync(system), ActionAsync(system)
+            mission_raw = MissionRawAsync(system)
+
+            async def watch() -> None:
+                nonlocal highest
+                async for p in telemetry.subscribe_position():
+                    highest = max(highest, p.relative_altitude_m)
+
+            async def watch_modes() -> None:
+                async for mode in telemetry.subscribe_flight_mode():
+                    modes.add(mode.name)
+
+            watchers = [asyncio.create_task(watch()), asyncio.create_task(watch_modes())]
+            await telemetry.set_rate_position(10.0)
+            await first(telemetry.subscribe_position(), lambda p: p.latitude_deg != 0, 20,
+                        "a position")
+            items = short_mission(flavor)
+            await mission_raw.upload_mission(items)
+            assert len(await mission_raw.download_mission()) == len(items)
+            await with_retries(action.arm, tries=40)
+            if flavor == "ardupilot":  # takes off in GUIDED, then flies the mission in AUTO
+                await action.set_takeoff_altitude(10.0)
+                await with_retries(action.takeoff)
+                await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 9,
+                            20, "takeoff")
+            await mission_raw.start_mission()
+            await first(telemetry.subscribe_armed(), lambda armed: not armed, 60,
+                        "landed and disarmed")
+            for task in watchers:
+                task.cancel()
+    finally:
+        stub.terminate()
+        await stub.wait()
+    return highest, modes
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_mavsdk_mission_at_speedup_10_passes_20_runs_of_20(flavor: str) -> None:
+    """Issue 9: MAVSDK beats at 1 Hz of wall time whatever the speedup; counted in simulated
+    time, the stub's GCS-loss failsafe once climbed to 60 m and returned home in 2 runs of 4.
+    Every run must fly its mission at 10 m and land, never in a return mode."""
+
+    async def runs() -> list[tuple[float, set[str]]]:
+        slots = asyncio.Semaphore(AT_ONCE)
+
+        async def one() -> tuple[float, set[str]]:
+            async with slots:
+                return await fly_short_mission(flavor)
+
+        return await asyncio.gather(*(one() for _ in range(RUNS)))
+
+    results = asyncio.run(runs())
+    bad = [(k, round(h, 1), sorted(m)) for k, (h, m) in enumerate(results)
+           if h > 11.5 or any("RETURN" in mode or "RTL" in mode for mode in m)]
+    assert bad == []
