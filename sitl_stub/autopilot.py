@@ -195,4 +195,6 @@ class Autopilot:
             self.modes.auto_disarm()
 
     def _mission_changed(self, mission_type: int) -> None:
+        if mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            self.failsafes.fence_changed(self.missions.items(mission_type))
         self.modes.mission_changed(mission_type)

@@ -94,6 +94,7 @@ class AutopilotCore:
         self.armed = False
         self.mode = self.flavor.boot_mode
         self.failsafe: str | None = None
+        self.fence_breached = False
         self.collisions = 0
         self.statustexts: list[StatusText] = []
         self.home_enu: tuple[float, float, float] | None = None

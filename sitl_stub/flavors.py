@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .vehicle import VehicleParams, with_limits
 
 if TYPE_CHECKING:
+    from .fence import FenceRule
     from .mission import Item
 
 
@@ -103,7 +104,10 @@ _PX4_LAND_DETECT_S = 1.0
 11.0 s after arming without take-off with COM_DISARM_PRFLT 10."""
 # PX4 NAV_DLL_ACT / COM_OBL_RC_ACT values the stub implements (PX4's numbering).
 _PX4_DLL_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land"}
+_PX4_GF_ACTIONS = {1: None, 2: "hold", 3: "rtl", 4: "land", 5: "land"}  # 4 terminate: land
 _PX4_OBL_ACTIONS = {0: "hold", 1: "hold", 2: "hold", 3: "rtl", 4: "land", 5: "hold", 7: "disarm"}
+# ArduPilot FENCE_ACTION values (0 report only, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake).
+_AP_FENCE_ACTIONS = {0: None, 1: "rtl", 2: "land", 3: "rtl", 4: "hold", 5: "rtl"}
 # ArduPilot FS_GCS_ENABLE values (1 RTL, 5 land; 0 disabled).
 _AP_GCS_ACTIONS = {0: None, 1: "rtl", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land", 6: "land"}
 
@@ -296,6 +300,13 @@ class Flavor(ABC):
         """(timeout, action or None) of the ground-station heartbeat failsafe."""
 
     @abstractmethod
+    def fence_rule(self, p: ParamStore) -> FenceRule | None:
+        """How the fence is enforced now; None: it is not."""
+
+    fence_in_sys_status: ClassVar[bool]
+    """SYS_STATUS reports the geofence (present; enabled; healthy unless breached)."""
+
+    @abstractmethod
     def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
                            behaviour: str) -> str | None:
         """Why it disarms by itself after `on_ground_s` on the ground (None: not yet).
@@ -344,7 +355,10 @@ class Px4(Flavor):
         ParamSpec("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0),
         ParamSpec("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=20.0),
         _int("SYS_HITL", 0, 0, 2, mavlink.MAV_PARAM_TYPE_INT32),
-        ParamSpec("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10000.0),  # stored, not enforced
+        ParamSpec("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10000.0),
+        # As its SITL ships: a breach switches to Hold (AUTO.LOITER), no prediction.
+        _int("GF_ACTION", 2, 0, 5, mavlink.MAV_PARAM_TYPE_INT32),
+        _int("GF_PREDICT", 0, 0, 1, mavlink.MAV_PARAM_TYPE_INT32),
     )
     default_streams_hz = {
         mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
@@ -457,6 +471,18 @@ class Px4(Flavor):
     def gcs_loss(self, p: ParamStore) -> tuple[float, str | None]:
         return p["COM_DL_LOSS_T"], _PX4_DLL_ACTIONS.get(int(p["NAV_DLL_ACT"]))
 
+    fence_in_sys_status = False  # its SITL reported no geofence bit, fence or not
+
+    def fence_rule(self, p: ParamStore) -> FenceRule | None:
+        from .fence import FenceRule
+
+        action = int(p["GF_ACTION"])
+        if action == 0:
+            return None
+        return FenceRule(_PX4_GF_ACTIONS.get(action), p["GF_MAX_VER_DIST"] or None,
+                         predict=p["GF_PREDICT"] == 1,
+                         breach_text="Geofence: approaching or outside geofence")
+
     def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
                            behaviour: str) -> str | None:
         limit = p["COM_DISARM_LAND"] if flew else p["COM_DISARM_PRFLT"] + _PX4_LAND_DETECT_S
@@ -501,10 +527,13 @@ class ArduPilot(Flavor):
         ParamSpec("GUID_TIMEOUT", 3.0, minimum=0.1, maximum=5.0),
         _int("DISARM_DELAY", 10, 0, 127, mavlink.MAV_PARAM_TYPE_INT8),
         ParamSpec("ATC_RATE_Y_MAX", 90.0, minimum=1.0, maximum=1080.0),
-        # Geofence: stored (a ground station sets them with the fence), not enforced.
+        # Geofence as its SITL ships: off; once enabled, a breach returns (RTL).
         ParamSpec("FENCE_ALT_MAX", 100.0, minimum=10.0, maximum=1000.0),
         _int("FENCE_TYPE", 7, 0, 15, mavlink.MAV_PARAM_TYPE_INT8),
         _int("FENCE_ENABLE", 0, 0, 1, mavlink.MAV_PARAM_TYPE_INT8),
+        _int("FENCE_ACTION", 1, 0, 5, mavlink.MAV_PARAM_TYPE_INT8),
+        ParamSpec("FENCE_RADIUS", 150.0, minimum=30.0, maximum=10000.0),
+        ParamSpec("FENCE_MARGIN", 2.0, minimum=1.0, maximum=10.0),  # avoidance only: stored
     )
     default_streams_hz = {}
     estimator_delay_s = 10.0
@@ -597,6 +626,18 @@ class ArduPilot(Flavor):
 
     def gcs_loss(self, p: ParamStore) -> tuple[float, str | None]:
         return p["FS_GCS_TIMEOUT"], _AP_GCS_ACTIONS.get(int(p["FS_GCS_ENABLE"]))
+
+    fence_in_sys_status = True  # its SITL: present and healthy, enabled with FENCE_ENABLE
+
+    def fence_rule(self, p: ParamStore) -> FenceRule | None:
+        from .fence import FenceRule
+
+        if p["FENCE_ENABLE"] != 1:
+            return None
+        kinds = int(p["FENCE_TYPE"])
+        return FenceRule(_AP_FENCE_ACTIONS.get(int(p["FENCE_ACTION"])),
+                         p["FENCE_ALT_MAX"] if kinds & 1 else None, polygons=bool(kinds & 4),
+                         home_radius_m=p["FENCE_RADIUS"] if kinds & 2 else None)
 
     def auto_disarm_reason(self, p: ParamStore, on_ground_s: float, flew: bool, landed: bool,
                            behaviour: str) -> str | None:

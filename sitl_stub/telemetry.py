@@ -123,10 +123,18 @@ class Telemetry:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
         elif not core.armed:
             health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        present, enabled = SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK, SENSORS
+        if core.flavor.fence_in_sys_status:  # MAVProxy says "fence breach" without health
+            fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+            present |= fence
+            if core.flavor.fence_rule(core.params) is not None:
+                enabled |= fence
+            if not core.fence_breached:
+                health |= fence
         st, vp = core.vehicle, core.vparams
         volts = battery_voltage_v(st, vp)
         return core.mav.sys_status_encode(
-            SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK, SENSORS, health, 150,
+            present, enabled, health, 150,
             int(volts * 1000), int(st.power_w / volts * 100),
             int(round(100 * battery_remaining(st, vp))), 0, 0, 0, 0, 0, 0)
 

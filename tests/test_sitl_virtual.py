@@ -319,3 +319,78 @@ def test_fence_and_rally_lists_and_vehicle_side_retries() -> None:
             assert len(await download(gcs)) == len(mission)  # still the old mission
 
     run_virtual(scenario())
+
+
+# -- geofence ---------------------------------------------------------------------------------
+def _fence_square(half_m: float) -> list[tuple]:
+    dlat, dlon = half_m / 111_319.5, half_m / (111_319.5 * math.cos(math.radians(HOME[0])))
+    corners = [(-dlat, -dlon), (-dlat, dlon), (dlat, dlon), (dlat, -dlon)]
+    return [(M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, 0, 0, 0,
+             int(round((HOME[0] + a) * 1e7)), int(round((HOME[1] + b) * 1e7)), 0.0)
+            for a, b in corners]
+
+
+async def fly_east(sitl: Sitl, gcs: MemoryGcs, speed_m_s: float, seconds: float) -> None:
+    """Offboard (PX4) / GUIDED (ArduPilot) velocity east, streamed at 20 Hz of vehicle time."""
+    mask = 0b110111000111  # velocity only
+    period = 0.05 / sitl.config.speedup
+    for _ in range(10):
+        gcs.send(gcs.mav.set_position_target_local_ned_encode(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0, speed_m_s, 0, 0, 0, 0, 0, 0))
+        await asyncio.sleep(period)
+    if sitl.settings.flavor == "px4":
+        assert await gcs.set_mode((M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0)) == 0
+    for _ in range(int(seconds / 0.05)):
+        if sitl.mode not in ("OFFBOARD", "GUIDED"):
+            return
+        gcs.send(gcs.mav.set_position_target_local_ned_encode(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0, speed_m_s, 0, 0, 0, 0, 0, 0))
+        await asyncio.sleep(period)
+
+
+@pytest.mark.parametrize("flavor, params, mode, breached_at_m", [
+    ("px4", {}, "AUTO.LOITER", 30.0),
+    ("px4", {"GF_PREDICT": 1.0}, "AUTO.LOITER", 30.0 - 5.0 ** 2 / (2 * 3.0)),
+    ("ardupilot", {"FENCE_ENABLE": 1.0, "FENCE_TYPE": 5.0}, "RTL", 30.0)])
+def test_the_fence_is_enforced_as_the_flavor_does(
+        flavor: str, params: dict[str, float], mode: str, breached_at_m: float) -> None:
+    """A 60 m square fence: flying east at 5 m/s, PX4 holds (GF_ACTION 2) where it leaves
+    the fence (or where its braking distance would, with GF_PREDICT), ArduPilot returns
+    (FENCE_ACTION 1) once enabled; both say so."""
+
+    async def scenario() -> None:
+        async with stub_and_gcs(flavor, params=params) as (sitl, gcs):
+            trail: list[tuple[float, float]] = []
+            sitl.autopilot.step_listeners.append(
+                lambda ap: trail.append((ap.t, float(ap.state.position_enu[0]))))
+            assert await upload(gcs, _fence_square(30.0), M.MAV_MISSION_TYPE_FENCE) == 0
+            await airborne(sitl, gcs)
+            assert not sitl.autopilot.core.fence_breached
+            await fly_east(sitl, gcs, 5.0, 20.0)
+            assert sitl.mode == mode
+            said = [t for t in sitl.autopilot.statustexts
+                    if "fence" in t.text.lower() and t.severity == M.MAV_SEVERITY_CRITICAL]
+            assert said, [t.text for t in sitl.autopilot.statustexts]
+            x_then = next(x for t, x in trail if t >= said[0].t - 1e-9)
+            assert x_then == pytest.approx(breached_at_m, abs=0.3)
+
+    run_virtual(scenario())
+
+
+def test_no_fence_no_breach_in_sys_status() -> None:
+    """ArduPilot reports its fence present and healthy (MAVProxy says "fence breach" when the
+    health bit is clear), enabled only with FENCE_ENABLE; PX4's SITL reports no fence bit."""
+
+    async def scenario() -> None:
+        for flavor, present, enabled in (("ardupilot", True, False), ("px4", False, False)):
+            async with stub_and_gcs(flavor) as (sitl, gcs):
+                gcs.send(gcs.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                     M.MAVLINK_MSG_ID_SYS_STATUS, 2e5, 0, 0,
+                                                     0, 0, 0))
+                status = await gcs.wait("SYS_STATUS")
+                bit = M.MAV_SYS_STATUS_GEOFENCE
+                assert bool(status.onboard_control_sensors_present & bit) is present
+                assert bool(status.onboard_control_sensors_enabled & bit) is enabled
+                assert bool(status.onboard_control_sensors_health & bit) is present
+
+    run_virtual(scenario())
