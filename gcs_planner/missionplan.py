@@ -109,12 +109,34 @@ def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None) -
                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
 
 
-def fence_items(x_max_m: float, y_max_m: float, home: Home) -> list[MissionItem]:
-    """The map's bounds as one inclusion polygon (mission type FENCE)."""
-    corners = np.array([[0.0, 0.0, 0.0], [x_max_m, 0.0, 0.0], [x_max_m, y_max_m, 0.0],
-                        [0.0, y_max_m, 0.0]])
+FENCE_TRACK_DEVIATION_M = 3.0
+"""How far the real autopilots strayed from a verified track: max cross-track 2.0-2.5 m (PX4
+mission and offboard, 2026-12-15), ArduPilot up to 1.05 m."""
+ARDUPILOT_FENCE_MARGIN_M = 2.0
+"""ArduPilot's FENCE_MARGIN as it ships: its avoidance keeps that far inside the fence."""
+FENCE_CEILING_MARGIN_M = 3.0
+"""Above the map's ceiling: PX4's altitude above home moved by about 1.5 m in flight (its home
+altitude corrections), and climbs overshoot a little."""
+
+
+def fence_margin_m(max_speed_m_s: float, max_accel_m_s2: float) -> float:
+    """How far outside the map's bounds the fence goes, so that no autopilot acts on a verified
+    path near the edge: the braking distance at the vehicle's top speed (PX4 with GF_PREDICT
+    tests the point where it would stop), plus the autopilots' track deviation, plus
+    ArduPilot's FENCE_MARGIN."""
+    return (max_speed_m_s ** 2 / (2.0 * max_accel_m_s2) + FENCE_TRACK_DEVIATION_M
+            + ARDUPILOT_FENCE_MARGIN_M)
+
+
+def fence_items(x_max_m: float, y_max_m: float, home: Home,
+                margin_m: float = 0.0) -> list[MissionItem]:
+    """The map's bounds, grown by margin_m on every side, as one inclusion polygon (mission
+    type FENCE)."""
+    lo, x_hi, y_hi = -margin_m, x_max_m + margin_m, y_max_m + margin_m
+    corners = np.array([[lo, lo, 0.0], [x_hi, lo, 0.0], [x_hi, y_hi, 0.0], [lo, y_hi, 0.0]])
     lat, lon, _ = map_to_global(corners, home)
     return fence_polygon(list(zip(lat.tolist(), lon.tolist())), inclusion=True)
 
 
-__all__ = ["FENCE", "fence_items", "leg_speeds", "mission_items", "planned_home"]
+__all__ = ["FENCE", "FENCE_CEILING_MARGIN_M", "fence_items", "fence_margin_m", "leg_speeds",
+           "mission_items", "planned_home"]

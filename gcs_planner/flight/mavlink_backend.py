@@ -21,7 +21,7 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
 from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, OffboardStreamer, Telemetry,
-                    VelocityBody, VelocityNed, arm, disarm, download_mission, land,
+                    VelocityBody, VelocityNed, arm, clear_mission, disarm, download_mission, land,
                     mission_differences, resolve_mode, return_to_launch, set_mode, set_param,
                     start_mission, takeoff, upload_mission)
 from ..link.clock import VehicleClock
@@ -166,6 +166,9 @@ class MavlinkBackend(VehicleBackend):
 
     async def upload_fence(self, items: list[MissionItem],
                            altitude_params: dict[str, float]) -> None:
+        # A mission left on the vehicle is checked against the new fence (real PX4: "First
+        # waypoint far away from home", "Geofence violation for waypoint 1"): clear it first.
+        await clear_mission(self.conn)
         await upload_mission(self.conn, items, mission_type=FENCE)
         for name, value in altitude_params.items():
             try:

@@ -393,6 +393,9 @@ class MavsdkBackend(VehicleBackend):
     async def upload_fence(self, items: list[MissionItem],
                            altitude_params: dict[str, float]) -> None:
         raw = [to_raw_item(i) for i in items]
+        # A mission left on the vehicle is checked against the new fence (real PX4: "First
+        # waypoint far away from home", "Geofence violation for waypoint 1"): clear it first.
+        await self.transfer("mission clear", self.mission_raw.clear_mission)
         await self.transfer("geofence upload", lambda: self.mission_raw.upload_geofence(raw))
         for name, value in altitude_params.items():
             as_int = name in INTEGER_PARAMS

@@ -22,7 +22,7 @@ from ..core.controller import PathFollower
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
-from ..missionplan import fence_items, plan_mission_items
+from ..missionplan import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m, plan_mission_items
 from ..planning import PlanResult, plan_path
 from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
                       write_report)
@@ -188,9 +188,11 @@ class FlightSequencer:
             self._announce_plan()
         self._check_vertical_legs(start)
         self.status("fence")
-        hm = self.world.height_map
-        await backend.upload_fence(fence_items(hm.x_max, hm.y_max, mission.home),
-                                   fence_altitude_params(backend.flavor, mission.map.ceiling_m))
+        hm, v = self.world.height_map, mission.vehicle
+        await backend.upload_fence(
+            fence_items(hm.x_max, hm.y_max, mission.home,
+                        fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2)),
+            fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M))
         commands = asyncio.create_task(self._commands(backend))
         try:
             if mission.link.mode == "mission":
