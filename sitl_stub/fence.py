@@ -14,23 +14,6 @@ from .mission import Item
 
 
 @dataclass(frozen=True)
-class FenceRule:
-    """How a flavor enforces its fence now (from its parameters)."""
-
-    action: str | None
-    """hold | rtl | land; None: breaches are only reported."""
-    max_altitude_m: float | None
-    """Ceiling above home (None: none)."""
-    polygons: bool = True
-    """The fence list's zones count (ArduPilot: FENCE_TYPE bit 4)."""
-    home_radius_m: float | None = None
-    """A circle around home the vehicle must stay in (ArduPilot FENCE_RADIUS, type bit 2)."""
-    predict: bool = False
-    """Test the point where the vehicle would stop (PX4 GF_PREDICT)."""
-    breach_text: str = "Fence breached"
-
-
-@dataclass(frozen=True)
 class Zone:
     inclusion: bool
     polygon: tuple[tuple[float, float], ...] = ()

@@ -10,16 +10,45 @@ import struct
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, ClassVar, Protocol
+from typing import ClassVar, Protocol, TypeVar
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleParams, with_limits
 
-if TYPE_CHECKING:
-    from .fence import FenceRule
-    from .mission import Item
+
+class StoredItem(Protocol):
+    """What a flavor reads of a mission item (mission.Item, a frozen dataclass)."""
+
+    mission_type: int
+    command: int
+    frame: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    z: float
+
+
+Item = TypeVar("Item", bound=StoredItem)
+
+
+@dataclass(frozen=True)
+class FenceRule:
+    """How a flavor enforces its fence now (from its parameters)."""
+
+    action: str | None
+    """hold | rtl | land; None: breaches are only reported."""
+    max_altitude_m: float | None
+    """Ceiling above home (None: none)."""
+    polygons: bool = True
+    """The fence list's zones count (ArduPilot: FENCE_TYPE bit 4)."""
+    home_radius_m: float | None = None
+    """A circle around home the vehicle must stay in (ArduPilot FENCE_RADIUS, type bit 2)."""
+    predict: bool = False
+    """Test the point where the vehicle would stop (PX4 GF_PREDICT)."""
+    breach_text: str = "Fence breached"
 
 
 class ParamStore(Protocol):
@@ -474,8 +503,6 @@ class Px4(Flavor):
     fence_in_sys_status = False  # its SITL reported no geofence bit, fence or not
 
     def fence_rule(self, p: ParamStore) -> FenceRule | None:
-        from .fence import FenceRule
-
         action = int(p["GF_ACTION"])
         if action == 0:
             return None
@@ -630,8 +657,6 @@ class ArduPilot(Flavor):
     fence_in_sys_status = True  # its SITL: present and healthy, enabled with FENCE_ENABLE
 
     def fence_rule(self, p: ParamStore) -> FenceRule | None:
-        from .fence import FenceRule
-
         if p["FENCE_ENABLE"] != 1:
             return None
         kinds = int(p["FENCE_TYPE"])
