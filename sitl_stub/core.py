@@ -57,6 +57,7 @@ class LinkState:
     due: dict[int, float]
     heartbeat_due: float = 0.0
     gcs_heartbeat_t: float | None = None
+    """When a ground station last beat on this link, on the ground stations' clock (gcs_now)."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,7 @@ class AutopilotCore:
         self.armed = False
         self.mode = self.flavor.boot_mode
         self.failsafe: str | None = None
+        self.fence_breached = False
         self.collisions = 0
         self.statustexts: list[StatusText] = []
         self.home_enu: tuple[float, float, float] | None = None
@@ -101,6 +103,10 @@ class AutopilotCore:
         self.ground_since = 0.0
         self.landing_done = False
         self.links: dict[Any, LinkState] = {}
+        self.gcs_clock: Callable[[], float] | None = None
+        """The clock ground stations beat in (seconds); None: simulated time. A sped-up stub
+        measures heartbeat gaps in wall time: a ground station beats in wall time (MAVSDK at
+        1 Hz whatever the speedup), so in simulated time its gaps would grow with the speedup."""
         self._global_now: tuple[float, float, float] | None = None
 
     @property
@@ -115,15 +121,20 @@ class AutopilotCore:
         """The vehicle's limits after a parameter change."""
         self.vparams = self.flavor.vehicle_limits(self.params, self.base_vehicle)
 
+    def gcs_now(self) -> float:
+        """Now on the ground stations' clock (see gcs_clock)."""
+        return self.t if self.gcs_clock is None else self.gcs_clock()
+
     def statustext(self, severity: int, text: str) -> None:
         """Send a STATUSTEXT (PX4: only to links with a recent GCS heartbeat) and keep it."""
         self.statustexts.append(StatusText(self.t, severity, text))
         del self.statustexts[:-100]
         msg = self.mav.statustext_encode(severity, text.encode()[:50])
         window = self.flavor.statustext_window_s
+        now = self.gcs_now() if window is not None else 0.0
         for link, state in self.links.items():
             if window is None or (state.gcs_heartbeat_t is not None and
-                                  self.t - state.gcs_heartbeat_t <= window):
+                                  now - state.gcs_heartbeat_t <= window):
                 self.send(msg, link)
 
     # -- where things are -----------------------------------------------------------------
@@ -145,9 +156,11 @@ class AutopilotCore:
         return self.geo.to_global(hx, hy, hz)[2]
 
     def home_item(self) -> Item:
-        """Home as a mission item (ArduPilot's seq 0)."""
-        hx, hy, hz = self.home_enu if self.home_enu is not None else (0.0, 0.0, 0.0)
-        lat, lon, alt = self.geo.to_global(hx, hy, hz)
+        """Home as a mission item (ArduPilot's seq 0: lat, lon and altitude 0 until home is
+        set, as its SITL answers right after boot)."""
+        lat = lon = alt = 0.0
+        if self.home_enu is not None:
+            lat, lon, alt = self.geo.to_global(*self.home_enu)
         return Item(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
                     0.0, 0.0, 0.0, 0.0, lat, lon, alt)
 
