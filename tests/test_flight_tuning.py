@@ -25,12 +25,9 @@ def test_mission_mode_sets_the_corner_parameters_in_the_autopilots_units() -> No
     offboard = load_mission(MISSIONS / "env2.yaml").with_overrides(link={"mode": "offboard"})
     mission = offboard.with_overrides(link={"mode": "mission"})
     assert flight_parameters("ardupilot", offboard) == {} == flight_parameters("px4", offboard)
-    assert flight_parameters("ardupilot", mission) == {"WPNAV_RADIUS": 200.0}
-    assert flight_parameters("px4", mission) == {"NAV_ACC_RAD": 2.0}
-    # The legs' acceleration is a limit the flight keeps to, never raised: ArduPilot's
-    # 2.5 m/s^2 under the mission's 3 re-times the plan, in mission mode only.
-    assert capped_limits("ardupilot", mission, {"WPNAV_ACCEL": 250.0}) == {"max_accel_m_s2": 2.5}
-    assert capped_limits("ardupilot", offboard, {"WPNAV_ACCEL": 250.0}) == {}
+    assert flight_parameters("ardupilot", mission) == {"WPNAV_ACCEL": 300.0,
+                                                       "WPNAV_RADIUS": 200.0}
+    assert flight_parameters("px4", mission) == {"MPC_ACC_HOR": 3.0, "NAV_ACC_RAD": 2.0}
     assert "MPC_JERK_AUTO" in reported_parameters("px4", mission)
     assert reported_parameters("px4", offboard) == ()
 

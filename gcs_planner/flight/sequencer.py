@@ -33,7 +33,7 @@ from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
-from .tuning import capped_limits, flight_parameters, limit_parameters, reported_parameters
+from .tuning import LIMIT_PARAMETERS, capped_limits, flight_parameters, reported_parameters
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -259,7 +259,7 @@ class FlightSequencer:
     async def _within_autopilot_limits(self, backend: VehicleBackend) -> None:
         """Where the autopilot is set slower than the mission's vehicle, fly (and re-time the
         plan) with the autopilot's limits: it would cap the setpoints there anyway."""
-        names = tuple(limit_parameters(backend.flavor, self.mission))
+        names = tuple(LIMIT_PARAMETERS.get(backend.flavor, LIMIT_PARAMETERS["px4"]))
         values = dict(zip(names, await self._read_parameters(backend, names)))
         capped = capped_limits(backend.flavor, self.mission,
                                {k: v for k, v in values.items() if v is not None})

@@ -1,9 +1,9 @@
 """Autopilot parameters around a flight (pure): those set for its duration, those that cap the
 vehicle's limits, and those only read and said.
 
-- Set (the sequencer restores every value afterwards, also after a failure): mission mode
-  assumes the autopilot turns within the acceptance radius; ArduPilot ignores the items' own
-  radius (reads it back 0): WPNAV_RADIUS.
+- Set (the sequencer restores every value afterwards, also after a failure): mission mode's
+  corner check assumes the autopilot turns within the acceptance radius, at the mission's
+  acceleration. ArduPilot ignores the items' own radius (reads it back 0): WPNAV_RADIUS.
 - Limits: the plan is timed with the mission's vehicle limits; where the autopilot is set
   slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
   MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
@@ -23,35 +23,24 @@ LIMIT_PARAMETERS = {
                 "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
-MISSION_LIMIT_PARAMETERS = {
-    "px4": {"MPC_ACC_HOR": ("max_accel_m_s2", 1.0)},
-    ARDUPILOT: {"WPNAV_ACCEL": ("max_accel_m_s2", 0.01)},
-}
-"""Also in mission mode: the acceleration of the autopilot's own legs."""
-
-
-def limit_parameters(flavor: str, mission: Mission) -> dict[str, tuple[str, float]]:
-    """The parameters that cap the vehicle's limits for this flight."""
-    flavor = flavor if flavor in LIMIT_PARAMETERS else "px4"
-    extra = MISSION_LIMIT_PARAMETERS[flavor] if mission.link.mode == "mission" else {}
-    return {**LIMIT_PARAMETERS[flavor], **extra}
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
     """Parameter -> the value to fly with, in the autopilot's own units."""
     if mission.link.mode != "mission":
         return {}
+    accel = mission.vehicle.max_accel_m_s2
     if flavor == ARDUPILOT:  # centimetres
-        return {"WPNAV_RADIUS": 100 * ACCEPTANCE_RADIUS_M}
+        return {"WPNAV_ACCEL": 100 * accel, "WPNAV_RADIUS": 100 * ACCEPTANCE_RADIUS_M}
     # NAV_ACC_RAD: the items without their own radius (take-off, land).
-    return {"NAV_ACC_RAD": ACCEPTANCE_RADIUS_M}
+    return {"MPC_ACC_HOR": accel, "NAV_ACC_RAD": ACCEPTANCE_RADIUS_M}
 
 
 def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
     """mission.vehicle fields -> the autopilot's lower value, from the LIMIT_PARAMETERS read."""
     vehicle = mission.vehicle
     capped: dict[str, float] = {}
-    for name, (field, scale) in limit_parameters(flavor, mission).items():
+    for name, (field, scale) in LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]).items():
         if name in values and 0 < values[name] * scale < getattr(vehicle, field):
             capped[field] = values[name] * scale
     return capped
