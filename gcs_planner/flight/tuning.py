@@ -3,7 +3,9 @@ vehicle's limits, and those only read and said.
 
 - Set (the sequencer restores every value afterwards, also after a failure): mission mode's
   corner check assumes the autopilot turns within the acceptance radius, at the mission's
-  acceleration. ArduPilot ignores the items' own radius (reads it back 0): WPNAV_RADIUS.
+  acceleration (a slower one widens the turns: ArduPilot at its 2.5 m/s^2 came within 1.99 m
+  of matter on env2 where 3 m/s^2 kept 2.11 m). ArduPilot ignores the items' own radius (reads
+  it back 0): WPNAV_RADIUS.
 - Limits: the plan is timed with the mission's vehicle limits; where the autopilot is set
   slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
   MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
