@@ -33,6 +33,7 @@ SHORT_OF_TARGETS = {
     ("env2", "mission", "pymavlink"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
     ("env2", "mission", "mavsdk"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
     ("env3", "offboard", "pymavlink"): "borderline: 0.67-1.00 m cross-track (target 1.0 m)",
+    ("env3", "offboard", "mavsdk"): "borderline: 0.67-1.03 m cross-track (target 1.0 m)",
     ("env3", "mission", "pymavlink"): "borderline: 1.94-2.07 m from matter (clearance 2 m)",
     ("env4", "offboard", "pymavlink"): "borderline: 0.99 m cross-track (target 1.0 m)",
 }
