@@ -212,9 +212,9 @@ class MavsdkBackend(VehicleBackend):
         self.direct = MavlinkDirectAsync(system)
         self.landed: LandedState | None = None
         self.health: Any = None
-        self.mission_total = 0
         self.energy_j = 0.0
         self._uploaded_total: int | None = None
+        """Items of the mission we uploaded (progress of another mission is not ours)."""
         self._power_at: tuple[float, float] | None = None
         self._tasks: list[asyncio.Task] = []
 
@@ -303,7 +303,6 @@ class MavsdkBackend(VehicleBackend):
         self._power_at = (now, power)
 
     def _on_mission_progress(self, progress: Any) -> None:
-        self.mission_total = progress.total
         if progress.total == self._uploaded_total:
             self.state.mission_seq = progress.current
 
