@@ -29,9 +29,9 @@ from gcs_planner.mqtt import (
     [
         (b'{"command": "abort"}', Abort()),
         (b'{"command": "pause"}', Pause()),
-        (b'{"command": " Resume "}', Resume()),
+        (b' {"command":"resume"}\n', Resume()),
         ('{"command": "goto", "goal": [1, 2.5, -3e1]}', Goto((1.0, 2.5, -30.0))),
-        (b'{"command": "abort", "id": 17, "goal": "ignored"}', Abort()),
+        (b'{"goal": [0, 0, 1e2], "command": "goto"}', Goto((0.0, 0.0, 100.0))),
     ],
 )
 def test_commands_parse_into_typed_values(payload: bytes | str, expected: object) -> None:
@@ -57,10 +57,25 @@ def test_commands_parse_into_typed_values(payload: bytes | str, expected: object
         (b'{"command": "goto", "goal": [1, 2, 3, 4]}', "three finite numbers"),
         (b'{"command": "goto", "goal": ["1", 2, 3]}', "three finite numbers"),
         (b'{"command": "goto", "goal": [true, 2, 3]}', "three finite numbers"),
-        (b'{"command": "goto", "goal": [NaN, 2, 3]}', "three finite numbers"),
+        (b'{"command": "goto", "goal": [NaN, 2, 3]}', "not valid UTF-8 JSON"),
         (b'{"command": "goto", "goal": [1e999, 2, 3]}', "three finite numbers"),
         (b'{"command": "goto", "goal": {"x": 1, "y": 2, "z": 3}}', "three finite numbers"),
         (b'{"command": "abort", "pad": "' + b"x" * 5000 + b'"}', "too long"),
+        (b'{"command": " Resume "}', "unknown command ' Resume '"),
+        (b'{"command": "ABORT"}', "unknown command 'ABORT'"),
+        (b'{"command": "abort", "id": 17}', "abort takes no 'id'"),
+        (b'{"command": "pause", "goal": [1, 2, 3]}', "pause takes no 'goal'"),
+        (b'{"command": "goto", "goal": [1, 2, 3], "speed": 9}', "goto takes no 'speed'"),
+        (b'{"command": "pause", "command": "abort"}', "'command' given twice"),
+        (b'{"command": "goto", "goal": [1, 2, 3], "goal": [4, 5, 6]}', "'goal' given twice"),
+        (b'{"command": "goto", "goal": [Infinity, 2, 3]}', "not valid UTF-8 JSON"),
+        (b'{"command": "goto", "goal": [' + b"9" * 400 + b', 2, 3]}', "three finite numbers"),
+        (b'{"command": "goto", "goal": [null, 2, 3]}', "three finite numbers"),
+        (b'{"command": "goto", "goal": [[1], 2, 3]}', "three finite numbers"),
+        (b'{"command": "goto", "goal": "1,2,3"}', "three finite numbers"),
+        (b'{"command": null}', 'no "command" string'),
+        (b'{"command": "abort"} {"command": "abort"}', "not valid UTF-8 JSON"),
+        ('{"command": "\ud800"}', "unknown command"),
     ],
 )
 def test_malformed_commands_raise_one_line_command_errors(payload: bytes, reason: str) -> None:
@@ -110,26 +125,24 @@ def test_telemetry_sample_has_the_documented_schema() -> None:
 
 
 @pytest.mark.parametrize(
-    ("url", "host", "port", "tls", "user", "password"),
+    ("url", "host", "port", "tls", "user"),
     [
-        ("mqtt://broker.local", "broker.local", 1883, False, None, None),
-        ("mqtt://127.0.0.1:18830/", "127.0.0.1", 18830, False, None, None),
-        ("mqtts://pilot:s%40cret@example.org", "example.org", 8883, True, "pilot", "s@cret"),
-        ("mqtt://[::1]:1884", "::1", 1884, False, None, None),
+        ("mqtt://broker.local", "broker.local", 1883, False, None),
+        ("mqtt://127.0.0.1:18830/", "127.0.0.1", 18830, False, None),
+        ("mqtts://pi%40lot@example.org", "example.org", 8883, True, "pi@lot"),
+        ("mqtt://[::1]:1884", "::1", 1884, False, None),
     ],
 )
-def test_broker_urls_parse(url: str, host: str, port: int, tls: bool, user: str | None,
-                           password: str | None) -> None:
+def test_broker_urls_parse(url: str, host: str, port: int, tls: bool, user: str | None) -> None:
     address = parse_broker_url(url)
     assert MqttSettings(url=url).address == address
     assert (address.host, address.port, address.tls) == (host, port, tls)
-    assert (address.username, address.password) == (user, password)
-    assert "cret" not in address.display
+    assert address.username == user
 
 
 @pytest.mark.parametrize(
     "url", ["http://h:1883", "mqtt://", "mqtt://h:0", "mqtt://h:70000", "mqtt://h:x",
-            "mqtt://h/topic", "h:1883", "mqtt://h?q=1"],
+            "mqtt://h/topic", "h:1883", "mqtt://h?q=1", "mqtt://u:pw@h", "mqtts://u:@h"],
 )
 def test_bad_broker_urls_are_rejected(url: str) -> None:
     with pytest.raises(ValueError):
@@ -159,10 +172,10 @@ def test_bad_mqtt_url_in_a_mission_is_a_one_line_error_without_the_password(tmp_
     mission = tmp_path / "m.yaml"
     mission.write_text(
         "map: {image: map.png}\nstart: [1, 1, 5]\ngoal: [5, 5, 5]\n"
-        "mqtt: {url: 'http://pilot:hunter2@example.org'}\n"
+        "mqtt: {url: 'mqtt://pilot:hunter2@example.org'}\n"
     )
     with pytest.raises(MissionError) as caught:
         load_mission(mission)
     message = str(caught.value)
-    assert "mqtt.url" in message and "expected mqtt://" in message
+    assert "mqtt.url" in message and "no password in the URL" in message
     assert "hunter2" not in message and "\n" not in message

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import add_force_argument, add_mission_argument, check_outputs, seed_number
-from .web import listen_address
+from .web import add_mqtt_login_arguments, listen_address, mqtt_login_fields
 
 T = TypeVar("T")
 
@@ -30,7 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated time runs S times faster than wall time: the built-in "
                              "SITL is started so, and heartbeats and timeouts scale for an "
                              "external simulator run so (default 1)")
-    parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
+    parser.add_argument("--mqtt", metavar="URL",
+                        help="mirror telemetry/status to this broker: mqtt://[user@]host[:port] "
+                             "or mqtts:// (default: the mission's mqtt section)")
+    add_mqtt_login_arguments(parser)
     parser.add_argument("--web", type=listen_address, metavar="HOST:PORT",
                         help="serve a live view of the flight there, e.g. 127.0.0.1:8080")
     parser.add_argument("--report", type=Path, metavar="DIR",
@@ -57,14 +60,23 @@ def run(args: argparse.Namespace) -> int:
     link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),
                               ("backend", args.backend), ("flavor", args.flavor)) if v}
     overrides: dict = {"link": link} if link else {}
-    if args.mqtt:
-        overrides["mqtt"] = {"url": args.mqtt}
+    mqtt = {"url": args.mqtt} if args.mqtt else {}
+    mqtt.update(mqtt_login_fields(args))
+    if mqtt and not args.mqtt and mission.mqtt is None:
+        raise MissionError("--mqtt-password-file, --mqtt-ca, --mqtt-cert and --mqtt-key need "
+                           "--mqtt URL or an mqtt section in the mission")
+    if mqtt:
+        overrides["mqtt"] = mqtt
     if overrides:
         mission = mission.with_overrides(**overrides)
     if not (math.isfinite(args.speedup) and args.speedup > 0):
         raise MissionError(f"--speedup {args.speedup:g}: expected a positive number")
     world = load_world(mission)
     check_mission(world)
+    if mission.mqtt is not None:  # a bad password or TLS file fails here, before planning
+        from ..mqtt.login import settings_login
+
+        settings_login(mission.mqtt)
     from ..flight import FlyOptions, fly
 
     options = FlyOptions(connect=args.connect, speedup=args.speedup, report_dir=args.report,

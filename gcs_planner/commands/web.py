@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from ..mission.model import BrokerAddress
+    from ..mqtt.login import BrokerLogin
     from ..web import MapImage
 
 DEFAULT_LISTEN = "127.0.0.1:8080"
@@ -22,10 +22,36 @@ def listen_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+MQTT_LOGIN_OPTIONS = {"mqtt_password_file": "password_file", "mqtt_ca": "ca_file",
+                      "mqtt_cert": "cert_file", "mqtt_key": "key_file"}
+"""Command-line option (argparse dest) -> the mqtt section's field it sets."""
+
+
+def add_mqtt_login_arguments(parser: argparse.ArgumentParser) -> None:
+    """--mqtt-password-file, --mqtt-ca, --mqtt-cert, --mqtt-key (see the README's MQTT)."""
+    parser.add_argument("--mqtt-password-file", type=Path, metavar="FILE",
+                        help="the broker password of the URL's user, on one line, in a file "
+                             "private to its owner (default: $GCS_PLANNER_MQTT_PASSWORD)")
+    parser.add_argument("--mqtt-ca", type=Path, metavar="FILE",
+                        help="mqtts: PEM CA certificate(s) the broker's must chain to "
+                             "(default: the system's)")
+    parser.add_argument("--mqtt-cert", type=Path, metavar="FILE",
+                        help="mqtts: PEM client certificate (with --mqtt-key, or a key inside)")
+    parser.add_argument("--mqtt-key", type=Path, metavar="FILE",
+                        help="mqtts: PEM private key of --mqtt-cert, unencrypted, private")
+
+
+def mqtt_login_fields(args: argparse.Namespace) -> dict[str, Path]:
+    """The mqtt section's file fields given on the command line, as absolute paths."""
+    return {field: getattr(args, dest).absolute() for dest, field in MQTT_LOGIN_OPTIONS.items()
+            if getattr(args, dest) is not None}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mqtt", metavar="URL", default="mqtt://127.0.0.1:1883",
-                        help="broker to follow: mqtt://[user[:password]@]host[:port] or "
-                             "mqtts:// (default mqtt://127.0.0.1:1883)")
+                        help="broker to follow: mqtt://[user@]host[:port] or mqtts:// "
+                             "(default mqtt://127.0.0.1:1883)")
+    add_mqtt_login_arguments(parser)
     parser.add_argument("--prefix", default="gcs",
                         help="topic prefix: vehicles publish PREFIX/VEHICLE/{status,plan,"
                              "telemetry} (default gcs)")
@@ -43,12 +69,14 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import MissionError
     from ..mission.model import check_topic_levels, parse_broker_url
+    from ..mqtt.login import broker_login
 
     try:
         address = parse_broker_url(args.mqtt)
         prefix = check_topic_levels(args.prefix, several=True)
     except ValueError as exc:
         raise MissionError(f"--mqtt/--prefix: {exc}") from None
+    login = broker_login(address, **mqtt_login_fields(args))
     image = None
     if args.mission is not None:
         from ..mission import load_mission
@@ -59,11 +87,11 @@ def run(args: argparse.Namespace) -> int:
         image = height_map_image(load_height_map(m.image, m.resolution_m, m.max_height_m,
                                                  m.ceiling_m, m.invert))
     host, port = args.listen
-    asyncio.run(_serve(address, prefix, host, port, image))
+    asyncio.run(_serve(login, prefix, host, port, image))
     return 0
 
 
-async def _serve(address: BrokerAddress, prefix: str, host: str, port: int,
+async def _serve(login: BrokerLogin, prefix: str, host: str, port: int,
                  image: MapImage | None) -> None:
     import asyncio
     import sys
@@ -77,7 +105,7 @@ async def _serve(address: BrokerAddress, prefix: str, host: str, port: int,
     state = LiveState()
     if image is not None:
         state.set_map(image)
-    async with MqttFeed(state, address, prefix, warn), LiveServer(state, host, port) as server:
+    async with MqttFeed(state, login, prefix, warn), LiveServer(state, host, port) as server:
         print(f"live view: {server.url} (vehicles under {prefix or '(no prefix)'}/ on "
-              f"{address.display}; Ctrl-C stops)", flush=True)
+              f"{login.address.display}; Ctrl-C stops)", flush=True)
         await asyncio.Event().wait()  # serve until interrupted

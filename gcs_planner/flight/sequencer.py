@@ -486,8 +486,12 @@ class FlightSequencer:
                 case Goto(goal=goal):
                     if mission_mode:
                         self.status("fly", error="goto is supported in offboard mode only")
-                    else:
-                        self._replan = np.asarray(goal, dtype=np.float64)
+                        continue
+                    try:  # a goal that cannot be flown to is refused here, the flight unchanged
+                        self._replan = require_free(self.world, "goto goal", goal)
+                    except MissionError as exc:
+                        self.status("fly", error=f"goto refused: {exc}")
+                        self.say(f"goto refused: {exc}")
 
     async def _safe(self, operation: object) -> None:
         try:

@@ -219,13 +219,12 @@ MQTT_DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
 
 @dataclass(frozen=True)
 class BrokerAddress:
-    """Where the MQTT broker is and how to log in; `display` never shows the password."""
+    """Where the MQTT broker is and whom to log in as (the password is never in a URL)."""
 
     host: str
     port: int
     tls: bool
     username: str | None = None
-    password: str | None = None
 
     @property
     def display(self) -> str:
@@ -235,10 +234,15 @@ class BrokerAddress:
         return f"{scheme}://{user}{host}:{self.port}"
 
 
-def parse_broker_url(url: str) -> BrokerAddress:
-    """`mqtt://[user[:password]@]host[:port]` (1883) or `mqtts://...` (TLS, 8883), else ValueError.
+MQTT_PASSWORD_ENV = "GCS_PLANNER_MQTT_PASSWORD"
+"""Environment variable holding the broker password when no password file is given."""
 
-    Error messages never repeat the URL: it may hold a password.
+
+def parse_broker_url(url: str) -> BrokerAddress:
+    """`mqtt://[user@]host[:port]` (1883) or `mqtts://...` (TLS, 8883), else ValueError.
+
+    A password in the URL is refused (it would sit in clear in a mission file or in the
+    process list); error messages never repeat the URL.
     """
     try:
         parts = urlsplit(url.strip())
@@ -249,6 +253,9 @@ def parse_broker_url(url: str) -> BrokerAddress:
         raise ValueError("expected mqtt://host[:port] or mqtts://host[:port]")
     if not parts.hostname:
         raise ValueError("no broker host")
+    if parts.password is not None:
+        raise ValueError(f"no password in the URL (it would be readable in clear): give "
+                         f"mqtt.password_file / --mqtt-password-file, or set {MQTT_PASSWORD_ENV}")
     if parts.path not in ("", "/") or parts.query or parts.fragment:
         raise ValueError("a broker URL has no path, query or fragment")
     if port == 0:
@@ -257,8 +264,7 @@ def parse_broker_url(url: str) -> BrokerAddress:
         host=parts.hostname,
         port=port or MQTT_DEFAULT_PORTS[parts.scheme],
         tls=parts.scheme == "mqtts",
-        username=unquote(parts.username) if parts.username is not None else None,
-        password=unquote(parts.password) if parts.password is not None else None,
+        username=unquote(parts.username) if parts.username else None,
     )
 
 
@@ -275,7 +281,17 @@ def check_topic_levels(value: str, *, several: bool) -> str:
 
 class MqttSettings(Section):
     url: str = "mqtt://127.0.0.1:1883"
-    """Broker: mqtt://[user[:password]@]host[:port] (port 1883), or mqtts:// for TLS (8883)."""
+    """Broker: mqtt://[user@]host[:port] (port 1883), or mqtts:// for TLS (8883); no password."""
+    password_file: Path | None = None
+    """File holding the password of the URL's user (private to its owner; one line), relative
+    to the mission file; None: the GCS_PLANNER_MQTT_PASSWORD environment variable, if set."""
+    ca_file: Path | None = None
+    """mqtts: PEM certificates of the CA(s) the broker's certificate must chain to; None: the
+    system's trusted CAs."""
+    cert_file: Path | None = None
+    """mqtts: PEM client certificate presented to the broker (with key_file, or a key inside)."""
+    key_file: Path | None = None
+    """mqtts: PEM private key of cert_file, unencrypted, private to its owner."""
     prefix: str = "gcs"
     """Leading topic levels (may contain '/'): topics are PREFIX/VEHICLE/{telemetry,status,...}."""
     vehicle: str = "uav1"
@@ -315,7 +331,20 @@ class MqttSettings(Section):
     def _backoff_order(self) -> "MqttSettings":
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        tls_files = [n for n in ("ca_file", "cert_file", "key_file") if getattr(self, n)]
+        if tls_files and not self.address.tls:
+            raise ValueError(f"{tls_files[0]} needs TLS: use an mqtts:// URL")
+        if self.key_file is not None and self.cert_file is None:
+            raise ValueError("key_file needs cert_file")
         return self
+
+    def file_fields(self) -> dict[str, Path]:
+        """The file settings given (password and TLS files), by field name."""
+        return {name: path for name in MQTT_FILE_FIELDS
+                if (path := getattr(self, name)) is not None}
+
+
+MQTT_FILE_FIELDS = ("password_file", "ca_file", "cert_file", "key_file")
 
 
 class Mission(Section):
@@ -436,9 +465,12 @@ def load_mission(path: str | Path) -> Mission:
         raise MissionError(f"{path}: not valid YAML{where}{f': {problem}' if problem else ''}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: expected a mapping of sections at the top level")
-    if isinstance(data.get("map"), dict) and isinstance(data["map"].get("image"), str):
-        image = Path(data["map"]["image"])
-        data["map"]["image"] = image if image.is_absolute() else (path.parent / image)
+    for section, keys in (("map", ("image",)), ("mqtt", MQTT_FILE_FIELDS)):
+        fields = data.get(section)
+        for key in keys:
+            if isinstance(fields, dict) and isinstance(fields.get(key), str):
+                given = Path(fields[key])
+                fields[key] = given if given.is_absolute() else (path.parent / given)
     data.setdefault("name", path.stem)
     try:
         mission = Mission.model_validate(data)

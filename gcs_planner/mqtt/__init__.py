@@ -11,9 +11,12 @@ Topics (T = PREFIX/VEHICLE, from MqttSettings.prefix and .vehicle):
   T/plan       QoS 1, retained: the dict given to publish_plan, plus "time" if absent.
   T/command    subscribed QoS 1: {"command": "abort"|"pause"|"resume"} or
                {"command": "goto", "goal": [x, y, z]} -> Abort(), Pause(), Resume(),
-               Goto(goal) on MqttBridge.commands; malformed or retained ones are dropped and
-               reported as the status error.
+               Goto(goal) on MqttBridge.commands; strict (protocol.parse_command): anything
+               else, and retained commands, are dropped and reported as the status error.
 
+Logging in (login.py): the URL's user, a password from a private file or the
+GCS_PLANNER_MQTT_PASSWORD environment variable, TLS (mqtts://) with an optional CA file and
+client certificate and key.
 Settings and broker URLs are the mission model's (gcs_planner.mission.model.MqttSettings).
 """
 

@@ -24,8 +24,10 @@ from types import TracebackType
 from typing import Any
 
 import aiomqtt
+from aiomqtt.exceptions import MqttConnectError
 
 from ..mission.model import MqttSettings
+from .login import BrokerLogin, settings_login
 from .protocol import Command, CommandError, Topics, encode_json, parse_command
 from .throttle import LatestThrottle
 
@@ -83,6 +85,23 @@ class _ThreadsafeEvent:
         self.event.set()
 
 
+REFUSED_LOGIN_CODES = {4, 5, 134, 135}
+"""CONNACK codes of a refused login: 3.1.1 bad user name or password, not authorised; 5.0 the same."""
+
+
+def connection_failure(exc: BaseException) -> str:
+    """One line saying why a connection failed; a refused login says so in words."""
+    while isinstance(exc, BaseExceptionGroup):
+        exc = exc.exceptions[0]
+    code = getattr(exc, "rc", None)
+    code = getattr(code, "value", code)
+    if isinstance(exc, MqttConnectError) and code in REFUSED_LOGIN_CODES:
+        return f"login refused ({exc}): check the user name and password"
+    if isinstance(exc, ssl.SSLError):
+        return f"TLS failed: {getattr(exc, 'reason', None) or exc}".splitlines()[0]
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
 class MqttBridge:
     """`async with MqttBridge(settings) as bridge:` publish_* from anywhere, read `bridge.commands`.
 
@@ -90,9 +109,11 @@ class MqttBridge:
     safe to call from any thread (e.g. a planner's progress callback in a worker thread).
     """
 
-    def __init__(self, settings: MqttSettings) -> None:
+    def __init__(self, settings: MqttSettings, login: BrokerLogin | None = None) -> None:
+        """`login` None: read the settings' password and TLS files now (MissionError if bad)."""
         self.settings = settings
-        self.address = settings.address
+        self.login = settings_login(settings) if login is None else login
+        self.address = self.login.address
         self.topics = Topics.of(settings.prefix, settings.vehicle)
         self.commands: asyncio.Queue[Command] = asyncio.Queue(COMMAND_QUEUE_SIZE)
         """Typed commands (Abort, Pause, Resume, Goto) in arrival order."""
@@ -103,7 +124,6 @@ class MqttBridge:
         self._warned_error: str | None = None
 
         self._client_id = f"gcs-planner-{settings.vehicle}-{secrets.token_hex(4)}"
-        self._tls = ssl.create_default_context() if self.address.tls else None
         self._lock = threading.Lock()
         self._status = _Status("starting", 0.0, None, time.time())
         self._status_pending: deque[_Status] = deque(maxlen=32)
@@ -221,26 +241,25 @@ class MqttBridge:
             delay = min(2 * delay, self.settings.reconnect_max_s)
 
     def _note_failure(self, exc: BaseException) -> None:
-        while isinstance(exc, BaseExceptionGroup):
-            exc = exc.exceptions[0]
-        error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        error = connection_failure(exc)
         self.last_connection_error = error
         # A new kind of failure is worth a warning; retries failing the same way stay quiet.
         level = logging.DEBUG if error == self._warned_error else logging.WARNING
         self._warned_error = error
-        log.log(level, "MQTT %s: %s (retrying with backoff)", self.address.display, error)
+        log.log(level, "MQTT broker %s: %s (the flight goes on; retrying with backoff)",
+                self.address.display, error)
 
     async def _session(self) -> None:
         address, settings = self.address, self.settings
         client = aiomqtt.Client(
             address.host, address.port,
-            username=address.username, password=address.password,
+            username=address.username, password=self.login.password,
             identifier=self._client_id,
             will=aiomqtt.Will(self.topics.status, OFFLINE_PAYLOAD, qos=1, retain=True),
             clean_session=True,  # commands sent while we were away are stale: do not queue them
             keepalive=settings.keepalive_s,
             timeout=settings.keepalive_s,
-            tls_context=self._tls,
+            tls_context=self.login.tls,
             max_queued_incoming_messages=COMMAND_QUEUE_SIZE,
             logger=log.getChild("client"),
         )

@@ -67,12 +67,16 @@ class CommandError(ValueError):
 def parse_command(payload: bytes | bytearray | str) -> Command:
     """`{"command": "abort" | "pause" | "resume"}` or `{"command": "goto", "goal": [x, y, z]}`.
 
-    Other keys are ignored (clients may add an id); anything else raises CommandError.
+    Strict, since a command moves a vehicle: UTF-8 JSON (no NaN/Infinity literals, no key
+    given twice), exactly these keys, the names in lower case; anything else raises
+    CommandError (one line). Whether a goal is inside the map is for the flight to check.
     """
     if len(payload) > MAX_COMMAND_BYTES:
         raise CommandError(f"command too long ({len(payload)} bytes, at most {MAX_COMMAND_BYTES})")
     try:
-        data = json.loads(payload)
+        data = json.loads(payload, object_pairs_hook=_unique_keys, parse_constant=_no_constant)
+    except _DuplicateKey as exc:
+        raise CommandError(f"key {str(exc)[:40]!r} given twice") from None
     except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
         raise CommandError("command is not valid UTF-8 JSON") from None
     if not isinstance(data, dict):
@@ -80,21 +84,44 @@ def parse_command(payload: bytes | bytearray | str) -> Command:
     name = data.get("command")
     if not isinstance(name, str):
         raise CommandError('command object has no "command" string')
-    name = name.strip().lower()
-    if name in _SIMPLE_COMMANDS:
-        return _SIMPLE_COMMANDS[name]
+    if name not in _SIMPLE_COMMANDS and name != "goto":
+        raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume or goto)")
+    allowed = {"command", "goal"} if name == "goto" else {"command"}
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise CommandError(f"{name} takes no {extra[0][:40]!r} (only {', '.join(sorted(allowed))})")
     if name == "goto":
         return Goto(_point3(data.get("goal")))
-    raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume or goto)")
+    return _SIMPLE_COMMANDS[name]
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    data: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in data:
+            raise _DuplicateKey(key)
+        data[key] = value
+    return data
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
 
 
 def _point3(value: object) -> tuple[float, float, float]:
-    numbers = isinstance(value, list) and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-    )
-    if not numbers or len(value) != 3 or not all(math.isfinite(v) for v in value):
-        raise CommandError('goto needs "goal": [x, y, z], three finite numbers in map metres')
-    return (float(value[0]), float(value[1]), float(value[2]))
+    if isinstance(value, list) and len(value) == 3 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        try:
+            point = (float(value[0]), float(value[1]), float(value[2]))
+        except OverflowError:  # an integer beyond any float
+            point = (math.inf, 0.0, 0.0)
+        if all(math.isfinite(v) for v in point):
+            return point
+    raise CommandError('goto needs "goal": [x, y, z], three finite numbers in map metres')
 
 
 def to_json_value(value: Any) -> Any:

@@ -13,14 +13,14 @@ import contextlib
 import json
 import logging
 import secrets
-import ssl
 from collections.abc import Callable
 from types import TracebackType
 
 import aiomqtt
 
 from ..errors import LinkError
-from ..mission.model import BrokerAddress
+from ..mqtt.bridge import connection_failure
+from ..mqtt.login import BrokerLogin
 from .state import FEED_KINDS, LiveState
 
 log = logging.getLogger(__name__)
@@ -42,32 +42,36 @@ def vehicle_and_kind(prefix: str, topic: str) -> tuple[str, str] | None:
 
 
 class MqttFeed:
-    """`async with MqttFeed(state, address, prefix):` feeds `state` until the block ends.
+    """`async with MqttFeed(state, login, prefix):` feeds `state` until the block ends.
 
-    Entering connects once and raises LinkError (one line) if the broker cannot be reached."""
+    Entering connects once and raises LinkError (one line) if the broker cannot be reached or
+    refuses the login."""
 
-    def __init__(self, state: LiveState, address: BrokerAddress, prefix: str,
+    def __init__(self, state: LiveState, login: BrokerLogin, prefix: str,
                  warn: Callable[[str], None]) -> None:
         self.state = state
-        self.address = address
+        self.login = login
+        self.address = login.address
         self.prefix = prefix
         self.warn = warn
         self._identifier = f"gcs-planner-web-{secrets.token_hex(4)}"
-        self._tls = ssl.create_default_context() if address.tls else None
         self._runner: asyncio.Task[None] | None = None
 
     def _client(self) -> aiomqtt.Client:
         return aiomqtt.Client(
             self.address.host, self.address.port, username=self.address.username,
-            password=self.address.password, identifier=self._identifier,
-            tls_context=self._tls, timeout=CONNECT_TIMEOUT_S, logger=log.getChild("client"))
+            password=self.login.password, identifier=self._identifier,
+            tls_context=self.login.tls, timeout=CONNECT_TIMEOUT_S, logger=log.getChild("client"))
 
     async def __aenter__(self) -> MqttFeed:
         client = self._client()
         try:
             await client.__aenter__()
         except (aiomqtt.MqttError, OSError) as exc:
-            raise LinkError(f"MQTT broker {self.address.display} unreachable: {exc}") from None
+            failure = connection_failure(exc)
+            if not failure.startswith(("login refused", "TLS failed")):
+                failure = f"unreachable: {failure}"
+            raise LinkError(f"MQTT broker {self.address.display} {failure}") from None
         try:
             await self._subscribe(client)
         except aiomqtt.MqttError as exc:
@@ -102,7 +106,8 @@ class MqttFeed:
                     delay = RECONNECT_MIN_S
                     await self._receive(client)
             except (aiomqtt.MqttError, OSError) as exc:
-                self.warn(f"MQTT broker {self.address.display}: {exc} (retrying in {delay:g} s)")
+                self.warn(f"MQTT broker {self.address.display}: {connection_failure(exc)} "
+                          f"(retrying in {delay:g} s)")
             client = None
             await asyncio.sleep(delay)
             delay = min(2 * delay, RECONNECT_MAX_S)
