@@ -41,10 +41,13 @@ class StubProcess:
 class Watcher:
     """A paho subscriber on PREFIX/#: collects every message, in order, in a thread."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, username: str | None = None,
+                 password: str | None = None) -> None:
         self.messages: queue.Queue[tuple[str, dict]] = queue.Queue()
         self.seen: list[tuple[float, str, dict]] = []
         self.client = paho.Client(paho.CallbackAPIVersion.VERSION2)
+        if username is not None:
+            self.client.username_pw_set(username, password)
         self.client.on_message = self._on_message
         self.client.connect("127.0.0.1", port)
         self.client.subscribe(f"{PREFIX}/#", qos=1)

@@ -6,6 +6,7 @@ files are one line before anything flies; a refused login never stops a flight."
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import os
@@ -323,3 +324,98 @@ def test_the_live_view_feed_logs_in_and_a_refused_login_is_exit_4(
     assert shown["id"] == VEHICLE and shown["phase"] == "fly"
     assert error.startswith(f"MQTT broker mqtt://{OPERATOR}@127.0.0.1:{site_broker.port} "
                             "login refused") and LinkError.exit_code == 4
+
+
+# --- whole flights (the CLI in a subprocess, the stub at speedup 10) ---------------------------
+
+
+def fuzzed_commands(count: int, seed: int = 11) -> list[bytes]:
+    """Payloads the parser refuses: mutated valid commands and random bytes (fixed seed)."""
+    import random
+
+    from gcs_planner.mqtt import CommandError, parse_command
+
+    rng = random.Random(seed)
+    valid = [b'{"command": "abort"}', b'{"command": "goto", "goal": [300, 60, 30]}']
+    found: list[bytes] = [b'{"command": "ABORT"}', b'{"command": "abort", "id": 1}',
+                          b'{"command": "goto", "goal": [1e999, 0, 0]}',
+                          b'{"command": "goto", "goal": [' + b"9" * 400 + b', 0, 30]}',
+                          b'{"command": "pause", "command": "abort"}']
+    while len(found) < count:
+        payload = bytearray(rng.choice(valid))
+        for _ in range(rng.randint(1, 4)):
+            at = rng.randrange(len(payload) + 1)
+            payload[at:at + rng.randint(0, 3)] = bytes(rng.randrange(256)
+                                                      for _ in range(rng.randint(0, 3)))
+        if rng.random() < 0.2:
+            payload = bytearray(rng.randbytes(rng.randint(1, 64)))
+        try:
+            parse_command(bytes(payload))
+        except CommandError:
+            found.append(bytes(payload))
+    return found
+
+
+@pytest.mark.e2e
+def test_wrong_credentials_are_reported_once_and_the_flight_still_flies(
+        site_broker: Mosquitto, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from flight_helpers import finish, start_fly
+
+    monkeypatch.setenv(MQTT_PASSWORD_ENV, "not-the-password")
+    code, out = finish(start_fly(tmp_path, f"mqtt://{AGENT}@127.0.0.1:{site_broker.port}"))
+    assert code == 0, out[-2000:]
+    assert out.count("login refused") == 1, out[-3000:]
+    assert "the flight goes on" in out and "not-the-password" not in out
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["reached_goal"] and report["collisions"] == 0
+
+
+@pytest.mark.e2e
+def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
+        site_broker: Mosquitto, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The flight starts with the broker down, meets 200 malformed commands once it is up, loses
+    it mid-flight and gets it back: it flies on throughout, obeys none of them, and its status
+    comes back on the restarted broker (which kept no retained state)."""
+    import time
+
+    from flight_helpers import Watcher, finish, start_fly
+
+    monkeypatch.setenv(MQTT_PASSWORD_ENV, AGENT_PASSWORD)
+    site_broker.kill()  # down at start
+    proc = start_fly(tmp_path, f"mqtt://{AGENT}@127.0.0.1:{site_broker.port}")
+    watchers: list[Watcher] = []
+    try:
+        time.sleep(3.0)  # planning and connecting to the vehicle without a broker
+        site_broker.start()
+        watchers.append(Watcher(site_broker.port, OPERATOR, OPERATOR_PASSWORD))
+        watchers[0].wait_for("status", lambda p: p.get("phase") == "fly", 120)
+        payloads = fuzzed_commands(200)
+        for payload in payloads:
+            watchers[0].client.publish("gcs/uav1/command", payload, qos=1)
+        for _ in range(10):  # a flood beyond the bridge's 64-message queue is dropped: retry
+            watchers[0].send({"command": "last-of-the-fuzz"})
+            with contextlib.suppress(AssertionError):
+                watchers[0].wait_for("status", lambda p: "last-of-the-fuzz" in (p.get("error")
+                                                                                 or ""), 1.0)
+                break
+        else:
+            raise AssertionError("the bridge answers no more commands")
+        site_broker.kill()  # mid-flight, no DISCONNECT
+        time.sleep(1.5)
+        site_broker.start()
+        watchers.append(Watcher(site_broker.port, OPERATOR, OPERATOR_PASSWORD))
+        resumed = watchers[1].wait_for("status", lambda p: p.get("phase") in ("fly", "land"), 60)
+        code, out = finish(proc)
+    finally:
+        for watcher in watchers:
+            watcher.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 0, out[-2000:]
+    assert "command:" not in out  # not one of them reached the flight
+    errors = {p.get("error") for p in watchers[0].on("status") if p.get("error")}
+    assert len(errors) >= 3, errors  # answered on the status topic, in several ways
+    assert resumed["progress"] > 0
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["reached_goal"] and report["collisions"] == 0
+    assert report["max_cross_track_m"] <= 1.0
