@@ -192,6 +192,24 @@ def test_mission_mode_refuses_goto_and_flies_on() -> None:
     assert any(s["error"] and "offboard mode only" in s["error"] for s in channel.statuses)
 
 
+def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on() -> None:
+    world, plan = world_and_plan("env3", "offboard")
+    tallest = np.unravel_index(np.argmax(world.height_map.heights), world.height_map.heights.shape)
+    in_matter = ((tallest[1] + 0.5) * world.height_map.resolution_m,
+                 (tallest[0] + 0.5) * world.height_map.resolution_m, 1.0)
+
+    async def goto(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.1)
+        for goal in ((1e9, 60.0, 30.0), (300.0, -5.0, 30.0), (300.0, 60.0, 1e6), in_matter):
+            await channel.commands.put(Goto(goal))
+
+    outcome, lines, channel = fly_virtual(world, plan, during=goto)
+    refused = [s["error"] for s in channel.statuses if s["error"] and "goto refused" in s["error"]]
+    assert len(set(refused)) == 4, refused
+    assert not any("replanning" in line for line in lines) and len(channel.plans) == 1
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+
+
 def test_vehicle_far_from_the_start_is_not_flown() -> None:
     world, plan = world_and_plan("env3", "offboard")
     with pytest.raises(FlightError, match="100.0 m from the mission's start"):
