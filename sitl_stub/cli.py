@@ -60,16 +60,6 @@ def _param(text: str) -> tuple[str, float]:
     return name, number
 
 
-def _signing_key(text: str) -> bytes:
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise argparse.ArgumentTypeError("expected 64 hex digits (a 32-byte key)")
-    return key
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The stub's options (shared by `python -m sitl_stub` and `gcs-planner sitl`)."""
     parser.add_argument("--mavlink", action="append", metavar="URL",
@@ -115,15 +105,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default hold)")
     parser.add_argument("--param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
-    parser.add_argument("--signing-key", type=_signing_key, metavar="HEX",
-                        help="MAVLink 2 signing secret, 64 hex digits: sign everything sent, "
-                             "drop unsigned input")
+    parser.add_argument("--signing-key-file", type=Path, metavar="FILE",
+                        help="MAVLink 2 signing: the 32-byte key in FILE (64 hex digits or 32 "
+                             "raw bytes, readable by its owner only); sign everything sent, "
+                             "obey only correctly signed frames")
 
 
 def config_from_args(args: argparse.Namespace):
     """The SitlConfig of parsed arguments."""
     from .server import SitlConfig
-    from .transport import FaultSettings
+    from .transport import FaultSettings, read_key_file
     from .world import SitlError, load_mission_world
 
     flavor = args.flavor
@@ -141,6 +132,7 @@ def config_from_args(args: argparse.Namespace):
             raise SitlError("--offboard-loss applies to the px4 flavor only")
         params["COM_OBL_RC_ACT"] = OFFBOARD_LOSS[args.offboard_loss]
     wind = args.wind or (0.0, 0.0, 0.0)
+    signing_key = None if args.signing_key_file is None else read_key_file(args.signing_key_file)
     return SitlConfig(
         urls=tuple(args.mavlink or ("udpin://127.0.0.1:14540",)), flavor=flavor,
         home=args.home, mission=args.mission, spawn=args.spawn, speedup=args.speedup,
@@ -148,13 +140,14 @@ def config_from_args(args: argparse.Namespace):
                                              args.latency_ms),
         wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
         log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
-        estimator_delay_s=args.estimator_delay, params=params, signing_key=args.signing_key)
+        estimator_delay_s=args.estimator_delay, params=params, signing_key=signing_key)
 
 
 def ready_line(sitl) -> str:
     c = sitl.config
     return (f"sitl_stub ready: {' '.join(sitl.bound_urls)} flavor={sitl.settings.flavor} "
-            f"sysid={c.system_id} speedup={c.speedup:g}")
+            f"sysid={c.system_id} speedup={c.speedup:g}"
+            + (" signing=on" if c.signing_key is not None else ""))
 
 
 async def _serve(config) -> None:

@@ -20,6 +20,19 @@ from .vehicle import wrap_angle
 
 FORCE_MAGIC = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that skips the checks."""
+MAX_SETPOINT_M = 1e5
+"""Largest |coordinate| of a local position setpoint (100 km), or |altitude| of a global one."""
+MAX_SETPOINT_SPEED_M_S = 100.0
+"""Largest velocity setpoint component: no multirotor flies faster."""
+
+
+def _sane(values: tuple[float, ...], bound: float) -> bool:
+    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+
+
+def _used(mask: int, first_bit: int, values: tuple[float, float, float]) -> tuple[float, ...]:
+    """The components of a setpoint vector that `mask` does not tell us to ignore."""
+    return tuple(v for i, v in enumerate(values) if not mask & (first_bit << i))
 
 
 class Handlers:
@@ -37,6 +50,8 @@ class Handlers:
         self.failsafes = failsafes
         self._after_ack: list[Any] = []
         """Messages a command answers with, sent after its ACK."""
+        self.refused_setpoints = 0
+        """Setpoints ignored for a NaN, infinite or absurd value in a field they use."""
 
     def handle(self, msg: Any, origin: Any) -> None:
         """Process one message from a ground station (origin: the peer it came from)."""
@@ -290,12 +305,25 @@ class Handlers:
         return core.mode == core.flavor.offboard_mode and core.armed and \
             not core.vehicle.on_ground
 
+    def _sane_setpoint(self, mask: int, position: tuple[float, float, float],
+                       position_bound: float, velocity: tuple[float, float, float]) -> bool:
+        """Every used field finite and in bounds, else the whole setpoint is ignored (a NaN
+        made "fly to 0, 0, 0" here before; PX4 ignores a setpoint it cannot use)."""
+        ok = _sane(_used(mask, 1, position), position_bound) and \
+            _sane(_used(mask, 8, velocity), MAX_SETPOINT_SPEED_M_S)
+        if not ok:
+            self.refused_setpoints += 1
+        return ok
+
     def _on_local_setpoint(self, msg: Any) -> None:
         core = self.core
         frame = msg.coordinate_frame
         if frame not in core.flavor.offboard_frames or not self._accepts_setpoints():
             return
         mask = msg.type_mask
+        if not self._sane_setpoint(mask, (msg.x, msg.y, msg.z), MAX_SETPOINT_M,
+                                   (msg.vx, msg.vy, msg.vz)):
+            return
         x, y, z = core.here()
         yaw_ned = wrap_angle(math.pi / 2 - core.vehicle.yaw_rad)
         c, s = math.cos(yaw_ned), math.sin(yaw_ned)
@@ -333,6 +361,10 @@ class Handlers:
         if frame not in GLOBAL_FRAMES or not self._accepts_setpoints():
             return
         mask = msg.type_mask
+        if not self._sane_setpoint(mask, (msg.lat_int / 1e7 / 90.0, msg.lon_int / 1e7 / 180.0,
+                                          msg.alt / MAX_SETPOINT_M), 1.0,
+                                   (msg.vx, msg.vy, msg.vz)):
+            return
         position = None
         if mask & 0b111 != 0b111:
             item = Item(0, frame, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,

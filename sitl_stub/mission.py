@@ -2,8 +2,10 @@
 
 Upload: MISSION_COUNT -> the vehicle requests each seq (MISSION_REQUEST or MISSION_REQUEST_INT
 per flavor), re-requests after `retry_s` without the item, gives up after `max_retries`
-(MISSION_ACK OPERATION_CANCELLED); duplicated or early items are ignored, a repeated last item
-after completion gets the ACK again. Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then
+(MISSION_ACK OPERATION_CANCELLED: an abandoned transfer ends after retry_s x (max_retries + 1),
+9 s with the MAVLink guide's 1.5 s and 5; meanwhile another sender's COUNT is DENIED, a new
+COUNT from the same sender restarts it); a COUNT beyond CAPACITY gets NO_SPACE; duplicated or
+early items are ignored, a repeated last item after completion gets the ACK again. Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then
 every request is answered statelessly (so duplicates and reordering need no special case).
 Times are simulated seconds passed in by the autopilot.
 """
@@ -33,6 +35,12 @@ _TO_INT_FRAME = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                  mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
 _TO_FLOAT_FRAME = {v: k for k, v in _TO_INT_FRAME.items()}
+MAX_ALTITUDE_M = 1e5
+"""Largest |altitude| of a global item (100 km): beyond, the item is refused."""
+CAPACITY = 2000
+"""Items each list can hold: PX4's NUM_MISSIONS_SUPPORTED on a flight controller with an SD
+card (ArduPilot's depends on the board's storage, some hundreds to thousands). A bigger
+MISSION_COUNT is answered MAV_MISSION_NO_SPACE."""
 
 
 @dataclass(frozen=True)
@@ -220,6 +228,9 @@ class MissionServer:
         if mission_type not in MISSION_TYPES:
             self._ack(msg, origin, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return
+        if msg.count > CAPACITY:  # refused, and an upload under way goes on
+            self._ack(msg, origin, mavlink.MAV_MISSION_NO_SPACE, mission_type)
+            return
         active = self._upload
         if active is not None and active.source != source:
             self._ack(msg, origin, mavlink.MAV_MISSION_DENIED, mission_type)  # one at a time
@@ -292,6 +303,8 @@ class MissionServer:
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
         if item.is_global and not (-90.0 <= item.x <= 90.0 and -180.0 <= item.y <= 180.0):
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        if item.is_global and not (math.isfinite(item.z) and abs(item.z) <= MAX_ALTITUDE_M):
+            return mavlink.MAV_MISSION_INVALID_PARAM7
         if mission_type == FENCE and item.command not in (
                 mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
                 mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot import Autopilot
 from .core import AutopilotSettings
@@ -31,6 +32,8 @@ MIN_SLEEP_S = 0.002
 MAX_CATCH_UP_S = 0.2
 """Most simulated time run in one go without reading messages: a stalled loop (a busy machine)
 must not make setpoints or heartbeats look late to the vehicle's own failsafes."""
+REJECTED_REPORT_S = 5.0
+"""Simulated seconds between STATUSTEXTs announcing frames rejected for their signature."""
 TICK_S = 0.02
 """Simulated time between wakes of the main loop (physics still steps at its own rate):
 waking for every 10 ms step would cost more than the physics itself."""
@@ -165,6 +168,7 @@ class Sitl:
         self.clock = SimClock(config.speedup)
         self._task: asyncio.Task | None = None
         self._log: CsvLog | None = None
+        self._rejected_told_t: float | None = None
 
     # -- state for assertions ----------------------------------------------------------
     @property
@@ -191,6 +195,11 @@ class Sitl:
     def sim_time_s(self) -> float:
         return self.autopilot.t
 
+    @property
+    def rejected_frames(self) -> int:
+        """Frames refused for their signature (unsigned, wrong key, replayed), all links."""
+        return sum(e.rejected_frames for e in self.endpoints)
+
     # -- lifecycle ---------------------------------------------------------------------
     def attach_memory_link(self, to_gcs: Callable[[bytes], None],
                            name: str = "gcs") -> Callable[[bytes], None]:
@@ -201,6 +210,7 @@ class Sitl:
         endpoint = MemoryEndpoint(f"memory://{name}", c.system_id, c.faults, c.seed,
                                   1.0 / c.speedup, self._on_message, c.signing_key,
                                   to_gcs=to_gcs)
+        endpoint.on_rejected = self._on_rejected
         self.endpoints.append(endpoint)
         self.autopilot.add_link(endpoint)
         return endpoint.feed
@@ -212,6 +222,7 @@ class Sitl:
                 endpoint = make_endpoint(url, self.config.system_id, self.config.faults,
                                          self.config.seed, scale, self._on_message,
                                          self.config.signing_key)
+                endpoint.on_rejected = self._on_rejected
                 await endpoint.start()
                 self.endpoints.append(endpoint)
                 self.autopilot.add_link(endpoint)
@@ -277,6 +288,16 @@ class Sitl:
     def _on_message(self, msg: Any, peer: Peer) -> None:
         self._catch_up()
         self.autopilot.handle(msg, peer)
+
+    def _on_rejected(self, endpoint: Endpoint) -> None:
+        """Say so (at most every REJECTED_REPORT_S): someone without the key talks to us."""
+        now = self.autopilot.t
+        if self._rejected_told_t is not None and now - self._rejected_told_t < REJECTED_REPORT_S:
+            return
+        self._rejected_told_t = now
+        self.autopilot.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                  f"{self.rejected_frames} unsigned or badly signed frames "
+                                  "rejected")
 
     def _send(self, msg: Any, dest: Any) -> None:
         if dest is None:

@@ -8,11 +8,17 @@ parsing, so garbage, truncated frames and bad CRCs are dropped without disturbin
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import os
 import random
 import socket
+import stat
+import struct
 import time
+from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -21,6 +27,10 @@ from .world import SitlError
 
 SIGNING_EPOCH_S = 1420070400
 """MAVLink 2 signing timestamps count 10 us units from 2015-01-01."""
+SIGNING_NEW_STREAM_S = 60
+"""A new signed stream is accepted if its timestamp is at most this far behind ours."""
+MAX_PARSERS = 64
+"""Per-peer parsers kept (the oldest dropped): senders from many ports cannot grow memory."""
 TCP_BACKLOG_LIMIT = 1 << 20
 """Bytes queued for a TCP peer that does not read, beyond which its data is dropped."""
 REORDER_HOLD_S = 0.05
@@ -115,28 +125,92 @@ def signing_now() -> int:
     return int((time.time() - SIGNING_EPOCH_S) * 1e5)
 
 
+def read_key_file(path: Path) -> bytes:
+    """The 32-byte signing key in `path` (64 hex digits, or 32 raw bytes). SitlError (exit 2)
+    unless the file exists, is private to its owner (no group/other permission bits) and holds
+    a key; the message never repeats the file's content. (gcs_planner.link has the agent's
+    twin: the stub imports nothing from gcs_planner.)"""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block us
+    except OSError as exc:
+        raise SitlError(f"signing key file {path}: {exc.strerror}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise SitlError(f"signing key file {path}: not a regular file")
+        if mode & 0o077:
+            raise SitlError(f"signing key file {path}: group or others may read it (mode "
+                            f"{stat.S_IMODE(mode):03o}); make it private: chmod 600 {path}")
+        data = os.read(fd, 4096)
+    finally:
+        os.close(fd)
+    if len(data) == 32:
+        return data
+    try:
+        key = bytes.fromhex(data.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise SitlError(f"signing key file {path}: expected 64 hex digits or 32 raw bytes")
+    return key
+
+
+class SigningCodec(mavlink.MAVLink):
+    """pymavlink's codec with the signature checked before the stream's timestamp is kept:
+    pymavlink keeps it first, so one forged frame with a far-future timestamp made every later
+    genuine frame of that (link, system, component) stream look like a replay."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()
+        if digest[:6] != bytes(msgbuf[-6:]):
+            return False
+        low, high = struct.unpack("<IH", msgbuf[-12:-6])
+        timestamp = low + (high << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # a replay
+        if last is None and timestamp + SIGNING_NEW_STREAM_S * 100_000 < signing.timestamp:
+            return False  # a new stream must be recent
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
 class Endpoint:
     """Base link: sequence numbers, fault injection, per-peer parsers, optional signing
-    (with a key, everything sent is signed and unsigned or badly signed input is dropped)."""
+    (with a key, everything sent is signed and unsigned or badly signed input is dropped and
+    counted in `rejected_frames`; `on_rejected` hears of each)."""
+
+    datagram = False
+    """True when every received chunk holds whole frames (UDP, memory): a frame left
+    unfinished at the end of a chunk is garbage, not the start of the next chunk."""
 
     def __init__(self, url: str, system_id: int, faults: FaultSettings, seed: int,
                  time_scale: float, on_message: Callable[[Any, Peer], None],
                  signing_key: bytes | None = None) -> None:
         self.url = url
         self.scheme, self.host, self.port = parse_url(url)
-        self.encoder = mavlink.MAVLink(None, srcSystem=system_id,
-                                       srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.encoder = SigningCodec(None, srcSystem=system_id,
+                                    srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.signing_key = signing_key
         if signing_key is not None:
             self.encoder.signing.secret_key = signing_key
             self.encoder.signing.sign_outgoing = True
             self.encoder.signing.link_id = 1
+            self.encoder.signing.timestamp = signing_now()
         self.on_message = on_message
+        self.on_rejected: Callable[["Endpoint"], None] | None = None
         self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
         self._in = FaultInjector(faults, random.Random(f"{seed}:{url}:in"), time_scale)
-        self._parsers: dict[Any, mavlink.MAVLink] = {}
+        self._parsers: OrderedDict[Any, mavlink.MAVLink] = OrderedDict()
         self.bytes_in = 0
         self.bytes_out = 0
+        self.rejected_frames = 0
+        """Frames with a good CRC refused for their signature (unsigned, wrong key, replayed)."""
+        self.accepted: Counter[Any] = Counter()
+        """Messages handed on, by sender address."""
 
     @property
     def bound_url(self) -> str:
@@ -157,24 +231,47 @@ class Endpoint:
         self.bytes_in += len(data)
         self._in.push(data, lambda d: self._parse(d, address))
 
-    def _parse(self, data: bytes, address: Any) -> None:
+    def _parser(self, address: Any) -> mavlink.MAVLink:
         parser = self._parsers.get(address)
-        if parser is None:
-            parser = self._parsers[address] = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-            if self.signing_key is not None:
-                parser.signing.secret_key = self.signing_key
-                parser.signing.timestamp = signing_now()
+        if parser is not None:
+            self._parsers.move_to_end(address)
+            return parser
+        parser = self._parsers[address] = SigningCodec(None)
+        parser.robust_parsing = True
+        if self.signing_key is not None:
+            # One signing state per link: a replay from another address is still a replay.
+            parser.signing = self.encoder.signing
+        if len(self._parsers) > MAX_PARSERS:
+            self._parsers.popitem(last=False)
+        return parser
+
+    def _parse(self, data: bytes, address: Any) -> None:
+        parser = self._parser(address)
         try:
             messages = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input: drop it, keep going
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            return
+            messages = []
+            parser.buf, parser.buf_index = bytearray(), 0
+        if self.datagram:
+            parser.buf, parser.buf_index = bytearray(), 0
+            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
         peer = Peer(self, address)
         for msg in messages:
-            if msg.get_type() not in ("BAD_DATA", "UNKNOWN"):
-                self.on_message(msg, peer)
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                if getattr(msg, "reason", "") == "Invalid signature":
+                    self.rejected_frames += 1
+                    if self.on_rejected is not None:
+                        self.on_rejected(self)
+                continue
+            if kind == "UNKNOWN" or kind.startswith("UNKNOWN_"):
+                continue
+            self._adopt(address)
+            self.accepted[address] += 1
+            self.on_message(msg, peer)
+
+    def _adopt(self, address: Any) -> None:
+        """A valid (and, with a key, correctly signed) frame came from `address`."""
 
     def _forget(self, address: Any) -> None:
         self._parsers.pop(address, None)
@@ -205,8 +302,10 @@ class _Datagrams(asyncio.DatagramProtocol):
 
 
 class UdpEndpoint(Endpoint):
-    """udpin: bind and answer every sender. udpout: send to a ground station's port (and
-    answer whoever replies to our ephemeral port)."""
+    """udpin: bind and answer every sender of a valid frame. udpout: send to a ground
+    station's port (and answer whoever sends valid frames to our ephemeral port)."""
+
+    datagram = True
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -227,9 +326,16 @@ class UdpEndpoint(Endpoint):
             self.port = self._transport.get_extra_info("sockname")[1]
 
     def _datagram(self, data: bytes, addr: Any) -> None:
-        if addr not in self.peers:
-            self.peers[addr] = None
         self._received(data, addr)
+
+    def _adopt(self, address: Any) -> None:
+        # Only now: stray datagrams must not make their sender a peer (real PX4 SITL takes
+        # the last sender of anything as its partner and stops talking to its ground station).
+        if address not in self.peers:
+            self.peers[address] = None
+            if len(self.peers) > MAX_PARSERS:
+                fixed = (self.host, self.port) if self.scheme == "udpout" else None
+                del self.peers[next(a for a in self.peers if a != fixed)]
 
     def _targets(self) -> list[Any]:
         return list(self.peers)
@@ -305,6 +411,7 @@ class MemoryEndpoint(Endpoint):
     Frames go out through `to_gcs` on the next loop iteration, in order."""
 
     ADDRESS = "memory"
+    datagram = True
 
     def __init__(self, *args: Any, to_gcs: Callable[[bytes], None], **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

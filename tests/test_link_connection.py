@@ -296,15 +296,18 @@ def test_tcp_vehicle_restart_reconnects_and_link_comes_back() -> None:
     in_wall_time(scenario())
 
 
-def test_from_settings_uses_the_mission_link_section() -> None:
+def test_from_settings_uses_the_mission_link_section(tmp_path) -> None:
     from gcs_planner.mission.model import LinkSettings
 
+    key_file = tmp_path / "key"
+    key_file.write_text("ab" * 32 + "\n")
+    key_file.chmod(0o600)
     settings = LinkSettings(
         url="udpin://127.0.0.1:0",
         system_id=250,
         component_id=191,
         heartbeat_interval_s=1.0,
-        signing_key_hex="ab" * 32,
+        signing_key_file=key_file,
     )
     clock = VehicleClock(20)
     conn = MavlinkConnection.from_settings(settings, clock=clock)

@@ -34,7 +34,7 @@ async def udp_socket() -> tuple[asyncio.DatagramTransport, Datagrams, int]:
     return transport, protocol, transport.get_extra_info("sockname")[1]
 
 
-def test_udpin_round_trip_replies_to_the_latest_sender() -> None:
+def test_udpin_round_trip_replies_to_the_latest_adopted_sender() -> None:
     async def scenario() -> None:
         link = make_transport("udpin://127.0.0.1:0")
         await link.open()
@@ -45,11 +45,14 @@ def test_udpin_round_trip_replies_to_the_latest_sender() -> None:
         first, first_in, first_port = await udp_socket()
         first.sendto(b"hello", ("127.0.0.1", port))
         assert await link.receive() == b"hello"
+        assert not link.connected  # not a peer until the connection found a valid frame in it
+        link.adopt_sender()
         link.send(b"back")
         assert (await first_in.queue.get()) == (b"back", ("127.0.0.1", port))
         second, second_in, _ = await udp_socket()
         second.sendto(b"me now", ("127.0.0.1", port))
         assert await link.receive() == b"me now"
+        link.adopt_sender()
         link.send(b"to second")
         assert (await second_in.queue.get())[0] == b"to second"
         assert first_in.queue.empty()

@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated time runs S times faster than wall time: the built-in "
                              "SITL is started so, and heartbeats and timeouts scale for an "
                              "external simulator run so (default 1)")
+    parser.add_argument("--signing-key-file", type=Path, metavar="FILE",
+                        help="MAVLink 2 signing: the 32-byte key in FILE (64 hex digits or 32 "
+                             "raw bytes, readable by its owner only); the built-in SITL gets "
+                             "the same key (default: link.signing_key_file)")
     parser.add_argument("--mqtt", metavar="URL", help="mirror telemetry/status to this broker")
     parser.add_argument("--web", type=listen_address, metavar="HOST:PORT",
                         help="serve a live view of the flight there, e.g. 127.0.0.1:8080")
@@ -55,12 +59,17 @@ def run(args: argparse.Namespace) -> int:
     check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
                   {"--report": args.report}, force=args.force, directories=("--report",))
     link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),
-                              ("backend", args.backend), ("flavor", args.flavor)) if v}
+                              ("backend", args.backend), ("flavor", args.flavor),
+                              ("signing_key_file", args.signing_key_file)) if v}
     overrides: dict = {"link": link} if link else {}
     if args.mqtt:
         overrides["mqtt"] = {"url": args.mqtt}
     if overrides:
         mission = mission.with_overrides(**overrides)
+    if mission.link.signing_key_file is not None:
+        from ..link.connection import read_signing_key
+
+        read_signing_key(mission.link.signing_key_file)  # refuse a bad key before planning
     if not (math.isfinite(args.speedup) and args.speedup > 0):
         raise MissionError(f"--speedup {args.speedup:g}: expected a positive number")
     world = load_world(mission)

@@ -24,6 +24,7 @@ from ..core.timing import time_parameterize
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
+from ..link.watch import ForeignCommandWatch
 from ..missionplan import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m, plan_mission_items
 from ..planning import PlanResult, plan_path
 from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
@@ -110,8 +111,14 @@ class FlightSequencer:
     # --- status -------------------------------------------------------------------------------
 
     def status(self, phase: str, progress: float = 0.0, error: str | None = None) -> None:
+        self._phase = (phase, progress)
         if self.channel is not None:
             self.channel.publish_status(phase, progress, error)
+
+    def _warn(self, text: str) -> None:
+        """Another system seems to command the vehicle: say so (stdout and status)."""
+        self.say(f"WARNING: {text}")
+        self.status(*getattr(self, "_phase", ("connect", 0.0)), error=f"warning: {text}")
 
     def _plan_progress(self, stage: str, fraction: float) -> None:
         self.status("plan", fraction)
@@ -162,6 +169,8 @@ class FlightSequencer:
         self.status("connect")
         async with self._backend() as backend:
             backend.state.listeners.append(self.recorder)
+            if getattr(backend, "conn", None) is not None:  # our link (MAVSDK hides its own)
+                ForeignCommandWatch(backend.conn, self._warn)
             if self.channel is not None:
                 backend.state.listeners.append(self._publish_telemetry)
             try:

@@ -58,6 +58,8 @@ def sitl_arguments(mission: Mission, options: FlyOptions, clock: VehicleClock) -
     """The built-in SITL's command line (a child process's, or parsed for one in process)."""
     args = ["--flavor", mission.link.flavor, "--speedup", f"{clock.speedup:g}",
             "--seed", str(options.seed or 0), *options.sitl_args]
+    if mission.link.signing_key_file is not None:  # the stub reads the same key file
+        args += ["--signing-key-file", str(mission.link.signing_key_file)]
     return args + ([] if mission.source is None else ["--mission", str(mission.source)])
 
 

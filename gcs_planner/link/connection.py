@@ -19,6 +19,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
+import os
+import stat
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -26,9 +29,9 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..errors import LinkError
+from ..errors import LinkError, MissionError
 from .clock import PERIOD_FLOOR_S, VehicleClock
-from .framing import FrameParser
+from .framing import FrameParser, SigningCodec
 from .transport import Transport, make_transport
 from .urls import parse_url
 
@@ -49,6 +52,41 @@ _STATUSTEXT_KEPT = 200
 REFUSED_FOR_S = 5.0
 """A TCP vehicle refusing connections this long (loop s) is not there: say so at once."""
 REFUSED_CHECK_S = 0.25
+MODE_COMMANDS = frozenset({
+    mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START,
+    mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_PAUSE_CONTINUE,
+    mavlink.MAV_CMD_NAV_TAKEOFF})
+"""Commands after which the autopilot picks its modes itself (see `requested_mode`)."""
+
+
+def read_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """The 32-byte MAVLink signing key in the file (64 hex digits, or 32 raw bytes).
+    MissionError (exit 2) unless it exists, is private to its owner (no group or other
+    permission bits) and holds a key; the message never shows the file's content.
+    (sitl_stub.transport.read_key_file is the stub's twin: the stub imports nothing of ours.)"""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block us
+    except OSError as exc:
+        raise MissionError(f"signing key file {path}: {exc.strerror}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise MissionError(f"signing key file {path}: not a regular file")
+        if mode & 0o077:
+            raise MissionError(f"signing key file {path}: group or others may read it (mode "
+                               f"{stat.S_IMODE(mode):03o}); make it private: chmod 600 {path}")
+        data = os.read(fd, 4096)
+    finally:
+        os.close(fd)
+    if len(data) == 32:
+        return data
+    try:
+        key = bytes.fromhex(data.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise MissionError(f"signing key file {path}: expected 64 hex digits or 32 raw bytes")
+    return key
 
 
 async def cancel_tasks(*tasks: asyncio.Task | None) -> None:
@@ -168,7 +206,6 @@ class MavlinkConnection:
         heartbeat_timeout_s: float = 3.0,
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
-        accept_unsigned: bool = False,
         target_system: int | None = None,
         target_component: int | None = None,
     ) -> None:
@@ -200,18 +237,20 @@ class MavlinkConnection:
         self.link_lost = asyncio.Event()
         """Set once heartbeats stopped for heartbeat_timeout_s (cleared when they resume)."""
         self.transport: Transport | None = transport
-        self.codec = mavlink.MAVLink(_TransportWriter(self), system_id, component_id)
+        self.codec = SigningCodec(_TransportWriter(self), system_id, component_id)
         self._signing = signing_key is not None
-        if signing_key is not None:
+        if signing_key is not None:  # then unsigned and badly signed input is dropped
             if len(signing_key) != 32:
                 raise LinkError(f"MAVLink signing key must be 32 bytes, got {len(signing_key)}")
             signing = self.codec.signing
             signing.secret_key = bytes(signing_key)
             signing.sign_outgoing = True
             signing.link_id = signing_link_id
-            signing.allow_unsigned_callback = (
-                (lambda _mav, _msg_id: True) if accept_unsigned else None
-            )
+        self.last_command_t = -math.inf
+        """Loop time of the last command (COMMAND_LONG/INT, SET_MODE) we sent."""
+        self.requested_mode: int | None = None
+        """custom_mode we last asked for, until a command lets the autopilot choose its modes
+        (take-off, land, RTL, mission start...): leaving it unasked is someone else's doing."""
         self._parser = FrameParser(self.codec)
         self._listeners: dict[str | None, list[Callable[[Message], None]]] = {}
         self._subscriptions: dict[str | None, set[Subscription]] = {}
@@ -237,7 +276,8 @@ class MavlinkConnection:
         url = url or settings.url
         if url is None and transport is None:
             raise LinkError("no link URL: set link.url or pass --connect")
-        key = bytes.fromhex(settings.signing_key_hex) if settings.signing_key_hex else None
+        key_file = settings.signing_key_file
+        key = None if key_file is None else read_signing_key(key_file)
         return cls(
             url,
             transport=transport,
@@ -247,7 +287,6 @@ class MavlinkConnection:
             heartbeat_interval_s=settings.heartbeat_interval_s,
             heartbeat_timeout_s=settings.heartbeat_timeout_s,
             signing_key=key,
-            accept_unsigned=settings.accept_unsigned,
         )
 
     # --- lifecycle -------------------------------------------------------------------------
@@ -311,7 +350,22 @@ class MavlinkConnection:
             # Keep the signing clock near wall time so a peer that restarts accepts our stream.
             now = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
             self.codec.signing.timestamp = max(self.codec.signing.timestamp, now)
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
+            self._note_command(msg, kind)
         self.codec.send(msg)
+
+    def _note_command(self, msg: Message, kind: str) -> None:
+        self.last_command_t = self.clock.now()
+        if kind == "SET_MODE":
+            self.requested_mode = msg.custom_mode
+        elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+            main, sub = (int(p) if math.isfinite(p) else 0 for p in (msg.param2, msg.param3))
+            self.requested_mode = (
+                (main & 0xFF) << 16 | (sub & 0xFF) << 24 if self.flavor == PX4 else main
+            )
+        elif msg.command in MODE_COMMANDS:
+            self.requested_mode = None
 
     # --- receiving -------------------------------------------------------------------------
 
@@ -431,7 +485,12 @@ class MavlinkConnection:
                 chunk = await self.transport.receive()
             except LinkError:
                 return
-            for msg in self._parser.feed(chunk, datagram):
+            messages = self._parser.feed(chunk, datagram)
+            if any(self.is_from_target(msg) for msg in messages):
+                # udpin replies go to the vehicle's address, never to a sender of garbage,
+                # of badly signed frames or of other systems' frames.
+                self.transport.adopt_sender()
+            for msg in messages:
                 self._dispatch(msg)
 
     async def _heartbeat_loop(self) -> None:

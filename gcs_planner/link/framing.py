@@ -7,6 +7,7 @@ the dialect (so its CRC cannot be checked), costs only its first byte; decoding 
 
 from __future__ import annotations
 
+import hashlib
 import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -15,6 +16,32 @@ _V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 _MAX_BUFFER = 1 << 16
+NEW_STREAM_MAX_AGE_S = 60
+"""A new signed stream is accepted if its timestamp is at most this far behind ours."""
+
+
+class SigningCodec(mavlink.MAVLink):
+    """pymavlink's codec with the signature checked before the stream's timestamp is kept:
+    pymavlink keeps it first, so one forged frame with a far-future timestamp made every later
+    genuine frame of that (link, system, component) stream look like a replay. (The stub has
+    the same fix in sitl_stub.transport: it imports nothing from gcs_planner.)"""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()
+        if digest[:6] != bytes(msgbuf[-6:]):
+            return False
+        low, high = struct.unpack("<IH", msgbuf[-12:-6])
+        timestamp = low + (high << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # a replay
+        if last is None and timestamp + NEW_STREAM_MAX_AGE_S * 100_000 < signing.timestamp:
+            return False  # a new stream must be recent
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
 
 
 def _crc_ok(frame: bytearray, signature_len: int, crc_extra: int) -> bool:

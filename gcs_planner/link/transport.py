@@ -1,6 +1,7 @@
 """Asyncio byte transports behind one small interface: `send(bytes)`, `await receive()`, `close()`.
 
-UDP (udpin binds and replies to whoever talked last; udpout sends to a fixed peer), TCP (tcpout
+UDP (udpin binds and replies to the sender of the last valid frame from the vehicle, as the
+connection tells it with `adopt_sender`; udpout sends to a fixed peer), TCP (tcpout
 connects and reconnects with backoff; tcpin listens and serves the latest client) and serial
 (POSIX termios, reopened with backoff when the device goes away). `send` never blocks: it drops
 the bytes when there is no peer or the peer does not drain them; MAVLink tolerates loss.
@@ -46,7 +47,9 @@ class Transport:
         self.dropped_rx = 0
         self.refused_since: float | None = None
         """Loop time since when every connection attempt was refused (nothing listens)."""
-        self._inbox: deque[bytes] = deque()
+        self._inbox: deque[tuple[bytes, object]] = deque()
+        self._sender: object = None
+        """Where the chunk `receive` returned last came from (a UDP address, else None)."""
         self._waiter: asyncio.Future[None] | None = None
         self._closed = False
         self._lost: asyncio.Future[None] | None = None
@@ -78,7 +81,12 @@ class Transport:
                 await self._waiter
             finally:
                 self._waiter = None
-        return self._inbox.popleft()
+        data, self._sender = self._inbox.popleft()
+        return data
+
+    def adopt_sender(self) -> None:
+        """The chunk `receive` returned last held a valid frame from the vehicle: udpin
+        replies go to its sender from now on (no-op for other transports)."""
 
     def close(self) -> None:
         self._closed = True
@@ -87,8 +95,8 @@ class Transport:
         self._set_lost()
         self._wake()
 
-    def _deliver(self, data: bytes) -> None:
-        self._inbox.append(bytes(data))
+    def _deliver(self, data: bytes, sender: object = None) -> None:
+        self._inbox.append((bytes(data), sender))
         if len(self._inbox) > _INBOX_CHUNKS:
             self._inbox.popleft()
             self.dropped_rx += 1
@@ -192,9 +200,13 @@ class UdpTransport(Transport):
         return self._transport.get_extra_info("sockname")[:2]
 
     def _on_datagram(self, data: bytes, addr: tuple) -> None:
-        if self.url.scheme == "udpin":
-            self._peer = addr
-        self._deliver(data)
+        self._deliver(data, addr)
+
+    def adopt_sender(self) -> None:
+        # Not on arrival: a stray datagram must not take the vehicle's place (real PX4 SITL
+        # makes the last sender of anything its partner and never talks to its GCS again).
+        if self.url.scheme == "udpin" and self._sender is not None:
+            self._peer = self._sender  # type: ignore[assignment]
 
     def send(self, data: bytes) -> None:
         if self._transport is None or self._peer is None or self._transport.is_closing():

@@ -188,10 +188,11 @@ class LinkSettings(Section):
     """Our MAVLink system id (ground stations use 255 by convention)."""
     component_id: Annotated[int, Field(ge=0, le=255)] = 190
     """Our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER, a ground station)."""
-    signing_key_hex: str | None = None
-    """MAVLink 2 signing secret as 64 hex digits (32 bytes); None: unsigned link."""
-    accept_unsigned: bool = False
-    """With a signing key, still accept unsigned frames from the vehicle."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing: file holding the 32-byte key (64 hex digits or 32 raw bytes),
+    readable by its owner only (relative to the mission file; `fly --signing-key-file`
+    overrides). Everything sent is signed; unsigned or badly signed input is dropped. The key
+    itself never goes in a mission file or on a command line. None: unsigned link."""
     mission_timeout_s: Positive = 1.5
     """Mission protocol: wait per step before resending (MAVLink guide default 1.5 s)."""
     mission_retries: Annotated[int, Field(ge=0)] = 5
@@ -201,17 +202,12 @@ class LinkSettings(Section):
     setpoint_rate_hz: Annotated[float, Field(ge=10)] = 20.0
     """Offboard setpoint re-send rate in vehicle time (PX4 fails safe under 2 Hz)."""
 
-    @field_validator("signing_key_hex")
-    @classmethod
-    def _signing_key_is_32_bytes(cls, value: str | None) -> str | None:
-        if value is not None:
-            try:
-                key = bytes.fromhex(value)
-            except ValueError:
-                raise ValueError("must be hexadecimal digits") from None
-            if len(key) != 32:
-                raise ValueError(f"must be 64 hex digits (32 bytes), got {len(value)}")
-        return value
+    @model_validator(mode="after")
+    def _signing_needs_our_link(self) -> "LinkSettings":
+        if self.signing_key_file is not None and self.backend != "pymavlink":
+            raise ValueError("signing_key_file: MAVLink signing needs backend pymavlink "
+                             "(MAVSDK's Python API cannot sign)")
+        return self
 
 
 MQTT_DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
@@ -439,6 +435,10 @@ def load_mission(path: str | Path) -> Mission:
     if isinstance(data.get("map"), dict) and isinstance(data["map"].get("image"), str):
         image = Path(data["map"]["image"])
         data["map"]["image"] = image if image.is_absolute() else (path.parent / image)
+    link = data.get("link")
+    if isinstance(link, dict) and isinstance(link.get("signing_key_file"), str):
+        key_file = Path(link["signing_key_file"])
+        link["signing_key_file"] = key_file if key_file.is_absolute() else path.parent / key_file
     data.setdefault("name", path.stem)
     try:
         mission = Mission.model_validate(data)
