@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot import Autopilot
 from .core import AutopilotSettings
-from .transport import Endpoint, FaultSettings, MemoryEndpoint, Peer, make_endpoint, parse_url
+from .transport import (Endpoint, FaultSettings, MemoryEndpoint, Peer, make_endpoint, parse_url,
+                        signing_state)
 from .vehicle import VehicleParams, battery_remaining, with_limits
 from .world import DEFAULT_HOME, FLAT, SitlError, load_mission_world
 
@@ -169,6 +170,7 @@ class Sitl:
         self._task: asyncio.Task | None = None
         self._log: CsvLog | None = None
         self._rejected_told_t: float | None = None
+        self._signing = signing_state(config.signing_key)
 
     # -- state for assertions ----------------------------------------------------------
     @property
@@ -208,7 +210,7 @@ class Sitl:
         `urls=()` and a VirtualTimeLoop, a GCS and the stub fly on virtual time."""
         c = self.config
         endpoint = MemoryEndpoint(f"memory://{name}", c.system_id, c.faults, c.seed,
-                                  1.0 / c.speedup, self._on_message, c.signing_key,
+                                  1.0 / c.speedup, self._on_message, self._signing,
                                   to_gcs=to_gcs)
         endpoint.on_rejected = self._on_rejected
         self.endpoints.append(endpoint)
@@ -221,7 +223,7 @@ class Sitl:
             for url in self.config.urls:
                 endpoint = make_endpoint(url, self.config.system_id, self.config.faults,
                                          self.config.seed, scale, self._on_message,
-                                         self.config.signing_key)
+                                         self._signing)
                 endpoint.on_rejected = self._on_rejected
                 await endpoint.start()
                 self.endpoints.append(endpoint)

@@ -13,6 +13,7 @@ import os
 import random
 import socket
 import stat
+import string
 import struct
 import time
 from collections import Counter, OrderedDict
@@ -133,6 +134,9 @@ def read_key_file(path: Path) -> bytes:
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block us
     except OSError as exc:
+        if len(str(path)) == 64 and all(c in string.hexdigits for c in str(path)):
+            raise SitlError("signing key file: that is a key, not a file name; keep the key in a "
+                            "file only its owner may read") from None  # and never echo it
         raise SitlError(f"signing key file {path}: {exc.strerror}") from None
     try:
         mode = os.fstat(fd).st_mode
@@ -153,6 +157,17 @@ def read_key_file(path: Path) -> bytes:
     if len(key) != 32:
         raise SitlError(f"signing key file {path}: expected 64 hex digits or 32 raw bytes")
     return key
+
+
+def signing_state(key: bytes | None) -> mavlink.MAVLinkSigning | None:
+    """The signing state all links of one vehicle share (as ArduPilot shares its streams):
+    a frame replayed on another link, or from another address, is still a replay."""
+    if key is None:
+        return None
+    signing = mavlink.MAVLinkSigning()
+    signing.secret_key, signing.sign_outgoing, signing.link_id = key, True, 1
+    signing.timestamp = signing_now()
+    return signing
 
 
 class SigningCodec(mavlink.MAVLink):
@@ -189,17 +204,15 @@ class Endpoint:
 
     def __init__(self, url: str, system_id: int, faults: FaultSettings, seed: int,
                  time_scale: float, on_message: Callable[[Any, Peer], None],
-                 signing_key: bytes | None = None) -> None:
+                 signing: mavlink.MAVLinkSigning | None = None) -> None:
         self.url = url
         self.scheme, self.host, self.port = parse_url(url)
         self.encoder = SigningCodec(None, srcSystem=system_id,
                                     srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
-        self.signing_key = signing_key
-        if signing_key is not None:
-            self.encoder.signing.secret_key = signing_key
-            self.encoder.signing.sign_outgoing = True
-            self.encoder.signing.link_id = 1
-            self.encoder.signing.timestamp = signing_now()
+        self.signing = signing
+        """With signing (see `signing_state`): sign all we send, take only good signatures."""
+        if signing is not None:
+            self.encoder.signing = signing
         self.on_message = on_message
         self.on_rejected: Callable[["Endpoint"], None] | None = None
         self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
@@ -221,8 +234,8 @@ class Endpoint:
         targets = self._targets() if peer is None else [peer.address]
         if not targets:
             return
-        if self.signing_key is not None:
-            self.encoder.signing.timestamp = max(self.encoder.signing.timestamp, signing_now())
+        if self.signing is not None:
+            self.signing.timestamp = max(self.signing.timestamp, signing_now())
         data = msg.pack(self.encoder)
         for address in targets:
             self._out.push(data, lambda d, a=address: self._write(d, a))
@@ -238,9 +251,8 @@ class Endpoint:
             return parser
         parser = self._parsers[address] = SigningCodec(None)
         parser.robust_parsing = True
-        if self.signing_key is not None:
-            # One signing state per link: a replay from another address is still a replay.
-            parser.signing = self.encoder.signing
+        if self.signing is not None:
+            parser.signing = self.signing
         if len(self._parsers) > MAX_PARSERS:
             self._parsers.popitem(last=False)
         return parser
@@ -443,7 +455,7 @@ class MemoryEndpoint(Endpoint):
 
 def make_endpoint(url: str, system_id: int, faults: FaultSettings, seed: int,
                   time_scale: float, on_message: Callable[[Any, Peer], None],
-                  signing_key: bytes | None = None) -> Endpoint:
+                  signing: mavlink.MAVLinkSigning | None = None) -> Endpoint:
     scheme, _, _ = parse_url(url)
     cls = TcpServerEndpoint if scheme == "tcpin" else UdpEndpoint
-    return cls(url, system_id, faults, seed, time_scale, on_message, signing_key)
+    return cls(url, system_id, faults, seed, time_scale, on_message, signing)

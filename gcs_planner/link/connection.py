@@ -22,6 +22,7 @@ import logging
 import math
 import os
 import stat
+import string
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -67,6 +68,9 @@ def read_signing_key(path: str | os.PathLike[str]) -> bytes:
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block us
     except OSError as exc:
+        if len(str(path)) == 64 and all(c in string.hexdigits for c in str(path)):
+            raise MissionError("signing key file: that is a key, not a file name; keep the key in a "
+                            "file only its owner may read") from None  # and never echo it
         raise MissionError(f"signing key file {path}: {exc.strerror}") from None
     try:
         mode = os.fstat(fd).st_mode

@@ -1,0 +1,409 @@
+"""Hostile and absurd frames (issue 11): what an intruder on the vehicle's link can and cannot do.
+
+Without signing, the stub refuses the absurd (a MISSION_COUNT beyond its capacity, NaN or
+absurd setpoints and parameter values), an abandoned upload times out and does not block the
+next, garbage never makes its sender a peer (stub and the agent's udpin), and the agent warns
+when another system commands the vehicle. With signing, nothing from the intruder is obeyed
+and a flight meets its usual figures (e2e over real UDP, the intruder on the same port).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import MISSIONS
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from gcs_planner.errors import GcsPlannerError
+from gcs_planner.link import (MavlinkConnection, MissionItem, MissionTransferError, arm,
+                              get_param, set_mode, upload_mission)
+from gcs_planner.link.clock import run_virtual
+from gcs_planner.link.transport import MemoryTransport
+from gcs_planner.link.watch import ForeignCommandWatch
+from sitl_stub import Sitl, SitlConfig
+from sitl_stub.mission import CAPACITY
+
+pytestmark = pytest.mark.timeout(120)
+NAN, INF = math.nan, math.inf
+PARAM = {"px4": "MPC_XY_VEL_MAX", "ardupilot": "WPNAV_SPEED"}
+"""A parameter of each flavor an intruder tries to set to inf."""
+LAND_MODE = {"px4": (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 6),
+             "ardupilot": (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 9, 0)}
+
+
+def hostile_messages(target: int, flavor: str) -> list[Any]:
+    """The issue's hostile frames: force-arm, MISSION_COUNT 65535, NaN / 1e30 setpoints,
+    PARAM_SET inf and NaN, DO_SET_MODE (land), MISSION_CLEAR_ALL."""
+    comp = M.MAV_COMP_ID_AUTOPILOT1
+    positions_only = 0b110111111000
+    velocities_only = 0b110111000111
+    return [
+        M.MAVLink_command_long_message(target, comp, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                       1, 21196, 0, 0, 0, 0, 0),
+        M.MAVLink_mission_count_message(target, comp, 65535, M.MAV_MISSION_TYPE_MISSION),
+        M.MAVLink_set_position_target_local_ned_message(
+            0, target, comp, M.MAV_FRAME_LOCAL_NED, positions_only, NAN, NAN, NAN,
+            0, 0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_set_position_target_local_ned_message(
+            0, target, comp, M.MAV_FRAME_LOCAL_NED, velocities_only, 0, 0, 0,
+            1e30, -1e30, 1e30, 0, 0, 0, 0, 0),
+        M.MAVLink_set_position_target_global_int_message(
+            0, target, comp, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, positions_only,
+            int(-0.3 * 1e7), int(-78.4 * 1e7), NAN, 0, 0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_param_set_message(target, comp, PARAM[flavor].encode(), INF,
+                                    M.MAV_PARAM_TYPE_REAL32),
+        M.MAVLink_param_set_message(target, comp, PARAM[flavor].encode(), NAN,
+                                    M.MAV_PARAM_TYPE_REAL32),
+        M.MAVLink_command_long_message(target, comp, M.MAV_CMD_DO_SET_MODE, 0,
+                                       *LAND_MODE[flavor], 0, 0, 0, 0),
+        M.MAVLink_mission_clear_all_message(target, comp, M.MAV_MISSION_TYPE_MISSION),
+    ]
+
+
+class HostileSender:
+    """Packs the hostile messages with a codec (its ids, its key or none) and feeds them to
+    `feed` (a memory link's input, or a UDP socket's sendto)."""
+
+    def __init__(self, feed: Callable[[bytes], None], target: int, flavor: str) -> None:
+        self.feed = feed
+        self.messages = hostile_messages(target, flavor)
+
+    def sent_frames(self, codec: M.MAVLink) -> list[bytes]:
+        return [bytes(msg.pack(codec)) for msg in self.messages]
+
+    def send_all(self, codec: M.MAVLink) -> int:
+        frames = self.sent_frames(codec)
+        for frame in frames:
+            self.feed(frame)
+        return len(frames)
+
+
+def _frames(data: list[bytes]) -> list[Any]:
+    parser = M.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    for chunk in data:
+        out += [m for m in parser.parse_buffer(chunk) or [] if m.get_type() != "BAD_DATA"]
+    return out
+
+
+async def _memory_pair(config: SitlConfig) -> tuple[Sitl, MavlinkConnection, Callable, list]:
+    """A stub, our connection to it in memory, and an intruder's memory link into it (its
+    input, and the list of frames the stub sent it)."""
+    sitl = Sitl(config)
+    transport = MemoryTransport(name="sitl")
+    transport.to_peer = sitl.attach_memory_link(transport.feed)
+    heard: list[bytes] = []
+    intruder = sitl.attach_memory_link(heard.append, name="intruder")
+    return sitl, MavlinkConnection(transport=transport), intruder, heard
+
+
+# --- without signing: the absurd is refused --------------------------------------------------
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_unsigned_absurd_frames_are_refused_and_the_mission_stays(flavor: str) -> None:
+    items = [MissionItem(seq=i, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                         command=M.MAV_CMD_NAV_WAYPOINT, x=int((-0.31 + 1e-4 * i) * 1e7),
+                         y=int(-78.44 * 1e7), z=10.0) for i in range(4)]
+
+    async def scenario() -> dict:
+        sitl, conn, intruder, heard = await _memory_pair(
+            SitlConfig(urls=(), flavor=flavor, speedup=10.0))
+        codec = M.MAVLink(None, 66, 1)
+        async with sitl, conn:
+            await conn.wait_heartbeat(5)
+            await upload_mission(conn, items)
+            stored = list(sitl.autopilot.missions.items())
+            param_before = sitl.autopilot.params[PARAM[flavor]]
+            for msg in hostile_messages(1, flavor)[1:7]:  # the absurd ones
+                intruder(msg.pack(codec))
+            too_big = M.MAVLink_mission_count_message(1, 1, CAPACITY + 1, 0)
+            intruder(too_big.pack(codec))
+            out_of_range = M.MAVLink_param_set_message(1, 1, PARAM[flavor].encode(), 1e9,
+                                                       M.MAV_PARAM_TYPE_REAL32)
+            intruder(out_of_range.pack(codec))
+            await asyncio.sleep(0.5)
+            replies = _frames(heard)
+            # Our own upload right after: not blocked by the refused COUNTs.
+            await upload_mission(conn, items)
+            return {
+                "acks": [m.type for m in replies if m.get_type() == "MISSION_ACK"],
+                "requests": [m for m in replies if m.get_type().startswith("MISSION_REQUEST")],
+                "param_echo": [m.param_value for m in replies if m.get_type() == "PARAM_VALUE"
+                               and m.param_id == PARAM[flavor]],
+                "param": (param_before, sitl.autopilot.params[PARAM[flavor]]),
+                "stored_same": list(sitl.autopilot.missions.items()) == stored,
+                "refused_setpoints": sitl.autopilot.handlers.refused_setpoints,
+                "position": sitl.position_enu,
+            }
+
+    r = run_virtual(scenario())
+    assert r["acks"] == [M.MAV_MISSION_NO_SPACE] * 2 and not r["requests"]
+    before, after = r["param"]
+    assert before == after and len(r["param_echo"]) == 3, r["param_echo"]
+    assert all(np.float32(v) == np.float32(before) for v in r["param_echo"])
+    assert r["stored_same"]
+    if flavor == "px4":  # PX4 takes setpoints in any mode; ArduPilot outside GUIDED ignores them
+        assert r["refused_setpoints"] == 3
+    assert np.all(np.isfinite(r["position"]))
+
+
+def test_an_abandoned_upload_times_out_and_a_new_count_restarts_it() -> None:
+    items = [MissionItem(seq=i, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                         command=M.MAV_CMD_NAV_WAYPOINT, x=int(-0.31e7) + i, y=int(-78.44e7),
+                         z=10.0) for i in range(3)]
+
+    async def scenario() -> dict:
+        sitl, conn, intruder, heard = await _memory_pair(
+            SitlConfig(urls=(), flavor="px4", speedup=10.0))
+        other = M.MAVLink(None, 66, 1)
+        async with sitl, conn:
+            await conn.wait_heartbeat(5)
+            loop = asyncio.get_running_loop()
+            intruder(M.MAVLink_mission_count_message(1, 1, 5, 0).pack(other))  # then silence
+            started = loop.time()
+            with pytest.raises(MissionTransferError, match="DENIED"):
+                await upload_mission(conn, items)  # one transfer at a time
+            while sitl.autopilot.missions.uploading:
+                await asyncio.sleep(0.05)
+            abandoned_after = (loop.time() - started) * sitl.config.speedup
+            cancelled = [m for m in _frames(heard) if m.get_type() == "MISSION_ACK"]
+            await upload_mission(conn, items)  # now free
+            ok = len(sitl.autopilot.missions.items()) == 3
+            # The same sender's new COUNT restarts its transfer from seq 0.
+            heard.clear()
+            intruder(M.MAVLink_mission_count_message(1, 1, 5, 0).pack(other))
+            await asyncio.sleep(0.05)
+            item = M.MAVLink_mission_item_int_message(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0,
+                                                      int(-0.31e7), int(-78.44e7), 5.0, 0)
+            intruder(item.pack(other))
+            await asyncio.sleep(0.05)
+            intruder(M.MAVLink_mission_count_message(1, 1, 2, 0).pack(other))
+            await asyncio.sleep(0.05)
+            requested = [m.seq for m in _frames(heard) if m.get_type().startswith(
+                "MISSION_REQUEST")]
+            return {"abandoned_after": abandoned_after, "cancelled": cancelled, "ok": ok,
+                    "requested": requested}
+
+    r = run_virtual(scenario())
+    assert 8.0 <= r["abandoned_after"] <= 10.0, r  # 1.5 s x (5 retries + 1), MAVLink guide
+    assert [m.type for m in r["cancelled"]] == [M.MAV_MISSION_OPERATION_CANCELLED]
+    assert r["ok"]
+    assert r["requested"][:3] == [0, 1, 0], r["requested"]
+
+
+def test_the_agent_warns_when_another_system_commands_the_vehicle() -> None:
+    async def scenario() -> tuple[list[str], str]:
+        sitl, conn, intruder, _ = await _memory_pair(
+            SitlConfig(urls=(), flavor="px4", speedup=10.0, estimator_delay_s=1.0))
+        other = M.MAVLink(None, 66, 1)
+        warnings: list[str] = []
+        async with sitl, conn:
+            await conn.wait_heartbeat(5)
+            watch = ForeignCommandWatch(conn, warnings.append)
+            await asyncio.sleep(0.5)
+            intruder(hostile_messages(1, "px4")[0].pack(other))  # force-arm, not ours
+            await asyncio.sleep(0.5)
+            armed_by_intruder = list(warnings)
+            intruder(M.MAVLink_command_long_message(
+                1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0).pack(other))
+            await asyncio.sleep(0.5)
+            await arm(conn)
+            await set_mode(conn, "hold")  # ours: no warning
+            quiet = list(warnings)
+            await asyncio.sleep(0.5)  # past the grace after our last command
+            intruder(hostile_messages(1, "px4")[7].pack(other))  # DO_SET_MODE land
+            await asyncio.sleep(0.5)
+            watch.close()
+            return armed_by_intruder, quiet, warnings, sitl.mode
+
+    armed_by_intruder, quiet, warnings, mode = run_virtual(scenario())
+    assert len(armed_by_intruder) == 1 and "armed without a command from us" in \
+        armed_by_intruder[0]
+    assert quiet == armed_by_intruder  # our own arming and mode change raised nothing
+    assert mode == "AUTO.LAND"  # without signing the intruder's command is obeyed ...
+    assert "left AUTO.LOITER for AUTO.LAND without a command from us" in warnings[-1]  # ... seen
+
+
+# --- garbage never makes its sender a peer ---------------------------------------------------
+
+def _garbage(rng: np.random.Generator, valid: bytes) -> list[bytes]:
+    """Random bytes, truncated and bit-flipped copies of a valid frame (none with a good CRC)."""
+    out = [rng.integers(0, 256, int(n), dtype=np.uint8).tobytes()
+           for n in rng.integers(1, 300, 60)]
+    out += [valid[:n] for n in range(1, len(valid))]
+    for _ in range(60):
+        flipped = bytearray(valid)
+        bit = int(rng.integers(0, len(valid) * 8))
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        out.append(bytes(flipped))
+    return out
+
+
+def test_garbage_never_makes_its_sender_a_peer_of_the_stub_or_of_the_agent() -> None:
+    rng = np.random.default_rng(11)
+    valid = bytes(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(M.MAVLink(None, 255, 190)))
+
+    async def scenario() -> dict:
+        loop = asyncio.get_running_loop()
+        sitl = Sitl(SitlConfig(urls=("udpin://127.0.0.1:0",), flavor="px4", speedup=10.0))
+        async with sitl, MavlinkConnection("udpin://127.0.0.1:0") as conn:
+            stub_port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
+            junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            junk.bind(("127.0.0.1", 0))
+            junk.setblocking(False)
+            garbage = _garbage(rng, valid)
+            for chunk in garbage:  # to the stub
+                junk.sendto(chunk, ("127.0.0.1", stub_port))
+            # A vehicle talking to the agent's udpin: the stub itself, through a udpout.
+            agent_port = conn.local_address[1]
+            vehicle = Sitl(SitlConfig(urls=(f"udpout://127.0.0.1:{agent_port}",),
+                                      flavor="px4", speedup=10.0))
+            async with vehicle:
+                await conn.wait_heartbeat(5)
+                for chunk in garbage:  # to the agent
+                    junk.sendto(chunk, ("127.0.0.1", agent_port))
+                stranger = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, 12, 0, 0, 4, 3)
+                junk.sendto(stranger.pack(M.MAVLink(None, 66, 1)), ("127.0.0.1", agent_port))
+                await asyncio.sleep(0.5)
+                junk_heard = 0
+                while True:
+                    try:
+                        junk.recv(65536)
+                        junk_heard += 1
+                    except BlockingIOError:
+                        break
+                value, _ = await get_param(conn, "MPC_XY_VEL_MAX")  # the link still works
+            junk.close()
+            return {"stub_peers": list(sitl.endpoints[0].peers), "junk_heard": junk_heard,
+                    "param": value, "skipped": conn.stats["skipped_bytes"],
+                    "agent_peer": conn.transport.peer, "vehicle_port": vehicle.endpoints[0]
+                    ._transport.get_extra_info("sockname")[1]}
+
+    r = asyncio.run(scenario())
+    assert r["stub_peers"] == [] and r["junk_heard"] == 0, r
+    assert r["agent_peer"][1] == r["vehicle_port"]  # never the junk sender, nor system 66
+    assert r["param"] == 12.0 and r["skipped"] > 0
+
+
+# --- with signing: a flight over real UDP with an intruder on the same port ------------------
+
+class Intruder(threading.Thread):
+    """Sends the hostile frames, unsigned and wrongly signed (with our ids and its own), to the
+    vehicle's UDP port every `period_s` until stopped; counts what comes back to it."""
+
+    def __init__(self, port: int, flavor: str, key: bytes | None, period_s: float = 0.05) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(period_s)
+        self.address = self.sock.getsockname()
+        self.sender = HostileSender(lambda f: self.sock.sendto(f, ("127.0.0.1", port)), 1,
+                                    flavor)
+        self.codecs = [M.MAVLink(None, 255, 190), M.MAVLink(None, 66, 1)]
+        if key is not None:
+            for system, component in ((255, 190), (66, 1)):
+                codec = M.MAVLink(None, system, component)
+                codec.signing.secret_key, codec.signing.sign_outgoing = key, True
+                codec.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+                self.codecs.append(codec)
+        self.sent = 0
+        self.replies = 0
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            for codec in self.codecs:
+                self.sent += self.sender.send_all(codec)
+            try:
+                while self.sock.recv(65536):
+                    self.replies += 1
+            except (TimeoutError, socket.timeout, OSError):
+                pass
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(5)
+        self.sock.close()
+
+
+def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
+    from gcs_planner.flight import FlyOptions, fly
+    from gcs_planner.mission import load_mission
+    from gcs_planner.world import load_world
+    from sitl_stub import ThreadedSitl
+
+    key = os.urandom(32)
+    key_file = tmp_path / "key"
+    key_file.write_text(key.hex())
+    key_file.chmod(0o600)
+    env = "env3" if flavor == "px4" else "env2"
+    overrides = {"signing_key_file": str(key_file)} if signed else {}
+    world = load_world(load_mission(MISSIONS / f"{env}.yaml").with_overrides(link=overrides))
+    config = SitlConfig(urls=("udpin://127.0.0.1:0",), flavor=flavor, speedup=10.0,
+                        mission=MISSIONS / f"{env}.yaml", signing_key=key if signed else None)
+    lines: list[str] = []
+    with ThreadedSitl(config) as sitl:
+        port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
+        intruder = Intruder(port, flavor, os.urandom(32) if signed else None)
+
+        async def flight() -> Any:
+            task = asyncio.create_task(fly(world, FlyOptions(
+                connect=f"udpout://127.0.0.1:{port}", speedup=10.0), lines.append))
+            while not any("following the path" in line or "flying the mission" in line
+                          for line in lines):
+                if task.done():
+                    break
+                await asyncio.sleep(0.05)
+            intruder.start()  # mid-flight
+            try:
+                return await task
+            except GcsPlannerError as exc:
+                return exc
+
+        try:
+            outcome = asyncio.run(flight())
+        finally:
+            intruder.close()
+        endpoint = sitl.endpoints[0]
+        return {"outcome": outcome, "lines": lines, "sent": intruder.sent,
+                "replies": intruder.replies, "rejected": sitl.rejected_frames,
+                "obeyed": endpoint.accepted[intruder.address],
+                "announced": [s.text for s in sitl.autopilot.statustexts if "rejected" in s.text]}
+
+
+@pytest.mark.e2e
+def test_signed_flight_with_an_intruder_on_its_port_changes_nothing(tmp_path) -> None:
+    r = _fly_with_intruder(tmp_path, signed=True)
+    outcome = r["outcome"]
+    assert not isinstance(outcome, Exception), (outcome, r["lines"][-5:])
+    report = outcome.report
+    assert report.reached_goal and report.collisions == 0
+    assert report.max_cross_track_m <= 1.0 and report.goal_error_m <= 1.0
+    assert report.traverse_time_s <= 1.15 * report.planned_duration_s
+    print(f"\nsigned: hostile frames sent {r['sent']}, obeyed {r['obeyed']}, "
+          f"rejected {r['rejected']}, replies to the intruder {r['replies']}")
+    assert r["sent"] > 100 and r["obeyed"] == 0 and r["replies"] == 0
+    assert r["rejected"] == r["sent"]
+    assert r["announced"]
+    assert not any("WARNING" in line for line in r["lines"])
+
+
+@pytest.mark.e2e
+def test_unsigned_flight_with_an_intruder_is_disturbed_and_says_so(tmp_path) -> None:
+    """The reason for signing: without it the intruder's plausible commands are obeyed (here
+    its DO_SET_MODE lands the vehicle); the absurd ones are refused, and the agent warns."""
+    r = _fly_with_intruder(tmp_path, signed=False)
+    print(f"\nunsigned: hostile frames sent {r['sent']}, handled {r['obeyed']}, "
+          f"replies to the intruder {r['replies']}")
+    assert r["obeyed"] == r["sent"] and r["replies"] > 0
+    assert any("WARNING: the vehicle left OFFBOARD for AUTO.LAND" in line for line in r["lines"])
