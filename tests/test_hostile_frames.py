@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from gcs_planner.errors import GcsPlannerError
 from gcs_planner.link import (MavlinkConnection, MissionItem, MissionTransferError, arm,
                               get_param, set_mode, upload_mission)
-from gcs_planner.link.clock import run_virtual
+from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.link.watch import ForeignCommandWatch
 from sitl_stub import Sitl, SitlConfig
@@ -104,7 +104,8 @@ async def _memory_pair(config: SitlConfig) -> tuple[Sitl, MavlinkConnection, Cal
     transport.to_peer = sitl.attach_memory_link(transport.feed)
     heard: list[bytes] = []
     intruder = sitl.attach_memory_link(heard.append, name="intruder")
-    return sitl, MavlinkConnection(transport=transport), intruder, heard
+    conn = MavlinkConnection(transport=transport, clock=VehicleClock(config.speedup))
+    return sitl, conn, intruder, heard
 
 
 # --- without signing: the absurd is refused --------------------------------------------------
@@ -220,9 +221,11 @@ def test_the_agent_warns_when_another_system_commands_the_vehicle() -> None:
             await arm(conn)
             await set_mode(conn, "hold")  # ours: no warning
             quiet = list(warnings)
-            await asyncio.sleep(0.5)  # past the grace after our last command
+            # Past the grace after our last command (3 vehicle s), before PX4's auto-disarm
+            # on the ground (COM_DISARM_PRFLT, 10 s).
+            await asyncio.sleep(0.4)
             intruder(hostile_messages(1, "px4")[7].pack(other))  # DO_SET_MODE land
-            await asyncio.sleep(0.5)
+            await asyncio.sleep(0.2)
             watch.close()
             return armed_by_intruder, quiet, warnings, sitl.mode
 
@@ -249,50 +252,77 @@ def _garbage(rng: np.random.Generator, valid: bytes) -> list[bytes]:
     return out
 
 
-def test_garbage_never_makes_its_sender_a_peer_of_the_stub_or_of_the_agent() -> None:
+def _udp_socket() -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    return sock
+
+
+def _drain(sock: socket.socket) -> int:
+    count = 0
+    while True:
+        try:
+            sock.recv(65536)
+        except BlockingIOError:
+            return count
+        count += 1
+
+
+def test_garbage_never_makes_its_sender_a_peer_of_the_stub() -> None:
     rng = np.random.default_rng(11)
     valid = bytes(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(M.MAVLink(None, 255, 190)))
 
-    async def scenario() -> dict:
-        loop = asyncio.get_running_loop()
+    async def scenario() -> tuple[list, int, int]:
         sitl = Sitl(SitlConfig(urls=("udpin://127.0.0.1:0",), flavor="px4", speedup=10.0))
-        async with sitl, MavlinkConnection("udpin://127.0.0.1:0") as conn:
-            stub_port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
-            junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            junk.bind(("127.0.0.1", 0))
-            junk.setblocking(False)
-            garbage = _garbage(rng, valid)
-            for chunk in garbage:  # to the stub
-                junk.sendto(chunk, ("127.0.0.1", stub_port))
-            # A vehicle talking to the agent's udpin: the stub itself, through a udpout.
-            agent_port = conn.local_address[1]
-            vehicle = Sitl(SitlConfig(urls=(f"udpout://127.0.0.1:{agent_port}",),
-                                      flavor="px4", speedup=10.0))
-            async with vehicle:
-                await conn.wait_heartbeat(5)
-                for chunk in garbage:  # to the agent
-                    junk.sendto(chunk, ("127.0.0.1", agent_port))
-                stranger = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, 12, 0, 0, 4, 3)
-                junk.sendto(stranger.pack(M.MAVLink(None, 66, 1)), ("127.0.0.1", agent_port))
-                await asyncio.sleep(0.5)
-                junk_heard = 0
-                while True:
-                    try:
-                        junk.recv(65536)
-                        junk_heard += 1
-                    except BlockingIOError:
-                        break
-                value, _ = await get_param(conn, "MPC_XY_VEL_MAX")  # the link still works
+        async with sitl:
+            port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
+            junk, gcs = _udp_socket(), _udp_socket()
+            for chunk in _garbage(rng, valid):
+                junk.sendto(chunk, ("127.0.0.1", port))
+            await asyncio.sleep(0.5)
+            peers = list(sitl.endpoints[0].peers)
+            gcs.sendto(valid, ("127.0.0.1", port))  # a valid frame: now a peer
+            await asyncio.sleep(0.3)
+            heard = _drain(junk), _drain(gcs)
             junk.close()
-            return {"stub_peers": list(sitl.endpoints[0].peers), "junk_heard": junk_heard,
-                    "param": value, "skipped": conn.stats["skipped_bytes"],
-                    "agent_peer": conn.transport.peer, "vehicle_port": vehicle.endpoints[0]
-                    ._transport.get_extra_info("sockname")[1]}
+            gcs.close()
+            return peers, *heard
+
+    peers, junk_heard, gcs_heard = asyncio.run(scenario())
+    assert peers == [] and junk_heard == 0
+    assert gcs_heard > 0
+
+
+def test_garbage_and_other_systems_never_take_the_vehicles_place_on_our_udpin() -> None:
+    rng = np.random.default_rng(12)
+    autopilot = M.MAVLink(None, 1, 1)
+    beat = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
+
+    async def scenario() -> dict:
+        async with MavlinkConnection("udpin://127.0.0.1:0", heartbeat_interval_s=100) as conn:
+            port = conn.local_address[1]
+            vehicle, junk = _udp_socket(), _udp_socket()
+            vehicle.sendto(beat.pack(autopilot), ("127.0.0.1", port))
+            await conn.wait_heartbeat(5)
+            garbage = _garbage(rng, bytes(beat.pack(autopilot)))
+            stranger = bytes(beat.pack(M.MAVLink(None, 66, 1)))  # valid, another system
+            for chunk in (*garbage, stranger):
+                junk.sendto(chunk, ("127.0.0.1", port))
+            while conn.stats["received"] < 2 or "HEARTBEAT" not in conn.received_types:
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.3)  # all of it read
+            received = conn.stats
+            conn.send(M.MAVLink_param_request_list_message(1, 1))
+            await asyncio.sleep(0.2)
+            heard = {"junk": _drain(junk), "vehicle": _drain(vehicle), "stats": received}
+            vehicle.close()
+            junk.close()
+            return heard
 
     r = asyncio.run(scenario())
-    assert r["stub_peers"] == [] and r["junk_heard"] == 0, r
-    assert r["agent_peer"][1] == r["vehicle_port"]  # never the junk sender, nor system 66
-    assert r["param"] == 12.0 and r["skipped"] > 0
+    assert r["stats"]["skipped_bytes"] > 0 and r["stats"]["received"] == 2  # ours + system 66
+    assert r["junk"] == 0 and r["vehicle"] >= 1, r
 
 
 # --- with signing: a flight over real UDP with an intruder on the same port ------------------
