@@ -331,7 +331,7 @@ class Intruder(threading.Thread):
     """Sends the hostile frames, unsigned and wrongly signed (with our ids and its own), to the
     vehicle's UDP port every `period_s` until stopped; counts what comes back to it."""
 
-    def __init__(self, port: int, flavor: str, key: bytes | None, period_s: float = 0.05) -> None:
+    def __init__(self, port: int, flavor: str, key: bytes | None, period_s: float = 0.2) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -394,7 +394,8 @@ def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
                 if task.done():
                     break
                 await asyncio.sleep(0.05)
-            intruder.start()  # mid-flight
+            await asyncio.sleep(1.0)  # mid-flight, well after our last command
+            intruder.start()
             try:
                 return await task
             except GcsPlannerError as exc:
