@@ -30,6 +30,11 @@ def _sane(values: tuple[float, ...], bound: float) -> bool:
     return all(math.isfinite(v) and abs(v) <= bound for v in values)
 
 
+def _valid_global(lat: float, lon: float, alt: float) -> bool:
+    """A position on Earth, at most MAX_SETPOINT_M from sea level."""
+    return _sane((alt,), MAX_SETPOINT_M) and _sane((lat,), 90.0) and _sane((lon,), 180.0)
+
+
 def _used(mask: int, first_bit: int, values: tuple[float, float, float]) -> tuple[float, ...]:
     """The components of a setpoint vector that `mask` does not tell us to ignore."""
     return tuple(v for i, v in enumerate(values) if not mask & (first_bit << i))
@@ -203,7 +208,9 @@ class Handlers:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, p: list[float], frame: int, origin: Any) -> int:
-        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        if not (math.isfinite(p[0]) and 0 <= p[0] <= 0xFFFF):  # MESSAGE_INTERVAL's uint16
+            return mavlink.MAV_RESULT_DENIED
+        msg_id = int(p[0])
         link = self.core.links[getattr(origin, "link", origin)]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             interval = 1_000_000
@@ -211,7 +218,7 @@ class Handlers:
             interval = int(link.intervals[msg_id] * 1e6) if msg_id in link.intervals else -1
         else:
             interval = 0
-        self._after_ack.append(self.core.mav.message_interval_encode(max(msg_id, 0), interval))
+        self._after_ack.append(self.core.mav.message_interval_encode(msg_id, interval))
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, p: list[float], frame: int, origin: Any) -> int:
@@ -240,7 +247,7 @@ class Handlers:
         if p[0] == 1.0:
             self.telemetry.set_home(self.core.here())
             return mavlink.MAV_RESULT_ACCEPTED
-        if not all(math.isfinite(v) for v in p[4:7]) or not -90 <= p[4] <= 90:
+        if not _valid_global(p[4], p[5], p[6]):
             return mavlink.MAV_RESULT_DENIED
         self.telemetry.set_home(self.core.geo.to_enu(p[4], p[5], p[6]))
         return mavlink.MAV_RESULT_ACCEPTED
@@ -255,6 +262,10 @@ class Handlers:
             return flavor.command_denied_result
         x, y, z = core.here()
         lat, lon, alt = p[4], p[5], p[6]
+        if not _valid_global(lat if math.isfinite(lat) else 0.0,
+                             lon if math.isfinite(lon) else 0.0,
+                             alt if math.isfinite(alt) else 0.0):  # NaN: "keep this one"
+            return mavlink.MAV_RESULT_DENIED
         if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
             x, y, _ = core.geo.to_enu(lat, lon, core.geo.alt_m)
         if math.isfinite(alt):
