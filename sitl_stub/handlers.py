@@ -372,7 +372,9 @@ class Handlers:
         if frame not in GLOBAL_FRAMES or not self._accepts_setpoints():
             return
         mask = msg.type_mask
-        if not self._sane_setpoint(mask, (msg.lat_int / 1e7 / 90.0, msg.lon_int / 1e7 / 180.0,
+        # A global position is used whole as soon as one of its axes is.
+        checked = mask if mask & 0b111 == 0b111 else mask & ~0b111
+        if not self._sane_setpoint(checked, (msg.lat_int / 1e7 / 90.0, msg.lon_int / 1e7 / 180.0,
                                           msg.alt / MAX_SETPOINT_M), 1.0,
                                    (msg.vx, msg.vy, msg.vz)):
             return

@@ -18,6 +18,7 @@ import logging
 import math
 import random
 import struct
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -267,7 +268,9 @@ def fuzz_both(seed: int, cases: int, hang_s: float = 1.0,
                     [(i.x, i.y) for i in back] == [(i.x, i.y) for i in MISSION]
 
     try:
-        run_virtual(scenario())
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # NaN arithmetic is a bug too
+            run_virtual(scenario())
     except Exception as exc:  # the stub's loop died: surfaced when it stops
         result.crashes.append(f"stopping: {exc!r}")
     finally:
