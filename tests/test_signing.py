@@ -193,3 +193,21 @@ def test_signed_stub_obeys_nothing_from_an_intruder_and_the_owner_still_flies_it
     assert r["rejected"] == r["sent"], r
     assert r["announced"], "the stub announces rejected frames (STATUSTEXT)"
     assert r["readback_ok"] and r["param_ok"] and r["command_ok"]
+
+
+@pytest.mark.e2e
+def test_fly_signed_on_the_built_in_sitl_child_process(tmp_path: Path) -> None:
+    """`fly --signing-key-file` hands the same file to the built-in SITL (a child process over
+    UDP): the flight succeeds only if both sides sign with the one key."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    key = key_file(tmp_path, os.urandom(32))  # raw bytes this time
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs_planner", "fly", "--mission", str(MISSIONS / "env3.yaml"),
+         "--speedup", "10", "--signing-key-file", str(key)],
+        capture_output=True, text=True, cwd=REPO, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-800:] + proc.stderr[-800:]
+    assert "goal reached, 0 collisions" in proc.stdout
