@@ -368,6 +368,7 @@ class Intruder(threading.Thread):
 
 def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
     from gcs_planner.flight import FlyOptions, fly
+    from gcs_planner.flight.channel import LocalChannel
     from gcs_planner.mission import load_mission
     from gcs_planner.world import load_world
     from sitl_stub import ThreadedSitl
@@ -382,13 +383,15 @@ def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
     config = SitlConfig(urls=("udpin://127.0.0.1:0",), flavor=flavor, speedup=10.0,
                         mission=MISSIONS / f"{env}.yaml", signing_key=key if signed else None)
     lines: list[str] = []
+    channel = LocalChannel()
     with ThreadedSitl(config) as sitl:
         port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
         intruder = Intruder(port, flavor, os.urandom(32) if signed else None)
 
         async def flight() -> Any:
             task = asyncio.create_task(fly(world, FlyOptions(
-                connect=f"udpout://127.0.0.1:{port}", speedup=10.0), lines.append))
+                connect=f"udpout://127.0.0.1:{port}", speedup=10.0), lines.append,
+                channel=channel))
             while not any("following the path" in line or "flying the mission" in line
                           for line in lines):
                 if task.done():
@@ -407,6 +410,7 @@ def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
             intruder.close()
         endpoint = sitl.endpoints[0]
         return {"outcome": outcome, "lines": lines, "sent": intruder.sent,
+                "status_errors": [s["error"] for s in channel.statuses if s["error"]],
                 "replies": intruder.replies, "rejected": sitl.rejected_frames,
                 "obeyed": endpoint.accepted[intruder.address],
                 "announced": [s.text for s in sitl.autopilot.statustexts if "rejected" in s.text]}
@@ -426,7 +430,7 @@ def test_signed_flight_with_an_intruder_on_its_port_changes_nothing(tmp_path) ->
     assert r["sent"] > 100 and r["obeyed"] == 0 and r["replies"] == 0
     assert r["rejected"] == r["sent"]
     assert r["announced"]
-    assert not any("WARNING" in line for line in r["lines"])
+    assert not any("WARNING" in line for line in r["lines"]) and not r["status_errors"]
 
 
 @pytest.mark.e2e
@@ -438,3 +442,4 @@ def test_unsigned_flight_with_an_intruder_is_disturbed_and_says_so(tmp_path) -> 
           f"replies to the intruder {r['replies']}")
     assert r["obeyed"] == r["sent"] and r["replies"] > 0
     assert any("WARNING: the vehicle left OFFBOARD for AUTO.LAND" in line for line in r["lines"])
+    assert any(e.startswith("warning: the vehicle left OFFBOARD") for e in r["status_errors"])
