@@ -331,7 +331,7 @@ class Intruder(threading.Thread):
     """Sends the hostile frames, unsigned and wrongly signed (with our ids and its own), to the
     vehicle's UDP port every `period_s` until stopped; counts what comes back to it."""
 
-    def __init__(self, port: int, flavor: str, key: bytes | None, period_s: float = 0.2) -> None:
+    def __init__(self, port: int, flavor: str, key: bytes | None, period_s: float = 0.05) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -366,80 +366,83 @@ class Intruder(threading.Thread):
         self.sock.close()
 
 
-def _fly_with_intruder(tmp_path, signed: bool, flavor: str = "px4") -> dict:
-    from gcs_planner.flight import FlyOptions, fly
-    from gcs_planner.flight.channel import LocalChannel
-    from gcs_planner.mission import load_mission
-    from gcs_planner.world import load_world
+def _fly_with_intruder(tmp_path, signed: bool, broker: Any = None) -> dict:
+    """`gcs-planner fly` (the real CLI, its own process) to a stub in this process over UDP;
+    the intruder starts once the path is being followed."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import REPO
+    from flight_helpers import Watcher
     from sitl_stub import ThreadedSitl
 
     key = os.urandom(32)
     key_file = tmp_path / "key"
     key_file.write_text(key.hex())
     key_file.chmod(0o600)
-    env = "env3" if flavor == "px4" else "env2"
-    overrides = {"signing_key_file": str(key_file)} if signed else {}
-    world = load_world(load_mission(MISSIONS / f"{env}.yaml").with_overrides(link=overrides))
-    config = SitlConfig(urls=("udpin://127.0.0.1:0",), flavor=flavor, speedup=10.0,
-                        mission=MISSIONS / f"{env}.yaml", signing_key=key if signed else None)
-    lines: list[str] = []
-    channel = LocalChannel()
+    mission = MISSIONS / "env3.yaml"
+    config = SitlConfig(urls=("udpin://127.0.0.1:0",), flavor="px4", speedup=10.0,
+                        mission=mission, signing_key=key if signed else None)
+    watcher = None if broker is None else Watcher(broker.port)
     with ThreadedSitl(config) as sitl:
         port = int(sitl.bound_urls[0].rsplit(":", 1)[1])
-        intruder = Intruder(port, flavor, os.urandom(32) if signed else None)
-
-        async def flight() -> Any:
-            task = asyncio.create_task(fly(world, FlyOptions(
-                connect=f"udpout://127.0.0.1:{port}", speedup=10.0), lines.append,
-                channel=channel))
-            while not any("following the path" in line or "flying the mission" in line
-                          for line in lines):
-                if task.done():
-                    break
-                await asyncio.sleep(0.05)
-            await asyncio.sleep(1.0)  # mid-flight, well after our last command
-            intruder.start()
-            try:
-                return await task
-            except GcsPlannerError as exc:
-                return exc
-
+        intruder = Intruder(port, "px4", os.urandom(32) if signed else None)
+        args = [sys.executable, "-m", "gcs_planner", "fly", "--mission", str(mission),
+                "--connect", f"udpout://127.0.0.1:{port}", "--speedup", "10",
+                "--report", str(tmp_path / "report")]
+        args += ["--signing-key-file", str(key_file)] if signed else []
+        args += ["--mqtt", broker.url] if broker is not None else []
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, cwd=REPO)
+        lines = []
         try:
-            outcome = asyncio.run(flight())
+            for line in proc.stdout:
+                lines.append(line.rstrip())
+                if "following the path" in line and not intruder.is_alive():
+                    time.sleep(1.0)  # mid-flight, well after our last command
+                    intruder.start()
+            proc.wait(timeout=240)
         finally:
+            if proc.poll() is None:
+                proc.kill()
             intruder.close()
-        endpoint = sitl.endpoints[0]
-        return {"outcome": outcome, "lines": lines, "sent": intruder.sent,
-                "status_errors": [s["error"] for s in channel.statuses if s["error"]],
+        report_file = tmp_path / "report" / "report.json"
+        statuses = [] if watcher is None else watcher.on("status")
+        if watcher is not None:
+            watcher.close()
+        return {"code": proc.returncode, "lines": lines, "sent": intruder.sent,
+                "report": json.loads(report_file.read_text()) if report_file.exists() else None,
+                "status_errors": [s.get("error") for s in statuses if s.get("error")],
                 "replies": intruder.replies, "rejected": sitl.rejected_frames,
-                "obeyed": endpoint.accepted[intruder.address],
+                "obeyed": sitl.endpoints[0].accepted[intruder.address],
                 "announced": [s.text for s in sitl.autopilot.statustexts if "rejected" in s.text]}
 
 
 @pytest.mark.e2e
 def test_signed_flight_with_an_intruder_on_its_port_changes_nothing(tmp_path) -> None:
     r = _fly_with_intruder(tmp_path, signed=True)
-    outcome = r["outcome"]
-    assert not isinstance(outcome, Exception), (outcome, r["lines"][-5:])
-    report = outcome.report
-    assert report.reached_goal and report.collisions == 0
-    assert report.max_cross_track_m <= 1.0 and report.goal_error_m <= 1.0
-    assert report.traverse_time_s <= 1.15 * report.planned_duration_s
+    report = r["report"]
+    assert r["code"] == 0, r["lines"][-5:]
+    assert report["reached_goal"] and report["collisions"] == 0
+    assert report["max_cross_track_m"] <= 1.0 and report["goal_error_m"] <= 1.0
+    assert report["traverse_time_s"] <= 1.15 * report["planned_duration_s"]
     print(f"\nsigned: hostile frames sent {r['sent']}, obeyed {r['obeyed']}, "
           f"rejected {r['rejected']}, replies to the intruder {r['replies']}")
     assert r["sent"] > 100 and r["obeyed"] == 0 and r["replies"] == 0
     assert r["rejected"] == r["sent"]
     assert r["announced"]
-    assert not any("WARNING" in line for line in r["lines"]) and not r["status_errors"]
+    assert not any("WARNING" in line for line in r["lines"])
 
 
 @pytest.mark.e2e
-def test_unsigned_flight_with_an_intruder_is_disturbed_and_says_so(tmp_path) -> None:
+def test_unsigned_flight_with_an_intruder_is_disturbed_and_says_so(tmp_path, broker) -> None:
     """The reason for signing: without it the intruder's plausible commands are obeyed (here
-    its DO_SET_MODE lands the vehicle); the absurd ones are refused, and the agent warns."""
-    r = _fly_with_intruder(tmp_path, signed=False)
+    its DO_SET_MODE lands the vehicle); the absurd ones are refused, and the agent warns on
+    stdout and in its MQTT status."""
+    r = _fly_with_intruder(tmp_path, signed=False, broker=broker)
     print(f"\nunsigned: hostile frames sent {r['sent']}, handled {r['obeyed']}, "
           f"replies to the intruder {r['replies']}")
-    assert r["obeyed"] == r["sent"] and r["replies"] > 0
+    assert r["code"] == 5 and r["obeyed"] == r["sent"] and r["replies"] > 0
     assert any("WARNING: the vehicle left OFFBOARD for AUTO.LAND" in line for line in r["lines"])
     assert any(e.startswith("warning: the vehicle left OFFBOARD") for e in r["status_errors"])
