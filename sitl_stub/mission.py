@@ -5,7 +5,8 @@ per flavor), re-requests after `retry_s` without the item, gives up after `max_r
 (MISSION_ACK OPERATION_CANCELLED: an abandoned transfer ends after retry_s x (max_retries + 1),
 9 s with the MAVLink guide's 1.5 s and 5; meanwhile another sender's COUNT is DENIED, a new
 COUNT from the same sender restarts it); a COUNT beyond CAPACITY gets NO_SPACE; duplicated or
-early items are ignored, a repeated last item after completion gets the ACK again. Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then
+early items are ignored, a repeated last item after completion gets the ACK again.
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then
 every request is answered statelessly (so duplicates and reordering need no special case).
 Times are simulated seconds passed in by the autopilot.
 """

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import hmac
 import os
 import random
 import socket
@@ -178,7 +179,7 @@ class SigningCodec(mavlink.MAVLink):
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         signing = self.signing
         digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()
-        if digest[:6] != bytes(msgbuf[-6:]):
+        if not hmac.compare_digest(digest[:6], bytes(msgbuf[-6:])):
             return False
         low, high = struct.unpack("<IH", msgbuf[-12:-6])
         timestamp = low + (high << 32)

@@ -23,9 +23,8 @@ import pytest
 from conftest import MISSIONS
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs_planner.errors import GcsPlannerError
 from gcs_planner.link import (MavlinkConnection, MissionItem, MissionTransferError, arm,
-                              get_param, set_mode, upload_mission)
+                              set_mode, upload_mission)
 from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.link.watch import ForeignCommandWatch

@@ -57,7 +57,10 @@ MODE_COMMANDS = frozenset({
     mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_MISSION_START,
     mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_PAUSE_CONTINUE,
     mavlink.MAV_CMD_NAV_TAKEOFF})
-"""Commands after which the autopilot picks its modes itself (see `requested_mode`)."""
+"""Commands after which the autopilot picks its modes itself (see `requested_mode`), but
+MISSION_START (it asks for the mission mode) and an ArduPilot take-off (it stays in GUIDED)."""
+_MISSION_MODE = {PX4: 4 << 16 | 4 << 24, ARDUPILOT: 3}
+"""custom_mode of AUTO.MISSION (PX4) and AUTO (ArduPilot)."""
 
 
 def read_signing_key(path: str | os.PathLike[str]) -> bytes:
@@ -69,8 +72,8 @@ def read_signing_key(path: str | os.PathLike[str]) -> bytes:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block us
     except OSError as exc:
         if len(str(path)) == 64 and all(c in string.hexdigits for c in str(path)):
-            raise MissionError("signing key file: that is a key, not a file name; keep the key in a "
-                            "file only its owner may read") from None  # and never echo it
+            raise MissionError("signing key file: that is a key, not a file name; keep the key "
+                               "in a file only its owner may read") from None  # never echo it
         raise MissionError(f"signing key file {path}: {exc.strerror}") from None
     try:
         mode = os.fstat(fd).st_mode
@@ -368,6 +371,10 @@ class MavlinkConnection:
             self.requested_mode = (
                 (main & 0xFF) << 16 | (sub & 0xFF) << 24 if self.flavor == PX4 else main
             )
+        elif msg.command == mavlink.MAV_CMD_MISSION_START:
+            self.requested_mode = _MISSION_MODE.get(self.flavor)
+        elif msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.flavor == ARDUPILOT:
+            pass
         elif msg.command in MODE_COMMANDS:
             self.requested_mode = None
 

@@ -8,6 +8,7 @@ the dialect (so its CRC cannot be checked), costs only its first byte; decoding 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -29,7 +30,7 @@ class SigningCodec(mavlink.MAVLink):
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         signing = self.signing
         digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()
-        if digest[:6] != bytes(msgbuf[-6:]):
+        if not hmac.compare_digest(digest[:6], bytes(msgbuf[-6:])):
             return False
         low, high = struct.unpack("<IH", msgbuf[-12:-6])
         timestamp = low + (high << 32)

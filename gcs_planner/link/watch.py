@@ -2,10 +2,11 @@
 
 Without MAVLink signing anyone on the link may command the vehicle; we cannot stop that, but
 we can notice and say so. Signs: a COMMAND_ACK the vehicle addresses to another system (on a
-link that we share, or from an autopilot forwarding acks to every link), the vehicle arming without a command from us, or leaving the
-mode we set for another one while armed with no command of ours in the last COMMAND_GRACE_S
-(after a take-off, land, RTL or mission start the autopilot picks its modes itself: not a
-sign). A failsafe that switches mode looks the same and is worth the warning too.
+link that we share, or from an autopilot forwarding acks to every link); the vehicle arming
+without a command from us; or, while armed and with no command of ours in the last
+COMMAND_GRACE_S, leaving the mode we set (or the mission mode after MISSION_START) for
+another (after a land, RTL or PX4 take-off the autopilot picks its modes itself: not a sign).
+A failsafe that switches mode looks the same and is worth the warning too.
 """
 
 from __future__ import annotations
