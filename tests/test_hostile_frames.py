@@ -24,7 +24,7 @@ from conftest import MISSIONS
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from gcs_planner.link import (MavlinkConnection, MissionItem, MissionTransferError, arm,
-                              set_mode, upload_mission)
+                              set_mode, start_mission, upload_mission)
 from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.link.watch import ForeignCommandWatch
@@ -234,6 +234,37 @@ def test_the_agent_warns_when_another_system_commands_the_vehicle() -> None:
     assert quiet == armed_by_intruder  # our own arming and mode change raised nothing
     assert mode == "AUTO.LAND"  # without signing the intruder's command is obeyed ...
     assert "left AUTO.LOITER for AUTO.LAND without a command from us" in warnings[-1]  # ... seen
+
+
+def test_the_agent_warns_when_another_system_takes_the_vehicle_out_of_its_mission() -> None:
+    items = [MissionItem(seq=0, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                         command=M.MAV_CMD_NAV_TAKEOFF, z=10.0)] + \
+        [MissionItem(seq=i, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                     command=M.MAV_CMD_NAV_WAYPOINT, x=int(-0.3142e7) + 3000 * i,
+                     y=int(-78.4437e7), z=10.0) for i in range(1, 4)]
+
+    async def scenario() -> tuple[list[str], list[str], str]:
+        sitl, conn, intruder, _ = await _memory_pair(SitlConfig(
+            urls=(), flavor="px4", speedup=10.0, estimator_delay_s=1.0,
+            home=(-0.3142, -78.4437, 2500.0)))
+        warnings: list[str] = []
+        async with sitl, conn:
+            await conn.wait_heartbeat(5)
+            ForeignCommandWatch(conn, warnings.append)
+            await upload_mission(conn, items)
+            await start_mission(conn)  # arms and flies: ours, no warning
+            await asyncio.sleep(1.0)
+            quiet = list(warnings)
+            hold = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
+                                                  M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3,
+                                                  0, 0, 0, 0)
+            intruder(hold.pack(M.MAVLink(None, 66, 1)))
+            await asyncio.sleep(0.3)
+            return quiet, warnings, sitl.mode
+
+    quiet, warnings, mode = run_virtual(scenario())
+    assert quiet == [] and mode == "AUTO.LOITER"
+    assert len(warnings) == 1 and "left AUTO.MISSION for AUTO.LOITER" in warnings[0]
 
 
 # --- garbage never makes its sender a peer ---------------------------------------------------
