@@ -20,6 +20,24 @@ from .vehicle import wrap_angle
 
 FORCE_MAGIC = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that skips the checks."""
+MAX_SETPOINT_M = 1e5
+"""Largest |coordinate| of a local position setpoint (100 km), or |altitude| of a global one."""
+MAX_SETPOINT_SPEED_M_S = 100.0
+"""Largest velocity setpoint component: no multirotor flies faster."""
+
+
+def _sane(values: tuple[float, ...], bound: float) -> bool:
+    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+
+
+def _valid_global(lat: float, lon: float, alt: float) -> bool:
+    """A position on Earth, at most MAX_SETPOINT_M from sea level."""
+    return _sane((alt,), MAX_SETPOINT_M) and _sane((lat,), 90.0) and _sane((lon,), 180.0)
+
+
+def _used(mask: int, first_bit: int, values: tuple[float, float, float]) -> tuple[float, ...]:
+    """The components of a setpoint vector that `mask` does not tell us to ignore."""
+    return tuple(v for i, v in enumerate(values) if not mask & (first_bit << i))
 
 
 class Handlers:
@@ -37,6 +55,8 @@ class Handlers:
         self.failsafes = failsafes
         self._after_ack: list[Any] = []
         """Messages a command answers with, sent after its ACK."""
+        self.refused_setpoints = 0
+        """Setpoints ignored for a NaN, infinite or absurd value in a field they use."""
 
     def handle(self, msg: Any, origin: Any) -> None:
         """Process one message from a ground station (origin: the peer it came from)."""
@@ -188,7 +208,9 @@ class Handlers:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, p: list[float], frame: int, origin: Any) -> int:
-        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        if not (math.isfinite(p[0]) and 0 <= p[0] <= 0xFFFF):  # MESSAGE_INTERVAL's uint16
+            return mavlink.MAV_RESULT_DENIED
+        msg_id = int(p[0])
         link = self.core.links[getattr(origin, "link", origin)]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             interval = 1_000_000
@@ -196,7 +218,7 @@ class Handlers:
             interval = int(link.intervals[msg_id] * 1e6) if msg_id in link.intervals else -1
         else:
             interval = 0
-        self._after_ack.append(self.core.mav.message_interval_encode(max(msg_id, 0), interval))
+        self._after_ack.append(self.core.mav.message_interval_encode(msg_id, interval))
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, p: list[float], frame: int, origin: Any) -> int:
@@ -225,7 +247,7 @@ class Handlers:
         if p[0] == 1.0:
             self.telemetry.set_home(self.core.here())
             return mavlink.MAV_RESULT_ACCEPTED
-        if not all(math.isfinite(v) for v in p[4:7]) or not -90 <= p[4] <= 90:
+        if not _valid_global(p[4], p[5], p[6]):
             return mavlink.MAV_RESULT_DENIED
         self.telemetry.set_home(self.core.geo.to_enu(p[4], p[5], p[6]))
         return mavlink.MAV_RESULT_ACCEPTED
@@ -240,6 +262,10 @@ class Handlers:
             return flavor.command_denied_result
         x, y, z = core.here()
         lat, lon, alt = p[4], p[5], p[6]
+        if not _valid_global(lat if math.isfinite(lat) else 0.0,
+                             lon if math.isfinite(lon) else 0.0,
+                             alt if math.isfinite(alt) else 0.0):  # NaN: "keep this one"
+            return mavlink.MAV_RESULT_DENIED
         if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
             x, y, _ = core.geo.to_enu(lat, lon, core.geo.alt_m)
         if math.isfinite(alt):
@@ -290,12 +316,25 @@ class Handlers:
         return core.mode == core.flavor.offboard_mode and core.armed and \
             not core.vehicle.on_ground
 
+    def _sane_setpoint(self, mask: int, position: tuple[float, float, float],
+                       position_bound: float, velocity: tuple[float, float, float]) -> bool:
+        """Every used field finite and in bounds, else the whole setpoint is ignored (a NaN
+        made "fly to 0, 0, 0" here before; PX4 ignores a setpoint it cannot use)."""
+        ok = _sane(_used(mask, 1, position), position_bound) and \
+            _sane(_used(mask, 8, velocity), MAX_SETPOINT_SPEED_M_S)
+        if not ok:
+            self.refused_setpoints += 1
+        return ok
+
     def _on_local_setpoint(self, msg: Any) -> None:
         core = self.core
         frame = msg.coordinate_frame
         if frame not in core.flavor.offboard_frames or not self._accepts_setpoints():
             return
         mask = msg.type_mask
+        if not self._sane_setpoint(mask, (msg.x, msg.y, msg.z), MAX_SETPOINT_M,
+                                   (msg.vx, msg.vy, msg.vz)):
+            return
         x, y, z = core.here()
         yaw_ned = wrap_angle(math.pi / 2 - core.vehicle.yaw_rad)
         c, s = math.cos(yaw_ned), math.sin(yaw_ned)
@@ -333,6 +372,12 @@ class Handlers:
         if frame not in GLOBAL_FRAMES or not self._accepts_setpoints():
             return
         mask = msg.type_mask
+        # A global position is used whole as soon as one of its axes is.
+        checked = mask if mask & 0b111 == 0b111 else mask & ~0b111
+        if not self._sane_setpoint(checked, (msg.lat_int / 1e7 / 90.0, msg.lon_int / 1e7 / 180.0,
+                                          msg.alt / MAX_SETPOINT_M), 1.0,
+                                   (msg.vx, msg.vy, msg.vz)):
+            return
         position = None
         if mask & 0b111 != 0b111:
             item = Item(0, frame, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
