@@ -7,9 +7,10 @@ search), the chosen candidate and the final smoothed length, the ratio to a refe
 shortest path computed here independently (Lazy Theta* on a voxel grid of the inflated
 map, string-pulled, verified with segments_free), the least clearance (HeightMap.distance),
 whether a seed repeats exactly, and peak memory (a fresh process per mission: max RSS and
-tracemalloc's peak inside plan_path). Then OMPL's RRT*, Informed RRT* and BIT* on the same
-validity checker (InflatedMap.points_free, motion validator segments_free) given our median
-wall time and 5 s. Then the 4000 x 4000 case, and the numba compile time of a first run.
+tracemalloc's peak inside plan_path). Then OMPL's RRT*, Informed RRT*, BIT* and RRTConnect
+(+ simplifyMax) on our exact segment check, compiled (bench/ompl_harness.py, the harness
+bench/hard_maps_bench.py uses too), given our median wall time and 5 s. Then the 4000 x 4000
+case, and the numba compile time of a first run.
 
     python bench/plan_bench.py [--seeds 5] [--ompl-runs 5] [--quick] [--no-ompl] [--no-big]
 
@@ -38,6 +39,9 @@ from numba import njit
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from ompl_harness import OMPL_PLANNERS, Ompl  # noqa: E402
 
 from gcs_planner.core.checker import segment_free  # noqa: E402
 from gcs_planner.core.heightmap import HeightMap, heights_from_image  # noqa: E402
@@ -47,7 +51,6 @@ from gcs_planner.planning import PlanResult, plan_path  # noqa: E402
 from gcs_planner.world import World, load_world  # noqa: E402
 
 BIG_SIZE = 4000
-OMPL_PLANNERS = ("RRTstar", "InformedRRTstar", "BITstar")
 
 
 # -- reference: Lazy Theta* on a voxel grid --------------------------------------------------
@@ -174,70 +177,6 @@ def reference_path(world: World, start, goal, cell_xy: float, cell_z: float) -> 
     return path
 
 
-# -- OMPL on our validity checker ------------------------------------------------------------
-
-class Ompl:
-    """OMPL planners on a 3D real vector space bounded like world.free, validity from
-    InflatedMap.points_free and motions from InflatedMap.segments_free."""
-
-    def __init__(self, world: World) -> None:
-        from ompl import base as ob
-        from ompl import util as ou
-
-        ou.setLogLevel(ou.LOG_WARN)
-        self.ob = ob
-        free = world.free
-        space = ob.RealVectorStateSpace(3)
-        bounds = ob.RealVectorBounds(3)
-        for d in range(3):
-            bounds.setLow(d, float(free.lo[d]))
-            bounds.setHigh(d, float(free.hi[d]))
-        space.setBounds(bounds)
-        si = ob.SpaceInformation(space)
-
-        def xyz(state) -> np.ndarray:
-            return np.array([[state[0], state[1], state[2]]])
-
-        class Valid(ob.StateValidityChecker):
-            def isValid(self, state) -> bool:
-                return bool(free.points_free(xyz(state))[0])
-
-        class Motion(ob.MotionValidator):
-            def checkMotion(self, a, b, *last_valid) -> bool:
-                return bool(free.segments_free(xyz(a), xyz(b))[0])
-
-        self._keep = (Valid(si), Motion(si))  # the bindings do not own Python subclasses
-        si.setStateValidityChecker(self._keep[0])
-        si.setMotionValidator(self._keep[1])
-        si.setup()
-        self.space, self.si, self.free = space, si, free
-
-    def solve(self, name: str, start, goal, seconds: float) -> tuple[float, float]:
-        """(length, wall seconds) of the solution after `seconds`; inf if none was exact."""
-        from ompl import geometric as og
-
-        ob = self.ob
-        pdef = ob.ProblemDefinition(self.si)
-        a, b = self.space.allocState(), self.space.allocState()
-        for d in range(3):
-            a[d], b[d] = float(start[d]), float(goal[d])
-        pdef.setStartAndGoalStates(a, b)
-        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(self.si))
-        planner = getattr(og, name)(self.si)
-        planner.setProblemDefinition(pdef)
-        planner.setup()
-        clock = time.perf_counter()
-        planner.solve(seconds)
-        elapsed = time.perf_counter() - clock
-        if not pdef.hasExactSolution():
-            return math.inf, elapsed
-        path = pdef.getSolutionPath()
-        points = np.array([[path.getState(k)[d] for d in range(3)]
-                           for k in range(path.getStateCount())])
-        assert self.free.path_free(points), f"OMPL {name} returned an invalid path"
-        return path_length(points), elapsed
-
-
 # -- our planner ------------------------------------------------------------------------------
 
 def run_ours(world: World, start, goal, seed: int) -> tuple[PlanResult, dict]:
@@ -342,7 +281,7 @@ def bench_world(name: str, world: World, start, goal, seeds: int, cell: tuple[fl
         ompl = Ompl(world)
         for planner in OMPL_PLANNERS:
             for label, seconds in (("same", row["total"]), ("5s", ompl_long_s)):
-                lengths = [ompl.solve(planner, start, goal, seconds)[0] for _ in range(ompl_runs)]
+                lengths = [ompl.solve(planner, start, goal, seconds) for _ in range(ompl_runs)]
                 ok = [v for v in lengths if np.isfinite(v)]
                 row["ompl"][(planner, label)] = (_median(ok) if ok else math.inf,
                                                  f"{len(ok)}/{ompl_runs}", seconds)

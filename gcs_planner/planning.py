@@ -41,7 +41,8 @@ from scipy.spatial import cKDTree
 
 from .core.genetic import GaParams, evolve
 from .core.geometry import arc_length, point_at, resample_polyline
-from .core.guidance import GuidanceResult, alternative_routes, connected, guidance_route
+from .core.guidance import (GuidanceResult, alternative_routes, connected, goal_field,
+                            guidance_route)
 from .core.heightmap import HeightMap, InflatedMap
 from .core.objective import CostModel, cost_model, path_climb_m, path_energy_j
 from .core.rrt_star import RrtResult, rrt_star
@@ -57,7 +58,18 @@ __all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "pl
 
 Progress = Callable[[str, float], None]
 STAGES = ("guidance", "rrt", "ga", "local_search", "smoothing", "verify", "timing")
-_LATTICE_BLOCKS = 30_000  # blocks of the first (coarsest) guidance lattice
+# Blocks of the first (coarsest) guidance lattice: at 80 000, 2 cells on a 700 x 450 map, the
+# lattice threads 5-6 m gaps at 0.5-1 m/px (3 cells missed them and flew over a district); on
+# maps above _SMALL_MAP_CELLS 30 000 (finer lattices there cost more and, on the 2000 px
+# bench maps, chose worse routes).
+_LATTICE_BLOCKS = 80_000
+_LATTICE_BLOCKS_LARGE = 30_000
+_SMALL_MAP_CELLS = 1_500_000
+# Weighted A* (costs at most this times the lattice's best): the first route's weight keeps
+# its class right on the hard maps and cuts the search's expansions several times where ways
+# nearly tie; the alternatives only need to be good routes of other classes.
+_FIRST_WEIGHT = 1.03
+_ALTERNATIVE_WEIGHT = 1.25
 _MARGIN_WORTH = 0.99  # the bare clearance's route must be 1 % cheaper to drop the margin
 
 
@@ -185,8 +197,11 @@ def objective_model(world: World) -> CostModel:
 
 
 def guidance_stride(height_map: HeightMap) -> int:
-    """Cells per side of the first guidance lattice's blocks: about _LATTICE_BLOCKS blocks."""
-    return max(1, int(round(math.sqrt(height_map.rows * height_map.cols / _LATTICE_BLOCKS))))
+    """Cells per side of the first guidance lattice's blocks: about _LATTICE_BLOCKS blocks
+    (_LATTICE_BLOCKS_LARGE on large maps)."""
+    cells = height_map.rows * height_map.cols
+    blocks = _LATTICE_BLOCKS if cells <= _SMALL_MAP_CELLS else _LATTICE_BLOCKS_LARGE
+    return max(1, int(round(math.sqrt(cells / blocks))))
 
 
 def plan_path(
@@ -239,14 +254,19 @@ def plan_path(
     routes: list[np.ndarray] = []
     stats = None
     if planner.guidance:
-        found = _first_route(world, space, start, goal, cost)
+        field = goal_field(free, goal)  # the bare clearance frees the most: it bounds both
+        found = _first_route(world, free, start, goal, cost, field)
         if space is not free:
             # The margin may close the narrowest ways: plan with the bare clearance when its
-            # best route is clearly cheaper (smoothing then rounds fewer corners).
-            bare = _first_route(world, free, start, goal, cost)
-            if bare.path is not None and bare.cost < _MARGIN_WORTH * found.cost:
-                space, found = free, bare
-        routes, stats = _alternatives(world, space, start, goal, cost, found)
+            # best route is clearly cheaper (smoothing then rounds fewer corners), else with
+            # the margin (a search that gives up once its route cannot be cheap enough).
+            wide = _first_route(world, space, start, goal, cost, field,
+                                max_cost=found.cost / _MARGIN_WORTH)
+            if wide.path is not None or found.path is None:
+                found = replace(wide, expansions=wide.expansions + found.expansions)
+            else:
+                space = free
+        routes, stats = _alternatives(world, space, start, goal, cost, found, field)
     t = lap("guidance", clock)
 
     step = default_step_m(world)
@@ -321,13 +341,15 @@ def plan_path(
 
 
 def _first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
-                 cost: CostModel) -> GuidanceResult:
+                 cost: CostModel, field: np.ndarray, max_cost: float = math.inf) -> GuidanceResult:
     return guidance_route(space, start, goal, cost, stride=guidance_stride(world.height_map),
-                          max_expansions=world.mission.planner.guidance_expansions)
+                          max_expansions=world.mission.planner.guidance_expansions, field=field,
+                          max_cost=max_cost, weight=_FIRST_WEIGHT)
 
 
 def _alternatives(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
-                  cost: CostModel, found: GuidanceResult) -> tuple[list[np.ndarray], GuidanceStats]:
+                  cost: CostModel, found: GuidanceResult,
+                  field: np.ndarray) -> tuple[list[np.ndarray], GuidanceStats]:
     """The guidance's best route and the routes of other classes it finds after it."""
     planner = world.mission.planner
     if found.path is None:
@@ -337,11 +359,13 @@ def _alternatives(world: World, space: InflatedMap, start: np.ndarray, goal: np.
     # The tube a next route must avoid: a few clearances, at least two lattice blocks.
     tube = max(3.0 * space.clearance_m, 2.0 * found.stride * hm.resolution_m)
     # An alternative may cost a few times the first search, no more: where the map has no
-    # other way, the search would otherwise flood it.
+    # other way, the search would otherwise flood it. (The field knows nothing of the raised
+    # tube, so an alternative needs more than the first.)
     others = alternative_routes(
         space, start, goal, cost, found.path, planner.routes, stride=found.stride,
         tube_m=tube, keep_m=2.0 * tube,
-        max_expansions=min(planner.guidance_expansions, 2 * found.expansions + 10_000))
+        max_expansions=min(planner.guidance_expansions, 3 * found.expansions + 40_000),
+        field=field, weight=_ALTERNATIVE_WEIGHT)
     routes = [found.path, *others]
     return routes, GuidanceStats(found.expansions, found.stride, found.layers, len(routes),
                                  found.budget_hit)

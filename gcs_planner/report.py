@@ -84,6 +84,8 @@ class FlightReport:
     energy_source: str | None = None
     """"battery" (the vehicle's own count or V x I), "model" (its battery data were missing or
     implausible: core.energy.PowerModel over the recorded velocities), None."""
+    objective: str | None = None
+    """The plan's planner.objective (length, time or energy), when known."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -156,6 +158,7 @@ def flight_metrics(
     energy_source: str | None = None,
     battery: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     planned_duration_s: float | None = None,
+    objective: str | None = None,
 ) -> FlightReport:
     """Metrics of one flight from its position samples (the path-following phase).
 
@@ -199,6 +202,7 @@ def flight_metrics(
         time_ratio=ratio,
         traverse_samples=end + 1,
         energy_source=None if energy_wh is None else energy_source,
+        objective=objective,
     )
 
 

@@ -218,6 +218,7 @@ def test_report_files_agree_with_the_flight(tmp_path: Path) -> None:
     outcome, _, _ = fly_virtual(world, plan, report_dir=tmp_path)
     r = json.loads((tmp_path / "report.json").read_text())
     assert r["reached_goal"] and r["samples"] == len(outcome.samples.t_s)
+    assert r["objective"] == plan.objective == "length"
     rows = list(csv.DictReader((tmp_path / "flight.csv").open()))
     xyz = np.array([[float(row[k]) for k in "xyz"] for row in rows])
     near = np.flatnonzero(np.linalg.norm(xyz - [5.0, 250.0, 5.0], axis=1) <= 1.0)

@@ -40,10 +40,13 @@ from .checker import checker_arrays, segment_free
 from .heightmap import InflatedMap
 from .objective import CostModel, edge_cost
 
-__all__ = ["GuidanceResult", "alternative_routes", "connected", "guidance_route",
+__all__ = ["GuidanceResult", "alternative_routes", "connected", "goal_field", "guidance_route",
            "raise_under_route"]
 
-_SEARCHED, _NOT_FOUND, _BUDGET = 0, 1, 2
+_SEARCHED, _NOT_FOUND, _BUDGET, _TOO_DEAR = 0, 1, 2, 3
+_FIELD_CELLS = 1_500_000  # goal_field on maps up to this many cells
+_FINE_STRIDE = 1  # from here down the search takes the field as it is, coarser as a bound
+_GRID_STRETCH = 1.0275  # 16-neighbour grid length / Euclidean length, at most
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +79,24 @@ def connected(free: InflatedMap, start: np.ndarray, goal: np.ndarray,
     return bool(labels[rs, cs] == labels[rg, cg] and passable[rs, cs])
 
 
+def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
+    """Per map cell (north-up, flattened), the horizontal metres from the cell to the goal
+    through cells free at some altitude, for the search's heuristic: a 16-neighbour Dijkstra
+    over those cells (corners cut: a relaxation), less two cells for the grid's rounding; inf
+    where the goal cannot be reached. Divided by _GRID_STRETCH (the grid metric's worst, half
+    its 26.6-degree step off its directions) it is a strict lower bound; as it is, at most
+    2.7 % above one, so a search with it ends within 2.7 % of the lattice's best route and
+    expands far fewer nodes where two ways nearly tie (the local search and the other
+    classes' candidates make up the rest). Empty on maps above
+    _FIELD_CELLS cells (the coarse lattice suffices there, and the field would cost more
+    than it saves)."""
+    h, res, _, hi = checker_arrays(free)
+    if h.size > _FIELD_CELLS:
+        return np.zeros(0, dtype=np.float32)
+    row, col = _north_cell(free, goal)
+    return _field(h, hi[2], row * h.shape[1] + col, res)
+
+
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
             count: int) -> np.ndarray:
     """count altitudes in [lo_z, hi_z]: start, goal and ceiling, just above the commonest roof
@@ -98,6 +119,35 @@ def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: flo
     return np.array(sorted(chosen))
 
 
+def _distinct_layers(h: np.ndarray, z: np.ndarray, start_z: float, goal_z: float) -> np.ndarray:
+    """z without layers that repeat a neighbour: where no cell's height lies between two
+    layers, both have the same free cells (and nodes), and a route gains nothing by changing
+    between them; of each such run keep the layers nearest start's and goal's altitudes (the
+    top one holds every free cell, as the ceiling layer does)."""
+    between = _heights_between(h, z)
+    keep: list[float] = []
+    first = 0
+    for k in range(len(z)):
+        if k + 1 < len(z) and not between[k]:
+            continue
+        run = z[first:k + 1]
+        for target in (start_z, goal_z):
+            keep.append(float(run[np.argmin(np.abs(run - target))]))
+        first = k + 1
+    return np.unique(np.array(keep))
+
+
+@njit(cache=True, nogil=True)
+def _heights_between(h, z):
+    """between[k]: some cell's height lies in [z[k], z[k + 1]) (z ascending)."""
+    between = np.zeros(max(z.shape[0] - 1, 0), dtype=np.bool_)
+    for v in h.ravel():
+        k = np.searchsorted(z, v, side="right") - 1
+        if 0 <= k < between.shape[0]:
+            between[k] = True
+    return between
+
+
 def _block_offsets(stride: int) -> np.ndarray:
     """(stride^2, 2) (col, row) offsets inside a block, nearest the block centre first."""
     c = (stride - 1) / 2.0
@@ -117,10 +167,18 @@ def guidance_route(
     max_expansions: int = 2_000_000,
     max_nodes: int = 4_000_000,
     heights: np.ndarray | None = None,
+    field: np.ndarray | None = None,
+    weight: float = 1.0,
+    max_cost: float = math.inf,
 ) -> GuidanceResult:
     """The least-cost any-angle route at `stride`, halving it while nothing is found (at most
     max_nodes lattice nodes per search: the layers thin out at fine strides). heights: a
-    raised copy of free's (north-up) to search in instead (alternative routes)."""
+    raised copy of free's (north-up) to search in instead (alternative routes). field:
+    goal_field of this goal on free or on any map with at least its free cells (computed
+    when None); it sharpens the heuristic, so that detours cost few expansions. weight > 1
+    inflates the heuristic (weighted A*): the route costs at most weight times the best, and
+    the search expands far fewer nodes. max_cost: only a route cheaper than this is wanted;
+    the search stops (path None) once none can be, and the stride is not refined then."""
     h0, res, lo, hi = checker_arrays(free)
     h = h0 if heights is None else np.ascontiguousarray(heights, dtype=np.float32)
     start = np.asarray(start, dtype=np.float64)
@@ -130,6 +188,12 @@ def guidance_route(
         return GuidanceResult(np.stack([start, goal]), cost.path_cost(np.stack([start, goal])),
                               0, 0, 0, False)
     ny, nx = h.shape
+    if field is None:
+        field = goal_field(free, goal)
+    # The heuristic's cost per metre of the field: the objective's least per horizontal metre;
+    # below the grid's stretch on coarse lattices (admissible: few nodes there anyway), as it
+    # is on fine ones, where an admissible search would expand most of a map near a tie.
+    per_m = w[0] + w[1] / w[3]
     expansions = 0
     s = max(int(stride), 1)
     while True:
@@ -138,13 +202,16 @@ def guidance_route(
         z = _layers(h, lo[2], hi[2], start[2], goal[2], count)
         if s == 1:
             z = np.unique(np.append(z, hi[2]))[-count:]  # the ceiling layer: complete
+        z = _distinct_layers(h, z, start[2], goal[2])
         points, status, used = _lazy_theta_star(
             h, res, lo, hi, z, s, nj, ni, _block_offsets(s), start, goal, w,
-            max(max_expansions - expansions, 1))
+            max(max_expansions - expansions, 1), field,
+            per_m if s <= _FINE_STRIDE else per_m / _GRID_STRETCH, float(weight),
+            float(max_cost))
         expansions += used
         if status == _SEARCHED:
             return GuidanceResult(points, cost.path_cost(points), expansions, s, len(z), False)
-        if status == _BUDGET or s == 1 or expansions >= max_expansions:
+        if status in (_BUDGET, _TOO_DEAR) or s == 1 or expansions >= max_expansions:
             return GuidanceResult(None, math.inf, expansions, s, len(z), status == _BUDGET)
         s = max(s // 2, 1)
 
@@ -190,16 +257,23 @@ def alternative_routes(
     keep_m: float,
     layers: int = 12,
     max_expansions: int = 2_000_000,
+    field: np.ndarray | None = None,
+    weight: float = 1.0,
 ) -> list[np.ndarray]:
-    """Up to `count` more routes, each kept out of a tube around every route before it."""
+    """Up to `count` more routes, each kept out of a tube around every route before it.
+    field and weight: as guidance_route's (raised maps free no cell, so free's field bounds
+    them all)."""
     h = checker_arrays(free)[0]
+    if field is None:
+        field = goal_field(free, goal)
     routes = [np.asarray(first, dtype=np.float64)]
     for _ in range(count):
         h = raise_under_route(free, h, routes[-1], tube_m, keep_m)
         if not connected(free, start, goal, h):
             break
         found = guidance_route(free, start, goal, cost, stride=stride, layers=layers,
-                               max_expansions=max_expansions, heights=h)
+                               max_expansions=max_expansions, heights=h, field=field,
+                               weight=weight)
         if found.path is None:
             break
         routes.append(found.path)
@@ -244,7 +318,49 @@ def _xyz(v, rep, nx, res, z, plane):
 
 
 @njit(cache=True, nogil=True)
-def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w, max_expansions):
+def _field(h, top, goal_cell, res):
+    ny, nx = h.shape
+    dist = np.full(ny * nx, np.inf, dtype=np.float32)
+    if not h.ravel()[goal_cell] < top:
+        return dist
+    # 16 neighbours: the 8 and the knight's moves (no cells in between are looked at: a
+    # relaxation, so still a lower bound).
+    moves = np.array([(0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1),
+                      (1, 2), (2, 1), (-1, 2), (-2, 1), (1, -2), (2, -1), (-1, -2), (-2, -1)])
+    lengths = np.sqrt((moves[:, 0] ** 2 + moves[:, 1] ** 2).astype(np.float32))
+    dist[goal_cell] = 0.0
+    heap = [(np.float32(0.0), np.int64(goal_cell))]
+    while len(heap) > 0:
+        d, c = heapq.heappop(heap)
+        if d > dist[c]:
+            continue
+        j, i = c // nx, c % nx
+        for k in range(moves.shape[0]):
+            b, a = j + moves[k, 0], i + moves[k, 1]
+            if b < 0 or a < 0 or b >= ny or a >= nx or not h[b, a] < top:
+                continue
+            e = d + lengths[k]
+            u = b * nx + a
+            if e < dist[u]:
+                dist[u] = e
+                heapq.heappush(heap, (e, np.int64(u)))
+    for c in range(dist.shape[0]):
+        dist[c] = max(dist[c] * res - 2.0 * res, 0.0)
+    return dist
+
+
+@njit(cache=True, nogil=True)
+def _heuristic(w, field, per_m, weight, cell, x, y, zz, gx, gy, gz):
+    """Cost-to-go: the straight line's cost, or the field's when larger, times weight."""
+    straight = edge_cost(w, x, y, zz, gx, gy, gz)
+    if field.shape[0] == 0:
+        return weight * straight
+    return weight * max(straight, per_m * field[cell])
+
+
+@njit(cache=True, nogil=True)
+def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w, max_expansions,
+                     field, per_m, weight, max_cost):
     ny, nx = h.shape
     plane = nj * ni
     nl = z.shape[0]
@@ -276,7 +392,8 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                 if segment_free(h, res, lo, hi, sx, sy, sz, x, y, zz):
                     g[v] = edge_cost(w, sx, sy, sz, x, y, zz)
                     parent[v] = -2
-                    heapq.heappush(heap, (g[v] + edge_cost(w, x, y, zz, gx, gy, gz), np.int64(v)))
+                    heapq.heappush(heap, (g[v] + _heuristic(w, field, per_m, weight, rep[v], x, y, zz,
+                                                            gx, gy, gz), np.int64(v)))
     best_goal = np.inf
     goal_parent = -1
     expansions = 0
@@ -285,6 +402,9 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
         f, v = heapq.heappop(heap)
         if closed[v]:
             continue
+        if goal_parent == -1 and f >= weight * max_cost:
+            status = 3  # every route left costs at least f / weight: none cheap enough
+            break
         if f >= best_goal:
             status = 0
             break
@@ -292,7 +412,7 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
             status = 2
             break
         vx, vy, vz = _xyz(v, rep, nx, res, z, plane)
-        if f > g[v] + edge_cost(w, vx, vy, vz, gx, gy, gz) + 1e-3:
+        if f > g[v] + _heuristic(w, field, per_m, weight, rep[v], vx, vy, vz, gx, gy, gz) + 1e-3:
             continue  # stale entry
         p = parent[v]
         if p == -2:
@@ -351,10 +471,10 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                     d = gp + edge_cost(w, px, py, pz, ux, uy, uz)
                     if d < g[u] - 1e-6:
                         g[u], parent[u] = d, p
-                        heapq.heappush(heap, (d + edge_cost(w, ux, uy, uz, gx, gy, gz),
-                                              np.int64(u)))
-    if np.isfinite(best_goal):
-        status = 0
+                        heapq.heappush(heap, (d + _heuristic(w, field, per_m, weight, rep[u], ux, uy,
+                                                             uz, gx, gy, gz), np.int64(u)))
+    if goal_parent != -1:
+        status = 0 if best_goal < max_cost else 3
     if status != 0:
         return np.zeros((0, 3)), status, expansions
     chain = [np.int64(goal_parent)]

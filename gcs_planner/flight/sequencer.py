@@ -534,7 +534,7 @@ class FlightSequencer:
             samples.t_s, samples.position, planned, goal=self.goal,
             goal_tolerance_m=self.mission.controller.goal_tolerance_m,
             collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
-            planned_duration_s=self.plan.timed.duration_s)
+            planned_duration_s=self.plan.timed.duration_s, objective=self.plan.objective)
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
             from ..plots.flight import plot_flight
