@@ -307,7 +307,8 @@ def plan_path(
     t = lap("ga", t)
 
     origins = ["guidance"] * (2 * len(routes)) + ["rrt"] * (len(seeds) - 2 * len(routes))
-    pool = [(path, origin) for path, origin in zip(seeds, origins)]
+    # Each seed's shortcut stands for it (the local search takes both to the same place).
+    pool = [(path, origin) for path, origin in zip(seeds[1::2], origins[1::2])]
     pool += [(path, name) for path, _, name in ga.hall_of_fame]
     refined = _refine(pool, space, cost, ga_settings.local_search_iterations,
                       lambda f: report("local_search", f))

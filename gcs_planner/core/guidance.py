@@ -45,6 +45,7 @@ __all__ = ["GuidanceResult", "alternative_routes", "connected", "goal_field", "g
 
 _SEARCHED, _NOT_FOUND, _BUDGET, _TOO_DEAR = 0, 1, 2, 3
 _FIELD_CELLS = 1_500_000  # goal_field on maps up to this many cells
+_ROOF_SAMPLE = 1_000_000  # cells _layers looks at for the commonest roof heights
 _FINE_STRIDE = 1  # from here down the search takes the field as it is, coarser as a bound
 _GRID_STRETCH = 1.0275  # 16-neighbour grid length / Euclidean length, at most
 
@@ -100,10 +101,13 @@ def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
             count: int) -> np.ndarray:
     """count altitudes in [lo_z, hi_z]: start, goal and ceiling, just above the commonest roof
-    heights, the rest evenly spread; ascending and at least a fiftieth of the span apart."""
+    heights, the rest evenly spread; ascending and at least a fiftieth of the span apart.
+    The commonest roofs of a map above _ROOF_SAMPLE cells come from a regular subsample."""
     span = hi_z - lo_z
     fixed = [start_z, goal_z, hi_z]
-    roofs = h[(h > lo_z + 1e-3) & (h < hi_z)]
+    step = max(1, math.ceil(math.sqrt(h.size / _ROOF_SAMPLE)))
+    sample = h[::step, ::step]
+    roofs = sample[(sample > lo_z + 1e-3) & (sample < hi_z)]
     above: list[float] = []
     if roofs.size:
         values, counts = np.unique(np.round(roofs, 1), return_counts=True)
@@ -140,11 +144,20 @@ def _distinct_layers(h: np.ndarray, z: np.ndarray, start_z: float, goal_z: float
 @njit(cache=True, nogil=True)
 def _heights_between(h, z):
     """between[k]: some cell's height lies in [z[k], z[k + 1]) (z ascending)."""
-    between = np.zeros(max(z.shape[0] - 1, 0), dtype=np.bool_)
+    gaps = max(z.shape[0] - 1, 0)
+    between = np.zeros(gaps, dtype=np.bool_)
+    left = gaps
     for v in h.ravel():
-        k = np.searchsorted(z, v, side="right") - 1
-        if 0 <= k < between.shape[0]:
+        if left == 0:
+            break  # every gap has a height: nothing to merge
+        if v < z[0] or v >= z[gaps]:
+            continue
+        k = 0
+        while v >= z[k + 1]:
+            k += 1
+        if not between[k]:
             between[k] = True
+            left -= 1
     return between
 
 
@@ -219,12 +232,13 @@ def guidance_route(
 def raise_under_route(free: InflatedMap, heights: np.ndarray, route: np.ndarray,
                       tube_m: float, keep_m: float) -> np.ndarray:
     """heights (north-up) raised under a tube of radius tube_m around route: cells within
-    tube_m of it (horizontally) rise to just above the route's altitude there plus tube_m, so
-    another route must pass over it, around it or elsewhere; cells within keep_m of the
-    route's ends are left alone."""
+    tube_m of it (horizontally; of discs an eighth of tube_m apart along it, so within 0.998
+    tube_m at least) rise to just above the route's altitude there plus tube_m, so another
+    route must pass over it, around it or elsewhere; cells within keep_m of the route's
+    ends are left alone."""
     res = free.resolution_m
     raised = np.ascontiguousarray(heights, dtype=np.float32).copy()
-    dense = _densify(np.asarray(route, dtype=np.float64), 0.5 * res)
+    dense = _densify(np.asarray(route, dtype=np.float64), max(0.5 * res, tube_m / 8.0))
     _raise_tube(raised, res, dense, route[0], route[-1], float(tube_m), float(keep_m))
     return raised
 

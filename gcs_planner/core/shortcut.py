@@ -25,6 +25,10 @@ from .timing import densify
 
 __all__ = ["local_search", "path_length", "prune", "shortcut"]
 
+# A round ends when a sweep shortens the path by less than this fraction of its length (the
+# last sweeps of a long path crawl: 1e-5 of 2 km is 2 cm).
+_SETTLED = 1e-5
+
 
 def path_length(path: np.ndarray) -> float:
     """Sum of Euclidean segment lengths of an (N, 3) polyline."""
@@ -72,7 +76,7 @@ def local_search(
     per_round = max(1, sweeps // rounds)
     for k in range(rounds):
         p = np.ascontiguousarray(densify(p, spacing * 2.0 ** (rounds - 1 - k)))
-        _descend(*arrays, p, per_round)
+        _descend(*arrays, p, per_round, _SETTLED * path_length(p))
         p = p[_prune_indices(*arrays, p)]
     return p
 
@@ -115,7 +119,7 @@ def _prune_indices(h, res, lo, hi, p):
 
 
 @njit(cache=True, nogil=True)
-def _descend(h, res, lo, hi, p, sweeps):
+def _descend(h, res, lo, hi, p, sweeps, settled):
     n = p.shape[0]
     trial = np.empty(3)
     for _ in range(sweeps):
@@ -147,5 +151,5 @@ def _descend(h, res, lo, hi, p, sweeps):
                     p[i, 2] = trial[2]
                     break
                 step *= 0.5
-        if gain < 1e-6:
+        if gain < settled:
             break
