@@ -15,10 +15,14 @@ per altitude layer, placed on the block's free cell nearest its centre at that a
 goal's altitudes, the ceiling layer, altitudes just above the commonest roof heights and an
 even spread between. Nodes link to their 26 lattice neighbours; a node's parent is any
 earlier node it sees (exact segment check), so routes are any-angle. The cost is the
-objective's per-segment cost (core.objective) and the heuristic its straight-line cost, which
-is admissible. `guidance_route` starts coarse and halves the stride while nothing is found;
-at stride 1 the ceiling layer holds every free cell, so the search is complete there. The
-search is deterministic (no random numbers, ties broken by node index) and bounded by a
+objective's per-segment cost (core.objective) and the heuristic its straight-line cost or,
+when larger, the goal-distance field's (`goal_field`: a Dijkstra over the cells free at some
+altitude, which knows the walls and detours a straight line does not). Layers with the same
+free cells (no height between them) are merged. `guidance_route` starts coarse and halves
+the stride while nothing is found; at stride 1 the ceiling layer holds every free cell, so
+the search is complete there. A weight > 1 makes it weighted A*: the route costs at most
+that factor more than the lattice's best, for far fewer expansions where ways nearly tie.
+The search is deterministic (no random numbers, ties broken by node index) and bounded by a
 count of node expansions, not by the clock.
 
 Alternatives: `alternative_routes` raises the map under a tube around each route found
