@@ -74,3 +74,44 @@ def test_alternatives_go_the_other_way_round_a_tower() -> None:
     assert len(result.candidates) == 2  # north and south of the tower: nothing else
     assert abs(result.candidates[0].length_m - result.candidates[1].length_m) < 2.0
     assert path_length(result.candidates[0].path) == pytest.approx(result.candidates[0].length_m)
+
+
+def _courtyard() -> np.ndarray:
+    """A full-height courtyard round the goal, its one gate on the far (east) side: the way in
+    is a detour round the wall that a straight-line heuristic does not see."""
+    h = np.zeros((60, 120), np.float32)
+    h[10:50, 60:100] = WALL_M
+    h[13:47, 63:97] = 0.0
+    h[27:33, 97:100] = 0.0  # the gate, 6 cells (2 m clearance needs 5)
+    return h
+
+
+COURTYARD_START, COURTYARD_GOAL = np.array([5.0, 30.0, 10.0]), np.array([80.0, 29.0, 10.0])
+
+
+def test_goal_field_saves_expansions_round_a_detour_and_layers_merge() -> None:
+    world = world_of(_courtyard(), COURTYARD_START, COURTYARD_GOAL)
+    args = (world.free, COURTYARD_START, COURTYARD_GOAL, LENGTH)
+    with_field = guidance_route(*args, stride=1)
+    straight_only = guidance_route(*args, stride=1, field=np.zeros(0, np.float32))
+    assert world.free.path_free(with_field.path)
+    assert with_field.cost <= 1.0275 * straight_only.cost  # the field's bound at stride 1
+    assert with_field.expansions < 0.7 * straight_only.expansions
+    # Walls above the ceiling, flat ground: every layer has the same free cells, so one is
+    # left (start and goal share its altitude).
+    assert with_field.layers == 1
+
+
+def test_weighted_and_cost_capped_searches() -> None:
+    world = world_of(_courtyard(), COURTYARD_START, COURTYARD_GOAL)
+    args = (world.free, COURTYARD_START, COURTYARD_GOAL, LENGTH)
+    best = guidance_route(*args, stride=2)
+    weighted = guidance_route(*args, stride=2, weight=1.5)
+    assert world.free.path_free(weighted.path)
+    assert best.cost <= weighted.cost <= 1.5 * best.cost
+    assert weighted.expansions < best.expansions
+    capped = guidance_route(*args, stride=2, max_cost=best.cost * 1.01)
+    np.testing.assert_array_equal(capped.path, best.path)
+    # Nothing cheaper than the best exists: no route, no budget hit, the stride kept.
+    too_dear = guidance_route(*args, stride=2, max_cost=best.cost * 0.95)
+    assert too_dear.path is None and not too_dear.budget_hit and too_dear.stride == 2
