@@ -264,7 +264,8 @@ def bench_world(name: str, world: World, start, goal, seeds: int, cell: tuple[fl
         "total": _median([r.timings_s["total"] for r in runs]),
         "total_max": max((r.timings_s["total"] for r in runs), default=math.nan),
         "stages": {k: _median([r.timings_s[k] for r in runs])
-                   for k in ("rrt", "ga", "local_search", "smoothing", "verify", "timing")},
+                   for k in ("guidance", "rrt", "ga", "local_search", "smoothing", "verify",
+                             "timing")},
         "rrt_len": _median([r.rrt.length_m for r in runs]),
         "shortcut_len": _median([e["shortcut"] for e in extras]),
         "no_ga_len": _median([e["no_ga"] for e in extras]),
@@ -290,15 +291,17 @@ def bench_world(name: str, world: World, start, goal, seeds: int, cell: tuple[fl
 
 def print_tables(rows: list[dict], first_run: dict | None) -> None:
     print("\n## Our planner (median over seeds; lengths in m, times in s)\n")
-    print("| map | success | end-to-end (max) | rrt | ga | local | smooth | verify | timing "
+    print("| map | success | end-to-end (max) | guidance | rrt | ga | local | smooth | verify "
+          "| timing "
           "| RRT* | shortcut | shortcut+local (no GA) | GA chosen | final | reference | "
           "final/ref (max) | min clearance | same seed same path |")
-    print("|" + "---|" * 19)
+    print("|" + "---|" * 20)
     for r in rows:
         s = r["stages"]
         print(f"| {r['name']} | {r['success']} | {r['total']:.3f} ({r['total_max']:.3f}) | "
-              f"{s['rrt']:.3f} | {s['ga']:.3f} | {s['local_search']:.3f} | {s['smoothing']:.3f} | "
-              f"{s['verify']:.3f} | {s['timing']:.3f} | {r['rrt_len']:.1f} | "
+              + " | ".join(f"{s[k]:.3f}" for k in ("guidance", "rrt", "ga", "local_search",
+                                                      "smoothing", "verify", "timing"))
+              + f" | {r['rrt_len']:.1f} | "
               f"{r['shortcut_len']:.1f} | {r['no_ga_len']:.1f} | {r['chosen_len']:.1f} | "
               f"{r['final_len']:.1f} | {r['ref_len']:.1f} | {r['ratio']:.4f} ({r['ratio_max']:.4f}) | "
               f"{r['clearance']:.3f} | {'yes' if r['identical'] else 'NO'} |")
