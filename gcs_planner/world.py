@@ -19,6 +19,61 @@ from .errors import LinkError, MissionError
 from .link.urls import parse_url
 from .mission import Mission
 
+MAX_MAP_CELLS = 100_000_000
+"""Largest map image, in pixels (10000 x 10000): the read image and each float32 map layer
+stay under 0.5 GB (8000 x 8000 plans in under 1.5 GB: bench/memory_bench.py)."""
+INFLATION_WORK_LIMIT = 3e11
+"""Map cells x inflation footprint cells: the dilation's work, about 10 s at ~30 G cell
+operations a second; also bounds the footprint's own arrays."""
+MAX_PATH_POINTS = 50_000
+"""Points the smoothed path, or RRT*'s seed chain, may be resampled into (at least the
+straight start-goal distance over the step)."""
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """(cols, rows) from the image file's header without decoding it; None when the header
+    is not one Pillow knows (the image is then read as it is)."""
+    from PIL import Image
+
+    Image.MAX_IMAGE_PIXELS = None  # our own limit, MAX_MAP_CELLS, is checked on the size
+    try:
+        with Image.open(path) as image:
+            return image.size
+    except (OSError, ValueError, Image.DecompressionBombError):
+        return None
+
+
+def check_resources(mission: Mission, cols: int, rows: int) -> None:
+    """Before any big allocation: refuse, in one line naming the field and the limit
+    (MissionError: exit 2), a mission whose arrays or work would not fit the fixed limits
+    above (fixed, not a fraction of free memory, so a mission that passes on one machine
+    passes on another)."""
+    source, m = mission.source, mission.map
+    if rows * cols > MAX_MAP_CELLS:
+        raise MissionError(f"{source}: map.image: {cols} x {rows} px is over the limit of "
+                           f"{MAX_MAP_CELLS / 1e6:g} M px (10000 x 10000)")
+    clearance = mission.vehicle.clearance_m + mission.smoothing.margin_m
+    reach = math.ceil(clearance / m.resolution_m) + 1
+    kernel_cells = float(2 * reach + 1) ** 2
+    if rows * cols * kernel_cells > INFLATION_WORK_LIMIT:
+        raise MissionError(
+            f"{source}: vehicle.clearance_m: {mission.vehicle.clearance_m:g} m (+ "
+            f"smoothing.margin_m) is {reach - 1:.3g} cells of map.resolution_m "
+            f"{m.resolution_m:g} m: inflating the {cols} x {rows} map by it takes about "
+            f"{rows * cols * kernel_cells:.2g} cell operations, over the limit of "
+            f"{INFLATION_WORK_LIMIT:.0e}; lower the clearance or coarsen the resolution")
+    if mission.start == "vehicle":
+        distance = 0.0
+    else:
+        distance = math.dist(mission.start, mission.goal)
+    for field, step in (("smoothing.resample_step_m", mission.smoothing.resample_step_m),
+                        ("planner.step_m", mission.planner.step_m)):
+        if step is not None and distance / step > MAX_PATH_POINTS:
+            raise MissionError(
+                f"{source}: {field}: {step:g} m splits the path into at least "
+                f"{distance / step:.2g} points (the {distance:g} m from start to goal over the "
+                f"step), over the limit of {MAX_PATH_POINTS}; raise it")
+
 
 @dataclass(frozen=True)
 class World:
@@ -67,10 +122,15 @@ def load_height_map(
 
 def load_world(mission: Mission) -> World:
     m = mission.map
+    size = image_size(m.image) if m.image.is_file() else None
+    if size is not None:
+        check_resources(mission, *size)
     try:
         height_map = load_height_map(m.image, m.resolution_m, m.max_height_m, m.ceiling_m, m.invert)
     except (FileNotFoundError, ValueError) as exc:
         raise MissionError(f"{mission.source}: map.image: {exc}") from None
+    if size is None:
+        check_resources(mission, height_map.cols, height_map.rows)
     return World(mission, height_map, height_map.inflate(mission.vehicle.clearance_m))
 
 

@@ -40,10 +40,14 @@ def heights_from_image(image: np.ndarray, max_height_m: float, invert: bool = Tr
         grey = cv2.cvtColor(image, code)
     else:
         grey = image
-    level = grey.astype(np.float32) * np.float32(1.0 / 255.0)
+    # One float32 array, filled north-up and returned as its row-flipped view: HeightMap and
+    # the kernels then share it without a copy (8000 x 8000 px: 256 MB each).
+    level = np.empty(grey.shape, dtype=np.float32)
+    np.multiply(grey[::-1], np.float32(1.0 / 255.0), out=level, casting="unsafe")
     if invert:
-        level = np.float32(1.0) - level
-    return level * np.float32(max_height_m)
+        np.subtract(np.float32(1.0), level, out=level)
+    level *= np.float32(max_height_m)
+    return level[::-1]
 
 
 def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
@@ -73,6 +77,12 @@ class HeightMap:
     heights: np.ndarray
     resolution_m: float
     ceiling_m: float
+
+    def __post_init__(self) -> None:
+        # Kept north-up and contiguous (what the kernels index), `heights` a flipped view of
+        # it: one array, not two. No copy when heights_from_image made it.
+        north_up = np.ascontiguousarray(np.asarray(self.heights)[::-1], dtype=np.float32)
+        object.__setattr__(self, "heights", north_up[::-1])
 
     @property
     def rows(self) -> int:
@@ -125,10 +135,10 @@ class HeightMap:
             float(max_distance_m),
         )
 
-    @cached_property
+    @property
     def _north_up(self) -> np.ndarray:
-        # Kernels index [north, east]: row 0 is the southern edge (y = 0).
-        return np.ascontiguousarray(self.heights[::-1], dtype=np.float32)
+        # Kernels index [north, east]: row 0 is the southern edge (y = 0). Not a copy.
+        return self.heights[::-1]
 
     @cached_property
     def _block_max(self) -> np.ndarray:
@@ -149,13 +159,16 @@ class InflatedMap:
         self.base = base
         self.clearance_m = clearance_m
         self.resolution_m = base.resolution_m
+        # Dilated north-up (the footprint is symmetric, so flipping commutes with it); one
+        # array, `heights` its image-order view.
         if clearance_m > 0:
             kernel = inflation_footprint(clearance_m, base.resolution_m)
-            dilated = cv2.dilate(base.heights, kernel, borderType=cv2.BORDER_REPLICATE)
+            north_up = cv2.dilate(base._north_up, kernel, borderType=cv2.BORDER_REPLICATE)
+            north_up += np.float32(clearance_m)
         else:
-            dilated = base.heights
-        self.heights = (dilated + np.float32(clearance_m)).astype(np.float32)
-        self._north_up = np.ascontiguousarray(self.heights[::-1])
+            north_up = base._north_up.copy()
+        self._north_up = north_up
+        self.heights = north_up[::-1]
         self.lo = np.array([0.0, 0.0, clearance_m])
         self.hi = np.array([base.x_max, base.y_max, base.ceiling_m - clearance_m])
 
@@ -201,8 +214,14 @@ class InflatedMap:
         span = self.hi[2] - self.lo[2]
         if span <= 0:
             return 0.0
-        free_height = np.clip(self.hi[2] - np.maximum(self.heights, self.lo[2]), 0.0, span)
-        return float(free_height.mean() / span)
+        # In float32 row blocks: a float64 temporary of a big map would be twice its size.
+        lo, hi = np.float32(self.lo[2]), np.float32(self.hi[2])
+        total = 0.0
+        for block in range(0, self.heights.shape[0], 1024):
+            rows = np.maximum(self._north_up[block:block + 1024], lo)
+            np.subtract(hi, rows, out=rows)
+            total += float(np.clip(rows, 0.0, span, out=rows).sum(dtype=np.float64))
+        return total / (self.heights.size * span)
 
 
 @njit(cache=True, nogil=True)

@@ -28,6 +28,19 @@ NonNegative = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(ge=0, le=1)]
 Point3 = tuple[float, float, float]
 
+# Upper limits of the counts whose memory or time grows with them alone (the map-dependent
+# sizes are estimated in gcs_planner.world.check_resources). Each is ~1000 x its default.
+MAX_RRT_ITERATIONS = 5_000_000
+"""RRT* tree: about 100 bytes a node, so at most ~0.5 GB."""
+MAX_GUIDANCE_EXPANSIONS = 2_000_000_000
+MAX_POPULATION = 100_000
+"""GA individuals: a path each, two generations alive (a few KB each: ~0.5 GB at most)."""
+MAX_GENERATIONS = 100_000
+MAX_LOCAL_SEARCH_ITERATIONS = 100_000
+MAX_SEED_ROUTES = 1_000
+MISSION_FILE_MAX_BYTES = 1 << 20
+"""A mission file is a few hundred bytes; anything over 1 MiB is not one."""
+
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -82,11 +95,11 @@ class PlannerSettings(Section):
     energy (the power model's: hover and drag for the time flown, plus climbing)."""
     guidance: bool = True
     """Start from the global any-angle route (layered Lazy Theta*); off: RRT* alone."""
-    guidance_expansions: Annotated[int, Field(gt=0)] = 2_000_000
+    guidance_expansions: Annotated[int, Field(gt=0, le=MAX_GUIDANCE_EXPANSIONS)] = 2_000_000
     """Node expansions the global search may spend (deterministic, unlike a clock)."""
     routes: Annotated[int, Field(ge=1, le=6)] = 3
     """Candidates: the best route of up to this many distinct homotopy classes."""
-    max_iterations: Annotated[int, Field(gt=0)] = 4500
+    max_iterations: Annotated[int, Field(gt=0, le=MAX_RRT_ITERATIONS)] = 4500
     """RRT* iterations (the thesis used about 4500); it keeps improving after the first solution."""
     time_budget_s: Positive = 1.0
     """RRT*'s wall-clock budget: a safety cap (hitting it breaks seed determinism), or, with
@@ -108,9 +121,9 @@ class PlannerSettings(Section):
 
 
 class GaSettings(Section):
-    population: Annotated[int, Field(ge=4)] = 40
+    population: Annotated[int, Field(ge=4, le=MAX_POPULATION)] = 40
     """Individuals per generation (seed paths first, then perturbations of them)."""
-    generations: Annotated[int, Field(ge=1)] = 60
+    generations: Annotated[int, Field(ge=1, le=MAX_GENERATIONS)] = 60
     """Generations after the initial population."""
     crossover_rate: Fraction = 0.8
     """Probability a child comes from crossover ("evolution") rather than a copy."""
@@ -126,10 +139,17 @@ class GaSettings(Section):
     """Best individuals copied unchanged into the next generation."""
     collision_penalty: Positive = 1000.0
     """Cost added per path segment that fails the clearance check."""
-    local_search_iterations: Annotated[int, Field(ge=0)] = 100
+    local_search_iterations: Annotated[int, Field(ge=0, le=MAX_LOCAL_SEARCH_ITERATIONS)] = 100
     """Gradient-descent sweeps refining each route (thesis eq. 12)."""
-    seed_routes: Annotated[int, Field(ge=0)] = 4
+    seed_routes: Annotated[int, Field(ge=0, le=MAX_SEED_ROUTES)] = 4
     """Distinct RRT* tree routes to the goal seeded into the population besides the best path."""
+
+    @model_validator(mode="after")
+    def _counts_fit_the_population(self) -> "GaSettings":
+        for name in ("tournament_size", "elite"):
+            if getattr(self, name) > self.population:
+                raise ValueError(f"{name} must be at most population ({self.population})")
+        return self
 
 
 class SmoothingSettings(Section):
@@ -422,7 +442,14 @@ def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission file; image path resolved against the file's folder."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        if path.exists() and not path.is_file():  # /dev/zero, a FIFO, a directory
+            raise MissionError(f"{path}: not a regular file (expected a YAML mission file)")
+        with path.open("rb") as file:
+            raw = file.read(MISSION_FILE_MAX_BYTES + 1)
+        if len(raw) > MISSION_FILE_MAX_BYTES:
+            raise MissionError(f"{path}: over {MISSION_FILE_MAX_BYTES >> 20} MiB, the limit for "
+                               "a mission file (expected a YAML mission file)")
+        text = raw.decode("utf-8")
     except OSError as exc:
         raise MissionError(f"{path}: cannot read mission file ({exc.strerror})") from None
     except UnicodeDecodeError:
