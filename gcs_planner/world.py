@@ -120,7 +120,9 @@ def load_height_map(
     return HeightMap(heights, float(resolution_m), float(ceiling_m))
 
 
-def load_world(mission: Mission) -> World:
+def mission_height_map(mission: Mission) -> HeightMap:
+    """The mission's height map, its size and the work it implies checked first (MissionError
+    naming map.image or the field over a limit)."""
     m = mission.map
     size = image_size(m.image) if m.image.is_file() else None
     if size is not None:
@@ -131,6 +133,11 @@ def load_world(mission: Mission) -> World:
         raise MissionError(f"{mission.source}: map.image: {exc}") from None
     if size is None:
         check_resources(mission, height_map.cols, height_map.rows)
+    return height_map
+
+
+def load_world(mission: Mission) -> World:
+    height_map = mission_height_map(mission)
     return World(mission, height_map, height_map.inflate(mission.vehicle.clearance_m))
 
 
@@ -157,12 +164,29 @@ def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]
     return p
 
 
+def require_apart(world: World, start: np.ndarray | tuple[float, ...],
+                  goal: np.ndarray | tuple[float, ...]) -> None:
+    """Refuse (MissionError) a start within controller.goal_tolerance_m of the goal: the
+    vehicle would be there already, so there is nothing to plan or fly (refused, not
+    hovered: a user who wrote the same point twice means something else)."""
+    tolerance = world.mission.controller.goal_tolerance_m
+    gap = math.dist(start, goal)
+    if gap <= tolerance:
+        start_text, goal_text = (", ".join(f"{float(v):g}" for v in p) for p in (start, goal))
+        raise MissionError(
+            f"{world.mission.source}: start ({start_text}) and goal ({goal_text}) are "
+            f"{gap:.2f} m apart, within controller.goal_tolerance_m ({tolerance:g} m): "
+            "nothing to fly")
+
+
 def check_mission(world: World) -> None:
-    """Start (unless taken from the vehicle) and goal must be free with clearance; a link URL
-    must parse (before any planning, not at connect time)."""
+    """Start (unless taken from the vehicle) and goal must be free with clearance and more
+    than the goal tolerance apart; a link URL must parse (before any planning, not at
+    connect time)."""
     mission = world.mission
     if mission.start != "vehicle":
         require_free(world, "start", mission.start)
+        require_apart(world, mission.start, mission.goal)
     require_free(world, "goal", mission.goal)
     if mission.link.url is not None:
         try:

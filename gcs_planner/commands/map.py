@@ -20,14 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
     from ..plots import map_figure, save_figure
-    from ..world import load_world
+    from ..world import mission_height_map
 
     mission = load_mission(args.mission)
     check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
                   {"--out": args.out}, force=args.force, figures=("--out",))
-    world = load_world(mission)
+    hm = mission_height_map(mission)  # drawn only: no inflated map needed
     start = None if mission.start == "vehicle" else mission.start
-    hm = world.height_map
     title = (f"{mission.name}: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "
              f"matter up to {float(hm.heights.max()):.1f} m, ceiling {hm.ceiling_m:g} m")
     path = save_figure(map_figure(hm, start, mission.goal, title, args.three_d), args.out)

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import MissionError
     from ..mission import load_mission
     from ..planning import plan_path
-    from ..world import load_world
+    from ..world import check_mission, load_world
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
             "(or use `gcs-planner fly`)"
         )
     world = load_world(mission)
+    check_mission(world)
     with plan_progress(console()) as progress:
         result = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
                            seed=args.seed, progress=progress)

@@ -28,7 +28,7 @@ from ..missionplan import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m, p
 from ..planning import PlanResult, plan_path
 from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
                       write_report)
-from ..world import World, column_clear, follower_settings, require_free
+from ..world import World, column_clear, follower_settings, require_apart, require_free
 from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
@@ -292,6 +292,7 @@ class FlightSequencer:
             xy = here[:2]
             floor = float(self.world.free.height_at(xy[None])[0])
             start = np.array([xy[0], xy[1], max(floor + 1.0, self.world.free.lo[2] + 1.0)])
+            require_apart(self.world, start, self.goal)
             return require_free(self.world, "start (from the vehicle)", start)
         start = np.asarray(mission.start, dtype=np.float64)
         off = float(np.linalg.norm(here[:2] - start[:2]))

@@ -22,18 +22,32 @@ def _is_3d(ax: Axes) -> bool:
     return hasattr(ax, "zaxis")
 
 
+MAX_DRAWN_CELLS = 1600
+"""Cells per side a top view draws at most (a figure is ~1000 px wide): a bigger map is
+drawn by the tallest cell of each block, so towers stay visible and memory stays small."""
+
+
 def draw_height_map(ax: Axes, height_map: HeightMap, vmax: float | None = None) -> AxesImage:
     """Top view coloured by height, in map-frame metres; returns the image for a colour bar.
 
-    Each cell is drawn as the square centred on its coordinates, so overlays in metres line up.
+    Each cell is drawn as the square centred on its coordinates, so overlays in metres line up;
+    over MAX_DRAWN_CELLS per side, each block of cells as one square of its tallest.
     """
-    half = 0.5 * height_map.resolution_m
-    extent = (-half, height_map.x_max + half, -half, height_map.y_max + half)
+    res, half = height_map.resolution_m, 0.5 * height_map.resolution_m
+    factor = max(1, -(-max(height_map.rows, height_map.cols) // MAX_DRAWN_CELLS))
+    drawn = height_map.heights if factor == 1 else block_max(height_map.heights, factor)
+    # block_max pads the last blocks east and south; the extent covers the padding, the
+    # limits below cut it off.
+    top = height_map.y_max + half
+    extent = (-half, -half + drawn.shape[1] * factor * res,
+              top - drawn.shape[0] * factor * res, top)
     image = ax.imshow(
-        height_map.heights, origin="upper", extent=extent, cmap=HEIGHT_CMAP,
+        drawn, origin="upper", extent=extent, cmap=HEIGHT_CMAP,
         vmin=0.0, vmax=vmax if vmax is not None else max(float(height_map.heights.max()), 1.0),
         interpolation="nearest",
     )
+    ax.set_xlim(-half, height_map.x_max + half)
+    ax.set_ylim(-half, top)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_aspect("equal")
