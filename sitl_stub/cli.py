@@ -18,6 +18,10 @@ GCS_LOSS_PARAMS = {
     "ardupilot": ("FS_GCS_ENABLE", {"none": 0, "rtl": 1, "land": 5}),
 }
 OFFBOARD_LOSS = {"hold": 5, "rtl": 3, "land": 4, "disarm": 7}  # PX4 COM_OBL_RC_ACT
+MAX_SPEEDUP = 50.0
+"""Fastest simulated time that stub and agent keep up with: at 50 env3 flies with its usual
+figures (goal reached, cross-track max 0.13-0.23 m); at 100 the path is not finished in four
+times its plan, at 200 the stub's offboard failsafe fires (2 cores under load, 2026-12-15)."""
 
 
 def _floats(count: tuple[int, ...], what: str):
@@ -47,6 +51,17 @@ def _number(low: float, high: float, what: str, low_open: bool = False):
 _probability = _number(0.0, 1.0, "a probability 0..1")
 _non_negative = _number(0.0, 1e12, "a number >= 0")
 _positive = _number(0.0, 1e12, "a positive number", low_open=True)
+_speedup = _number(0.0, MAX_SPEEDUP, f"a positive number up to {MAX_SPEEDUP:g} (the fastest the "
+                   "stub keeps up with)", low_open=True)
+
+
+def _home(text: str) -> tuple[float, ...]:
+    """--home LAT,LON,ALT: finite, latitude within +-90 and longitude within +-180 degrees."""
+    lat, lon, alt = _floats((3,), "LAT,LON,ALT")(text)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise argparse.ArgumentTypeError(
+            f"latitude must be within -90..90 and longitude within -180..180 degrees, got {text!r}")
+    return lat, lon, alt
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -79,15 +94,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default udpin://127.0.0.1:14540)")
     parser.add_argument("--flavor", choices=("px4", "ardupilot"),
                         help="autopilot to imitate (default: the mission's link.flavor, or px4)")
-    parser.add_argument("--home", type=_floats((3,), "LAT,LON,ALT"), metavar="LAT,LON,ALT",
+    parser.add_argument("--home", type=_home, metavar="LAT,LON,ALT",
                         help="map origin in degrees and metres AMSL (write --home=-0.93,-78.6,2800 "
                              "for southern or western coordinates)")
     parser.add_argument("--mission", type=Path, metavar="YAML",
                         help="mission file: its map (collisions), home, flavor, start, limits")
     parser.add_argument("--spawn", type=_floats((2, 3), "X,Y[,Z]"), metavar="X,Y[,Z]",
                         help="boot position in map metres (default: under the mission's start)")
-    parser.add_argument("--speedup", type=_positive, default=1.0,
-                        help="simulated time runs this many times faster than wall time")
+    parser.add_argument("--speedup", type=_speedup, default=1.0,
+                        help="simulated time runs this many times faster than wall time "
+                             f"(at most {MAX_SPEEDUP:g})")
     parser.add_argument("--seed", type=int, default=0, help="seed of faults and gusts")
     parser.add_argument("--loss", type=_probability, default=0.0, help="packet loss, each way")
     parser.add_argument("--duplicate", type=_probability, default=0.0,
@@ -127,8 +143,16 @@ def config_from_args(args: argparse.Namespace):
     from .world import SitlError, load_mission_world
 
     flavor = args.flavor
-    if flavor is None and args.mission is not None:
-        flavor = load_mission_world(args.mission).flavor
+    world = load_mission_world(args.mission) if args.mission is not None else None
+    if flavor is None and world is not None:
+        flavor = world.flavor
+    if args.spawn is not None and world is not None:
+        rows, cols = world.grid.heights.shape
+        x_max, y_max = (cols - 1) * world.grid.resolution_m, (rows - 1) * world.grid.resolution_m
+        x, y = args.spawn[:2]
+        if not (0.0 <= x <= x_max and 0.0 <= y <= y_max):
+            raise SitlError(f"--spawn {x:g},{y:g}: outside the map (x 0..{x_max:g} m, "
+                            f"y 0..{y_max:g} m)")
     flavor = flavor or "px4"
     params = dict(args.param)
     if args.gcs_loss is not None:

@@ -46,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import math
 
+    from sitl_stub.cli import MAX_SPEEDUP
+
     from ..errors import MissionError
     from ..mission import load_mission
     from ..world import check_mission, load_world
@@ -61,8 +63,9 @@ def run(args: argparse.Namespace) -> int:
         overrides["mqtt"] = {"url": args.mqtt}
     if overrides:
         mission = mission.with_overrides(**overrides)
-    if not (math.isfinite(args.speedup) and args.speedup > 0):
-        raise MissionError(f"--speedup {args.speedup:g}: expected a positive number")
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= MAX_SPEEDUP):
+        raise MissionError(f"--speedup {args.speedup:g}: expected a positive number up to "
+                           f"{MAX_SPEEDUP:g} (the fastest the built-in SITL keeps up with)")
     world = load_world(mission)
     check_mission(world)
     from ..flight import FlyOptions, fly

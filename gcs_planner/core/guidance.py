@@ -70,10 +70,14 @@ def connected(free: InflatedMap, start: np.ndarray, goal: np.ndarray,
     """True iff a collision-free path joins start and goal (both free points) in `free`, or in
     `heights` (north-up, at least free's) when given. Exact at map resolution."""
     h = checker_arrays(free)[0] if heights is None else heights
-    passable = (h < free.hi[2]).astype(np.uint8)
-    _, labels = cv2.connectedComponents(passable, connectivity=4)
+    passable = (h < free.hi[2]).view(np.uint8)  # bool as 0/1 bytes, no copy
     (rs, cs), (rg, cg) = _north_cell(free, start), _north_cell(free, goal)
-    return bool(labels[rs, cs] == labels[rg, cg] and passable[rs, cs])
+    if not passable[rs, cs]:
+        return False
+    # A 4-connected flood fill from the start (2 where it reaches) rather than labelling
+    # every component: no int32 label per cell (8000 x 8000: 256 MB less).
+    cv2.floodFill(passable, None, (cs, rs), 2, 0, 0, 4)
+    return bool(passable[rg, cg] == 2)
 
 
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
@@ -82,10 +86,18 @@ def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: flo
     heights, the rest evenly spread; ascending and at least a fiftieth of the span apart."""
     span = hi_z - lo_z
     fixed = [start_z, goal_z, hi_z]
-    roofs = h[(h > lo_z + 1e-3) & (h < hi_z)]
+    # Roof heights (to 0.1 m) counted in row blocks: a big map's roofs at once would take
+    # several copies of the map (8000 x 8000: ~1 GB); a height map has few distinct heights.
+    values, counts = np.empty(0, dtype=h.dtype), np.empty(0, dtype=np.int64)
+    for row in range(0, h.shape[0], 512):
+        block = h[row:row + 512]
+        roofs = block[(block > lo_z + 1e-3) & (block < hi_z)]
+        v, c = np.unique(np.round(roofs, 1), return_counts=True)
+        values, where = np.unique(np.concatenate([values, v]), return_inverse=True)
+        counts = np.bincount(where, weights=np.concatenate([counts, c]),
+                             minlength=len(values)).astype(np.int64)
     above: list[float] = []
-    if roofs.size:
-        values, counts = np.unique(np.round(roofs, 1), return_counts=True)
+    if values.size:
         order = np.argsort(-counts, kind="stable")[: max(count // 2, 1)]
         above = [min(float(values[k]) + 0.02 * span + 0.05, hi_z) for k in order]
     even = list(np.linspace(lo_z + 0.02 * span, hi_z, max(count, 2)))

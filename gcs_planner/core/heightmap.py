@@ -62,12 +62,11 @@ def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
 
 def block_max(heights: np.ndarray, factor: int) -> np.ndarray:
     """Tallest cell of each factor x factor block (the last row / column of blocks may be partial)."""
-    rows = -(-heights.shape[0] // factor) * factor
-    cols = -(-heights.shape[1] // factor) * factor
-    pad = ((0, rows - heights.shape[0]), (0, cols - heights.shape[1]))
-    padded = np.pad(heights, pad, constant_values=-np.inf)
-    blocks = padded.reshape(rows // factor, factor, cols // factor, factor)
-    return np.ascontiguousarray(blocks.max(axis=(1, 3)))
+    # Column blocks, then row blocks, each by np.maximum.reduceat over views: no padded
+    # copy of the map (the last block of each axis is just shorter).
+    by_cols = np.maximum.reduceat(heights, np.arange(0, heights.shape[1], factor), axis=1)
+    out = np.maximum.reduceat(by_cols, np.arange(0, heights.shape[0], factor), axis=0)
+    return np.ascontiguousarray(out)
 
 
 @dataclass(frozen=True, eq=False)
