@@ -147,3 +147,133 @@ def test_force_writes_over_an_input(city):
     result = run_cli("map", "-m", str(city / "m.yaml"), "--no-3d", "--out",
                      str(city / "city.png"), "--force", timeout_s=60)
     assert result.returncode == 0, result.stderr
+
+
+# Run in one child under an address-space cap: every case through `cli.main` as a user's
+# command line would, each result a JSON line (exit code, stderr, or the exception that
+# escaped: which is the failure this looks for).
+_SWEEP_CHILD = """
+import contextlib, io, json, resource, sys
+cap = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+from gcs_planner.cli import main
+for line in sys.stdin:
+    case = json.loads(line)
+    err = io.StringIO()
+    for command in case["commands"]:
+        try:
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main([command, "--mission", case["mission"]])
+        except BaseException as exc:
+            code = f"{type(exc).__name__}: {exc}"
+        if code != 0:
+            break
+    print(json.dumps({"id": case["id"], "command": command, "code": code,
+                      "stderr": err.getvalue()}), flush=True)
+"""
+SWEEP_MEMORY_CAP = 4 << 30
+"""The child's address space: well under the GBs a huge allocation would take, over what
+numba, the libraries and a small map need."""
+
+
+def _sweep(cases: list[dict], timeout_s: float) -> list[dict]:
+    import json
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    child = subprocess.run(
+        [sys.executable, "-c", _SWEEP_CHILD, str(SWEEP_MEMORY_CAP)], cwd=REPO,
+        input="".join(json.dumps(c) + "\n" for c in cases), capture_output=True, text=True,
+        timeout=timeout_s)
+    assert child.returncode == 0, child.stderr[-2000:]
+    return [json.loads(line) for line in child.stdout.splitlines()]
+
+
+def _sweep_cases(folder: Path, commands: list[str]) -> list[dict]:
+    """Every numeric field of the mission set huge (1e12) and tiny (1e-12) in a small
+    mission (the one-block city), a mission file each."""
+    import yaml
+    from test_mission import _numeric_fields
+
+    from gcs_planner.mission import Mission
+
+    base = yaml.safe_load(GOOD)
+    defaults = Mission.model_validate({**base, "map": {"image": "city.png"}, "mqtt": {}})
+    cases = []
+    for section, name in _numeric_fields():
+        current = getattr(getattr(defaults, section), name)
+        for label, extreme in (("huge", 1e12), ("tiny", 1e-12)):
+            value = [extreme] * len(current) if isinstance(current, tuple) else extreme
+            data = yaml.safe_load(GOOD)
+            data.setdefault(section, {})[name] = value
+            path = folder / f"{section}.{name}.{label}.yaml"
+            path.write_text(yaml.safe_dump(data))
+            cases.append({"id": f"{section}.{name}={extreme:g}", "mission": str(path),
+                          "commands": commands})
+    return cases
+
+
+def _assert_one_line_and_documented_code(results: list[dict]) -> None:
+    for r in results:
+        assert r["code"] in (0, 2, 3, 6), r  # an int: nothing escaped main
+        lines = r["stderr"].splitlines()
+        assert "Traceback" not in r["stderr"], r
+        if r["code"]:
+            assert len(lines) == 1 and lines[0].startswith(f"gcs-planner {r['command']}: error: "), r
+
+
+def test_every_numeric_field_huge_or_tiny_is_checked_in_one_line_under_a_memory_cap(city):
+    """`check` of every numeric field at 1e12 and 1e-12, under a 4 GiB address-space cap:
+    accepted, or refused in one line with exit 2, before any big allocation."""
+    cases = _sweep_cases(city, ["check"])
+    results = _sweep(cases, timeout_s=120)
+    assert len(results) == len(cases)
+    _assert_one_line_and_documented_code(results)
+    refused = {r["id"] for r in results if r["code"] == 2}
+    for expected in ("map.resolution_m=1e-12", "planner.max_iterations=1e+12",
+                     "smoothing.resample_step_m=1e-12", "ga.population=1e+12",
+                     "vehicle.clearance_m=1e+12"):
+        assert expected in refused
+
+
+@pytest.mark.e2e
+def test_every_numeric_field_huge_or_tiny_plans_or_is_refused_under_a_memory_cap(city):
+    """The same sweep through `check` and then `plan` (what check accepts is planned)."""
+    cases = _sweep_cases(city, ["check", "plan"])
+    results = _sweep(cases, timeout_s=900)
+    assert len(results) == len(cases)
+    _assert_one_line_and_documented_code(results)
+
+
+def test_start_at_the_goal_is_refused_by_check_plan_and_fly(city, capsys):
+    from gcs_planner.cli import main
+
+    (city / "m.yaml").write_text(GOOD.replace("[70, 40, 10]", "[5, 5, 10]"))
+    for command in ("check", "plan", "fly"):
+        assert main([command, "--mission", str(city / "m.yaml")]) == 2
+        lines = capsys.readouterr().err.splitlines()
+        assert len(lines) == 1 and "0.00 m apart, within controller.goal_tolerance_m" in lines[0]
+
+
+def test_sitl_refuses_a_bad_home_a_spawn_off_the_map_and_too_much_speedup(capsys):
+    import argparse
+
+    from sitl_stub import cli as sitl_cli
+    from sitl_stub.world import SitlError
+
+    from gcs_planner.cli import main
+
+    parser = argparse.ArgumentParser()
+    sitl_cli.add_arguments(parser)
+    for bad, says in ((["--home=100,200,3"], "latitude must be within -90..90"),
+                      (["--speedup", "1000"], f"up to {sitl_cli.MAX_SPEEDUP:g}")):
+        with pytest.raises(SystemExit):
+            parser.parse_args(bad)
+        assert says in capsys.readouterr().err
+    args = parser.parse_args(["--spawn", "9999,9999", "--mission", str(MISSIONS / "env3.yaml")])
+    with pytest.raises(SitlError, match=r"--spawn 9999,9999: outside the map \(x 0..699 m"):
+        sitl_cli.config_from_args(args)
+    assert main(["fly", "--mission", str(MISSIONS / "env3.yaml"), "--speedup", "500"]) == 2
+    assert "--speedup 500: expected a positive number up to 50" in capsys.readouterr().err

@@ -197,3 +197,39 @@ def test_every_numeric_field_refuses_what_is_not_a_finite_number(tmp_path, secti
             mission.with_overrides(**{section: {name: value}})
         except MissionError as exc:
             assert section in str(exc) and name in str(exc) and "\n" not in str(exc)
+
+
+def test_sizes_over_the_limits_are_refused_before_any_work():
+    """Each limit named in one line (exit 2), from the image size alone: no array made."""
+    from gcs_planner.world import MAX_MAP_CELLS, check_resources
+
+    env3 = load_mission(MISSIONS / "env3.yaml")
+    check_resources(env3, 8000, 8000)  # the benchmarked size passes
+    with pytest.raises(MissionError, match=r"map\.image: 20000 x 20000 px is over the limit"):
+        check_resources(env3, 20000, 20000)
+    assert 20000 * 20000 > MAX_MAP_CELLS
+    wide = env3.with_overrides(vehicle={"clearance_m": 1000.0}, map={"ceiling_m": 1e5})
+    with pytest.raises(MissionError, match=r"vehicle\.clearance_m: 1000 m .* over the limit"):
+        check_resources(wide, 700, 450)
+    fine = env3.with_overrides(map={"resolution_m": 1e-9})
+    with pytest.raises(MissionError, match=r"map\.resolution_m 1e-09 m"):
+        check_resources(fine, 700, 450)
+    dense = env3.with_overrides(smoothing={"resample_step_m": 1e-6})
+    with pytest.raises(MissionError, match=r"smoothing\.resample_step_m: 1e-06 m .* limit of"):
+        check_resources(dense, 700, 450)
+
+
+def test_mission_file_that_is_not_a_small_regular_file_is_refused(tmp_path):
+    with pytest.raises(MissionError, match="/dev/zero: not a regular file"):
+        load_mission("/dev/zero")
+    big = tmp_path / "big.yaml"
+    big.write_text(MINIMAL + "#" * (2 << 20))
+    with pytest.raises(MissionError, match="over 1 MiB, the limit for a mission file"):
+        load_mission(big)
+
+
+def test_start_within_the_goal_tolerance_is_refused(tmp_path):
+    path = write_mission(tmp_path, "map: {image: map.png}\nstart: [5, 5, 10]\ngoal: [5, 5.5, 10]\n")
+    world = load_world(load_mission(path))
+    with pytest.raises(MissionError, match=r"0\.50 m apart, within controller\.goal_tolerance_m"):
+        check_mission(world)
