@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .core.energy import PowerModel
-from .core.geometry import arc_length, closest_point_on_polyline
+from .core.geometry import arc_length, closest_point_on_polyline, point_at
 from .errors import GcsPlannerError
 
 if TYPE_CHECKING:
@@ -34,11 +34,13 @@ __all__ = [
     "THESIS_TIMES_S",
     "FlightReport",
     "FlightSamples",
+    "PlanSegment",
     "battery_or_model_energy_wh",
     "candidates_table",
     "energy_wh_from_battery",
     "flight_metrics",
     "read_flight_csv",
+    "segmented_flight_metrics",
     "write_report",
 ]
 
@@ -84,6 +86,10 @@ class FlightReport:
     energy_source: str | None = None
     """"battery" (the vehicle's own count or V x I), "model" (its battery data were missing or
     implausible: core.energy.PowerModel over the recorded velocities), None."""
+    segments: tuple[dict, ...] = ()
+    """After a `goto` replanned mid-flight: each plan flown, judged against itself (its
+    samples, time, planned and flown length, cross-track, goal); the figures above are then
+    their sums (times, lengths), maxima and pooled RMS. Empty for a flight of one plan."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -200,6 +206,100 @@ def flight_metrics(
         traverse_samples=end + 1,
         energy_source=None if energy_wh is None else energy_source,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class PlanSegment:
+    """One plan of a flight: followed from sample `first_sample` until the next segment's
+    first sample (a `goto` replanned there) or the end."""
+
+    first_sample: int
+    planned: np.ndarray
+    """(N, 3) the plan's waypoints."""
+    goal: Sequence[float]
+    planned_duration_s: float | None = None
+    planned_t_s: np.ndarray | None = None
+    """(N,) the plan's time at each waypoint, when known: an interrupted segment is judged
+    against the time planned to where the vehicle left it."""
+
+    @classmethod
+    def of(cls, first_sample: int, plan, goal: Sequence[float]) -> "PlanSegment":
+        """The segment of a PlanResult followed from first_sample towards goal."""
+        timed = plan.timed
+        t_s = timed.t_s if len(timed.t_s) == len(plan.waypoints) else None
+        return cls(first_sample, plan.waypoints, tuple(goal), timed.duration_s, t_s)
+
+
+def segmented_flight_metrics(
+    t_s: np.ndarray,
+    flown: np.ndarray,
+    segments: Sequence[PlanSegment],
+    *,
+    goal_tolerance_m: float,
+    collisions: int = 0,
+    energy_wh: float | None = None,
+    energy_source: str | None = None,
+) -> tuple[FlightReport, np.ndarray]:
+    """flight_metrics of a flight of several plans (a `goto` replanned mid-flight): each
+    segment against its own plan and goal; an interrupted one against its plan up to where
+    the vehicle left it (the closest plan point to its last sample). The whole: time, flown
+    and planned length and planned duration summed, cross-track max and pooled RMS, the goal
+    that of the last plan. Also returns each sample's cross-track to its own segment's plan.
+    One segment: flight_metrics itself."""
+    t = np.asarray(t_s, dtype=np.float64)
+    flown = np.asarray(flown, dtype=np.float64)
+    ends = [s.first_sample - 1 for s in segments[1:]] + [len(t) - 1]  # last sample of each
+    parts: list[FlightReport] = []
+    cross = np.zeros(len(t))
+    summary: list[dict] = []
+    for k, (segment, end) in enumerate(zip(segments, ends)):
+        begin = min(segment.first_sample, len(t) - 1)
+        end = max(min(end, len(t) - 1), begin)
+        last = k == len(segments) - 1
+        planned = np.asarray(segment.planned, dtype=np.float64)
+        duration = segment.planned_duration_s
+        if not last:  # interrupted: the plan up to where the vehicle left it
+            left = closest_point_on_polyline(planned, flown[end]).s_m[0]
+            s = arc_length(planned)
+            cut = int(np.searchsorted(s, left))
+            planned = np.vstack([planned[:cut], point_at(planned, s, left)])
+            if segment.planned_t_s is not None:
+                duration = float(np.interp(left, s, segment.planned_t_s))
+        part = flight_metrics(t[begin:end + 1], flown[begin:end + 1], planned,
+                              goal=segment.goal, goal_tolerance_m=goal_tolerance_m,
+                              planned_duration_s=duration)
+        cross[begin:end + 1] = closest_point_on_polyline(planned, flown[begin:end + 1]).distance_m
+        parts.append(part)
+        summary.append({"first_sample": begin, "goal": [round(float(v), 3) for v in segment.goal],
+                        "interrupted": not last, **{key: part.to_json_dict()[key] for key in (
+                            "reached_goal", "traverse_time_s", "planned_duration_s",
+                            "flown_length_m", "planned_length_m", "max_cross_track_m",
+                            "rms_cross_track_m", "traverse_samples")}})
+    whole = flight_metrics(t, flown, segments[-1].planned, goal=segments[-1].goal,
+                           goal_tolerance_m=goal_tolerance_m, collisions=collisions,
+                           energy_wh=energy_wh, energy_source=energy_source,
+                           planned_duration_s=segments[-1].planned_duration_s)
+    if len(segments) == 1:
+        return whole, cross
+    final = parts[-1]
+    traverse = [p.traverse_samples for p in parts]
+    time_s = sum(p.traverse_time_s for p in parts)
+    planned_s = sum(p.planned_duration_s or 0.0 for p in parts)
+    sq = sum(p.rms_cross_track_m ** 2 * n for p, n in zip(parts, traverse))
+    flown_m = sum(p.flown_length_m for p in parts)
+    report = FlightReport(
+        reached_goal=final.reached_goal, collisions=int(collisions), traverse_time_s=time_s,
+        flown_length_m=flown_m,
+        planned_length_m=sum(p.planned_length_m for p in parts),
+        max_cross_track_m=max(p.max_cross_track_m for p in parts),
+        rms_cross_track_m=math.sqrt(sq / max(sum(traverse), 1)),
+        energy_wh=whole.energy_wh, goal_error_m=final.goal_error_m,
+        mean_speed_m_s=flown_m / time_s if time_s > 0 else 0.0, samples=int(len(t)),
+        planned_duration_s=planned_s or None,
+        time_ratio=time_s / planned_s if planned_s > 0 else None,
+        traverse_samples=segments[-1].first_sample + final.traverse_samples,
+        energy_source=whole.energy_source, segments=tuple(summary))
+    return report, cross
 
 
 def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples) -> Path:

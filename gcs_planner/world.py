@@ -73,6 +73,12 @@ def check_resources(mission: Mission, cols: int, rows: int) -> None:
                 f"{source}: {field}: {step:g} m splits the path into at least "
                 f"{distance / step:.2g} points (the {distance:g} m from start to goal over the "
                 f"step), over the limit of {MAX_PATH_POINTS}; raise it")
+    step = mission.smoothing.resample_step_m
+    if 2.0 * m.ceiling_m / step > MAX_PATH_POINTS:  # a route over the top climbs and descends
+        raise MissionError(
+            f"{source}: map.ceiling_m: {m.ceiling_m:g} m: a path over the top, up and down, "
+            f"is {2.0 * m.ceiling_m / step:.2g} points of smoothing.resample_step_m {step:g} m, "
+            f"over the limit of {MAX_PATH_POINTS}; lower it")
 
 
 @dataclass(frozen=True)

@@ -178,6 +178,19 @@ def test_goto_replans_and_arrives_at_the_new_goal() -> None:
     assert any("replanning" in line for line in lines)
     assert len(channel.plans) == 2 and np.allclose(channel.plans[-1]["waypoints"][-1], new_goal)
     assert outcome.report.reached_goal and outcome.report.collisions == 0
+    # Each plan judged against itself, the flight as their sum (not all against the last).
+    report = outcome.report
+    first, second = report.segments
+    assert first["interrupted"] and not first["reached_goal"] and second["reached_goal"]
+    assert np.allclose(second["goal"], new_goal)
+    for key in ("traverse_time_s", "flown_length_m", "planned_length_m"):
+        assert abs(first[key] + second[key] - getattr(report, key)) < 1e-3
+    assert abs(report.max_cross_track_m
+               - max(first["max_cross_track_m"], second["max_cross_track_m"])) < 1e-3
+    assert report.max_cross_track_m < 3.0  # every sample near its own plan (braking at goto)
+    assert report.flown_length_m < 1.2 * report.planned_length_m
+    cross = outcome.samples.cross_track_m  # flight.csv's column: against each sample's own plan
+    assert abs(cross[:second["first_sample"]].max() - first["max_cross_track_m"]) < 1e-3
 
 
 def test_mission_mode_refuses_goto_and_flies_on() -> None:

@@ -198,3 +198,30 @@ def test_implausible_battery_energy_falls_back_to_the_power_model() -> None:
     for reported_j in (-1980.0, 0.0, float("nan")):  # PX4 SIH: -0.55 Wh
         energy_wh, source = battery_or_model_energy_wh(reported_j, samples)
         assert source == "model" and energy_wh == pytest.approx(model_wh) and energy_wh > 0
+
+
+def test_a_flight_of_two_plans_is_judged_segment_by_segment():
+    """A goto at x = 10 of a plan along y = 0 to (20, 0, 5), then a plan north to (10, 10, 5):
+    each segment is measured against its own plan, the flight as their sum."""
+    from gcs_planner.report import PlanSegment, segmented_flight_metrics
+
+    east = np.array([[0.0, 0.0, 5.0], [20.0, 0.0, 5.0]])
+    north = np.array([[10.0, 0.0, 5.0], [10.0, 10.0, 5.0]])
+    leg1 = np.column_stack([np.linspace(0, 10, 11), np.full(11, 0.3), np.full(11, 5.0)])
+    leg2 = np.column_stack([np.full(10, 10.2), np.linspace(1, 10, 10), np.full(10, 5.0)])
+    flown = np.vstack([leg1, leg2])
+    t = np.arange(len(flown), dtype=float)
+    segments = [PlanSegment(0, east, (20.0, 0.0, 5.0), 20.0, np.array([0.0, 20.0])),
+                PlanSegment(len(leg1), north, (10.0, 10.0, 5.0), 10.0)]
+    report, cross = segmented_flight_metrics(t, flown, segments, goal_tolerance_m=0.5)
+    first, second = report.segments
+    assert first["interrupted"] and not first["reached_goal"] and second["reached_goal"]
+    assert first["planned_length_m"] == pytest.approx(10.0)  # up to where it was left
+    assert first["planned_duration_s"] == pytest.approx(10.0)
+    assert second["planned_length_m"] == pytest.approx(10.0)
+    assert report.planned_length_m == pytest.approx(20.0)
+    assert report.traverse_time_s == pytest.approx(t[-1] - 1.0)  # the sum: less the step between
+    assert first["max_cross_track_m"] == pytest.approx(0.3)
+    assert report.max_cross_track_m == pytest.approx(0.3)  # not 10 m, as against the last plan
+    assert np.allclose(cross[len(leg1):], 0.2) and np.allclose(cross[:len(leg1)], 0.3)
+    assert report.reached_goal and report.time_ratio == pytest.approx((t[-1] - 1.0) / 20.0)

@@ -26,8 +26,8 @@ from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
 from ..missionplan import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m, plan_mission_items
 from ..planning import PlanResult, plan_path
-from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
-                      write_report)
+from ..report import (FlightReport, FlightSamples, PlanSegment, battery_or_model_energy_wh,
+                      segmented_flight_metrics, write_report)
 from ..world import World, column_clear, follower_settings, require_apart, require_free
 from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
@@ -106,6 +106,8 @@ class FlightSequencer:
         self._paused = False
         self._replan: np.ndarray | None = None
         """A `goto` goal waiting for the offboard loop to replan."""
+        self.segments: list[PlanSegment] = []
+        """After a goto: each plan flown, from its first sample (the report judges each)."""
 
     # --- status -------------------------------------------------------------------------------
 
@@ -415,6 +417,8 @@ class FlightSequencer:
         await backend.send_velocity(None)
         assert backend.state.position is not None and goal is not None
         here = backend.state.position.copy()
+        if not self.segments:
+            self.segments.append(PlanSegment.of(0, self.plan, self.goal))
         self.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
                  f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
         try:
@@ -427,6 +431,7 @@ class FlightSequencer:
             self._paused = False
         self._announce_plan()
         self.goal = goal
+        self.segments.append(PlanSegment.of(len(self.recorder.t_s), self.plan, goal))
         return self._follower(self.plan)
 
     # --- mission mode -------------------------------------------------------------------------
@@ -531,11 +536,12 @@ class FlightSequencer:
         if source == "model":
             self.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
                      " Wh): energy from the power model")
-        report = flight_metrics(
-            samples.t_s, samples.position, planned, goal=self.goal,
+        segments = self.segments or [PlanSegment.of(0, self.plan, self.goal)]
+        report, cross_track = segmented_flight_metrics(
+            samples.t_s, samples.position, segments,
             goal_tolerance_m=self.mission.controller.goal_tolerance_m,
-            collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
-            planned_duration_s=self.plan.timed.duration_s)
+            collisions=record.collisions, energy_wh=energy_wh, energy_source=source)
+        samples = dataclasses.replace(samples, cross_track_m=cross_track)
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
             from ..plots.flight import plot_flight
