@@ -53,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import math
 
+    from sitl_stub.cli import MAX_SPEEDUP
+
     from ..errors import MissionError
     from ..mission import load_mission
     from ..world import check_mission, load_world
@@ -78,8 +80,9 @@ def run(args: argparse.Namespace) -> int:
         from ..link.connection import read_signing_key
 
         read_signing_key(mission.link.signing_key_file)  # refuse a bad key before planning
-    if not (math.isfinite(args.speedup) and args.speedup > 0):
-        raise MissionError(f"--speedup {args.speedup:g}: expected a positive number")
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= MAX_SPEEDUP):
+        raise MissionError(f"--speedup {args.speedup:g}: expected a positive number up to "
+                           f"{MAX_SPEEDUP:g} (the fastest the built-in SITL keeps up with)")
     world = load_world(mission)
     check_mission(world)
     if mission.mqtt is not None:  # a bad password or TLS file fails here, before planning

@@ -78,10 +78,14 @@ def connected(free: InflatedMap, start: np.ndarray, goal: np.ndarray,
     """True iff a collision-free path joins start and goal (both free points) in `free`, or in
     `heights` (north-up, at least free's) when given. Exact at map resolution."""
     h = checker_arrays(free)[0] if heights is None else heights
-    passable = (h < free.hi[2]).astype(np.uint8)
-    _, labels = cv2.connectedComponents(passable, connectivity=4)
+    passable = (h < free.hi[2]).view(np.uint8)  # bool as 0/1 bytes, no copy
     (rs, cs), (rg, cg) = _north_cell(free, start), _north_cell(free, goal)
-    return bool(labels[rs, cs] == labels[rg, cg] and passable[rs, cs])
+    if not passable[rs, cs]:
+        return False
+    # A 4-connected flood fill from the start (2 where it reaches) rather than labelling
+    # every component: no int32 label per cell (8000 x 8000: 256 MB less).
+    cv2.floodFill(passable, None, (cs, rs), 2, 0, 0, 4)
+    return bool(passable[rg, cg] == 2)
 
 
 def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
