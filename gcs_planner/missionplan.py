@@ -1,7 +1,9 @@
 """A verified plan as MAVLink mission and fence items (pure: no I/O).
 
 Mission mode flies straight legs between `PlanResult.mission_waypoints`, each leg already
-verified with the clearance. Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
+verified with the clearance (and, where the map allows, the clearance plus
+AUTOPILOT_TRACK_MARGIN_M for the autopilots' deviation from them: `mission_legs_note` says
+which). Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
 start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_WAYPOINT per
 kept point, NAV_LAND at the goal. Frames: GLOBAL_RELATIVE_ALT_INT (map z = height above home's
 ground) on ArduPilot, GLOBAL_INT (above sea level: home's altitude + z) on PX4, whose relative
@@ -17,6 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .core.geometry import closest_point_on_polyline
+from .core.thinning import AUTOPILOT_TRACK_MARGIN_M
 from .core.timing import TimedPath
 from .geo import Home, map_to_global
 from .link.connection import ARDUPILOT
@@ -126,6 +129,20 @@ def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None,
                          home_amsl_m=home_amsl_m)
 
 
+def mission_legs_note(plan: PlanResult, clearance_m: float) -> str:
+    """One line on how far the mission legs keep from matter, and, where the map did not allow
+    the margin for the autopilots' deviation from them, that it is short."""
+    wanted = clearance_m + AUTOPILOT_TRACK_MARGIN_M
+    keep = plan.mission_clearance_m
+    if keep >= wanted - 1e-6:
+        return (f"mission legs: {keep:.2f} m from matter (clearance {clearance_m:g} m + "
+                f"{AUTOPILOT_TRACK_MARGIN_M:g} m for the autopilot's deviation from them)")
+    return (f"mission legs: only {keep:.2f} m from matter where {wanted:g} m was wanted "
+            f"(clearance {clearance_m:g} m + {AUTOPILOT_TRACK_MARGIN_M:g} m for the autopilot's "
+            f"deviation from them): the map allows no more there; an autopilot that strays "
+            f"{max(keep - clearance_m, 0.0):.2f} m off a leg comes within the clearance")
+
+
 FENCE_TRACK_DEVIATION_M = 3.0
 """How far the real autopilots strayed from a verified track: max cross-track 2.0-2.5 m (PX4
 mission and offboard, 2026-12-15), ArduPilot up to 1.05 m."""
@@ -156,4 +173,4 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home,
 
 
 __all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "FENCE_CEILING_MARGIN_M", "fence_items",
-           "fence_margin_m", "leg_speeds", "mission_items", "planned_home"]
+           "fence_margin_m", "leg_speeds", "mission_items", "mission_legs_note", "planned_home"]

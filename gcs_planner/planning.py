@@ -48,7 +48,7 @@ from .core.rrt_star import RrtResult, rrt_star
 from .core.rrt_star import alternative_routes as tree_routes
 from .core.shortcut import local_search, path_length, shortcut
 from .core.smoothing import smooth_path
-from .core.thinning import AUTOPILOT_CORNER_CUT_M, thin_path
+from .core.thinning import AUTOPILOT_CORNER_CUT_M, AUTOPILOT_TRACK_MARGIN_M, thin_path
 from .core.timing import TimedPath, densify, time_parameterize
 from .errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
 from .world import World, require_free
@@ -130,6 +130,10 @@ class PlanResult:
     the bare clearance when only that connects start and goal."""
     smoothing_repaired_fraction: float = 0.0
     ga_evaluations: int = 0
+    mission_clearance_m: float = 0.0
+    """Least distance from the mission legs (mission_waypoints' straight chords) to matter:
+    in mission mode at least the clearance plus AUTOPILOT_TRACK_MARGIN_M where the map
+    allows."""
 
     @property
     def chosen_candidate(self) -> Candidate:
@@ -157,6 +161,7 @@ class PlanResult:
             "planning_clearance_m": round(self.planning_clearance_m, 3),
             "smoothing_repaired_fraction": round(self.smoothing_repaired_fraction, 4),
             "ga_evaluations": self.ga_evaluations,
+            "mission_clearance_m": round(self.mission_clearance_m, 3),
             "timed": self.timed.to_json_dict(),
         }
 
@@ -232,10 +237,11 @@ def plan_path(
     # Plan with the smoothing margin when start, goal and a path allow it, else with the bare
     # clearance.
     space = free
-    if mission.smoothing.margin_m > 0:
-        wide = _inflated(world.height_map, free.clearance_m + mission.smoothing.margin_m)
+    for margin in _planning_margins(mission):
+        wide = _inflated(world.height_map, free.clearance_m + margin)
         if wide.points_free(np.stack([start, goal])).all() and connected(wide, start, goal):
             space = wide
+            break
     routes: list[np.ndarray] = []
     stats = None
     if planner.guidance:
@@ -406,6 +412,15 @@ def _candidate(world: World, name: str, path: np.ndarray, path_cost: float,
                      origin)
 
 
+def _planning_margins(mission) -> list[float]:
+    """Margins beyond the clearance to plan with, widest first (the first that connects start
+    and goal is used): smoothing.margin_m, and in mission mode AUTOPILOT_TRACK_MARGIN_M on top
+    of it, for the autopilots' deviation from the legs."""
+    smooth = mission.smoothing.margin_m
+    margins = [smooth + AUTOPILOT_TRACK_MARGIN_M] if mission.link.mode == "mission" else []
+    return [m for m in (*margins, smooth) if m > 0]
+
+
 def _finish(world: World, path: np.ndarray) -> dict:
     """Smooth, thin, verify and time one path: the PlanResult fields that depend on it."""
     mission, free = world.mission, world.free
@@ -419,12 +434,17 @@ def _finish(world: World, path: np.ndarray) -> dict:
     # The vertical take-off and landing meet the first and last legs in corners too.
     below = [np.append(p[:2], free.height_at(p[None, :2])[0] + 0.01)
              for p in (waypoints[0], waypoints[-1])]
+    # Mission mode: legs AUTOPILOT_TRACK_MARGIN_M beyond the clearance where the path allows
+    # (the autopilots fly off them), the bare clearance where it does not.
+    preferred = (_inflated(world.height_map, free.clearance_m + AUTOPILOT_TRACK_MARGIN_M)
+                 if mission.link.mode == "mission" else None)
     sparse = waypoints[thin_path(waypoints, free, corner_cut_m=AUTOPILOT_CORNER_CUT_M,
-                                 approach=below[0], departure=below[1])]
+                                 approach=below[0], departure=below[1], preferred=preferred)]
     for label, checked in (("smoothed path", waypoints), ("mission waypoints", sparse)):
         if not free.path_free(checked):  # cannot happen: every stage only keeps free segments
             raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
     clearance = measure_clearance(world, waypoints)
+    mission_clearance = measure_clearance(world, sparse)
     timings["verify"], t = time.perf_counter() - t, time.perf_counter()
     v = mission.vehicle
     spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
@@ -433,6 +453,7 @@ def _finish(world: World, path: np.ndarray) -> dict:
     timings["timing"] = time.perf_counter() - t
     return dict(waypoints=waypoints, mission_waypoints=sparse, timed=timed,
                 length_m=path_length(waypoints), min_clearance_m=clearance,
+                mission_clearance_m=mission_clearance,
                 smoothing_repaired_fraction=smooth.repaired_fraction, timings=timings)
 
 

@@ -24,7 +24,9 @@ from gcs_planner.mission import load_mission
 from gcs_planner.world import load_world
 
 REPO = Path(__file__).resolve().parents[1]
-WRAPPER = REPO.parent / "shared" / "autopilots" / "with-autopilot"
+WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "autopilots")
+               ) / "with-autopilot"
+"""../shared/autopilots beside the checkout, or $GCS_AUTOPILOTS_DIR (a worktree elsewhere)."""
 SPEEDUP = {"px4": 4, "ardupilot": 5}
 """Speedups the wrapper's README found reliable on 2 cores."""
 

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import MISSIONS
 
 from gcs_planner.core.heightmap import HeightMap
-from gcs_planner.core.thinning import corner_free, thin_path
+from gcs_planner.core.thinning import AUTOPILOT_TRACK_MARGIN_M, corner_free, thin_path
+from gcs_planner.mission import load_mission
+from gcs_planner.planning import plan_path
+from gcs_planner.world import load_world
 
 
 def corner_world() -> tuple[HeightMap, np.ndarray]:
@@ -35,3 +39,31 @@ def test_the_corner_an_autopilot_may_cut_is_checked_and_kept_free() -> None:
     assert len(checked) > len(plain) and free.path_free(checked)
     for before, at, after in zip(checked[:-2], checked[1:-1], checked[2:]):
         assert corner_free(free, before, at, after, 8.0)
+
+
+def test_legs_keep_the_wider_margin_where_the_path_allows_and_the_clearance_where_not() -> None:
+    # A 2 m column at (40, 40) and a path that rounds it 8 m from its centre (6.4-7 m from it).
+    heights = np.zeros((80, 80), dtype=np.float32)
+    heights[80 - 41 : 80 - 39, 39:41] = 60.0
+    hm = HeightMap(heights, 1.0, 100.0)
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 120)
+    path = np.column_stack([40 + 8 * np.cos(angles), 40 + 8 * np.sin(angles), np.full(120, 10.0)])
+    free, wide = hm.inflate(2.0), hm.inflate(5.25)
+    assert wide.path_free(path)
+    bare = path[thin_path(path, free)]  # chords 0.5 m inside the arc: within 5.25 m of it
+    assert free.path_free(bare) and not wide.path_free(bare)
+    kept = path[thin_path(path, free, preferred=wide)]
+    assert wide.path_free(kept) and len(kept) > len(bare)
+    # Wider than the path itself allows: the legs fall back to the clearance, still verified.
+    fallback = path[thin_path(path, free, preferred=hm.inflate(7.0))]
+    assert free.path_free(fallback)
+
+
+def test_mission_mode_plans_legs_with_room_for_the_autopilots_deviation() -> None:
+    """env2, whose legs verified with the bare clearance kept 2.10 m (ArduPilot flew 1.99 m
+    from matter): planned for mission mode, its legs keep the clearance plus the margin."""
+    mission = load_mission(MISSIONS / "env2.yaml").with_overrides(link={"mode": "mission"})
+    world = load_world(mission)
+    plan = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal), seed=0)
+    assert plan.mission_clearance_m >= mission.vehicle.clearance_m + AUTOPILOT_TRACK_MARGIN_M
+    assert world.free.path_free(plan.mission_waypoints)

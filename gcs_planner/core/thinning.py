@@ -17,6 +17,10 @@ AUTOPILOT_CORNER_CUT_M = 5.0
 """How far along each leg an autopilot's turn at a waypoint may reach: PX4 switches legs
 within its 2 m acceptance radius and steers at a point at least 5 m down the next one (read in
 its PositionSmoothing; measured on its SITL: up to 0.7 m inside the legs)."""
+AUTOPILOT_TRACK_MARGIN_M = 1.25
+"""How far from matter, beyond the clearance, mission legs keep where the map allows: the real
+autopilots fly 0.5-0.75 m off their legs (ArduPilot came 1.99 m from matter on env2 on legs
+verified with the bare 2 m clearance, 2.10 m clear), with headroom."""
 
 
 def _chord_deviation(points: np.ndarray, i: int, j: int) -> float:
@@ -51,7 +55,8 @@ def corner_free(free: InflatedMap, before: np.ndarray, corner: np.ndarray, after
 
 def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.5, *,
               corner_cut_m: float = 0.0, approach: np.ndarray | None = None,
-              departure: np.ndarray | None = None) -> np.ndarray:
+              departure: np.ndarray | None = None,
+              preferred: InflatedMap | None = None) -> np.ndarray:
     """Greedy: from each kept point, jump to the farthest point whose straight chord is free
     with the clearance, stays within max_deviation_m of the dense path and (corner_cut_m > 0)
     leaves the corner at the kept point free to cut. Returns indices.
@@ -66,9 +71,12 @@ def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.
     if n <= 2:
         return np.arange(n)
 
-    def corner_ok(previous: np.ndarray | None, i: int, j: int) -> bool:
-        return (corner_cut_m <= 0 or previous is None
-                or corner_free(free, previous, points[i], points[j], corner_cut_m))
+    def leg_ok(space: InflatedMap, previous: np.ndarray | None, i: int, j: int) -> bool:
+        return bool(space.segments_free(points[i][None], points[j][None])[0]) and (
+            corner_cut_m <= 0 or previous is None
+            or corner_free(space, previous, points[i], points[j], corner_cut_m))
+
+    spaces = [free] if preferred is None else [preferred, free]
 
     kept = [0]
     i = 0
@@ -81,11 +89,14 @@ def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.
             best = j
         # The deviation test is monotone enough to stop at its first failure; the clearance
         # and corner tests are not (a chord can clip a corner and clear again), so walk back.
-        while best > i + 1 and not (free.segments_free(points[i][None], points[best][None])[0]
-                                    and corner_ok(previous, i, best)):
-            best -= 1
-        kept.append(best)
-        previous, i = points[i], best
+        for space in spaces:
+            j = best
+            while j > i + 1 and not leg_ok(space, previous, i, j):
+                j -= 1
+            if space is free or leg_ok(space, previous, i, j):
+                break
+        kept.append(j)
+        previous, i = points[i], j
     if departure is not None and corner_cut_m > 0 and len(kept) > 1:
         last, before = kept[-1], points[kept[-2]]
         # The corner into the landing: where it cannot be cut, keep the dense path's points.

@@ -24,7 +24,8 @@ from ..core.timing import time_parameterize
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
-from ..missionplan import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m, plan_mission_items
+from ..missionplan import (FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m,
+                           mission_legs_note, plan_mission_items)
 from ..planning import PlanResult, plan_path
 from ..report import (FlightReport, FlightSamples, battery_or_model_energy_wh, flight_metrics,
                       write_report)
@@ -125,6 +126,8 @@ class FlightSequencer:
                  f"{plan.min_clearance_m:.2f} m, {plan.timed.duration_s:.1f} s, "
                  f"{len(plan.mission_waypoints)} mission waypoints, planned in "
                  f"{plan.timings_s['total']:.2f} s")
+        if self.world.mission.link.mode == "mission":
+            self.say(mission_legs_note(plan, self.world.free.clearance_m))
         if self.channel is not None:
             self.channel.publish_plan(plan.to_json_dict())
 
