@@ -11,9 +11,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,13 +73,19 @@ class AutopilotFlight:
 
 
 def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
-                     timeout_s: float = 400.0) -> AutopilotFlight:
-    """`gcs-planner fly` on the real autopilot; the report goes to out_dir."""
+                     timeout_s: float = 400.0,
+                     interrupt: tuple[signal.Signals, float] | None = None) -> AutopilotFlight:
+    """`gcs-planner fly` on the real autopilot; the report goes to out_dir. interrupt (signal,
+    wall seconds): send it that long after the flight starts following the path (offboard) or
+    flying the mission."""
     speedup = SPEEDUP[autopilot]
     console = out_dir / "autopilot.log"
-    fly = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
-           f'--connect "$AUTOPILOT_URL" --speedup {speedup} --report {out_dir / "report"} '
-           + " ".join(extra) + f'; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code')
+    command = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
+               f'--connect "$AUTOPILOT_URL" --speedup {speedup} --report {out_dir / "report"} '
+               + " ".join(extra))
+    if interrupt is not None:  # this file, run inside the namespace, starts and signals it
+        command = f"{sys.executable} {__file__} {int(interrupt[0])} {interrupt[1]} {command}"
+    fly = f'{command}; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code'
     # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
            "COLUMNS": "300", "PYTHONPATH": str(REPO)}
@@ -95,3 +103,32 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
         np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(1, 2, 3), ndmin=2)
         if csv_file.exists() else None,
         console.read_text(errors="replace") if console.exists() else "")
+
+
+FLYING = ("following the path", "flying the mission")
+"""Progress lines of `fly` once the vehicle is on its way (offboard, mission)."""
+
+
+def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
+    """Run `fly`, echo its output, send it sig after_s wall seconds after it starts flying;
+    return its exit code (used inside the autopilot's namespace: python autopilots.py SIG S
+    CMD...)."""
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    sent_at = None
+    for line in proc.stdout:
+        sys.stdout.write(line)
+        if sent_at is None and any(flying in line for flying in FLYING):
+            sent_at = time.monotonic() + after_s
+            break
+    if sent_at is not None:
+        time.sleep(max(0.0, sent_at - time.monotonic()))
+        proc.send_signal(sig)
+        print(f"(sent {signal.Signals(sig).name})", flush=True)
+    for line in proc.stdout:
+        sys.stdout.write(line)
+    return proc.wait()
+
+
+if __name__ == "__main__":
+    sys.exit(interrupt_fly(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3:]))

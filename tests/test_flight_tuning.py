@@ -5,7 +5,8 @@ from __future__ import annotations
 from conftest import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
-from gcs_planner.flight.tuning import capped_limits, flight_parameters, reported_parameters
+from gcs_planner.flight.tuning import (capped_limits, flight_parameters, reported_parameters,
+                                       timing_limits)
 from gcs_planner.mission import load_mission
 
 
@@ -39,3 +40,11 @@ def test_home_altitude_is_frozen_once_armed() -> None:
     state.armed = True
     state.set_home_altitude(2498.4)  # PX4's in-flight correction: ignored
     assert state.home_amsl_m == 2499.8
+
+
+def test_px4_plans_are_timed_with_its_automatic_descent_speed() -> None:
+    mission = load_mission(MISSIONS / "env1.yaml")  # descent 2 m/s
+    assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 1.0}) == {"max_descent_m_s": 1.0}
+    assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 3.0}) == {}  # faster: not used
+    assert timing_limits("px4", mission, {}) == {} == timing_limits("ardupilot", mission,
+                                                                     {"MPC_Z_V_AUTO_DN": 1.0})

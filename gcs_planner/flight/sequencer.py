@@ -34,7 +34,8 @@ from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
-from .tuning import LIMIT_PARAMETERS, capped_limits, flight_parameters, reported_parameters
+from .tuning import (LIMIT_PARAMETERS, TIMING_PARAMETERS, capped_limits, flight_parameters,
+                     reported_parameters, timing_limits)
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -263,23 +264,28 @@ class FlightSequencer:
         """Where the autopilot is set slower than the mission's vehicle, fly (and re-time the
         plan) with the autopilot's limits: it would cap the setpoints there anyway."""
         names = tuple(LIMIT_PARAMETERS.get(backend.flavor, LIMIT_PARAMETERS["px4"]))
+        names += tuple(TIMING_PARAMETERS.get(backend.flavor, {}))
         values = dict(zip(names, await self._read_parameters(backend, names)))
-        capped = capped_limits(backend.flavor, self.mission,
-                               {k: v for k, v in values.items() if v is not None})
-        if not capped or self.plan is None:
+        values = {k: v for k, v in values.items() if v is not None}
+        capped = capped_limits(backend.flavor, self.mission, values)
+        if self.plan is None:
             return
-        self.mission = self.mission.with_overrides(vehicle=capped)
+        self.mission = self.mission.with_overrides(vehicle=capped) if capped else self.mission
         self.world = dataclasses.replace(self.world, mission=self.mission)
-        v, plan = self.mission.vehicle, self.plan
+        slower = timing_limits(backend.flavor, self.mission, values)
+        if not capped and not slower:
+            return
+        v, plan = self.mission.vehicle.model_copy(update=slower), self.plan
         spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
         timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
                                   v.max_descent_m_s, v.max_accel_m_s2,
                                   max_step_m=max(spacing, self.mission.smoothing.resample_step_m))
         self.plan = dataclasses.replace(plan, timed=timed)
+        said = [f"{field} {value:g}" for field, value in capped.items()]
+        said += [f"timed with {field} {value:g}" for field, value in slower.items()]
         self.say("the autopilot is set slower than the mission's vehicle ("
-                 + ", ".join(f"{field} {value:g}" for field, value in capped.items())
-                 + f"): flying with its limits, the plan re-timed {plan.timed.duration_s:.1f} -> "
-                 f"{timed.duration_s:.1f} s")
+                 + ", ".join(said) + f"): flying with its limits, the plan re-timed "
+                 f"{plan.timed.duration_s:.1f} -> {timed.duration_s:.1f} s")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or

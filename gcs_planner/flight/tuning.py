@@ -10,6 +10,11 @@ vehicle's limits, and those only read and said.
   slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
   MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
   (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
+- Timing only: PX4's velocity loop is a PI against the airframe's drag (64 % of a step in 1 s,
+  the rest over 5-6 s), so a descent asked at MPC_Z_VEL_MAX_DN, its hard limit, lags (env1:
+  0.9 m/s where 1.5 were asked, 1.43 m cross-track) and the follower has no room left to catch
+  up. The plan descends at PX4's own speed for automatic descents, MPC_Z_V_AUTO_DN (1 m/s), and
+  the follower may still command up to MPC_Z_VEL_MAX_DN to correct the lag.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ LIMIT_PARAMETERS = {
                 "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
+TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0)}}
+"""Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to)."""
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
@@ -46,6 +53,17 @@ def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
         if name in values and 0 < values[name] * scale < getattr(vehicle, field):
             capped[field] = values[name] * scale
     return capped
+
+
+def timing_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
+    """mission.vehicle fields -> the lower value the plan is timed with (the follower keeps
+    the vehicle's limit as its command limit), from the TIMING_PARAMETERS read."""
+    vehicle = mission.vehicle
+    slower: dict[str, float] = {}
+    for name, (field, scale) in TIMING_PARAMETERS.get(flavor, {}).items():
+        if name in values and 0 < values[name] * scale < getattr(vehicle, field):
+            slower[field] = values[name] * scale
+    return slower
 
 
 def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:
