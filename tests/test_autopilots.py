@@ -11,6 +11,7 @@ traverse <= 1.15 x planned duration; mission mode <= 1.25 x.
 from __future__ import annotations
 
 import functools
+import signal
 import tempfile
 from pathlib import Path
 
@@ -75,3 +76,27 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
         assert r["time_ratio"] <= 1.25, r
     assert 0.95 * r["planned_length_m"] <= r["flown_length_m"] <= 1.1 * r["planned_length_m"], r
     assert r["energy_wh"] is not None and r["energy_wh"] > 0, r
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
+                         ids=["SIGINT", "SIGTERM"])
+def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(
+        tmp_path: Path, sig: signal.Signals, code: int) -> None:
+    """Ctrl-C or a service manager stopping `fly` while the real PX4 follows the path in
+    offboard: the vehicle holds and lands in place, the report of what was flown is written,
+    exit 128 + the signal (issue 11, item 5)."""
+    f = fly_on_autopilot(MISSIONS / "env1.yaml", "px4", tmp_path, "--mode", "offboard",
+                         interrupt=(sig, 4.0))
+    assert f.returncode == code, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
+    assert f"sent {sig.name}" in f.output and "land where the vehicle is" in f.output
+    assert "Traceback" not in f.output, f.output[-2500:]
+    assert f.report is not None and f.samples is not None, f.output[-2500:]
+    assert not f.report["reached_goal"] and f.report["collisions"] == 0
+    # Landed where it was stopped: on the ground, within a few metres of where it was when the
+    # landing began (the last sample more than 2 m up), and never near the goal.
+    airborne = np.flatnonzero(f.samples[:, 2] > 2.0)
+    assert len(airborne) and f.samples[-1, 2] < 1.0, f.samples[-5:]
+    stopped = f.samples[airborne[-1]]
+    assert np.linalg.norm(f.samples[-1, :2] - stopped[:2]) < 5.0, (stopped, f.samples[-1])
+    goal = np.asarray(load_mission(MISSIONS / "env1.yaml").goal[:2])
+    assert np.linalg.norm(f.samples[-1, :2] - goal) > 50.0
