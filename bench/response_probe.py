@@ -47,6 +47,7 @@ SQUARE_SPEEDS_M_S = (5.0, 10.0)
 OFFBOARD_STEPS = (  # (north, east m/s, vehicle seconds)
     (0.0, 0.0, 2.0), (5.0, 0.0, 8.0), (0.0, 5.0, 8.0), (0.0, 0.0, 5.0), (-8.0, 0.0, 5.0),
     (0.0, 0.0, 5.0))
+VERTICAL_STEPS = ((-1.5, 5.0), (0.0, 4.0), (1.5, 5.0), (0.0, 4.0))  # (down m/s, seconds)
 PARAMS = {
     "px4": ("NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_DISARM_PRFLT", "NAV_ACC_RAD", "MPC_XY_CRUISE",
             "MPC_XY_VEL_MAX", "MPC_ACC_HOR", "MPC_ACC_HOR_MAX", "MPC_JERK_AUTO", "MPC_JERK_MAX",
@@ -244,6 +245,11 @@ class Probe:
                 stream.update(VelocityNed(north, east, 0.0))
                 await self.sleep(seconds)
             self.phase("offboard end")
+            for down, seconds in VERTICAL_STEPS:  # climb first: it starts 10 m up
+                self.phase(f"vertical {down:g}")
+                stream.update(VelocityNed(0.0, 0.0, down))
+                await self.sleep(seconds)
+            self.phase("vertical end")
             await set_mode(self.conn, "hold" if flavor == "px4" else "GUIDED")
 
     async def square(self, flavor: str) -> None:
@@ -360,6 +366,24 @@ def square_metrics(log: dict) -> list[dict]:
                                    for i, c in zip(idx[:3], corners[1:4], strict=True)],
         })
     return rows
+
+
+def vertical_metrics(log: dict) -> dict:
+    """Vertical velocity steps: the fraction of each step reached 1, 2 and 4 s into it, and
+    the height lost or gained behind the commanded one by its end."""
+    track = np.array(log["track"])
+    steps = [(name, t) for name, t in log["phases"] if name.startswith("vertical ")]
+    out = {}
+    for (name, t), (_, t_next) in zip(steps[:-1], steps[1:], strict=True):
+        down = float(name.split()[1])
+        if down == 0:
+            continue
+        inside = track[(track[:, 0] >= t) & (track[:, 0] < t_next)]
+        fraction = [round(float(np.interp(t + s, inside[:, 0], inside[:, 6])) / down, 2)
+                    for s in (1.0, 2.0, 4.0)]
+        lag = down * (t_next - t) - float(inside[-1, 3] - inside[0, 3])
+        out[f"{down:g}"] = {"fraction_1_2_4_s": fraction, "lag_m": round(lag, 2)}
+    return out
 
 
 def offboard_metrics(log: dict) -> dict:

@@ -15,7 +15,18 @@ from typing import ClassVar, Protocol, TypeVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .vehicle import VehicleParams, with_limits
+from .vehicle import VehicleParams, VelocityLoop, with_limits
+
+
+PX4_SIH_DRAG_1_S = 1.0
+"""The real PX4 SITL's (SIH) airframe drag against its velocity loop, fitted to its response
+to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 m/s)."""
+PX4_OFFBOARD_ACCEL_M_S2 = 8.0
+PX4_OFFBOARD_JERK_M_S3 = 15.0
+"""PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
+ARDUPILOT_JERK_M_S3 = 3.0
+"""ArduCopter's guided velocity steps start jerk-limited (fitted: 8 % of a 5 m/s step after
+0.5 s, 90 % after 2.4 s)."""
 
 
 class StoredItem(Protocol):
@@ -236,6 +247,13 @@ class Flavor(ABC):
     the offboard mode, armed and in the air."""
     offboard_frames: ClassVar[frozenset[int]]
     offboard_holds_on_entry: ClassVar[bool]  # holds position until a setpoint comes
+    legs_through_velocity_loop: ClassVar[bool]
+    """Mission legs meet the offboard velocity loop too (PX4: its trajectory waits for a
+    vehicle that lags, MPC_XY_ERR_MAX; the real one cruised at 4.1-4.4 m/s where 5 were set)."""
+    corner_speed_share: ClassVar[float]
+    """Share of the cruise speed a mission keeps through a 90 degree corner (0: it stops
+    there; measured on the real SITL with a 40 m square at 5 m/s: PX4 stops at each corner,
+    0.1-0.7 m from it, ArduPilot sweeps past 1.7 m inside it)."""
     faces_travel_without_yaw: ClassVar[bool]  # setpoints that ignore yaw turn it to travel
     manual_refused_when_armed: ClassVar[bool]  # no RC: position control modes refused
     statustext_window_s: ClassVar[float | None]
@@ -371,6 +389,10 @@ class Px4(Flavor):
         ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.5, maximum=8.0),
         ParamSpec("MPC_Z_VEL_MAX_DN", 2.0, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_ACC_HOR", 3.0, minimum=0.5, maximum=15.0),
+        ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
+        ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
+        ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
+        ParamSpec("MPC_Z_V_AUTO_DN", 1.0, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_YAWRAUTO_MAX", 90.0, minimum=5.0, maximum=360.0),
         ParamSpec("MPC_LAND_SPEED", 0.7, minimum=0.2, maximum=2.0),
         ParamSpec("MIS_TAKEOFF_ALT", 2.5, minimum=0.0, maximum=80.0),
@@ -415,6 +437,8 @@ class Px4(Flavor):
     setpoints_in_any_mode = True
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = False
+    corner_speed_share = 0.0
+    legs_through_velocity_loop = True
     manual_refused_when_armed = True
     statustext_window_s = 2.5
     estimator_ready_text = None
@@ -458,13 +482,20 @@ class Px4(Flavor):
         return {"MPC_XY_VEL_MAX": v.max_speed_m_s, "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
                 "MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s,
                 "MPC_ACC_HOR": v.max_accel_m_s2,
+                "MPC_Z_V_AUTO_DN": min(1.0, v.max_descent_m_s),
                 "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        # The velocity loop as measured on the real PX4 SITL (bench/response_probe.py): a PI
+        # of MPC_XY_VEL_P_ACC / _I_ACC against the SIH airframe's drag, 64 % of a 5 m/s step
+        # in 1 s, 86 % after 8 s; offboard setpoints at its own tilt-limited acceleration.
         return with_limits(
             base, max_speed_m_s=p["MPC_XY_VEL_MAX"], max_climb_m_s=p["MPC_Z_VEL_MAX_UP"],
             max_descent_m_s=p["MPC_Z_VEL_MAX_DN"], max_accel_m_s2=p["MPC_ACC_HOR"],
-            max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]))
+            max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]), max_jerk_m_s3=p["MPC_JERK_AUTO"],
+            offboard_loop=VelocityLoop(
+                1.0 / p["MPC_XY_VEL_P_ACC"], PX4_SIH_DRAG_1_S, p["MPC_XY_VEL_I_ACC"],
+                PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3))
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["MPC_XY_CRUISE"]
@@ -547,6 +578,7 @@ class ArduPilot(Flavor):
         ParamSpec("WPNAV_SPEED_DN", 150.0, minimum=10.0, maximum=500.0),
         ParamSpec("WPNAV_ACCEL", 250.0, minimum=50.0, maximum=500.0),
         ParamSpec("WPNAV_RADIUS", 200.0, minimum=5.0, maximum=1000.0),
+        ParamSpec("PSC_VELXY_P", 2.0, minimum=0.1, maximum=6.0),
         ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
         _int("FS_GCS_ENABLE", 0, 0, 7, mavlink.MAV_PARAM_TYPE_INT8),  # off, as it ships
@@ -578,6 +610,8 @@ class ArduPilot(Flavor):
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
                                  mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = True
+    corner_speed_share = 0.5
+    legs_through_velocity_loop = False
     manual_refused_when_armed = False
     statustext_window_s = None
     estimator_ready_text = "EKF3 IMU0 is using GPS"
@@ -624,7 +658,10 @@ class ArduPilot(Flavor):
         return with_limits(
             base, max_climb_m_s=p["WPNAV_SPEED_UP"] / 100,
             max_descent_m_s=p["WPNAV_SPEED_DN"] / 100, max_accel_m_s2=p["WPNAV_ACCEL"] / 100,
-            max_yaw_rate_rad_s=math.radians(p["ATC_RATE_Y_MAX"]))
+            max_yaw_rate_rad_s=math.radians(p["ATC_RATE_Y_MAX"]),
+            # Measured on the real ArduCopter SITL: a P loop of PSC_VELXY_P, jerk-limited.
+            offboard_loop=VelocityLoop(1.0 / p["PSC_VELXY_P"], accel_m_s2=p["WPNAV_ACCEL"] / 100,
+                                       jerk_m_s3=ARDUPILOT_JERK_M_S3))
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["WPNAV_SPEED"] / 100.0

@@ -17,6 +17,13 @@ from .flavors import LAND, MISSION, OFFBOARD, TAKEOFF
 from .mission import Item, MissionServer
 from .vehicle import HOLD as HOLD_COMMAND, Command, wrap_angle
 
+STOPPED_M_S = 0.6
+"""Where a flavor stops at corners (PX4), a waypoint counts as reached once within its
+acceptance radius and slower than this."""
+CORNER_RADIUS_M = 4.0
+"""The arc a flavor that sweeps its corners turns on (the real ArduPilot passed 1.6-1.7 m
+inside 90 degree corners, 0.41 of the arc's radius, at 2.4-3 m/s with 5 m/s cruise and
+3.6-4.1 m/s with 10, WPNAV_ACCEL 2.5 m/s^2)."""
 LEG_CROSS_TRACK_GAIN_1_S = 1.5
 """How hard the waypoint follower pulls back onto the line between waypoints."""
 NAV_WITH_POSITION = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
@@ -53,6 +60,9 @@ class Leg:
     """Start of a waypoint leg: autopilots fly the straight line from the previous waypoint."""
     end_speed_m_s: float = 0.0
     """Speed to arrive with: 0 before a stop, more where the next leg goes on straight."""
+    sweep_m: float = 0.0
+    """How far before (and after) the waypoint a flavor that sweeps its corners leaves the
+    legs for its arc."""
 
 
 class Guidance:
@@ -196,7 +206,7 @@ class Guidance:
         else:
             self.hold_yaw = core.vehicle.yaw_rad
         return Command(velocity_enu=sp.velocity, position_enu=sp.position, yaw_rad=yaw,
-                       yaw_rate_rad_s=yaw_rate)
+                       yaw_rate_rad_s=yaw_rate, offboard=sp.position is None)
 
     def land_leg(self) -> Leg:
         if self.land is None:
@@ -264,7 +274,7 @@ class Guidance:
         vp = self.core.vparams
         if abs(u[2]) > 1e-9:
             speed = min(speed, (vp.max_climb_m_s if u[2] > 0 else vp.max_descent_m_s) / abs(u[2]))
-        remaining = length - along
+        remaining = max(length - along - leg.sweep_m, 0.0)  # to where its arc begins
         brake = 0.8 * vp.max_accel_m_s2
         speed = min(speed, math.sqrt(leg.end_speed_m_s ** 2 + 2.0 * brake * remaining))
         speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
@@ -273,7 +283,8 @@ class Guidance:
         if yaw is None:
             yaw = math.atan2(u[1], u[0]) if run > 0.1 else self.hold_yaw
             self.hold_yaw = yaw
-        return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw)
+        return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw,
+                       offboard=self.core.flavor.legs_through_velocity_loop, auto_limits=True)
 
 
 class MissionExecutor:
@@ -418,7 +429,11 @@ class MissionExecutor:
                                          max(leg.altitude, z)), yaw_rad=g.hold_yaw)
         if leg.kind == "goto":
             assert leg.target is not None
-            if leg.arrived_t is None and math.dist((x, y, z), leg.target) <= leg.radius_m:
+            speed = math.hypot(*core.vehicle.velocity_enu[:2])
+            if leg.arrived_t is None and \
+                    math.dist((x, y, z), leg.target) <= max(leg.radius_m, leg.sweep_m) and \
+                    (leg.end_speed_m_s > 0 or core.flavor.corner_speed_share > 0
+                     or speed < STOPPED_M_S):
                 leg.arrived_t = core.t
             if leg.arrived_t is not None and not leg.forever and \
                     core.t - leg.arrived_t >= leg.hold_s:
@@ -476,6 +491,8 @@ class MissionExecutor:
                                yaw=self._item_yaw(item), origin=self._leg_origin(),
                                end_speed_m_s=0.0 if hold > 0 else
                                self._corner_speed(target, item.seq))
+                if self.leg.end_speed_m_s > 0 and core.flavor.corner_speed_share > 0:
+                    self.leg.sweep_m = self._sweep_m(target, item.seq)
             elif cmd == mavlink.MAV_CMD_NAV_DELAY:
                 self.leg = Leg("wait", item.seq, hold_s=max(item.param1, 0.0))
             if self.leg is not None:
@@ -500,7 +517,7 @@ class MissionExecutor:
         """The previous waypoint if the vehicle is near it (it was just accepted), else here."""
         here = self.core.here()
         held = self.guidance.hold_point
-        if held is not None and math.dist(held, here) <= 5.0:
+        if held is not None and math.dist(held, here) <= 5.0 + CORNER_RADIUS_M:
             return held
         return here
 
@@ -518,10 +535,37 @@ class MissionExecutor:
                 if norms < 1e-9:
                     return 0.0
                 cos_turn = float(np.dot(incoming, outgoing) / norms)
-                return self.guidance.cruise_m_s() * max(cos_turn, 0.0)
+                # Straight on: cruise; 90 degrees: the flavor's share of it, no faster than a
+                # turn of CORNER_RADIUS_M allows; back: a stop.
+                cruise = self.guidance.cruise_m_s()
+                share = self.core.flavor.corner_speed_share * (1.0 + cos_turn) * cruise
+                turn = math.sqrt(self.core.vparams.max_accel_m_s2 * CORNER_RADIUS_M)
+                return min(cruise, max(cos_turn * cruise, min(share, turn), 0.0))
             if item.command >= 16 and item.command < 100:  # another NAV item: land, RTL...
                 return 0.0
         return 0.0
+
+    def _next_position(self, seq: int) -> tuple[float, float, float] | None:
+        for item in self.items()[seq + 1:]:
+            if item.command in NAV_WITH_POSITION:
+                return self.core.item_position(item)
+            if 16 <= item.command < 100:
+                return None
+        return None
+
+    def _sweep_m(self, target: tuple[float, float, float], seq: int) -> float:
+        """Where the arc of CORNER_RADIUS_M between the legs at target leaves them: R tan of
+        half the turn, at most half of either leg."""
+        after = self._next_position(seq)
+        if after is None:
+            return 0.0
+        incoming = np.subtract(target, self._leg_origin())
+        outgoing = np.subtract(after, target)
+        a, b = float(np.linalg.norm(incoming)), float(np.linalg.norm(outgoing))
+        if a < 1e-6 or b < 1e-6:
+            return 0.0
+        turn = math.acos(max(-1.0, min(1.0, float(np.dot(incoming, outgoing)) / (a * b))))
+        return min(CORNER_RADIUS_M * math.tan(0.5 * min(turn, math.radians(150))), 0.5 * a, 0.5 * b)
 
     def _reached(self, leg: Leg) -> None:
         core, g = self.core, self.guidance
@@ -531,6 +575,11 @@ class MissionExecutor:
         g.hold_here()
         if leg.kind == "goto" and leg.target is not None:
             g.hold_point = leg.target  # loiter at the item, not where it was accepted
+            after = self._next_position(leg.seq) if leg.sweep_m > 0 else None
+            if after is not None:  # the next leg begins where the arc meets it
+                way = np.subtract(after, leg.target)
+                g.hold_point = tuple(float(v) for v in np.add(
+                    leg.target, way * leg.sweep_m / float(np.linalg.norm(way))))
         self.leg = None
         self.seq += 1
         if self.seq >= len(self.items()):

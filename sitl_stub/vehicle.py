@@ -11,7 +11,12 @@ The model, per step of `dt` seconds:
   or a yaw rate.
 - Achieved velocity follows the commanded one with a first-order lag (`tau_s`), its rate of
   change capped by `max_accel_m_s2`, the result clipped to the horizontal / climb / descent
-  limits. Yaw rate follows the same lag and is clipped to `max_yaw_rate_rad_s`.
+  limits: the automatic modes, whose own position loop keeps the vehicle on the trajectory
+  they generate. Offboard / guided setpoints go straight into the autopilot's velocity loop
+  instead (`offboard_loop`, where set): horizontally a PI against the airframe's drag, which
+  reaches a share of a step at once and creeps to the rest as its integral grows (the real
+  PX4), acceleration and jerk limited (the real ArduPilot starts its steps jerk-limited).
+  Yaw rate follows the same first-order lag and is clipped to `max_yaw_rate_rad_s`.
 - Position integrates the achieved velocity plus the part of the wind the autopilot has not
   yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
   push the vehicle and a steady wind costs only energy.
@@ -32,12 +37,27 @@ GRAVITY_M_S2 = 9.80665
 
 
 @dataclass(frozen=True)
+class VelocityLoop:
+    """An autopilot's horizontal velocity loop as offboard setpoints meet it: acceleration
+    gain / tau_s (m/s^2 per m/s of error) plus integral_1_s2 times the integrated error,
+    against drag_1_s times the velocity, capped at accel_m_s2, changing by at most jerk_m_s3."""
+
+    tau_s: float
+    drag_1_s: float = 0.0
+    integral_1_s2: float = 0.0
+    accel_m_s2: float = 3.0
+    jerk_m_s3: float = math.inf
+
+
+@dataclass(frozen=True)
 class VehicleParams:
     """Limits and constants of the kinematic vehicle (SI units)."""
 
     tau_s: float = 0.3
     """Time constant of the achieved velocity's first-order response to the command."""
     max_accel_m_s2: float = 3.0
+    max_jerk_m_s3: float = math.inf
+    """The automatic modes' jerk limit, where their legs meet the velocity loop."""
     max_speed_m_s: float = 12.0
     """Horizontal speed limit."""
     max_climb_m_s: float = 3.0
@@ -49,6 +69,9 @@ class VehicleParams:
     """Proportional gain of the yaw-target law (rad/s per rad of error)."""
     wind_rejection_s: float = 2.0
     """How fast the autopilot's wind estimate converges to the true wind."""
+    offboard_loop: VelocityLoop | None = None
+    """How offboard / guided velocity setpoints are followed horizontally (None: as the
+    automatic modes, a first-order lag of tau_s within max_accel_m_s2)."""
     fall_speed_m_s: float = 15.0
     """Terminal vertical speed when the motors are off in the air."""
     battery_capacity_wh: float = 75.0
@@ -76,6 +99,8 @@ class VehicleState:
     acceleration_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
     wind_estimate_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """The autopilot's current compensation of the wind (converges to the true wind)."""
+    velocity_integral_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """The offboard velocity loop's integral term (m/s^2), horizontal."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +119,11 @@ class Command:
     yaw_rate_rad_s: float | None = None
     speed_m_s: float | None = None
     powered: bool = True
+    offboard: bool = False
+    """An offboard / guided setpoint: into VehicleParams.offboard_loop, where there is one."""
+    auto_limits: bool = False
+    """With offboard: at the automatic modes' acceleration and jerk limits (a mission leg
+    that the flavor flies through its velocity loop)."""
 
 
 HOLD = Command()
@@ -179,15 +209,38 @@ def step(
         if ch > cap:
             cx, cy = cx * cap / ch, cy * cap / ch
         cz = min(max(cz, -params.max_descent_m_s), params.max_climb_m_s)
-        # First-order lag, rate of change capped by the acceleration limit.
-        ax, ay, az = (cx - vx) / params.tau_s, (cy - vy) / params.tau_s, (cz - vz) / params.tau_s
+        # First-order lag, rate of change capped by the acceleration limit (offboard: the
+        # velocity loop's PI against drag, jerk-limited).
+        loop = params.offboard_loop if command.offboard else None
+        ix, iy = (float(v) for v in state.velocity_integral_enu[:2])
+        if loop is None:
+            tau, accel_cap = params.tau_s, params.max_accel_m_s2
+            ax, ay = (cx - vx) / tau, (cy - vy) / tau
+            ix = iy = 0.0
+        else:
+            tau, accel_cap = loop.tau_s, loop.accel_m_s2
+            jerk_cap = params.max_jerk_m_s3 if command.auto_limits else loop.jerk_m_s3
+            if command.auto_limits:
+                accel_cap = params.max_accel_m_s2
+            ax = (cx - vx) / tau + ix - loop.drag_1_s * vx
+            ay = (cy - vy) / tau + iy - loop.drag_1_s * vy
+        az = (cz - vz) / params.tau_s
         ah = math.hypot(ax, ay)
-        if ah > params.max_accel_m_s2:
-            ax, ay = ax * params.max_accel_m_s2 / ah, ay * params.max_accel_m_s2 / ah
+        if ah > accel_cap:
+            ax, ay = ax * accel_cap / ah, ay * accel_cap / ah
+        if loop is not None:
+            if ah <= accel_cap:  # no integral windup while the acceleration is capped
+                ix += loop.integral_1_s2 * (cx - vx) * dt
+                iy += loop.integral_1_s2 * (cy - vy) * dt
+            was_x, was_y = (float(v) for v in state.acceleration_enu[:2])
+            change = math.hypot(ax - was_x, ay - was_y)
+            if change > jerk_cap * dt:
+                scale = jerk_cap * dt / change
+                ax, ay = was_x + (ax - was_x) * scale, was_y + (ay - was_y) * scale
         az = min(max(az, -params.max_accel_m_s2), params.max_accel_m_s2)
         # Never step past the command (keeps the lag stable for any dt).
-        k = min(1.0, params.tau_s / dt)
-        vx, vy, vz = vx + ax * dt * k, vy + ay * dt * k, vz + az * dt * k
+        k, kz = min(1.0, tau / dt), min(1.0, params.tau_s / dt)
+        vx, vy, vz = vx + ax * dt * k, vy + ay * dt * k, vz + az * dt * kz
         if command.yaw_rad is not None:
             cr = params.yaw_gain_1_s * wrap_angle(command.yaw_rad - yaw)
         elif command.yaw_rate_rad_s is not None:
@@ -206,7 +259,7 @@ def step(
         vz = max(vz - GRAVITY_M_S2 * dt, -params.fall_speed_m_s)
         ax, ay, az = (0.0, 0.0, -GRAVITY_M_S2)
         yaw_rate = 0.0
-        ex = ey = ez = 0.0
+        ex = ey = ez = ix = iy = 0.0
 
     drift_x, drift_y, drift_z = wx - ex, wy - ey, wz - ez
     nx = px + (vx + drift_x) * dt
@@ -225,7 +278,8 @@ def step(
         vx = vy = 0.0
         vz = max(vz, 0.0)
         yaw_rate = 0.0
-        ex = ey = ez = 0.0
+        ex = ey = ez = ix = iy = 0.0
+        ax = ay = 0.0
 
     power = params.idle_power_w
     if command.powered:
@@ -244,6 +298,7 @@ def step(
         power_w=power,
         acceleration_enu=np.array((ax, ay, az)),
         wind_estimate_enu=np.array((ex, ey, ez)),
+        velocity_integral_enu=np.array((ix, iy, 0.0)),
     )
 
 

@@ -338,7 +338,9 @@ def test_mission_upload_download_and_flight(flavor: str):
                 reached.append(msg.seq)
         assert reached == nav_seqs(items)
         speeds = [math.hypot(m.vx, m.vy) / 100 for m in gcs.seen("GLOBAL_POSITION_INT")]
-        assert 7.0 < max(speeds) <= 8.05  # the DO_CHANGE_SPEED item: 8 m/s, not 5
+        # The DO_CHANGE_SPEED item: faster than the 5 m/s cruise, within its 8 m/s (PX4, as
+        # the real one, stops at the 90 degree corners and lags on 30 m legs: about 6 m/s).
+        assert 5.5 < max(speeds) <= 8.05
         gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
         lat, lon = latlon(0, 30)
         final = gcs.wait("GLOBAL_POSITION_INT",  # hovering at the last item (0.2 m)
@@ -411,8 +413,9 @@ def test_px4_offboard_entry_rule_following_and_failsafe():
             send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 2.0, 0.0, 0.0)
             gcs.recv(0.02)
         moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
-        # The lag and the acceleration limit cost under a second of travel.
-        assert 2.0 * (elapsed - 1.0) < moved[1] < 2.0 * elapsed and abs(moved[0]) < 0.3
+        # The lag costs under two seconds of travel (PX4's velocity loop against drag, as
+        # measured on the real PX4 SITL: 72-86 % of a step over its first 8 s).
+        assert 2.0 * (elapsed - 2.0) < moved[1] < 2.0 * elapsed and abs(moved[0]) < 0.3
         yaw = sitl.autopilot.state.yaw_rad  # px4 keeps its heading (yaw ignored)
         start, t0 = sitl.position_enu, sitl.sim_time_s
         t_end = time.monotonic() + 1.0
@@ -421,7 +424,9 @@ def test_px4_offboard_entry_rule_following_and_failsafe():
             gcs.recv(0.02)
         moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
         right = np.array([math.sin(yaw), -math.cos(yaw)])
-        assert 2.0 * (elapsed - 1.5) < moved[:2] @ right < 2.0 * elapsed
+        # Right of an east heading is south: a reversal of the northward leg, whose integral
+        # the velocity loop unwinds first (about 2.5 s of travel lost).
+        assert 2.0 * (elapsed - 3.0) < moved[:2] @ right < 2.0 * elapsed
         assert sitl.autopilot.state.yaw_rad == pytest.approx(yaw, abs=1e-6)
         assert sitl.mode == "OFFBOARD"
         gcs.wait("STATUSTEXT", lambda m: "offboard" in m.text, timeout=3)  # ~1 s sim
@@ -506,7 +511,9 @@ def test_commands_acks_capabilities_rates_and_params():
             send_velocity(gcs, M.MAV_FRAME_LOCAL_NED, 10.0, 0.0, 0.0)
             gcs.recv(0.02)
         speed = gcs.wait("LOCAL_POSITION_NED").vx
-        assert speed == pytest.approx(3.0, abs=0.05)
+        # Within MPC_XY_VEL_MAX 3 m/s; PX4's velocity loop against drag reaches about 86 % of
+        # it at first (measured on the real PX4 SITL), then creeps up.
+        assert 2.0 < speed <= 3.05
 
 
 # ======================================================================================

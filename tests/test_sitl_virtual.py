@@ -350,19 +350,19 @@ async def fly_east(sitl: Sitl, gcs: MemoryGcs, speed_m_s: float, seconds: float)
 
 @pytest.mark.parametrize("flavor, params, mode, breached_at_m", [
     ("px4", {}, "AUTO.LOITER", 30.0),
-    ("px4", {"GF_PREDICT": 1.0}, "AUTO.LOITER", 30.0 - 5.0 ** 2 / (2 * 3.0)),
+    ("px4", {"GF_PREDICT": 1.0}, "AUTO.LOITER", None),  # where its braking distance would
     ("ardupilot", {"FENCE_ENABLE": 1.0, "FENCE_TYPE": 5.0}, "RTL", 30.0)])
 def test_the_fence_is_enforced_as_the_flavor_does(
-        flavor: str, params: dict[str, float], mode: str, breached_at_m: float) -> None:
+        flavor: str, params: dict[str, float], mode: str, breached_at_m: float | None) -> None:
     """A 60 m square fence: flying east at 5 m/s, PX4 holds (GF_ACTION 2) where it leaves
     the fence (or where its braking distance would, with GF_PREDICT), ArduPilot returns
     (FENCE_ACTION 1) once enabled; both say so."""
 
     async def scenario() -> None:
         async with stub_and_gcs(flavor, params=params) as (sitl, gcs):
-            trail: list[tuple[float, float]] = []
-            sitl.autopilot.step_listeners.append(
-                lambda ap: trail.append((ap.t, float(ap.state.position_enu[0]))))
+            trail: list[tuple[float, float, float]] = []
+            sitl.autopilot.step_listeners.append(lambda ap: trail.append(
+                (ap.t, float(ap.state.position_enu[0]), float(ap.state.velocity_enu[0]))))
             assert await upload(gcs, _fence_square(30.0), M.MAV_MISSION_TYPE_FENCE) == 0
             await airborne(sitl, gcs)
             assert not sitl.autopilot.core.fence_breached
@@ -371,8 +371,12 @@ def test_the_fence_is_enforced_as_the_flavor_does(
             said = [t for t in sitl.autopilot.statustexts
                     if "fence" in t.text.lower() and t.severity == M.MAV_SEVERITY_CRITICAL]
             assert said, [t.text for t in sitl.autopilot.statustexts]
-            x_then = next(x for t, x in trail if t >= said[0].t - 1e-9)
-            assert x_then == pytest.approx(breached_at_m, abs=0.3)
+            x_then, v_then = next((x, v) for t, x, v in trail if t >= said[0].t - 1e-9)
+            # GF_PREDICT: where stopping at MPC_ACC_HOR (3 m/s^2) from the speed it had (PX4
+            # reaches about 86 % of a 5 m/s setpoint, as the real one) would leave the fence.
+            expected = 30.0 - v_then ** 2 / (2 * 3.0) if breached_at_m is None else breached_at_m
+            assert x_then == pytest.approx(expected, abs=0.3)
+            assert breached_at_m is not None or 3.5 < v_then < 5.0
 
     run_virtual(scenario())
 
