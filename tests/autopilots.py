@@ -61,6 +61,17 @@ def closest_approach_m(mission_path: Path, track: np.ndarray) -> float:
     return float(world.height_map.distance(away).min()) if len(away) else float("inf")
 
 
+def corner_deviation_m(corners: np.ndarray, track: np.ndarray) -> float:
+    """How far the flown track keeps from the path's inside corners at most: the largest, over
+    the interior mission waypoints (M, 3), of the least horizontal distance from the track to
+    it (an autopilot that cuts a corner or stops short of it)."""
+    inner = np.asarray(corners, dtype=np.float64)[1:-1, :2]
+    if len(inner) == 0 or len(track) == 0:
+        return 0.0
+    gaps = np.linalg.norm(track[None, :, :2] - inner[:, None], axis=2).min(axis=1)
+    return float(gaps.max())
+
+
 @dataclass
 class AutopilotFlight:
     returncode: int

@@ -10,11 +10,13 @@ vehicle's limits, and those only read and said.
   slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
   MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
   (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
-- Timing only: PX4's velocity loop is a PI against the airframe's drag (64 % of a step in 1 s,
-  the rest over 5-6 s), so a descent asked at MPC_Z_VEL_MAX_DN, its hard limit, lags (env1:
-  0.9 m/s where 1.5 were asked, 1.43 m cross-track) and the follower has no room left to catch
-  up. The plan descends at PX4's own speed for automatic descents, MPC_Z_V_AUTO_DN (1 m/s), and
-  the follower may still command up to MPC_Z_VEL_MAX_DN to correct the lag.
+- Timing only: PX4's horizontal velocity loop is a PI against the airframe's drag (64 % of a
+  step in 1 s, 86 % after 8 s) and its vertical one reaches 92-95 % of a 1.5 m/s step; a plan
+  that descends at MPC_Z_VEL_MAX_DN, PX4's hard limit, leaves the follower no room to correct
+  either lag (its command is clipped there, keeping its direction, so the horizontal part
+  shrinks too): env1's steep descent, 1.43 m cross-track. The plan descends at PX4's own speed
+  for automatic descents, MPC_Z_V_AUTO_DN (1 m/s), and the follower may still command up to
+  MPC_Z_VEL_MAX_DN (env1 offboard on the real PX4: 0.93 m).
 """
 
 from __future__ import annotations
