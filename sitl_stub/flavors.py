@@ -492,7 +492,8 @@ class Px4(Flavor):
         return with_limits(
             base, max_speed_m_s=p["MPC_XY_VEL_MAX"], max_climb_m_s=p["MPC_Z_VEL_MAX_UP"],
             max_descent_m_s=p["MPC_Z_VEL_MAX_DN"], max_accel_m_s2=p["MPC_ACC_HOR"],
-            max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]), max_jerk_m_s3=p["MPC_JERK_AUTO"],
+            max_yaw_rate_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
+            max_jerk_m_s3=p["MPC_JERK_AUTO"],
             offboard_loop=VelocityLoop(
                 1.0 / p["MPC_XY_VEL_P_ACC"], PX4_SIH_DRAG_1_S, p["MPC_XY_VEL_I_ACC"],
                 PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3))
