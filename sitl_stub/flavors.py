@@ -392,7 +392,7 @@ class Px4(Flavor):
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
         ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
-        ParamSpec("MPC_Z_V_AUTO_DN", 1.0, minimum=0.5, maximum=4.0),
+        ParamSpec("MPC_Z_V_AUTO_DN", 1.5, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_YAWRAUTO_MAX", 90.0, minimum=5.0, maximum=360.0),
         ParamSpec("MPC_LAND_SPEED", 0.7, minimum=0.2, maximum=2.0),
         ParamSpec("MIS_TAKEOFF_ALT", 2.5, minimum=0.0, maximum=80.0),
@@ -482,7 +482,7 @@ class Px4(Flavor):
         return {"MPC_XY_VEL_MAX": v.max_speed_m_s, "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
                 "MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s,
                 "MPC_ACC_HOR": v.max_accel_m_s2,
-                "MPC_Z_V_AUTO_DN": min(1.0, v.max_descent_m_s),
+                "MPC_Z_V_AUTO_DN": min(1.5, v.max_descent_m_s),
                 "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:

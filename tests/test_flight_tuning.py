@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from conftest import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
@@ -42,9 +43,13 @@ def test_home_altitude_is_frozen_once_armed() -> None:
     assert state.home_amsl_m == 2499.8
 
 
-def test_px4_plans_are_timed_with_its_automatic_descent_speed() -> None:
+def test_px4_plans_descend_slower_than_its_descent_limit() -> None:
     mission = load_mission(MISSIONS / "env1.yaml")  # descent 2 m/s
-    assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 1.0}) == {"max_descent_m_s": 1.0}
+    # As the real PX4 ships: both 1.5 m/s; the plan descends at two thirds of the limit.
+    as_shipped = {"MPC_Z_V_AUTO_DN": 1.5, "MPC_Z_VEL_MAX_DN": 1.5}
+    assert timing_limits("px4", mission, as_shipped) == {"max_descent_m_s": pytest.approx(1.0)}
+    slower = {"MPC_Z_V_AUTO_DN": 0.8, "MPC_Z_VEL_MAX_DN": 1.5}  # its automatic descent speed
+    assert timing_limits("px4", mission, slower) == {"max_descent_m_s": 0.8}
     assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 3.0}) == {}  # faster: not used
     assert timing_limits("px4", mission, {}) == {} == timing_limits("ardupilot", mission,
                                                                      {"MPC_Z_V_AUTO_DN": 1.0})

@@ -14,12 +14,14 @@ vehicle's limits, and those only read and said.
   step in 1 s, 86 % after 8 s) and its vertical one reaches 92-95 % of a 1.5 m/s step; a plan
   that descends at MPC_Z_VEL_MAX_DN, PX4's hard limit, leaves the follower no room to correct
   either lag (its command is clipped there, keeping its direction, so the horizontal part
-  shrinks too): env1's steep descent, 1.43 m cross-track. The plan descends at PX4's own speed
-  for automatic descents, MPC_Z_V_AUTO_DN (1 m/s), and the follower may still command up to
-  MPC_Z_VEL_MAX_DN (env1 offboard on the real PX4: 0.93 m).
+  shrinks too): env1's steep descent, 1.43 m cross-track. The plan descends at two thirds of
+  MPC_Z_VEL_MAX_DN (1 m/s; or PX4's own automatic descent speed MPC_Z_V_AUTO_DN, 1.5 m/s as it
+  ships, if slower), and the follower may still command up to MPC_Z_VEL_MAX_DN.
 """
 
 from __future__ import annotations
+
+import math
 
 from ..link.connection import ARDUPILOT
 from ..mission import Mission
@@ -32,8 +34,13 @@ LIMIT_PARAMETERS = {
                 "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
-TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0)}}
-"""Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to)."""
+PX4_DESCENT_SHARE = 2.0 / 3.0
+"""Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: the real one descended at 0.9 m/s
+where 1.5 were asked on env1; this leaves the follower 0.5 m/s to catch up."""
+TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0),
+                             "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", PX4_DESCENT_SHARE)}}
+"""Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to, SI
+units per parameter unit): the least of them."""
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
@@ -63,7 +70,8 @@ def timing_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
     vehicle = mission.vehicle
     slower: dict[str, float] = {}
     for name, (field, scale) in TIMING_PARAMETERS.get(flavor, {}).items():
-        if name in values and 0 < values[name] * scale < getattr(vehicle, field):
+        limit = min(slower.get(field, math.inf), getattr(vehicle, field))
+        if name in values and 0 < values[name] * scale < limit:
             slower[field] = values[name] * scale
     return slower
 
