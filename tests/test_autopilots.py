@@ -29,16 +29,15 @@ AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupil
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
 SHORT_OF_TARGETS = {
-    ("env1", "offboard", "pymavlink"): "PX4 offboard: 1.5 m cross-track on the steep descent "
-                                       "(PX4 descends at ~0.9 m/s where 1.5 are asked)",
-    ("env2", "mission", "pymavlink"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
-    ("env2", "mission", "mavsdk"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
-    ("env3", "offboard", "pymavlink"): "borderline: 0.67-1.00 m cross-track (target 1.0 m)",
+    ("env1", "offboard", "pymavlink"): "PX4 offboard: 1.00-1.24 m cross-track on the steep "
+                                       "descent (2.64 m on a loaded machine), where PX4 descends "
+                                       "at 0.55-0.6 m/s",
+    ("env3", "offboard", "pymavlink"): "borderline: 0.94 m in one run, over 1.0 m in another "
+                                       "(target 1.0 m)",
     ("env3", "offboard", "mavsdk"): "borderline: 0.67-1.03 m cross-track (target 1.0 m)",
-    ("env3", "mission", "pymavlink"): "borderline: 1.94-2.07 m from matter (clearance 2 m)",
-    ("env4", "offboard", "pymavlink"): "borderline: 0.99 m cross-track (target 1.0 m)",
 }
-"""Flights that miss issue 9's targets, or meet them by a hair, as measured on 2026-12-15:
+"""Flights that miss issue 9's targets, or meet them by a hair, as measured on 2026-12-15 (after
+mission mode's margin for the autopilots' deviation: env2 and env3 missions now keep 3.2-3.3 m):
 expected to fail until the flight is fixed; a pass is reported (XPASS), not hidden."""
 
 
