@@ -11,6 +11,7 @@ traverse <= 1.15 x planned duration; mission mode <= 1.25 x.
 from __future__ import annotations
 
 import functools
+import signal
 import tempfile
 from pathlib import Path
 
@@ -28,16 +29,15 @@ AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupil
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
 SHORT_OF_TARGETS = {
-    ("env1", "offboard", "pymavlink"): "PX4 offboard: 1.5 m cross-track on the steep descent "
-                                       "(PX4 descends at ~0.9 m/s where 1.5 are asked)",
-    ("env2", "mission", "pymavlink"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
-    ("env2", "mission", "mavsdk"): "ArduPilot strays 0.6 m from legs that keep 2.10 m: 1.99 m",
-    ("env3", "offboard", "pymavlink"): "borderline: 0.67-1.00 m cross-track (target 1.0 m)",
+    ("env1", "offboard", "pymavlink"): "PX4 offboard: 1.00-1.24 m cross-track on the steep "
+                                       "descent (2.64 m on a loaded machine), where PX4 descends "
+                                       "at 0.55-0.6 m/s",
+    ("env3", "offboard", "pymavlink"): "borderline: 0.94 m in one run, over 1.0 m in another "
+                                       "(target 1.0 m)",
     ("env3", "offboard", "mavsdk"): "borderline: 0.67-1.03 m cross-track (target 1.0 m)",
-    ("env3", "mission", "pymavlink"): "borderline: 1.94-2.07 m from matter (clearance 2 m)",
-    ("env4", "offboard", "pymavlink"): "borderline: 0.99 m cross-track (target 1.0 m)",
 }
-"""Flights that miss issue 9's targets, or meet them by a hair, as measured on 2026-12-15:
+"""Flights that miss issue 9's targets, or meet them by a hair, as measured on 2026-12-15 (after
+mission mode's margin for the autopilots' deviation: env2 and env3 missions now keep 3.2-3.3 m):
 expected to fail until the flight is fixed; a pass is reported (XPASS), not hidden."""
 
 
@@ -75,3 +75,27 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
         assert r["time_ratio"] <= 1.25, r
     assert 0.95 * r["planned_length_m"] <= r["flown_length_m"] <= 1.1 * r["planned_length_m"], r
     assert r["energy_wh"] is not None and r["energy_wh"] > 0, r
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
+                         ids=["SIGINT", "SIGTERM"])
+def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(
+        tmp_path: Path, sig: signal.Signals, code: int) -> None:
+    """Ctrl-C or a service manager stopping `fly` while the real PX4 follows the path in
+    offboard: the vehicle holds and lands in place, the report of what was flown is written,
+    exit 128 + the signal (issue 11, item 5)."""
+    f = fly_on_autopilot(MISSIONS / "env1.yaml", "px4", tmp_path, "--mode", "offboard",
+                         interrupt=(sig, 4.0))
+    assert f.returncode == code, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
+    assert f"sent {sig.name}" in f.output and "land where the vehicle is" in f.output
+    assert "Traceback" not in f.output, f.output[-2500:]
+    assert f.report is not None and f.samples is not None, f.output[-2500:]
+    assert not f.report["reached_goal"] and f.report["collisions"] == 0
+    # Landed where it was stopped: on the ground, within a few metres of where it was when the
+    # landing began (the last sample more than 2 m up), and never near the goal.
+    airborne = np.flatnonzero(f.samples[:, 2] > 2.0)
+    assert len(airborne) and f.samples[-1, 2] < 1.0, f.samples[-5:]
+    stopped = f.samples[airborne[-1]]
+    assert np.linalg.norm(f.samples[-1, :2] - stopped[:2]) < 5.0, (stopped, f.samples[-1])
+    goal = np.asarray(load_mission(MISSIONS / "env1.yaml").goal[:2])
+    assert np.linalg.norm(f.samples[-1, :2] - goal) > 50.0

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
 from conftest import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
-from gcs_planner.flight.tuning import capped_limits, flight_parameters, reported_parameters
+from gcs_planner.flight.tuning import (capped_limits, flight_parameters, reported_parameters,
+                                       timing_limits)
 from gcs_planner.mission import load_mission
 
 
@@ -39,3 +41,15 @@ def test_home_altitude_is_frozen_once_armed() -> None:
     state.armed = True
     state.set_home_altitude(2498.4)  # PX4's in-flight correction: ignored
     assert state.home_amsl_m == 2499.8
+
+
+def test_px4_plans_descend_slower_than_its_descent_limit() -> None:
+    mission = load_mission(MISSIONS / "env1.yaml")  # descent 2 m/s
+    # As the real PX4 ships: both 1.5 m/s; the plan descends at two thirds of the limit.
+    as_shipped = {"MPC_Z_V_AUTO_DN": 1.5, "MPC_Z_VEL_MAX_DN": 1.5}
+    assert timing_limits("px4", mission, as_shipped) == {"max_descent_m_s": pytest.approx(1.0)}
+    slower = {"MPC_Z_V_AUTO_DN": 0.8, "MPC_Z_VEL_MAX_DN": 1.5}  # its automatic descent speed
+    assert timing_limits("px4", mission, slower) == {"max_descent_m_s": 0.8}
+    assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 3.0}) == {}  # faster: not used
+    assert timing_limits("px4", mission, {}) == {} == timing_limits("ardupilot", mission,
+                                                                     {"MPC_Z_V_AUTO_DN": 1.0})

@@ -10,9 +10,18 @@ vehicle's limits, and those only read and said.
   slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
   MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
   (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
+- Timing only: PX4's horizontal velocity loop is a PI against the airframe's drag (64 % of a
+  step in 1 s, 86 % after 8 s) and its vertical one reaches 92-95 % of a 1.5 m/s step; a plan
+  that descends at MPC_Z_VEL_MAX_DN, PX4's hard limit, leaves the follower no room to correct
+  either lag (its command is clipped there, keeping its direction, so the horizontal part
+  shrinks too): env1's steep descent, 1.43 m cross-track. The plan descends at two thirds of
+  MPC_Z_VEL_MAX_DN (1 m/s; or PX4's own automatic descent speed MPC_Z_V_AUTO_DN, 1.5 m/s as it
+  ships, if slower), and the follower may still command up to MPC_Z_VEL_MAX_DN.
 """
 
 from __future__ import annotations
+
+import math
 
 from ..link.connection import ARDUPILOT
 from ..mission import Mission
@@ -25,6 +34,13 @@ LIMIT_PARAMETERS = {
                 "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
+PX4_DESCENT_SHARE = 2.0 / 3.0
+"""Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: the real one descended at 0.9 m/s
+where 1.5 were asked on env1; this leaves the follower 0.5 m/s to catch up."""
+TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0),
+                             "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", PX4_DESCENT_SHARE)}}
+"""Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to, SI
+units per parameter unit): the least of them."""
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
@@ -46,6 +62,18 @@ def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
         if name in values and 0 < values[name] * scale < getattr(vehicle, field):
             capped[field] = values[name] * scale
     return capped
+
+
+def timing_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
+    """mission.vehicle fields -> the lower value the plan is timed with (the follower keeps
+    the vehicle's limit as its command limit), from the TIMING_PARAMETERS read."""
+    vehicle = mission.vehicle
+    slower: dict[str, float] = {}
+    for name, (field, scale) in TIMING_PARAMETERS.get(flavor, {}).items():
+        limit = min(slower.get(field, math.inf), getattr(vehicle, field))
+        if name in values and 0 < values[name] * scale < limit:
+            slower[field] = values[name] * scale
+    return slower
 
 
 def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:
