@@ -419,3 +419,21 @@ def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["reached_goal"] and report["collisions"] == 0
     assert report["max_cross_track_m"] <= 1.0
+
+
+def test_check_refuses_the_login_and_key_files_fly_would_refuse(tmp_path: Path) -> None:
+    """`check` says what `fly` would say about a mission's secret files, before planning."""
+    text = (MISSIONS / "env3.yaml").read_text().replace("image: env3.png",
+                                                        f"image: {MISSIONS / 'env3.png'}")
+    secret_file(tmp_path / "pw", "hunter2\n", 0o644)
+    secret_file(tmp_path / "key", "ab" * 32 + "\n", 0o644)
+    cases = {"mqtt.yaml": (text + "\nmqtt:\n  url: mqtt://agent@127.0.0.1:1\n"
+                                  "  password_file: pw\n", "readable by others"),
+             "key.yaml": (text.replace("\nlink:\n", "\nlink:\n  signing_key_file: key\n"),
+                          "group or others may read it")}
+    for name, (content, says) in cases.items():
+        (tmp_path / name).write_text(content)
+        result = run_cli("check", "--mission", str(tmp_path / name), timeout_s=60)
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.count("\n") == 1 and says in result.stderr, result.stderr
+        assert "hunter2" not in result.stderr and "ab" * 32 not in result.stderr

@@ -57,3 +57,16 @@ def check_outputs(inputs: dict[str, Path], outputs: dict[str, Path | None], *,
             if other != option and same(path, other_path):
                 raise MissionError(f"{option} and {other} are the same file {path}: one would "
                                    "overwrite the other")
+
+
+def check_secret_files(mission) -> None:
+    """Refuse a bad signing key file or MQTT login file (password, CA, certificate, key) up
+    front, before any planning: `check` and `fly` say the same."""
+    if mission.link.signing_key_file is not None:
+        from ..link.connection import read_signing_key
+
+        read_signing_key(mission.link.signing_key_file)
+    if mission.mqtt is not None:
+        from ..mqtt.login import settings_login
+
+        settings_login(mission.mqtt)

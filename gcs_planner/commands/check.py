@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import add_mission_argument
+from . import add_mission_argument, check_secret_files
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,7 +15,9 @@ def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
     from ..world import check_mission, load_world
 
-    world = load_world(load_mission(args.mission))
+    mission = load_mission(args.mission)
+    check_secret_files(mission)
+    world = load_world(mission)
     check_mission(world)
     hm = world.height_map
     print(

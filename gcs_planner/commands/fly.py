@@ -7,7 +7,8 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
-from . import add_force_argument, add_mission_argument, check_outputs, seed_number
+from . import (add_force_argument, add_mission_argument, check_outputs, check_secret_files,
+               seed_number)
 from .web import add_mqtt_login_arguments, listen_address, mqtt_login_fields
 
 T = TypeVar("T")
@@ -76,19 +77,12 @@ def run(args: argparse.Namespace) -> int:
         overrides["mqtt"] = mqtt
     if overrides:
         mission = mission.with_overrides(**overrides)
-    if mission.link.signing_key_file is not None:
-        from ..link.connection import read_signing_key
-
-        read_signing_key(mission.link.signing_key_file)  # refuse a bad key before planning
+    check_secret_files(mission)
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= MAX_SPEEDUP):
         raise MissionError(f"--speedup {args.speedup:g}: expected a positive number up to "
                            f"{MAX_SPEEDUP:g} (the fastest the built-in SITL keeps up with)")
     world = load_world(mission)
     check_mission(world)
-    if mission.mqtt is not None:  # a bad password or TLS file fails here, before planning
-        from ..mqtt.login import settings_login
-
-        settings_login(mission.mqtt)
     from ..flight import FlyOptions, fly
 
     options = FlyOptions(connect=args.connect, speedup=args.speedup, report_dir=args.report,
