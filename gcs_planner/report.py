@@ -84,6 +84,9 @@ class FlightReport:
     energy_source: str | None = None
     """"battery" (the vehicle's own count or V x I), "model" (its battery data were missing or
     implausible: core.energy.PowerModel over the recorded velocities), None."""
+    link_outages: tuple[dict, ...] = ()
+    """Each loss of the vehicle's link in flight: start_s, detected_after_s, duration_s,
+    mode_after, action (flight.sequencer.LinkOutage)."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}

@@ -70,6 +70,17 @@ def _signing_key(text: str) -> bytes:
     return key
 
 
+def _outage(text: str) -> tuple[float, float]:
+    start, sep, length = text.partition(":")
+    try:
+        values = (float(start), float(length))
+    except ValueError:
+        sep = ""
+    if not sep or not all(math.isfinite(v) and v >= 0 for v in values) or values[1] <= 0:
+        raise argparse.ArgumentTypeError(f"expected START:SECONDS (simulated), got {text!r}")
+    return values
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The stub's options (shared by `python -m sitl_stub` and `gcs-planner sitl`)."""
     parser.add_argument("--mavlink", action="append", metavar="URL",
@@ -115,6 +126,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default hold)")
     parser.add_argument("--param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    parser.add_argument("--link-outage", type=_outage, action="append", default=[],
+                        metavar="START:SECONDS",
+                        help="drop everything both ways on every link from simulated time "
+                             "START for SECONDS (repeatable): a ground station losing its link")
     parser.add_argument("--signing-key", type=_signing_key, metavar="HEX",
                         help="MAVLink 2 signing secret, 64 hex digits: sign everything sent, "
                              "drop unsigned input")
@@ -148,7 +163,8 @@ def config_from_args(args: argparse.Namespace):
                                              args.latency_ms),
         wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
         log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
-        estimator_delay_s=args.estimator_delay, params=params, signing_key=args.signing_key)
+        estimator_delay_s=args.estimator_delay, params=params, signing_key=args.signing_key,
+        link_outages=tuple(args.link_outage))
 
 
 def ready_line(sitl) -> str:

@@ -62,6 +62,8 @@ class SitlConfig:
     vehicle: VehicleParams | None = None
     signing_key: bytes | None = None
     """MAVLink 2 signing secret (32 bytes): sign everything, drop unsigned input."""
+    link_outages: tuple[tuple[float, float], ...] = ()
+    """(start, duration) in simulated seconds: every link drops everything both ways then."""
 
 
 def build_settings(config: SitlConfig) -> AutopilotSettings:
@@ -165,6 +167,8 @@ class Sitl:
         self.clock = SimClock(config.speedup)
         self._task: asyncio.Task | None = None
         self._log: CsvLog | None = None
+        self._outages = list(config.link_outages)
+        """(start, duration) of link cuts, simulated seconds (config's, then cut_link's)."""
 
     # -- state for assertions ----------------------------------------------------------
     @property
@@ -190,6 +194,17 @@ class Sitl:
     @property
     def sim_time_s(self) -> float:
         return self.autopilot.t
+
+    # -- link cuts (tests of a ground station that loses its vehicle) ------------------------
+    def cut_link(self, seconds: float) -> None:
+        """From now, drop everything sent and received on every link for `seconds` of
+        simulated time (a radio out of range): the autopilot flies on with its failsafes."""
+        self._outages.append((self.autopilot.t, seconds))
+
+    @property
+    def link_cut(self) -> bool:
+        t = self.autopilot.t
+        return any(start <= t < start + length for start, length in self._outages)
 
     # -- lifecycle ---------------------------------------------------------------------
     def attach_memory_link(self, to_gcs: Callable[[bytes], None],
@@ -276,9 +291,12 @@ class Sitl:
 
     def _on_message(self, msg: Any, peer: Peer) -> None:
         self._catch_up()
-        self.autopilot.handle(msg, peer)
+        if not self.link_cut:
+            self.autopilot.handle(msg, peer)
 
     def _send(self, msg: Any, dest: Any) -> None:
+        if self.link_cut:
+            return
         if dest is None:
             for endpoint in self.endpoints:
                 endpoint.send(msg)

@@ -28,6 +28,10 @@ ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
 """What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
 PositionListener = Callable[["VehicleState"], None]
 
+LINK_LOSS_FLOOR_S = 0.1
+"""Loop seconds: the shortest silence taken for a lost link, however fast the vehicle's clock
+runs (at speedup 20, link.heartbeat_timeout_s 3 s is 0.15 s)."""
+
 LONG_WAIT_FLOOR_S = 20.0
 """Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's
 clock runs: a busy machine must not look like a stuck vehicle."""
@@ -46,6 +50,8 @@ class VehicleState:
     """Vehicle time (time_boot_ms) of the latest position."""
     positions: int = 0
     """Positions received so far."""
+    received_at: float | None = None
+    """Loop time at which the latest position arrived (how stale it is)."""
     mode: str = "?"
     """The autopilot's own name of its flight mode."""
     armed: bool | None = None
@@ -70,6 +76,7 @@ class VehicleState:
         self.time_s, self.position, self.velocity = t, p, v
         self.lat_lon_alt = lat_lon_alt
         self.positions += 1
+        self.received_at = asyncio.get_running_loop().time()
         for listener in list(self.listeners):
             listener(self)
         self.notify()

@@ -29,7 +29,7 @@ from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
 from ..mission import Mission
-from .backend import ModeRole, VehicleBackend
+from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 
 Say = Callable[[str], None]
 
@@ -45,6 +45,8 @@ async def connect_mavlink(target: str | Transport, mission: Mission, clock: Vehi
     link = mission.link
     url, transport = (target, None) if isinstance(target, str) else (None, target)
     conn = MavlinkConnection.from_settings(link, url, clock=clock, transport=transport)
+    # The timeout is vehicle time: a sped-up SITL's heartbeats stop as fast as its clock runs.
+    conn.heartbeat_timeout_s = clock.loop_s(link.heartbeat_timeout_s, LINK_LOSS_FLOOR_S)
     async with conn, (after_bind or contextlib.nullcontext()):
         heartbeat = await conn.wait_heartbeat(link.connect_timeout_s)
         say(f"connected: {conn.flavor} autopilot, system {conn.target_system}, "
@@ -141,6 +143,7 @@ class MavlinkBackend(VehicleBackend):
             self.state.notify()
             await self.conn.link_alive.wait()
             self.state.link_lost = False
+            self.state.notify()
 
     # --- the backend's operations -------------------------------------------------------------
 

@@ -66,7 +66,7 @@ from ..link.clock import VehicleClock
 from ..link.connection import ARDUPILOT, PX4
 from ..link.mission import MissionItem, mission_differences
 from ..mission import Mission
-from .backend import ModeRole, VehicleBackend
+from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 
 Say = Callable[[str], None]
 
@@ -217,11 +217,14 @@ class MavsdkBackend(VehicleBackend):
         """Items of the mission we uploaded (progress of another mission is not ours)."""
         self._power_at: tuple[float, float] | None = None
         self._tasks: list[asyncio.Task] = []
+        self._heartbeat_at: float | None = None
+        """Loop time of the autopilot's latest HEARTBEAT."""
 
     async def __aenter__(self) -> MavsdkBackend:
         t = self.telemetry
         follow = [(t.subscribe_attitude_euler(), self._on_attitude),
                   (self.direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_position),
+                  (self.direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
                   (t.subscribe_flight_mode(), self._on_mode),
                   (t.subscribe_armed(), self._on_armed),
                   (t.subscribe_landed_state(), self._on_landed),
@@ -232,6 +235,7 @@ class MavsdkBackend(VehicleBackend):
                   (self.mission_raw.subscribe_mission_progress(), self._on_mission_progress),
                   (self.system.is_connected_state(), self._on_connected)]
         self._tasks = [asyncio.create_task(self._follow(gen, handler)) for gen, handler in follow]
+        self._tasks.append(asyncio.create_task(self._watch_heartbeats()))
         if self.clock.speedup > 1.0:
             self._tasks.append(asyncio.create_task(self._heartbeats()))
         return self
@@ -307,7 +311,25 @@ class MavsdkBackend(VehicleBackend):
             self.state.mission_seq = progress.current
 
     def _on_connected(self, connected: bool) -> None:
-        self.state.link_lost = not connected
+        if not connected:
+            self.state.link_lost = True
+
+    def _on_heartbeat(self, message: MavlinkMessage) -> None:
+        if message.system_id == self.system_id:
+            self._heartbeat_at = asyncio.get_running_loop().time()
+            self.state.link_lost = False
+
+    async def _watch_heartbeats(self) -> None:
+        """The link is lost after link.heartbeat_timeout_s of vehicle time without the
+        autopilot's HEARTBEAT (MAVSDK's own connection state counts 3 s of wall time)."""
+        timeout = self.clock.loop_s(self.link_settings.heartbeat_timeout_s, LINK_LOSS_FLOOR_S)
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(timeout / 4)
+            silent = self._heartbeat_at is not None and loop.time() - self._heartbeat_at > timeout
+            if silent and not self.state.link_lost:
+                self.state.link_lost = True
+                self.state.notify()
 
     async def _heartbeats(self) -> None:
         """GCS HEARTBEAT at 1 Hz of simulated time (MAVSDK's own is 1 Hz of wall time)."""

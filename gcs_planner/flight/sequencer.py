@@ -45,6 +45,36 @@ PREFLIGHT_S = 60.0
 """Vehicle-time budget for a position, home and a fix (ArduPilot's estimator takes ~30 s)."""
 SETPOINT_LEAD_S = 1.0
 """Vehicle time a hold setpoint streams before OFFBOARD (PX4 refuses it without a stream)."""
+STALE_POSITION_S = 0.5
+"""Vehicle time without a new position after which offboard streams a hold instead of the
+controller's last command (nothing is computed from a stale position)."""
+STALE_FLOOR_S = 0.05
+"""Loop seconds: the shortest such wait however fast the vehicle's clock runs."""
+LINK_RETURN_S = 120.0
+"""Vehicle time a lost link may take to come back before the flight is given up."""
+RESYNC_S = 1.0
+"""Vehicle time of telemetry read after the link returns before deciding anything: mode and
+armed come with the first heartbeat, the landed state and mission progress at 2 Hz."""
+
+
+@dataclass
+class LinkOutage:
+    """One loss of the vehicle's heartbeat during the flight (vehicle seconds)."""
+
+    start_s: float
+    """Vehicle time of the last position before the loss."""
+    detected_after_s: float
+    """From that position to the agent declaring the link lost."""
+    duration_s: float | None = None
+    """Until the first position after it came back (None: it did not)."""
+    mode_after: str | None = None
+    """The vehicle's mode when the link came back."""
+    action: str = ""
+    """What the agent did."""
+
+    def to_json_dict(self) -> dict:
+        return {k: (round(v, 3) if isinstance(v, float) else v)
+                for k, v in dataclasses.asdict(self).items()}
 
 
 @dataclass
@@ -106,6 +136,7 @@ class FlightSequencer:
         self._paused = False
         self._replan: np.ndarray | None = None
         """A `goto` goal waiting for the offboard loop to replan."""
+        self.outages: list[LinkOutage] = []
 
     # --- status -------------------------------------------------------------------------------
 
@@ -376,7 +407,9 @@ class FlightSequencer:
             self.say(f"following the path in {state.mode}")
             deadline = self._flight_deadline()
             while not self.aborted:
-                await backend.next_position("a position in offboard", PHASE_S)
+                outage = await self._next_offboard_position(backend)
+                if outage is not None:
+                    deadline += self.clock.loop_s(outage.duration_s or 0.0)
                 backend.check_alive("in flight")
                 if self.aborted:
                     break
@@ -406,6 +439,109 @@ class FlightSequencer:
             await self._landed(backend, "landing", PHASE_S)
         finally:
             await backend.end_offboard()
+
+    async def _next_offboard_position(self, backend: VehicleBackend) -> LinkOutage | None:
+        """Until a new position. Without one for STALE_POSITION_S the setpoint becomes a hold;
+        a lost link is ridden out (hold, wait, resynchronise, take the vehicle back into
+        offboard if it failed safe into a hold): the outage, else None."""
+        state = backend.state
+        seen = state.positions
+        stale_at = self.clock.deadline(STALE_POSITION_S, STALE_FLOOR_S)
+        give_up = self.clock.deadline(PHASE_S, 60.0)
+        held = False
+        while state.positions == seen:
+            if state.link_lost:
+                await backend.send_velocity(None)
+                outage = await self._ride_out_outage(
+                    backend, "in offboard",
+                    "holding (zero-velocity setpoints, nothing computed from the last position); "
+                    "should they not reach it, the autopilot fails safe by itself (PX4: "
+                    "COM_OF_LOSS_T then COM_OBL_RC_ACT; ArduPilot GUIDED stops after "
+                    "GUID_TIMEOUT)")
+                await self._take_back_offboard(backend, outage)
+                return outage
+            backend.check_alive("in flight")
+            if not held and self.clock.left(stale_at) <= 0:
+                await backend.send_velocity(None)
+                held = True
+            left = self.clock.left(give_up)
+            if left <= 0:
+                raise FlightError(f"timed out after {PHASE_S:g} s waiting for a position "
+                                  "in offboard")
+            await state.changed(min(left, self.clock.loop_s(STALE_POSITION_S / 2, 0.01)))
+        return None
+
+    async def _ride_out_outage(self, backend: VehicleBackend, where: str,
+                               doing: str) -> LinkOutage:
+        """The link is lost: say so (line, status), wait up to LINK_RETURN_S for it, then
+        read RESYNC_S of fresh telemetry. LinkError if it does not come back."""
+        state = backend.state
+        now = self.clock.now()
+        received = state.received_at if state.received_at is not None else now
+        outage = LinkOutage(state.time_s, (now - received) * self.clock.speedup)
+        self.outages.append(outage)
+        positions_at_loss = state.positions
+        lost = (f"link lost {where} at t={outage.start_s:.1f} s (no heartbeat from the vehicle; "
+                f"detected {outage.detected_after_s:.1f} s after its last position)")
+        self.say(f"{lost}: {doing}")
+        self.status("link_lost", 0.0, lost)
+        deadline = self.clock.deadline(LINK_RETURN_S, 10.0)
+        while state.link_lost:
+            left = self.clock.left(deadline)
+            if left <= 0:
+                outage.action = f"waited {LINK_RETURN_S:g} s; the link did not come back"
+                raise LinkError(f"link to the vehicle lost {where} and not back within "
+                                f"{LINK_RETURN_S:g} s")
+            await state.changed(min(left, self.clock.loop_s(0.5, 0.01)))
+        if state.positions == positions_at_loss:
+            await backend.next_position("a position after the link came back", PHASE_S)
+        outage.duration_s = state.time_s - outage.start_s
+        await backend.hold_vehicle_time(RESYNC_S, PHASE_S)
+        outage.mode_after = state.mode
+        here = state.position if state.position is not None else np.full(3, np.nan)
+        self.say(f"link back after {outage.duration_s:.1f} s: the vehicle is in {state.mode}, "
+                 f"{'armed' if state.armed else 'disarmed'}"
+                 f"{', on the ground' if state.on_ground else ''}, at "
+                 f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
+        return outage
+
+    async def _not_continued(self, backend: VehicleBackend, outage: LinkOutage) -> None:
+        """After an outage, the vehicle is in a state the flight does not go on from: say so,
+        watch a failsafe landing to its end (for the report), then LinkError (exit 4)."""
+        state = backend.state
+        if state.armed is True and not state.on_ground:
+            outage.action = f"the vehicle had failed safe into {state.mode}: watched it land"
+            self.say(f"the vehicle failed safe into {state.mode} during the outage: it is not "
+                     "taken back; watching it land")
+            with contextlib.suppress(FlightError, LinkError):
+                await self._landed(backend, f"the vehicle's own {state.mode}", 4 * PHASE_S)
+        else:
+            outage.action = f"none: the vehicle was on the ground in {state.mode}"
+        self.status("failed", 0.0, f"link lost; {outage.action}")
+        raise LinkError(f"link to the vehicle lost in flight for {outage.duration_s:.1f} s; "
+                        f"{outage.action}: the flight could not finish")
+
+    async def _take_back_offboard(self, backend: VehicleBackend, outage: LinkOutage) -> None:
+        """Resume following: still in offboard, or back into it from a failsafe hold."""
+        state = backend.state
+        if state.armed is not True or state.on_ground:
+            await self._not_continued(backend, outage)
+        if backend.is_mode("offboard"):
+            outage.action = "held; the vehicle stayed in offboard: following resumed"
+        elif backend.is_mode("hold"):
+            failsafe = state.mode
+            try:
+                await backend.set_mode("offboard", PHASE_S)
+                await backend.wait_until(lambda: backend.is_mode("offboard"), "offboard mode",
+                                         PHASE_S)
+            except (FlightError, LinkError) as exc:
+                outage.action = f"the vehicle failed safe into {failsafe}; offboard refused"
+                raise LinkError(f"link lost in flight; {outage.action}: {exc}") from None
+            outage.action = (f"held; the vehicle had failed safe into {failsafe}: offboard "
+                             "re-entered, following resumed")
+        else:
+            await self._not_continued(backend, outage)
+        self.say(f"link outage ridden out: {outage.action}")
 
     async def _replan_offboard(self, backend: VehicleBackend) -> PathFollower:
         """`goto`: hold, plan from here to the new goal, verify, and follow the new path."""
@@ -448,6 +584,17 @@ class FlightSequencer:
             if self.aborted:
                 await self._abort(backend)
                 return
+            if state.link_lost:
+                outage = await self._ride_out_outage(
+                    backend, "during the mission",
+                    "the vehicle flies its mission on by itself; waiting for the link")
+                deadline += self.clock.loop_s(outage.duration_s or 0.0)
+                if not (backend.is_mode("mission") or self._paused
+                        or state.mission_seq >= land_seq):
+                    await self._not_continued(backend, outage)
+                outage.action = f"kept monitoring the mission (now at item {state.mission_seq})"
+                self.say(f"link outage ridden out: {outage.action}")
+                continue
             backend.check_alive("in flight")
             if not self._paused and state.on_ground and not backend.is_mode("mission"):
                 raise FlightError(f"the vehicle landed in {state.mode} before the mission's end")
@@ -535,6 +682,13 @@ class FlightSequencer:
             goal_tolerance_m=self.mission.controller.goal_tolerance_m,
             collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
             planned_duration_s=self.plan.timed.duration_s)
+        if self.outages:
+            report = dataclasses.replace(
+                report, link_outages=tuple(o.to_json_dict() for o in self.outages))
+            self.say("link outages: " + "; ".join(
+                f"t={o.start_s:.1f} s for "
+                f"{'ever' if o.duration_s is None else f'{o.duration_s:.1f} s'}: {o.action}"
+                for o in self.outages))
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
             from ..plots.flight import plot_flight
