@@ -70,15 +70,19 @@ def _signing_key(text: str) -> bytes:
     return key
 
 
-def _outage(text: str) -> tuple[float, float]:
-    start, sep, length = text.partition(":")
+def _outage(text: str) -> tuple[float, float, bool]:
+    fields = text.split(":")
+    down = fields[2:] == ["down"]
     try:
-        values = (float(start), float(length))
-    except ValueError:
-        sep = ""
-    if not sep or not all(math.isfinite(v) and v >= 0 for v in values) or values[1] <= 0:
-        raise argparse.ArgumentTypeError(f"expected START:SECONDS (simulated), got {text!r}")
-    return values
+        start, length = float(fields[0]), float(fields[1])
+        valid = (len(fields) == 2 or down) and math.isfinite(start + length) \
+            and start >= 0 and length > 0
+    except (ValueError, IndexError):
+        valid = False
+    if not valid:
+        raise argparse.ArgumentTypeError(
+            f"expected START:SECONDS[:down] (simulated seconds), got {text!r}")
+    return start, length, down
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,9 +131,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
     parser.add_argument("--link-outage", type=_outage, action="append", default=[],
-                        metavar="START:SECONDS",
-                        help="drop everything both ways on every link from simulated time "
-                             "START for SECONDS (repeatable): a ground station losing its link")
+                        metavar="START:SECONDS[:down]",
+                        help="drop everything both ways (down: only what the vehicle sends) "
+                             "on every link from simulated time START for SECONDS "
+                             "(repeatable): a ground station losing its link")
     parser.add_argument("--signing-key", type=_signing_key, metavar="HEX",
                         help="MAVLink 2 signing secret, 64 hex digits: sign everything sent, "
                              "drop unsigned input")

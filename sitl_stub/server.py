@@ -62,8 +62,9 @@ class SitlConfig:
     vehicle: VehicleParams | None = None
     signing_key: bytes | None = None
     """MAVLink 2 signing secret (32 bytes): sign everything, drop unsigned input."""
-    link_outages: tuple[tuple[float, float], ...] = ()
-    """(start, duration) in simulated seconds: every link drops everything both ways then."""
+    link_outages: tuple[tuple[float, float, bool], ...] = ()
+    """(start, duration, downlink only) in simulated seconds: every link drops everything
+    both ways then (or only what the vehicle sends)."""
 
 
 def build_settings(config: SitlConfig) -> AutopilotSettings:
@@ -168,7 +169,7 @@ class Sitl:
         self._task: asyncio.Task | None = None
         self._log: CsvLog | None = None
         self._outages = list(config.link_outages)
-        """(start, duration) of link cuts, simulated seconds (config's, then cut_link's)."""
+        """(start, duration, downlink only) of link cuts, simulated seconds."""
 
     # -- state for assertions ----------------------------------------------------------
     @property
@@ -196,15 +197,16 @@ class Sitl:
         return self.autopilot.t
 
     # -- link cuts (tests of a ground station that loses its vehicle) ------------------------
-    def cut_link(self, seconds: float) -> None:
+    def cut_link(self, seconds: float, downlink_only: bool = False) -> None:
         """From now, drop everything sent and received on every link for `seconds` of
-        simulated time (a radio out of range): the autopilot flies on with its failsafes."""
-        self._outages.append((self.autopilot.t, seconds))
+        simulated time (a radio out of range; downlink_only: only what the vehicle sends):
+        the autopilot flies on with its failsafes."""
+        self._outages.append((self.autopilot.t, seconds, downlink_only))
 
-    @property
-    def link_cut(self) -> bool:
+    def _cut(self, sending: bool) -> bool:
         t = self.autopilot.t
-        return any(start <= t < start + length for start, length in self._outages)
+        return any(start <= t < start + length and (sending or not down)
+                   for start, length, down in self._outages)
 
     # -- lifecycle ---------------------------------------------------------------------
     def attach_memory_link(self, to_gcs: Callable[[bytes], None],
@@ -291,11 +293,11 @@ class Sitl:
 
     def _on_message(self, msg: Any, peer: Peer) -> None:
         self._catch_up()
-        if not self.link_cut:
+        if not self._cut(sending=False):
             self.autopilot.handle(msg, peer)
 
     def _send(self, msg: Any, dest: Any) -> None:
-        if self.link_cut:
+        if self._cut(sending=True):
             return
         if dest is None:
             for endpoint in self.endpoints:
