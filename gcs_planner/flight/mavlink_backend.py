@@ -20,8 +20,8 @@ from ..core.controller import VelocityCommand
 from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
-from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, OffboardStreamer, Telemetry,
-                    VelocityBody, VelocityNed, arm, clear_mission, disarm, download_mission,
+from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, MissionTransferError,
+                    OffboardStreamer, Telemetry, VelocityBody, VelocityNed, arm, clear_mission, disarm, download_mission,
                     get_param, land, mission_differences, resolve_mode, return_to_launch,
                     set_mode, set_param, start_mission, takeoff, upload_mission)
 from ..link.clock import VehicleClock
@@ -34,6 +34,10 @@ from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 Say = Callable[[str], None]
 
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+TRANSFER_ATTEMPTS = 3
+"""Whole mission transfers tried before giving up: each step is already retried
+(link.mission_retries), but at 30 % loss each way a 40-item upload still times out once in
+three (measured, bench/lossy_link_bench.py)."""
 _HOLD = VelocityNed(0.0, 0.0, 0.0, 0.0)
 
 
@@ -170,12 +174,27 @@ class MavlinkBackend(VehicleBackend):
             if missing:
                 self.say(f"telemetry not streamed (rate refused): {missing}")
 
+    async def _transfer(self, what: str, call: Callable[[float, int], Any]) -> Any:
+        """A mission transfer (call(timeout_s, retries)), tried again as a whole when it times
+        out or the vehicle cancels it (its own timeout); refusals are final."""
+        link = self.link_settings
+        for attempt in range(1, TRANSFER_ATTEMPTS + 1):
+            try:
+                return await call(link.mission_timeout_s, link.mission_retries)
+            except MissionTransferError as exc:
+                cancelled = exc.result == mavlink.MAV_MISSION_OPERATION_CANCELLED
+                if (exc.result is not None and not cancelled) or attempt == TRANSFER_ATTEMPTS:
+                    raise
+                self.say(f"{what} failed ({exc}): trying again")
+
     async def upload_fence(self, items: list[MissionItem],
                            altitude_params: dict[str, float]) -> None:
         # A mission left on the vehicle is checked against the new fence (real PX4: "First
         # waypoint far away from home", "Geofence violation for waypoint 1"): clear it first.
-        await clear_mission(self.conn)
-        await upload_mission(self.conn, items, mission_type=FENCE)
+        await self._transfer("mission clear", lambda timeout_s, retries: clear_mission(
+            self.conn, timeout_s=timeout_s, retries=retries))
+        await self._transfer("fence upload", lambda timeout_s, retries: upload_mission(
+            self.conn, items, mission_type=FENCE, timeout_s=timeout_s, retries=retries))
         for name, value in altitude_params.items():
             try:
                 await set_param(self.conn, name, value)
@@ -190,10 +209,19 @@ class MavlinkBackend(VehicleBackend):
         await self.wait_altitude(altitude_m, timeout_s)
 
     async def upload_mission(self, items: list[MissionItem]) -> None:
-        await upload_mission(self.conn, items)
-        problems = mission_differences(items, await download_mission(self.conn), self.flavor)
-        if problems:
-            raise FlightError(f"mission read back differs from the upload: {problems[0]}")
+        for attempt in range(1, TRANSFER_ATTEMPTS + 1):
+            await self._transfer("mission upload", lambda timeout_s, retries: upload_mission(
+                self.conn, items, timeout_s=timeout_s, retries=retries))
+            read_back = await self._transfer(
+                "mission read-back", lambda timeout_s, retries: download_mission(
+                    self.conn, timeout_s=timeout_s, retries=retries))
+            problems = mission_differences(items, read_back, self.flavor)
+            if not problems:
+                break
+            if attempt == TRANSFER_ATTEMPTS:  # nothing is flown: the sequencer stops here
+                raise FlightError(f"mission read back differs from the upload: {problems[0]}")
+            self.say(f"mission read back differs from the upload ({problems[0]}): "
+                     "uploading again")
         self.telemetry.clear_reached()
         self._mission_total = len(items)
 

@@ -546,8 +546,14 @@ class MavsdkBackend(VehicleBackend):
         with contextlib.suppress(MavsdkError):
             await self.offboard.stop()
 
+    async def _start_offboard_holding(self) -> None:
+        """Offboard.start with a hold setpoint set just before: MAVSDK forgets its setpoint
+        when the vehicle leaves offboard (a failsafe), and refuses NO_SETPOINT_SET."""
+        await self.send_velocity(None)
+        await self.offboard.start()
+
     async def set_mode(self, role: ModeRole, timeout_s: float) -> None:
-        calls = {"offboard": self.offboard.start, "mission": self.mission_raw.start_mission,
+        calls = {"offboard": self._start_offboard_holding, "mission": self.mission_raw.start_mission,
                  "hold": self.action.hold, "land": self.action.land,
                  "rtl": self.action.return_to_launch}
         await self.retry(f"{role} mode", calls[role], timeout_s, done=lambda: self.is_mode(role))
