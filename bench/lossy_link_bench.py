@@ -54,10 +54,11 @@ class UploadCounts:
     failures: dict[str, int] = field(default_factory=dict)
 
 
-def random_mission(rng: random.Random, mission: Mission) -> list[MissionItem]:
-    """Take-off, 3..38 waypoints near home, land: the items `fly` uploads, random values."""
+def random_mission(rng: random.Random, mission: Mission, max_items: int) -> list[MissionItem]:
+    """Take-off, waypoints near home, land (5..max_items items): the items `fly` uploads,
+    random values."""
     lat0, lon0 = mission.home.lat_deg, mission.home.lon_deg
-    count = rng.randint(5, 40)
+    count = rng.randint(5, max_items)
     items = [MissionItem.at(0, mavlink.MAV_CMD_NAV_TAKEOFF, lat0, lon0, rng.uniform(3, 20))]
     for seq in range(1, count - 1):
         items.append(MissionItem.at(
@@ -75,8 +76,10 @@ def stored(sitl: Sitl) -> list[MissionItem]:
             for it in sitl.autopilot.missions.items()]
 
 
-async def uploads(flavor: str, runs: int, faults: FaultSettings, seed: int) -> UploadCounts:
-    mission = load_mission(MISSIONS / "env3.yaml")
+async def uploads(flavor: str, runs: int, faults: FaultSettings, seed: int,
+                  max_items: int = 40, **link: object) -> UploadCounts:
+    """`runs` uploads to one stub over one link; `link`: mission link settings to override."""
+    mission = load_mission(MISSIONS / "env3.yaml").with_overrides(link=link)
     sitl = Sitl(SitlConfig(urls=(), flavor=flavor, mission=MISSIONS / "env3.yaml",
                            faults=faults, seed=seed))
     transport = MemoryTransport(name="sitl")
@@ -85,7 +88,7 @@ async def uploads(flavor: str, runs: int, faults: FaultSettings, seed: int) -> U
     rng = random.Random(f"{seed}:{flavor}")
     async with sitl, connect_mavlink(transport, mission, VehicleClock(), lambda _l: None) as b:
         for _ in range(runs):
-            items = random_mission(rng, mission)
+            items = random_mission(rng, mission, max_items)
             before = stored(sitl)
             counts.tried += 1
             start = asyncio.get_running_loop().time()

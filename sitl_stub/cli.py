@@ -130,6 +130,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default hold)")
     parser.add_argument("--param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    parser.add_argument("--battery-wh", type=_positive, metavar="WH",
+                        help="battery capacity in Wh (default 75: about nine env3 flights)")
     parser.add_argument("--link-outage", type=_outage, action="append", default=[],
                         metavar="START:SECONDS[:down]",
                         help="drop everything both ways (down: only what the vehicle sends) "
@@ -169,7 +171,7 @@ def config_from_args(args: argparse.Namespace):
         wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
         log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
         estimator_delay_s=args.estimator_delay, params=params, signing_key=args.signing_key,
-        link_outages=tuple(args.link_outage))
+        battery_wh=args.battery_wh, link_outages=tuple(args.link_outage))
 
 
 def ready_line(sitl) -> str:

@@ -10,6 +10,7 @@ with blocking APIs (pymavlink's mavutil) in the calling thread.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import threading
 import time
@@ -62,6 +63,8 @@ class SitlConfig:
     vehicle: VehicleParams | None = None
     signing_key: bytes | None = None
     """MAVLink 2 signing secret (32 bytes): sign everything, drop unsigned input."""
+    battery_wh: float | None = None
+    """Battery capacity (None: the vehicle's, 75 Wh): a soak flies many flights on one."""
     link_outages: tuple[tuple[float, float, bool], ...] = ()
     """(start, duration, downlink only) in simulated seconds: every link drops everything
     both ways then (or only what the vehicle sends)."""
@@ -92,6 +95,8 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
                                 if "max_yaw_rate_deg_s" in limits else None))
     if config.vehicle is not None:
         vehicle = config.vehicle
+    if config.battery_wh is not None:
+        vehicle = dataclasses.replace(vehicle, battery_capacity_wh=config.battery_wh)
     flavor = config.flavor or flavor or "px4"
     if flavor not in ("px4", "ardupilot"):
         raise SitlError(f"flavor {flavor!r}: expected px4 or ardupilot")

@@ -169,6 +169,13 @@ class VehicleBackend(abc.ABC):
         if state.armed:
             await self.disarm()
 
+    async def leave_landing_mode(self, timeout_s: float) -> None:
+        """PX4 refuses to arm in AUTO.LAND or AUTO.RTL ("not possible in this mode"), where
+        an earlier flight ended: hold first (ArduPilot is put in GUIDED to arm anyway)."""
+        if self.flavor != "ardupilot" and (self.is_mode("land") or self.is_mode("rtl")):
+            await self.set_mode("hold", timeout_s)
+            await self.wait_until(lambda: self.is_mode("hold"), "hold mode", timeout_s)
+
     async def preflight(self, timeout_s: float) -> np.ndarray:
         """Until the vehicle can fly (position, home, fix); its map position."""
         await self.wait_until(self.ready_to_fly, "a global position and home", timeout_s)

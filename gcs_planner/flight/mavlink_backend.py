@@ -204,6 +204,7 @@ class MavlinkBackend(VehicleBackend):
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         if self.flavor == ARDUPILOT:
             await set_mode(self.conn, "GUIDED")
+        await self.leave_landing_mode(timeout_s)
         await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
         await takeoff(self.conn, altitude_m, home_amsl_m=self.state.home_amsl_m)
         await self.wait_altitude(altitude_m, timeout_s)
@@ -231,14 +232,18 @@ class MavlinkBackend(VehicleBackend):
             await self.takeoff(altitude_m, timeout_s)
             await set_mode(self.conn, "mission")
         else:  # PX4 arms on MISSION_START and climbs by itself
+            await self.leave_landing_mode(timeout_s)
             await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
             await start_mission(self.conn)
         await self.wait_altitude(altitude_m, timeout_s)
 
     async def start_offboard(self, timeout_s: float) -> None:
-        self._stream = OffboardStreamer(self.conn, rate_hz=self.link_settings.setpoint_rate_hz,
-                                        initial=_HOLD)
-        await self._stream.start()
+        if self._stream is None:
+            self._stream = OffboardStreamer(self.conn, rate_hz=self.link_settings.setpoint_rate_hz,
+                                            initial=_HOLD)
+            await self._stream.start()
+        else:  # back into offboard after a failsafe: the stream still runs
+            self._stream.update(_HOLD)
         await self.hold_vehicle_time(1.0, timeout_s)
         await set_mode(self.conn, "offboard")
         await self.wait_until(lambda: self.is_mode("offboard"), "offboard mode", timeout_s)

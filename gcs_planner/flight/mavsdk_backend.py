@@ -489,6 +489,7 @@ class MavsdkBackend(VehicleBackend):
         wall time, for a lost acknowledgement: then arm again."""
         state = self.state
         arm_s = max(timeout_s, self.link_settings.arm_timeout_s)
+        await self.leave_landing_mode(timeout_s)
         deadline = self.clock.deadline(arm_s)
         while True:
             await self.retry("arming", self.action.arm, arm_s, done=lambda: state.armed is True)

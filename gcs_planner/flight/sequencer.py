@@ -530,10 +530,8 @@ class FlightSequencer:
             outage.action = "held; the vehicle stayed in offboard: following resumed"
         elif backend.is_mode("hold"):
             failsafe = state.mode
-            try:
-                await backend.set_mode("offboard", PHASE_S)
-                await backend.wait_until(lambda: backend.is_mode("offboard"), "offboard mode",
-                                         PHASE_S)
+            try:  # as at the start: a hold setpoint streamed for a second, then OFFBOARD
+                await backend.start_offboard(PHASE_S)
             except (FlightError, LinkError) as exc:
                 outage.action = f"the vehicle failed safe into {failsafe}; offboard refused"
                 raise LinkError(f"link lost in flight; {outage.action}: {exc}") from None
