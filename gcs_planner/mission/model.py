@@ -177,7 +177,7 @@ class LinkSettings(Section):
     """Flavor of the built-in SITL (a real autopilot is detected from its HEARTBEAT) and of the
     mission `plan --qgc / --wpl` writes."""
     heartbeat_timeout_s: Positive = 3.0
-    """The link counts as lost after this long (wall clock) without the vehicle's HEARTBEAT."""
+    """The link counts as lost after this long (vehicle time) without the vehicle's HEARTBEAT."""
     heartbeat_interval_s: Positive = 1.0
     """Period of our GCS HEARTBEAT, in vehicle time (divide by the SITL speedup for wall time)."""
     connect_timeout_s: Positive = 20.0
