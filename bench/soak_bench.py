@@ -6,7 +6,7 @@ The agent is this process flying through the public API (`gcs_planner.flight.fly
 `FlyOptions(connect=URL)`: what `gcs-planner fly --connect` runs, kept in one process so that
 a leak adds up); the vehicle is `python -m sitl_stub` on TCP (as ArduPilot SITL listens).
 
-1. one stub per flavor (px4: env3, ardupilot: env4), `--count` flights alternating between
+1. one stub per flavor (px4: env3, ardupilot: env2), `--count` flights alternating between
    them, there and back (a flight from the goal to the start follows every flight to the goal, so the vehicle
    is always at the next start), offboard and mission alternating in pairs (all four
    combinations); the stub's battery is sized for the soak (`--battery-wh`).
@@ -41,7 +41,9 @@ from gcs_planner.mission import load_mission  # noqa: E402
 from gcs_planner.world import load_world  # noqa: E402
 
 MISSIONS = REPO / "missions"
-ENV = {"px4": "env3", "ardupilot": "env4"}
+ENV = {"px4": "env3", "ardupilot": "env2"}
+"""Routes with both ends on the ground (env4's goal is on a tower: a flight back from it takes
+off from the roof)."""
 MODES = ("offboard", "offboard", "mission", "mission")
 
 
