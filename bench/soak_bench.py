@@ -7,9 +7,9 @@ The agent is this process flying through the public API (`gcs_planner.flight.fly
 a leak adds up); the vehicle is `python -m sitl_stub` on TCP (as ArduPilot SITL listens).
 
 1. one stub per flavor (px4: env3, ardupilot: env2), `--count` flights alternating between
-   them, there and back (a flight from the goal to the start follows every flight to the goal, so the vehicle
-   is always at the next start), offboard and mission alternating in pairs (all four
-   combinations); the stub's battery is sized for the soak (`--battery-wh`).
+   them, there and back (a flight from the goal to the start follows every flight to the
+   goal, so the vehicle is always at the next start), offboard and mission alternating in
+   pairs (all four combinations); the stub's battery is sized for the soak (`--battery-wh`).
 2. `--count` flights each against a fresh stub, flavors and modes alternating.
 
 RSS and fds are read after every flight; growth counts from flight 8 (see WARM_FLIGHTS) to

@@ -554,7 +554,8 @@ class MavsdkBackend(VehicleBackend):
         await self.offboard.start()
 
     async def set_mode(self, role: ModeRole, timeout_s: float) -> None:
-        calls = {"offboard": self._start_offboard_holding, "mission": self.mission_raw.start_mission,
+        calls = {"offboard": self._start_offboard_holding,
+                 "mission": self.mission_raw.start_mission,
                  "hold": self.action.hold, "land": self.action.land,
                  "rtl": self.action.return_to_launch}
         await self.retry(f"{role} mode", calls[role], timeout_s, done=lambda: self.is_mode(role))
