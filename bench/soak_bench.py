@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -101,29 +102,38 @@ class Phase:
     ok: int = 0
     wall_s: list[float] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+    outages: int = 0
+    """Link outages the agent rode out (a loaded machine can delay heartbeats past the
+    timeout's 0.1 s floor at speedup 20)."""
     agent: list[tuple[int, int]] = field(default_factory=list)
     """(RSS kB, fds) of this process after each flight."""
     stub: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
     """The same of each long-lived stub, by flavor."""
 
 
-def fly_once(mission_path: Path, mode: str, url: str, speedup: float) -> str | None:
-    """One flight; None if it reached its goal without collision, else why not."""
+def fly_once(mission_path: Path, mode: str, url: str,
+             speedup: float) -> tuple[str | None, int]:
+    """One flight: None if it reached its goal without collision, else why not; the link
+    outages ridden out."""
     mission = load_mission(mission_path).with_overrides(link={"mode": mode})
     lines: list[str] = []
     try:
         outcome = asyncio.run(fly(load_world(mission), FlyOptions(connect=url, speedup=speedup),
                                   lines.append))
     except GcsPlannerError as exc:
-        return f"{mission_path.stem} {mode}: {exc}"
+        return f"{mission_path.stem} {mode}: {exc}", 0
     r = outcome.report
     if not r.reached_goal or r.collisions:
-        return f"{mission_path.stem} {mode}: goal {r.reached_goal}, collisions {r.collisions}"
-    return None
+        return (f"{mission_path.stem} {mode}: goal {r.reached_goal}, collisions "
+                f"{r.collisions}"), len(r.link_outages)
+    return None, len(r.link_outages)
 
 
-def record(phase: Phase, why: str | None, started: float, stubs: dict[str, Stub]) -> None:
+def record(phase: Phase, result: tuple[str | None, int], started: float,
+           stubs: dict[str, Stub]) -> None:
+    why, outages = result
     phase.flights += 1
+    phase.outages += outages
     phase.wall_s.append(time.perf_counter() - started)
     if why is None:
         phase.ok += 1
@@ -147,8 +157,8 @@ def one_stub(count: int, speedup: float, directory: Path) -> Phase:
         for i in range(count):
             flavor, j = ("px4", "ardupilot")[i % 2], i // 2
             started = time.perf_counter()
-            why = fly_once(routes[flavor][j % 2], MODES[j % 4], stubs[flavor].url, speedup)
-            record(phase, why, started, stubs)
+            result = fly_once(routes[flavor][j % 2], MODES[j % 4], stubs[flavor].url, speedup)
+            record(phase, result, started, stubs)
     finally:
         for stub in stubs.values():
             stub.close()
@@ -162,11 +172,11 @@ def fresh_stubs(count: int, speedup: float) -> Phase:
         started = time.perf_counter()
         stub = Stub(flavor, speedup)
         try:
-            why = fly_once(MISSIONS / f"{ENV[flavor]}.yaml", MODES[(i // 2) % 4], stub.url,
-                           speedup)
+            result = fly_once(MISSIONS / f"{ENV[flavor]}.yaml", MODES[(i // 2) % 4], stub.url,
+                              speedup)
         finally:
             stub.close()
-        record(phase, why, started, {})
+        record(phase, result, started, {})
     return phase
 
 
@@ -190,6 +200,7 @@ def main() -> int:
     parser.add_argument("--speedup", type=float, default=20.0)
     parser.add_argument("--phases", default="one,fresh")
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the stubs are closed on the way
     phases = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.phases.split(","):
@@ -201,14 +212,15 @@ def main() -> int:
                   f"{time.perf_counter() - t0:.0f} s wall "
                   f"({sum(phase.wall_s) / max(len(phase.wall_s), 1):.1f} s a flight)", flush=True)
     bad = 0
-    print(f"\n{'phase':22} {'ok':>7}  after flight 1 -> {WARM_FLIGHTS} -> last")
+    print(f"\n{'phase':22} {'ok':>7} {'outages':>7}  after flight 1 -> {WARM_FLIGHTS} -> last")
     for phase in phases:
         text, ok = growth(phase.agent)
-        print(f"{phase.name:22} {phase.ok:3d}/{phase.flights:<3d}  agent: {text}")
+        print(f"{phase.name:22} {phase.ok:3d}/{phase.flights:<3d} {phase.outages:7d}  agent: "
+              f"{text}")
         bad += phase.flights - phase.ok + (not ok)
         for flavor, samples in phase.stub.items():
             text, ok = growth(samples)
-            print(f"{'':34}stub {flavor}: {text}")
+            print(f"{'':42}stub {flavor}: {text}")
             bad += not ok
         for why in phase.failures:
             print(f"  failed: {why}")

@@ -486,17 +486,23 @@ class FlightSequencer:
         self.say(f"{lost}: {doing}")
         self.status("link_lost", 0.0, lost)
         deadline = self.clock.deadline(LINK_RETURN_S, 10.0)
-        while state.link_lost:
-            left = self.clock.left(deadline)
-            if left <= 0:
-                outage.action = f"waited {LINK_RETURN_S:g} s; the link did not come back"
-                raise LinkError(f"link to the vehicle lost {where} and not back within "
-                                f"{LINK_RETURN_S:g} s")
-            await state.changed(min(left, self.clock.loop_s(0.5, 0.01)))
-        if state.positions == positions_at_loss:
-            await backend.next_position("a position after the link came back", PHASE_S)
-        outage.duration_s = state.time_s - outage.start_s
-        await backend.hold_vehicle_time(RESYNC_S, PHASE_S)
+        while True:
+            while state.link_lost:
+                left = self.clock.left(deadline)
+                if left <= 0:
+                    outage.action = f"waited {LINK_RETURN_S:g} s; the link did not come back"
+                    raise LinkError(f"link to the vehicle lost {where} and not back within "
+                                    f"{LINK_RETURN_S:g} s")
+                await state.changed(min(left, self.clock.loop_s(0.5, 0.01)))
+            try:
+                if state.positions == positions_at_loss:
+                    await backend.next_position("a position after the link came back", PHASE_S)
+                outage.duration_s = state.time_s - outage.start_s
+                await backend.hold_vehicle_time(RESYNC_S, PHASE_S)
+                break
+            except LinkError:  # lost again before the resynchronisation: the same outage
+                if not state.link_lost:
+                    raise
         outage.mode_after = state.mode
         here = state.position if state.position is not None else np.full(3, np.nan)
         self.say(f"link back after {outage.duration_s:.1f} s: the vehicle is in {state.mode}, "
