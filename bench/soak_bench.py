@@ -146,7 +146,9 @@ def record(phase: Phase, result: tuple[str | None, int], started: float,
 
 
 def one_stub(count: int, speedup: float, directory: Path) -> Phase:
-    """Both stubs up at once, flights alternating between them."""
+    """Both stubs up at once, flights alternating between them. After a failed flight the
+    vehicle is not at the next start: its stub is restarted (said; its figures then cover
+    the new process only) and the route starts again from the mission's start."""
     phase = Phase("one stub per flavor")
     stubs: dict[str, Stub] = {}
     try:
@@ -154,11 +156,20 @@ def one_stub(count: int, speedup: float, directory: Path) -> Phase:
             stubs[flavor] = Stub(flavor, speedup)
         routes = {f: (MISSIONS / f"{ENV[f]}.yaml", reversed_mission(ENV[f], directory))
                   for f in stubs}
+        legs = {f: 0 for f in stubs}
         for i in range(count):
             flavor, j = ("px4", "ardupilot")[i % 2], i // 2
             started = time.perf_counter()
-            result = fly_once(routes[flavor][j % 2], MODES[j % 4], stubs[flavor].url, speedup)
+            result = fly_once(routes[flavor][legs[flavor] % 2], MODES[j % 4], stubs[flavor].url,
+                              speedup)
             record(phase, result, started, stubs)
+            legs[flavor] += 1
+            if result[0] is not None:
+                print(f"  restarting the {flavor} stub", flush=True)
+                stubs[flavor].close()
+                stubs[flavor] = Stub(flavor, speedup)
+                phase.stub[f"{flavor} (restarted at flight {i + 1})"] = phase.stub.pop(flavor)
+                legs[flavor] = 0
     finally:
         for stub in stubs.values():
             stub.close()

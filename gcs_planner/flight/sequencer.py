@@ -449,7 +449,7 @@ class FlightSequencer:
         stale_at = self.clock.deadline(STALE_POSITION_S, STALE_FLOOR_S)
         give_up = self.clock.deadline(PHASE_S, 60.0)
         held = False
-        while state.positions == seen:
+        while state.positions == seen or state.link_lost:  # a position, then the loss timer
             if state.link_lost:
                 await backend.send_velocity(None)
                 outage = await self._ride_out_outage(
