@@ -136,5 +136,5 @@ def test_fly_over_udp_rides_out_an_outage(tmp_path: Path, backend: str, mode: st
     assert report["reached_goal"] and report["collisions"] == 0
     (outage,) = report["link_outages"]
     assert abs(outage["start_s"] - OUTAGE_AT_S) < 1.0, outage
-    # Detection: 3 s of vehicle time (the floor, 0.1 s of wall time, is 1 s at speedup 10).
+    # Detection: 3 s of vehicle time (the floor, 0.2 s of wall time, is 2 s at speedup 10).
     assert outage["start_s"] + outage["detected_after_s"] <= OUTAGE_AT_S + 3.5, outage

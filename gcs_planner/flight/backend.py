@@ -28,9 +28,10 @@ ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
 """What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
 PositionListener = Callable[["VehicleState"], None]
 
-LINK_LOSS_FLOOR_S = 0.1
+LINK_LOSS_FLOOR_S = 0.2
 """Loop seconds: the shortest silence taken for a lost link, however fast the vehicle's clock
-runs (at speedup 20, link.heartbeat_timeout_s 3 s is 0.15 s)."""
+runs (link.heartbeat_timeout_s 3 s holds up to speedup 15; at 20 it is 4 s): at 0.1 s a
+loaded machine lost the link for nothing in a few of 50 flights at speedup 20."""
 
 LONG_WAIT_FLOOR_S = 20.0
 """Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's

@@ -354,8 +354,18 @@ class FlightSequencer:
         return self.clock.deadline(4.0 * self.plan.timed.duration_s + PHASE_S, 60.0)
 
     async def _landed(self, backend: VehicleBackend, what: str, timeout_s: float) -> None:
-        """Until on the ground: the recording ends there; then until disarmed."""
-        await backend.wait_landed(what, timeout_s)
+        """Until on the ground (the vehicle lands by itself: a lost link is ridden out): the
+        recording ends there; then until disarmed."""
+        while True:
+            try:
+                await backend.wait_landed(what, timeout_s)
+                break
+            except LinkError:
+                if not backend.state.link_lost:
+                    raise
+                outage = await self._ride_out_outage(backend, f"during the {what}",
+                                                     "the vehicle lands by itself")
+                outage.action = f"kept watching the {what}"
         self.recorder.stop()
         await backend.settle_disarmed(timeout_s / 4)
 
