@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -445,13 +444,11 @@ def with_candidate(world: World, result: PlanResult, name: str) -> PlanResult:
     return replace(result, **finished, chosen=name, timings_s=timings)
 
 
-_inflated_cache: "weakref.WeakKeyDictionary[HeightMap, dict[float, InflatedMap]]" = (
-    weakref.WeakKeyDictionary())
-
-
 def _inflated(height_map: HeightMap, clearance_m: float) -> InflatedMap:
-    """height_map.inflate(clearance_m), kept while the height map lives (replanning reuses it)."""
-    maps = _inflated_cache.setdefault(height_map, {})
+    """height_map.inflate(clearance_m), kept while the height map lives (replanning reuses it).
+    Kept on the map itself, as its cached properties are: in a WeakKeyDictionary the inflated
+    map (which refers to its base) kept every key alive, 7 MB a world (bench/soak_bench.py)."""
+    maps = vars(height_map).setdefault("_inflated_by_clearance", {})
     if clearance_m not in maps:
         maps[clearance_m] = height_map.inflate(clearance_m)
     return maps[clearance_m]
