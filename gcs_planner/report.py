@@ -92,6 +92,9 @@ class FlightReport:
     """After a `goto` replanned mid-flight: each plan flown, judged against itself (its
     samples, time, planned and flown length, cross-track, goal); the figures above are then
     their sums (times, lengths), maxima and pooled RMS. Empty for a flight of one plan."""
+    link_outages: tuple[dict, ...] = ()
+    """Each loss of the vehicle's link in flight: start_s, detected_after_s, duration_s,
+    mode_after, action (flight.sequencer.LinkOutage)."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}

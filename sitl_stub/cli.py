@@ -75,6 +75,21 @@ def _param(text: str) -> tuple[str, float]:
     return name, number
 
 
+def _outage(text: str) -> tuple[float, float, bool]:
+    fields = text.split(":")
+    down = fields[2:] == ["down"]
+    try:
+        start, length = float(fields[0]), float(fields[1])
+        valid = (len(fields) == 2 or down) and math.isfinite(start + length) \
+            and start >= 0 and length > 0
+    except (ValueError, IndexError):
+        valid = False
+    if not valid:
+        raise argparse.ArgumentTypeError(
+            f"expected START:SECONDS[:down] (simulated seconds), got {text!r}")
+    return start, length, down
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The stub's options (shared by `python -m sitl_stub` and `gcs-planner sitl`)."""
     parser.add_argument("--mavlink", action="append", metavar="URL",
@@ -125,6 +140,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MAVLink 2 signing: the 32-byte key in FILE (64 hex digits or 32 "
                              "raw bytes, readable by its owner only); sign everything sent, "
                              "obey only correctly signed frames")
+    parser.add_argument("--battery-wh", type=_positive, metavar="WH",
+                        help="battery capacity in Wh (default 75: about nine env3 flights)")
+    parser.add_argument("--link-outage", type=_outage, action="append", default=[],
+                        metavar="START:SECONDS[:down]",
+                        help="drop everything both ways (down: only what the vehicle sends) "
+                             "on every link from simulated time START for SECONDS "
+                             "(repeatable): a ground station losing its link")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -164,7 +186,8 @@ def config_from_args(args: argparse.Namespace):
                                              args.latency_ms),
         wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
         log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
-        estimator_delay_s=args.estimator_delay, params=params, signing_key=signing_key)
+        estimator_delay_s=args.estimator_delay, params=params, signing_key=signing_key,
+        battery_wh=args.battery_wh, link_outages=tuple(args.link_outage))
 
 
 def ready_line(sitl) -> str:

@@ -10,6 +10,7 @@ with blocking APIs (pymavlink's mavutil) in the calling thread.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import threading
 import time
@@ -66,6 +67,11 @@ class SitlConfig:
     vehicle: VehicleParams | None = None
     signing_key: bytes | None = None
     """MAVLink 2 signing secret (32 bytes): sign everything, drop unsigned input."""
+    battery_wh: float | None = None
+    """Battery capacity (None: the vehicle's, 75 Wh): a soak flies many flights on one."""
+    link_outages: tuple[tuple[float, float, bool], ...] = ()
+    """(start, duration, downlink only) in simulated seconds: every link drops everything
+    both ways then (or only what the vehicle sends)."""
 
 
 def build_settings(config: SitlConfig) -> AutopilotSettings:
@@ -93,6 +99,8 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
                                 if "max_yaw_rate_deg_s" in limits else None))
     if config.vehicle is not None:
         vehicle = config.vehicle
+    if config.battery_wh is not None:
+        vehicle = dataclasses.replace(vehicle, battery_capacity_wh=config.battery_wh)
     flavor = config.flavor or flavor or "px4"
     if flavor not in ("px4", "ardupilot"):
         raise SitlError(f"flavor {flavor!r}: expected px4 or ardupilot")
@@ -171,6 +179,8 @@ class Sitl:
         self._log: CsvLog | None = None
         self._rejected_told_t: float | None = None
         self._signing = signing_state(config.signing_key)
+        self._outages = list(config.link_outages)
+        """(start, duration, downlink only) of link cuts, simulated seconds."""
 
     # -- state for assertions ----------------------------------------------------------
     @property
@@ -201,6 +211,17 @@ class Sitl:
     def rejected_frames(self) -> int:
         """Frames refused for their signature (unsigned, wrong key, replayed), all links."""
         return sum(e.rejected_frames for e in self.endpoints)
+    # -- link cuts (tests of a ground station that loses its vehicle) ------------------------
+    def cut_link(self, seconds: float, downlink_only: bool = False) -> None:
+        """From now, drop everything sent and received on every link for `seconds` of
+        simulated time (a radio out of range; downlink_only: only what the vehicle sends):
+        the autopilot flies on with its failsafes."""
+        self._outages.append((self.autopilot.t, seconds, downlink_only))
+
+    def _cut(self, sending: bool) -> bool:
+        t = self.autopilot.t
+        return any(start <= t < start + length and (sending or not down)
+                   for start, length, down in self._outages)
 
     # -- lifecycle ---------------------------------------------------------------------
     def attach_memory_link(self, to_gcs: Callable[[bytes], None],
@@ -289,7 +310,8 @@ class Sitl:
 
     def _on_message(self, msg: Any, peer: Peer) -> None:
         self._catch_up()
-        self.autopilot.handle(msg, peer)
+        if not self._cut(sending=False):
+            self.autopilot.handle(msg, peer)
 
     def _on_rejected(self, endpoint: Endpoint) -> None:
         """Say so (at most every REJECTED_REPORT_S): someone without the key talks to us."""
@@ -302,6 +324,8 @@ class Sitl:
                                   "rejected")
 
     def _send(self, msg: Any, dest: Any) -> None:
+        if self._cut(sending=True):
+            return
         if dest is None:
             for endpoint in self.endpoints:
                 endpoint.send(msg)

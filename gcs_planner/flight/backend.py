@@ -28,6 +28,11 @@ ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
 """What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
 PositionListener = Callable[["VehicleState"], None]
 
+LINK_LOSS_FLOOR_S = 0.2
+"""Loop seconds: the shortest silence taken for a lost link, however fast the vehicle's clock
+runs (link.heartbeat_timeout_s 3 s holds up to speedup 15; at 20 it is 4 s): at 0.1 s a
+loaded machine lost the link for nothing in a few of 50 flights at speedup 20."""
+
 LONG_WAIT_FLOOR_S = 20.0
 """Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's
 clock runs: a busy machine must not look like a stuck vehicle."""
@@ -46,6 +51,8 @@ class VehicleState:
     """Vehicle time (time_boot_ms) of the latest position."""
     positions: int = 0
     """Positions received so far."""
+    received_at: float | None = None
+    """Loop time at which the latest position arrived (how stale it is)."""
     mode: str = "?"
     """The autopilot's own name of its flight mode."""
     armed: bool | None = None
@@ -70,6 +77,7 @@ class VehicleState:
         self.time_s, self.position, self.velocity = t, p, v
         self.lat_lon_alt = lat_lon_alt
         self.positions += 1
+        self.received_at = asyncio.get_running_loop().time()
         for listener in list(self.listeners):
             listener(self)
         self.notify()
@@ -161,6 +169,13 @@ class VehicleBackend(abc.ABC):
                                   fail_on_collision=False)
         if state.armed:
             await self.disarm()
+
+    async def leave_landing_mode(self, timeout_s: float) -> None:
+        """PX4 refuses to arm in AUTO.LAND or AUTO.RTL ("not possible in this mode"), where
+        an earlier flight ended: hold first (ArduPilot is put in GUIDED to arm anyway)."""
+        if self.flavor != "ardupilot" and (self.is_mode("land") or self.is_mode("rtl")):
+            await self.set_mode("hold", timeout_s)
+            await self.wait_until(lambda: self.is_mode("hold"), "hold mode", timeout_s)
 
     async def preflight(self, timeout_s: float) -> np.ndarray:
         """Until the vehicle can fly (position, home, fix); its map position."""
