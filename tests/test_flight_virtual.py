@@ -131,10 +131,6 @@ def test_a_flight_on_virtual_time_is_deterministic() -> None:
     np.testing.assert_array_equal(first.samples.position, second.samples.position)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a pause streams zero-velocity setpoints, and PX4's velocity loop (a PI against drag, "
-    "calibrated on the real PX4 SITL: 0.6-0.75 m/s left 4 s after a stop from 5-8 m/s) creeps "
-    "on for seconds: 2.7 m between 8 and 12 s of hold; a position-hold setpoint would fix it"))
 def test_pause_holds_then_resume_reaches_the_goal() -> None:
     world, plan = world_and_plan("env3", "offboard")
     held: list[np.ndarray] = []

@@ -13,7 +13,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -33,9 +33,27 @@ LINK_LOSS_FLOOR_S = 0.2
 runs (link.heartbeat_timeout_s 3 s holds up to speedup 15; at 20 it is 4 s): at 0.1 s a
 loaded machine lost the link for nothing in a few of 50 flights at speedup 20."""
 
+HOLD_EXTRAPOLATION_MAX_S = 1.0
+"""Vehicle seconds: the oldest position a hold's stopping point is extrapolated from (the
+sequencer holds after STALE_POSITION_S, 0.5 s, without one); older, a backend holds with a
+zero-velocity setpoint instead."""
+
 LONG_WAIT_FLOOR_S = 20.0
 """Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's
 clock runs: a busy machine must not look like a stuck vehicle."""
+
+
+def stopping_point(position: Sequence[float], velocity: Sequence[float], age_s: float,
+                   decel_m_s2: float) -> tuple[float, float, float]:
+    """Where a vehicle seen at `position` `age_s` ago, flying at `velocity` (any one frame),
+    comes to rest braking at `decel_m_s2`: ahead by v age + v |v| / (2 a) along its velocity.
+    A hold is a position setpoint there: a zero-velocity one leaves PX4's velocity loop (a PI
+    against drag) creeping on for seconds (0.6-0.75 m/s 4 s after a stop from 5-8 m/s, real
+    PX4 SITL), and a hold at `position` itself would pull the vehicle back over its braking."""
+    v = np.asarray(velocity, dtype=float)
+    ahead = v * (age_s + float(np.linalg.norm(v)) / (2.0 * decel_m_s2))
+    x, y, z = np.asarray(position, dtype=float) + ahead
+    return float(x), float(y), float(z)
 
 
 @dataclass
@@ -221,7 +239,9 @@ class VehicleBackend(abc.ABC):
 
     @abc.abstractmethod
     async def send_velocity(self, command: VelocityCommand | None) -> None:
-        """The controller's setpoint (None: hold here), kept flowing until the next one."""
+        """The controller's setpoint, kept flowing until the next one. None: hold, a position
+        setpoint at the vehicle's stopping point (`stopping_point`), fixed until a command
+        comes however often None is sent again."""
 
     @abc.abstractmethod
     async def end_offboard(self) -> None:

@@ -4,6 +4,9 @@ The vehicle's GLOBAL_POSITION_INT is converted into the map frame (geo.global_to
 stamped with its own time_boot_ms; mode, armed, landed state and mission progress come from
 `link.Telemetry`. Offboard setpoints are re-sent by an `OffboardStreamer` at
 `link.setpoint_rate_hz` of vehicle time, so the vehicle never fails safe while we wait.
+A hold is a position setpoint in the vehicle's own local NED frame (LOCAL_POSITION_NED, its EKF
+origin: no map-frame conversion) at its stopping point, braking at the mission's
+max_accel_m_s2 (see `hold_setpoint`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
 from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, MissionTransferError,
-                    OffboardStreamer, Telemetry, VelocityBody, VelocityNed, arm, clear_mission,
+                    OffboardStreamer, PositionNed, Telemetry, VelocityBody, VelocityNed, arm, clear_mission,
                     disarm, download_mission, get_param, land, mission_differences,
                     resolve_mode, return_to_launch, set_mode, set_param, start_mission, takeoff,
                     upload_mission)
@@ -30,7 +33,8 @@ from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
 from ..mission import Mission
-from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
+from .backend import (HOLD_EXTRAPOLATION_MAX_S, LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend,
+                      stopping_point)
 
 Say = Callable[[str], None]
 
@@ -40,6 +44,7 @@ TRANSFER_ATTEMPTS = 3
 (link.mission_retries), but at 30 % loss each way a 40-item upload still times out once in
 three (measured, bench/lossy_link_bench.py)."""
 _HOLD = VelocityNed(0.0, 0.0, 0.0, 0.0)
+"""The hold without a recent local position (the vehicle's velocity loop then creeps on)."""
 
 
 @contextlib.asynccontextmanager
@@ -76,11 +81,23 @@ class MavlinkBackend(VehicleBackend):
         self.home: Home = mission.home
         self.link_settings = mission.link
         self.body_frame = mission.controller.frame == "body"
+        self.hold_decel_m_s2 = mission.vehicle.max_accel_m_s2
+        """Braking assumed for a hold's stopping point: the acceleration the plan is timed
+        and the follower commands with. PX4's offboard position control and ArduPilot's
+        guided brake at least this hard (tilt-limited; PX4's MPC_ACC_HOR, ArduPilot's
+        WPNAV_ACCEL as they ship, 3 and 2.5 m/s^2, are set to it in mission mode), and a
+        harder braking than the vehicle's puts the point short: it overshoots and comes
+        back, it is never sent further than its own stop."""
+        self._local: tuple[Any, float] | None = None
+        """The latest LOCAL_POSITION_NED and the loop time it arrived."""
+        self._hold: PositionNed | None = None
+        """The position hold streamed until the next command (None: not holding)."""
         self._stream: OffboardStreamer | None = None
         self._mission_total: int | None = None
         """Items of the mission we uploaded (MISSION_CURRENT of another is not progress)."""
         self._removers = [
             conn.add_listener(self._on_position, "GLOBAL_POSITION_INT"),
+            conn.add_listener(self._on_local_position, "LOCAL_POSITION_NED"),
             conn.add_listener(self._on_statustext, "STATUSTEXT"),
             conn.add_listener(self._on_status, "HEARTBEAT", "EXTENDED_SYS_STATE",
                               "MISSION_CURRENT", "MISSION_ITEM_REACHED", "BATTERY_STATUS",
@@ -113,6 +130,10 @@ class MavlinkBackend(VehicleBackend):
         self.state.new_position(msg.time_boot_ms / 1000.0, p,
                                 (msg.vy / 100.0, msg.vx / 100.0, -msg.vz / 100.0),
                                 (lat, lon, alt_amsl))
+
+    def _on_local_position(self, msg: Any) -> None:
+        if self.conn.is_from_target(msg):
+            self._local = (msg, self.clock.now())
 
     def _on_statustext(self, msg: Any) -> None:
         if not self.conn.is_from_target(msg):
@@ -164,7 +185,7 @@ class MavlinkBackend(VehicleBackend):
             "GLOBAL_POSITION_INT": position_hz, "ATTITUDE": position_hz, "SYS_STATUS": 2.0,
             "BATTERY_STATUS": 1.0, "GPS_RAW_INT": 2.0, "EXTENDED_SYS_STATE": 2.0,
             "HOME_POSITION": 0.5, "MISSION_CURRENT": 2.0,
-            "LOCAL_POSITION_NED": 0.0})  # unused (the map frame comes from GPS): PX4 streams it
+            "LOCAL_POSITION_NED": position_hz})  # the frame of a hold's position setpoint
         if refused:
             # PX4 refuses some rates of messages it streams anyway (MISSION_CURRENT): only a
             # stream that does not come is worth a line.
@@ -238,13 +259,41 @@ class MavlinkBackend(VehicleBackend):
             await start_mission(self.conn)
         await self.wait_altitude(altitude_m, timeout_s)
 
+    def hold_setpoint(self) -> PositionNed | VelocityNed:
+        """Where to hold: the stopping point of the latest local position, extrapolated over
+        its age (the sequencer holds once positions are STALE_POSITION_S old), at the
+        vehicle's heading; the zero velocity without a local position of the last
+        HOLD_EXTRAPOLATION_MAX_S."""
+        if self._local is None:
+            return _HOLD
+        msg, received_at = self._local
+        age_s = (self.clock.now() - received_at) * self.clock.speedup
+        if age_s > HOLD_EXTRAPOLATION_MAX_S:
+            return _HOLD
+        north, east, down = stopping_point((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                                           age_s, self.hold_decel_m_s2)
+        attitude = self.telemetry.attitude
+        return PositionNed(north, east, down, None if attitude is None else attitude.yaw_rad)
+
+    def _start_hold(self) -> PositionNed | VelocityNed:
+        """The hold to stream: the one already held, else a new one (kept while it lasts)."""
+        if self._hold is None:
+            hold = self.hold_setpoint()
+            if isinstance(hold, PositionNed):
+                self._hold = hold
+            return hold
+        return self._hold
+
     async def start_offboard(self, timeout_s: float) -> None:
+        # The same position hold as in flight: at the start the vehicle hovers (stopping
+        # point = here), after a failsafe it may still be braking out of its own hold.
+        self._hold = None
         if self._stream is None:
             self._stream = OffboardStreamer(self.conn, rate_hz=self.link_settings.setpoint_rate_hz,
-                                            initial=_HOLD)
+                                            initial=self._start_hold())
             await self._stream.start()
         else:  # back into offboard after a failsafe: the stream still runs
-            self._stream.update(_HOLD)
+            self._stream.update(self._start_hold())
         await self.hold_vehicle_time(1.0, timeout_s)
         await set_mode(self.conn, "offboard")
         await self.wait_until(lambda: self.is_mode("offboard"), "offboard mode", timeout_s)
@@ -253,8 +302,11 @@ class MavlinkBackend(VehicleBackend):
         if self._stream is None:
             raise FlightError("no setpoint stream: offboard was not started")
         if command is None:
-            self._stream.update(_HOLD)
-        elif self.body_frame:
+            if self._hold is None or self._stream.latest is not self._hold:
+                self._stream.update(self._start_hold())
+            return
+        self._hold = None  # a real command releases the hold
+        if self.body_frame:
             self._stream.update(VelocityBody(*command.body_frd,
                                              yaw_rate_rad_s=command.yaw_rate_ned_rad_s))
         else:
