@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 
 from ..core.controller import VelocityCommand
+from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..link.clock import VehicleClock
 from ..link.mission import MissionItem
@@ -135,6 +136,38 @@ class VehicleBackend(abc.ABC):
         self.clock = clock
         self.say = say
         self.state = VehicleState()
+        self.local_ned: tuple[tuple[float, float, float], tuple[float, float, float],
+                              float] | None = None
+        """The latest position and velocity in the vehicle's local NED frame (its EKF origin),
+        and the loop time they arrived: what a hold's position setpoint is made of."""
+        self.hold_decel_m_s2 = 3.0
+        """Braking assumed for a hold's stopping point (a backend sets the mission's
+        max_accel_m_s2: the acceleration the plan is timed and the follower commands with).
+        PX4's offboard position control and ArduPilot's guided brake at least this hard
+        (tilt-limited; their MPC_ACC_HOR / WPNAV_ACCEL, 3 and 2.5 m/s^2 as they ship, are set
+        to it in mission mode); a harder braking than the vehicle's puts the point short, so
+        it overshoots and comes back, never sent further than its own stop."""
+        self.held_at: tuple[float, float, float, float] | None = None
+        """The stopping point (local NED) and heading (NED yaw, rad) held until the next
+        command (None: not holding there)."""
+
+    def hold_point_ned(self) -> tuple[float, float, float, float] | None:
+        """Where to hold, in the local NED frame, and the heading to keep (NED yaw, rad): the
+        point already held, else the stopping
+        point of the latest local position extrapolated over its age (the sequencer holds
+        once positions are STALE_POSITION_S old), kept until `release_hold`. None without a
+        local position of the last HOLD_EXTRAPOLATION_MAX_S (then a zero velocity)."""
+        if self.held_at is None and self.local_ned is not None:
+            position, velocity, received_at = self.local_ned
+            age_s = (self.clock.now() - received_at) * self.clock.speedup
+            if age_s <= HOLD_EXTRAPOLATION_MAX_S:
+                self.held_at = (*stopping_point(position, velocity, age_s, self.hold_decel_m_s2),
+                                float(yaw_enu_from_ned(self.state.yaw_rad)))
+        return self.held_at
+
+    def release_hold(self) -> None:
+        """A real command came (or offboard starts anew): the next hold is a new point."""
+        self.held_at = None
 
     # --- waiting (shared) -------------------------------------------------------------------
 

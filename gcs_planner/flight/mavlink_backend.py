@@ -6,7 +6,7 @@ stamped with its own time_boot_ms; mode, armed, landed state and mission progres
 `link.setpoint_rate_hz` of vehicle time, so the vehicle never fails safe while we wait.
 A hold is a position setpoint in the vehicle's own local NED frame (LOCAL_POSITION_NED, its EKF
 origin: no map-frame conversion) at its stopping point, braking at the mission's
-max_accel_m_s2 (see `hold_setpoint`).
+max_accel_m_s2 (`VehicleBackend.hold_point_ned`).
 """
 
 from __future__ import annotations
@@ -33,8 +33,7 @@ from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
 from ..mission import Mission
-from .backend import (HOLD_EXTRAPOLATION_MAX_S, LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend,
-                      stopping_point)
+from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 
 Say = Callable[[str], None]
 
@@ -82,16 +81,6 @@ class MavlinkBackend(VehicleBackend):
         self.link_settings = mission.link
         self.body_frame = mission.controller.frame == "body"
         self.hold_decel_m_s2 = mission.vehicle.max_accel_m_s2
-        """Braking assumed for a hold's stopping point: the acceleration the plan is timed
-        and the follower commands with. PX4's offboard position control and ArduPilot's
-        guided brake at least this hard (tilt-limited; PX4's MPC_ACC_HOR, ArduPilot's
-        WPNAV_ACCEL as they ship, 3 and 2.5 m/s^2, are set to it in mission mode), and a
-        harder braking than the vehicle's puts the point short: it overshoots and comes
-        back, it is never sent further than its own stop."""
-        self._local: tuple[Any, float] | None = None
-        """The latest LOCAL_POSITION_NED and the loop time it arrived."""
-        self._hold: PositionNed | None = None
-        """The position hold streamed until the next command (None: not holding)."""
         self._stream: OffboardStreamer | None = None
         self._mission_total: int | None = None
         """Items of the mission we uploaded (MISSION_CURRENT of another is not progress)."""
@@ -133,7 +122,7 @@ class MavlinkBackend(VehicleBackend):
 
     def _on_local_position(self, msg: Any) -> None:
         if self.conn.is_from_target(msg):
-            self._local = (msg, self.clock.now())
+            self.local_ned = ((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), self.clock.now())
 
     def _on_statustext(self, msg: Any) -> None:
         if not self.conn.is_from_target(msg):
@@ -259,41 +248,22 @@ class MavlinkBackend(VehicleBackend):
             await start_mission(self.conn)
         await self.wait_altitude(altitude_m, timeout_s)
 
-    def hold_setpoint(self) -> PositionNed | VelocityNed:
-        """Where to hold: the stopping point of the latest local position, extrapolated over
-        its age (the sequencer holds once positions are STALE_POSITION_S old), at the
-        vehicle's heading; the zero velocity without a local position of the last
-        HOLD_EXTRAPOLATION_MAX_S."""
-        if self._local is None:
+    def _hold(self) -> PositionNed | VelocityNed:
+        point = self.hold_point_ned()
+        if point is None:
             return _HOLD
-        msg, received_at = self._local
-        age_s = (self.clock.now() - received_at) * self.clock.speedup
-        if age_s > HOLD_EXTRAPOLATION_MAX_S:
-            return _HOLD
-        north, east, down = stopping_point((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
-                                           age_s, self.hold_decel_m_s2)
-        attitude = self.telemetry.attitude
-        return PositionNed(north, east, down, None if attitude is None else attitude.yaw_rad)
-
-    def _start_hold(self) -> PositionNed | VelocityNed:
-        """The hold to stream: the one already held, else a new one (kept while it lasts)."""
-        if self._hold is None:
-            hold = self.hold_setpoint()
-            if isinstance(hold, PositionNed):
-                self._hold = hold
-            return hold
-        return self._hold
+        return PositionNed(*point)
 
     async def start_offboard(self, timeout_s: float) -> None:
         # The same position hold as in flight: at the start the vehicle hovers (stopping
         # point = here), after a failsafe it may still be braking out of its own hold.
-        self._hold = None
+        self.release_hold()
         if self._stream is None:
             self._stream = OffboardStreamer(self.conn, rate_hz=self.link_settings.setpoint_rate_hz,
-                                            initial=self._start_hold())
+                                            initial=self._hold())
             await self._stream.start()
         else:  # back into offboard after a failsafe: the stream still runs
-            self._stream.update(self._start_hold())
+            self._stream.update(self._hold())
         await self.hold_vehicle_time(1.0, timeout_s)
         await set_mode(self.conn, "offboard")
         await self.wait_until(lambda: self.is_mode("offboard"), "offboard mode", timeout_s)
@@ -302,10 +272,11 @@ class MavlinkBackend(VehicleBackend):
         if self._stream is None:
             raise FlightError("no setpoint stream: offboard was not started")
         if command is None:
-            if self._hold is None or self._stream.latest is not self._hold:
-                self._stream.update(self._start_hold())
+            hold = self._hold()
+            if hold != self._stream.latest:  # the same hold the stream re-sends by itself
+                self._stream.update(hold)
             return
-        self._hold = None  # a real command releases the hold
+        self.release_hold()
         if self.body_frame:
             self._stream.update(VelocityBody(*command.body_frd,
                                              yaw_rate_rad_s=command.yaw_rate_ned_rad_s))

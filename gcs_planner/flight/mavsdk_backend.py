@@ -15,7 +15,9 @@ Flows, both flavors:
 - offboard: a hold setpoint for a second of vehicle time, Offboard start (PX4 OFFBOARD,
   ArduPilot GUIDED), then VelocityBodyYawspeed (controller.frame body; yaw rate in deg/s) or
   VelocityNedYaw (frame local; MAVSDK's NED setpoint takes an absolute yaw, so the follower's
-  reference heading is sent).
+  reference heading is sent). A hold is PositionNedYaw at the vehicle's stopping point in its
+  local NED frame (Telemetry's position_velocity_ned: LOCAL_POSITION_NED), see
+  `VehicleBackend.hold_point_ned`.
 
 Vehicle time: Telemetry's Position carries no timestamp, and pairing it with another stream's
 (the attitude's, or wall time x speedup) gave stamps off by up to a sample period at speedup
@@ -52,7 +54,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed, VelocityNedYaw
+from mavsdk.asyncio.plugins.offboard import (OffboardAsync, PositionNedYaw,
+                                             VelocityBodyYawspeed, VelocityNedYaw)
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import (FlightMode, LandedState, StatusTextType,
                                               TelemetryAsync)
@@ -204,6 +207,7 @@ class MavsdkBackend(VehicleBackend):
         self.home: Home = mission.home
         self.link_settings = mission.link
         self.body_frame = mission.controller.frame == "body"
+        self.hold_decel_m_s2 = mission.vehicle.max_accel_m_s2
         self.telemetry = TelemetryAsync(system)
         self.action = ActionAsync(system)
         self.mission_raw = MissionRawAsync(system)
@@ -224,6 +228,7 @@ class MavsdkBackend(VehicleBackend):
         t = self.telemetry
         follow = [(t.subscribe_attitude_euler(), self._on_attitude),
                   (self.direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_position),
+                  (t.subscribe_position_velocity_ned(), self._on_local_position),
                   (self.direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
                   (t.subscribe_flight_mode(), self._on_mode),
                   (t.subscribe_armed(), self._on_armed),
@@ -272,6 +277,12 @@ class MavsdkBackend(VehicleBackend):
         above_home = alt_rel if home_amsl_m is None else alt_amsl - home_amsl_m
         p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
         self.state.new_position(t, p, v, (lat, lon, alt_amsl))
+
+    def _on_local_position(self, local: Any) -> None:
+        p, v = local.position, local.velocity
+        if all(math.isfinite(x) for x in (p.north_m, p.east_m, p.down_m)):
+            self.local_ned = ((p.north_m, p.east_m, p.down_m),
+                              (v.north_m_s, v.east_m_s, v.down_m_s), self.clock.now())
 
     def _on_home(self, home: Any) -> None:
         if math.isfinite(home.absolute_altitude_m):
@@ -394,6 +405,8 @@ class MavsdkBackend(VehicleBackend):
         t = self.telemetry
         refused = []
         for name, call, rate in (("position", t.set_rate_position, position_hz),
+                                 ("local position", t.set_rate_position_velocity_ned,
+                                  position_hz),
                                  ("attitude", t.set_rate_attitude_euler, position_hz),
                                  ("battery", t.set_rate_battery, 1.0),
                                  ("home", t.set_rate_home, 0.5),
@@ -521,6 +534,7 @@ class MavsdkBackend(VehicleBackend):
         await self.set_mode("mission", timeout_s)
 
     async def start_offboard(self, timeout_s: float) -> None:
+        self.release_hold()  # as in flight: a position hold (hovering: here)
         try:
             await self.send_velocity(None)
             # PX4 refuses OFFBOARD without a setpoint stream; give it a second of vehicle time.
@@ -532,8 +546,15 @@ class MavsdkBackend(VehicleBackend):
 
     async def send_velocity(self, command: VelocityCommand | None) -> None:
         offboard = self.offboard
+        hold = self.hold_point_ned() if command is None else None
+        if command is not None:
+            self.release_hold()
         try:
-            if self.body_frame:
+            if hold is not None:
+                north, east, down, yaw_ned = hold
+                await offboard.set_position_ned(PositionNedYaw(north, east, down,
+                                                               math.degrees(yaw_ned)))
+            elif self.body_frame:
                 await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0)
                                                  if command is None else body_setpoint(command))
             else:

@@ -485,7 +485,7 @@ class FlightSequencer:
                 await backend.send_velocity(None)
                 outage = await self._ride_out_outage(
                     backend, "in offboard",
-                    "holding (zero-velocity setpoints, nothing computed from the last position); "
+                    "holding (a position setpoint at the stopping point of the last position); "
                     "should they not reach it, the autopilot fails safe by itself (PX4: "
                     "COM_OF_LOSS_T then COM_OBL_RC_ACT; ArduPilot GUIDED stops after "
                     "GUID_TIMEOUT)")
