@@ -132,12 +132,19 @@ def test_a_flight_on_virtual_time_is_deterministic() -> None:
 
 
 def test_pause_holds_then_resume_reaches_the_goal() -> None:
+    """The hold is a position setpoint at the stopping point: the vehicle stops about one
+    braking distance on (a zero velocity let PX4's velocity loop creep 2.7 m between 8 and
+    12 s; a hold where the pause began would pull it back) and stays there."""
     world, plan = world_and_plan("env3", "offboard")
     held: list[np.ndarray] = []
+    paused_at: list[tuple[np.ndarray, float]] = []
 
     async def pause_and_resume(channel: LocalChannel) -> None:
         await until_status(channel, "fly", 0.3)
         await channel.commands.put(Pause())
+        v = channel.telemetry["velocity"]
+        paused_at.append((position(channel), float(np.linalg.norm(
+            [v["x_m_s"], v["y_m_s"], v["z_m_s"]]))))
         await asyncio.sleep(8.0)  # virtual seconds in hold
         held.append(position(channel))
         await asyncio.sleep(4.0)
@@ -147,6 +154,10 @@ def test_pause_holds_then_resume_reaches_the_goal() -> None:
     outcome, _, _ = fly_virtual(world, plan, during=pause_and_resume)
     assert outcome.report.reached_goal and outcome.report.collisions == 0
     assert np.linalg.norm(held[1] - held[0]) < 0.5, held  # it held still
+    start, speed = paused_at[0]
+    braking_m = speed**2 / (2 * world.mission.vehicle.max_accel_m_s2)
+    assert speed > 3.0 and abs(np.linalg.norm(held[0] - start) - braking_m) < 2.0, \
+        (speed, braking_m, held[0] - start)
     assert outcome.report.traverse_time_s > plan.timed.duration_s + 10.0
 
 
