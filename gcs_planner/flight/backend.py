@@ -153,10 +153,10 @@ class VehicleBackend(abc.ABC):
 
     def hold_point_ned(self) -> tuple[float, float, float, float] | None:
         """Where to hold, in the local NED frame, and the heading to keep (NED yaw, rad): the
-        point already held, else the stopping
-        point of the latest local position extrapolated over its age (the sequencer holds
-        once positions are STALE_POSITION_S old), kept until `release_hold`. None without a
-        local position of the last HOLD_EXTRAPOLATION_MAX_S (then a zero velocity)."""
+        point already held, else the stopping point of the latest local position
+        extrapolated over its age (the sequencer holds once positions are STALE_POSITION_S
+        old), kept until `release_hold`. None without a local position of the last
+        HOLD_EXTRAPOLATION_MAX_S (then a zero velocity)."""
         if self.held_at is None and self.local_ned is not None:
             position, velocity, received_at = self.local_ned
             age_s = (self.clock.now() - received_at) * self.clock.speedup

@@ -24,8 +24,8 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
 from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, MissionTransferError,
-                    OffboardStreamer, PositionNed, Telemetry, VelocityBody, VelocityNed, arm, clear_mission,
-                    disarm, download_mission, get_param, land, mission_differences,
+                    OffboardStreamer, PositionNed, Telemetry, VelocityBody, VelocityNed, arm,
+                    clear_mission, disarm, download_mission, get_param, land, mission_differences,
                     resolve_mode, return_to_launch, set_mode, set_param, start_mission, takeoff,
                     upload_mission)
 from ..link.clock import VehicleClock
@@ -81,6 +81,7 @@ class MavlinkBackend(VehicleBackend):
         self.link_settings = mission.link
         self.body_frame = mission.controller.frame == "body"
         self.hold_decel_m_s2 = mission.vehicle.max_accel_m_s2
+        self._local_boot_ms = 0
         self._stream: OffboardStreamer | None = None
         self._mission_total: int | None = None
         """Items of the mission we uploaded (MISSION_CURRENT of another is not progress)."""
@@ -121,8 +122,11 @@ class MavlinkBackend(VehicleBackend):
                                 (lat, lon, alt_amsl))
 
     def _on_local_position(self, msg: Any) -> None:
-        if self.conn.is_from_target(msg):
-            self.local_ned = ((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), self.clock.now())
+        if not self.conn.is_from_target(msg) or \
+                0 < self._local_boot_ms - msg.time_boot_ms < 10_000:
+            return  # a reordered (older) sample; much older: the vehicle rebooted
+        self._local_boot_ms = msg.time_boot_ms
+        self.local_ned = ((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), self.clock.now())
 
     def _on_statustext(self, msg: Any) -> None:
         if not self.conn.is_from_target(msg):
