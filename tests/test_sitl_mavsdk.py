@@ -142,8 +142,11 @@ async def fly(flavor: str) -> None:
         moved, elapsed = sitl.position_enu - start, sitl.sim_time_s - t0
         forward = moved[0] * math.cos(yaw) + moved[1] * math.sin(yaw)
         # Position and clock are read one after the other from the running stub's thread:
-        # allow one physics step of 2 m/s between them (0.02 m), and a little more.
-        assert 2.0 * (elapsed - 1.0) < forward < 2.0 * elapsed + 0.1
+        # allow one physics step of 2 m/s between them (0.02 m), and a little more. The
+        # vehicle's velocity loop is calibrated on the real SITLs (PX4: a PI loop against drag,
+        # 64 % of a step in 1 s; ArduPilot: jerk-limited): up to 2 s of lag, as in
+        # test_sitl_mavlink's offboard travel.
+        assert 2.0 * (elapsed - 2.0) < forward < 2.0 * elapsed + 0.1
         assert sitl.mode == ("OFFBOARD" if flavor == "px4" else "GUIDED")
         await offboard.stop()
 
