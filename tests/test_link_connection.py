@@ -18,6 +18,7 @@ from test_link_peer import FakeVehicle, connected, in_virtual_time, in_wall_time
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long
 from gcs_planner.link.clock import VehicleClock
+from gcs_planner.link.connection import LOOP_STALL_S
 from gcs_planner.link.transport import MemoryTransport
 
 pytestmark = pytest.mark.timeout(30)
@@ -132,7 +133,8 @@ def test_link_loss_is_declared_the_timeout_after_the_last_heartbeat(speedup: flo
             assert not conn.link_lost.is_set()
             vehicle.heartbeats = False
             await conn.link_lost.wait()
-            assert loop.time() - heard[-1] == pytest.approx(3.0)
+            # The timeout, then a short pass for the reader to drain what a stall left unread.
+            assert loop.time() - heard[-1] == pytest.approx(3.0 + LOOP_STALL_S)
             assert not conn.link_alive.is_set()
             vehicle.heartbeats = True
             await conn.link_alive.wait()
@@ -140,6 +142,28 @@ def test_link_loss_is_declared_the_timeout_after_the_last_heartbeat(speedup: flo
             assert not conn.link_lost.is_set()
 
     in_virtual_time(scenario())
+
+
+def test_our_own_stalled_loop_is_not_a_lost_link() -> None:
+    """A first JIT compile blocked the loop for longer than the link timeout at speedup 10
+    (0.3 s): the vehicle's heartbeats waited unread in the socket, and `make fly` on a fresh
+    clone ended with "link lost". Our silence is not the link's."""
+    async def scenario() -> None:
+        vehicle = FakeVehicle(heartbeat_period_s=0.1)
+        conn = await MavlinkConnection("udpin://127.0.0.1:0", clock=VehicleClock(10.0),
+                                       heartbeat_timeout_s=0.3).open()
+        await vehicle.connect_udp(conn.local_address[1])
+        async with conn, vehicle:
+            await conn.wait_heartbeat(5)
+            declared = asyncio.ensure_future(conn.link_lost.wait())  # ever, even if regained
+            await asyncio.sleep(0.5)
+            time.sleep(0.6)  # the loop blocked, as by a compile
+            await asyncio.sleep(0.5)
+            assert not declared.done() and conn.link_alive.is_set()
+            vehicle.heartbeats = False  # a real silence is still seen
+            await asyncio.wait_for(declared, 1.0)
+
+    in_wall_time(scenario())
 
 
 def test_time_boot_ms_counts_loop_time_since_open() -> None:

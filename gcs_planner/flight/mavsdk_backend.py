@@ -66,7 +66,7 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
 from ..link.clock import VehicleClock
-from ..link.connection import ARDUPILOT, PX4
+from ..link.connection import ARDUPILOT, LOOP_STALL_S, PX4
 from ..link.mission import MissionItem, mission_differences
 from ..mission import Mission
 from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
@@ -336,7 +336,10 @@ class MavsdkBackend(VehicleBackend):
         timeout = self.clock.loop_s(self.link_settings.heartbeat_timeout_s, LINK_LOSS_FLOOR_S)
         loop = asyncio.get_running_loop()
         while True:
+            asleep_at = loop.time()
             await asyncio.sleep(timeout / 4)
+            if loop.time() - asleep_at - timeout / 4 > LOOP_STALL_S:
+                continue  # our own loop was blocked, not the link silent (see LOOP_STALL_S)
             silent = self._heartbeat_at is not None and loop.time() - self._heartbeat_at > timeout
             if silent and not self.state.link_lost:
                 self.state.link_lost = True

@@ -48,6 +48,8 @@ PX4 = "px4"
 ARDUPILOT = "ardupilot"
 GENERIC = "generic"
 _FLAVORS = {mavlink.MAV_AUTOPILOT_PX4: PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
+LOOP_STALL_S = 0.1
+"""Loop seconds: a loss timer firing this late means our own event loop was blocked."""
 _SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
 _STATUSTEXT_KEPT = 200
 REFUSED_FOR_S = 5.0
@@ -547,16 +549,34 @@ class MavlinkConnection:
             return
         self.last_heartbeat = msg
         self._target_found.set()
-        if self._loss_timer is not None:
-            self._loss_timer.cancel()
-        self._loss_timer = asyncio.get_running_loop().call_later(  # loop seconds
-            self.heartbeat_timeout_s, self._declare_lost
-        )
+        self._arm_loss_timer()
         if not self.link_alive.is_set():
             if self.link_lost.is_set():
                 log.warning("%s: link regained", self.url)
             self.link_lost.clear()
             self.link_alive.set()
+
+    def _arm_loss_timer(self) -> None:
+        if self._loss_timer is not None:
+            self._loss_timer.cancel()
+        self._loss_timer = asyncio.get_running_loop().call_later(  # loop seconds
+            self.heartbeat_timeout_s, self._suspect_lost
+        )
+
+    def _suspect_lost(self) -> None:
+        assert self._loss_timer is not None
+        loop = asyncio.get_running_loop()
+        if loop.time() - self._loss_timer.when() > LOOP_STALL_S:
+            # The timer fired late: our own loop was blocked (a first JIT compile, a loaded
+            # machine), and the vehicle's heartbeats may sit unread in the socket. That is our
+            # silence, not the link's: give the reader a full timeout to catch up.
+            self._arm_loss_timer()
+            return
+        # Even on time, a shorter stall may have left datagrams unread (one is read per loop
+        # pass): let the reader drain them before calling the link lost. A heartbeat among
+        # them re-arms the timer, cancelling this confirmation.
+        self._loss_timer = loop.call_later(
+            min(LOOP_STALL_S, 0.1 * self.heartbeat_timeout_s), self._declare_lost)
 
     def _declare_lost(self) -> None:
         log.warning("%s: no heartbeat for %g s: link lost", self.url, self.heartbeat_timeout_s)
