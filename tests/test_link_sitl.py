@@ -39,6 +39,7 @@ from gcs_planner.link import (
     upload_mission,
 )
 from gcs_planner.link.clock import VehicleClock
+from gcs_planner.link.connection import LOOP_STALL_S
 from gcs_planner.link.transport import MemoryTransport, Transport
 from sitl_stub import FaultSettings, Sitl, SitlConfig
 
@@ -312,7 +313,8 @@ def test_link_loss_the_heartbeat_timeout_after_the_stub_stops() -> None:
             assert conn.link_alive.is_set() and len(heard) >= 4
             await sitl.stop()
             await conn.link_lost.wait()
-            assert loop.time() - heard[-1] == pytest.approx(3.0)  # loop seconds
+            # Loop seconds: the timeout, then the reader's pass to drain what a stall left unread.
+            assert loop.time() - heard[-1] == pytest.approx(3.0 + LOOP_STALL_S)
             assert not conn.link_alive.is_set()
 
     in_virtual_time(scenario())
