@@ -7,10 +7,12 @@ MISSION ?= missions/env3.yaml
 
 .PHONY: setup fly plan test test-e2e test-autopilots test-all bench clean
 
+# uv installs the same packages as pip from PyPI in seconds, not half a minute (most of pip's
+# time goes to unpacking and byte-compiling numba, scipy and OpenCV); pip is the fallback.
 $(BIN)/gcs-planner: pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,bench]'
+	($(BIN)/pip install -qq uv && $(BIN)/uv pip install -q --python $(BIN)/python -e '.[test,bench]') \
+	  || $(BIN)/pip install -qq -e '.[test,bench]'
 	touch $@
 
 setup: $(BIN)/gcs-planner

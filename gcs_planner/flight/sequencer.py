@@ -323,6 +323,8 @@ class FlightSequencer:
                                   v.max_descent_m_s, v.max_accel_m_s2,
                                   max_step_m=max(spacing, self.mission.smoothing.resample_step_m))
         self.plan = dataclasses.replace(plan, timed=timed)
+        if not capped and abs(timed.duration_s - plan.timed.duration_s) < 0.05:
+            return  # nothing a user would notice: the limit does not bind on this path
         said = [f"{field} {value:g}" for field, value in capped.items()]
         said += [f"timed with {field} {value:g}" for field, value in slower.items()]
         self.say("the autopilot is set slower than the mission's vehicle ("
