@@ -311,6 +311,9 @@ def _densify(path: np.ndarray, step: float) -> np.ndarray:
 
 
 # -- the search --------------------------------------------------------------------------------
+# The kernels keep to scalar loops and one heapq tuple type (float64, int64): on a fresh clone
+# numba compiles each array expression, slice assignment, np.argsort or further heapq
+# specialisation for up to a second or more.
 
 @njit(cache=True, nogil=True)
 def _rep(v, rep, h, z, stride, nj, ni, offsets):
@@ -339,21 +342,26 @@ def _xyz(v, rep, nx, res, z, plane):
     return (r % nx) * res, (r // nx) * res, z[v // plane]
 
 
+# goal_field's 16 neighbours: the 8 and the knight's moves (no cells in between are looked at: a
+# relaxation, so still a lower bound).
+_FIELD_MOVES = np.array([(0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1),
+                         (1, 2), (2, 1), (-1, 2), (-2, 1), (1, -2), (2, -1), (-1, -2), (-2, -1)])
+_FIELD_MOVE_LENGTHS = np.sqrt((_FIELD_MOVES[:, 0] ** 2 + _FIELD_MOVES[:, 1] ** 2).astype(np.float32))
+
+
 @njit(cache=True, nogil=True)
 def _field(h, top, goal_cell, res):
     ny, nx = h.shape
     dist = np.full(ny * nx, np.inf, dtype=np.float32)
     if not h.ravel()[goal_cell] < top:
         return dist
-    # 16 neighbours: the 8 and the knight's moves (no cells in between are looked at: a
-    # relaxation, so still a lower bound).
-    moves = np.array([(0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1),
-                      (1, 2), (2, 1), (-1, 2), (-2, 1), (1, -2), (2, -1), (-1, -2), (-2, -1)])
-    lengths = np.sqrt((moves[:, 0] ** 2 + moves[:, 1] ** 2).astype(np.float32))
+    moves, lengths = _FIELD_MOVES, _FIELD_MOVE_LENGTHS
     dist[goal_cell] = 0.0
-    heap = [(np.float32(0.0), np.int64(goal_cell))]
+    # float64 keys (exact for float32 ones), as the route search's: one heapq specialisation
+    heap = [(0.0, np.int64(goal_cell))]
     while len(heap) > 0:
-        d, c = heapq.heappop(heap)
+        key, c = heapq.heappop(heap)
+        d = np.float32(key)
         if d > dist[c]:
             continue
         j, i = c // nx, c % nx
@@ -365,7 +373,7 @@ def _field(h, top, goal_cell, res):
             u = b * nx + a
             if e < dist[u]:
                 dist[u] = e
-                heapq.heappush(heap, (e, np.int64(u)))
+                heapq.heappush(heap, (np.float64(e), np.int64(u)))
     for c in range(dist.shape[0]):
         dist[c] = max(dist[c] * res - 2.0 * res, 0.0)
     return dist
@@ -414,8 +422,8 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                 if segment_free(h, res, lo, hi, sx, sy, sz, x, y, zz):
                     g[v] = edge_cost(w, sx, sy, sz, x, y, zz)
                     parent[v] = -2
-                    heapq.heappush(heap, (g[v] + _heuristic(w, field, per_m, weight, rep[v], x, y, zz,
-                                                            gx, gy, gz), np.int64(v)))
+                    fv = g[v] + _heuristic(w, field, per_m, weight, rep[v], x, y, zz, gx, gy, gz)
+                    heapq.heappush(heap, (fv, np.int64(v)))
     best_goal = np.inf
     goal_parent = -1
     expansions = 0
@@ -436,7 +444,7 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
         vx, vy, vz = _xyz(v, rep, nx, res, z, plane)
         if f > g[v] + _heuristic(w, field, per_m, weight, rep[v], vx, vy, vz, gx, gy, gz) + 1e-3:
             continue  # stale entry
-        p = parent[v]
+        p = np.int64(parent[v])
         if p == -2:
             px, py, pz = sx, sy, sz
         else:
@@ -493,8 +501,8 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                     d = gp + edge_cost(w, px, py, pz, ux, uy, uz)
                     if d < g[u] - 1e-6:
                         g[u], parent[u] = d, p
-                        heapq.heappush(heap, (d + _heuristic(w, field, per_m, weight, rep[u], ux, uy,
-                                                             uz, gx, gy, gz), np.int64(u)))
+                        fu = d + _heuristic(w, field, per_m, weight, rep[u], ux, uy, uz, gx, gy, gz)
+                        heapq.heappush(heap, (fu, np.int64(u)))
     if goal_parent != -1:
         status = 0 if best_goal < max_cost else 3
     if status != 0:
@@ -503,9 +511,10 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
     while chain[-1] >= 0:
         chain.append(np.int64(parent[chain[-1]]))
     out = np.empty((len(chain) + 1, 3))
-    out[0] = start
+    out[0, 0], out[0, 1], out[0, 2] = sx, sy, sz
     for k in range(len(chain) - 1):
         x, y, zz = _xyz(chain[len(chain) - 2 - k], rep, nx, res, z, plane)
         out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = x, y, zz
-    out[len(chain)] = goal
+    last = len(chain)
+    out[last, 0], out[last, 1], out[last, 2] = gx, gy, gz
     return out, 0, expansions

@@ -342,15 +342,47 @@ def _shift_subtree(root, delta, cost, first_child, next_sibling, stack):
 
 
 @njit(cache=True, nogil=True)
+def _sort_indices(values, count, order, scratch):
+    """order[:count]: the indices of values[:count], least first, ties in index order (a
+    bottom-up merge sort: np.argsort would compile a quicksort, about a second cold)."""
+    for k in range(count):
+        order[k] = k
+    width = 1
+    src, dst = order, scratch
+    in_order = True  # src is order
+    while width < count:
+        for left in range(0, count, 2 * width):
+            mid, right = min(left + width, count), min(left + 2 * width, count)
+            a, b = left, mid
+            for k in range(left, right):
+                if a < mid and (b >= right or values[src[a]] <= values[src[b]]):
+                    dst[k] = src[a]
+                    a += 1
+                else:
+                    dst[k] = src[b]
+                    b += 1
+        src, dst = dst, src
+        in_order = not in_order
+        width *= 2
+    if not in_order:
+        for k in range(count):
+            order[k] = src[k]
+
+
+@njit(cache=True, nogil=True)
 def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state, iteration0,
           u_goal, box, ball, biased, goal_bias, informed, frame, c_min, step, fixed_radius, gamma,
           last_radius):
     start = nodes[0]
     goal = nodes[1]
-    centre = 0.5 * (start + goal)
+    centre = np.empty(3)
+    for d in range(3):
+        centre[d] = 0.5 * (start[d] + goal[d])
     near_idx = np.empty(_MAX_NEIGHBOURS, dtype=np.int64)
     near_d = np.empty(_MAX_NEIGHBOURS)
     order_cost = np.empty(_MAX_NEIGHBOURS)
+    order = np.empty(_MAX_NEIGHBOURS, dtype=np.int64)
+    scratch = np.empty(_MAX_NEIGHBOURS, dtype=np.int64)
     stack = np.empty(nodes.shape[0], dtype=np.int64)
     sample = np.empty(3)
     new = np.empty(3)
@@ -359,9 +391,11 @@ def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state,
         c_best = cost[1]
         # --- sample
         if u_goal[it] < goal_bias:
-            sample[:] = goal
+            for d in range(3):
+                sample[d] = goal[d]
         elif biased[it]:
-            sample[:] = box[it]
+            for d in range(3):
+                sample[d] = box[it, d]
         elif informed and np.isfinite(c_best):
             r1 = 0.5 * c_best
             r2 = 0.5 * math.sqrt(max(c_best * c_best - c_min * c_min, 0.0))
@@ -381,7 +415,8 @@ def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state,
             if not found:
                 continue
         else:
-            sample[:] = box[it]
+            for d in range(3):
+                sample[d] = box[it, d]
         # --- nearest (goal excluded: it is a leaf, never extended)
         best = -1
         best_d2 = np.inf
@@ -427,20 +462,31 @@ def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state,
                 (nodes[best, 0] - new[0]) ** 2 + (nodes[best, 1] - new[1]) ** 2
                 + (nodes[best, 2] - new[2]) ** 2)
             order_cost[count - 1] = cost[best] + near_d[count - 1]
-        # --- choose parent: cheapest first, lazily collision-checked
-        order = np.argsort(order_cost[:count])
+        # --- choose parent: cheapest first, lazily collision-checked (usually the cheapest is
+        # free: found by a scan; else all in order)
+        first = 0
+        for m in range(1, count):
+            if order_cost[m] < order_cost[first]:
+                first = m
         chosen = -1
-        for o in range(count):
-            k = order[o]
-            j = near_idx[k]
-            if segment_free(h, res, lo, hi, nodes[j, 0], nodes[j, 1], nodes[j, 2],
-                             new[0], new[1], new[2]):
-                chosen = k
-                break
+        j = near_idx[first]
+        if segment_free(h, res, lo, hi, nodes[j, 0], nodes[j, 1], nodes[j, 2],
+                         new[0], new[1], new[2]):
+            chosen = first
+        else:
+            _sort_indices(order_cost, count, order, scratch)
+            for o in range(count):
+                k = order[o]
+                j = near_idx[k]
+                if k != first and segment_free(h, res, lo, hi, nodes[j, 0], nodes[j, 1],
+                                               nodes[j, 2], new[0], new[1], new[2]):
+                    chosen = k
+                    break
         if chosen < 0:
             continue
         q = n
-        nodes[q] = new
+        for d in range(3):
+            nodes[q, d] = new[d]
         cost[q] = order_cost[chosen]
         parent[q] = -1
         first_child[q] = -1
@@ -463,6 +509,6 @@ def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state,
         if dg <= step and cost[q] + dg < cost[1] - 1e-9 and segment_free(
                 h, res, lo, hi, new[0], new[1], new[2], goal[0], goal[1], goal[2]):
             cost[1] = cost[q] + dg
-            _reattach(1, q, parent, first_child, next_sibling)
+            _reattach(np.int64(1), q, parent, first_child, next_sibling)
             if state[1] < 0:
                 state[1] = iteration0 + it
