@@ -67,3 +67,33 @@ def test_mission_mode_plans_legs_with_room_for_the_autopilots_deviation() -> Non
     plan = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal), seed=0)
     assert plan.mission_clearance_m >= mission.vehicle.clearance_m + AUTOPILOT_TRACK_MARGIN_M
     assert world.free.path_free(plan.mission_waypoints)
+
+
+def test_the_block_scan_stops_where_one_chord_at_a_time_stops() -> None:
+    """_farthest_within judges chords in blocks; it must stop at the same point as judging
+    each chord i -> j in turn (stop before the first that passes farther than the limit from
+    a point between), on wiggly paths with repeated points and long straight runs."""
+    from gcs_planner.core.thinning import _farthest_within
+
+    def one_at_a_time(points: np.ndarray, i: int, limit: float) -> int:
+        best = i + 1
+        for j in range(i + 2, len(points)):
+            a, ab = points[i], points[j] - points[i]
+            inner = points[i + 1:j] - a
+            span = float(ab @ ab)
+            t = np.clip(inner @ ab / span, 0.0, 1.0) if span > 0 else np.zeros(len(inner))
+            if np.linalg.norm(inner - t[:, None] * ab, axis=1).max() > limit:
+                break
+            best = j
+        return best
+
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(3, 600))
+        noise = rng.choice([0.01, 0.1, 1.0])
+        steps = np.array([1.0, 0.2, 0.0]) + rng.normal(0.0, noise, (n, 3))
+        steps[rng.integers(0, n, 3)] = 0.0  # repeated points: zero-length chords
+        points = np.cumsum(steps, axis=0)
+        for i in rng.integers(0, n - 2, 4):
+            limit = float(rng.choice([0.1, 0.5, 2.0]))
+            assert _farthest_within(points, int(i), limit) == one_at_a_time(points, int(i), limit)

@@ -346,7 +346,7 @@ def _xyz(v, rep, nx, res, z, plane):
 # relaxation, so still a lower bound).
 _FIELD_MOVES = np.array([(0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1),
                          (1, 2), (2, 1), (-1, 2), (-2, 1), (1, -2), (2, -1), (-1, -2), (-2, -1)])
-_FIELD_MOVE_LENGTHS = np.sqrt((_FIELD_MOVES[:, 0] ** 2 + _FIELD_MOVES[:, 1] ** 2).astype(np.float32))
+_FIELD_MOVE_LENGTHS = np.sqrt((_FIELD_MOVES ** 2).sum(axis=1).astype(np.float32))
 
 
 @njit(cache=True, nogil=True)

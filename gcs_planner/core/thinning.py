@@ -23,16 +23,35 @@ autopilots fly 0.5-0.75 m off their legs (ArduPilot came 1.99 m from matter on e
 verified with the bare 2 m clearance, 2.10 m clear), with headroom."""
 
 
-def _chord_deviation(points: np.ndarray, i: int, j: int) -> float:
-    """Largest distance of points[i+1:j] from the chord points[i] -> points[j]."""
-    if j - i < 2:
-        return 0.0
-    a, b = points[i], points[j]
-    ab = b - a
-    span = float(ab @ ab)
-    inner = points[i + 1 : j] - a
-    t = np.clip(inner @ ab / span, 0.0, 1.0) if span > 0 else np.zeros(len(inner))
-    return float(np.linalg.norm(inner - t[:, None] * ab, axis=1).max())
+_BLOCK = 256  # chords judged at once, at most (a block costs K x _BLOCK floats, K the leg's points)
+
+
+def _farthest_within(points: np.ndarray, i: int, max_deviation_m: float) -> int:
+    """The j before the first j >= i + 2 whose chord points[i] -> points[j] passes farther than
+    max_deviation_m from one of points[i+1:j] (the last point when none does). The chords
+    are judged in blocks of up to _BLOCK at once: one at a time, a leg of a thousand points
+    took a thousand numpy calls."""
+    n = len(points)
+    a = points[i]
+    j0 = i + 2
+    width = 8
+    while j0 < n:
+        j1 = min(j0 + width, n)
+        ab = points[j0:j1] - a  # (J, 3) chords
+        # (K, 3): point i + 1 + k lies between i and chord end j iff k < j - i - 1
+        inner = points[i + 1:j1 - 1] - a
+        span = np.einsum("ij,ij->i", ab, ab)
+        dots = inner @ ab.T  # (K, J)
+        t = np.clip(np.divide(dots, span, out=np.zeros_like(dots), where=span > 0), 0.0, 1.0)
+        squared = np.einsum("ij,ij->i", inner, inner)[:, None] - 2.0 * t * dots + t * t * span
+        between = np.arange(len(inner))[:, None] < (np.arange(j0, j1) - i - 1)[None, :]
+        deviation = np.sqrt(np.maximum(np.where(between, squared, 0.0), 0.0).max(axis=0))
+        over = np.flatnonzero(deviation > max_deviation_m)
+        if len(over):
+            return j0 + int(over[0]) - 1
+        j0 = j1
+        width = min(2 * width, _BLOCK)
+    return n - 1
 
 
 def corner_free(free: InflatedMap, before: np.ndarray, corner: np.ndarray, after: np.ndarray,
@@ -82,11 +101,7 @@ def thin_path(points: np.ndarray, free: InflatedMap, max_deviation_m: float = 0.
     i = 0
     previous = approach
     while i < n - 1:
-        best = i + 1
-        for j in range(i + 2, n):
-            if _chord_deviation(points, i, j) > max_deviation_m:
-                break
-            best = j
+        best = _farthest_within(points, i, max_deviation_m)
         # The deviation test is monotone enough to stop at its first failure; the clearance
         # and corner tests are not (a chord can clip a corner and clear again), so walk back.
         for space in spaces:
