@@ -170,6 +170,7 @@ def main() -> int:
     parser.add_argument("--ompl-long-s", type=float, default=5.0)
     parser.add_argument("--no-ompl", action="store_true")
     args = parser.parse_args()
+    load_before = os.getloadavg()[0]
     rows = []
     for seed in args.seeds:
         print(f"map {seed} ...", file=sys.stderr, flush=True)
@@ -179,7 +180,7 @@ def main() -> int:
               f"ompl {r['ompl_same']:.1f}/{r['ompl_long']:.1f} {r['time']:.2f} s",
               file=sys.stderr, flush=True)
     print("\n| map | size, m/px | path exists | ours (m) | reference | ours/ref | OMPL best "
-          "@ our time | OMPL best @ 5 s | ours time (s) | same seed same path | candidates "
+          f"@ our time | OMPL best @ {args.ompl_long_s:g} s | ours time (s) | same seed same path | candidates "
           "(length/climb m) |")
     print("|" + "---|" * 11)
     for r in rows:
@@ -200,6 +201,8 @@ def main() -> int:
     if calls:
         print(f"OMPL validity crossing (ctypes into the numba cfunc): median "
               f"{np.median(calls):.2f} us per motion check.")
+    print(f"Machine load (1 min average, {os.cpu_count()} cores): {load_before:.1f} at the start, "
+          f"{os.getloadavg()[0]:.1f} at the end.")
     sys.stdout.flush()
     os._exit(0)  # the OMPL bindings report their objects as leaked at exit: skip teardown
 

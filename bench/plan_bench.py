@@ -281,7 +281,7 @@ def bench_world(name: str, world: World, start, goal, seeds: int, cell: tuple[fl
     if ompl_runs:
         ompl = Ompl(world)
         for planner in OMPL_PLANNERS:
-            for label, seconds in (("same", row["total"]), ("5s", ompl_long_s)):
+            for label, seconds in (("same", row["total"]), ("long", ompl_long_s)):
                 lengths = [ompl.solve(planner, start, goal, seconds) for _ in range(ompl_runs)]
                 ok = [v for v in lengths if np.isfinite(v)]
                 row["ompl"][(planner, label)] = (_median(ok) if ok else math.inf,
@@ -289,7 +289,7 @@ def bench_world(name: str, world: World, start, goal, seeds: int, cell: tuple[fl
     return row
 
 
-def print_tables(rows: list[dict], first_run: dict | None) -> None:
+def print_tables(rows: list[dict], first_run: dict | None, long_s: float) -> None:
     print("\n## Our planner (median over seeds; lengths in m, times in s)\n")
     print("| map | success | end-to-end (max) | guidance | rrt | ga | local | smooth | verify "
           "| timing "
@@ -308,14 +308,14 @@ def print_tables(rows: list[dict], first_run: dict | None) -> None:
     if any(r["ompl"] for r in rows):
         print("\n## OMPL on the same validity checker (median length over runs, m)\n")
         print("| map | ours final | " + " | ".join(
-            f"{p} @ ours | {p} @ 5 s" for p in OMPL_PLANNERS) + " | ours <= best OMPL @ same time |")
+            f"{p} @ ours | {p} @ {long_s:g} s" for p in OMPL_PLANNERS) + " | ours <= best OMPL @ same time |")
         print("|" + "---|" * (3 + 2 * len(OMPL_PLANNERS)))
         for r in rows:
             if not r["ompl"]:
                 continue
             cells = []
             for p in OMPL_PLANNERS:
-                for label in ("same", "5s"):
+                for label in ("same", "long"):
                     length, ok, _ = r["ompl"][(p, label)]
                     cells.append(f"{length:.1f} ({ok})")
             best_same = min(r["ompl"][(p, "same")][0] for p in OMPL_PLANNERS)
@@ -380,7 +380,9 @@ def main() -> int:
         world, start, goal = synthetic_world(BIG_SIZE)
         rows.append(bench_world(world.mission.name, world, start, goal, args.seeds, (8.0, 4.0),
                                 0, args.ompl_long_s))
-    print_tables(rows, first_run)
+    print_tables(rows, first_run, args.ompl_long_s)
+    print(f"Machine load (1 min average, {os.cpu_count()} cores) at the end: "
+          f"{os.getloadavg()[0]:.1f}.")
     sys.stdout.flush()
     # The OMPL bindings report their own objects as leaked at interpreter exit; nothing is
     # left to clean up, so skip the noisy teardown.
