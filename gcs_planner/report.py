@@ -44,7 +44,9 @@ __all__ = [
     "write_report",
 ]
 
-FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m")
+FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m",
+                      "cmd_vx", "cmd_vy", "cmd_vz")
+"""cmd_v*: the velocity setpoint sent from that position (offboard; empty where none was)."""
 CANDIDATE_ORDER = ("mutation", "evolution", "reproduction")
 THESIS_TIMES_S: dict[str, dict[str, float]] = {
     "env1": {"mutation": 48.0, "evolution": 65.0, "reproduction": 53.0},
@@ -116,6 +118,9 @@ class FlightSamples:
     """(M,) flight mode name at each sample."""
     cross_track_m: np.ndarray
     """(M,) distance to the closest point of the planned path."""
+    command: np.ndarray | None = None
+    """(M, 3) map-frame ENU velocity setpoint sent from each sample, NaN where none was (the
+    follower's command in offboard; None: no commands recorded)."""
 
     def __post_init__(self) -> None:
         count = len(self.t_s)
@@ -125,6 +130,8 @@ class FlightSamples:
             "yaw_rad": (np.shape(self.yaw_rad), (count,)),
             "mode": ((len(self.mode),), (count,)),
             "cross_track_m": (np.shape(self.cross_track_m), (count,)),
+            "command": (np.shape(self.command) if self.command is not None else (count, 3),
+                        (count, 3)),
         }
         for name, (shape, expected) in shapes.items():
             if tuple(shape) != expected:
@@ -321,6 +328,8 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
             writer = csv.writer(handle)
             writer.writerow(FLIGHT_CSV_COLUMNS)
             yaw_deg = np.degrees(np.asarray(samples.yaw_rad, dtype=np.float64))
+            command = (samples.command if samples.command is not None
+                       else np.full((len(samples.t_s), 3), np.nan))
             for k in range(len(samples.t_s)):
                 writer.writerow([
                     f"{samples.t_s[k]:.3f}",
@@ -329,6 +338,7 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
                     f"{yaw_deg[k]:.2f}",
                     samples.mode[k],
                     f"{samples.cross_track_m[k]:.3f}",
+                    *("" if math.isnan(v) else f"{v:.3f}" for v in command[k]),
                 ])
     except OSError as exc:
         raise GcsPlannerError(f"cannot write report to {directory}: {exc.strerror}") from None
@@ -347,8 +357,9 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
         raise GcsPlannerError(f"{path}: not a flight.csv (header {rows[0] if rows else 'missing'})")
     body = rows[1:]
     try:
-        numbers = np.array([[float(r[i]) for i in (0, 1, 2, 3, 4, 5, 6, 7, 9)] for r in body],
-                           dtype=np.float64).reshape(-1, 9)
+        numbers = np.array([[float(r[i]) for i in (0, 1, 2, 3, 4, 5, 6, 7, 9)]
+                            + [float(r[i] or "nan") for i in (10, 11, 12)] for r in body],
+                           dtype=np.float64).reshape(-1, 12)
     except (ValueError, IndexError):
         raise GcsPlannerError(f"{path}: malformed row") from None
     return FlightSamples(
@@ -358,6 +369,7 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
         yaw_rad=np.radians(numbers[:, 7]),
         mode=[r[8] for r in body],
         cross_track_m=numbers[:, 8],
+        command=numbers[:, 9:12],
     )
 
 

@@ -85,7 +85,9 @@ def _samples(t: np.ndarray, flown: np.ndarray) -> FlightSamples:
     yaw = np.arctan2(velocity[:, 1], velocity[:, 0])
     mode = ["OFFBOARD"] * (len(t) - 10) + ["HOLD"] * 10
     cross = np.abs(flown[:, 1])
-    return FlightSamples(t, flown, velocity, yaw, mode, cross)
+    command = velocity * 1.1
+    command[-10:] = np.nan  # held: no setpoint from those positions
+    return FlightSamples(t, flown, velocity, yaw, mode, cross, command)
 
 
 def test_write_report_files_read_back(tmp_path) -> None:
@@ -113,6 +115,8 @@ def test_write_report_files_read_back(tmp_path) -> None:
     np.testing.assert_allclose(np.cos(back.yaw_rad - samples.yaw_rad), 1.0, atol=1e-6)
     np.testing.assert_allclose(back.cross_track_m, samples.cross_track_m, atol=5e-4)
     assert list(back.mode) == list(samples.mode)
+    assert rows[-1][FLIGHT_CSV_COLUMNS.index("cmd_vx")] == ""
+    np.testing.assert_allclose(back.command, samples.command, atol=5e-4)  # NaN where none
 
 
 def test_writers_fail_with_one_line_errors(tmp_path) -> None:

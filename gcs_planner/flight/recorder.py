@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -10,6 +11,8 @@ import numpy as np
 from ..core.geometry import closest_point_on_polyline
 from ..report import FlightSamples
 from .backend import VehicleState
+
+_NO_COMMAND = (math.nan, math.nan, math.nan)
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,8 @@ class Recorder:
     velocity: list[tuple[float, float, float]] = field(default_factory=list)
     yaw_rad: list[float] = field(default_factory=list)
     mode: list[str] = field(default_factory=list)
+    command: list[tuple[float, float, float]] = field(default_factory=list)
+    """The velocity setpoint sent from each position (NaN: none was)."""
     _start: Callable[[VehicleState], bool] | None = None
 
     def start_when(self, condition: Callable[[VehicleState], bool]) -> None:
@@ -53,10 +58,17 @@ class Recorder:
             self.velocity.append(state.velocity)
             self.yaw_rad.append(state.yaw_rad)
             self.mode.append(state.mode)
+            self.command.append(_NO_COMMAND)
+
+    def note_command(self, east_m_s: float, north_m_s: float, up_m_s: float) -> None:
+        """The setpoint just sent was computed from the last recorded position."""
+        if self.recording and self.command:
+            self.command[-1] = (east_m_s, north_m_s, up_m_s)
 
     def samples(self, planned: np.ndarray) -> FlightSamples:
         t = np.asarray(self.t_s, dtype=np.float64)
         p = np.asarray(self.position, dtype=np.float64).reshape(-1, 3)
         cross = closest_point_on_polyline(planned, p).distance_m if len(p) else np.zeros(0)
         return FlightSamples(t, p, np.asarray(self.velocity, dtype=np.float64).reshape(-1, 3),
-                             np.asarray(self.yaw_rad, dtype=np.float64), list(self.mode), cross)
+                             np.asarray(self.yaw_rad, dtype=np.float64), list(self.mode), cross,
+                             np.asarray(self.command, dtype=np.float64).reshape(-1, 3))

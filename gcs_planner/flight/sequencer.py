@@ -457,6 +457,7 @@ class FlightSequencer:
                 assert state.position is not None
                 command = follower.update(state.time_s, state.position, state.yaw_rad)
                 await backend.send_velocity(None if command.done else command)
+                self.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
                 self.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
                 if command.done:
                     break
