@@ -28,17 +28,12 @@ pytestmark = [pytest.mark.autopilots,
 AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
-SHORT_OF_TARGETS = {
-    ("env1", "offboard", "pymavlink"): "PX4 offboard: 1.00-1.24 m cross-track on the steep "
-                                       "descent (2.64 m on a loaded machine), where PX4 descends "
-                                       "at 0.55-0.6 m/s",
-    ("env3", "offboard", "pymavlink"): "borderline: 0.94 m in one run, over 1.0 m in another "
-                                       "(target 1.0 m)",
-    ("env3", "offboard", "mavsdk"): "borderline: 0.67-1.03 m cross-track (target 1.0 m)",
-}
-"""Flights that miss issue 9's targets, or meet them by a hair, as measured on 2026-12-15 (after
-mission mode's margin for the autopilots' deviation: env2 and env3 missions now keep 3.2-3.3 m):
-expected to fail until the flight is fixed; a pass is reported (XPASS), not hidden."""
+SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {}
+"""Flights that miss issue 9's targets, or meet them by a hair: expected to fail until the flight
+is fixed; a pass is reported (XPASS), not hidden. Empty since 2026-12-20: with the follower
+boosting PX4's velocity error and PX4 offboard plans timed at 90 % of the top speed and
+1.5 m/s^2, the real PX4 flew env1 offboard at 0.67-0.69 m max cross-track, time 1.07-1.08
+(2 flights each backend; 1.00-1.24 m before), env3 offboard 0.53 / 0.60 m, 1.07 / 1.06."""
 
 
 @functools.cache

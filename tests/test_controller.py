@@ -287,6 +287,59 @@ def test_command_is_saturated_to_the_limits_keeping_its_direction() -> None:
     assert follower.s_ref_m <= SETTINGS.max_reference_lead_m + 1e-9
 
 
+def _cruise(follower: PathFollower, offset: np.ndarray, speed_m_s: float,
+            velocity: np.ndarray | None = None) -> VelocityCommand:
+    """Fly 2 s (no command-rate limit left) with the vehicle `offset` from the reference."""
+    command = follower.update(0.0, follower.points[0] + offset, 0.0, velocity)
+    for k in range(1, 101):
+        at = np.array([follower.s_ref_m, 0.0, 10.0]) + offset
+        command = follower.update(0.02 * k, at, 0.0, velocity)
+    return command
+
+
+def test_at_the_speed_limit_the_correction_across_the_path_is_kept() -> None:
+    """A plan cruising at the top speed: the part along the path gives way, not the one
+    across it (scaling the whole command would shrink the correction with it)."""
+    top = 4.0
+    points, speed = _line(100.0, 2 * top)  # the profile asks twice the limit
+    # k_rho 0: the reference keeps its speed off the path.
+    settings = replace(SETTINGS, k_rho=0.0, limits=replace(LIMITS, max_horizontal_m_s=top))
+    command = _cruise(PathFollower(points, speed, settings), np.array([0.0, 1.0, 0.0]), top)
+    gain = SETTINGS.gains[1]
+    assert command.north_m_s == pytest.approx(-gain * 1.0 / 2.0, rel=0.02)  # K e / (1 + |e|)
+    assert math.hypot(command.east_m_s, command.north_m_s) == pytest.approx(top)
+
+
+def test_velocity_gain_boosts_the_command_by_the_vehicles_velocity_error() -> None:
+    points, speed = _line(100.0, 4.0)
+    plain = _cruise(PathFollower(points, speed, SETTINGS), np.zeros(3), 4.0)
+    boosted = _cruise(PathFollower(points, speed, replace(SETTINGS, velocity_gain=1.0)),
+                      np.zeros(3), 4.0, velocity=np.array([3.0, 0.0, 0.0]))
+    assert boosted.east_m_s == pytest.approx(plain.east_m_s + (plain.east_m_s - 3.0), rel=0.02)
+    # Without a measured velocity, no boost.
+    unmeasured = _cruise(PathFollower(points, speed, replace(SETTINGS, velocity_gain=1.0)),
+                         np.zeros(3), 4.0)
+    assert unmeasured.east_m_s == pytest.approx(plain.east_m_s)
+
+
+def test_a_hold_neither_advances_the_reference_nor_resumes_from_the_old_command() -> None:
+    points, speed = _line(100.0, 5.0)
+    follower = PathFollower(points, speed, SETTINGS)
+    for k in range(100):  # 2 s along the path with the reference
+        before = follower.update(0.02 * k, [follower.s_ref_m, 0.0, 10.0], 0.0)
+    assert before.east_m_s > 4.0
+    s_ref = follower.s_ref_m
+    # Held 10 s; the vehicle stopped 1 m past the reference.
+    follower.hold(12.0, np.array([s_ref + 1.0, 0.0, 10.0]))
+    resumed = follower.update(12.02, [s_ref + 1.0, 0.0, 10.0], 0.0)
+    assert s_ref + 1.0 <= follower.s_ref_m <= s_ref + 1.2  # from the vehicle, not 10 s on
+    step = 1.5 * LIMITS.max_accel_m_s2 * 0.02
+    assert math.hypot(resumed.east_m_s, resumed.north_m_s) <= step + 1e-9  # from rest
+    # Never moved back: a hold behind the reference leaves it where it was.
+    follower.hold(13.0, np.array([0.0, 0.0, 10.0]))
+    assert follower.s_ref_m >= s_ref + 1.0
+
+
 def test_repeated_out_of_order_and_invalid_updates() -> None:
     points, speed = _line()
     follower = PathFollower(points, speed, SETTINGS)
@@ -376,8 +429,9 @@ def test_follower_settings_are_the_missions_controller_tuning_and_vehicle_limits
         vehicle={"max_speed_m_s": 5.0, "max_descent_m_s": 1.5, "max_yaw_rate_deg_s": 45.0})
     settings = follower_settings(mission)
     for field in fields(FollowerSettings):
-        if field.name != "limits":
+        if field.name not in ("limits", "velocity_gain"):  # the flight sets it per autopilot
             assert getattr(settings, field.name) == getattr(mission.controller, field.name)
+    assert settings.velocity_gain == 0.0
     assert (settings.k_rho, settings.yaw_mode, settings.gains) == (1.5, "fixed", (1, 2, 3, 4))
     limits = settings.limits
     assert (limits.max_horizontal_m_s, limits.max_descent_m_s) == (5.0, 1.5)

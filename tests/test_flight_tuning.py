@@ -6,8 +6,10 @@ import pytest
 from conftest import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
-from gcs_planner.flight.tuning import (capped_limits, flight_parameters, reported_parameters,
-                                       timing_limits)
+from gcs_planner.flight.tuning import (PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_SPEED_SHARE,
+                                       capped_limits,
+                                       flight_parameters, offboard_velocity_gain,
+                                       reported_parameters, timing_limits)
 from gcs_planner.mission import load_mission
 
 
@@ -44,7 +46,8 @@ def test_home_altitude_is_frozen_once_armed() -> None:
 
 
 def test_px4_plans_descend_slower_than_its_descent_limit() -> None:
-    mission = load_mission(MISSIONS / "env1.yaml")  # descent 2 m/s
+    mission = load_mission(MISSIONS / "env1.yaml").with_overrides(  # descent 2 m/s
+        link={"mode": "mission"})
     # As the real PX4 ships: both 1.5 m/s; the plan descends at two thirds of the limit.
     as_shipped = {"MPC_Z_V_AUTO_DN": 1.5, "MPC_Z_VEL_MAX_DN": 1.5}
     assert timing_limits("px4", mission, as_shipped) == {"max_descent_m_s": pytest.approx(1.0)}
@@ -53,3 +56,15 @@ def test_px4_plans_descend_slower_than_its_descent_limit() -> None:
     assert timing_limits("px4", mission, {"MPC_Z_V_AUTO_DN": 3.0}) == {}  # faster: not used
     assert timing_limits("px4", mission, {}) == {} == timing_limits("ardupilot", mission,
                                                                      {"MPC_Z_V_AUTO_DN": 1.0})
+
+
+def test_px4_offboard_plans_are_timed_with_the_acceleration_its_velocity_loop_follows() -> None:
+    offboard = load_mission(MISSIONS / "env1.yaml").with_overrides(link={"mode": "offboard"})
+    assert offboard.vehicle.max_accel_m_s2 > PX4_OFFBOARD_ACCEL_M_S2
+    top = PX4_OFFBOARD_SPEED_SHARE * offboard.vehicle.max_speed_m_s
+    assert timing_limits("px4", offboard, {}) == {"max_accel_m_s2": PX4_OFFBOARD_ACCEL_M_S2,
+                                                  "max_speed_m_s": top}
+    assert timing_limits("ardupilot", offboard, {}) == {}
+    gentle = offboard.with_overrides(vehicle={"max_accel_m_s2": 1.0})
+    assert timing_limits("px4", gentle, {}) == {"max_speed_m_s": top}  # accel: not raised
+    assert offboard_velocity_gain("px4") > 0 == offboard_velocity_gain("ardupilot")

@@ -10,9 +10,10 @@ velocity is v_d along the path tangent, which is eq. 18 (the unit tangent is
 (cos a cos b, cos a sin b, sin a), a = elevation, b = heading). The law is
 u = J^-1 (h_dot_d + K(h~)), h~ = h_ref - h, K(h~) = K_max h~ / (1 + |h~|): the position
 part uses the norm of the position error (so the correction keeps its direction), the yaw
-part its own wrapped error. The result is saturated to the vehicle's limits keeping its
-direction, and its change per update is limited to 1.5 x the acceleration limit (the
-first command is therefore zero: the vehicle starts at rest).
+part its own wrapped error. The result is saturated to the vehicle's limits by shortening
+its part along the path first (keeping the correction across it), and its change per update
+is limited to 1.5 x the acceleration limit (the first command is therefore zero: the vehicle
+starts at rest).
 
 Two additions to the thesis's law, both because the velocity a real autopilot achieves lags
 its setpoint (first order, tau ~0.3 s):
@@ -21,6 +22,9 @@ its setpoint (first order, tau ~0.3 s):
   reference's instead of trailing it by tau).
 - The reference never runs more than `max_reference_lead_m` ahead of the vehicle's closest
   path point, so a stalled or paused vehicle does not leave it behind.
+- Optionally (`velocity_gain`, for PX4), the command is boosted by the vehicle's measured
+  velocity error, u += k_v (u - v): PX4's velocity loop is a PI against drag whose integral
+  unwinds over seconds after a brake, so it follows a changing setpoint too slowly.
 
 The follower is event-driven: each `update(t_s, position, yaw)` advances the reference by
 the vehicle-time difference since the last accepted update. A repeated timestamp (dt = 0)
@@ -89,6 +93,9 @@ class FollowerSettings:
     max_reference_lead_m: float
     """Farthest the reference may run ahead of the vehicle's closest path point."""
     limits: FollowerLimits
+    velocity_gain: float = 0.0
+    """Command boost on the vehicle's velocity error, u += k_v (u - v): stiffens an autopilot
+    velocity loop that follows its setpoint too slowly (0: off; needs the measured velocity)."""
 
 
 @dataclass(frozen=True)
@@ -200,13 +207,16 @@ class PathFollower:
     def done(self) -> bool:
         return self._done
 
-    def update(self, t_s: float, position: np.ndarray, yaw_rad: float) -> VelocityCommand:
+    def update(self, t_s: float, position: np.ndarray, yaw_rad: float,
+               velocity: np.ndarray | None = None) -> VelocityCommand:
         """The command for the vehicle at `position` (map ENU, m) with map-frame `yaw_rad`,
-        measured at vehicle time `t_s` (seconds, any origin).
+        measured at vehicle time `t_s` (seconds, any origin), flying at `velocity` (map ENU,
+        m/s; used by `velocity_gain`).
 
         An update older than the last accepted one, or with a non-finite value, is ignored.
         """
         position = np.asarray(position, dtype=np.float64)
+        vehicle_velocity = None if velocity is None else np.asarray(velocity, dtype=np.float64)
         valid = math.isfinite(t_s) and math.isfinite(yaw_rad) and bool(np.isfinite(position).all())
         stale = self._last_t is not None and t_s < self._last_t
         if stale or not valid:
@@ -230,8 +240,10 @@ class PathFollower:
         if self._done:
             velocity, yaw_rate, yaw_ref = np.zeros(3), 0.0, self._yaw_ref(s_ref)
         else:
-            velocity, yaw_rate, yaw_ref = self._law(position, yaw_rad, s_ref, slow)
-            velocity = _saturate(velocity, self.limits)
+            velocity, yaw_rate, yaw_ref, tangent = self._law(position, yaw_rad, s_ref, slow)
+            if self.settings.velocity_gain and vehicle_velocity is not None:
+                velocity = velocity + self.settings.velocity_gain * (velocity - vehicle_velocity)
+            velocity = _saturate(velocity, self.limits, tangent)
             step = velocity - self._last_velocity
             allowed = _COMMAND_ACCEL_MARGIN * self.limits.max_accel_m_s2 * dt
             size = float(np.linalg.norm(step))
@@ -241,6 +253,19 @@ class PathFollower:
         command = self._command(velocity, yaw_rate, yaw_rad, yaw_ref, s_ref, rho)
         self._last_command = command
         return command
+
+    def hold(self, t_s: float, position: np.ndarray | None) -> None:
+        """The vehicle was held (a pause, a link outage) until vehicle time `t_s`, at
+        `position`: that time does not advance the reference, which resumes from the vehicle's
+        closest path point if the hold stopped the vehicle past it (never moving it back), and
+        the next command starts from rest, not from the command before the hold."""
+        if math.isfinite(t_s) and (self._last_t is None or t_s > self._last_t):
+            self._last_t = t_s
+        self._last_velocity = np.zeros(3)
+        if position is not None and bool(np.isfinite(position).all()):
+            self._s_vehicle = float(self._closest(np.asarray(position, dtype=np.float64)).s_m[0])
+            tau_vehicle = float(np.interp(self._s_vehicle, self.s_m, self.t_law_s))
+            self._tau = max(self._tau, min(tau_vehicle, self.duration_s))
 
     # -- internals ---------------------------------------------------------------------
 
@@ -276,7 +301,8 @@ class PathFollower:
             speed_ff = 0.0
         tangent = point_at(self._tangents, self.s_m, s_ff)
         norm = float(np.linalg.norm(tangent))
-        velocity = tangent * (speed_ff / norm) if norm > 0 else np.zeros(3)
+        tangent = tangent / norm if norm > 0 else np.zeros(3)
+        velocity = tangent * speed_ff
 
         error = point_at(self.points, self.s_m, s_ref) - position
         velocity = velocity + self._gain_xyz * error / (1.0 + float(np.linalg.norm(error)))
@@ -290,7 +316,7 @@ class PathFollower:
             yaw_rate_ff = (self._heading[i + 1] - self._heading[i]) / ds * speed_ff
         yaw_error = float(wrap_angle(yaw_ref - yaw))
         yaw_rate = yaw_rate_ff + self._gain_yaw * yaw_error / (1.0 + abs(yaw_error))
-        return velocity, yaw_rate, yaw_ref
+        return velocity, yaw_rate, yaw_ref, tangent
 
     def _command(self, velocity, yaw_rate, yaw, yaw_ref, s_ref, rho) -> VelocityCommand:
         limit = self.limits.max_yaw_rate_rad_s
@@ -311,7 +337,39 @@ class PathFollower:
         )
 
 
-def _saturate(velocity: np.ndarray, limits: FollowerLimits) -> np.ndarray:
+def _saturate(velocity: np.ndarray, limits: FollowerLimits, tangent: np.ndarray) -> np.ndarray:
+    """Within the horizontal, climb and descent limits: the part along the unit `tangent` is
+    shortened first, so the correction across the path survives a command at the vehicle's
+    limit (a plan cruising at the top speed leaves it no room otherwise); if the part across
+    alone is over a limit, it is scaled as a whole, keeping its direction."""
+    along = tangent * float(velocity @ tangent)
+    across = velocity - along
+    share = min(1.0, _along_share(across, along, limits))
+    if share >= 0.0:
+        return across + share * along
+    return _scale_within(across, limits)
+
+
+def _along_share(across: np.ndarray, along: np.ndarray, limits: FollowerLimits) -> float:
+    """Largest c with across + c along within the limits (negative: across alone is over)."""
+    if (math.hypot(across[0], across[1]) > limits.max_horizontal_m_s
+            or not -limits.max_descent_m_s <= across[2] <= limits.max_climb_m_s):
+        return -1.0
+    share = math.inf
+    a2 = along[0] ** 2 + along[1] ** 2
+    if a2 > 0:  # |across_h + c along_h| <= max: the larger root of the quadratic
+        pa = across[0] * along[0] + across[1] * along[1]
+        pp = across[0] ** 2 + across[1] ** 2
+        share = (-pa + math.sqrt(max(pa * pa - a2 * (pp - limits.max_horizontal_m_s ** 2), 0.0))
+                 ) / a2
+    if along[2] > 0:
+        share = min(share, (limits.max_climb_m_s - across[2]) / along[2])
+    elif along[2] < 0:
+        share = min(share, (limits.max_descent_m_s + across[2]) / -along[2])
+    return share
+
+
+def _scale_within(velocity: np.ndarray, limits: FollowerLimits) -> np.ndarray:
     """Scale the whole vector so that horizontal, climb and descent limits hold."""
     scale = 1.0
     horizontal = math.hypot(velocity[0], velocity[1])

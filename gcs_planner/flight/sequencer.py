@@ -36,6 +36,7 @@ from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
 from .tuning import (LIMIT_PARAMETERS, TIMING_PARAMETERS, capped_limits, flight_parameters,
+                     offboard_velocity_gain,
                      reported_parameters, timing_limits)
 from .vehicles import open_backend
 
@@ -135,6 +136,7 @@ class FlightSequencer:
         self.goal = np.asarray(self.mission.goal, dtype=np.float64)
         """The goal flown to (a `goto` replaces the mission's)."""
         self.recorder = Recorder()
+        self._velocity_gain = 0.0  # the follower's, for the autopilot flown (tuning)
         self.aborted = False
         self._paused = False
         self._replan: np.ndarray | None = None
@@ -421,14 +423,16 @@ class FlightSequencer:
     # --- offboard (the thesis's controller) ---------------------------------------------------
 
     def _follower(self, plan: PlanResult) -> PathFollower:
-        return PathFollower(plan.timed.points, plan.timed.speed_m_s,
-                            follower_settings(self.mission))
+        settings = dataclasses.replace(follower_settings(self.mission),
+                                       velocity_gain=self._velocity_gain)
+        return PathFollower(plan.timed.points, plan.timed.speed_m_s, settings)
 
     async def _fly_offboard(self, backend: VehicleBackend, start: np.ndarray) -> None:
         assert self.plan is not None
         state = backend.state
         self.status("takeoff")
         await backend.takeoff(float(start[2]), PHASE_S)
+        self._velocity_gain = offboard_velocity_gain(backend.flavor)
         follower = self._follower(self.plan)
         # Load the compiled kernels before the setpoint stream starts: at a high speedup the
         # first call's delay (0.2 s with an empty numba cache) would leave the stream stale.
@@ -443,6 +447,7 @@ class FlightSequencer:
                 outage = await self._next_offboard_position(backend)
                 if outage is not None:
                     deadline += self.clock.loop_s(outage.duration_s or 0.0)
+                    follower.hold(state.time_s, state.position)
                 backend.check_alive("in flight")
                 if self.aborted:
                     break
@@ -453,9 +458,11 @@ class FlightSequencer:
                     follower = await self._replan_offboard(backend)
                 if self._paused:
                     await backend.send_velocity(None)
+                    follower.hold(state.time_s, state.position)
                     continue
                 assert state.position is not None
-                command = follower.update(state.time_s, state.position, state.yaw_rad)
+                command = follower.update(state.time_s, state.position, state.yaw_rad,
+                                          np.asarray(state.velocity))
                 await backend.send_velocity(None if command.done else command)
                 self.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
                 self.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))

@@ -41,6 +41,15 @@ TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0),
                              "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", PX4_DESCENT_SHARE)}}
 """Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to, SI
 units per parameter unit): the least of them."""
+PX4_OFFBOARD_ACCEL_M_S2 = 1.5
+"""Acceleration a PX4 offboard plan is timed with: its velocity loop is a PI against drag, whose
+integral holds the cruise's drag tilt and unwinds over seconds, so a brake from 8 m/s at 2.4 m/s^2
+left the vehicle 1.5-2 m/s behind the command into env1's steep descent (1.52 m cross-track);
+a brake that lasts as long as that unwinding (5 s from 8 m/s) lets PX4 follow it."""
+PX4_OFFBOARD_SPEED_SHARE = 0.9
+"""Share of the vehicle's top speed a PX4 offboard plan cruises at: the same slow integral makes
+PX4 fly 6.7 m/s for seconds where 8 was asked after a speed-up, and a command already at the
+top speed leaves the follower's velocity boost nothing to add (env1's first bend: 0.94 m)."""
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
@@ -66,9 +75,14 @@ def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
 
 def timing_limits(flavor: str, mission: Mission, values: dict[str, float]) -> dict[str, float]:
     """mission.vehicle fields -> the lower value the plan is timed with (the follower keeps
-    the vehicle's limit as its command limit), from the TIMING_PARAMETERS read."""
+    the vehicle's limit as its command limit), from the TIMING_PARAMETERS read, and PX4's
+    offboard speed and acceleration (PX4_OFFBOARD_SPEED_SHARE, PX4_OFFBOARD_ACCEL_M_S2)."""
     vehicle = mission.vehicle
     slower: dict[str, float] = {}
+    if flavor != ARDUPILOT and mission.link.mode == "offboard":
+        slower["max_speed_m_s"] = PX4_OFFBOARD_SPEED_SHARE * vehicle.max_speed_m_s
+        if vehicle.max_accel_m_s2 > PX4_OFFBOARD_ACCEL_M_S2:
+            slower["max_accel_m_s2"] = PX4_OFFBOARD_ACCEL_M_S2
     for name, (field, scale) in TIMING_PARAMETERS.get(flavor, {}).items():
         limit = min(slower.get(field, math.inf), getattr(vehicle, field))
         if name in values and 0 < values[name] * scale < limit:
@@ -84,3 +98,16 @@ def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:
     if flavor == ARDUPILOT:
         return ("WPNAV_SPEED", "WPNAV_JERK")
     return ("MPC_XY_CRUISE", "MPC_JERK_AUTO", "MPC_XY_TRAJ_P", "MPC_XY_ERR_MAX")
+
+
+PX4_VELOCITY_GAIN = 1.0
+"""The follower's boost on PX4's velocity error in offboard (FollowerSettings.velocity_gain).
+PX4's velocity loop is a PI against drag: after a brake from cruise its integral keeps pushing
+for seconds (env1's steep descent: 1.5 m/s flown where 0.6 was asked, 3 s long, 1.3-1.5 m
+cross-track); doubling the error it sees unwinds that faster."""
+
+
+def offboard_velocity_gain(flavor: str) -> float:
+    """The follower's velocity_gain for this autopilot (ArduPilot's jerk-limited P loop
+    follows its setpoint: none)."""
+    return 0.0 if flavor == ARDUPILOT else PX4_VELOCITY_GAIN
