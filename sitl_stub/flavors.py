@@ -24,6 +24,8 @@ to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 
 PX4_OFFBOARD_ACCEL_M_S2 = 8.0
 PX4_OFFBOARD_JERK_M_S3 = 15.0
 """PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
+PX4_SHIPPED_DESCENT_M_S = 1.5
+"""MPC_Z_VEL_MAX_DN and MPC_Z_V_AUTO_DN as the real PX4 ships them (read off its SITL)."""
 ARDUPILOT_JERK_M_S3 = 3.0
 """ArduCopter's guided velocity steps start jerk-limited (fitted: 8 % of a 5 m/s step after
 0.5 s, 90 % after 2.4 s)."""
@@ -387,7 +389,7 @@ class Px4(Flavor):
         ParamSpec("MPC_XY_VEL_MAX", 12.0, minimum=0.5, maximum=20.0),
         ParamSpec("MPC_XY_CRUISE", 5.0, minimum=0.5, maximum=20.0),
         ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.5, maximum=8.0),
-        ParamSpec("MPC_Z_VEL_MAX_DN", 2.0, minimum=0.5, maximum=4.0),
+        ParamSpec("MPC_Z_VEL_MAX_DN", PX4_SHIPPED_DESCENT_M_S, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_ACC_HOR", 3.0, minimum=0.5, maximum=15.0),
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
@@ -480,9 +482,12 @@ class Px4(Flavor):
 
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
         return {"MPC_XY_VEL_MAX": v.max_speed_m_s, "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
-                "MPC_Z_VEL_MAX_UP": v.max_climb_m_s, "MPC_Z_VEL_MAX_DN": v.max_descent_m_s,
+                "MPC_Z_VEL_MAX_UP": v.max_climb_m_s,
+                # PX4 ships 1.5 m/s and the agent never raises an autopilot's limit: a stub
+                # descending at the mission's 2 m/s flew env1 17 % quicker than the real one
+                "MPC_Z_VEL_MAX_DN": min(PX4_SHIPPED_DESCENT_M_S, v.max_descent_m_s),
                 "MPC_ACC_HOR": v.max_accel_m_s2,
-                "MPC_Z_V_AUTO_DN": min(1.5, v.max_descent_m_s),
+                "MPC_Z_V_AUTO_DN": min(PX4_SHIPPED_DESCENT_M_S, v.max_descent_m_s),
                 "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
