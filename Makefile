@@ -13,6 +13,7 @@ $(BIN)/gcs-planner: pyproject.toml
 	$(PY) -m venv $(VENV)
 	($(BIN)/pip install -qq uv && $(BIN)/uv pip install -q --python $(BIN)/python -e '.[test,bench]') \
 	  || $(BIN)/pip install -qq -e '.[test,bench]'
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python scripts/cache_bytecode.py
 	touch $@
 
 setup: $(BIN)/gcs-planner
