@@ -327,11 +327,14 @@ class FlightSequencer:
         self.plan = dataclasses.replace(plan, timed=timed)
         if not capped and abs(timed.duration_s - plan.timed.duration_s) < 0.05:
             return  # nothing a user would notice: the limit does not bind on this path
-        said = [f"{field} {value:g}" for field, value in capped.items()]
-        said += [f"timed with {field} {value:g}" for field, value in slower.items()]
-        self.say("the autopilot is set slower than the mission's vehicle ("
-                 + ", ".join(said) + f"): flying with its limits, the plan re-timed "
-                 f"{plan.timed.duration_s:.1f} -> {timed.duration_s:.1f} s")
+        said = []
+        if capped:
+            said.append("its limits: " + ", ".join(f"{k} {v:g}" for k, v in capped.items()))
+        if slower:
+            said.append("timed with room for the follower: "
+                        + ", ".join(f"{k} {v:g}" for k, v in slower.items()))
+        self.say(f"plan re-timed for the {backend.flavor} autopilot "
+                 f"{plan.timed.duration_s:.1f} -> {timed.duration_s:.1f} s ({'; '.join(said)})")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or
