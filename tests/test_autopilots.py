@@ -28,12 +28,18 @@ pytestmark = [pytest.mark.autopilots,
 AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
-SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {}
+_TAKE_OFF_DRIFT = ("env3 offboard on the real PX4: 0.53-0.70 m max cross-track in 4 flights, "
+                   "1.07 m in a fifth, at the traverse's first second: PX4 drifted 0.9 m "
+                   "sideways in the take-off climb and the follower starts from there")
+SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {
+    ("env3", "offboard", "pymavlink"): _TAKE_OFF_DRIFT,
+    ("env3", "offboard", "mavsdk"): _TAKE_OFF_DRIFT,
+}
 """Flights that miss issue 9's targets, or meet them by a hair: expected to fail until the flight
-is fixed; a pass is reported (XPASS), not hidden. Empty since 2026-12-20: with the follower
-boosting PX4's velocity error and PX4 offboard plans timed at 90 % of the top speed and
-1.5 m/s^2, the real PX4 flew env1 offboard at 0.67-0.69 m max cross-track, time 1.07-1.08
-(2 flights each backend; 1.00-1.24 m before), env3 offboard 0.53 / 0.60 m, 1.07 / 1.06."""
+is fixed; a pass is reported (XPASS), not hidden. Since 2026-12-20, with the follower boosting
+PX4's velocity error and PX4 offboard plans timed at 90 % of the top speed and 1.5 m/s^2, the
+real PX4 flew env1 offboard at 0.67-0.81 m max cross-track, time 1.07-1.08 (1.00-1.24 m
+before)."""
 
 
 @functools.cache
