@@ -136,7 +136,6 @@ class FlightSequencer:
         self.goal = np.asarray(self.mission.goal, dtype=np.float64)
         """The goal flown to (a `goto` replaces the mission's)."""
         self.recorder = Recorder()
-        self._velocity_gain = 0.0  # the follower's, for the autopilot flown (tuning)
         self.aborted = False
         self._paused = False
         self._replan: np.ndarray | None = None
@@ -425,9 +424,9 @@ class FlightSequencer:
 
     # --- offboard (the thesis's controller) ---------------------------------------------------
 
-    def _follower(self, plan: PlanResult) -> PathFollower:
+    def _follower(self, plan: PlanResult, flavor: str) -> PathFollower:
         settings = dataclasses.replace(follower_settings(self.mission),
-                                       velocity_gain=self._velocity_gain)
+                                       velocity_gain=offboard_velocity_gain(flavor))
         return PathFollower(plan.timed.points, plan.timed.speed_m_s, settings)
 
     async def _fly_offboard(self, backend: VehicleBackend, start: np.ndarray) -> None:
@@ -435,11 +434,11 @@ class FlightSequencer:
         state = backend.state
         self.status("takeoff")
         await backend.takeoff(float(start[2]), PHASE_S)
-        self._velocity_gain = offboard_velocity_gain(backend.flavor)
-        follower = self._follower(self.plan)
+        follower = self._follower(self.plan, backend.flavor)
         # Load the compiled kernels before the setpoint stream starts: at a high speedup the
         # first call's delay (0.2 s with an empty numba cache) would leave the stream stale.
-        self._follower(self.plan).update(state.time_s, self.plan.timed.points[0], state.yaw_rad)
+        self._follower(self.plan, backend.flavor).update(state.time_s, self.plan.timed.points[0],
+                                                         state.yaw_rad)
         try:
             await backend.start_offboard(PHASE_S)
             # From here (ArduPilot took off in GUIDED already: not from the climb).
@@ -467,7 +466,9 @@ class FlightSequencer:
                 command = follower.update(state.time_s, state.position, state.yaw_rad,
                                           np.asarray(state.velocity))
                 await backend.send_velocity(None if command.done else command)
-                self.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
+                if not command.done:
+                    self.recorder.note_command(command.east_m_s, command.north_m_s,
+                                               command.up_m_s)
                 self.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
                 if command.done:
                     break
@@ -613,7 +614,7 @@ class FlightSequencer:
         self._announce_plan()
         self.goal = goal
         self.segments.append(PlanSegment.of(len(self.recorder.t_s), self.plan, goal))
-        return self._follower(self.plan)
+        return self._follower(self.plan, backend.flavor)
 
     # --- mission mode -------------------------------------------------------------------------
 
