@@ -28,12 +28,13 @@ pytestmark = [pytest.mark.autopilots,
 AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
-_TAKE_OFF_DRIFT = ("env3 offboard on the real PX4: 0.53-0.70 m max cross-track in 4 flights, "
-                   "1.07 m in a fifth, at the traverse's first second: PX4 drifted 0.9 m "
-                   "sideways in the take-off climb and the follower starts from there")
+_ENV3_PX4 = ("env3 offboard on the real PX4: 0.53-0.93 m max cross-track in 5 flights; 1.07 m "
+             "in one at the traverse's first second (PX4 drifted 0.9 m sideways in the take-off "
+             "climb), 1.22 m in another over its last 5 s at 5 m altitude (the vehicle flew "
+             "against the setpoints)")
 SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {
-    ("env3", "offboard", "pymavlink"): _TAKE_OFF_DRIFT,
-    ("env3", "offboard", "mavsdk"): _TAKE_OFF_DRIFT,
+    ("env3", "offboard", "pymavlink"): _ENV3_PX4,
+    ("env3", "offboard", "mavsdk"): _ENV3_PX4,
 }
 """Flights that miss issue 9's targets, or meet them by a hair: expected to fail until the flight
 is fixed; a pass is reported (XPASS), not hidden. Since 2026-12-20, with the follower boosting
