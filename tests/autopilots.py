@@ -85,17 +85,24 @@ class AutopilotFlight:
 
 def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
                      timeout_s: float = 400.0,
-                     interrupt: tuple[signal.Signals, float] | None = None) -> AutopilotFlight:
+                     interrupt: tuple[signal.Signals, float] | None = None,
+                     pause: tuple[float, float] | None = None) -> AutopilotFlight:
     """`gcs-planner fly` on the real autopilot; the report goes to out_dir. interrupt (signal,
     wall seconds): send it that long after the flight starts following the path (offboard) or
-    flying the mission."""
+    flying the mission. pause (after, for: wall seconds): with a Mosquitto of its own in the
+    namespace, send an MQTT pause that long after the flight starts, and resume after the
+    second."""
     speedup = SPEEDUP[autopilot]
     console = out_dir / "autopilot.log"
     command = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
                f'--connect "$AUTOPILOT_URL" --speedup {speedup} --report {out_dir / "report"} '
                + " ".join(extra))
-    if interrupt is not None:  # this file, run inside the namespace, starts and signals it
+    # This file, run inside the namespace, starts `fly` and signals or pauses it.
+    if interrupt is not None:
         command = f"{sys.executable} {__file__} {int(interrupt[0])} {interrupt[1]} {command}"
+    elif pause is not None:
+        command = (f"{sys.executable} {__file__} pause {pause[0]} {pause[1]} {out_dir} "
+                   f"{command}")
     fly = f'{command}; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code'
     # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
@@ -120,20 +127,52 @@ FLYING = ("following the path", "flying the mission")
 """Progress lines of `fly` once the vehicle is on its way (offboard, mission)."""
 
 
+def _echo_until_flying(proc: subprocess.Popen[str]) -> bool:
+    """Echo `fly`'s output until it says it is on its way (False: it ended before)."""
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        sys.stdout.write(line)
+        if any(flying in line for flying in FLYING):
+            return True
+    return False
+
+
+def pause_fly(after_s: float, hold_s: float, workdir: Path, command: list[str]) -> int:
+    """Run `fly` mirrored to a Mosquitto of its own (the namespace reaches no other), publish
+    a pause after_s wall seconds after it starts flying and a resume hold_s later; return its
+    exit code (python autopilots.py pause AFTER HOLD DIR CMD...)."""
+    from mqtt_broker import Mosquitto  # beside this file (tests/)
+
+    from gcs_planner.mqtt.protocol import Topics
+
+    broker = Mosquitto(workdir)
+    broker.start()
+    topic = Topics.of("gcs", "uav1").command
+    proc = subprocess.Popen([*command, "--mqtt", broker.url], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        if _echo_until_flying(proc):
+            for wait_s, word in ((after_s, "pause"), (hold_s, "resume")):
+                time.sleep(wait_s)
+                subprocess.run(["mosquitto_pub", "-p", str(broker.port), "-q", "1", "-t", topic,
+                                "-m", json.dumps({"command": word})], check=True)
+                print(f"(sent {word})", flush=True)
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            sys.stdout.write(line)
+        return proc.wait()
+    finally:
+        broker.kill()
+
+
 def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
     """Run `fly`, echo its output, send it sig after_s wall seconds after it starts flying;
     return its exit code (used inside the autopilot's namespace: python autopilots.py SIG S
     CMD...)."""
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert proc.stdout is not None
-    sent_at = None
-    for line in proc.stdout:
-        sys.stdout.write(line)
-        if sent_at is None and any(flying in line for flying in FLYING):
-            sent_at = time.monotonic() + after_s
-            break
-    if sent_at is not None:
-        time.sleep(max(0.0, sent_at - time.monotonic()))
+    if _echo_until_flying(proc):
+        time.sleep(after_s)
         proc.send_signal(sig)
         print(f"(sent {signal.Signals(sig).name})", flush=True)
     for line in proc.stdout:
@@ -142,4 +181,7 @@ def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
 
 
 if __name__ == "__main__":
+    if sys.argv[1] == "pause":
+        sys.exit(pause_fly(float(sys.argv[2]), float(sys.argv[3]), Path(sys.argv[4]),
+                           sys.argv[5:]))
     sys.exit(interrupt_fly(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3:]))

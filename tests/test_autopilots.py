@@ -79,6 +79,53 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
     assert r["energy_wh"] is not None and r["energy_wh"] > 0, r
 
 
+def _still_stretch(csv_file: Path, first: int, last: int, speed_m_s: float = 0.3
+                   ) -> tuple[float, np.ndarray]:
+    """The longest run of flight.csv rows first..last-1 slower than speed_m_s: its vehicle
+    seconds and its positions."""
+    rows = np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
+    rows = rows[first:last]
+    slow = np.linalg.norm(rows[:, 4:7], axis=1) < speed_m_s
+    best, start = (0, 0), None
+    for i, still in enumerate([*slow, False]):
+        if still and start is None:
+            start = i
+        elif not still and start is not None:
+            best, start = max(best, (i - start, start)), None
+    n, at = best
+    run = rows[at:at + n]
+    return (float(run[-1, 0] - run[0, 0]) if n else 0.0), run[:, 1:4]
+
+
+@pytest.mark.parametrize("env, mode", [("env1", "offboard"), ("env2", "mission")])
+def test_an_mqtt_pause_holds_the_real_autopilot_and_resume_flies_on(
+        tmp_path: Path, env: str, mode: str) -> None:
+    """An operator's pause over MQTT mid-flight (a Mosquitto of its own in the autopilot's
+    namespace): the vehicle stops and holds (offboard: a position setpoint at its stopping
+    point; mission: the autopilot's own hold mode); resume flies on to the goal within the
+    targets."""
+    mission_path = MISSIONS / f"{env}.yaml"
+    f = fly_on_autopilot(mission_path, AUTOPILOT[env], tmp_path, "--mode", mode,
+                         pause=(4.0, 4.0))
+    assert f.returncode == 0, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
+    assert "(sent pause)" in f.output and "command: Pause()" in f.output, f.output[-2500:]
+    assert "command: Resume()" in f.output, f.output[-2500:]
+    r = f.report
+    assert r is not None and f.samples is not None and r["reached_goal"], f.output[-2500:]
+    assert r["collisions"] == 0
+    traverse = f.samples[: r["traverse_samples"]]
+    assert closest_approach_m(mission_path, traverse) >= \
+        load_mission(mission_path).vehicle.clearance_m, r
+    # The hold, away from the take-off and the landing (4 wall seconds: 16-20 of the
+    # vehicle's); the real PX4 crept 1.5-2 m back over its stopping point in 13 s.
+    still_s, held = _still_stretch(tmp_path / "report" / "flight.csv", 50,
+                                   r["traverse_samples"] - 50)
+    assert still_s >= 5.0, (still_s, r)
+    assert np.linalg.norm(held - held[0], axis=1).max() < 3.0, held[[0, -1]]
+    if mode == "offboard":
+        assert r["max_cross_track_m"] <= 1.0, r
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
                          ids=["SIGINT", "SIGTERM"])
 def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(

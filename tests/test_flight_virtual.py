@@ -27,6 +27,7 @@ from conftest import MISSIONS
 from gcs_planner.errors import FlightError
 from gcs_planner.flight import FlightOutcome, FlyOptions, fly
 from gcs_planner.flight.channel import LocalChannel
+from gcs_planner.flight.sequencer import START_SETTLE_M
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, Goto, Pause, Resume
@@ -129,6 +130,20 @@ def test_a_flight_on_virtual_time_is_deterministic() -> None:
     assert len(first.samples.t_s) > 1000
     np.testing.assert_array_equal(first.samples.t_s, second.samples.t_s)
     np.testing.assert_array_equal(first.samples.position, second.samples.position)
+
+
+def test_offboard_brings_a_vehicle_off_the_start_to_it_before_following() -> None:
+    """The real PX4 drifted 0.9 m sideways in a take-off climb; here the vehicle stands 1.5 m
+    from the start (within link.start_tolerance_m) and climbs there. Offboard holds at the
+    path's first point until the vehicle is on it, so the path is followed from its start."""
+    world, plan = world_and_plan("env3", "offboard")
+    start = np.asarray(world.mission.start, dtype=float)
+    outcome, _, _ = fly_virtual(world, plan,
+                                sitl_args=("--spawn", f"{start[0] + 1.5:g},{start[1]:g}"))
+    report = outcome.report
+    assert report.reached_goal and report.collisions == 0
+    assert np.linalg.norm(outcome.samples.position[0] - start) <= START_SETTLE_M + 0.05
+    assert report.max_cross_track_m < 0.5, report.max_cross_track_m
 
 
 def test_pause_holds_then_resume_reaches_the_goal() -> None:

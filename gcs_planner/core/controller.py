@@ -197,6 +197,7 @@ class PathFollower:
         self._last_command: VelocityCommand | None = None
         self._last_velocity = np.zeros(3)
         self._yaw_hold: float | None = None
+        self._held_until: float | None = None
         self._done = False
 
     @property
@@ -230,7 +231,7 @@ class PathFollower:
         closest = self._closest(position)
         rho = float(closest.distance_m[0])
         self._s_vehicle = float(closest.s_m[0])
-        slow = 1.0 / (1.0 + self.settings.k_rho * rho)
+        slow = self._resume_ramp(t_s) / (1.0 + self.settings.k_rho * rho)
         self._advance(dt * slow)
         s_ref = self.s_ref_m
 
@@ -261,6 +262,8 @@ class PathFollower:
         the next command starts from rest, not from the command before the hold."""
         if math.isfinite(t_s) and (self._last_t is None or t_s > self._last_t):
             self._last_t = t_s
+        if self._last_t is not None:
+            self._held_until = self._last_t
         self._last_velocity = np.zeros(3)
         if position is not None and bool(np.isfinite(position).all()):
             self._s_vehicle = float(self._closest(np.asarray(position, dtype=np.float64)).s_m[0])
@@ -268,6 +271,22 @@ class PathFollower:
             self._tau = max(self._tau, min(tau_vehicle, self.duration_s))
 
     # -- internals ---------------------------------------------------------------------
+
+    def _resume_ramp(self, t_s: float) -> float:
+        """After a hold, the share of the time law's speed the reference may move at: it
+        starts from rest and speeds up at max_accel_m_s2, as the vehicle can. At the time law's
+        own speed at once, the reference ran ahead of the vehicle accelerating from rest, and
+        the law pulled it across the bend between them (1.27 m cross-track on the real PX4
+        after a pause mid-flight, env1, 2026-12-24)."""
+        if self._held_until is None:
+            return 1.0
+        speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
+        reachable = self.limits.max_accel_m_s2 * max(t_s - self._held_until, 0.0)
+        if reachable >= speed:
+            self._held_until = None
+            return 1.0
+        return reachable / speed
+
 
     def _closest(self, position: np.ndarray) -> ClosestPoints:
         window = self.settings.search_window_m

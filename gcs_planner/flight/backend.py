@@ -165,6 +165,19 @@ class VehicleBackend(abc.ABC):
                                 float(yaw_enu_from_ned(self.state.yaw_rad)))
         return self.held_at
 
+    def hold_at(self, point: Sequence[float]) -> bool:
+        """Hold at `point` (map frame) rather than at the stopping point, until
+        `release_hold`: the map-frame offset from the latest position, added to the local
+        NED one (the two frames differ by their origins only). False without both."""
+        here = self.state.position
+        if self.local_ned is None or here is None:
+            return False
+        (north, east, down), _, _ = self.local_ned
+        dx, dy, dz = np.asarray(point, dtype=float) - np.asarray(here, dtype=float)
+        self.held_at = (float(north + dy), float(east + dx), float(down - dz),
+                        float(yaw_enu_from_ned(self.state.yaw_rad)))
+        return True
+
     def release_hold(self) -> None:
         """A real command came (or offboard starts anew): the next hold is a new point."""
         self.held_at = None

@@ -56,6 +56,12 @@ STALE_FLOOR_S = 0.05
 """Loop seconds: the shortest such wait however fast the vehicle's clock runs."""
 LINK_RETURN_S = 120.0
 """Vehicle time a lost link may take to come back before the flight is given up."""
+START_SETTLE_M = 0.3
+"""How near the path's first point (and how still: m/s) the vehicle is brought, holding there,
+before it follows the path: the real PX4 drifted 0.9 m sideways in a take-off climb (SIH SITL,
+env3, 2026-12-20), which a follower starting from there flies as cross-track error."""
+START_SETTLE_S = 15.0
+"""Vehicle time that hold may take; then the path is followed from where the vehicle is."""
 RESYNC_S = 1.0
 """Vehicle time of telemetry read after the link returns before deciding anything: mode and
 armed come with the first heartbeat, the landed state and mission progress at 2 Hz."""
@@ -441,6 +447,7 @@ class FlightSequencer:
                                                          state.yaw_rad)
         try:
             await backend.start_offboard(PHASE_S)
+            await self._settle_at(backend, self.plan.timed.points[0])
             # From here (ArduPilot took off in GUIDED already: not from the climb).
             self._record_from(backend, "offboard", float(start[2]))
             self.say(f"following the path in {state.mode}")
@@ -484,6 +491,29 @@ class FlightSequencer:
             await self._landed(backend, "landing", PHASE_S)
         finally:
             await backend.end_offboard()
+
+    async def _settle_at(self, backend: VehicleBackend, point: np.ndarray) -> None:
+        """Hold at `point` until the vehicle is within START_SETTLE_M of it and nearly still,
+        or START_SETTLE_S have passed (then say how far off it is)."""
+        state = backend.state
+        if not backend.hold_at(point):
+            return
+        await backend.send_velocity(None)
+
+        def off_m() -> float:
+            return float(np.linalg.norm(np.asarray(state.position) - point))
+
+        def settled() -> bool:
+            return (off_m() <= START_SETTLE_M
+                    and float(np.linalg.norm(state.velocity)) <= START_SETTLE_M)
+
+        until = state.time_s + START_SETTLE_S
+        await backend.wait_until(lambda: settled() or state.time_s >= until,
+                                 "the vehicle at the path's start", PHASE_S)
+        if not settled():
+            self._warn(f"the vehicle is {off_m():.2f} m from the path's start after "
+                       f"{START_SETTLE_S:g} s holding there: following from where it is")
+        backend.release_hold()
 
     async def _next_offboard_position(self, backend: VehicleBackend) -> LinkOutage | None:
         """Until a new position. Without one for STALE_POSITION_S the setpoint becomes a hold;
