@@ -241,6 +241,7 @@ def test_arm_gives_up_at_its_timeout_and_denial_is_final() -> None:
         ("px4", "hold", "AUTO.LOITER"),
         ("ardupilot", "guided", "GUIDED"),
         ("ardupilot", "mission", "AUTO"),
+        ("ardupilot", "hold", "BRAKE"),
         ("ardupilot", "offboard", "GUIDED"),
     ],
 )

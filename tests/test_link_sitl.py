@@ -220,7 +220,7 @@ def test_arm_take_off_hold_and_land(flavor: str) -> None:
         async with stub_link(flavor) as (sitl, conn, telemetry):
             await take_off(sitl, conn, telemetry, 10.0)
             assert sitl.position_enu[2] > 9.0
-            assert await set_mode(conn, "hold") == ("AUTO.LOITER" if flavor == "px4" else "LOITER")
+            assert await set_mode(conn, "hold") == ("AUTO.LOITER" if flavor == "px4" else "BRAKE")
             assert sitl.mode == telemetry.mode
             await land(conn)
             while telemetry.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND or telemetry.armed:
