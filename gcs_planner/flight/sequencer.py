@@ -338,8 +338,13 @@ class FlightSequencer:
         if slower:
             said.append("timed with room for the follower: "
                         + ", ".join(f"{k} {v:g}" for k, v in slower.items()))
-        self.say(f"plan re-timed for the {backend.flavor} autopilot "
-                 f"{plan.timed.duration_s:.1f} -> {timed.duration_s:.1f} s ({'; '.join(said)})")
+        before, after = f"{plan.timed.duration_s:.1f}", f"{timed.duration_s:.1f}"
+        if before == after:  # capped where the path never reaches the limit
+            self.say(f"flying within the {backend.flavor} autopilot's limits; the plan's "
+                     f"{after} s is unchanged ({'; '.join(said)})")
+        else:
+            self.say(f"plan re-timed for the {backend.flavor} autopilot {before} -> {after} s "
+                     f"({'; '.join(said)})")
 
     async def _plan_in_flight(self, start: np.ndarray, goal: np.ndarray) -> PlanResult:
         """Plan while a vehicle is connected: in a child process (see plan_in_process), or
