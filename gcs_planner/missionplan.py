@@ -82,18 +82,21 @@ def mission_items(
     acceptance_radius_m: float = ACCEPTANCE_RADIUS_M,
     min_speed_m_s: float = 0.5,
     home_amsl_m: float | None = None,
+    home_floor_m: float = 0.0,
 ) -> list[MissionItem]:
     """Mission items for a path (M, 3) in map metres whose first point is the takeoff point.
     home_amsl_m: the vehicle's home altitude above sea level, which PX4's GLOBAL_INT altitudes
-    are counted from (None: the mission's home.alt_m)."""
+    are counted from (None: the mission's home.alt_m, the map's ground); home_floor_m: the map
+    height home stands on (a roof), which ArduPilot's relative altitudes and home_amsl_m
+    count from."""
     wp = np.asarray(waypoints, dtype=np.float64)
     lat, lon, _ = map_to_global(wp, home)
     items: list[MissionItem] = []
     if flavor == ARDUPILOT:
-        frame, base_m = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0.0
+        frame, base_m = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -home_floor_m
     else:  # PX4: above sea level, fixed however PX4 corrects its home altitude in flight
         frame = mavlink.MAV_FRAME_GLOBAL_INT
-        base_m = home.alt_m if home_amsl_m is None else home_amsl_m
+        base_m = home.alt_m if home_amsl_m is None else home_amsl_m - home_floor_m
 
     def add(command: int, k: int, params: tuple[float, ...] = (),
             alt_m: float | None = None) -> None:
@@ -114,19 +117,21 @@ def mission_items(
                                      param3=-1.0))
             last_speed = speed
         add(mavlink.MAV_CMD_NAV_WAYPOINT, k, (0.0, acceptance_radius_m, 0.0, float("nan")))
-    add(mavlink.MAV_CMD_NAV_LAND, len(wp) - 1, (0.0, 0.0, 0.0, float("nan")), alt_m=0.0)
+    add(mavlink.MAV_CMD_NAV_LAND, len(wp) - 1, (0.0, 0.0, 0.0, float("nan")),
+        alt_m=home_floor_m)  # at home's height, as on the ground
     return items
 
 
 def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None,
-                       home_amsl_m: float | None = None) -> list[MissionItem]:
+                       home_amsl_m: float | None = None,
+                       home_floor_m: float = 0.0) -> list[MissionItem]:
     """The items `fly --mode mission` uploads for a verified plan (and `plan --qgc / --wpl`
     write, with the mission's home altitude): mission_items at the mission vehicle's vertical
     limits."""
     v = mission.vehicle
     return mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s,
-                         home_amsl_m=home_amsl_m)
+                         home_amsl_m=home_amsl_m, home_floor_m=home_floor_m)
 
 
 def mission_legs_note(plan: PlanResult, clearance_m: float) -> str:

@@ -97,16 +97,18 @@ def _still_stretch(csv_file: Path, first: int, last: int, speed_m_s: float = 0.3
     return (float(run[-1, 0] - run[0, 0]) if n else 0.0), run[:, 1:4]
 
 
-@pytest.mark.parametrize("env, mode", [("env1", "offboard"), ("env2", "mission")])
+@pytest.mark.parametrize("env, mode, backend", [("env1", "offboard", "pymavlink"),
+                                               ("env2", "mission", "pymavlink"),
+                                               ("env2", "mission", "mavsdk")])
 def test_an_mqtt_pause_holds_the_real_autopilot_and_resume_flies_on(
-        tmp_path: Path, env: str, mode: str) -> None:
+        tmp_path: Path, env: str, mode: str, backend: str) -> None:
     """An operator's pause over MQTT mid-flight (a Mosquitto of its own in the autopilot's
     namespace): the vehicle stops and holds (offboard: a position setpoint at its stopping
     point; mission: the autopilot's own hold mode); resume flies on to the goal within the
     targets."""
     mission_path = MISSIONS / f"{env}.yaml"
     f = fly_on_autopilot(mission_path, AUTOPILOT[env], tmp_path, "--mode", mode,
-                         pause=(4.0, 4.0))
+                         "--backend", backend, pause=(4.0, 4.0))
     assert f.returncode == 0, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
     assert "(sent pause)" in f.output and "command: Pause()" in f.output, f.output[-2500:]
     assert "command: Resume()" in f.output, f.output[-2500:]

@@ -146,6 +146,31 @@ def test_offboard_brings_a_vehicle_off_the_start_to_it_before_following() -> Non
     assert report.max_cross_track_m < 0.5, report.max_cross_track_m
 
 
+ROOFS = {"env3": (468.0, 324.0), "env2": (332.0, 156.0)}
+"""A flat roof of each map, 53 m up, clear to climb from."""
+
+
+@pytest.mark.parametrize("env", ["env3", "env2"])  # PX4: AMSL items; ArduPilot: relative ones
+def test_a_take_off_from_a_roof_flies_at_the_plans_heights(env: str, tmp_path: Path) -> None:
+    """The autopilot counts heights from home, here on a roof; the map from its ground. The
+    stub's true track (its --log) keeps to the heights the agent records and planned, not the
+    roof's height above them (it flew 53 m too high)."""
+    x, y = ROOFS[env]
+    mission = load_mission(MISSIONS / f"{env}.yaml")
+    roof = float(load_world(mission).height_map.height_at(np.array([[x, y]]))[0])
+    assert roof > 10.0
+    world = load_world(mission.with_overrides(start=[x, y, roof + 4.0], link={"mode": "mission"}))
+    log = tmp_path / "truth.csv"
+    outcome, lines, _ = fly_virtual(world, sitl_args=("--log", str(log), "--spawn", f"{x:g},{y:g}"))
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+    assert any(f"stands on matter {roof:.1f} m high" in line for line in lines), lines
+    truth = np.loadtxt(log, delimiter=",", skiprows=1, usecols=(1, 2, 3))
+    recorded = outcome.samples.position
+    assert abs(truth[:, 2].max() - recorded[:, 2].max()) < 1.0, (truth[:, 2].max(),
+                                                                  recorded[:, 2].max())
+    assert recorded[0, 2] >= roof + 3.0  # the traverse starts at the start, 4 m above the roof
+
+
 def test_pause_holds_then_resume_reaches_the_goal() -> None:
     """The hold is a position setpoint at the stopping point: the vehicle stops about one
     braking distance on (a zero velocity let PX4's velocity loop creep 2.7 m between 8 and

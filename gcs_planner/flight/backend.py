@@ -87,6 +87,10 @@ class VehicleState:
     battery_voltage_v: float | None = None
     home_amsl_m: float | None = None
     """Home's altitude above sea level as it was when the vehicle armed (set_home_altitude)."""
+    home_floor_m: float = 0.0
+    """Map height of the matter home stands on (a roof the vehicle takes off from; 0 on the
+    ground). The autopilot counts heights from home, the map from its ground: map z = height
+    above home + home_floor_m (a take-off from a 53 m roof flew 53 m above the plan)."""
     listeners: list[PositionListener] = field(default_factory=list)
     """Called on every new position (the recorder, telemetry publishing, the controller)."""
     _changed: asyncio.Event | None = None

@@ -113,7 +113,8 @@ class MavlinkBackend(VehicleBackend):
         # follows its in-flight home corrections (see VehicleState.set_home_altitude).
         home_amsl_m = self.state.home_amsl_m
         above_home = msg.relative_alt / 1000.0 if home_amsl_m is None else alt_amsl - home_amsl_m
-        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
+        p = global_to_map(np.float64(lat), np.float64(lon),
+                          np.float64(above_home + self.state.home_floor_m), self.home)
         attitude = self.telemetry.attitude
         if attitude is not None:
             self.state.yaw_rad = float(yaw_enu_from_ned(attitude.yaw_rad))
@@ -221,7 +222,8 @@ class MavlinkBackend(VehicleBackend):
             await set_mode(self.conn, "GUIDED")
         await self.leave_landing_mode(timeout_s)
         await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
-        await takeoff(self.conn, altitude_m, home_amsl_m=self.state.home_amsl_m)
+        await takeoff(self.conn, altitude_m - self.state.home_floor_m,
+                      home_amsl_m=self.state.home_amsl_m)
         await self.wait_altitude(altitude_m, timeout_s)
 
     async def upload_mission(self, items: list[MissionItem]) -> None:

@@ -275,7 +275,8 @@ class MavsdkBackend(VehicleBackend):
         # follows its in-flight home corrections (see VehicleState.set_home_altitude).
         home_amsl_m = self.state.home_amsl_m
         above_home = alt_rel if home_amsl_m is None else alt_amsl - home_amsl_m
-        p = global_to_map(np.float64(lat), np.float64(lon), np.float64(above_home), self.home)
+        p = global_to_map(np.float64(lat), np.float64(lon),
+                          np.float64(above_home + self.state.home_floor_m), self.home)
         self.state.new_position(t, p, v, (lat, lon, alt_amsl))
 
     def _on_local_position(self, local: Any) -> None:
@@ -477,12 +478,13 @@ class MavsdkBackend(VehicleBackend):
         """Action.takeoff climbs to the takeoff altitude (PX4: the MIS_TAKEOFF_ALT parameter, at
         most 80 m); above that, take off to what it allows, then climb straight up with
         Action.goto_location."""
-        first_m = altitude_m
+        first_m = altitude_m  # map heights; MAVSDK's are above home
+        floor_m = self.state.home_floor_m
         try:
-            await self.action.set_takeoff_altitude(altitude_m)
+            await self.action.set_takeoff_altitude(altitude_m - floor_m)
         except MavsdkError as exc:
             try:
-                first_m = float(await self.action.get_takeoff_altitude())
+                first_m = float(await self.action.get_takeoff_altitude()) + floor_m
             except MavsdkError:
                 raise FlightError(f"take-off altitude {altitude_m:g} m refused: "
                                   f"{_why(exc)}") from None
@@ -493,8 +495,8 @@ class MavsdkBackend(VehicleBackend):
                 raise FlightError(f"climb to {altitude_m:g} m: the vehicle reported no home")
             lat, lon, _ = self.state.lat_lon_alt
             try:
-                await self.action.goto_location(lat, lon, self.state.home_amsl_m + altitude_m,
-                                                math.nan)
+                await self.action.goto_location(
+                    lat, lon, self.state.home_amsl_m + altitude_m - floor_m, math.nan)
             except MavsdkError as exc:
                 raise FlightError(f"climb to {altitude_m:g} m refused: {_why(exc)}") from None
             await self.wait_altitude(altitude_m, timeout_s)

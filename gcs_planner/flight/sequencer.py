@@ -56,6 +56,9 @@ STALE_FLOOR_S = 0.05
 """Loop seconds: the shortest such wait however fast the vehicle's clock runs."""
 LINK_RETURN_S = 120.0
 """Vehicle time a lost link may take to come back before the flight is given up."""
+HOME_FLOOR_RADIUS_M = 2.0
+"""How far from where the vehicle says it stands its home's floor is looked for (its position's
+error)."""
 START_SETTLE_M = 0.3
 """How near the path's first point (and how still: m/s) the vehicle is brought, holding there,
 before it follows the path: the real PX4 drifted 0.9 m sideways in a take-off climb (SIH SITL,
@@ -241,6 +244,7 @@ class FlightSequencer:
             min(mission.controller.rate_hz, max(10.0, 400.0 / self.clock.speedup)))
         self.status("preflight")
         here = await backend.preflight(max(PREFLIGHT_S, mission.link.connect_timeout_s))
+        backend.state.home_floor_m = self._home_floor(here)
         start = self._start_point(here)
         if self.plan is None:
             self.status("plan")
@@ -252,7 +256,8 @@ class FlightSequencer:
         await backend.upload_fence(
             fence_items(hm.x_max, hm.y_max, mission.home,
                         fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2)),
-            fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M))
+            fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M
+                                  - backend.state.home_floor_m))  # a cap above home
         commands = asyncio.create_task(self._commands(backend))
         try:
             async with self._flight_parameters(backend):
@@ -352,6 +357,18 @@ class FlightSequencer:
         if self.clock.is_virtual():
             return plan_path(self.world, start, goal, seed=self.options.seed)
         return await plan_in_process(self.world, start, goal, self.options.seed)
+
+    def _home_floor(self, here: np.ndarray) -> float:
+        """The map height the vehicle stands on (home, where it arms): the lowest matter within
+        HOME_FLOOR_RADIUS_M, so that near a roof's edge it is the ground below, and a wrong
+        roof can only raise the flight, never lower it."""
+        ring = here[:2] + HOME_FLOOR_RADIUS_M * np.array(
+            [[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [.7, .7], [-.7, .7], [.7, -.7], [-.7, -.7]])
+        floor = max(float(self.world.height_map.height_at(ring).min()), 0.0)
+        if floor > 0.05:
+            self.say(f"the vehicle stands on matter {floor:.1f} m high (a roof in the map): "
+                     "its heights above home count from there")
+        return floor
 
     def _start_point(self, here: np.ndarray) -> np.ndarray:
         """The path's first point, checked against where the vehicle is."""
@@ -657,7 +674,7 @@ class FlightSequencer:
         assert self.plan is not None
         state = backend.state
         items = plan_mission_items(self.plan, self.mission, backend.flavor,
-                                   backend.state.home_amsl_m)
+                                   backend.state.home_amsl_m, backend.state.home_floor_m)
         self.status("upload")
         await backend.upload_mission(items)
         self.say(f"mission uploaded and verified: {len(items)} items")
