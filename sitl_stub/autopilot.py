@@ -150,6 +150,8 @@ class Autopilot:
         if not self.core.armed:
             return MOTORS_OFF
         behaviour, g = self.core.behaviour, self.guidance
+        if self.core.mode in self.core.flavor.sticks_low_modes:
+            return Command(velocity_enu=(0.0, 0.0, -self.core.flavor.sticks_low_descent_m_s))
         if behaviour == MISSION:
             return self.mission.command()
         if behaviour == OFFBOARD:

@@ -217,6 +217,10 @@ class Flavor(ABC):
     """None: MAV_CMD_NAV_TAKEOFF climbs within the offboard (GUIDED) mode, armed and on the
     ground, until a setpoint comes."""
     pause_mode: ClassVar[str]  # where MAV_CMD_DO_PAUSE_CONTINUE 0 goes
+    sticks_low_modes: ClassVar[frozenset[str]] = frozenset()
+    """Modes that fly the pilot's sticks; with no RC the throttle stick reads low, and the
+    vehicle descends at sticks_low_descent_m_s until it lands."""
+    sticks_low_descent_m_s: ClassVar[float] = 2.5
     reposition_mode: ClassVar[str]  # where DO_REPOSITION flies (entered with CHANGE_MODE)
     not_armable_modes: ClassVar[frozenset[str]]
     params: ClassVar[tuple[ParamSpec, ...]]
@@ -570,8 +574,11 @@ class ArduPilot(Flavor):
         "BRAKE": (17, HOLD),
     }
     boot_mode = "STABILIZE"
-    hold_mode = "LOITER"
+    hold_mode = "BRAKE"  # not LOITER: see sticks_low_modes
     pause_mode = "BRAKE"
+    # The real Copter SITL (no RC) descended at 2.5 m/s (PILOT_SPEED_DN 0: PILOT_SPEED_UP
+    # 250 cm/s) in LOITER and landed, 2026-12-24.
+    sticks_low_modes = frozenset({"LOITER", "POSHOLD", "ALT_HOLD"})
     offboard_mode = reposition_mode = "GUIDED"
     mission_mode = "AUTO"
     rtl_mode = "RTL"

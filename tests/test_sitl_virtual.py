@@ -184,6 +184,30 @@ def test_px4_statustext_reaches_a_ground_station_beating_in_wall_time() -> None:
     run_virtual(scenario())
 
 
+@pytest.mark.parametrize("mode, descends", [(5, True), (17, False)], ids=["LOITER", "BRAKE"])
+def test_ardupilot_with_no_rc_descends_in_loiter_and_holds_in_brake(mode: int,
+                                                                    descends: bool) -> None:
+    """LOITER flies the pilot's sticks, and with no RC the throttle reads low: the real Copter
+    SITL descended at 2.5 m/s and landed (2026-12-24). BRAKE holds with no pilot input."""
+
+    async def scenario() -> None:
+        async with stub_and_gcs("ardupilot") as (sitl, gcs):
+            await airborne(sitl, gcs, 20.0)
+            assert await gcs.set_mode((M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)) == 0
+            t0, z0 = sitl.sim_time_s, sitl.position_enu[2]
+            await asyncio.sleep(4.0 / sitl.config.speedup)
+            dz = sitl.position_enu[2] - z0
+            rate = -dz / (sitl.sim_time_s - t0)
+            if descends:
+                assert rate > 1.4, rate  # at the descent limit the stub's vehicle allows
+                while not sitl.autopilot.state.on_ground:
+                    await asyncio.sleep(0.1)
+            else:
+                assert abs(dz) < 0.3, dz
+
+    run_virtual(scenario())
+
+
 # -- PX4 on the ground ------------------------------------------------------------------------
 def test_px4_disarms_11_s_after_arming_without_take_off() -> None:
     """COM_DISARM_PRFLT 10 s plus its land detector's second (real PX4 SITL: 11.0 s)."""
