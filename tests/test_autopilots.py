@@ -28,19 +28,14 @@ pytestmark = [pytest.mark.autopilots,
 AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 FLIGHTS = [(env, mode, "pymavlink") for env in AUTOPILOT for mode in ("offboard", "mission")]
 FLIGHTS += [("env3", "offboard", "mavsdk"), ("env2", "mission", "mavsdk")]
-_ENV3_PX4 = ("env3 offboard on the real PX4: 0.53-0.93 m max cross-track in 5 flights; 1.07 m "
-             "in one at the traverse's first second (PX4 drifted 0.9 m sideways in the take-off "
-             "climb), 1.22 m in another over its last 5 s at 5 m altitude (the vehicle flew "
-             "against the setpoints)")
-SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {
-    ("env3", "offboard", "pymavlink"): _ENV3_PX4,
-    ("env3", "offboard", "mavsdk"): _ENV3_PX4,
-}
+SHORT_OF_TARGETS: dict[tuple[str, str, str], str] = {}
 """Flights that miss issue 9's targets, or meet them by a hair: expected to fail until the flight
 is fixed; a pass is reported (XPASS), not hidden. Since 2026-12-20, with the follower boosting
 PX4's velocity error and PX4 offboard plans timed at 90 % of the top speed and 1.5 m/s^2, the
 real PX4 flew env1 offboard at 0.67-0.81 m max cross-track, time 1.07-1.08 (1.00-1.24 m
-before)."""
+before). Since 2026-12-24, holding at the path's first point before following (PX4 had
+drifted 0.9 m in a take-off climb), env3 offboard flew 0.44-0.84 m, time 1.06-1.09, in 17
+flights (both backends; 0.53-1.22 m before)."""
 
 
 @functools.cache
@@ -79,11 +74,11 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
     assert r["energy_wh"] is not None and r["energy_wh"] > 0, r
 
 
-def _still_stretch(csv_file: Path, first: int, last: int, speed_m_s: float = 0.3
-                   ) -> tuple[float, np.ndarray]:
-    """The longest run of flight.csv rows first..last-1 slower than speed_m_s: its vehicle
-    seconds and its positions."""
-    rows = np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
+def _hold_and_after(csv_file: Path, first: int, last: int, after_s: float = 15.0,
+                    speed_m_s: float = 0.6) -> tuple[float, np.ndarray, float]:
+    """In flight.csv rows first..last-1: the longest run slower than speed_m_s (its vehicle
+    seconds and positions), and the largest cross-track in the after_s that follow it."""
+    rows = np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(*range(7), 9), ndmin=2)
     rows = rows[first:last]
     slow = np.linalg.norm(rows[:, 4:7], axis=1) < speed_m_s
     best, start = (0, 0), None
@@ -93,8 +88,11 @@ def _still_stretch(csv_file: Path, first: int, last: int, speed_m_s: float = 0.3
         elif not still and start is not None:
             best, start = max(best, (i - start, start)), None
     n, at = best
+    if n == 0:
+        return 0.0, rows[:0, 1:4], float("nan")
     run = rows[at:at + n]
-    return (float(run[-1, 0] - run[0, 0]) if n else 0.0), run[:, 1:4]
+    after = rows[(rows[:, 0] > run[-1, 0]) & (rows[:, 0] <= run[-1, 0] + after_s)]
+    return float(run[-1, 0] - run[0, 0]), run[:, 1:4], float(after[:, 7].max(initial=0.0))
 
 
 @pytest.mark.parametrize("env, mode, backend", [("env1", "offboard", "pymavlink"),
@@ -119,13 +117,14 @@ def test_an_mqtt_pause_holds_the_real_autopilot_and_resume_flies_on(
     assert closest_approach_m(mission_path, traverse) >= \
         load_mission(mission_path).vehicle.clearance_m, r
     # The hold, away from the take-off and the landing (4 wall seconds: 16-20 of the
-    # vehicle's); the real PX4 crept 1.5-2 m back over its stopping point in 13 s.
-    still_s, held = _still_stretch(tmp_path / "report" / "flight.csv", 50,
-                                   r["traverse_samples"] - 50)
-    assert still_s >= 5.0, (still_s, r)
+    # vehicle's): the real PX4 overshot its stopping point and crept 1-2 m back at up to
+    # 0.45 m/s over 14 s.
+    held_s, held, after_m = _hold_and_after(tmp_path / "report" / "flight.csv", 50,
+                                            r["traverse_samples"] - 50)
+    assert held_s >= 8.0, (held_s, r)
     assert np.linalg.norm(held - held[0], axis=1).max() < 3.0, held[[0, -1]]
-    if mode == "offboard":
-        assert r["max_cross_track_m"] <= 1.0, r
+    if mode == "offboard":  # resumed from rest (1.27 m when the reference did not ramp up)
+        assert after_m <= 1.0, (after_m, r)
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
