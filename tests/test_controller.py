@@ -366,6 +366,43 @@ def test_after_a_hold_the_reference_speeds_up_from_rest_at_the_vehicles_accelera
     assert follower.s_ref_m - s1 == pytest.approx(10.0, abs=0.2)
 
 
+def test_a_brake_stops_the_vehicle_on_the_path_through_a_bend() -> None:
+    """Braked as it enters a 90 degree arc at cruise, the vehicle comes to rest on the path
+    (its straight-ahead stopping point lies metres off it), about a braking distance on."""
+    arc = [[60 + 15 * math.sin(a), 15 - 15 * math.cos(a), 10] for a in np.linspace(0, 1.57, 40)]
+    points = resample_polyline(np.array([[0, 0, 10], *arc, [75, 60, 10]], dtype=float), 0.5)
+    s_m = arc_length(points)  # 6 m/s: 2.4 m/s^2 across the arc; speeding up and braking at 2
+    speed = np.minimum(6.0, np.sqrt(4.0 * np.minimum(s_m, s_m[-1] - s_m)))
+    follower = PathFollower(points, speed, SETTINGS)
+    state = stub.VehicleState(position_enu=points[0].copy(), on_ground=False)
+    t, setpoint, braked_at = 0.0, None, None
+    flown = []
+    while t < 60.0:
+        if round(t / 0.02, 6) % 1 == 0 or setpoint is None:  # 50 Hz of positions
+            command = follower.update(t, state.position_enu, state.yaw_rad,
+                                      state.velocity_enu)
+            setpoint = _stub_command(command, "local", state.yaw_rad)
+            if braked_at is None and follower.s_ref_m >= 60.0:
+                follower.brake(t)
+                braked_at = state.position_enu.copy(), state.velocity_enu.copy()
+            if braked_at is not None:
+                flown.append(state.position_enu.copy())
+                if follower.stopped and np.linalg.norm(state.velocity_enu) < 0.05:
+                    break
+        state = stub.step(state, setpoint, 0.01, VEHICLE_PARAMS, None, ground_z=-math.inf)
+        t = round(t + 0.01, 6)
+    assert braked_at is not None and follower.stopped
+    where, velocity = braked_at
+    v = float(np.linalg.norm(velocity))
+    assert v > 5.5
+    off_path = closest_point_on_polyline(points, np.array(flown)).distance_m
+    assert off_path.max() < 0.3, off_path.max()
+    straight = where + velocity * v / (2 * LIMITS.max_accel_m_s2)
+    assert closest_point_on_polyline(points, straight[None]).distance_m[0] > 0.8
+    # ... and never reversed along the path once stopped
+    assert follower.s_ref_m < 60.0 + v * v / (2 * LIMITS.max_accel_m_s2) + 2.0
+
+
 def test_repeated_out_of_order_and_invalid_updates() -> None:
     points, speed = _line()
     follower = PathFollower(points, speed, SETTINGS)

@@ -172,9 +172,11 @@ def test_a_take_off_from_a_roof_flies_at_the_plans_heights(env: str, tmp_path: P
 
 
 def test_pause_holds_then_resume_reaches_the_goal() -> None:
-    """The hold is a position setpoint at the stopping point: the vehicle stops about one
-    braking distance on (a zero velocity let PX4's velocity loop creep 2.7 m between 8 and
-    12 s; a hold where the pause began would pull it back) and stays there."""
+    """A pause brakes along the path (a hold straight ahead of a vehicle on a bend left the
+    path: 1.36 m on the real PX4), then holds with a position setpoint where it stopped, about
+    one braking distance and the vehicle's lag on (a zero velocity let PX4's velocity loop
+    creep 2.7 m between 8 and 12 s; a hold where the pause began would pull it back), and
+    stays there."""
     world, plan = world_and_plan("env3", "offboard")
     held: list[np.ndarray] = []
     paused_at: list[tuple[np.ndarray, float]] = []
@@ -196,8 +198,10 @@ def test_pause_holds_then_resume_reaches_the_goal() -> None:
     assert np.linalg.norm(held[1] - held[0]) < 0.5, held  # it held still
     start, speed = paused_at[0]
     braking_m = speed**2 / (2 * world.mission.vehicle.max_accel_m_s2)
-    assert speed > 3.0 and abs(np.linalg.norm(held[0] - start) - braking_m) < 2.0, \
-        (speed, braking_m, held[0] - start)
+    lag_m = 0.5 * speed  # the autopilot's velocity lag, and the pause's own latency
+    assert speed > 3.0 and braking_m - 1.0 < np.linalg.norm(held[0] - start) < \
+        braking_m + lag_m, (speed, braking_m, held[0] - start)
+    assert outcome.report.max_cross_track_m < 0.5  # on the path while it stopped
     assert outcome.report.traverse_time_s > plan.timed.duration_s + 10.0
 
 

@@ -198,6 +198,8 @@ class PathFollower:
         self._last_velocity = np.zeros(3)
         self._yaw_hold: float | None = None
         self._held_until: float | None = None
+        self._brake: tuple[float, float] | None = None  # (vehicle time, reference speed)
+        self._share = 1.0  # of the time law's speed the reference last moved at
         self._done = False
 
     @property
@@ -231,7 +233,8 @@ class PathFollower:
         closest = self._closest(position)
         rho = float(closest.distance_m[0])
         self._s_vehicle = float(closest.s_m[0])
-        slow = self._resume_ramp(t_s) / (1.0 + self.settings.k_rho * rho)
+        self._share = self._speed_share(t_s)
+        slow = self._share / (1.0 + self.settings.k_rho * rho)
         self._advance(dt * slow)
         s_ref = self.s_ref_m
 
@@ -264,28 +267,59 @@ class PathFollower:
             self._last_t = t_s
         if self._last_t is not None:
             self._held_until = self._last_t
+        self._brake = None
         self._last_velocity = np.zeros(3)
         if position is not None and bool(np.isfinite(position).all()):
             self._s_vehicle = float(self._closest(np.asarray(position, dtype=np.float64)).s_m[0])
             tau_vehicle = float(np.interp(self._s_vehicle, self.s_m, self.t_law_s))
             self._tau = max(self._tau, min(tau_vehicle, self.duration_s))
 
+    def brake(self, t_s: float) -> None:
+        """Stop on the path: from vehicle time `t_s` the reference slows from its speed to rest
+        at max_accel_m_s2 and the vehicle is led to a stop along the verified path (a hold at
+        the stopping point straight ahead would leave it on a bend: 1.36 m off on the real
+        PX4, env1). `stopped` says when the reference is at rest; `release` or `hold` end it."""
+        if self._brake is None:
+            speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
+            self._brake = (t_s, speed * self._share)
+
+    @property
+    def stopped(self) -> bool:
+        """Braking, and the reference at rest."""
+        return self._brake is not None and self._brake_speed(self._last_t) <= 0.0
+
+    def release(self, t_s: float) -> None:
+        """End a brake: the reference speeds up again from the speed it had slowed to."""
+        if self._brake is not None:
+            self._held_until = t_s - self._brake_speed(t_s) / self.limits.max_accel_m_s2
+            self._brake = None
+
     # -- internals ---------------------------------------------------------------------
 
-    def _resume_ramp(self, t_s: float) -> float:
-        """After a hold, the share of the time law's speed the reference may move at: it
-        starts from rest and speeds up at max_accel_m_s2, as the vehicle can. At the time law's
-        own speed at once, the reference ran ahead of the vehicle accelerating from rest, and
-        the law pulled it across the bend between them (1.27 m cross-track on the real PX4
-        after a pause mid-flight, env1, 2026-12-24)."""
-        if self._held_until is None:
-            return 1.0
+    def _brake_speed(self, t_s: float | None) -> float:
+        assert self._brake is not None
+        t0, speed = self._brake
+        elapsed = 0.0 if t_s is None else max(t_s - t0, 0.0)
+        return max(speed - self.limits.max_accel_m_s2 * elapsed, 0.0)
+
+    def _speed_share(self, t_s: float) -> float:
+        """The share of the time law's speed the reference may move at. After a hold it starts
+        from rest and speeds up at max_accel_m_s2, as the vehicle can: at the time law's own
+        speed at once, the reference ran ahead of the vehicle accelerating from rest, and the
+        law pulled it across the bend between them (1.27 m cross-track on the real PX4 after a
+        pause mid-flight, env1, 2026-12-24). Braking, it slows to rest the same way."""
         speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
-        reachable = self.limits.max_accel_m_s2 * max(t_s - self._held_until, 0.0)
-        if reachable >= speed:
-            self._held_until = None
-            return 1.0
-        return reachable / speed
+        share = 1.0
+        if self._held_until is not None:
+            reachable = self.limits.max_accel_m_s2 * max(t_s - self._held_until, 0.0)
+            if reachable >= speed:
+                self._held_until = None
+            else:
+                share = reachable / speed
+        if self._brake is not None:
+            allowed = self._brake_speed(t_s)
+            share = min(share, allowed / speed) if speed > 0.0 else 0.0
+        return share
 
 
     def _closest(self, position: np.ndarray) -> ClosestPoints:

@@ -474,6 +474,7 @@ class FlightSequencer:
             self._record_from(backend, "offboard", float(start[2]))
             self.say(f"following the path in {state.mode}")
             deadline = self._flight_deadline()
+            holding = False  # paused, stopped on the path, and held there
             while not self.aborted:
                 outage = await self._next_offboard_position(backend)
                 if outage is not None:
@@ -487,10 +488,17 @@ class FlightSequencer:
                                       "failsafe or pilot override")
                 if self._replan is not None:
                     follower = await self._replan_offboard(backend)
-                if self._paused:
-                    await backend.send_velocity(None)
-                    follower.hold(state.time_s, state.position)
-                    continue
+                if self._paused:  # brake along the path, then hold where it stopped
+                    follower.brake(state.time_s)
+                    holding = holding or (follower.stopped and float(
+                        np.linalg.norm(state.velocity)) <= START_SETTLE_M)
+                    if holding:
+                        await backend.send_velocity(None)
+                        follower.hold(state.time_s, state.position)
+                        continue
+                else:
+                    holding = False
+                    follower.release(state.time_s)
                 assert state.position is not None
                 command = follower.update(state.time_s, state.position, state.yaw_rad,
                                           np.asarray(state.velocity))
