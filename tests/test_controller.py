@@ -340,24 +340,28 @@ def test_a_hold_neither_advances_the_reference_nor_resumes_from_the_old_command(
     assert follower.s_ref_m >= s_ref + 1.0
 
 
-def test_after_a_hold_the_reference_speeds_up_from_rest_at_the_vehicles_acceleration() -> None:
-    """Not at the time law's cruise speed at once: the reference would run ahead of a vehicle
-    starting from rest, and the law pull it across any bend between them."""
-    points, speed = _line(400.0, 5.0)
+def test_after_a_hold_the_reference_speeds_up_from_rest_as_the_time_law_does() -> None:
+    """Not at the time law's cruise speed at once, nor at the vehicle's acceleration where the
+    plan was timed gentler: the reference would run ahead of a vehicle starting from rest, and
+    the law pull it across any bend between them."""
+    points, _ = _line(400.0, 5.0)
+    a = 1.0  # the plan's own acceleration, below the vehicle's
+    assert LIMITS.max_accel_m_s2 > 2 * a
+    s_m = arc_length(points)
+    speed = np.minimum(5.0, np.sqrt(2 * a * np.minimum(s_m, s_m[-1] - s_m)))
     follower = PathFollower(points, speed, SETTINGS)
     t = 0.0
-    for _ in range(500):  # 10 s: at cruise
+    for _ in range(1000):  # 20 s: at cruise
         follower.update(t, [follower.s_ref_m, 0.0, 10.0], 0.0)
         t += 0.02
     follower.hold(t + 5.0, np.array([follower.s_ref_m, 0.0, 10.0]))
     t0, s0 = t + 5.0, follower.s_ref_m
-    a = LIMITS.max_accel_m_s2
     ramp_s = 5.0 / a
     t = t0
     while t < t0 + ramp_s + 2.0:
         t += 0.02
         follower.update(t, [follower.s_ref_m, 0.0, 10.0], 0.0)
-        assert follower.s_ref_m - s0 <= 0.5 * a * (t - t0) ** 2 + 0.05, t - t0
+        assert follower.s_ref_m - s0 <= 0.5 * a * (t - t0) ** 2 + 0.15, t - t0
     # Then at cruise again: 2 s at 5 m/s after the ramp.
     s1 = follower.s_ref_m
     for _ in range(100):

@@ -199,6 +199,12 @@ class PathFollower:
         self._yaw_hold: float | None = None
         self._held_until: float | None = None
         self._brake: tuple[float, float] | None = None  # (vehicle time, reference speed)
+        # How fast the time law itself speeds up (the plan's timing acceleration: 1.5 m/s^2
+        # on PX4 in offboard, below the vehicle's limit): a resumed reference speeds up so.
+        speed_up = np.diff(self.speed_m_s**2) / (2.0 * np.maximum(np.diff(self.s_m), 1e-9))
+        plan_accel = float(speed_up.max(initial=0.0))
+        self._resume_accel = (min(plan_accel, self.limits.max_accel_m_s2) if plan_accel > 0.0
+                              else self.limits.max_accel_m_s2)
         self._share = 1.0  # of the time law's speed the reference last moved at
         self._done = False
 
@@ -291,7 +297,7 @@ class PathFollower:
     def release(self, t_s: float) -> None:
         """End a brake: the reference speeds up again from the speed it had slowed to."""
         if self._brake is not None:
-            self._held_until = t_s - self._brake_speed(t_s) / self.limits.max_accel_m_s2
+            self._held_until = t_s - self._brake_speed(t_s) / self._resume_accel
             self._brake = None
 
     # -- internals ---------------------------------------------------------------------
@@ -304,14 +310,15 @@ class PathFollower:
 
     def _speed_share(self, t_s: float) -> float:
         """The share of the time law's speed the reference may move at. After a hold it starts
-        from rest and speeds up at max_accel_m_s2, as the vehicle can: at the time law's own
-        speed at once, the reference ran ahead of the vehicle accelerating from rest, and the
-        law pulled it across the bend between them (1.27 m cross-track on the real PX4 after a
-        pause mid-flight, env1, 2026-12-24). Braking, it slows to rest the same way."""
+        from rest and speeds up as the time law does, as the vehicle can: at the time law's
+        own speed at once, the reference ran ahead of the vehicle accelerating from rest, and
+        the law pulled it across the bend between them (1.27 m cross-track on the real PX4
+        after a pause mid-flight, env1, 2026-12-24; 1.17 m ramping at the vehicle's 3 m/s^2
+        where the plan was timed at 1.5). Braking, it slows to rest at max_accel_m_s2."""
         speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
         share = 1.0
         if self._held_until is not None:
-            reachable = self.limits.max_accel_m_s2 * max(t_s - self._held_until, 0.0)
+            reachable = self._resume_accel * max(t_s - self._held_until, 0.0)
             if reachable >= speed:
                 self._held_until = None
             else:
