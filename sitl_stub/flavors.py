@@ -26,6 +26,11 @@ PX4_OFFBOARD_JERK_M_S3 = 15.0
 """PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
 PX4_SHIPPED_DESCENT_M_S = 1.5
 """MPC_Z_VEL_MAX_DN and MPC_Z_V_AUTO_DN as the real PX4 ships them (read off its SITL)."""
+ARDUPILOT_SHIPPED_SPEEDS_M_S = (10.0, 2.5, 1.5)
+"""WPNAV_SPEED, WPNAV_SPEED_UP, WPNAV_SPEED_DN as its Copter SITL ships them (read off it)."""
+ARDUPILOT_CORNER_RADIUS_M = 4.0
+"""The arc ArduPilot's missions sweep their corners on (the real one passed 1.6-1.7 m inside
+90 degree corners, 0.41 of the arc's radius, at 2.9-3.0 m/s, WPNAV_ACCEL 2.5 m/s^2)."""
 ARDUPILOT_JERK_M_S3 = 3.0
 """ArduCopter's guided velocity steps start jerk-limited (fitted: 8 % of a 5 m/s step after
 0.5 s, 90 % after 2.4 s)."""
@@ -252,10 +257,9 @@ class Flavor(ABC):
     legs_through_velocity_loop: ClassVar[bool]
     """Mission legs meet the offboard velocity loop too (PX4: its trajectory waits for a
     vehicle that lags, MPC_XY_ERR_MAX; the real one cruised at 4.1-4.4 m/s where 5 were set)."""
-    corner_speed_share: ClassVar[float]
-    """Share of the cruise speed a mission keeps through a 90 degree corner (0: it stops
-    there; measured on the real SITL with a 40 m square at 5 m/s: PX4 stops at each corner,
-    0.1-0.7 m from it, ArduPilot sweeps past 1.7 m inside it)."""
+    sweeps_corners: ClassVar[bool]
+    """Leaves the legs for an arc before a corner (ArduPilot, 1.6-1.7 m inside a 90 degree
+    one); False: it turns once within the acceptance radius (PX4)."""
     faces_travel_without_yaw: ClassVar[bool]  # setpoints that ignore yaw turn it to travel
     manual_refused_when_armed: ClassVar[bool]  # no RC: position control modes refused
     statustext_window_s: ClassVar[float | None]
@@ -314,6 +318,22 @@ class Flavor(ABC):
     @abstractmethod
     def cruise_m_s(self, p: ParamStore) -> float:
         """Horizontal speed of missions and goto legs."""
+
+    @abstractmethod
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        """Jerk limit of the speed along a mission leg (its S-curve)."""
+
+    @abstractmethod
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """Speed a mission keeps through a waypoint where the track turns by turn_rad."""
+
+    @abstractmethod
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """The speed to aim at along a leg `distance` metres before a point to pass at
+        end_speed, flying at `speed` with `accel_now` along it (jerk- and accel-limited
+        braking as the autopilot plans it; inf: no need to brake yet)."""
 
     def default_takeoff_alt_m(self, p: ParamStore) -> float:
         """Climb of a takeoff mode entered without an altitude, and of a mission's own climb."""
@@ -392,6 +412,7 @@ class Px4(Flavor):
         ParamSpec("MPC_Z_VEL_MAX_DN", PX4_SHIPPED_DESCENT_M_S, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_ACC_HOR", 3.0, minimum=0.5, maximum=15.0),
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
+        ParamSpec("MPC_XY_TRAJ_P", 0.5, minimum=0.1, maximum=1.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
         ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
         ParamSpec("MPC_Z_V_AUTO_DN", 1.5, minimum=0.5, maximum=4.0),
@@ -439,7 +460,7 @@ class Px4(Flavor):
     setpoints_in_any_mode = True
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = False
-    corner_speed_share = 0.0
+    sweeps_corners = False
     legs_through_velocity_loop = True
     manual_refused_when_armed = True
     statustext_window_s = 2.5
@@ -505,6 +526,26 @@ class Px4(Flavor):
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["MPC_XY_CRUISE"]
+
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        return p["MPC_JERK_AUTO"]
+
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """TrajMath computeMaxSpeedInWaypoint: a turn within NAV_ACC_RAD at MPC_XY_TRAJ_P of
+        the acceleration (alpha, the angle between the legs, is pi - turn)."""
+        alpha = min(max(math.pi - turn_rad, 0.0), math.pi - 1e-6)
+        turn = math.sqrt(p["MPC_XY_TRAJ_P"] * accel * p["NAV_ACC_RAD"] * math.tan(alpha / 2))
+        return min(turn, cruise)
+
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """TrajMath computeMaxSpeedFromDistance, which its trajectory follows: constant
+        deceleration after a conservative jerk-limited ramp (the real one braked at about
+        1.2 m/s^2 into a corner, MPC_ACC_HOR 3)."""
+        b = 4.0 * accel * accel / p["MPC_JERK_AUTO"]
+        c = -2.0 * accel * max(distance, 0.0) - end_speed * end_speed
+        return max(0.5 * (-b + math.sqrt(b * b - 4.0 * c)), end_speed)
 
     def default_takeoff_alt_m(self, p: ParamStore) -> float:
         return p["MIS_TAKEOFF_ALT"]
@@ -579,11 +620,12 @@ class ArduPilot(Flavor):
     takeoff_mode = None
     not_armable_modes = frozenset({"AUTO", "RTL", "LAND"})
     params = (
-        ParamSpec("WPNAV_SPEED", 500.0, minimum=20.0, maximum=2000.0),
+        ParamSpec("WPNAV_SPEED", 1000.0, minimum=20.0, maximum=2000.0),
         ParamSpec("WPNAV_SPEED_UP", 250.0, minimum=10.0, maximum=1000.0),
         ParamSpec("WPNAV_SPEED_DN", 150.0, minimum=10.0, maximum=500.0),
         ParamSpec("WPNAV_ACCEL", 250.0, minimum=50.0, maximum=500.0),
         ParamSpec("WPNAV_RADIUS", 200.0, minimum=5.0, maximum=1000.0),
+        ParamSpec("WPNAV_JERK", 1.0, minimum=1.0, maximum=20.0),  # m/s^3, as it ships
         ParamSpec("PSC_VELXY_P", 2.0, minimum=0.1, maximum=6.0),
         ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
@@ -616,7 +658,7 @@ class ArduPilot(Flavor):
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
                                  mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = True
-    corner_speed_share = 0.5
+    sweeps_corners = True
     legs_through_velocity_loop = False
     manual_refused_when_armed = False
     statustext_window_s = None
@@ -654,9 +696,12 @@ class ArduPilot(Flavor):
                        autocontinue=1)
 
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
-        return {"WPNAV_SPEED": 100 * min(5.0, v.max_speed_m_s),
-                "WPNAV_SPEED_UP": 100 * v.max_climb_m_s,
-                "WPNAV_SPEED_DN": 100 * v.max_descent_m_s,
+        # As its SITL ships them, within the vehicle's limits: the agent never raises an
+        # autopilot's limit, so a stub climbing and descending at the mission's own speeds
+        # planned env4 2.5 s shorter than the real one (WPNAV_SPEED_DN 150)
+        return {"WPNAV_SPEED": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[0], v.max_speed_m_s),
+                "WPNAV_SPEED_UP": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[1], v.max_climb_m_s),
+                "WPNAV_SPEED_DN": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[2], v.max_descent_m_s),
                 "WPNAV_ACCEL": 100 * v.max_accel_m_s2,
                 "ATC_RATE_Y_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
@@ -672,6 +717,35 @@ class ArduPilot(Flavor):
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["WPNAV_SPEED"] / 100.0
 
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        return p["WPNAV_JERK"]
+
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """Straight on: cruise; 90 degrees: half of it, no faster than the arc allows at
+        WPNAV_ACCEL (the real one: 2.9-3.0 m/s through 90 degree corners at 5 and 10 m/s);
+        back: a stop."""
+        cos_turn = math.cos(turn_rad)
+        share = 0.5 * (1.0 + cos_turn) * cruise
+        arc = math.sqrt(accel * ARDUPILOT_CORNER_RADIUS_M)
+        return min(cruise, max(cos_turn * cruise, min(share, arc), 0.0))
+
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """AP's SCurve plans the whole brake: end_speed once a symmetric jerk-limited
+        (WPNAV_JERK) brake at up to `accel`, begun after the acceleration it has is ramped
+        down, needs the distance left (the real one: 0.6 m past the end from 7 m/s)."""
+        jerk, vf = p["WPNAV_JERK"], end_speed
+        ramp = abs(accel_now) / jerk
+        # Accelerating: the speed and distance once the acceleration is ramped down; braking:
+        # the speed the brake began at, and the distance flown since.
+        top = speed + abs(accel_now) * ramp / 2.0
+        ahead = math.copysign((speed + top) / 2.0 * ramp, accel_now)
+        dv = top - vf
+        if dv <= 0.0:
+            return math.inf
+        span = dv / accel + accel / jerk if dv > accel * accel / jerk else 2 * math.sqrt(dv / jerk)
+        return vf if ahead + (top + vf) / 2.0 * span >= distance else math.inf
     def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
                   p: ParamStore) -> float | None:
         """param7 is above home and required."""

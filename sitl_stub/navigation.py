@@ -13,17 +13,19 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .core import AutopilotCore
-from .flavors import LAND, MISSION, OFFBOARD, TAKEOFF
+from .flavors import ARDUPILOT_CORNER_RADIUS_M, LAND, MISSION, OFFBOARD, TAKEOFF
 from .mission import Item, MissionServer
 from .vehicle import HOLD as HOLD_COMMAND, Command, wrap_angle
 
 STOPPED_M_S = 0.6
-"""Where a flavor stops at corners (PX4), a waypoint counts as reached once within its
-acceptance radius and slower than this."""
-CORNER_RADIUS_M = 4.0
-"""The arc a flavor that sweeps its corners turns on (the real ArduPilot passed 1.6-1.7 m
-inside 90 degree corners, 0.41 of the arc's radius, at 2.4-3 m/s with 5 m/s cruise and
-3.6-4.1 m/s with 10, WPNAV_ACCEL 2.5 m/s^2)."""
+"""Where a mission stops (a hold, a reversal, its end), a waypoint counts as reached once
+within its acceptance radius and slower than this."""
+CORNER_RADIUS_M = ARDUPILOT_CORNER_RADIUS_M
+"""The arc a flavor that sweeps its corners turns on."""
+TURN_RADIUS_SHARE = 0.3
+"""Share of the acceptance radius at which a flavor that turns within it (PX4) starts the next
+leg: its trajectory setpoint reaches the radius first, ahead of the vehicle (the real one
+turned 0.3-0.4 m from 90 degree corners at 1.5 m/s, NAV_ACC_RAD 2; response probe)."""
 LEG_CROSS_TRACK_GAIN_1_S = 1.5
 """How hard the waypoint follower pulls back onto the line between waypoints."""
 NAV_WITH_POSITION = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
@@ -63,6 +65,9 @@ class Leg:
     sweep_m: float = 0.0
     """How far before (and after) the waypoint a flavor that sweeps its corners leaves the
     legs for its arc."""
+    ref_speed: float | None = None
+    ref_accel: float = 0.0
+    """The leg's S-curve: speed and acceleration along it (None: not begun)."""
 
 
 class Guidance:
@@ -275,9 +280,12 @@ class Guidance:
         if abs(u[2]) > 1e-9:
             speed = min(speed, (vp.max_climb_m_s if u[2] > 0 else vp.max_descent_m_s) / abs(u[2]))
         remaining = max(length - along - leg.sweep_m, 0.0)  # to where its arc begins
-        brake = 0.8 * vp.max_accel_m_s2
-        speed = min(speed, math.sqrt(leg.end_speed_m_s ** 2 + 2.0 * brake * remaining))
+        flavor, params = self.core.flavor, self.core.params
+        speed = self._s_curve(leg, speed, remaining, float(np.dot(self.core.vehicle.velocity_enu, u)),
+                              flavor.leg_jerk_m_s3(params), vp.max_accel_m_s2)
         speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
+        if not flavor.legs_through_velocity_loop:  # its position loop keeps it on the S-curve
+            speed += leg.ref_accel * vp.tau_s  # (the acceleration fed past the vehicle's lag)
         velocity = speed * u + LEG_CROSS_TRACK_GAIN_1_S * (closest - p)
         yaw = leg.yaw
         if yaw is None:
@@ -285,6 +293,25 @@ class Guidance:
             self.hold_yaw = yaw
         return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw,
                        offboard=self.core.flavor.legs_through_velocity_loop, auto_limits=True)
+
+    def _s_curve(self, leg: Leg, cruise: float, remaining: float, flown: float, jerk: float,
+                 accel: float) -> float:
+        """The leg's speed one step on, its acceleration changing by at most `jerk` (PX4's
+        VelocitySmoothing, ArduPilot's SCurve): towards cruise or the flavor's braking speed,
+        aiming less what the acceleration it has adds while ramped down (no overshoot). It
+        begins at the speed flown along the leg."""
+        dt = self.core.dt
+        if leg.ref_speed is None:
+            leg.ref_speed, leg.ref_accel = max(flown, 0.0), 0.0
+        v, a = leg.ref_speed, leg.ref_accel
+        target = min(cruise, self.core.flavor.brake_speed_m_s(
+            self.core.params, remaining, leg.end_speed_m_s, accel, v, a))
+        error = target - v - a * abs(a) / (2.0 * jerk)
+        wanted = math.copysign(min(accel, math.sqrt(2.0 * jerk * abs(error))), error)
+        a += min(max(wanted - a, -jerk * dt), jerk * dt)
+        leg.ref_accel = a
+        leg.ref_speed = max(v + a * dt, 0.0)
+        return leg.ref_speed
 
 
 class MissionExecutor:
@@ -303,6 +330,8 @@ class MissionExecutor:
         """When the last uploaded mission becomes active (PX4: about 1 s after its ACK)."""
         self._jumps_done: dict[int, int] = {}
         self._reached_repeat: tuple[int, int, float] | None = None
+        self._carried: tuple[float, float] | None = None
+        """The S-curve of a leg left in motion (a corner passed), for the next leg."""
 
     def first_seq(self) -> int:
         return 1 if self.core.flavor.home_at_seq0 else 0
@@ -431,9 +460,8 @@ class MissionExecutor:
             assert leg.target is not None
             speed = math.hypot(*core.vehicle.velocity_enu[:2])
             if leg.arrived_t is None and \
-                    math.dist((x, y, z), leg.target) <= max(leg.radius_m, leg.sweep_m) and \
-                    (leg.end_speed_m_s > 0 or core.flavor.corner_speed_share > 0
-                     or speed < STOPPED_M_S):
+                    math.dist((x, y, z), leg.target) <= self._arrival_m(leg) and \
+                    (leg.end_speed_m_s > 0 or speed < STOPPED_M_S):
                 leg.arrived_t = core.t
             if leg.arrived_t is not None and not leg.forever and \
                     core.t - leg.arrived_t >= leg.hold_s:
@@ -491,15 +519,27 @@ class MissionExecutor:
                                yaw=self._item_yaw(item), origin=self._leg_origin(),
                                end_speed_m_s=0.0 if hold > 0 else
                                self._corner_speed(target, item.seq))
-                if self.leg.end_speed_m_s > 0 and core.flavor.corner_speed_share > 0:
+                if self.leg.end_speed_m_s > 0 and core.flavor.sweeps_corners:
                     self.leg.sweep_m = self._sweep_m(target, item.seq)
+                if self._carried is not None:  # the corner's speed goes on into this leg
+                    self.leg.ref_speed, self.leg.ref_accel = self._carried
             elif cmd == mavlink.MAV_CMD_NAV_DELAY:
                 self.leg = Leg("wait", item.seq, hold_s=max(item.param1, 0.0))
             if self.leg is not None:
+                self._carried = None
                 self.send_current()
                 return
             self.seq += 1
         self.complete()  # a jump loop without any NAV item
+
+    def _arrival_m(self, leg: Leg) -> float:
+        """Where a leg ends: its arc's start, its acceptance radius, or, where the flavor turns
+        on within it, the vehicle's place when its own setpoint, ahead, reaches that."""
+        if leg.sweep_m > 0:
+            return max(leg.radius_m, leg.sweep_m)
+        if leg.end_speed_m_s > 0 and not self.core.flavor.sweeps_corners:
+            return leg.radius_m * TURN_RADIUS_SHARE
+        return leg.radius_m
 
     def _acceptance_m(self, item: Item) -> float:
         if item.param2 > 0 and item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
@@ -522,8 +562,7 @@ class MissionExecutor:
         return here
 
     def _corner_speed(self, target: tuple[float, float, float], seq: int) -> float:
-        """Speed at `target`: cruise where the next leg goes straight on, 0 for a stop or a
-        turn of 90 degrees or more (as PX4's and ArduPilot's corner handling slows down)."""
+        """Speed at `target`: as the flavor turns there (cruise straight on, 0 for a stop)."""
         items = self.items()
         origin = self._leg_origin()
         for item in items[seq + 1:]:
@@ -534,13 +573,10 @@ class MissionExecutor:
                 norms = np.linalg.norm(incoming) * np.linalg.norm(outgoing)
                 if norms < 1e-9:
                     return 0.0
-                cos_turn = float(np.dot(incoming, outgoing) / norms)
-                # Straight on: cruise; 90 degrees: the flavor's share of it, no faster than a
-                # turn of CORNER_RADIUS_M allows; back: a stop.
-                cruise = self.guidance.cruise_m_s()
-                share = self.core.flavor.corner_speed_share * (1.0 + cos_turn) * cruise
-                turn = math.sqrt(self.core.vparams.max_accel_m_s2 * CORNER_RADIUS_M)
-                return min(cruise, max(cos_turn * cruise, min(share, turn), 0.0))
+                turn = math.acos(max(-1.0, min(1.0, float(np.dot(incoming, outgoing) / norms))))
+                return self.core.flavor.corner_speed_m_s(
+                    self.core.params, turn, self.guidance.cruise_m_s(),
+                    self.core.vparams.max_accel_m_s2)
             if item.command >= 16 and item.command < 100:  # another NAV item: land, RTL...
                 return 0.0
         return 0.0
@@ -573,6 +609,8 @@ class MissionExecutor:
         if core.flavor.reached_repeats:
             self._reached_repeat = (leg.seq, core.flavor.reached_repeats, core.t + 1.0)
         g.hold_here()
+        self._carried = (leg.ref_speed, leg.ref_accel) if leg.end_speed_m_s > 0 and \
+            leg.ref_speed is not None else None
         if leg.kind == "goto" and leg.target is not None:
             g.hold_point = leg.target  # loiter at the item, not where it was accepted
             after = self._next_position(leg.seq) if leg.sweep_m > 0 else None
