@@ -323,6 +323,16 @@ class Flavor(ABC):
     def leg_jerk_m_s3(self, p: ParamStore) -> float:
         """Jerk limit of the speed along a mission leg (its S-curve)."""
 
+    def trajectory_error_max_m(self, p: ParamStore) -> float | None:
+        """How far a mission's trajectory may lead the vehicle before it waits (None: no
+        limit)."""
+        return None
+
+    def trajectory_gain_1_s(self, p: ParamStore) -> float:
+        """Velocity added per metre the vehicle trails its mission trajectory (its position
+        loop, where the legs meet the velocity loop)."""
+        return 0.0
+
     @abstractmethod
     def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
                          accel: float) -> float:
@@ -413,6 +423,8 @@ class Px4(Flavor):
         ParamSpec("MPC_ACC_HOR", 3.0, minimum=0.5, maximum=15.0),
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
         ParamSpec("MPC_XY_TRAJ_P", 0.5, minimum=0.1, maximum=1.0),
+        ParamSpec("MPC_XY_ERR_MAX", 2.0, minimum=0.1, maximum=10.0),
+        ParamSpec("MPC_XY_P", 0.95, minimum=0.0, maximum=2.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
         ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
         ParamSpec("MPC_Z_V_AUTO_DN", 1.5, minimum=0.5, maximum=4.0),
@@ -529,6 +541,13 @@ class Px4(Flavor):
 
     def leg_jerk_m_s3(self, p: ParamStore) -> float:
         return p["MPC_JERK_AUTO"]
+
+    def trajectory_error_max_m(self, p: ParamStore) -> float | None:
+        """PositionSmoothing's time stretch: 1 - error / MPC_XY_ERR_MAX."""
+        return p["MPC_XY_ERR_MAX"]
+
+    def trajectory_gain_1_s(self, p: ParamStore) -> float:
+        return p["MPC_XY_P"]
 
     def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
                          accel: float) -> float:

@@ -67,7 +67,9 @@ class Leg:
     legs for its arc."""
     ref_speed: float | None = None
     ref_accel: float = 0.0
-    """The leg's S-curve: speed and acceleration along it (None: not begun)."""
+    ref_lead_m: float = 0.0
+    """The leg's S-curve: speed and acceleration along it (None: not begun), how far ahead of
+    the vehicle it is."""
 
 
 class Guidance:
@@ -286,6 +288,8 @@ class Guidance:
         speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
         if not flavor.legs_through_velocity_loop:  # its position loop keeps it on the S-curve
             speed += leg.ref_accel * vp.tau_s  # (the acceleration fed past the vehicle's lag)
+        else:  # the position loop pulls it towards the trajectory's point, ahead or behind
+            speed += flavor.trajectory_gain_1_s(params) * leg.ref_lead_m
         velocity = speed * u + LEG_CROSS_TRACK_GAIN_1_S * (closest - p)
         yaw = leg.yaw
         if yaw is None:
@@ -304,6 +308,11 @@ class Guidance:
         if leg.ref_speed is None:
             leg.ref_speed, leg.ref_accel = max(flown, 0.0), 0.0
         v, a = leg.ref_speed, leg.ref_accel
+        # PX4 stretches its trajectory's time while the vehicle trails it (MPC_XY_ERR_MAX)
+        err_max = self.core.flavor.trajectory_error_max_m(self.core.params)
+        if err_max is not None and err_max > 0:
+            dt *= 1.0 - min(max(leg.ref_lead_m / err_max, 0.0), 1.0)
+        leg.ref_lead_m += v * dt - flown * self.core.dt
         target = min(cruise, self.core.flavor.brake_speed_m_s(
             self.core.params, remaining, leg.end_speed_m_s, accel, v, a))
         error = target - v - a * abs(a) / (2.0 * jerk)
@@ -466,6 +475,10 @@ class MissionExecutor:
             if leg.arrived_t is not None and not leg.forever and \
                     core.t - leg.arrived_t >= leg.hold_s:
                 self._reached(leg)
+                if leg.end_speed_m_s > 0 and self.mission_state == mavlink.MISSION_STATE_ACTIVE:
+                    # Passing through: the next leg flies this very step (a step of the
+                    # automatic modes' position law would drop the velocity loop's integral).
+                    return self.command()
             if leg.origin is not None and leg.arrived_t is None:
                 return g.follow_leg(leg)
             return g.goto(leg.target, leg.yaw)
