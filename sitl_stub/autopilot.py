@@ -30,7 +30,8 @@ from .modes import Modes
 from .navigation import Guidance, MissionExecutor
 from .params import ParamStore
 from .telemetry import Telemetry
-from .vehicle import MOTORS_OFF, Command, VehicleParams, VehicleState, WindModel, step
+from .vehicle import (MOTORS_OFF, Command, GaussMarkov, VehicleParams, VehicleState, WindModel,
+                      step)
 
 
 class Autopilot:
@@ -40,6 +41,9 @@ class Autopilot:
         self.core = core = AutopilotCore(settings, send)
         n, e, d = settings.wind_ned
         self.wind = WindModel((e, n, -d), settings.gust_m_s, seed=settings.seed)
+        error = core.flavor.velocity_estimate_error
+        self.velocity_error = None if error is None else GaussMarkov(
+            error[0], error[1], seed=settings.seed + 1)
         self.steps = 0
         self.guidance = Guidance(core)
         self.missions = MissionServer(core.flavor, core.mav, send, core.home_item,
@@ -129,7 +133,10 @@ class Autopilot:
         px, py, _ = prev.position_enu
         ground = core.grid.height_at(px, py)
         command = self._command()
-        new = step(prev, command, core.dt, core.vparams, core.wind_now, ground)
+        error = None
+        if self.velocity_error is not None:
+            error = self.velocity_error.sample(core.dt)
+        new = step(prev, command, core.dt, core.vparams, core.wind_now, ground, error)
         core.t = self.steps * core.dt
         nx, ny, nz = new.position_enu
         if nz < core.grid.height_at(nx, ny) - 1e-6:

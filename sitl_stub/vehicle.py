@@ -186,8 +186,12 @@ def step(
     params: VehicleParams,
     wind_enu: tuple[float, float, float] | np.ndarray | None = None,
     ground_z: float = 0.0,
+    velocity_error_enu: np.ndarray | None = None,
 ) -> VehicleState:
-    """Integrate one step of `dt` seconds; returns the new state (the input is not changed)."""
+    """Integrate one step of `dt` seconds; returns the new state (the input is not changed).
+    velocity_error_enu: how far the autopilot's velocity estimate (the state's velocity, which
+    its loops control and its telemetry reports) is off the true one: the position moves by
+    the true one."""
     px, py, pz = (float(v) for v in state.position_enu)
     vx, vy, vz = (float(v) for v in state.velocity_enu)
     wx, wy, wz = (0.0, 0.0, 0.0) if wind_enu is None else (float(w) for w in wind_enu)
@@ -262,6 +266,10 @@ def step(
         ex = ey = ez = ix = iy = 0.0
 
     drift_x, drift_y, drift_z = wx - ex, wy - ey, wz - ez
+    if velocity_error_enu is not None:
+        drift_x, drift_y, drift_z = (drift_x - float(velocity_error_enu[0]),
+                                     drift_y - float(velocity_error_enu[1]),
+                                     drift_z - float(velocity_error_enu[2]))
     nx = px + (vx + drift_x) * dt
     ny = py + (vy + drift_y) * dt
     nz = pz + (vz + drift_z) * dt
@@ -325,6 +333,25 @@ class WindModel:
         sigma = self.gust_m_s * np.array((1.0, 1.0, 1.0 / 3.0))
         self._gust = a * self._gust + math.sqrt(1.0 - a * a) * sigma * self._rng.standard_normal(3)
         return mean + self._gust
+
+
+@dataclass
+class GaussMarkov:
+    """A seeded first-order Gauss-Markov process per ENU axis (std, correlation time)."""
+
+    std: tuple[float, float, float]
+    correlation_s: tuple[float, float, float]
+    seed: int = 0
+    _value: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    _rng: np.random.Generator | None = field(default=None, repr=False)
+
+    def sample(self, dt: float) -> np.ndarray:
+        if self._rng is None:
+            self._rng = np.random.default_rng(self.seed)
+        a = np.exp(-dt / np.asarray(self.correlation_s))
+        noise = np.sqrt(1.0 - a * a) * np.asarray(self.std) * self._rng.standard_normal(3)
+        self._value = a * self._value + noise
+        return self._value
 
 
 def with_limits(params: VehicleParams, **limits: float) -> VehicleParams:
