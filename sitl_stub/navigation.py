@@ -468,8 +468,7 @@ class MissionExecutor:
         if leg.kind == "goto":
             assert leg.target is not None
             speed = math.hypot(*core.vehicle.velocity_enu[:2])
-            if leg.arrived_t is None and \
-                    math.dist((x, y, z), leg.target) <= self._arrival_m(leg) and \
+            if leg.arrived_t is None and self._arrived(leg, (x, y, z)) and \
                     (leg.end_speed_m_s > 0 or speed < STOPPED_M_S):
                 leg.arrived_t = core.t
             if leg.arrived_t is not None and not leg.forever and \
@@ -544,6 +543,18 @@ class MissionExecutor:
                 return
             self.seq += 1
         self.complete()  # a jump loop without any NAV item
+
+    def _arrived(self, leg: Leg, here: tuple[float, float, float]) -> bool:
+        """Within the leg's arrival distance, or (passing through) within its acceptance
+        radius and past the waypoint: a vehicle off the line still turns there."""
+        assert leg.target is not None
+        distance = math.dist(here, leg.target)
+        if distance <= self._arrival_m(leg):
+            return True
+        if leg.origin is None or leg.end_speed_m_s <= 0 or distance > leg.radius_m:
+            return False
+        return float(np.dot(np.subtract(here, leg.target),
+                            np.subtract(leg.target, leg.origin))) >= 0.0
 
     def _arrival_m(self, leg: Leg) -> float:
         """Where a leg ends: its arc's start, its acceptance radius, or, where the flavor turns

@@ -42,6 +42,7 @@ from gcs_planner.link.clock import VehicleClock
 from gcs_planner.link.connection import LOOP_STALL_S
 from gcs_planner.link.transport import MemoryTransport, Transport
 from sitl_stub import FaultSettings, Sitl, SitlConfig
+from sitl_stub.flavors import FLAVORS
 
 pytestmark = pytest.mark.timeout(60)
 SPEEDUP = 10.0
@@ -253,7 +254,12 @@ def test_offboard_velocity_moves_the_vehicle_north(flavor: str) -> None:
                 await conn.clock.sleep(3.0)  # fly north for 3 s of vehicle time
                 assert sitl.mode == telemetry.mode
                 moved_m = sitl.position_enu[1] - start_north
-            assert 2.5 * 3.0 <= moved_m <= 3.0 * 3.0 + 0.2
+            # PX4 flies by a velocity estimate that is off the true one (the stub as its SITL
+            # measured: FLAVORS["px4"].velocity_estimate_error): moved by the true one, within
+            # two standard deviations of it over the 3 s.
+            error = FLAVORS[flavor].velocity_estimate_error
+            slack = 0.0 if error is None else 2.0 * error[0][1] * 3.0
+            assert 2.5 * 3.0 - slack <= moved_m <= 3.0 * 3.0 + 0.2 + slack
             assert len(setpoints) > 4.0 * rate_hz  # 4 s of vehicle time and more
             assert max(gaps(setpoints)) <= 1.0 / rate_hz / speedup + 1e-9  # never later
             assert sitl.autopilot.core.failsafe is None
