@@ -34,6 +34,8 @@ PX4_SHIPPED_DESCENT_M_S = 1.5
 """MPC_Z_VEL_MAX_DN and MPC_Z_V_AUTO_DN as the real PX4 ships them (read off its SITL)."""
 ARDUPILOT_SHIPPED_SPEEDS_M_S = (10.0, 2.5, 1.5)
 """WPNAV_SPEED, WPNAV_SPEED_UP, WPNAV_SPEED_DN as its Copter SITL ships them (read off it)."""
+ARDUPILOT_SHIPPED_ACCEL_M_S2 = 2.5
+"""WPNAV_ACCEL as its SITL ships it (GUIDED's velocity steps too; a mission sets its own)."""
 ARDUPILOT_CORNER_RADIUS_M = 4.0
 """The arc ArduPilot's missions sweep their corners on (the real one passed 1.6-1.7 m inside
 90 degree corners, 0.41 of the arc's radius, at 2.9-3.0 m/s, WPNAV_ACCEL 2.5 m/s^2)."""
@@ -343,6 +345,14 @@ class Flavor(ABC):
         loop, where the legs meet the velocity loop)."""
         return 0.0
 
+    def leg_speed_cap_m_s(self, p: ParamStore, length: float, accel: float) -> float:
+        """The fastest a mission flies along (and into, and out of) a leg this long."""
+        return math.inf
+
+    @abstractmethod
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        """A mission's vertical acceleration limit (climbing or descending)."""
+
     @abstractmethod
     def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
                          accel: float) -> float:
@@ -434,6 +444,8 @@ class Px4(Flavor):
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
         ParamSpec("MPC_XY_TRAJ_P", 0.5, minimum=0.1, maximum=1.0),
         ParamSpec("MPC_XY_ERR_MAX", 2.0, minimum=0.1, maximum=10.0),
+        ParamSpec("MPC_ACC_UP_MAX", 4.0, minimum=1.0, maximum=15.0),
+        ParamSpec("MPC_ACC_DOWN_MAX", 3.0, minimum=1.0, maximum=15.0),
         ParamSpec("MPC_XY_P", 0.95, minimum=0.0, maximum=2.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
         ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
@@ -553,6 +565,9 @@ class Px4(Flavor):
     def leg_jerk_m_s3(self, p: ParamStore) -> float:
         return p["MPC_JERK_AUTO"]
 
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        return p["MPC_ACC_UP_MAX"] if up else p["MPC_ACC_DOWN_MAX"]
+
     def trajectory_error_max_m(self, p: ParamStore) -> float | None:
         """PositionSmoothing's time stretch: 1 - error / MPC_XY_ERR_MAX."""
         return p["MPC_XY_ERR_MAX"]
@@ -656,6 +671,7 @@ class ArduPilot(Flavor):
         ParamSpec("WPNAV_ACCEL", 250.0, minimum=50.0, maximum=500.0),
         ParamSpec("WPNAV_RADIUS", 200.0, minimum=5.0, maximum=1000.0),
         ParamSpec("WPNAV_JERK", 1.0, minimum=1.0, maximum=20.0),  # m/s^3, as it ships
+        ParamSpec("WPNAV_ACCEL_Z", 100.0, minimum=50.0, maximum=500.0),
         ParamSpec("PSC_VELXY_P", 2.0, minimum=0.1, maximum=6.0),
         ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
@@ -733,7 +749,7 @@ class ArduPilot(Flavor):
         return {"WPNAV_SPEED": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[0], v.max_speed_m_s),
                 "WPNAV_SPEED_UP": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[1], v.max_climb_m_s),
                 "WPNAV_SPEED_DN": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[2], v.max_descent_m_s),
-                "WPNAV_ACCEL": 100 * v.max_accel_m_s2,
+                "WPNAV_ACCEL": 100 * min(ARDUPILOT_SHIPPED_ACCEL_M_S2, v.max_accel_m_s2),
                 "ATC_RATE_Y_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
@@ -750,6 +766,22 @@ class ArduPilot(Flavor):
 
     def leg_jerk_m_s3(self, p: ParamStore) -> float:
         return p["WPNAV_JERK"]
+
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        return p["WPNAV_ACCEL_Z"] / 100.0
+
+    def leg_speed_cap_m_s(self, p: ParamStore, length: float, accel: float) -> float:
+        """The peak of the leg's own S-curve from rest to rest: AC_WPNav blends a leg into the
+        next by overlapping their S-curves, so a short leg is flown slowly (the real one:
+        1.0 m/s over a 2.9 m leg, 0.45 m/s over a 1.0 m one; 1.3 and 0.6 by this)."""
+        jerk = p["WPNAV_JERK"]
+        if length <= 0.0:
+            return 0.0
+        speed = (length * math.sqrt(jerk) / 2.0) ** (2.0 / 3.0)  # L = 2 v sqrt(v / j)
+        if speed > accel * accel / jerk:  # reaching accel: L = v (v / a + a / j)
+            b = accel / jerk
+            speed = (-b + math.sqrt(b * b + 4.0 * length / accel)) * accel / 2.0
+        return speed
 
     def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
                          accel: float) -> float:

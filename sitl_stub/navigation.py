@@ -283,8 +283,12 @@ class Guidance:
             speed = min(speed, (vp.max_climb_m_s if u[2] > 0 else vp.max_descent_m_s) / abs(u[2]))
         remaining = max(length - along - leg.sweep_m, 0.0)  # to where its arc begins
         flavor, params = self.core.flavor, self.core.params
+        accel = vp.max_accel_m_s2 / run if run > 1e-6 else math.inf
+        if abs(u[2]) > 1e-9:  # along a climb or descent, the vertical acceleration limit too
+            accel = min(accel, flavor.vertical_accel_m_s2(params, u[2] > 0) / abs(u[2]))
+        speed = min(speed, flavor.leg_speed_cap_m_s(params, length, accel))
         speed = self._s_curve(leg, speed, remaining, float(np.dot(self.core.vehicle.velocity_enu, u)),
-                              flavor.leg_jerk_m_s3(params), vp.max_accel_m_s2)
+                              flavor.leg_jerk_m_s3(params), accel)
         speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
         if not flavor.legs_through_velocity_loop:  # its position loop keeps it on the S-curve
             speed += leg.ref_accel * vp.tau_s  # (the acceleration fed past the vehicle's lag)
@@ -598,9 +602,11 @@ class MissionExecutor:
                 if norms < 1e-9:
                     return 0.0
                 turn = math.acos(max(-1.0, min(1.0, float(np.dot(incoming, outgoing) / norms))))
-                return self.core.flavor.corner_speed_m_s(
-                    self.core.params, turn, self.guidance.cruise_m_s(),
-                    self.core.vparams.max_accel_m_s2)
+                flavor, params = self.core.flavor, self.core.params
+                accel = self.core.vparams.max_accel_m_s2
+                return min(flavor.corner_speed_m_s(params, turn, self.guidance.cruise_m_s(), accel),
+                           flavor.leg_speed_cap_m_s(params, float(np.linalg.norm(incoming)), accel),
+                           flavor.leg_speed_cap_m_s(params, float(np.linalg.norm(outgoing)), accel))
             if item.command >= 16 and item.command < 100:  # another NAV item: land, RTL...
                 return 0.0
         return 0.0
