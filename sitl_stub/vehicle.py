@@ -19,7 +19,9 @@ The model, per step of `dt` seconds:
   Yaw rate follows the same first-order lag and is clipped to `max_yaw_rate_rad_s`.
 - Position integrates the achieved velocity plus the part of the wind the autopilot has not
   yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
-  push the vehicle and a steady wind costs only energy.
+  push the vehicle and a steady wind costs only energy; less the error of the autopilot's
+  velocity estimate where it has one (the state's velocity is that estimate: what its loops
+  control and its telemetry reports).
 - Ground contact: the vehicle does not sink below `ground_z`; while resting there it has no
   horizontal speed.
 - Battery: electrical power = hover + drag term in airspeed squared + climb term, drained
