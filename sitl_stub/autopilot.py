@@ -43,7 +43,7 @@ class Autopilot:
         self.wind = WindModel((e, n, -d), settings.gust_m_s, seed=settings.seed)
         error = core.flavor.velocity_estimate_error
         self.velocity_error = None if error is None else GaussMarkov(
-            error[0], error[1], seed=settings.seed + 1)
+            error[0], error[1], seed=settings.seed + 1, high_pass_s=error[2])
         self.steps = 0
         self.guidance = Guidance(core)
         self.missions = MissionServer(core.flavor, core.mav, send, core.home_item,

@@ -21,12 +21,15 @@ from .vehicle import VehicleParams, VelocityLoop, with_limits
 PX4_SIH_DRAG_1_S = 1.0
 """The real PX4 SITL's (SIH) airframe drag against its velocity loop, fitted to its response
 to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 m/s)."""
-PX4_SIH_VELOCITY_ERROR = ((0.19, 0.19, 0.14), (4.0, 4.0, 6.0))
+PX4_SIH_VELOCITY_ERROR = ((0.26, 0.26, 0.17), (6.0, 6.0, 8.0), 6.0)
 """The real PX4 SITL's (SIH, EKF2) velocity estimate against the rate of its own position:
 0.12-0.24 m/s rms horizontally, correlated over 3-4 s (autocorrelation 0.8 at 1 s, 0.6 at
 2 s), 0.14 m/s vertically over about 6 s (flight.csv of env1 and env3, both modes); it flies
 by that estimate, so its track wanders where the stub's did not (offboard cross-track rms
-0.20-0.23 m horizontally, the stub's 0.02). ArduPilot's SITL: 0.02 m/s."""
+0.20-0.23 m horizontally, the stub's 0.02). Its autocorrelation turns negative after 5 s
+(-0.1 to -0.5 at 10 s): the error has no lasting bias, and the drift it causes under velocity
+setpoints stays bounded (high-passed over 5 s here; std set for 0.19 / 0.14 after that).
+ArduPilot's SITL: 0.02 m/s."""
 PX4_OFFBOARD_ACCEL_M_S2 = 8.0
 PX4_OFFBOARD_JERK_M_S3 = 15.0
 """PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
@@ -269,9 +272,9 @@ class Flavor(ABC):
     """Leaves the legs for an arc before a corner (ArduPilot, 1.6-1.7 m inside a 90 degree
     one); False: it turns once within the acceptance radius (PX4)."""
     velocity_estimate_error: ClassVar[tuple[tuple[float, float, float],
-                                            tuple[float, float, float]] | None]
+                                            tuple[float, float, float], float] | None]
     """(std m/s, correlation s) per ENU axis of the error of the velocity it estimates, flies
-    by and reports (None: exact)."""
+    by and reports, and the time over which it has no bias (None: exact)."""
     faces_travel_without_yaw: ClassVar[bool]  # setpoints that ignore yaw turn it to travel
     manual_refused_when_armed: ClassVar[bool]  # no RC: position control modes refused
     statustext_window_s: ClassVar[float | None]

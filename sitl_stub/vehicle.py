@@ -344,7 +344,10 @@ class GaussMarkov:
     std: tuple[float, float, float]
     correlation_s: tuple[float, float, float]
     seed: int = 0
+    high_pass_s: float | None = None
+    """Less its own low-pass over this time: no lasting bias (its integral stays bounded)."""
     _value: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    _low: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
     _rng: np.random.Generator | None = field(default=None, repr=False)
 
     def sample(self, dt: float) -> np.ndarray:
@@ -353,7 +356,10 @@ class GaussMarkov:
         a = np.exp(-dt / np.asarray(self.correlation_s))
         noise = np.sqrt(1.0 - a * a) * np.asarray(self.std) * self._rng.standard_normal(3)
         self._value = a * self._value + noise
-        return self._value
+        if self.high_pass_s is None:
+            return self._value
+        self._low = self._low + (self._value - self._low) * min(1.0, dt / self.high_pass_s)
+        return self._value - self._low
 
 
 def with_limits(params: VehicleParams, **limits: float) -> VehicleParams:
