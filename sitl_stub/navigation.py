@@ -287,8 +287,8 @@ class Guidance:
         if abs(u[2]) > 1e-9:  # along a climb or descent, the vertical acceleration limit too
             accel = min(accel, flavor.vertical_accel_m_s2(params, u[2] > 0) / abs(u[2]))
         speed = min(speed, flavor.leg_speed_cap_m_s(params, length, accel))
-        speed = self._s_curve(leg, speed, remaining, float(np.dot(self.core.vehicle.velocity_enu, u)),
-                              flavor.leg_jerk_m_s3(params), accel)
+        flown = float(np.dot(self.core.vehicle.velocity_enu, u))
+        speed = self._s_curve(leg, speed, remaining, flown, flavor.leg_jerk_m_s3(params), accel)
         speed = max(speed, min(0.5, remaining))  # creep the last metres onto the waypoint
         if not flavor.legs_through_velocity_loop:  # its position loop keeps it on the S-curve
             speed += leg.ref_accel * vp.tau_s  # (the acceleration fed past the vehicle's lag)
