@@ -21,11 +21,27 @@ from .vehicle import VehicleParams, VelocityLoop, with_limits
 PX4_SIH_DRAG_1_S = 1.0
 """The real PX4 SITL's (SIH) airframe drag against its velocity loop, fitted to its response
 to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 m/s)."""
+PX4_SIH_VELOCITY_ERROR = ((0.26, 0.26, 0.17), (6.0, 6.0, 8.0), 6.0)
+"""The real PX4 SITL's (SIH, EKF2) velocity estimate against the rate of its own position:
+0.12-0.24 m/s rms horizontally, correlated over 3-4 s (autocorrelation 0.8 at 1 s, 0.6 at
+2 s), 0.14 m/s vertically over about 6 s (flight.csv of env1 and env3, both modes); it flies
+by that estimate, so its track wanders where the stub's did not (offboard cross-track rms
+0.20-0.23 m horizontally, the stub's 0.02). Its autocorrelation turns negative after 5 s
+(-0.1 to -0.5 at 10 s): the error has no lasting bias, and the drift it causes under velocity
+setpoints stays bounded (high-passed over 5 s here; std set for 0.19 / 0.14 after that).
+ArduPilot's SITL: 0.02 m/s."""
 PX4_OFFBOARD_ACCEL_M_S2 = 8.0
 PX4_OFFBOARD_JERK_M_S3 = 15.0
 """PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
 PX4_SHIPPED_DESCENT_M_S = 1.5
 """MPC_Z_VEL_MAX_DN and MPC_Z_V_AUTO_DN as the real PX4 ships them (read off its SITL)."""
+ARDUPILOT_SHIPPED_SPEEDS_M_S = (10.0, 2.5, 1.5)
+"""WPNAV_SPEED, WPNAV_SPEED_UP, WPNAV_SPEED_DN as its Copter SITL ships them (read off it)."""
+ARDUPILOT_SHIPPED_ACCEL_M_S2 = 2.5
+"""WPNAV_ACCEL as its SITL ships it (GUIDED's velocity steps too; a mission sets its own)."""
+ARDUPILOT_CORNER_RADIUS_M = 4.0
+"""The arc ArduPilot's missions sweep their corners on (the real one passed 1.6-1.7 m inside
+90 degree corners, 0.41 of the arc's radius, at 2.9-3.0 m/s, WPNAV_ACCEL 2.5 m/s^2)."""
 ARDUPILOT_JERK_M_S3 = 3.0
 """ArduCopter's guided velocity steps start jerk-limited (fitted: 8 % of a 5 m/s step after
 0.5 s, 90 % after 2.4 s)."""
@@ -256,10 +272,13 @@ class Flavor(ABC):
     legs_through_velocity_loop: ClassVar[bool]
     """Mission legs meet the offboard velocity loop too (PX4: its trajectory waits for a
     vehicle that lags, MPC_XY_ERR_MAX; the real one cruised at 4.1-4.4 m/s where 5 were set)."""
-    corner_speed_share: ClassVar[float]
-    """Share of the cruise speed a mission keeps through a 90 degree corner (0: it stops
-    there; measured on the real SITL with a 40 m square at 5 m/s: PX4 stops at each corner,
-    0.1-0.7 m from it, ArduPilot sweeps past 1.7 m inside it)."""
+    sweeps_corners: ClassVar[bool]
+    """Leaves the legs for an arc before a corner (ArduPilot, 1.6-1.7 m inside a 90 degree
+    one); False: it turns once within the acceptance radius (PX4)."""
+    velocity_estimate_error: ClassVar[tuple[tuple[float, float, float],
+                                            tuple[float, float, float], float] | None]
+    """(std m/s, correlation s) per ENU axis of the error of the velocity it estimates, flies
+    by and reports, and the time over which it has no bias (None: exact)."""
     faces_travel_without_yaw: ClassVar[bool]  # setpoints that ignore yaw turn it to travel
     manual_refused_when_armed: ClassVar[bool]  # no RC: position control modes refused
     statustext_window_s: ClassVar[float | None]
@@ -318,6 +337,40 @@ class Flavor(ABC):
     @abstractmethod
     def cruise_m_s(self, p: ParamStore) -> float:
         """Horizontal speed of missions and goto legs."""
+
+    @abstractmethod
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        """Jerk limit of the speed along a mission leg (its S-curve)."""
+
+    def trajectory_error_max_m(self, p: ParamStore) -> float | None:
+        """How far a mission's trajectory may lead the vehicle before it waits (None: no
+        limit)."""
+        return None
+
+    def trajectory_gain_1_s(self, p: ParamStore) -> float:
+        """Velocity added per metre the vehicle trails its mission trajectory (its position
+        loop, where the legs meet the velocity loop)."""
+        return 0.0
+
+    def leg_speed_cap_m_s(self, p: ParamStore, length: float, accel: float) -> float:
+        """The fastest a mission flies along (and into, and out of) a leg this long."""
+        return math.inf
+
+    @abstractmethod
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        """A mission's vertical acceleration limit (climbing or descending)."""
+
+    @abstractmethod
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """Speed a mission keeps through a waypoint where the track turns by turn_rad."""
+
+    @abstractmethod
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """The speed to aim at along a leg `distance` metres before a point to pass at
+        end_speed, flying at `speed` with `accel_now` along it (jerk- and accel-limited
+        braking as the autopilot plans it; inf: no need to brake yet)."""
 
     def default_takeoff_alt_m(self, p: ParamStore) -> float:
         """Climb of a takeoff mode entered without an altitude, and of a mission's own climb."""
@@ -396,6 +449,11 @@ class Px4(Flavor):
         ParamSpec("MPC_Z_VEL_MAX_DN", PX4_SHIPPED_DESCENT_M_S, minimum=0.5, maximum=4.0),
         ParamSpec("MPC_ACC_HOR", 3.0, minimum=0.5, maximum=15.0),
         ParamSpec("MPC_JERK_AUTO", 4.0, minimum=1.0, maximum=80.0),
+        ParamSpec("MPC_XY_TRAJ_P", 0.5, minimum=0.1, maximum=1.0),
+        ParamSpec("MPC_XY_ERR_MAX", 2.0, minimum=0.1, maximum=10.0),
+        ParamSpec("MPC_ACC_UP_MAX", 4.0, minimum=1.0, maximum=15.0),
+        ParamSpec("MPC_ACC_DOWN_MAX", 3.0, minimum=1.0, maximum=15.0),
+        ParamSpec("MPC_XY_P", 0.95, minimum=0.0, maximum=2.0),
         ParamSpec("MPC_XY_VEL_P_ACC", 1.8, minimum=1.2, maximum=5.0),
         ParamSpec("MPC_XY_VEL_I_ACC", 0.4, minimum=0.0, maximum=60.0),
         ParamSpec("MPC_Z_V_AUTO_DN", 1.5, minimum=0.5, maximum=4.0),
@@ -443,8 +501,9 @@ class Px4(Flavor):
     setpoints_in_any_mode = True
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = False
-    corner_speed_share = 0.0
+    sweeps_corners = False
     legs_through_velocity_loop = True
+    velocity_estimate_error = PX4_SIH_VELOCITY_ERROR
     manual_refused_when_armed = True
     statustext_window_s = 2.5
     estimator_ready_text = None
@@ -509,6 +568,36 @@ class Px4(Flavor):
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["MPC_XY_CRUISE"]
+
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        return p["MPC_JERK_AUTO"]
+
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        return p["MPC_ACC_UP_MAX"] if up else p["MPC_ACC_DOWN_MAX"]
+
+    def trajectory_error_max_m(self, p: ParamStore) -> float | None:
+        """PositionSmoothing's time stretch: 1 - error / MPC_XY_ERR_MAX."""
+        return p["MPC_XY_ERR_MAX"]
+
+    def trajectory_gain_1_s(self, p: ParamStore) -> float:
+        return p["MPC_XY_P"]
+
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """TrajMath computeMaxSpeedInWaypoint: a turn within NAV_ACC_RAD at MPC_XY_TRAJ_P of
+        the acceleration (alpha, the angle between the legs, is pi - turn)."""
+        alpha = min(max(math.pi - turn_rad, 0.0), math.pi - 1e-6)
+        turn = math.sqrt(p["MPC_XY_TRAJ_P"] * accel * p["NAV_ACC_RAD"] * math.tan(alpha / 2))
+        return min(turn, cruise)
+
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """TrajMath computeMaxSpeedFromDistance, which its trajectory follows: constant
+        deceleration after a conservative jerk-limited ramp (the real one braked at about
+        1.2 m/s^2 into a corner, MPC_ACC_HOR 3)."""
+        b = 4.0 * accel * accel / p["MPC_JERK_AUTO"]
+        c = -2.0 * accel * max(distance, 0.0) - end_speed * end_speed
+        return max(0.5 * (-b + math.sqrt(b * b - 4.0 * c)), end_speed)
 
     def default_takeoff_alt_m(self, p: ParamStore) -> float:
         return p["MIS_TAKEOFF_ALT"]
@@ -586,11 +675,13 @@ class ArduPilot(Flavor):
     takeoff_mode = None
     not_armable_modes = frozenset({"AUTO", "RTL", "LAND"})
     params = (
-        ParamSpec("WPNAV_SPEED", 500.0, minimum=20.0, maximum=2000.0),
+        ParamSpec("WPNAV_SPEED", 1000.0, minimum=20.0, maximum=2000.0),
         ParamSpec("WPNAV_SPEED_UP", 250.0, minimum=10.0, maximum=1000.0),
         ParamSpec("WPNAV_SPEED_DN", 150.0, minimum=10.0, maximum=500.0),
         ParamSpec("WPNAV_ACCEL", 250.0, minimum=50.0, maximum=500.0),
         ParamSpec("WPNAV_RADIUS", 200.0, minimum=5.0, maximum=1000.0),
+        ParamSpec("WPNAV_JERK", 1.0, minimum=1.0, maximum=20.0),  # m/s^3, as it ships
+        ParamSpec("WPNAV_ACCEL_Z", 100.0, minimum=50.0, maximum=500.0),
         ParamSpec("PSC_VELXY_P", 2.0, minimum=0.1, maximum=6.0),
         ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
@@ -623,8 +714,9 @@ class ArduPilot(Flavor):
     offboard_frames = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
                                  mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})
     offboard_holds_on_entry = faces_travel_without_yaw = True
-    corner_speed_share = 0.5
+    sweeps_corners = True
     legs_through_velocity_loop = False
+    velocity_estimate_error = None  # its SITL's velocity and position agree within 0.02 m/s
     manual_refused_when_armed = False
     statustext_window_s = None
     estimator_ready_text = "EKF3 IMU0 is using GPS"
@@ -661,10 +753,13 @@ class ArduPilot(Flavor):
                        autocontinue=1)
 
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
-        return {"WPNAV_SPEED": 100 * min(5.0, v.max_speed_m_s),
-                "WPNAV_SPEED_UP": 100 * v.max_climb_m_s,
-                "WPNAV_SPEED_DN": 100 * v.max_descent_m_s,
-                "WPNAV_ACCEL": 100 * v.max_accel_m_s2,
+        # As its SITL ships them, within the vehicle's limits: the agent never raises an
+        # autopilot's limit, so a stub climbing and descending at the mission's own speeds
+        # planned env4 2.5 s shorter than the real one (WPNAV_SPEED_DN 150)
+        return {"WPNAV_SPEED": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[0], v.max_speed_m_s),
+                "WPNAV_SPEED_UP": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[1], v.max_climb_m_s),
+                "WPNAV_SPEED_DN": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[2], v.max_descent_m_s),
+                "WPNAV_ACCEL": 100 * min(ARDUPILOT_SHIPPED_ACCEL_M_S2, v.max_accel_m_s2),
                 "ATC_RATE_Y_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
@@ -679,6 +774,51 @@ class ArduPilot(Flavor):
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["WPNAV_SPEED"] / 100.0
 
+    def leg_jerk_m_s3(self, p: ParamStore) -> float:
+        return p["WPNAV_JERK"]
+
+    def vertical_accel_m_s2(self, p: ParamStore, up: bool) -> float:
+        return p["WPNAV_ACCEL_Z"] / 100.0
+
+    def leg_speed_cap_m_s(self, p: ParamStore, length: float, accel: float) -> float:
+        """The peak of the leg's own S-curve from rest to rest: AC_WPNav blends a leg into the
+        next by overlapping their S-curves, so a short leg is flown slowly (the real one:
+        1.0 m/s over a 2.9 m leg, 0.45 m/s over a 1.0 m one; 1.3 and 0.6 by this)."""
+        jerk = p["WPNAV_JERK"]
+        if length <= 0.0:
+            return 0.0
+        speed = (length * math.sqrt(jerk) / 2.0) ** (2.0 / 3.0)  # L = 2 v sqrt(v / j)
+        if speed > accel * accel / jerk:  # reaching accel: L = v (v / a + a / j)
+            b = accel / jerk
+            speed = (-b + math.sqrt(b * b + 4.0 * length / accel)) * accel / 2.0
+        return speed
+
+    def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
+                         accel: float) -> float:
+        """Straight on: cruise; 90 degrees: half of it, no faster than the arc allows at
+        WPNAV_ACCEL (the real one: 2.9-3.0 m/s through 90 degree corners at 5 and 10 m/s);
+        back: a stop."""
+        cos_turn = math.cos(turn_rad)
+        share = 0.5 * (1.0 + cos_turn) * cruise
+        arc = math.sqrt(accel * ARDUPILOT_CORNER_RADIUS_M)
+        return min(cruise, max(cos_turn * cruise, min(share, arc), 0.0))
+
+    def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
+                        speed: float, accel_now: float) -> float:
+        """AP's SCurve plans the whole brake: end_speed once a symmetric jerk-limited
+        (WPNAV_JERK) brake at up to `accel`, begun after the acceleration it has is ramped
+        down, needs the distance left (the real one: 0.6 m past the end from 7 m/s)."""
+        jerk, vf = p["WPNAV_JERK"], end_speed
+        ramp = abs(accel_now) / jerk
+        # Accelerating: the speed and distance once the acceleration is ramped down; braking:
+        # the speed the brake began at, and the distance flown since.
+        top = speed + abs(accel_now) * ramp / 2.0
+        ahead = math.copysign((speed + top) / 2.0 * ramp, accel_now)
+        dv = top - vf
+        if dv <= 0.0:
+            return math.inf
+        span = dv / accel + accel / jerk if dv > accel * accel / jerk else 2 * math.sqrt(dv / jerk)
+        return vf if ahead + (top + vf) / 2.0 * span >= distance else math.inf
     def takeoff_z(self, requested: float, home_z: float, amsl_to_z: Callable[[float], float],
                   p: ParamStore) -> float | None:
         """param7 is above home and required."""
