@@ -28,11 +28,12 @@ OUTAGE_AT_S, OUTAGE_S = 40.0, 10.0
 OUTAGE = ("--link-outage", f"{OUTAGE_AT_S:g}:{OUTAGE_S:g}")
 
 
-def check_outage(outage: dict, mode_after: str, action: str) -> None:
+def check_outage(outage: dict, mode_after: str, action: str,
+                 at_s: float = OUTAGE_AT_S) -> None:
     """Detected within 3 s of vehicle time of the cut, lasted as long as it, said what was
     done."""
-    assert abs(outage["start_s"] - OUTAGE_AT_S) < 0.1, outage
-    assert outage["start_s"] + outage["detected_after_s"] <= OUTAGE_AT_S + 3.0, outage
+    assert abs(outage["start_s"] - at_s) < 0.1, outage
+    assert outage["start_s"] + outage["detected_after_s"] <= at_s + 3.0, outage
     assert abs(outage["duration_s"] - OUTAGE_S) < 0.5, outage
     assert outage["mode_after"] == mode_after and action in outage["action"], outage
 
@@ -89,14 +90,17 @@ def test_a_mission_flies_on_through_an_outage_and_is_monitored_to_its_end() -> N
 
 def test_a_vehicle_that_failed_safe_into_a_landing_ends_the_flight_with_exit_4(
         tmp_path: Path) -> None:
+    # At 50 s, not 40: there the failsafe landing ends on open ground (from 40 s it came down
+    # by a building's edge, and the stub's land detector called it landed 9 m up).
     with pytest.raises(LinkError, match="failed safe into AUTO.LAND") as caught:
         fly_virtual(*world_and_plan("env3", "offboard"),
-                    sitl_args=(*OUTAGE, "--offboard-loss", "land"), report_dir=tmp_path)
+                    sitl_args=("--link-outage", f"50:{OUTAGE_S:g}", "--offboard-loss", "land"),
+                    report_dir=tmp_path)
     assert caught.value.exit_code == 4
     report = json.loads((tmp_path / "report.json").read_text())
     assert not report["reached_goal"]
     (outage,) = report["link_outages"]
-    check_outage(outage, "AUTO.LAND", "watched it land")
+    check_outage(outage, "AUTO.LAND", "watched it land", at_s=50.0)
     rows = np.loadtxt(tmp_path / "flight.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
     assert rows[-1, 2] < 1.0  # the report covers the failsafe landing
 

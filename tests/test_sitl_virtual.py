@@ -194,8 +194,9 @@ def test_ardupilot_with_no_rc_descends_in_loiter_and_holds_in_brake(mode: int,
         async with stub_and_gcs("ardupilot") as (sitl, gcs):
             await airborne(sitl, gcs, 20.0)
             assert await gcs.set_mode((M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)) == 0
+            await asyncio.sleep(2.0 / sitl.config.speedup)  # within its vertical acceleration
             t0, z0 = sitl.sim_time_s, sitl.position_enu[2]
-            await asyncio.sleep(4.0 / sitl.config.speedup)
+            await asyncio.sleep(3.0 / sitl.config.speedup)
             dz = sitl.position_enu[2] - z0
             rate = -dz / (sitl.sim_time_s - t0)
             if descends:
