@@ -213,6 +213,11 @@ class PathFollower:
         return float(np.interp(self._tau, self.t_law_s, self.s_m))
 
     @property
+    def reference_point(self) -> np.ndarray:
+        """The reference's point on the path (map frame)."""
+        return point_at(self.points, self.s_m, self.s_ref_m)
+
+    @property
     def done(self) -> bool:
         return self._done
 

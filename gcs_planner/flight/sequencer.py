@@ -488,10 +488,14 @@ class FlightSequencer:
                                       "failsafe or pilot override")
                 if self._replan is not None:
                     follower = await self._replan_offboard(backend)
-                if self._paused:  # brake along the path, then hold where it stopped
+                if self._paused:  # brake along the path, then hold on it where it stopped
                     follower.brake(state.time_s)
-                    holding = holding or (follower.stopped and float(
-                        np.linalg.norm(state.velocity)) <= START_SETTLE_M)
+                    if not holding and follower.stopped and float(
+                            np.linalg.norm(state.velocity)) <= START_SETTLE_M:
+                        # On the path, not where the vehicle is: the real PX4 stopped 1 m off
+                        # it after braking, then crept 0.7 m further in its position hold.
+                        backend.hold_at(follower.reference_point)
+                        holding = True
                     if holding:
                         await backend.send_velocity(None)
                         follower.hold(state.time_s, state.position)
