@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.controller import PathFollower
+from ..core.heightmap import inflation_footprint
 from ..core.timing import time_parameterize
 from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
@@ -362,9 +363,16 @@ class FlightSequencer:
         """The map height the vehicle stands on (home, where it arms): the lowest matter within
         HOME_FLOOR_RADIUS_M, so that near a roof's edge it is the ground below, and a wrong
         roof can only raise the flight, never lower it."""
-        ring = here[:2] + HOME_FLOOR_RADIUS_M * np.array(
-            [[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [.7, .7], [-.7, .7], [.7, -.7], [-.7, -.7]])
-        floor = max(float(self.world.height_map.height_at(ring).min()), 0.0)
+        hm = self.world.height_map
+        footprint = inflation_footprint(HOME_FLOOR_RADIUS_M, hm.resolution_m)
+        reach = footprint.shape[0] // 2
+        row, col = hm.cell_of(here[:2])
+        rows, cols = np.nonzero(footprint)
+        rows, cols = rows + int(row) - reach, cols + int(col) - reach
+        inside = (rows >= 0) & (rows < hm.rows) & (cols >= 0) & (cols < hm.cols)
+        # Every cell within reach; outside the map is open ground.
+        floor = float(hm.heights[rows[inside], cols[inside]].min()) if inside.all() else 0.0
+        floor = max(floor, 0.0)
         if floor > 0.05:
             self.say(f"the vehicle stands on matter {floor:.1f} m high (a roof in the map): "
                      "its heights above home count from there")
@@ -489,13 +497,14 @@ class FlightSequencer:
                 if self._replan is not None:
                     follower = await self._replan_offboard(backend)
                 if self._paused:  # brake along the path, then hold on it where it stopped
-                    follower.brake(state.time_s)
-                    if not holding and follower.stopped and float(
-                            np.linalg.norm(state.velocity)) <= START_SETTLE_M:
-                        # On the path, not where the vehicle is: the real PX4 stopped 1 m off
-                        # it after braking, then crept 0.7 m further in its position hold.
-                        backend.hold_at(follower.reference_point)
-                        holding = True
+                    if not holding:
+                        follower.brake(state.time_s)
+                        if follower.stopped and float(
+                                np.linalg.norm(state.velocity)) <= START_SETTLE_M:
+                            # On the path, not where the vehicle is: the real PX4 stopped 1 m
+                            # off it after braking, then crept 0.7 m further in its hold.
+                            backend.hold_at(follower.reference_point)
+                            holding = True
                     if holding:
                         await backend.send_velocity(None)
                         follower.hold(state.time_s, state.position)
