@@ -45,7 +45,7 @@ from autopilots import (  # noqa: E402
 from gcs_planner.flight import FlyOptions, fly  # noqa: E402
 from gcs_planner.link.clock import run_virtual  # noqa: E402
 from gcs_planner.mission import load_mission  # noqa: E402
-from gcs_planner.world import load_world  # noqa: E402
+from gcs_planner.plan.world import load_world  # noqa: E402
 
 AUTOPILOT = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 TOLERANCE = {"traverse_time_s": 0.05, "max_cross_track_m": 0.25, "corner_m": 0.25}

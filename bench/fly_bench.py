@@ -50,7 +50,7 @@ from gcs_planner.link.connection import MavlinkConnection  # noqa: E402
 from gcs_planner.link.framing import FrameParser  # noqa: E402
 from gcs_planner.link.transport import UdpTransport  # noqa: E402
 from gcs_planner.mission import load_mission  # noqa: E402
-from gcs_planner.world import load_world  # noqa: E402
+from gcs_planner.plan.world import load_world  # noqa: E402
 
 MISSION = REPO / "missions" / "env3.yaml"
 FOLLOWING = "following the path in"

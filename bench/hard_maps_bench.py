@@ -46,8 +46,8 @@ from gcs_planner.core.heightmap import HeightMap, heights_from_image  # noqa: E4
 from gcs_planner.core.shortcut import local_search, path_length, shortcut  # noqa: E402
 from gcs_planner.errors import GcsPlannerError  # noqa: E402
 from gcs_planner.mission import Mission  # noqa: E402
-from gcs_planner.planning import plan_path  # noqa: E402
-from gcs_planner.world import World  # noqa: E402
+from gcs_planner.plan.pipeline import plan_path  # noqa: E402
+from gcs_planner.plan.world import World  # noqa: E402
 
 TUNING_SEEDS = range(0, 12)
 MAX_VOXELS = 12_000_000

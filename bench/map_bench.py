@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from gcs_planner.core.heightmap import InflatedMap  # noqa: E402
-from gcs_planner.world import load_height_map  # noqa: E402
+from gcs_planner.plan.world import load_height_map  # noqa: E402
 
 ENV_IMAGE = REPO / "missions" / "env1.png"
 CLEARANCE_M = 2.0

@@ -25,7 +25,7 @@ from numba import carray, cfunc, types
 from gcs_planner.core.checker import checker_arrays
 from gcs_planner.core.heightmap import segment_free_kernel
 from gcs_planner.core.shortcut import path_length
-from gcs_planner.world import World
+from gcs_planner.plan.world import World
 
 OMPL_PLANNERS = ("RRTstar", "InformedRRTstar", "BITstar", "RRTConnect")
 

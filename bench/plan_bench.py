@@ -47,8 +47,8 @@ from gcs_planner.core.checker import segment_free  # noqa: E402
 from gcs_planner.core.heightmap import HeightMap, heights_from_image  # noqa: E402
 from gcs_planner.core.shortcut import local_search, path_length, shortcut  # noqa: E402
 from gcs_planner.mission import Mission, load_mission  # noqa: E402
-from gcs_planner.planning import PlanResult, plan_path  # noqa: E402
-from gcs_planner.world import World, load_world  # noqa: E402
+from gcs_planner.plan.pipeline import PlanResult, plan_path  # noqa: E402
+from gcs_planner.plan.world import World, load_world  # noqa: E402
 
 BIG_SIZE = 4000
 

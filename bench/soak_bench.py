@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))
 from gcs_planner.errors import GcsPlannerError  # noqa: E402
 from gcs_planner.flight import FlyOptions, fly  # noqa: E402
 from gcs_planner.mission import load_mission  # noqa: E402
-from gcs_planner.world import load_world  # noqa: E402
+from gcs_planner.plan.world import load_world  # noqa: E402
 
 MISSIONS = REPO / "missions"
 ENV = {"px4": "env3", "ardupilot": "env2"}

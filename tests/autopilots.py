@@ -23,7 +23,7 @@ import numpy as np
 
 from gcs_planner.geo import map_to_global
 from gcs_planner.mission import load_mission
-from gcs_planner.world import load_world
+from gcs_planner.plan.world import load_world
 
 REPO = Path(__file__).resolve().parents[1]
 WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "autopilots")

@@ -7,7 +7,7 @@ import numpy as np
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.core.shortcut import path_length
 from gcs_planner.mission.model import Mission
-from gcs_planner.world import World
+from gcs_planner.plan.world import World
 
 CEILING_M = 40.0
 WALL_M = 100.0  # above the ceiling: nothing flies over it

@@ -260,10 +260,9 @@ def test_start_at_the_goal_is_refused_by_check_plan_and_fly(city, capsys):
 def test_sitl_refuses_a_bad_home_a_spawn_off_the_map_and_too_much_speedup(capsys):
     import argparse
 
+    from gcs_planner.cli import main
     from sitl_stub import cli as sitl_cli
     from sitl_stub.world import SitlError
-
-    from gcs_planner.cli import main
 
     parser = argparse.ArgumentParser()
     sitl_cli.add_arguments(parser)

@@ -13,12 +13,12 @@ from pymavlink import mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.cli import main
-from gcs_planner.export import write_qgc_plan, write_wpl
 from gcs_planner.link import ARDUPILOT, PX4
 from gcs_planner.mission import load_mission
-from gcs_planner.missionplan import mission_items, planned_home
-from gcs_planner.planning import plan_path
-from gcs_planner.world import load_world
+from gcs_planner.plan.export import write_qgc_plan, write_wpl
+from gcs_planner.plan.mission_items import mission_items, planned_home
+from gcs_planner.plan.pipeline import plan_path
+from gcs_planner.plan.world import load_world
 
 MAX_HEIGHT_M = WALL_M
 

@@ -24,7 +24,7 @@ from gcs_planner.core.geometry import (
 )
 from gcs_planner.core.timing import time_parameterize
 from gcs_planner.mission.model import Mission, VehicleSettings
-from gcs_planner.world import follower_settings
+from gcs_planner.plan.world import follower_settings
 from sitl_stub import vehicle as stub
 
 MISSION = Mission(map={"image": "unused.png"}, start=(0, 0, 5), goal=(9, 9, 5))  # defaults

@@ -13,12 +13,12 @@ from plan_maps import blocks, world_of
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs_planner.export import write_plan_json, write_qgc_plan, write_wpl
 from gcs_planner.geo import global_to_map, map_to_global
 from gcs_planner.link import ARDUPILOT, PX4, MissionItem
 from gcs_planner.mission.model import HomeSettings
-from gcs_planner.missionplan import mission_items, planned_home
-from gcs_planner.planning import plan_path
+from gcs_planner.plan.export import write_plan_json, write_qgc_plan, write_wpl
+from gcs_planner.plan.mission_items import mission_items, planned_home
+from gcs_planner.plan.pipeline import plan_path
 
 HOMES = [HomeSettings(), HomeSettings(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0),
          HomeSettings(lat_deg=-35.363261, lon_deg=149.16523, alt_m=584.0)]

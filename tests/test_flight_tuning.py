@@ -6,10 +6,15 @@ import pytest
 from conftest import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
-from gcs_planner.flight.tuning import (PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_SPEED_SHARE,
-                                       capped_limits,
-                                       flight_parameters, offboard_velocity_gain,
-                                       reported_parameters, timing_limits)
+from gcs_planner.flight.tuning import (
+    PX4_OFFBOARD_ACCEL_M_S2,
+    PX4_OFFBOARD_SPEED_SHARE,
+    capped_limits,
+    flight_parameters,
+    offboard_velocity_gain,
+    reported_parameters,
+    timing_limits,
+)
 from gcs_planner.mission import load_mission
 
 

@@ -31,8 +31,8 @@ from gcs_planner.flight.sequencer import START_SETTLE_M
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, Goto, Pause, Resume
-from gcs_planner.planning import PlanResult, plan_path
-from gcs_planner.world import World, load_world
+from gcs_planner.plan.pipeline import PlanResult, plan_path
+from gcs_planner.plan.world import World, load_world
 
 
 @functools.cache

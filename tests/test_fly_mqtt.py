@@ -4,19 +4,18 @@ CLI in a subprocess, flying the built-in SITL stub."""
 
 from __future__ import annotations
 
-import pytest
-
 import json
 import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import MISSIONS
 from flight_helpers import Watcher, finish, start_fly
 from mqtt_broker import Mosquitto
 
 from gcs_planner.mission import load_mission
-from gcs_planner.world import load_world, require_free
+from gcs_planner.plan.world import load_world, require_free
 
 pytestmark = pytest.mark.e2e
 

@@ -27,8 +27,14 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from gcs_planner.errors import GcsPlannerError
-from gcs_planner.link import (MavlinkConnection, MissionItem, Telemetry,
-                              command_long, download_mission, upload_mission)
+from gcs_planner.link import (
+    MavlinkConnection,
+    MissionItem,
+    Telemetry,
+    command_long,
+    download_mission,
+    upload_mission,
+)
 from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.link.watch import ForeignCommandWatch

@@ -23,6 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from gcs_planner.mission.model import MqttSettings
 from gcs_planner.mqtt import MqttBridge
 
+
 def fixed(examples: int) -> settings:
     """A fixed seed and no example database: the same cases on every run and machine."""
     return settings(derandomize=True, database=None, deadline=timedelta(seconds=5),

@@ -10,7 +10,7 @@ from plan_maps import WALL_M, enclosed, path_length, wall_with_gap, world_of
 
 from gcs_planner.core.guidance import alternative_routes, connected, guidance_route
 from gcs_planner.core.objective import cost_model
-from gcs_planner.planning import plan_path
+from gcs_planner.plan.pipeline import plan_path
 
 LENGTH = cost_model("length", 8.0, 3.0, 2.0)
 

@@ -10,7 +10,7 @@ import pytest
 from conftest import write_png
 
 from gcs_planner.core.heightmap import HeightMap, heights_from_image
-from gcs_planner.world import load_height_map
+from gcs_planner.plan.world import load_height_map
 
 # --- image -> heights -> map frame -------------------------------------------------------
 
@@ -357,7 +357,7 @@ def test_block_max_equals_a_loop():
 
 
 def test_transparent_pixels_are_ground_and_tiny_maps_are_refused(tmp_path) -> None:
-    from gcs_planner.world import read_image
+    from gcs_planner.plan.world import read_image
 
     rgba = np.zeros((4, 5, 4), dtype=np.uint8)  # black (tallest with invert) ...
     rgba[:, :, 3] = 255

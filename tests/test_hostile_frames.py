@@ -23,8 +23,15 @@ import pytest
 from conftest import MISSIONS
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs_planner.link import (MavlinkConnection, MissionItem, MissionTransferError, arm,
-                              set_mode, start_mission, upload_mission)
+from gcs_planner.link import (
+    MavlinkConnection,
+    MissionItem,
+    MissionTransferError,
+    arm,
+    set_mode,
+    start_mission,
+    upload_mission,
+)
 from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.link.watch import ForeignCommandWatch
@@ -405,6 +412,7 @@ def _fly_with_intruder(tmp_path, signed: bool, broker: Any = None) -> dict:
 
     from conftest import REPO
     from flight_helpers import Watcher
+
     from sitl_stub import ThreadedSitl
 
     key = os.urandom(32)

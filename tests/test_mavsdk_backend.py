@@ -27,8 +27,13 @@ from mqtt_broker import Mosquitto
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.core.controller import VelocityCommand
-from gcs_planner.flight.mavsdk_backend import (body_setpoint, from_raw_item, ned_setpoint,
-                                               position_fields, to_raw_item)
+from gcs_planner.flight.mavsdk_backend import (
+    body_setpoint,
+    from_raw_item,
+    ned_setpoint,
+    position_fields,
+    to_raw_item,
+)
 from gcs_planner.flight.vehicles import free_udp_port
 from gcs_planner.link.connection import ARDUPILOT
 from gcs_planner.link.mission import MissionItem, mission_differences

@@ -12,7 +12,7 @@ from conftest import MISSIONS, REPO, write_png
 
 from gcs_planner.errors import MissionError
 from gcs_planner.mission import Mission, load_mission
-from gcs_planner.world import check_mission, load_world
+from gcs_planner.plan.world import check_mission, load_world
 
 SHIPPED = sorted(MISSIONS.glob("env*.yaml"))
 
@@ -201,7 +201,7 @@ def test_every_numeric_field_refuses_what_is_not_a_finite_number(tmp_path, secti
 
 def test_sizes_over_the_limits_are_refused_before_any_work():
     """Each limit named in one line (exit 2), from the image size alone: no array made."""
-    from gcs_planner.world import MAX_MAP_CELLS, check_resources
+    from gcs_planner.plan.world import MAX_MAP_CELLS, check_resources
 
     env3 = load_mission(MISSIONS / "env3.yaml")
     check_resources(env3, 8000, 8000)  # the benchmarked size passes

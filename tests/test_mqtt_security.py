@@ -18,7 +18,14 @@ from typing import Any
 import aiomqtt
 import pytest
 from conftest import MISSIONS, run_cli
-from mqtt_broker import MOSQUITTO, MOSQUITTO_PASSWD, OPENSSL, Certificates, Mosquitto, make_certificates
+from mqtt_broker import (
+    MOSQUITTO,
+    MOSQUITTO_PASSWD,
+    OPENSSL,
+    Certificates,
+    Mosquitto,
+    make_certificates,
+)
 
 from gcs_planner.errors import LinkError, MissionError
 from gcs_planner.mission.model import MQTT_PASSWORD_ENV, MqttSettings, parse_broker_url

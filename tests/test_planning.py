@@ -12,7 +12,7 @@ from plan_maps import blocks, dense_clearance, enclosed, path_length, wall_with_
 
 from gcs_planner.core.objective import cost_model
 from gcs_planner.errors import MissionError, PlanningBudgetError, UnreachableGoalError
-from gcs_planner.planning import STAGES, plan_path
+from gcs_planner.plan.pipeline import STAGES, plan_path
 
 START, GOAL = (3.0, 45.0, 8.0), (136.0, 45.0, 8.0)
 

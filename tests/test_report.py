@@ -14,8 +14,7 @@ import pytest
 
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.errors import GcsPlannerError
-from gcs_planner.plots.flight import plot_flight
-from gcs_planner.report import (
+from gcs_planner.report.metrics import (
     FLIGHT_CSV_COLUMNS,
     THESIS_TIMES_S,
     FlightSamples,
@@ -25,6 +24,7 @@ from gcs_planner.report import (
     read_flight_csv,
     write_report,
 )
+from gcs_planner.report.plots.flight import plot_flight
 
 PLANNED = np.array([[0.0, 0.0, 10.0], [100.0, 0.0, 10.0]])
 GOAL = PLANNED[-1]
@@ -193,7 +193,7 @@ def test_power_model_energy_hover_climb_and_cruise() -> None:
 
 def test_implausible_battery_energy_falls_back_to_the_power_model() -> None:
     from gcs_planner.core.energy import PowerModel
-    from gcs_planner.report import battery_or_model_energy_wh
+    from gcs_planner.report.metrics import battery_or_model_energy_wh
 
     t, flown = _weaving_flight()
     samples = _samples(t, flown)
@@ -207,7 +207,7 @@ def test_implausible_battery_energy_falls_back_to_the_power_model() -> None:
 def test_a_flight_of_two_plans_is_judged_segment_by_segment():
     """A goto at x = 10 of a plan along y = 0 to (20, 0, 5), then a plan north to (10, 10, 5):
     each segment is measured against its own plan, the flight as their sum."""
-    from gcs_planner.report import PlanSegment, segmented_flight_metrics
+    from gcs_planner.report.metrics import PlanSegment, segmented_flight_metrics
 
     east = np.array([[0.0, 0.0, 5.0], [20.0, 0.0, 5.0]])
     north = np.array([[10.0, 0.0, 5.0], [10.0, 10.0, 5.0]])

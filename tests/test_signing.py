@@ -21,8 +21,13 @@ from test_hostile_frames import HostileSender, hostile_messages
 
 from gcs_planner import cli
 from gcs_planner.errors import MissionError
-from gcs_planner.link import MavlinkConnection, command_long, download_mission, get_param
-from gcs_planner.link import upload_mission
+from gcs_planner.link import (
+    MavlinkConnection,
+    command_long,
+    download_mission,
+    get_param,
+    upload_mission,
+)
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.link.connection import read_signing_key
 from gcs_planner.link.mission import MissionItem

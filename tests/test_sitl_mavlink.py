@@ -8,7 +8,6 @@ the real `python -m sitl_stub` subprocess. Modes are set with pymavlink's own mo
 from __future__ import annotations
 
 import math
-
 import signal
 import socket
 import subprocess
@@ -22,12 +21,11 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
+from conftest import REPO, write_png
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl_stub import FaultSettings, SitlConfig, ThreadedSitl
-
-from conftest import REPO, write_png
 
 M = mavutil.mavlink
 HOME = (-0.3142, -78.4437, 2500.0)

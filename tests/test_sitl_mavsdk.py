@@ -18,6 +18,7 @@ import time
 
 import pymap3d
 import pytest
+from conftest import REPO
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
@@ -26,8 +27,6 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from sitl_stub import Sitl, SitlConfig
-
-from conftest import REPO
 
 pytestmark = pytest.mark.e2e
 

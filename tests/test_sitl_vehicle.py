@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from sitl_stub.vehicle import (
-    Command, VehicleParams, VehicleState, WindModel, battery_remaining, body_to_enu,
-    enu_to_body, step)
+    Command,
+    VehicleParams,
+    VehicleState,
+    WindModel,
+    battery_remaining,
+    body_to_enu,
+    enu_to_body,
+    step,
+)
 
 DT = 0.01
 FAST = VehicleParams(max_accel_m_s2=1e6)  # isolates the first-order lag

@@ -161,8 +161,8 @@ def package_of(module: str) -> str:
 
 def test_the_graph_sees_every_kind_of_import_and_private_module_attributes() -> None:
     edges = {(i.importer, i.target) for i in all_imports()}
-    assert ("gcs_planner.world", "gcs_planner.core.heightmap") in edges  # from .core.heightmap
-    assert ("gcs_planner.commands.plan", "gcs_planner.planning") in edges  # inside run()
+    assert ("gcs_planner.plan.world", "gcs_planner.core.heightmap") in edges  # from .core.heightmap
+    assert ("gcs_planner.commands.plan", "gcs_planner.plan.pipeline") in edges  # inside run()
     assert ("gcs_planner.link.connection", "gcs_planner.mission.model") in edges  # TYPE_CHECKING
     assert ("gcs_planner.commands.check", "gcs_planner.commands") in edges  # from . import name
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]

@@ -8,8 +8,8 @@ from conftest import MISSIONS
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.core.thinning import AUTOPILOT_TRACK_MARGIN_M, corner_free, thin_path
 from gcs_planner.mission import load_mission
-from gcs_planner.planning import plan_path
-from gcs_planner.world import load_world
+from gcs_planner.plan.pipeline import plan_path
+from gcs_planner.plan.world import load_world
 
 
 def corner_world() -> tuple[HeightMap, np.ndarray]:

@@ -23,10 +23,10 @@ from gcs_planner.flight.channel import LocalChannel, TeeChannel
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, telemetry_sample
+from gcs_planner.plan.world import load_world
 from gcs_planner.web import ListenError, LiveServer, LiveState, height_map_image
 from gcs_planner.web.flight import live_channel
 from gcs_planner.web.mqtt_feed import vehicle_and_kind
-from gcs_planner.world import load_world
 
 PLAN = {"waypoints": [[0, 0, 5], [100, 0, 5], [100, 50, 5]], "chosen": "evolution",
         "length_m": 150.0, "candidates": [

@@ -31,8 +31,8 @@ from conftest import MISSIONS
 
 from gcs_planner.flight import FlyOptions
 from gcs_planner.mission import load_mission
+from gcs_planner.plan.world import load_world
 from gcs_planner.web.flight import fly_with_live_view
-from gcs_planner.world import load_world
 
 pytestmark = pytest.mark.e2e
 

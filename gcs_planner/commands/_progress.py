@@ -20,7 +20,7 @@ def plan_progress(out: Console) -> Iterator[Callable[[str, float], None]]:
     """A progress(stage, fraction) callback drawing one bar over the planner's stages.
 
     Safe to call from the planner's worker thread (rich locks its live display)."""
-    from ..planning import STAGES
+    from ..plan.pipeline import STAGES
 
     columns = (TextColumn("{task.description:<13}"), BarColumn(), TimeElapsedColumn())
     with Progress(*columns, console=out, transient=True) as bar:

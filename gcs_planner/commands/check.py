@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
-    from ..world import check_mission, load_world
+    from ..plan.world import check_mission, load_world
 
     mission = load_mission(args.mission)
     check_secret_files(mission)

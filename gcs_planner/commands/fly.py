@@ -7,8 +7,13 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
-from . import (add_force_argument, add_mission_argument, check_outputs, check_secret_files,
-               seed_number)
+from . import (
+    add_force_argument,
+    add_mission_argument,
+    check_outputs,
+    check_secret_files,
+    seed_number,
+)
 from .web import add_mqtt_login_arguments, listen_address, mqtt_login_fields
 
 T = TypeVar("T")
@@ -58,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import MissionError
     from ..mission import load_mission
-    from ..world import check_mission, load_world
+    from ..plan.world import check_mission, load_world
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
@@ -152,10 +157,10 @@ def _compare_candidates(world, options, out) -> int:
 
     import numpy as np
 
-    from ..flight import fly
     from ..errors import MissionError
-    from ..planning import plan_path, with_candidate
-    from ..report import THESIS_TIMES_S, candidates_table
+    from ..flight import fly
+    from ..plan.pipeline import plan_path, with_candidate
+    from ..report.metrics import THESIS_TIMES_S, candidates_table
 
     mission = world.mission
     if mission.start == "vehicle":

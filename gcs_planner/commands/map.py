@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
-    from ..plots import map_figure, save_figure
-    from ..world import mission_height_map
+    from ..plan.world import mission_height_map
+    from ..report.plots import map_figure, save_figure
 
     mission = load_mission(args.mission)
     check_outputs({"the mission file": args.mission, "the map image": mission.map.image},

@@ -29,8 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import MissionError
     from ..mission import load_mission
-    from ..planning import plan_path
-    from ..world import check_mission, load_world
+    from ..plan.pipeline import plan_path
+    from ..plan.world import check_mission, load_world
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_outputs(args: argparse.Namespace, world, result) -> None:
-    from ..export import write_plan_json, write_qgc_plan, write_wpl
-    from ..missionplan import plan_mission_items, planned_home
+    from ..plan.export import write_plan_json, write_qgc_plan, write_wpl
+    from ..plan.mission_items import plan_mission_items, planned_home
 
     mission = world.mission
     if args.out:
@@ -75,7 +75,7 @@ def _write_outputs(args: argparse.Namespace, world, result) -> None:
         if args.wpl:
             write_wpl(args.wpl, items, home, flavor)
     if args.plot:
-        from ..plots.map import save_figure
-        from ..plots.plan import plan_figure
+        from ..report.plots.map import save_figure
+        from ..report.plots.plan import plan_figure
 
         save_figure(plan_figure(world, result, title=mission.name), args.plot)

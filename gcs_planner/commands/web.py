@@ -80,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
     image = None
     if args.mission is not None:
         from ..mission import load_mission
+        from ..plan.world import load_height_map
         from ..web import height_map_image
-        from ..world import load_height_map
 
         m = load_mission(args.mission).map
         image = height_map_image(load_height_map(m.image, m.resolution_m, m.max_height_m,

@@ -1,5 +1,5 @@
 """Mapping layer (thesis 3.1.1): top-view image -> height field -> clearance-inflated map.
-The image arrives as an array (gcs_planner.world reads the file).
+The image arrives as an array (gcs_planner.plan.world reads the file).
 
 Frames (DESIGN.md): map frame is ENU, x east = col * res, y north = (rows - 1 - row) * res,
 z up. Pixel (row, col) is the cell centred there. A point collides when z is at or below

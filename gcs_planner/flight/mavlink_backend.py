@@ -23,11 +23,32 @@ from ..core.controller import VelocityCommand
 from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
-from ..link import (ARDUPILOT, FENCE, PX4, MavlinkConnection, MissionTransferError,
-                    OffboardStreamer, PositionNed, Telemetry, VelocityBody, VelocityNed, arm,
-                    clear_mission, disarm, download_mission, get_param, land, mission_differences,
-                    resolve_mode, return_to_launch, set_mode, set_param, start_mission, takeoff,
-                    upload_mission)
+from ..link import (
+    ARDUPILOT,
+    FENCE,
+    PX4,
+    MavlinkConnection,
+    MissionTransferError,
+    OffboardStreamer,
+    PositionNed,
+    Telemetry,
+    VelocityBody,
+    VelocityNed,
+    arm,
+    clear_mission,
+    disarm,
+    download_mission,
+    get_param,
+    land,
+    mission_differences,
+    resolve_mode,
+    return_to_launch,
+    set_mode,
+    set_param,
+    start_mission,
+    takeoff,
+    upload_mission,
+)
 from ..link.clock import VehicleClock
 from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals

@@ -54,11 +54,14 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
-from mavsdk.asyncio.plugins.offboard import (OffboardAsync, PositionNedYaw,
-                                             VelocityBodyYawspeed, VelocityNedYaw)
+from mavsdk.asyncio.plugins.offboard import (
+    OffboardAsync,
+    PositionNedYaw,
+    VelocityBodyYawspeed,
+    VelocityNedYaw,
+)
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
-from mavsdk.asyncio.plugins.telemetry import (FlightMode, LandedState, StatusTextType,
-                                              TelemetryAsync)
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, StatusTextType, TelemetryAsync
 from mavsdk.logging import LogLevel, log_subscribe, log_unsubscribe
 
 from ..core.controller import VelocityCommand

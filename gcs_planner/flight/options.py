@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..planning import PlanResult
+from ..plan.pipeline import PlanResult
 
 
 @dataclass(frozen=True)

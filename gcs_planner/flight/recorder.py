@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.geometry import closest_point_on_polyline
-from ..report import FlightSamples
+from ..report.metrics import FlightSamples
 from .backend import VehicleState
 
 _NO_COMMAND = (math.nan, math.nan, math.nan)

@@ -26,19 +26,36 @@ from ..errors import FlightError, LinkError, MissionError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
 from ..link.watch import ForeignCommandWatch
-from ..missionplan import (FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m,
-                           mission_legs_note, plan_mission_items)
-from ..planning import PlanResult, plan_path
-from ..report import (FlightReport, FlightSamples, PlanSegment, battery_or_model_energy_wh,
-                      segmented_flight_metrics, write_report)
-from ..world import World, column_clear, follower_settings, require_apart, require_free
+from ..plan.mission_items import (
+    FENCE_CEILING_MARGIN_M,
+    fence_items,
+    fence_margin_m,
+    mission_legs_note,
+    plan_mission_items,
+)
+from ..plan.pipeline import PlanResult, plan_path
+from ..plan.world import World, column_clear, follower_settings, require_apart, require_free
+from ..report.metrics import (
+    FlightReport,
+    FlightSamples,
+    PlanSegment,
+    battery_or_model_energy_wh,
+    segmented_flight_metrics,
+    write_report,
+)
 from .backend import ModeRole, VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import FlightRecord, Recorder
-from .tuning import (LIMIT_PARAMETERS, TIMING_PARAMETERS, capped_limits, flight_parameters,
-                     offboard_velocity_gain,
-                     reported_parameters, timing_limits)
+from .tuning import (
+    LIMIT_PARAMETERS,
+    TIMING_PARAMETERS,
+    capped_limits,
+    flight_parameters,
+    offboard_velocity_gain,
+    reported_parameters,
+    timing_limits,
+)
 from .vehicles import open_backend
 
 Say = Callable[[str], None]
@@ -822,7 +839,7 @@ class FlightSequencer:
                 for o in self.outages))
         if self.options.report_dir is not None:
             write_report(self.options.report_dir, report, samples)
-            from ..plots.flight import plot_flight
+            from ..report.plots.flight import plot_flight
 
             plot_flight(Path(self.options.report_dir) / "flight.png", samples, planned, report,
                         height_map=self.world.height_map,

@@ -25,7 +25,7 @@ import math
 
 from ..link.connection import ARDUPILOT
 from ..mission import Mission
-from ..missionplan import ACCEPTANCE_RADIUS_M
+from ..plan.mission_items import ACCEPTANCE_RADIUS_M
 
 LIMIT_PARAMETERS = {
     "px4": {"MPC_XY_VEL_MAX": ("max_speed_m_s", 1.0), "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 1.0),

@@ -41,7 +41,7 @@ async def open_backend(mission: Mission, options: FlyOptions, clock: VehicleCloc
         async with _in_process_sitl(mission, options, clock, say) as backend:
             yield backend
         return
-    from ..sitl_process import builtin_sitl
+    from .sitl_process import builtin_sitl
 
     port = free_udp_port()
     say(f"starting the built-in SITL ({link.flavor}, speedup {clock.speedup:g}) on udp "

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .clock import REPLY_FLOOR_S
-from .connection import Message, MavlinkConnection
+from .connection import MavlinkConnection, Message
 from .modes import mode_name
 
 Warn = Callable[[str], None]

@@ -29,7 +29,7 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 Point3 = tuple[float, float, float]
 
 # Upper limits of the counts whose memory or time grows with them alone (the map-dependent
-# sizes are estimated in gcs_planner.world.check_resources). Each is ~1000 x its default.
+# sizes are estimated in gcs_planner.plan.world.check_resources). Each is ~1000 x its default.
 MAX_RRT_ITERATIONS = 5_000_000
 """RRT* tree: about 100 bytes a node, so at most ~0.5 GB."""
 MAX_GUIDANCE_EXPANSIONS = 2_000_000_000

@@ -7,7 +7,7 @@ from ..flight import FlightOutcome, FlyOptions, fly
 from ..flight.channel import LocalChannel, TeeChannel
 from ..flight.sequencer import Progress, Say
 from ..mission.model import MqttSettings
-from ..world import World
+from ..plan.world import World
 from .maps import height_map_image
 from .server import LiveServer
 from .state import LiveState

@@ -13,11 +13,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .core.controller import FollowerLimits, FollowerSettings
-from .core.heightmap import HeightMap, InflatedMap, heights_from_image
-from .errors import LinkError, MissionError
-from .link.urls import parse_url
-from .mission import Mission
+from ..core.controller import FollowerLimits, FollowerSettings
+from ..core.heightmap import HeightMap, InflatedMap, heights_from_image
+from ..errors import LinkError, MissionError
+from ..link.urls import parse_url
+from ..mission import Mission
 
 MAX_MAP_CELLS = 100_000_000
 """Largest map image, in pixels (10000 x 10000): the read image and each float32 map layer

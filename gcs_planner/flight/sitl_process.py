@@ -7,7 +7,7 @@ import contextlib
 import sys
 from collections.abc import AsyncIterator
 
-from .errors import LinkError
+from ..errors import LinkError
 
 READY_TIMEOUT_S = 30.0
 

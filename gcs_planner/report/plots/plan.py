@@ -8,9 +8,9 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from ..core.geometry import arc_length
-from ..planning import PlanResult
-from ..world import World
+from ...core.geometry import arc_length
+from ...plan.pipeline import PlanResult
+from ...plan.world import World
 from .map import draw_endpoints, draw_height_map, draw_matter_3d
 
 CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..core.heightmap import HeightMap
-from ..report import FlightReport, FlightSamples
+from ...core.heightmap import HeightMap
+from ..metrics import FlightReport, FlightSamples
 from .map import draw_endpoints, draw_matter_3d, save_figure
 
 __all__ = ["plot_flight"]

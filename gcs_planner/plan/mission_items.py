@@ -8,7 +8,7 @@ start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_
 kept point, NAV_LAND at the goal. Frames: GLOBAL_RELATIVE_ALT_INT (map z = height above home's
 ground) on ArduPilot, GLOBAL_INT (above sea level: home's altitude + z) on PX4, whose relative
 waypoints move with its in-flight home corrections. `mission_items` is the one builder: `fly --mode mission` uploads its items and
-`plan --qgc / --wpl` writes them (gcs_planner.export).
+`plan --qgc / --wpl` writes them (gcs_planner.plan.export).
 """
 
 from __future__ import annotations
@@ -18,16 +18,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .core.geometry import closest_point_on_polyline
-from .core.thinning import AUTOPILOT_TRACK_MARGIN_M
-from .core.timing import TimedPath
-from .geo import Home, map_to_global
-from .link.connection import ARDUPILOT
-from .link.mission import FENCE, MissionItem, fence_polygon
+from ..core.geometry import closest_point_on_polyline
+from ..core.thinning import AUTOPILOT_TRACK_MARGIN_M
+from ..core.timing import TimedPath
+from ..geo import Home, map_to_global
+from ..link.connection import ARDUPILOT
+from ..link.mission import FENCE, MissionItem, fence_polygon
 
 if TYPE_CHECKING:
-    from .mission import Mission
-    from .planning import PlanResult
+    from ..mission import Mission
+    from .pipeline import PlanResult
 
 _SPEED_STEP_M_S = 0.5
 """A new speed item only when a leg's speed differs by more than this from the last one."""

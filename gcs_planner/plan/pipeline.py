@@ -38,19 +38,24 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .core.genetic import GaParams, evolve
-from .core.geometry import arc_length, point_at, resample_polyline
-from .core.guidance import (GuidanceResult, alternative_routes, connected, goal_field,
-                            guidance_route)
-from .core.heightmap import HeightMap, InflatedMap
-from .core.objective import CostModel, cost_model, path_climb_m, path_energy_j
-from .core.rrt_star import RrtResult, rrt_star
-from .core.rrt_star import alternative_routes as tree_routes
-from .core.shortcut import local_search, path_length, shortcut
-from .core.smoothing import smooth_path
-from .core.thinning import AUTOPILOT_CORNER_CUT_M, AUTOPILOT_TRACK_MARGIN_M, thin_path
-from .core.timing import TimedPath, densify, time_parameterize
-from .errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
+from ..core.genetic import GaParams, evolve
+from ..core.geometry import arc_length, point_at, resample_polyline
+from ..core.guidance import (
+    GuidanceResult,
+    alternative_routes,
+    connected,
+    goal_field,
+    guidance_route,
+)
+from ..core.heightmap import HeightMap, InflatedMap
+from ..core.objective import CostModel, cost_model, path_climb_m, path_energy_j
+from ..core.rrt_star import RrtResult, rrt_star
+from ..core.rrt_star import alternative_routes as tree_routes
+from ..core.shortcut import local_search, path_length, shortcut
+from ..core.smoothing import smooth_path
+from ..core.thinning import AUTOPILOT_CORNER_CUT_M, AUTOPILOT_TRACK_MARGIN_M, thin_path
+from ..core.timing import TimedPath, densify, time_parameterize
+from ..errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
 from .world import World, require_free
 
 __all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "plan_path"]

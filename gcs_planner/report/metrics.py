@@ -16,17 +16,17 @@ import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .core.energy import PowerModel
-from .core.geometry import arc_length, closest_point_on_polyline, point_at
-from .errors import GcsPlannerError
+from ..core.energy import PowerModel
+from ..core.geometry import arc_length, closest_point_on_polyline, point_at
+from ..errors import GcsPlannerError
 
 if TYPE_CHECKING:
-    from .planning import Candidate
+    from ..plan.pipeline import Candidate
 
 __all__ = [
     "CANDIDATE_ORDER",

@@ -5,7 +5,14 @@ or `draw_matter_3d`, and marks start and goal with `draw_endpoints`, so all plot
 colour scale and frame: map-frame metres, x east, y north.
 """
 
-from .map import HEIGHT_CMAP, draw_endpoints, draw_height_map, draw_matter_3d, map_figure, save_figure
+from .map import (
+    HEIGHT_CMAP,
+    draw_endpoints,
+    draw_height_map,
+    draw_matter_3d,
+    map_figure,
+    save_figure,
+)
 
 __all__ = [
     "HEIGHT_CMAP",

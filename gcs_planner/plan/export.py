@@ -1,7 +1,7 @@
 """Write a plan to disk: plan.json (map frame), QGroundControl .plan and QGC WPL 110 (global).
 
 The .plan and .waypoints files hold the mission `fly --mode mission` uploads, item for item:
-what missionplan.mission_items builds for a flavor (takeoff, speed changes, waypoints, land).
+what plan.mission_items builds for a flavor (takeoff, speed changes, waypoints, land).
 Each format keeps its own conventions:
 
 - .plan: home is `mission.plannedHomePosition` (lat, lon, alt AMSL), never an item, so
@@ -22,10 +22,10 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .errors import GcsPlannerError
-from .geo import Home, map_to_global
-from .link import ARDUPILOT, PX4, MissionItem
-from .planning import PlanResult
+from ..errors import GcsPlannerError
+from ..geo import Home, map_to_global
+from ..link import ARDUPILOT, PX4, MissionItem
+from .pipeline import PlanResult
 
 __all__ = ["write_plan_json", "write_qgc_plan", "write_wpl"]
 
@@ -95,7 +95,7 @@ def write_qgc_plan(
     cruise_speed_m_s: float,
 ) -> Path:
     """QGroundControl .plan (JSON, fileType Plan, mission version 2) of the items `fly` uploads
-    to a `flavor` autopilot; `home` is missionplan.planned_home."""
+    to a `flavor` autopilot; `home` is mission_items.planned_home."""
     plan = {
         "fileType": "Plan",
         "version": 1,
@@ -118,7 +118,7 @@ def write_qgc_plan(
 def write_wpl(path: str | Path, items: Sequence[MissionItem], home: MissionItem,
               flavor: str) -> Path:
     """QGC WPL 110 text (what MAVProxy and pymavlink's mavwp read) of the items `fly` uploads
-    to a `flavor` autopilot: line 0 is `home` (missionplan.planned_home), the items follow."""
+    to a `flavor` autopilot: line 0 is `home` (mission_items.planned_home), the items follow."""
     lines = ["QGC WPL 110"]
     for seq, item in enumerate([home, *_after_home(items, flavor)]):
         # repr: the shortest text that reads back as the same float ("nan" included)

@@ -10,8 +10,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 
-from ..core.heightmap import HeightMap, block_max
-from ..errors import GcsPlannerError
+from ...core.heightmap import HeightMap, block_max
+from ...errors import GcsPlannerError
 
 HEIGHT_CMAP = "viridis"
 START_STYLE = {"color": "tab:green", "marker": "o", "label": "start"}
