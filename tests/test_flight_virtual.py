@@ -27,7 +27,7 @@ from conftest import MISSIONS
 from gcs_planner.errors import FlightError
 from gcs_planner.flight import FlightOutcome, FlyOptions, fly
 from gcs_planner.flight.channel import LocalChannel
-from gcs_planner.flight.sequencer import START_SETTLE_M
+from gcs_planner.flight.offboard import START_SETTLE_M
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, Goto, Pause, Resume

@@ -182,6 +182,10 @@ class VehicleBackend(abc.ABC):
                         float(yaw_enu_from_ned(self.state.yaw_rad)))
         return True
 
+    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:
+        """Call `warn` on signs that another system commands the vehicle, where the backend
+        sees them (our link does; MAVSDK hides its own)."""
+
     def release_hold(self) -> None:
         """A real command came (or offboard starts anew): the next hold is a new point."""
         self.held_at = None

@@ -53,6 +53,7 @@ from ..link.clock import VehicleClock
 from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
+from ..link.watch import ForeignCommandWatch
 from ..mission import Mission
 from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 
@@ -114,6 +115,9 @@ class MavlinkBackend(VehicleBackend):
                               "MISSION_CURRENT", "MISSION_ITEM_REACHED", "BATTERY_STATUS",
                               "SYS_STATUS")]
         self._watch = asyncio.create_task(self._watch_link())
+
+    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:
+        ForeignCommandWatch(self.conn, warn)
 
     async def close(self) -> None:
         for remove in self._removers:

@@ -1,5 +1,6 @@
 """Autopilot parameters around a flight (pure): those set for its duration, those that cap the
-vehicle's limits, and those only read and said.
+vehicle's limits (and the plan re-timed within them: `within_limits`), and those only read
+and said.
 
 - Set (the sequencer restores every value afterwards, also after a failure): mission mode's
   corner check assumes the autopilot turns within the acceptance radius, at the mission's
@@ -21,11 +22,17 @@ vehicle's limits, and those only read and said.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 
+import numpy as np
+
+from ..core.timing import time_parameterize
 from ..link.connection import ARDUPILOT
 from ..mission import Mission
 from ..plan.mission_items import ACCEPTANCE_RADIUS_M
+from ..plan.pipeline import PlanResult
 
 LIMIT_PARAMETERS = {
     "px4": {"MPC_XY_VEL_MAX": ("max_speed_m_s", 1.0), "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 1.0),
@@ -111,3 +118,52 @@ def offboard_velocity_gain(flavor: str) -> float:
     """The follower's velocity_gain for this autopilot (ArduPilot's jerk-limited P loop
     follows its setpoint: none)."""
     return 0.0 if flavor == ARDUPILOT else PX4_VELOCITY_GAIN
+
+
+def limit_parameters(flavor: str) -> tuple[str, ...]:
+    """The parameters `within_limits` reads: those that cap, then those that time."""
+    return (tuple(LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]))
+            + tuple(TIMING_PARAMETERS.get(flavor, {})))
+
+
+@dataclass(frozen=True)
+class LimitedFlight:
+    """A mission and its plan within an autopilot's limits, and what to say about it."""
+
+    mission: Mission
+    plan: PlanResult
+    note: str | None
+    """A progress line, None where nothing a user would notice changed."""
+
+
+def within_limits(plan: PlanResult, mission: Mission, flavor: str,
+                  values: dict[str, float]) -> LimitedFlight:
+    """Where the autopilot (its parameter `values`) is set slower than the mission's vehicle,
+    the mission with the autopilot's limits and the plan re-timed with them (and with
+    `timing_limits`): the autopilot would cap the setpoints there anyway."""
+    capped = capped_limits(flavor, mission, values)
+    mission = mission.with_overrides(vehicle=capped) if capped else mission
+    slower = timing_limits(flavor, mission, values)
+    if not capped and not slower:
+        return LimitedFlight(mission, plan, None)
+    v = mission.vehicle.model_copy(update=slower)
+    spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
+    timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
+                              v.max_descent_m_s, v.max_accel_m_s2,
+                              max_step_m=max(spacing, mission.smoothing.resample_step_m))
+    retimed = dataclasses.replace(plan, timed=timed)
+    if not capped and abs(timed.duration_s - plan.timed.duration_s) < 0.05:
+        return LimitedFlight(mission, retimed, None)  # the limit does not bind on this path
+    said = []
+    if capped:
+        said.append("its limits: " + ", ".join(f"{k} {v:g}" for k, v in capped.items()))
+    if slower:
+        said.append("timed with room for the follower: "
+                    + ", ".join(f"{k} {v:g}" for k, v in slower.items()))
+    before, after = f"{plan.timed.duration_s:.1f}", f"{timed.duration_s:.1f}"
+    if before == after:  # capped where the path never reaches the limit
+        note = (f"flying within the {flavor} autopilot's limits; the plan's {after} s is "
+                f"unchanged ({'; '.join(said)})")
+    else:
+        note = f"plan re-timed for the {flavor} autopilot {before} -> {after} s ({'; '.join(said)})"
+    return LimitedFlight(mission, retimed, note)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ..core.controller import FollowerLimits, FollowerSettings
-from ..core.heightmap import HeightMap, InflatedMap, heights_from_image
+from ..core.heightmap import HeightMap, InflatedMap, heights_from_image, inflation_footprint
 from ..errors import LinkError, MissionError
 from ..link.urls import parse_url
 from ..mission import Mission
@@ -231,3 +231,24 @@ def follower_settings(mission: Mission) -> FollowerSettings:
         max_reference_lead_m=c.max_reference_lead_m,
         limits=limits,
     )
+
+
+HOME_FLOOR_RADIUS_M = 2.0
+"""How far from where the vehicle says it stands its home's floor is looked for (its position's
+error)."""
+
+
+def home_floor_m(height_map: HeightMap, xy: np.ndarray) -> float:
+    """The map height a vehicle at `xy` stands on (home, where it arms): the lowest matter within
+    HOME_FLOOR_RADIUS_M, so that near a roof's edge it is the ground below, and a wrong roof can
+    only raise the flight, never lower it."""
+    hm = height_map
+    footprint = inflation_footprint(HOME_FLOOR_RADIUS_M, hm.resolution_m)
+    reach = footprint.shape[0] // 2
+    row, col = hm.cell_of(np.asarray(xy)[:2])
+    rows, cols = np.nonzero(footprint)
+    rows, cols = rows + int(row) - reach, cols + int(col) - reach
+    inside = (rows >= 0) & (rows < hm.rows) & (cols >= 0) & (cols < hm.cols)
+    # Every cell within reach; outside the map is open ground.
+    floor = float(hm.heights[rows[inside], cols[inside]].min()) if inside.all() else 0.0
+    return max(floor, 0.0)

@@ -96,7 +96,7 @@ class FlightReport:
     their sums (times, lengths), maxima and pooled RMS. Empty for a flight of one plan."""
     link_outages: tuple[dict, ...] = ()
     """Each loss of the vehicle's link in flight: start_s, detected_after_s, duration_s,
-    mode_after, action (flight.sequencer.LinkOutage)."""
+    mode_after, action (flight.context.LinkOutage)."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}

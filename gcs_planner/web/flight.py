@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..flight import FlightOutcome, FlyOptions, fly
 from ..flight.channel import LocalChannel, TeeChannel
-from ..flight.sequencer import Progress, Say
+from ..flight.context import Progress, Say
 from ..mission.model import MqttSettings
 from ..plan.world import World
 from .maps import height_map_image

@@ -1,0 +1,215 @@
+"""Offboard: the thesis's path-following controller flown as velocity setpoints, closing the
+loop on the reported position. Take off, hold at the path's start until there, follow; a pause
+brakes along the path and holds on it; a `goto` replans from where the vehicle is; a lost link
+is ridden out holding, and the vehicle taken back into offboard if it failed safe into a hold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..core.controller import PathFollower
+from ..errors import FlightError, LinkError, MissionError
+from ..plan.pipeline import PlanResult
+from ..plan.world import follower_settings
+from ..report.metrics import PlanSegment
+from .backend import VehicleBackend
+from .context import PHASE_S, FlightContext, LinkOutage
+from .landing import abort, landed, not_continued
+from .outage import ride_out_outage
+from .tuning import offboard_velocity_gain
+
+STALE_POSITION_S = 0.5
+"""Vehicle time without a new position after which offboard streams a hold instead of the
+controller's last command (nothing is computed from a stale position)."""
+STALE_FLOOR_S = 0.05
+"""Loop seconds: the shortest such wait however fast the vehicle's clock runs."""
+START_SETTLE_M = 0.3
+"""How near the path's first point the vehicle is brought, holding there, before it follows
+the path (a take-off climb drifts sideways: docs/autopilots.md, the hold at the start)."""
+SETTLED_SPEED_M_S = 0.3
+"""How still the vehicle must be, there and after a pause's brake, to count as stopped."""
+START_SETTLE_S = 15.0
+"""Vehicle time that hold may take; then the path is followed from where the vehicle is."""
+
+
+def path_follower(ctx: FlightContext, plan: PlanResult, flavor: str) -> PathFollower:
+    settings = dataclasses.replace(follower_settings(ctx.mission),
+                                   velocity_gain=offboard_velocity_gain(flavor))
+    return PathFollower(plan.timed.points, plan.timed.speed_m_s, settings)
+
+
+async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.ndarray) -> None:
+    plan = ctx.require_plan()
+    state = backend.state
+    ctx.status("takeoff")
+    await backend.takeoff(float(start[2]), PHASE_S)
+    follower = path_follower(ctx, plan, backend.flavor)
+    # Load the compiled kernels before the setpoint stream starts: at a high speedup the
+    # first call's delay (0.2 s with an empty numba cache) would leave the stream stale.
+    path_follower(ctx, plan, backend.flavor).update(state.time_s, plan.timed.points[0],
+                                                    state.yaw_rad)
+    try:
+        await backend.start_offboard(PHASE_S)
+        await settle_at(ctx, backend, plan.timed.points[0])
+        # From here (ArduPilot took off in GUIDED already: not from the climb).
+        ctx.record_from(backend, "offboard", float(start[2]))
+        ctx.say(f"following the path in {state.mode}")
+        deadline = ctx.flight_deadline()
+        holding = False  # paused, stopped on the path, and held there
+        while not ctx.aborted:
+            outage = await next_offboard_position(ctx, backend)
+            if outage is not None:
+                deadline += ctx.clock.loop_s(outage.duration_s or 0.0)
+                follower.hold(state.time_s, state.position)
+            backend.check_alive("in flight")
+            if ctx.aborted:
+                break
+            if not ctx.paused and not backend.is_mode("offboard"):
+                raise FlightError(f"the vehicle left offboard (now {state.mode}): "
+                                  "failsafe or pilot override")
+            if ctx.replan_goal is not None:
+                follower = await replan_offboard(ctx, backend)
+            if ctx.paused:  # brake along the path, then hold on it where it stopped
+                if not holding:
+                    follower.brake(state.time_s)
+                    if follower.stopped and float(
+                            np.linalg.norm(state.velocity)) <= SETTLED_SPEED_M_S:
+                        # On the path, not where the vehicle is (which may have left it in
+                        # the brake): the hold keeps the verified path.
+                        backend.hold_at(follower.reference_point)
+                        holding = True
+                if holding:
+                    await backend.send_velocity(None)
+                    follower.hold(state.time_s, state.position)
+                    continue
+            else:
+                holding = False
+                follower.release(state.time_s)
+            assert state.position is not None
+            command = follower.update(state.time_s, state.position, state.yaw_rad,
+                                      np.asarray(state.velocity))
+            await backend.send_velocity(None if command.done else command)
+            if not command.done:
+                ctx.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
+            ctx.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
+            if command.done:
+                break
+            if ctx.clock.left(deadline) <= 0:
+                raise FlightError("the path was not finished within four times its plan")
+        if ctx.aborted:
+            await abort(ctx, backend)
+            return
+        ctx.say("goal reached: landing")
+        await backend.hold_vehicle_time(1.0, PHASE_S)
+        ctx.status("land")
+        await backend.land(PHASE_S)
+        await landed(ctx, backend, "landing", PHASE_S)
+    finally:
+        await backend.end_offboard()
+
+
+async def settle_at(ctx: FlightContext, backend: VehicleBackend, point: np.ndarray) -> None:
+    """Hold at `point` until the vehicle is within START_SETTLE_M of it and nearly still,
+    or START_SETTLE_S have passed (then say how far off it is)."""
+    state = backend.state
+    if not backend.hold_at(point):
+        return
+    await backend.send_velocity(None)
+
+    def off_m() -> float:
+        return float(np.linalg.norm(np.asarray(state.position) - point))
+
+    def settled() -> bool:
+        return (off_m() <= START_SETTLE_M
+                and float(np.linalg.norm(state.velocity)) <= SETTLED_SPEED_M_S)
+
+    until = state.time_s + START_SETTLE_S
+    await backend.wait_until(lambda: settled() or state.time_s >= until,
+                             "the vehicle at the path's start", PHASE_S)
+    if not settled():
+        ctx.warn(f"the vehicle is {off_m():.2f} m from the path's start after "
+                 f"{START_SETTLE_S:g} s holding there: following from where it is")
+    backend.release_hold()
+
+
+async def next_offboard_position(ctx: FlightContext,
+                                 backend: VehicleBackend) -> LinkOutage | None:
+    """Until a new position. Without one for STALE_POSITION_S the setpoint becomes a hold;
+    a lost link is ridden out (hold, wait, resynchronise, take the vehicle back into offboard
+    if it failed safe into a hold): the outage, else None."""
+    state, clock = backend.state, ctx.clock
+    seen = state.positions
+    stale_at = clock.deadline(STALE_POSITION_S, STALE_FLOOR_S)
+    give_up = clock.deadline(PHASE_S, 60.0)
+    held = False
+    while state.positions == seen or state.link_lost:  # a position, then the loss timer
+        if state.link_lost:
+            await backend.send_velocity(None)
+            outage = await ride_out_outage(
+                ctx, backend, "in offboard",
+                "holding (a position setpoint at the stopping point of the last position); "
+                "should they not reach it, the autopilot fails safe by itself (PX4: "
+                "COM_OF_LOSS_T then COM_OBL_RC_ACT; ArduPilot GUIDED stops after "
+                "GUID_TIMEOUT)")
+            await take_back_offboard(ctx, backend, outage)
+            return outage
+        backend.check_alive("in flight")
+        if not held and clock.left(stale_at) <= 0:
+            await backend.send_velocity(None)
+            held = True
+        left = clock.left(give_up)
+        if left <= 0:
+            raise FlightError(f"timed out after {PHASE_S:g} s waiting for a position "
+                              "in offboard")
+        await state.changed(min(left, clock.loop_s(STALE_POSITION_S / 2, 0.01)))
+    return None
+
+
+async def take_back_offboard(ctx: FlightContext, backend: VehicleBackend,
+                             outage: LinkOutage) -> None:
+    """Resume following: still in offboard, or back into it from a failsafe hold."""
+    state = backend.state
+    if state.armed is not True or state.on_ground:
+        await not_continued(ctx, backend, outage)
+    if backend.is_mode("offboard"):
+        outage.action = "held; the vehicle stayed in offboard: following resumed"
+    elif backend.is_mode("hold"):
+        failsafe = state.mode
+        try:  # as at the start: a hold setpoint streamed for a second, then OFFBOARD
+            await backend.start_offboard(PHASE_S)
+        except (FlightError, LinkError) as exc:
+            outage.action = f"the vehicle failed safe into {failsafe}; offboard refused"
+            raise LinkError(f"link lost in flight; {outage.action}: {exc}") from None
+        outage.action = (f"held; the vehicle had failed safe into {failsafe}: offboard "
+                         "re-entered, following resumed")
+    else:
+        await not_continued(ctx, backend, outage)
+    ctx.say(f"link outage ridden out: {outage.action}")
+
+
+async def replan_offboard(ctx: FlightContext, backend: VehicleBackend) -> PathFollower:
+    """`goto`: hold, plan from here to the new goal, verify, and follow the new path."""
+    goal, ctx.replan_goal = ctx.replan_goal, None
+    ctx.paused = True
+    await backend.send_velocity(None)
+    assert backend.state.position is not None and goal is not None
+    here = backend.state.position.copy()
+    if not ctx.segments:
+        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    ctx.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
+            f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
+    try:
+        ctx.plan = await ctx.plan_in_flight(here, goal)
+    except (MissionError, FlightError) as exc:
+        ctx.status("fly", error=f"goto refused: {exc}")
+        ctx.say(f"goto refused: {exc}")
+        raise FlightError(f"goto refused: {exc}") from None
+    finally:
+        ctx.paused = False
+    ctx.announce_plan()
+    ctx.goal = goal
+    ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), ctx.plan, goal))
+    return path_follower(ctx, ctx.plan, backend.flavor)

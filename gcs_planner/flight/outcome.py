@@ -1,0 +1,82 @@
+"""What a flight comes to: its record (samples, collisions, energy), the report judged against
+each plan flown, the report files and figure; also for a flight that failed part way (the
+post-mortem)."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import FlightError
+from ..plan.pipeline import PlanResult
+from ..report.metrics import (
+    FlightReport,
+    FlightSamples,
+    PlanSegment,
+    battery_or_model_energy_wh,
+    segmented_flight_metrics,
+    write_report,
+)
+from .backend import VehicleBackend
+from .context import FlightContext
+from .recorder import FlightRecord
+
+
+@dataclass
+class FlightOutcome:
+    plan: PlanResult
+    report: FlightReport
+    samples: FlightSamples
+    flavor: str
+    mode: str
+    aborted: bool = False
+
+
+def flight_record(ctx: FlightContext, backend: VehicleBackend) -> FlightRecord:
+    return FlightRecord(ctx.recorder.samples(ctx.require_plan().waypoints),
+                        backend.state.collisions, backend.energy_used_j(), backend.flavor)
+
+
+def report_failed_flight(ctx: FlightContext, record: FlightRecord) -> None:
+    """Still write the report of what was flown, when something was (for the post-mortem)."""
+    if ctx.plan is None or not len(record.samples.t_s) or ctx.options.report_dir is None:
+        return
+    with contextlib.suppress(Exception):  # the flight's own error is the one to report
+        finish(ctx, record)
+        ctx.say(f"report of the failed flight: {ctx.options.report_dir}")
+
+
+def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
+    plan, mission = ctx.require_plan(), ctx.mission
+    samples = record.samples
+    if len(samples.t_s) == 0:
+        raise FlightError("no position samples were recorded during the flight")
+    energy_wh, source = battery_or_model_energy_wh(record.energy_j, samples)
+    if source == "model":
+        ctx.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
+                " Wh): energy from the power model")
+    segments = ctx.segments or [PlanSegment.of(0, plan, ctx.goal)]
+    report, cross_track = segmented_flight_metrics(
+        samples.t_s, samples.position, segments,
+        goal_tolerance_m=mission.controller.goal_tolerance_m,
+        collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
+        objective=plan.objective)
+    samples = dataclasses.replace(samples, cross_track_m=cross_track)
+    if ctx.outages:
+        report = dataclasses.replace(
+            report, link_outages=tuple(o.to_json_dict() for o in ctx.outages))
+        ctx.say("link outages: " + "; ".join(
+            f"t={o.start_s:.1f} s for "
+            f"{'ever' if o.duration_s is None else f'{o.duration_s:.1f} s'}: {o.action}"
+            for o in ctx.outages))
+    if ctx.options.report_dir is not None:
+        write_report(ctx.options.report_dir, report, samples)
+        from ..report.plots.flight import plot_flight  # matplotlib: only when a report is due
+
+        plot_flight(Path(ctx.options.report_dir) / "flight.png", samples, plan.waypoints,
+                    report, height_map=ctx.world.height_map,
+                    title=f"{mission.name}: {mission.link.mode} flight")
+    ctx.status("done", 1.0)
+    return FlightOutcome(plan, report, samples, record.flavor, mission.link.mode, ctx.aborted)
