@@ -121,7 +121,22 @@ class HeightMap:
         )
 
     def inflate(self, clearance_m: float) -> "InflatedMap":
+        """A new InflatedMap (see `inflated` for the one kept)."""
         return InflatedMap(self, float(clearance_m))
+
+    def inflated(self, clearance_m: float) -> "InflatedMap":
+        """inflate(clearance_m), kept while the map lives (replanning reuses it). Derived
+        data live on the map they derive from, as cached properties: a WeakKeyDictionary
+        keyed by the map is kept alive by the inflated map's reference to its base."""
+        maps = self._inflated_by_clearance
+        clearance_m = float(clearance_m)
+        if clearance_m not in maps:
+            maps[clearance_m] = self.inflate(clearance_m)
+        return maps[clearance_m]
+
+    @cached_property
+    def _inflated_by_clearance(self) -> dict[float, "InflatedMap"]:
+        return {}
 
     def distance(self, points: np.ndarray, max_distance_m: float = 50.0) -> np.ndarray:
         """Exact 3D distance from each point to the nearest matter (columns and ground).
@@ -174,6 +189,18 @@ class InflatedMap:
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         row, col = self.base.cell_of(xy)
         return self.heights[row, col]
+
+    @cached_property
+    def checker_arrays(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """(heights [north, east] float32, resolution_m, lo (3,), hi (3,)): the arguments of
+        `segment_free_kernel` for the planner's compiled loops."""
+        return (np.ascontiguousarray(self._north_up, dtype=np.float32), float(self.resolution_m),
+                self.lo.astype(np.float64), self.hi.astype(np.float64))
+
+    @cached_property
+    def free_volume_m3(self) -> float:
+        """Volume of free space: the flyable box times its free fraction."""
+        return float(np.prod(np.maximum(self.hi - self.lo, 0.0))) * self.free_fraction()
 
     def points_free(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) bool."""

@@ -257,7 +257,7 @@ def plan_path(
     # clearance.
     space = free
     for margin in _planning_margins(mission):
-        wide = _inflated(world.height_map, free.clearance_m + margin)
+        wide = world.height_map.inflated(free.clearance_m + margin)
         if wide.points_free(np.stack([start, goal])).all() and connected(wide, start, goal):
             space = wide
             break
@@ -465,7 +465,7 @@ def _finish(world: World, path: np.ndarray) -> dict:
              for p in (waypoints[0], waypoints[-1])]
     # Mission mode: legs AUTOPILOT_TRACK_MARGIN_M beyond the clearance where the path allows
     # (the autopilots fly off them), the bare clearance where it does not.
-    preferred = (_inflated(world.height_map, free.clearance_m + AUTOPILOT_TRACK_MARGIN_M)
+    preferred = (world.height_map.inflated(free.clearance_m + AUTOPILOT_TRACK_MARGIN_M)
                  if mission.link.mode == "mission" else None)
     sparse = waypoints[thin_path(waypoints, free, corner_cut_m=AUTOPILOT_CORNER_CUT_M,
                                  approach=below[0], departure=below[1], preferred=preferred)]
@@ -493,16 +493,6 @@ def with_candidate(world: World, result: PlanResult, name: str) -> PlanResult:
     finished = _finish(world, candidate.path)
     timings = {**result.timings_s, **finished.pop("timings")}
     return replace(result, **finished, chosen=name, timings_s=timings)
-
-
-def _inflated(height_map: HeightMap, clearance_m: float) -> InflatedMap:
-    """height_map.inflate(clearance_m), kept while the height map lives (replanning reuses it).
-    Kept on the map itself, as its cached properties are: in a WeakKeyDictionary the inflated
-    map (which refers to its base) kept every key alive, 7 MB a world (bench/soak_bench.py)."""
-    maps = vars(height_map).setdefault("_inflated_by_clearance", {})
-    if clearance_m not in maps:
-        maps[clearance_m] = height_map.inflate(clearance_m)
-    return maps[clearance_m]
 
 
 def _ga_params(world: World, cost: CostModel) -> GaParams:

@@ -144,7 +144,7 @@ def mission_height_map(mission: Mission) -> HeightMap:
 
 def load_world(mission: Mission) -> World:
     height_map = mission_height_map(mission)
-    return World(mission, height_map, height_map.inflate(mission.vehicle.clearance_m))
+    return World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m))
 
 
 def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]) -> np.ndarray:
