@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 MISSION ?= missions/env3.yaml
 
-.PHONY: setup fly plan test test-e2e test-autopilots test-all bench clean
+.PHONY: setup fly plan lint test test-e2e test-autopilots test-all bench clean
 
 # uv installs the same packages as pip from PyPI in seconds, not half a minute (most of pip's
 # time goes to unpacking and byte-compiling numba, scipy and OpenCV); pip is the fallback.
@@ -23,6 +23,12 @@ fly: setup
 
 plan: setup
 	$(BIN)/gcs-planner plan --mission $(MISSION) --out out/plan.json --plot out/plan.png
+
+# Static checks: ruff (pyproject's [tool.ruff.lint]) over all the Python here, mypy over the
+# package (gcs_planner and sitl_stub; strict on gcs_planner/core/).
+lint: setup
+	$(BIN)/ruff check gcs_planner sitl_stub tests bench scripts
+	$(BIN)/mypy
 
 # The fast tier (virtual time, in-process); the e2e tier flies over real sockets and processes;
 # the autopilots tier flies the real PX4 and ArduPilot SITL of ../shared/autopilots.
