@@ -124,7 +124,7 @@ def probe_rows(flavor: str) -> list[tuple[str, dict, dict]]:
     logs["real"] = json.loads(out.read_text())
     rows = []
     squares = {k: square_metrics(log) for k, log in logs.items()}
-    for stub, real in zip(squares["stub"], squares["real"]):
+    for stub, real in zip(squares["stub"], squares["real"], strict=False):
         label = f"square {stub['speed_m_s']:g} m/s"
         rows.append((label, *({"traverse_time_s": sq["time_s"],
                                "max_cross_track_m": sq["max_cross_track_m"],

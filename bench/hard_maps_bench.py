@@ -180,8 +180,8 @@ def main() -> int:
               f"ompl {r['ompl_same']:.1f}/{r['ompl_long']:.1f} {r['time']:.2f} s",
               file=sys.stderr, flush=True)
     print("\n| map | size, m/px | path exists | ours (m) | reference | ours/ref | OMPL best "
-          f"@ our time | OMPL best @ {args.ompl_long_s:g} s | ours time (s) | same seed same path | candidates "
-          "(length/climb m) |")
+          f"@ our time | OMPL best @ {args.ompl_long_s:g} s | ours time (s) | same seed same path "
+          "| candidates (length/climb m) |")
     print("|" + "---|" * 11)
     for r in rows:
         ours = f"{r['ours']:.1f}" if r["exit"] == 0 else {3: "unreachable (3)",

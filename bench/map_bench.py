@@ -43,7 +43,7 @@ def median_s(work: Callable[[], object], runs: int) -> float:
 def all_fields(path: Path) -> InflatedMap:
     """Everything a planner needs from an image: heights, inflated heights, query layout."""
     free = load_height_map(path, 1.0, 60.0, 120.0).inflate(CLEARANCE_M)
-    free.base._north_up  # the distance kernel's layout, built lazily otherwise
+    _ = free.base._north_up  # the distance kernel's layout, built lazily otherwise
     return free
 
 
@@ -111,7 +111,7 @@ def main() -> None:
     rows.append(("sample_free", f"{ns / samp_s / 1e6:.1f} M/s", ""))
 
     width = max(len(r[0]) for r in rows)
-    print(f"| {'map_bench (median of %d runs)' % args.runs:{width}} | result | target |")
+    print(f"| {f'map_bench (median of {args.runs} runs)':{width}} | result | target |")
     print(f"|{'-' * (width + 2)}|--------|--------|")
     for what, result, target in rows:
         print(f"| {what:{width}} | {result} | {target} |")

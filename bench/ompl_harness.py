@@ -63,7 +63,7 @@ class CompiledChecker:
     def call_cost_us(self, world: World) -> float:
         p = world.free.sample_free(np.random.default_rng(0), 2000)
         clock = time.perf_counter()
-        for a, b in zip(p[:-1], p[1:]):
+        for a, b in zip(p[:-1], p[1:], strict=True):
             self.segment(*a, *b)
         return (time.perf_counter() - clock) / (len(p) - 1) * 1e6
 

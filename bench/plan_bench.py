@@ -117,7 +117,9 @@ def _lazy_theta_star(h, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
                     w = (a * ny + b) * nz + c
                     if closed[w]:
                         continue
-                    wx, wy, wz = origin[0] + a * cell[0], origin[1] + b * cell[1], origin[2] + c * cell[2]
+                    wx = origin[0] + a * cell[0]
+                    wy = origin[1] + b * cell[1]
+                    wz = origin[2] + c * cell[2]
                     if not segment_free(h, res, lo, hi, vx, vy, vz, wx, wy, wz):
                         continue
                     d = g[p] + math.sqrt((px - wx) ** 2 + (py - wy) ** 2 + (pz - wz) ** 2)
@@ -303,12 +305,14 @@ def print_tables(rows: list[dict], first_run: dict | None, long_s: float) -> Non
                                                       "smoothing", "verify", "timing"))
               + f" | {r['rrt_len']:.1f} | "
               f"{r['shortcut_len']:.1f} | {r['no_ga_len']:.1f} | {r['chosen_len']:.1f} | "
-              f"{r['final_len']:.1f} | {r['ref_len']:.1f} | {r['ratio']:.4f} ({r['ratio_max']:.4f}) | "
+              f"{r['final_len']:.1f} | {r['ref_len']:.1f} | "
+              f"{r['ratio']:.4f} ({r['ratio_max']:.4f}) | "
               f"{r['clearance']:.3f} | {'yes' if r['identical'] else 'NO'} |")
     if any(r["ompl"] for r in rows):
         print("\n## OMPL on the same validity checker (median length over runs, m)\n")
-        print("| map | ours final | " + " | ".join(
-            f"{p} @ ours | {p} @ {long_s:g} s" for p in OMPL_PLANNERS) + " | ours <= best OMPL @ same time |")
+        print("| map | ours final | "
+              + " | ".join(f"{p} @ ours | {p} @ {long_s:g} s" for p in OMPL_PLANNERS)
+              + " | ours <= best OMPL @ same time |")
         print("|" + "---|" * (3 + 2 * len(OMPL_PLANNERS)))
         for r in rows:
             if not r["ompl"]:
@@ -327,15 +331,17 @@ def print_tables(rows: list[dict], first_run: dict | None, long_s: float) -> Non
         print("| map | max RSS (MB) | tracemalloc peak in plan_path (MB) |")
         print("|---|---|---|")
         for r in memory:
-            print(f"| {r['name']} | {r['memory']['max_rss_mb']:.0f} | {r['memory']['traced_mb']:.1f} |")
+            print(f"| {r['name']} | {r['memory']['max_rss_mb']:.0f} "
+                  f"| {r['memory']['traced_mb']:.1f} |")
     print("\nReference: Lazy Theta* on voxels of the inflated map, string-pulled, verified; "
           + ", ".join(f"{r['name']} {r['ref_s']:.1f} s" for r in rows) + ".")
     hits = sum(r["budget_hit"] for r in rows)
     print(f"RRT* time budget hit in {hits} run(s) (a hit would break seed determinism).")
     if first_run:
-        print(f"First run in a fresh process with an empty numba cache: {first_run['cold']['first_s']:.1f} s "
-              f"(compiles every kernel; the next call takes {first_run['cold']['second_s']:.2f} s); "
-              f"with the cache on disk: {first_run['warm']['first_s']:.2f} s.")
+        cold, warm = first_run["cold"], first_run["warm"]
+        print(f"First run in a fresh process with an empty numba cache: {cold['first_s']:.1f} s "
+              f"(compiles every kernel; the next call takes {cold['second_s']:.2f} s); "
+              f"with the cache on disk: {warm['first_s']:.2f} s.")
 
 
 def main() -> int:
@@ -362,7 +368,8 @@ def main() -> int:
     ompl_runs = 0 if args.no_ompl else args.ompl_runs
 
     with tempfile.TemporaryDirectory() as cache:
-        cold = _child("--child-first-run", args.missions[0], {**os.environ, "NUMBA_CACHE_DIR": cache})
+        cold = _child("--child-first-run", args.missions[0],
+                      {**os.environ, "NUMBA_CACHE_DIR": cache})
     first_run = {"cold": cold, "warm": _child("--child-first-run", args.missions[0])}
 
     rows = []

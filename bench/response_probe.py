@@ -426,7 +426,7 @@ async def probe_connection(conn: MavlinkConnection) -> ProbeLog:
         probe = Probe(conn, telemetry, log)
         try:
             await probe.run()
-        except (LinkError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, LinkError) as exc:
             log.events["error"] = f"{type(exc).__name__}: {exc}"
     return log
 

@@ -91,7 +91,7 @@ class Stub:
                 self.heartbeat()
             try:
                 data = self.sock.recv(65536)
-            except (socket.timeout, ConnectionRefusedError):
+            except (TimeoutError, ConnectionRefusedError):
                 continue
             self.received += 1
             msg_id = data[7] | data[8] << 8 | data[9] << 16 if data[:1] == b"\xfd" else -1
@@ -242,7 +242,7 @@ def main() -> None:
     rows = [r + ("",) * (len(header) - len(r)) for r in rows]
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     for r in [header, tuple("-" * w for w in widths), *rows]:
-        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
+        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)))
     print("targets: real time under 5 % of a core; 10 simulated minutes in under 30 s "
           "at speedup 20")
 

@@ -110,7 +110,8 @@ def campus(rng: np.random.Generator) -> Canvas:
     """env2: open campus with scattered rotated halls and poles, cut by a tall ridge."""
     c = Canvas()
     for cx, cy in ((200, 250), (520, 330)):               # two quads: halls round a lawn
-        for dx, dy, length, width in ((0, 32, 70, 16), (0, -32, 70, 16), (-40, 0, 16, 48), (40, 0, 16, 48)):
+        for dx, dy, length, width in ((0, 32, 70, 16), (0, -32, 70, 16),
+                                      (-40, 0, 16, 48), (40, 0, 16, 48)):
             c.box(cx + dx, cy + dy, length, width, 0.0, rng.uniform(14, 26))
     c.disc(470, 170, 9, 42.0)                             # the library tower
     c.disc(160, 120, 7, 38.0)                             # the water tower
@@ -119,7 +120,8 @@ def campus(rng: np.random.Generator) -> Canvas:
         cx, cy = rng.uniform(20, WIDTH - 20), rng.uniform(20, HEIGHT - 20)
         if min(math.hypot(cx - 100, cy - 400), math.hypot(cx - 650, cy - 50)) < 60:
             continue
-        if 290 < cx < 390 or any(abs(cx - qx) < 75 and abs(cy - qy) < 60 for qx, qy in ((200, 250), (520, 330))):
+        if 290 < cx < 390 or any(abs(cx - qx) < 75 and abs(cy - qy) < 60
+                                 for qx, qy in ((200, 250), (520, 330))):
             continue
         c.box(cx, cy, rng.uniform(20, 60), rng.uniform(12, 28), rng.uniform(0, 180),
               rng.uniform(8, 32))
@@ -281,7 +283,8 @@ def street_route_m(inflated: np.ndarray, start: tuple, goal: tuple, altitude_m: 
         if (r, col) == dst:
             return float(dist[r, col])
         for nr, nc in ((r + 1, col), (r - 1, col), (r, col + 1), (r, col - 1)):
-            if 0 <= nr < rows and 0 <= nc < inflated.shape[1] and open_[nr, nc] and dist[nr, nc] < 0:
+            if (0 <= nr < rows and 0 <= nc < inflated.shape[1] and open_[nr, nc]
+                    and dist[nr, nc] < 0):
                 dist[nr, nc] = dist[r, col] + 1
                 queue.append((nr, nc))
     return math.inf
@@ -304,7 +307,8 @@ def main() -> None:
         grey = env.build(np.random.default_rng(2019 + index)).grey()
         cv2.imwrite(str(args.out / f"{env.name}.png"), grey)
         (args.out / f"{env.name}.yaml").write_text(mission_yaml(env))
-        free = HeightMap(heights_from_image(grey, MAX_HEIGHT_M), 1.0, CEILING_M).inflate(CLEARANCE_M)
+        height_map = HeightMap(heights_from_image(grey, MAX_HEIGHT_M), 1.0, CEILING_M)
+        free = height_map.inflate(CLEARANCE_M)
         ends = np.array([env.start, env.goal])
         # Solvable for sure: all matter is under the ceiling less clearance, so climbing
         # straight up from start and goal reaches one open layer above everything.

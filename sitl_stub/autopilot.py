@@ -30,8 +30,7 @@ from .modes import Modes
 from .navigation import Guidance, MissionExecutor
 from .params import ParamStore
 from .telemetry import Telemetry
-from .vehicle import (MOTORS_OFF, Command, GaussMarkov, VehicleParams, VehicleState, WindModel,
-                      step)
+from .vehicle import MOTORS_OFF, Command, GaussMarkov, VehicleParams, VehicleState, WindModel, step
 
 
 class Autopilot:

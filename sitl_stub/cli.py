@@ -231,7 +231,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl_stub", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m sitl_stub",
+                                     description=__doc__.splitlines()[0])
     add_arguments(parser)
     args = parser.parse_args(argv)
     from .world import SitlError

@@ -17,7 +17,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .vehicle import VehicleParams, VelocityLoop, with_limits
 
-
 PX4_SIH_DRAG_1_S = 1.0
 """The real PX4 SITL's (SIH) airframe drag against its velocity loop, fitted to its response
 to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 m/s)."""

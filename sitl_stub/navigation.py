@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .core import AutopilotCore
 from .flavors import ARDUPILOT_CORNER_RADIUS_M, LAND, MISSION, OFFBOARD, TAKEOFF
 from .mission import Item, MissionServer
-from .vehicle import HOLD as HOLD_COMMAND, Command, wrap_angle
+from .vehicle import HOLD as HOLD_COMMAND
+from .vehicle import Command, wrap_angle
 
 STOPPED_M_S = 0.6
 """Where a mission stops (a hold, a reversal, its end), a waypoint counts as reached once

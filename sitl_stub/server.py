@@ -14,9 +14,9 @@ import dataclasses
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
@@ -24,8 +24,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot import Autopilot
 from .core import AutopilotSettings
-from .transport import (Endpoint, FaultSettings, MemoryEndpoint, Peer, make_endpoint, parse_url,
-                        signing_state)
+from .transport import (
+    Endpoint,
+    FaultSettings,
+    MemoryEndpoint,
+    Peer,
+    make_endpoint,
+    parse_url,
+    signing_state,
+)
 from .vehicle import VehicleParams, battery_remaining, with_limits
 from .world import DEFAULT_HOME, FLAT, SitlError, load_mission_world
 
@@ -278,7 +285,7 @@ class Sitl:
             self._log.close()
             self._log = None
 
-    async def __aenter__(self) -> "Sitl":
+    async def __aenter__(self) -> Sitl:
         await self.start()
         return self
 

@@ -101,7 +101,7 @@ class FaultInjector:
 class Peer:
     """One ground station on a link: where replies to it go."""
 
-    link: "Endpoint"
+    link: Endpoint
     address: Any
 
 
@@ -215,7 +215,7 @@ class Endpoint:
         if signing is not None:
             self.encoder.signing = signing
         self.on_message = on_message
-        self.on_rejected: Callable[["Endpoint"], None] | None = None
+        self.on_rejected: Callable[[Endpoint], None] | None = None
         self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
         self._in = FaultInjector(faults, random.Random(f"{seed}:{url}:in"), time_scale)
         self._parsers: OrderedDict[Any, mavlink.MAVLink] = OrderedDict()
@@ -304,7 +304,7 @@ class Endpoint:
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, endpoint: "UdpEndpoint") -> None:
+    def __init__(self, endpoint: UdpEndpoint) -> None:
         self.endpoint = endpoint
 
     def datagram_received(self, data: bytes, addr: Any) -> None:

@@ -71,7 +71,7 @@ class GeoFrame:
 
     def to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) of an ENU point."""
-        for ref, g, jac in self._refs:
+        for ref, g, jac in self._refs:  # noqa: B007 (g, jac: used after the break)
             if abs(x - ref[0]) + abs(y - ref[1]) + abs(z - ref[2]) <= self.RELINEARISE_M:
                 break
         else:

@@ -108,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
         f"{'goal reached' if report.reached_goal else 'goal NOT reached'}, "
         f"{report.collisions} collisions, {report.traverse_time_s:.1f} s "
-        f"(plan {outcome.plan.timed.duration_s:.1f} s, objective {outcome.plan.objective}), flown {report.flown_length_m:.1f} m "
+        f"(plan {outcome.plan.timed.duration_s:.1f} s, objective {outcome.plan.objective}), "
+        f"flown {report.flown_length_m:.1f} m "
         f"of {report.planned_length_m:.1f} m, cross-track max {report.max_cross_track_m:.2f} m "
         f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh")
     if args.report:

@@ -13,8 +13,8 @@ from . import add_force_argument, add_mission_argument, check_outputs, seed_numb
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_argument(parser)
     parser.add_argument("--out", type=Path, help="write plan.json (map-frame metres) here")
-    parser.add_argument("--plot", type=Path, help="draw tree, candidate routes (length, time, climb) and final path "
-                        "(PNG, SVG, PDF)")
+    parser.add_argument("--plot", type=Path, help="draw tree, candidate routes (length, time, "
+                        "climb) and final path (PNG, SVG, PDF)")
     parser.add_argument("--qgc", type=Path, help="write a QGroundControl .plan mission")
     parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
     parser.add_argument("--flavor", choices=["px4", "ardupilot"],
@@ -71,7 +71,8 @@ def _write_outputs(args: argparse.Namespace, world, result) -> None:
         items = plan_mission_items(result, mission, flavor)
         home = planned_home(result.mission_waypoints[0], mission.home)
         if args.qgc:
-            write_qgc_plan(args.qgc, items, home, flavor, cruise_speed_m_s=mission.vehicle.max_speed_m_s)
+            write_qgc_plan(args.qgc, items, home, flavor,
+                           cruise_speed_m_s=mission.vehicle.max_speed_m_s)
         if args.wpl:
             write_wpl(args.wpl, items, home, flavor)
     if args.plot:

@@ -17,7 +17,7 @@ from .heightmap import segment_free_kernel as segment_free
 __all__ = ["checker_arrays", "free_volume_m3", "segment_free"]
 
 # Derived per-map values, computed once per InflatedMap (replanning on one map reuses them).
-_cache: "weakref.WeakKeyDictionary[InflatedMap, dict]" = weakref.WeakKeyDictionary()
+_cache: weakref.WeakKeyDictionary[InflatedMap, dict] = weakref.WeakKeyDictionary()
 
 
 def _cached(free: InflatedMap, key: str, compute):

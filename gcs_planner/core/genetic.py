@@ -65,7 +65,9 @@ class GaResult:
     hall_of_fame: list[tuple[np.ndarray, float, str]]
 
 
-def path_costs(paths: list[np.ndarray], free: InflatedMap, params: GaParams) -> tuple[np.ndarray, np.ndarray]:
+def path_costs(
+    paths: list[np.ndarray], free: InflatedMap, params: GaParams
+) -> tuple[np.ndarray, np.ndarray]:
     """Cost of each full path (start..goal) and its number of colliding segments, batched."""
     counts = np.array([len(p) - 1 for p in paths])
     a = np.concatenate([p[:-1] for p in paths])
@@ -206,7 +208,7 @@ def _fractions(paths: list[np.ndarray]) -> list[np.ndarray]:
     step[starts] = 0.0  # no step across two paths
     s = np.cumsum(step)
     out = []
-    for a, b in zip(starts, ends):
+    for a, b in zip(starts, ends, strict=True):
         span = s[b - 1] - s[a]
         out.append((s[a:b] - s[a]) / span if span > 0 else np.linspace(0.0, 1.0, b - a))
     return out

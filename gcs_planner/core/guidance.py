@@ -304,7 +304,7 @@ def alternative_routes(
 
 def _densify(path: np.ndarray, step: float) -> np.ndarray:
     pieces = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in zip(path[:-1], path[1:], strict=True):
         k = max(int(math.ceil(float(np.linalg.norm(b - a)) / step)), 1)
         pieces.append(a + (b - a) * (np.arange(1, k + 1)[:, None] / k))
     return np.concatenate(pieces)

@@ -61,7 +61,8 @@ def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
 
 
 def block_max(heights: np.ndarray, factor: int) -> np.ndarray:
-    """Tallest cell of each factor x factor block (the last row / column of blocks may be partial)."""
+    """Tallest cell of each factor x factor block (the last row / column of blocks may be
+    partial)."""
     # Column blocks, then row blocks, each by np.maximum.reduceat over views: no padded
     # copy of the map (the last block of each axis is just shorter).
     by_cols = np.maximum.reduceat(heights, np.arange(0, heights.shape[1], factor), axis=1)
@@ -100,10 +101,12 @@ class HeightMap:
         return (self.rows - 1) * self.resolution_m
 
     def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Map-frame x, y (..., 2+) -> (row, col) of the cell containing them, clipped to the map."""
+        """Map-frame x, y (..., 2+) -> (row, col) of the cell containing them, clipped to the
+        map."""
         xy = np.asarray(xy, dtype=np.float64)
-        col = np.clip(np.floor(xy[..., 0] / self.resolution_m + 0.5), 0, self.cols - 1).astype(np.intp)
-        north = np.clip(np.floor(xy[..., 1] / self.resolution_m + 0.5), 0, self.rows - 1).astype(np.intp)
+        res = self.resolution_m
+        col = np.clip(np.floor(xy[..., 0] / res + 0.5), 0, self.cols - 1).astype(np.intp)
+        north = np.clip(np.floor(xy[..., 1] / res + 0.5), 0, self.rows - 1).astype(np.intp)
         return self.rows - 1 - north, col
 
     def height_at(self, xy: np.ndarray) -> np.ndarray:
@@ -120,7 +123,7 @@ class HeightMap:
             & (p[..., 2] >= 0.0) & (p[..., 2] <= self.ceiling_m)
         )
 
-    def inflate(self, clearance_m: float) -> "InflatedMap":
+    def inflate(self, clearance_m: float) -> InflatedMap:
         return InflatedMap(self, float(clearance_m))
 
     def distance(self, points: np.ndarray, max_distance_m: float = 50.0) -> np.ndarray:
@@ -225,9 +228,9 @@ class InflatedMap:
 
 @njit(cache=True, nogil=True)
 def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
-    for v, l, u in ((ax, lo[0], hi[0]), (ay, lo[1], hi[1]), (az, lo[2], hi[2]),
-                    (bx, lo[0], hi[0]), (by, lo[1], hi[1]), (bz, lo[2], hi[2])):
-        if not (l <= v <= u):
+    for v, low, high in ((ax, lo[0], hi[0]), (ay, lo[1], hi[1]), (az, lo[2], hi[2]),
+                         (bx, lo[0], hi[0]), (by, lo[1], hi[1]), (bz, lo[2], hi[2])):
+        if not (low <= v <= high):
             return False
     rows, cols = h.shape
     # Cell coordinates: cell i spans [i, i + 1), so floor() is the cell index as in cell_of.

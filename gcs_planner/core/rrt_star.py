@@ -8,8 +8,9 @@ neighbour inside the radius with the least cost-to-come whose edge is free (the 
 goal to the new node. Cost is Euclidean length.
 
 The radius is the mission's radius_m, or RRT* theory (Karaman & Frazzoli 2011):
-r_n = min(step, gamma (log n / n)^(1/3)) with gamma from the free volume (`rrt_star_gamma`). Nearest-neighbour and radius queries are brute force over contiguous
-arrays inside one numba kernel (a few ns per node; the tree stays below ~10^5 nodes).
+r_n = min(step, gamma (log n / n)^(1/3)) with gamma from the free volume (`rrt_star_gamma`).
+Nearest-neighbour and radius queries are brute force over contiguous arrays inside one numba
+kernel (a few ns per node; the tree stays below ~10^5 nodes).
 
 Determinism: every random number is drawn up front, per chunk of iterations, from one
 numpy Generator seeded by the caller, and the kernel itself is deterministic. The time
@@ -90,8 +91,8 @@ class RrtResult:
 
 
 def rrt_star_gamma(free: InflatedMap) -> float:
-    """gamma for r_n = gamma (log n / n)^(1/3): 2 (1 + 1/d)^(1/d) (mu(X_free) / zeta_d)^(1/d), d = 3,
-    with 10 % margin over the theoretical bound."""
+    """gamma for r_n = gamma (log n / n)^(1/3): 2 (1 + 1/d)^(1/d) (mu(X_free) / zeta_d)^(1/d),
+    d = 3, with 10 % margin over the theoretical bound."""
     volume = free_volume_m3(free)
     unit_ball = 4.0 / 3.0 * math.pi
     return 1.1 * 2.0 * (4.0 / 3.0) ** (1.0 / 3.0) * (volume / unit_ball) ** (1.0 / 3.0)
@@ -247,7 +248,7 @@ def _signature(route: np.ndarray) -> np.ndarray:
     return point_at(route, s, np.linspace(0.0, s[-1], 32))
 
 
-def _seed_tree(tree: "_TreeArrays", path: np.ndarray, state: np.ndarray) -> None:
+def _seed_tree(tree: _TreeArrays, path: np.ndarray, state: np.ndarray) -> None:
     """Put a free path start..goal into a fresh tree as a chain: its first solution."""
     interior = path[1:-1]
     k = len(interior)
@@ -257,7 +258,7 @@ def _seed_tree(tree: "_TreeArrays", path: np.ndarray, state: np.ndarray) -> None
     lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
     tree.cost[chain] = np.cumsum(lengths)[:-1]
     parents = np.concatenate([[_START], chain])  # parent of chain nodes, then of the goal
-    for child, parent in zip(np.append(chain, _GOAL), parents):
+    for child, parent in zip(np.append(chain, _GOAL), parents, strict=True):
         tree.parent[child] = parent
         tree.next_sibling[child] = tree.first_child[parent]
         tree.first_child[parent] = child

@@ -144,7 +144,8 @@ def _descend(h, res, lo, hi, p, sweeps, settled):
                                      + (trial[2] - p[i + 1, 2]) ** 2))
                 if after >= before - 1e-9:
                     break  # already (numerically) on the chord
-                if _free(h, res, lo, hi, p[i - 1], trial) and _free(h, res, lo, hi, trial, p[i + 1]):
+                if (_free(h, res, lo, hi, p[i - 1], trial)
+                        and _free(h, res, lo, hi, trial, p[i + 1])):
                     gain += before - after
                     p[i, 0] = trial[0]
                     p[i, 1] = trial[1]

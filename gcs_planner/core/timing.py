@@ -26,7 +26,8 @@ __all__ = ["TimedPath", "densify", "time_parameterize"]
 
 @dataclass(frozen=True, eq=False)
 class TimedPath:
-    """A path with a speed profile. Arrays are (N, 3) and (N,); constant acceleration between samples.
+    """A path with a speed profile. Arrays are (N, 3) and (N,); constant acceleration between
+    samples.
 
     points: map-frame metres; s_m: arc length from the start; speed_m_s: speed along the path
     at each point (0 at both ends); t_s: time at each point (t_s[0] = 0); duration_s = t_s[-1].
@@ -95,7 +96,7 @@ def densify(points: np.ndarray, max_step_m: float, min_pieces: int = 1) -> np.nd
     seg_len = np.linalg.norm(np.diff(p, axis=0), axis=1)
     pieces = np.maximum(np.ceil(seg_len / max_step_m).astype(np.intp), min_pieces)
     out = [p[:1]]
-    for a, b, k in zip(p[:-1], p[1:], pieces):
+    for a, b, k in zip(p[:-1], p[1:], pieces, strict=True):
         frac = np.arange(1, k + 1, dtype=np.float64)[:, None] / k
         out.append(a + (b - a) * frac)
     return np.concatenate(out)

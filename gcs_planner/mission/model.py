@@ -145,7 +145,7 @@ class GaSettings(Section):
     """Distinct RRT* tree routes to the goal seeded into the population besides the best path."""
 
     @model_validator(mode="after")
-    def _counts_fit_the_population(self) -> "GaSettings":
+    def _counts_fit_the_population(self) -> GaSettings:
         for name in ("tournament_size", "elite"):
             if getattr(self, name) > self.population:
                 raise ValueError(f"{name} must be at most population ({self.population})")
@@ -160,7 +160,8 @@ class SmoothingSettings(Section):
     polyorder: Annotated[int, Field(ge=1, le=5)] = 3
     """Savitzky-Golay polynomial order."""
     margin_m: NonNegative = 0.5
-    """Extra clearance planned with, so smoothing can round corners (0 if only bare clearance fits)."""
+    """Extra clearance planned with, so smoothing can round corners (0 if only bare clearance
+    fits)."""
 
 
 class ControllerSettings(Section):
@@ -188,7 +189,8 @@ class ControllerSettings(Section):
 
 class LinkSettings(Section):
     url: str | None = None
-    """MAVSDK-style URL (udpin://, udpout://, tcpin://, tcpout://, serial://); None: built-in SITL."""
+    """MAVSDK-style URL (udpin://, udpout://, tcpin://, tcpout://, serial://); None: built-in
+    SITL."""
     mode: Literal["offboard", "mission"] = "offboard"
     """offboard: stream the path follower's setpoints; mission: upload the path as a mission."""
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
@@ -223,7 +225,7 @@ class LinkSettings(Section):
     """Offboard setpoint re-send rate in vehicle time (PX4 fails safe under 2 Hz)."""
 
     @model_validator(mode="after")
-    def _signing_needs_our_link(self) -> "LinkSettings":
+    def _signing_needs_our_link(self) -> LinkSettings:
         if self.signing_key_file is not None and self.backend != "pymavlink":
             raise ValueError("signing_key_file: MAVLink signing needs backend pymavlink "
                              "(MAVSDK's Python API cannot sign)")
@@ -344,7 +346,7 @@ class MqttSettings(Section):
         return check_topic_levels(value, several=False)
 
     @model_validator(mode="after")
-    def _backoff_order(self) -> "MqttSettings":
+    def _backoff_order(self) -> MqttSettings:
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be at least reconnect_min_s")
         tls_files = [n for n in ("ca_file", "cert_file", "key_file") if getattr(self, n)]
@@ -395,12 +397,12 @@ class Mission(Section):
         return value
 
     @model_validator(mode="after")
-    def _ceiling_above_clearance(self) -> "Mission":
+    def _ceiling_above_clearance(self) -> Mission:
         if self.map.ceiling_m <= 2 * self.vehicle.clearance_m:
             raise ValueError("map.ceiling_m must exceed twice vehicle.clearance_m")
         return self
 
-    def with_overrides(self, **sections: dict) -> "Mission":
+    def with_overrides(self, **sections: dict) -> Mission:
         """A copy with some fields of some sections replaced, validated again (MissionError)."""
         data = self.model_dump()
         for section, fields in sections.items():
@@ -485,7 +487,8 @@ def load_mission(path: str | Path) -> Mission:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         problem = getattr(exc, "problem", None)
-        raise MissionError(f"{path}: not valid YAML{where}{f': {problem}' if problem else ''}") from None
+        detail = f": {problem}" if problem else ""
+        raise MissionError(f"{path}: not valid YAML{where}{detail}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: expected a mapping of sections at the top level")
     for section, keys in (("map", ("image",)), ("mqtt", MQTT_FILE_FIELDS),

@@ -86,7 +86,8 @@ class _ThreadsafeEvent:
 
 
 REFUSED_LOGIN_CODES = {4, 5, 134, 135}
-"""CONNACK codes of a refused login: 3.1.1 bad user name or password, not authorised; 5.0 the same."""
+"""CONNACK codes of a refused login: 3.1.1 bad user name or password, not authorised; 5.0 the
+same."""
 
 
 def connection_failure(exc: BaseException) -> str:

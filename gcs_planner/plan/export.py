@@ -66,7 +66,8 @@ def write_plan_json(path: str | Path, result: PlanResult, home: Home) -> Path:
     data = result.to_json_dict()
     data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
     data["mission_waypoints_global"] = [
-        [round(float(a), 9), round(float(b), 9), round(float(c), 3)] for a, b, c in zip(lat, lon, alt)
+        [round(float(a), 9), round(float(b), 9), round(float(c), 3)]
+        for a, b, c in zip(lat, lon, alt, strict=True)
     ]
     return _write(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
 

@@ -7,8 +7,9 @@ which). Items: [home placeholder (ArduPilot)], NAV_TAKEOFF to the
 start's altitude, DO_CHANGE_SPEED wherever the leg's planned speed changes, NAV_WAYPOINT per
 kept point, NAV_LAND at the goal. Frames: GLOBAL_RELATIVE_ALT_INT (map z = height above home's
 ground) on ArduPilot, GLOBAL_INT (above sea level: home's altitude + z) on PX4, whose relative
-waypoints move with its in-flight home corrections. `mission_items` is the one builder: `fly --mode mission` uploads its items and
-`plan --qgc / --wpl` writes them (gcs_planner.plan.export).
+waypoints move with its in-flight home corrections. `mission_items` is the one builder:
+`fly --mode mission` uploads its items and `plan --qgc / --wpl` writes them
+(gcs_planner.plan.export).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
     run = np.hypot(legs[:, 0], legs[:, 1])
     rise = legs[:, 2]
     speeds = np.empty(len(legs))
-    for k, (a, b) in enumerate(zip(s[:-1], s[1:])):
+    for k, (a, b) in enumerate(zip(s[:-1], s[1:], strict=True)):
         inside = (timed.s_m >= a) & (timed.s_m <= b)
         along = np.median(timed.speed_m_s[inside]) if inside.any() else np.interp(
             0.5 * (a + b), timed.s_m, timed.speed_m_s)
@@ -174,7 +175,7 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home,
     lo, x_hi, y_hi = -margin_m, x_max_m + margin_m, y_max_m + margin_m
     corners = np.array([[lo, lo, 0.0], [x_hi, lo, 0.0], [x_hi, y_hi, 0.0], [lo, y_hi, 0.0]])
     lat, lon, _ = map_to_global(corners, home)
-    return fence_polygon(list(zip(lat.tolist(), lon.tolist())), inclusion=True)
+    return fence_polygon(list(zip(lat.tolist(), lon.tolist(), strict=True)), inclusion=True)
 
 
 __all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "FENCE_CEILING_MARGIN_M", "fence_items",

@@ -318,7 +318,7 @@ def plan_path(
 
     origins = ["guidance"] * (2 * len(routes)) + ["rrt"] * (len(seeds) - 2 * len(routes))
     # Each seed's shortcut stands for it (the local search takes both to the same place).
-    pool = [(path, origin) for path, origin in zip(seeds[1::2], origins[1::2])]
+    pool = [(path, origin) for path, origin in zip(seeds[1::2], origins[1::2], strict=True)]
     pool += [(path, name) for path, _, name in ga.hall_of_fame]
     refined = _refine(pool, space, cost, ga_settings.local_search_iterations,
                       lambda f: report("local_search", f))
@@ -332,7 +332,8 @@ def plan_path(
     for label, path in (("RRT* path", rrt.path),
                         *((f"candidate {c.name}", c.path) for c in candidates)):
         if not free.path_free(path):  # cannot happen: every stage only keeps free segments
-            raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
+            raise GcsPlannerError(
+                f"{mission.name}: internal error: the {label} failed verification")
     for stage, seconds in finished.pop("timings").items():
         timings[stage] = seconds
         report(stage, 1.0)
@@ -471,7 +472,8 @@ def _finish(world: World, path: np.ndarray) -> dict:
                                  approach=below[0], departure=below[1], preferred=preferred)]
     for label, checked in (("smoothed path", waypoints), ("mission waypoints", sparse)):
         if not free.path_free(checked):  # cannot happen: every stage only keeps free segments
-            raise GcsPlannerError(f"{mission.name}: internal error: the {label} failed verification")
+            raise GcsPlannerError(
+                f"{mission.name}: internal error: the {label} failed verification")
     clearance = measure_clearance(world, waypoints)
     mission_clearance = measure_clearance(world, sparse)
     timings["verify"], t = time.perf_counter() - t, time.perf_counter()

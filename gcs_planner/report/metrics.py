@@ -237,7 +237,7 @@ class PlanSegment:
     against the time planned to where the vehicle left it."""
 
     @classmethod
-    def of(cls, first_sample: int, plan, goal: Sequence[float]) -> "PlanSegment":
+    def of(cls, first_sample: int, plan, goal: Sequence[float]) -> PlanSegment:
         """The segment of a PlanResult followed from first_sample towards goal."""
         timed = plan.timed
         t_s = timed.t_s if len(timed.t_s) == len(plan.waypoints) else None
@@ -267,7 +267,7 @@ def segmented_flight_metrics(
     parts: list[FlightReport] = []
     cross = np.zeros(len(t))
     summary: list[dict] = []
-    for k, (segment, end) in enumerate(zip(segments, ends)):
+    for k, (segment, end) in enumerate(zip(segments, ends, strict=True)):
         begin = min(segment.first_sample, len(t) - 1)
         end = max(min(end, len(t) - 1), begin)
         last = k == len(segments) - 1
@@ -301,7 +301,7 @@ def segmented_flight_metrics(
     traverse = [p.traverse_samples for p in parts]
     time_s = sum(p.traverse_time_s for p in parts)
     planned_s = sum(p.planned_duration_s or 0.0 for p in parts)
-    sq = sum(p.rms_cross_track_m ** 2 * n for p, n in zip(parts, traverse))
+    sq = sum(p.rms_cross_track_m ** 2 * n for p, n in zip(parts, traverse, strict=True))
     flown_m = sum(p.flown_length_m for p in parts)
     report = FlightReport(
         reached_goal=final.reached_goal, collisions=int(collisions), traverse_time_s=time_s,
@@ -374,7 +374,7 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
 
 
 def candidates_table(
-    rows: Iterable[tuple[str, "Candidate", FlightReport]],
+    rows: Iterable[tuple[str, Candidate, FlightReport]],
     reference: Mapping[str, Mapping[str, float]] | None = None,
 ) -> str:
     """One line per flown candidate: its route's length, climb and planned flight time (the
@@ -399,7 +399,8 @@ def candidates_table(
             environments.append(environment)
     widths = [max(len(row[i]) for row in table) for i in range(len(header))]
     lines = ["  ".join(cell.ljust(w) if i < 3 else cell.rjust(w)
-                       for i, (cell, w) in enumerate(zip(row, widths))) for row in table]
+                       for i, (cell, w) in enumerate(zip(row, widths, strict=True)))
+             for row in table]
     lines.insert(1, "  ".join("-" * w for w in widths))
     notes = []
     if missed:

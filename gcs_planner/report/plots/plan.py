@@ -63,7 +63,7 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile.fill_between(s, 0.0, ground, color="0.6", step="mid", label="matter under the path")
     profile.plot(s, inflated, color="0.35", linewidth=0.8, linestyle=":",
                  label=f"matter + clearance {world.free.clearance_m:g} m")
-    for (path, label, style), c in zip(lines[1:-1], result.candidates):
+    for (path, label, style), c in zip(lines[1:-1], result.candidates, strict=True):
         if c.name != result.chosen:  # the chosen one is the smoothed path below
             cs = arc_length(path)
             profile.plot(cs, path[:, 2], label=label.split(":")[0], alpha=0.8, **style)
@@ -79,7 +79,8 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile.set_title(
         f"objective {result.objective}: {result.length_m:.1f} m, "
         f"{result.timed.duration_s:.1f} s, min clearance "
-        f"{result.min_clearance_m:.2f} m, planned in {result.timings_s['total']:.2f} s", fontsize="medium")
+        f"{result.min_clearance_m:.2f} m, planned in {result.timings_s['total']:.2f} s",
+        fontsize="medium")
     if title:
         figure.suptitle(title)
     return figure
