@@ -9,8 +9,8 @@ import math
 import struct
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import ClassVar, Protocol, TypeVar
+from dataclasses import Field, dataclass, replace
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -49,14 +49,24 @@ ARDUPILOT_JERK_M_S3 = 3.0
 class StoredItem(Protocol):
     """What a flavor reads of a mission item (mission.Item, a frozen dataclass)."""
 
-    mission_type: int
-    command: int
-    frame: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    z: float
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]  # a dataclass: `replace` takes it
+
+    @property
+    def mission_type(self) -> int: ...
+    @property
+    def command(self) -> int: ...
+    @property
+    def frame(self) -> int: ...
+    @property
+    def param1(self) -> float: ...
+    @property
+    def param2(self) -> float: ...
+    @property
+    def param3(self) -> float: ...
+    @property
+    def param4(self) -> float: ...
+    @property
+    def z(self) -> float: ...
 
 
 Item = TypeVar("Item", bound=StoredItem)

@@ -185,6 +185,7 @@ class Guidance:
                 self.core.flavor.default_takeoff_alt_m(self.core.params)
         if self.hold_point is None:
             self.hold_here()
+        assert self.hold_point is not None  # set by hold_here
         x, y, _ = self.hold_point
         return Command(position_enu=(x, y, self.takeoff_z), yaw_rad=self.hold_yaw)
 
@@ -224,10 +225,11 @@ class Guidance:
     def land_command(self, leg: Leg) -> Command:
         core = self.core
         x, y, z = core.here()
-        tx, ty, _ = leg.target
+        assert leg.target is not None  # a land leg has one (land_leg, rtl_command)
+        tx, ty, tz = leg.target
         if leg.phase == "approach":
             if math.hypot(tx - x, ty - y) > 1.0:
-                return self.goto((tx, ty, leg.target[2]))
+                return self.goto((tx, ty, tz))
             leg.phase = "descend"
         height = z - core.grid.height_at(x, y)
         slow, fast = core.flavor.land_speeds_m_s(core.params)
@@ -248,6 +250,7 @@ class Guidance:
 
     def rtl_command(self, leg: Leg) -> Command:
         x, y, z = self.core.here()
+        assert leg.target is not None  # an rtl leg has one (rtl_leg)
         hx, hy, _ = leg.target
         if leg.phase == "climb":
             if z < leg.altitude - 0.5:
@@ -300,7 +303,8 @@ class Guidance:
         if yaw is None:
             yaw = math.atan2(u[1], u[0]) if run > 0.1 else self.hold_yaw
             self.hold_yaw = yaw
-        return Command(velocity_enu=tuple(float(v) for v in velocity), yaw_rad=yaw,
+        vx, vy, vz = velocity
+        return Command(velocity_enu=(float(vx), float(vy), float(vz)), yaw_rad=yaw,
                        offboard=self.core.flavor.legs_through_velocity_loop, auto_limits=True)
 
     def _s_curve(self, leg: Leg, cruise: float, remaining: float, flown: float, jerk: float,
@@ -647,8 +651,8 @@ class MissionExecutor:
             after = self._next_position(leg.seq) if leg.sweep_m > 0 else None
             if after is not None:  # the next leg begins where the arc meets it
                 way = np.subtract(after, leg.target)
-                g.hold_point = tuple(float(v) for v in np.add(
-                    leg.target, way * leg.sweep_m / float(np.linalg.norm(way))))
+                hx, hy, hz = np.add(leg.target, way * leg.sweep_m / float(np.linalg.norm(way)))
+                g.hold_point = (float(hx), float(hy), float(hz))
         self.leg = None
         self.seq += 1
         if self.seq >= len(self.items()):

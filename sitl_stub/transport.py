@@ -8,6 +8,7 @@ parsing, so garbage, truncated frames and bad CRCs are dropped without disturbin
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import hmac
 import os
@@ -239,7 +240,7 @@ class Endpoint:
             self.signing.timestamp = max(self.signing.timestamp, signing_now())
         data = msg.pack(self.encoder)
         for address in targets:
-            self._out.push(data, lambda d, a=address: self._write(d, a))
+            self._out.push(data, functools.partial(self._write, address=address))
 
     def _received(self, data: bytes, address: Any) -> None:
         self.bytes_in += len(data)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -362,6 +363,7 @@ class GaussMarkov:
         return self._value - self._low
 
 
-def with_limits(params: VehicleParams, **limits: float) -> VehicleParams:
+def with_limits(params: VehicleParams, **limits: float | VelocityLoop | None) -> VehicleParams:
     """A copy with some limits replaced (ignores None values)."""
-    return replace(params, **{k: v for k, v in limits.items() if v is not None})
+    changes: dict[str, Any] = {k: v for k, v in limits.items() if v is not None}
+    return replace(params, **changes)

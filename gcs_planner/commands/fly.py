@@ -99,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
         if args.web:
             from ..web.flight import fly_with_live_view
 
-            flight = fly_with_live_view(world, options, out.print, *args.web, progress=progress)
+            host, port = args.web
+            flight = fly_with_live_view(world, options, out.print, host, port, progress=progress)
         else:
             flight = fly(world, options, say=out.print, progress=progress)
         outcome = asyncio.run(until_signal(flight))

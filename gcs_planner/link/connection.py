@@ -26,7 +26,7 @@ import string
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -41,7 +41,18 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("gcs_planner.link")
 
-Message = mavlink.MAVLink_message
+
+
+class Message(Protocol):
+    """A pymavlink message (pymavlink has no types): the header's getters are typed, the
+    fields (a different set per message type) are Any."""
+
+    def get_type(self) -> str: ...
+    def get_srcSystem(self) -> int: ...
+    def get_srcComponent(self) -> int: ...
+    def __getattr__(self, name: str) -> Any: ...
+
+
 Predicate = Callable[[Message], bool]
 
 PX4 = "px4"
@@ -61,7 +72,7 @@ MODE_COMMANDS = frozenset({
     mavlink.MAV_CMD_NAV_TAKEOFF})
 """Commands after which the autopilot picks its modes itself (see `requested_mode`), but
 MISSION_START (it asks for the mission mode) and an ArduPilot take-off (it stays in GUIDED)."""
-_MISSION_MODE = {PX4: 4 << 16 | 4 << 24, ARDUPILOT: 3}
+_MISSION_MODE: dict[str | None, int] = {PX4: 4 << 16 | 4 << 24, ARDUPILOT: 3}
 """custom_mode of AUTO.MISSION (PX4) and AUTO (ArduPilot)."""
 
 
@@ -220,9 +231,12 @@ class MavlinkConnection:
     ) -> None:
         self.clock = clock if clock is not None else VehicleClock()
         """Vehicle time from the event loop's: every protocol duration goes through it."""
-        if transport is None and url is None:
+        if transport is not None:
+            self.url = transport.url
+        elif url is not None:
+            self.url = parse_url(url)
+        else:
             raise LinkError("no link URL and no transport")
-        self.url = transport.url if transport is not None else parse_url(url)
         self.system_id = system_id
         self.component_id = component_id
         self.heartbeat_interval_s = heartbeat_interval_s

@@ -90,14 +90,17 @@ class MissionItem:
         current: int = 0,
     ) -> MissionItem:
         """An item at a global position; params are param1..param4 (missing ones 0)."""
-        p = [float(v) for v in params] + [0.0] * (4 - len(params))
+        param1, param2, param3, param4 = [float(v) for v in params] + [0.0] * (4 - len(params))
         return cls(
             seq,
             frame,
             command,
             current,
             1,
-            *p,
+            param1,
+            param2,
+            param3,
+            param4,
             round(lat_deg * 1e7),
             round(lon_deg * 1e7),
             float(alt_m),

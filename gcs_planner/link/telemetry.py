@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -123,7 +123,10 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 """What the agent needs, in vehicle-time Hz (ArduPilot streams nothing until asked)."""
 
 
-def _or_none(value: float, missing: float) -> float | None:
+_Number = TypeVar("_Number", int, float)
+
+
+def _or_none(value: _Number, missing: _Number) -> _Number | None:
     return None if value == missing else value
 
 

@@ -15,6 +15,7 @@ import os
 import socket
 from collections import deque
 from collections.abc import Awaitable, Callable
+from typing import Any, cast
 
 from ..errors import LinkError
 from .urls import LinkUrl, parse_url
@@ -24,6 +25,9 @@ _TX_BUFFER_LIMIT = 1 << 16
 _UDP_RECEIVE_BUFFER = 1 << 21
 _BACKOFF_FIRST_S = 0.05
 _BACKOFF_MAX_S = 2.0
+
+Address = tuple[Any, ...]
+"""A socket address: (host, port) for IPv4, (host, port, flowinfo, scope_id) for IPv6."""
 
 
 def _reason(exc: BaseException) -> str:
@@ -47,8 +51,8 @@ class Transport:
         self.dropped_rx = 0
         self.refused_since: float | None = None
         """Loop time since when every connection attempt was refused (nothing listens)."""
-        self._inbox: deque[tuple[bytes, object]] = deque()
-        self._sender: object = None
+        self._inbox: deque[tuple[bytes, Address | None]] = deque()
+        self._sender: Address | None = None
         """Where the chunk `receive` returned last came from (a UDP address, else None)."""
         self._waiter: asyncio.Future[None] | None = None
         self._closed = False
@@ -95,7 +99,7 @@ class Transport:
         self._set_lost()
         self._wake()
 
-    def _deliver(self, data: bytes, sender: object = None) -> None:
+    def _deliver(self, data: bytes, sender: Address | None = None) -> None:
         self._inbox.append((bytes(data), sender))
         if len(self._inbox) > _INBOX_CHUNKS:
             self._inbox.popleft()
@@ -135,7 +139,7 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
+    def datagram_received(self, data: bytes, addr: Address) -> None:
         self.owner._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:
@@ -151,7 +155,7 @@ class UdpTransport(Transport):
     def __init__(self, url: LinkUrl) -> None:
         super().__init__(url)
         self._transport: asyncio.DatagramTransport | None = None
-        self._peer: tuple | None = None
+        self._peer: Address | None = None
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -177,7 +181,9 @@ class UdpTransport(Transport):
             )
         except OSError:
             pass  # the system's limit applies
-        host, port = self.local_address
+        bound = self.local_address
+        assert bound is not None  # bound by the create_datagram_endpoint above
+        host, port = bound
         self.status = (
             f"listening on {host}:{port}, nothing received"
             if self.url.listens
@@ -189,7 +195,7 @@ class UdpTransport(Transport):
         return self._transport is not None and self._peer is not None
 
     @property
-    def peer(self) -> tuple | None:
+    def peer(self) -> Address | None:
         """Where `send` goes: fixed for udpout, the last sender for udpin."""
         return self._peer
 
@@ -199,14 +205,14 @@ class UdpTransport(Transport):
             return None
         return self._transport.get_extra_info("sockname")[:2]
 
-    def _on_datagram(self, data: bytes, addr: tuple) -> None:
+    def _on_datagram(self, data: bytes, addr: Address) -> None:
         self._deliver(data, addr)
 
     def adopt_sender(self) -> None:
         # Not on arrival: a stray datagram must not take the vehicle's place (real PX4 SITL
         # makes the last sender of anything its partner and never talks to its GCS again).
         if self.url.scheme == "udpin" and self._sender is not None:
-            self._peer = self._sender  # type: ignore[assignment]
+            self._peer = self._sender
 
     def send(self, data: bytes) -> None:
         if self._transport is None or self._peer is None or self._transport.is_closing():
@@ -221,12 +227,15 @@ class UdpTransport(Transport):
 
 
 class _StreamProtocol(asyncio.Protocol):
+    transport: asyncio.Transport
+    """Set by connection_made, before the owner sees this stream."""
+
     def __init__(self, owner: _StreamTransport) -> None:
         self.owner = owner
-        self.transport: asyncio.Transport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
+        # A stream protocol's transport (create_connection, create_server) is a Transport.
+        self.transport = cast(asyncio.Transport, transport)
         self.owner._on_connected(self)
 
     def data_received(self, data: bytes) -> None:
@@ -311,7 +320,9 @@ class TcpInTransport(_StreamTransport):
             )
         except OSError as exc:
             raise LinkError(f"cannot listen on {self.url}: {_reason(exc)}") from None
-        host, port = self.local_address
+        bound = self.local_address
+        assert bound is not None  # listening: create_server above raised otherwise
+        host, port = bound
         self.status = f"listening on {host}:{port}, no client"
 
     @property
@@ -377,7 +388,7 @@ class SerialTransport(Transport):
 
     def _readable(self) -> None:
         try:
-            data = os.read(self._fd, 4096)  # type: ignore[arg-type]
+            data = os.read(self._fd, 4096)  # type: ignore[arg-type]  # a reader only while open
         except BlockingIOError:
             return
         except OSError as exc:
@@ -454,10 +465,11 @@ class MemoryTransport(Transport):
             self._deliver(data)
 
     def send(self, data: bytes) -> None:
-        if not self.connected:
+        to_peer = self.to_peer
+        if to_peer is None or not self.connected:
             self.dropped_tx += 1
             return
-        asyncio.get_running_loop().call_soon(self.to_peer, bytes(data))
+        asyncio.get_running_loop().call_soon(to_peer, bytes(data))
 
 
 def make_transport(url: str | LinkUrl) -> Transport:

@@ -68,4 +68,4 @@ def parse_url(url: str) -> LinkUrl:
         host = "0.0.0.0"
     if port > 65535 or (port == 0 and not listens):
         raise LinkError(f"bad link URL {url!r}: port {port} out of range")
-    return LinkUrl(scheme, host, port)  # type: ignore[arg-type]
+    return LinkUrl(scheme, host, port)  # type: ignore[arg-type]  # scheme: one checked above
