@@ -8,6 +8,7 @@ parsing, so garbage, truncated frames and bad CRCs are dropped without disturbin
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import hmac
 import os
@@ -101,7 +102,7 @@ class FaultInjector:
 class Peer:
     """One ground station on a link: where replies to it go."""
 
-    link: "Endpoint"
+    link: Endpoint
     address: Any
 
 
@@ -215,7 +216,7 @@ class Endpoint:
         if signing is not None:
             self.encoder.signing = signing
         self.on_message = on_message
-        self.on_rejected: Callable[["Endpoint"], None] | None = None
+        self.on_rejected: Callable[[Endpoint], None] | None = None
         self._out = FaultInjector(faults, random.Random(f"{seed}:{url}:out"), time_scale)
         self._in = FaultInjector(faults, random.Random(f"{seed}:{url}:in"), time_scale)
         self._parsers: OrderedDict[Any, mavlink.MAVLink] = OrderedDict()
@@ -239,7 +240,7 @@ class Endpoint:
             self.signing.timestamp = max(self.signing.timestamp, signing_now())
         data = msg.pack(self.encoder)
         for address in targets:
-            self._out.push(data, lambda d, a=address: self._write(d, a))
+            self._out.push(data, functools.partial(self._write, address=address))
 
     def _received(self, data: bytes, address: Any) -> None:
         self.bytes_in += len(data)
@@ -304,7 +305,7 @@ class Endpoint:
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, endpoint: "UdpEndpoint") -> None:
+    def __init__(self, endpoint: UdpEndpoint) -> None:
         self.endpoint = endpoint
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
