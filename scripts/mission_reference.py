@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Print the mission file reference (every field, type, default, unit, meaning) as Markdown.
+"""Write docs/mission-reference.md: every mission field, its type, default, unit and meaning.
 
 Read from the pydantic model and the one-line docstrings under each field in
-gcs_planner/mission/model.py, so the README cannot drift from the code:
+gcs_planner/mission/model.py, so the reference cannot drift from the code
+(tests/test_docs.py fails when the committed page differs from what this writes):
 
-    python scripts/mission_reference.py          # print the tables
-    python scripts/mission_reference.py --write  # replace them in README.md
+    python scripts/mission_reference.py          # print the page
+    python scripts/mission_reference.py --write  # write docs/mission-reference.md
 """
 
 from __future__ import annotations
@@ -27,8 +28,20 @@ from pydantic_core import PydanticUndefined  # noqa: E402
 
 from gcs_planner.mission import model  # noqa: E402
 
-BEGIN = "<!-- mission-reference:begin (scripts/mission_reference.py --write) -->"
-END = "<!-- mission-reference:end -->"
+PAGE = REPO / "docs" / "mission-reference.md"
+COMMAND = ".venv/bin/python scripts/mission_reference.py --write"
+INTRO = f"""# Mission file reference
+
+Generated from `gcs_planner/mission/model.py` by `{COMMAND}`;
+do not edit it by hand (`tests/test_docs.py` fails when it differs from what the script
+writes). After changing the model, run that command and commit this page.
+
+A mission is one YAML file; every setting has a default except `map.image`, `start` and `goal`
+(see [missions.md](missions.md) for a minimal one and the four shipped ones). Unknown keys are
+rejected, naming the key; a key given twice is an error. The unit column is read off the
+field's name (`_m`, `_s`, `_m_s`, `_m_s2`, `_deg`, `_deg_s`, `_hz`).
+
+"""
 # Longest suffix first: `_m_s2` before `_m_s` before `_m`.
 UNITS = [("_m_s2", "m/s²"), ("_deg_s", "deg/s"), ("_m_s", "m/s"), ("_deg", "deg"),
          ("_hz", "Hz"), ("_m", "m"), ("_s", "s")]
@@ -133,21 +146,19 @@ def markdown() -> str:
     return "\n".join(out) + "\n"
 
 
-def replace_in(text: str, tables: str) -> str:
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{tables}{END}{tail}"
+def page() -> str:
+    """The whole of docs/mission-reference.md."""
+    return INTRO + markdown()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help="update README.md in place")
+    parser.add_argument("--write", action="store_true", help=f"write {PAGE.relative_to(REPO)}")
     args = parser.parse_args()
     if args.write:
-        readme = REPO / "README.md"
-        readme.write_text(replace_in(readme.read_text(), markdown()))
+        PAGE.write_text(page(), encoding="utf-8")
     else:
-        sys.stdout.write(markdown())
+        sys.stdout.write(page())
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Mission model, loader messages, the shipped environments and the README's reference."""
+"""Mission model, loader messages and the shipped environments (the generated reference:
+tests/test_docs.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 from conftest import MISSIONS, REPO, write_png
 
 from gcs_planner.errors import MissionError
-from gcs_planner.mission import Mission, load_mission
+from gcs_planner.mission import load_mission
 from gcs_planner.plan.world import check_mission, load_world
 
 SHIPPED = sorted(MISSIONS.glob("env*.yaml"))
@@ -140,23 +141,6 @@ def test_generator_is_deterministic(tmp_path):
         assert (tmp_path / shipped.name).read_text() == shipped.read_text()
         image = shipped.with_suffix(".png")
         np.testing.assert_array_equal(cv2.imread(str(tmp_path / image.name)), cv2.imread(str(image)))
-
-
-# --- README ------------------------------------------------------------------------------------
-
-
-def test_readme_mission_reference_is_current():
-    sys.path.insert(0, str(REPO / "scripts"))
-    try:
-        import mission_reference
-    finally:
-        sys.path.pop(0)
-    readme = (REPO / "README.md").read_text()
-    tables = mission_reference.markdown()
-    assert mission_reference.replace_in(readme, tables) == readme, (
-        "README mission reference is stale: run scripts/mission_reference.py --write")
-    for name in Mission.model_fields:
-        assert f"`{name}" in tables
 
 
 def _numeric_fields() -> list[tuple[str, str]]:
