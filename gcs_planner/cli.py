@@ -6,7 +6,7 @@ Each subcommand lives in `gcs_planner/commands/<name>.py` with `add_arguments(pa
 `run(args) -> int`; those modules import their heavy dependencies inside `run`, so
 `--help` stays fast.
 
-Exit codes (each error class in gcs_planner/errors.py carries its own; README's table):
+Exit codes (each error class in gcs_planner/errors.py carries its own; docs/faults.md#exit-codes):
 0 success; 1 other error; 2 bad mission (MissionError); 3 goal proven unreachable
 (UnreachableGoalError); 4 link error (LinkError); 5 flight not completed (FlightError);
 6 a path exists but none was found within the planning budget (PlanningBudgetError);

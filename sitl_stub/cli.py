@@ -19,9 +19,8 @@ GCS_LOSS_PARAMS = {
 }
 OFFBOARD_LOSS = {"hold": 5, "rtl": 3, "land": 4, "disarm": 7}  # PX4 COM_OBL_RC_ACT
 MAX_SPEEDUP = 50.0
-"""Fastest simulated time that stub and agent keep up with: at 50 env3 flies with its usual
-figures (goal reached, cross-track max 0.13-0.23 m); at 100 the path is not finished in four
-times its plan, at 200 the stub's offboard failsafe fires (2 cores under load, 2026-12-15)."""
+"""Fastest simulated time that stub and agent keep up with on 2 cores under load (measured:
+docs/sitl-stub.md#speedup)."""
 
 
 def _floats(count: tuple[int, ...], what: str):

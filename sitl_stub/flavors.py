@@ -22,14 +22,9 @@ PX4_SIH_DRAG_1_S = 1.0
 """The real PX4 SITL's (SIH) airframe drag against its velocity loop, fitted to its response
 to 5 and 8 m/s offboard steps (bench/response_probe.py; velocity rms error 0.13 m/s)."""
 PX4_SIH_VELOCITY_ERROR = ((0.26, 0.26, 0.17), (6.0, 6.0, 8.0), 6.0)
-"""The real PX4 SITL's (SIH, EKF2) velocity estimate against the rate of its own position:
-0.12-0.24 m/s rms horizontally, correlated over 3-4 s (autocorrelation 0.8 at 1 s, 0.6 at
-2 s), 0.14 m/s vertically over about 6 s (flight.csv of env1 and env3, both modes); it flies
-by that estimate, so its track wanders where the stub's did not (offboard cross-track rms
-0.20-0.23 m horizontally, the stub's 0.02). Its autocorrelation turns negative after 5 s
-(-0.1 to -0.5 at 10 s): the error has no lasting bias, and the drift it causes under velocity
-setpoints stays bounded (high-passed over 5 s here; std set for 0.19 / 0.14 after that).
-ArduPilot's SITL: 0.02 m/s."""
+"""The real PX4 SITL's (SIH, EKF2) velocity estimate error, which it flies by: std and
+correlation time per ENU axis, high-passed over 6 s since it has no lasting bias (std set for
+0.19 / 0.14 m/s after the filter; measured: docs/autopilots.md#px4-offboard)."""
 PX4_OFFBOARD_ACCEL_M_S2 = 8.0
 PX4_OFFBOARD_JERK_M_S3 = 15.0
 """PX4 offboard velocity setpoints skip the trajectory generator: limited by tilt, fitted."""
@@ -40,11 +35,11 @@ ARDUPILOT_SHIPPED_SPEEDS_M_S = (10.0, 2.5, 1.5)
 ARDUPILOT_SHIPPED_ACCEL_M_S2 = 2.5
 """WPNAV_ACCEL as its SITL ships it (GUIDED's velocity steps too; a mission sets its own)."""
 ARDUPILOT_CORNER_RADIUS_M = 4.0
-"""The arc ArduPilot's missions sweep their corners on (the real one passed 1.6-1.7 m inside
-90 degree corners, 0.41 of the arc's radius, at 2.9-3.0 m/s, WPNAV_ACCEL 2.5 m/s^2)."""
+"""The arc ArduPilot's missions sweep their corners on (fitted to the real one's corners:
+docs/autopilots.md#ardupilot-copter)."""
 ARDUPILOT_JERK_M_S3 = 3.0
-"""ArduCopter's guided velocity steps start jerk-limited (fitted: 8 % of a 5 m/s step after
-0.5 s, 90 % after 2.4 s)."""
+"""ArduCopter's guided velocity steps start jerk-limited (fitted to its 5 m/s steps:
+docs/autopilots.md#ardupilot-copter)."""
 
 
 class StoredItem(Protocol):
@@ -271,7 +266,7 @@ class Flavor(ABC):
     offboard_holds_on_entry: ClassVar[bool]  # holds position until a setpoint comes
     legs_through_velocity_loop: ClassVar[bool]
     """Mission legs meet the offboard velocity loop too (PX4: its trajectory waits for a
-    vehicle that lags, MPC_XY_ERR_MAX; the real one cruised at 4.1-4.4 m/s where 5 were set)."""
+    vehicle that lags, MPC_XY_ERR_MAX; see docs/autopilots.md#px4-mission-mode)."""
     sweeps_corners: ClassVar[bool]
     """Leaves the legs for an arc before a corner (ArduPilot, 1.6-1.7 m inside a 90 degree
     one); False: it turns once within the acceptance radius (PX4)."""
@@ -546,17 +541,17 @@ class Px4(Flavor):
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
         return {"MPC_XY_VEL_MAX": v.max_speed_m_s, "MPC_XY_CRUISE": min(5.0, v.max_speed_m_s),
                 "MPC_Z_VEL_MAX_UP": v.max_climb_m_s,
-                # PX4 ships 1.5 m/s and the agent never raises an autopilot's limit: a stub
-                # descending at the mission's 2 m/s flew env1 17 % quicker than the real one
+                # PX4 ships 1.5 m/s and the agent never raises an autopilot's limit
+                # (docs/autopilots.md#the-stub-beside-the-real-ones)
                 "MPC_Z_VEL_MAX_DN": min(PX4_SHIPPED_DESCENT_M_S, v.max_descent_m_s),
                 "MPC_ACC_HOR": v.max_accel_m_s2,
                 "MPC_Z_V_AUTO_DN": min(PX4_SHIPPED_DESCENT_M_S, v.max_descent_m_s),
                 "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
-        # The velocity loop as measured on the real PX4 SITL (bench/response_probe.py): a PI
-        # of MPC_XY_VEL_P_ACC / _I_ACC against the SIH airframe's drag, 64 % of a 5 m/s step
-        # in 1 s, 86 % after 8 s; offboard setpoints at its own tilt-limited acceleration.
+        # The velocity loop as fitted to the real PX4 SITL: a PI of MPC_XY_VEL_P_ACC / _I_ACC
+        # against the SIH airframe's drag (docs/autopilots.md#px4-offboard); offboard
+        # setpoints at its own tilt-limited acceleration.
         return with_limits(
             base, max_speed_m_s=p["MPC_XY_VEL_MAX"], max_climb_m_s=p["MPC_Z_VEL_MAX_UP"],
             max_descent_m_s=p["MPC_Z_VEL_MAX_DN"], max_accel_m_s2=p["MPC_ACC_HOR"],
@@ -593,8 +588,8 @@ class Px4(Flavor):
     def brake_speed_m_s(self, p: ParamStore, distance: float, end_speed: float, accel: float,
                         speed: float, accel_now: float) -> float:
         """TrajMath computeMaxSpeedFromDistance, which its trajectory follows: constant
-        deceleration after a conservative jerk-limited ramp (the real one braked at about
-        1.2 m/s^2 into a corner, MPC_ACC_HOR 3)."""
+        deceleration after a conservative jerk-limited ramp (measured:
+        docs/autopilots.md#px4-mission-mode)."""
         b = 4.0 * accel * accel / p["MPC_JERK_AUTO"]
         c = -2.0 * accel * max(distance, 0.0) - end_speed * end_speed
         return max(0.5 * (-b + math.sqrt(b * b - 4.0 * c)), end_speed)
@@ -665,8 +660,8 @@ class ArduPilot(Flavor):
     boot_mode = "STABILIZE"
     hold_mode = "BRAKE"  # not LOITER: see sticks_low_modes
     pause_mode = "BRAKE"
-    # The real Copter SITL (no RC) descended at 2.5 m/s (PILOT_SPEED_DN 0: PILOT_SPEED_UP
-    # 250 cm/s) in LOITER and landed, 2026-12-24.
+    # With no RC the real Copter SITL descends in these and lands
+    # (docs/autopilots.md#ardupilot-copter).
     sticks_low_modes = frozenset({"LOITER", "POSHOLD", "ALT_HOLD"})
     offboard_mode = reposition_mode = "GUIDED"
     mission_mode = "AUTO"
@@ -754,8 +749,7 @@ class ArduPilot(Flavor):
 
     def params_from_vehicle(self, v: VehicleParams) -> dict[str, float]:
         # As its SITL ships them, within the vehicle's limits: the agent never raises an
-        # autopilot's limit, so a stub climbing and descending at the mission's own speeds
-        # planned env4 2.5 s shorter than the real one (WPNAV_SPEED_DN 150)
+        # autopilot's limit (docs/autopilots.md#ardupilot-copter)
         return {"WPNAV_SPEED": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[0], v.max_speed_m_s),
                 "WPNAV_SPEED_UP": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[1], v.max_climb_m_s),
                 "WPNAV_SPEED_DN": 100 * min(ARDUPILOT_SHIPPED_SPEEDS_M_S[2], v.max_descent_m_s),
@@ -782,8 +776,8 @@ class ArduPilot(Flavor):
 
     def leg_speed_cap_m_s(self, p: ParamStore, length: float, accel: float) -> float:
         """The peak of the leg's own S-curve from rest to rest: AC_WPNav blends a leg into the
-        next by overlapping their S-curves, so a short leg is flown slowly (the real one:
-        1.0 m/s over a 2.9 m leg, 0.45 m/s over a 1.0 m one; 1.3 and 0.6 by this)."""
+        next by overlapping their S-curves, so a short leg is flown slowly (fitted:
+        docs/autopilots.md#ardupilot-copter)."""
         jerk = p["WPNAV_JERK"]
         if length <= 0.0:
             return 0.0
@@ -796,8 +790,7 @@ class ArduPilot(Flavor):
     def corner_speed_m_s(self, p: ParamStore, turn_rad: float, cruise: float,
                          accel: float) -> float:
         """Straight on: cruise; 90 degrees: half of it, no faster than the arc allows at
-        WPNAV_ACCEL (the real one: 2.9-3.0 m/s through 90 degree corners at 5 and 10 m/s);
-        back: a stop."""
+        WPNAV_ACCEL (fitted: docs/autopilots.md#ardupilot-copter); back: a stop."""
         cos_turn = math.cos(turn_rad)
         share = 0.5 * (1.0 + cos_turn) * cruise
         arc = math.sqrt(accel * ARDUPILOT_CORNER_RADIUS_M)
@@ -807,7 +800,7 @@ class ArduPilot(Flavor):
                         speed: float, accel_now: float) -> float:
         """AP's SCurve plans the whole brake: end_speed once a symmetric jerk-limited
         (WPNAV_JERK) brake at up to `accel`, begun after the acceleration it has is ramped
-        down, needs the distance left (the real one: 0.6 m past the end from 7 m/s)."""
+        down, needs the distance left (fitted: docs/autopilots.md#ardupilot-copter)."""
         jerk, vf = p["WPNAV_JERK"], end_speed
         ramp = abs(accel_now) / jerk
         # Accelerating: the speed and distance once the acceleration is ramped down; braking:

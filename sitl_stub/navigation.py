@@ -24,8 +24,8 @@ CORNER_RADIUS_M = ARDUPILOT_CORNER_RADIUS_M
 """The arc a flavor that sweeps its corners turns on."""
 TURN_RADIUS_SHARE = 0.3
 """Share of the acceptance radius at which a flavor that turns within it (PX4) starts the next
-leg: its trajectory setpoint reaches the radius first, ahead of the vehicle (the real one
-turned 0.3-0.4 m from 90 degree corners at 1.5 m/s, NAV_ACC_RAD 2; response probe)."""
+leg: its trajectory setpoint reaches the radius first, ahead of the vehicle (fitted to the
+real one's turns: docs/autopilots.md#px4-mission-mode)."""
 LEG_CROSS_TRACK_GAIN_1_S = 1.5
 """How hard the waypoint follower pulls back onto the line between waypoints."""
 NAV_WITH_POSITION = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,

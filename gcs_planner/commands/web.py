@@ -28,7 +28,7 @@ MQTT_LOGIN_OPTIONS = {"mqtt_password_file": "password_file", "mqtt_ca": "ca_file
 
 
 def add_mqtt_login_arguments(parser: argparse.ArgumentParser) -> None:
-    """--mqtt-password-file, --mqtt-ca, --mqtt-cert, --mqtt-key (see the README's MQTT)."""
+    """--mqtt-password-file, --mqtt-ca, --mqtt-cert, --mqtt-key (see docs/mqtt.md)."""
     parser.add_argument("--mqtt-password-file", type=Path, metavar="FILE",
                         help="the broker password of the URL's user, on one line, in a file "
                              "private to its owner (default: $GCS_PLANNER_MQTT_PASSWORD)")

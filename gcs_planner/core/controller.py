@@ -317,9 +317,8 @@ class PathFollower:
         """The share of the time law's speed the reference may move at. After a hold it starts
         from rest and speeds up as the time law does, as the vehicle can: at the time law's
         own speed at once, the reference ran ahead of the vehicle accelerating from rest, and
-        the law pulled it across the bend between them (1.27 m cross-track on the real PX4
-        after a pause mid-flight, env1, 2026-12-24; 1.17 m ramping at the vehicle's 3 m/s^2
-        where the plan was timed at 1.5). Braking, it slows to rest at max_accel_m_s2."""
+        the law pulled it across the bend between them (see docs/autopilots.md#px4-offboard).
+        Braking, it slows to rest at max_accel_m_s2."""
         speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
         share = 1.0
         if self._held_until is not None:

@@ -16,11 +16,10 @@ from .heightmap import InflatedMap
 AUTOPILOT_CORNER_CUT_M = 5.0
 """How far along each leg an autopilot's turn at a waypoint may reach: PX4 switches legs
 within its 2 m acceptance radius and steers at a point at least 5 m down the next one (read in
-its PositionSmoothing; measured on its SITL: up to 0.7 m inside the legs)."""
+its PositionSmoothing; measured: docs/autopilots.md#px4-mission-mode)."""
 AUTOPILOT_TRACK_MARGIN_M = 1.25
 """How far from matter, beyond the clearance, mission legs keep where the map allows: the real
-autopilots fly 0.5-0.75 m off their legs (ArduPilot came 1.99 m from matter on env2 on legs
-verified with the bare 2 m clearance, 2.10 m clear), with headroom."""
+autopilots fly 0.5-0.75 m off their legs, with headroom (docs/autopilots.md#px4-mission-mode)."""
 
 
 _BLOCK = 256  # chords judged at once, at most (a block costs K x _BLOCK floats, K the leg's points)

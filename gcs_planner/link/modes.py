@@ -65,9 +65,8 @@ ARDUPILOT_COPTER_MODES: dict[str, int] = {
 MODE_ALIASES: dict[str, dict[str, str]] = {
     "offboard": {PX4: "OFFBOARD", ARDUPILOT: "GUIDED"},
     "mission": {PX4: "AUTO.MISSION", ARDUPILOT: "AUTO"},
-    # Not ArduPilot's LOITER: it flies the pilot's sticks, and with no RC the throttle stick
-    # reads low: the real Copter SITL descended at 2.5 m/s and landed where an MQTT pause had
-    # left it (env2, 2026-12-24). BRAKE holds position and altitude with no pilot input.
+    # Not ArduPilot's LOITER: it flies the pilot's sticks, and with no RC it descends and lands
+    # (docs/autopilots.md#ardupilot-copter). BRAKE holds position and altitude with no pilot input.
     "hold": {PX4: "AUTO.LOITER", ARDUPILOT: "BRAKE"},
     "takeoff": {PX4: "AUTO.TAKEOFF", ARDUPILOT: "GUIDED"},
     "land": {PX4: "AUTO.LAND", ARDUPILOT: "LAND"},

@@ -174,8 +174,8 @@ class ControllerSettings(Section):
     """The goal counts as reached within this distance (the traverse ends there)."""
     frame: Literal["body", "local"] = "local"
     """Velocity setpoint frame: local NED, or body (the thesis's J(psi)^-1, rotated by the yaw
-    measured here while the autopilot rotates by its own, later one; real PX4, env3: 0.74 m max
-    cross-track in local, 0.91 m in body)."""
+    measured here while the autopilot rotates by its own, later one: it tracks worse, see
+    docs/autopilots.md#px4-offboard)."""
     lead_s: NonNegative = 0.3
     """Feed-forward look-ahead on the path time law: cancels an autopilot velocity lag this long."""
     yaw_mode: Literal["path", "fixed"] = "path"

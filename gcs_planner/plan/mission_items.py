@@ -34,7 +34,7 @@ _SPEED_STEP_M_S = 0.5
 ACCEPTANCE_RADIUS_M = 2.0
 """Waypoint acceptance radius (param2; ArduPilot reads WPNAV_RADIUS instead). Not less: PX4
 (FlightTaskAuto) treats a vehicle farther than it from the leg as off track and first flies to
-the closest point of the leg; with 1 m, the real PX4 stopped every 10 s on a straight leg."""
+the closest point of the leg (see docs/autopilots.md#px4-mission-mode)."""
 
 
 def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
@@ -149,8 +149,8 @@ def mission_legs_note(plan: PlanResult, clearance_m: float) -> str:
 
 
 FENCE_TRACK_DEVIATION_M = 3.0
-"""How far the real autopilots strayed from a verified track: max cross-track 2.0-2.5 m (PX4
-mission and offboard, 2026-12-15), ArduPilot up to 1.05 m."""
+"""How far an autopilot may stray from a verified track (measured: see
+docs/autopilots.md#px4-mission-mode)."""
 ARDUPILOT_FENCE_MARGIN_M = 2.0
 """ArduPilot's FENCE_MARGIN as it ships: its avoidance keeps that far inside the fence."""
 FENCE_CEILING_MARGIN_M = 3.0
