@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from autopilots import (  # noqa: E402
+from helpers.autopilots import (  # noqa: E402
     WRAPPER,
     closest_approach_m,
     corner_deviation_m,

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from test_fuzz_mavlink import SEED, fuzz_both  # noqa: E402
+from helpers.fuzz_mavlink import SEED, fuzz_both  # noqa: E402
 
 
 def main() -> int:

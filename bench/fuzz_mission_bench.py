@@ -27,8 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from conftest import write_png  # noqa: E402
-from fuzz_inputs import (  # noqa: E402
+from helpers import write_png  # noqa: E402
+from helpers.fuzz_inputs import (  # noqa: E402
     check_cli,
     check_command,
     check_loader,

@@ -114,7 +114,7 @@ async def uploads(flavor: str, runs: int, faults: FaultSettings, seed: int,
 
 def offboard_flight(env: str, loss: float, seed: int) -> tuple[str, dict]:
     sys.path.insert(0, str(REPO / "tests"))
-    from test_flight_virtual import fly_virtual, world_and_plan
+    from helpers.virtual_flight import fly_virtual, world_and_plan
 
     try:
         outcome, _, _ = fly_virtual(*world_and_plan(env, "offboard"), seed=seed,

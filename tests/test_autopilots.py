@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from autopilots import AutopilotFlight, closest_approach_m, fly_on_autopilot, unavailable
-from conftest import MISSIONS
+from helpers import MISSIONS
+from helpers.autopilots import AutopilotFlight, closest_approach_m, fly_on_autopilot, unavailable
 
 from gcs_planner.mission import load_mission
 

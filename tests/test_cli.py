@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import MISSIONS, run_cli, write_png
+from helpers import MISSIONS, run_cli, write_png
 
 GOOD = "map: {image: city.png}\nstart: [5, 5, 10]\ngoal: [70, 40, 10]\n"
 
@@ -181,7 +181,7 @@ def _sweep(cases: list[dict], timeout_s: float) -> list[dict]:
     import subprocess
     import sys
 
-    from conftest import REPO
+    from helpers import REPO
 
     child = subprocess.run(
         [sys.executable, "-c", _SWEEP_CHILD, str(SWEEP_MEMORY_CAP)], cwd=REPO,
@@ -195,14 +195,14 @@ def _sweep_cases(folder: Path, commands: list[str]) -> list[dict]:
     """Every numeric field of the mission set huge (1e12) and tiny (1e-12) in a small
     mission (the one-block city), a mission file each."""
     import yaml
-    from test_mission import _numeric_fields
+    from helpers.mission_fields import numeric_fields
 
     from gcs_planner.mission import Mission
 
     base = yaml.safe_load(GOOD)
     defaults = Mission.model_validate({**base, "map": {"image": "city.png"}, "mqtt": {}})
     cases = []
-    for section, name in _numeric_fields():
+    for section, name in numeric_fields():
         current = getattr(getattr(defaults, section), name)
         for label, extreme in (("huge", 1e12), ("tiny", 1e-12)):
             value = [extreme] * len(current) if isinstance(current, tuple) else extreme

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_cli, write_png
-from plan_maps import WALL_M, blocks, enclosed
+from helpers import run_cli, write_png
+from helpers.plan_maps import WALL_M, blocks, enclosed
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 

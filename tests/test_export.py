@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from plan_maps import blocks, world_of
+from helpers.plan_maps import blocks, world_of
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import MISSIONS
+from helpers import MISSIONS
 
 from gcs_planner.flight.backend import VehicleState
 from gcs_planner.flight.tuning import (

@@ -14,83 +14,22 @@ from __future__ import annotations
 
 import asyncio
 import csv
-import functools
 import json
-from collections.abc import Callable, Coroutine
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from conftest import MISSIONS
+from helpers import MISSIONS
+from helpers.virtual_flight import fly_virtual, position, until_status, world_and_plan
 
 from gcs_planner.errors import FlightError
-from gcs_planner.flight import FlightOutcome, FlyOptions, fly
+from gcs_planner.flight import FlyOptions, fly
 from gcs_planner.flight.channel import LocalChannel
 from gcs_planner.flight.sequencer import START_SETTLE_M
 from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, Goto, Pause, Resume
-from gcs_planner.plan.pipeline import PlanResult, plan_path
-from gcs_planner.plan.world import World, load_world
-
-
-@functools.cache
-def world_and_plan(env: str, mode: str) -> tuple[World, PlanResult]:
-    """The env's world with link.mode set, and its plan (computed once per session)."""
-    world = load_world(load_mission(MISSIONS / f"{env}.yaml").with_overrides(link={"mode": mode}))
-    return world, _plan(env)
-
-
-@functools.cache
-def _plan(env: str) -> PlanResult:
-    world = load_world(load_mission(MISSIONS / f"{env}.yaml"))
-    return plan_path(world, np.asarray(world.mission.start), np.asarray(world.mission.goal))
-
-
-def fly_virtual(world: World, plan: PlanResult | None = None, *,
-                during: Callable[[LocalChannel], Coroutine[Any, Any, None]] | None = None,
-                **options: Any) -> tuple[FlightOutcome, list[str], LocalChannel]:
-    """Fly on virtual time; `during(channel)` runs beside the flight (to send commands)."""
-    lines: list[str] = []
-    channel = LocalChannel()
-
-    async def main() -> FlightOutcome:
-        flight = fly(world, FlyOptions(plan=plan, in_process=True, **options), lines.append,
-                     channel=channel)
-        if during is None:
-            return await flight
-        helper = asyncio.create_task(during(channel))
-        flying = asyncio.create_task(flight)
-        await asyncio.wait({helper, flying}, return_when=asyncio.FIRST_COMPLETED)
-        if helper.done() and helper.exception() is not None:
-            flying.cancel()
-            raise helper.exception()
-        try:
-            return await flying
-        finally:
-            helper.cancel()
-
-    return run_virtual(main), lines, channel
-
-
-async def until_status(channel: LocalChannel, phase: str, progress: float = 0.0) -> None:
-    """Until the flight publishes `phase` with at least `progress`."""
-    seen = asyncio.Event()
-
-    def check(kind: str, value: Any) -> None:
-        if kind == "status" and value["phase"] == phase and value["progress"] >= progress:
-            seen.set()
-
-    channel.on_publish.append(check)
-    await seen.wait()
-
-
-def position(channel: LocalChannel) -> np.ndarray:
-    """The latest telemetry position, map frame."""
-    local = channel.telemetry["local"]
-    return np.array([local["x_m"], local["y_m"], local["z_m"]])
-
+from gcs_planner.plan.world import load_world
 
 FLAVOR = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS, REPO, run_cli, write_png
-from flight_helpers import SPEEDUP, StubProcess
+from helpers import MISSIONS, REPO, run_cli, write_png
+from helpers.flight import SPEEDUP, StubProcess
 
 pytestmark = pytest.mark.e2e
 

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS
-from flight_helpers import Watcher, finish, start_fly
-from mqtt_broker import Mosquitto
+from helpers import MISSIONS
+from helpers.flight import Watcher, finish, start_fly
+from helpers.mqtt_broker import Mosquitto
 
 from gcs_planner.mission import load_mission
 from gcs_planner.plan.world import load_world, require_free

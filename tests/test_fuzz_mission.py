@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import write_png
-from fuzz_inputs import (
+from helpers import write_png
+from helpers.fuzz_inputs import (
     check_cli,
     check_command,
     check_loader,

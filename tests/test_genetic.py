@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from plan_maps import CEILING_M, blocks, dense_clearance, world_of
+from helpers.plan_maps import CEILING_M, blocks, dense_clearance, world_of
 
 from gcs_planner.core.genetic import OPERATORS, GaParams, evolve, path_costs
 from gcs_planner.core.heightmap import HeightMap

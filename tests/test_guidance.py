@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from plan_maps import WALL_M, enclosed, path_length, wall_with_gap, world_of
+from helpers.plan_maps import WALL_M, enclosed, path_length, wall_with_gap, world_of
 
 from gcs_planner.core.guidance import alternative_routes, connected, guidance_route
 from gcs_planner.core.objective import cost_model

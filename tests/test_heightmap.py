@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from conftest import write_png
+from helpers import write_png
 
 from gcs_planner.core.heightmap import HeightMap, heights_from_image
 from gcs_planner.plan.world import load_height_map

@@ -12,8 +12,8 @@ import random
 import time
 
 import pytest
+from helpers.link_peer import FakeVehicle, connected, in_virtual_time, in_wall_time
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import FakeVehicle, connected, in_virtual_time, in_wall_time
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link import ARDUPILOT, PX4, MavlinkConnection, command_long

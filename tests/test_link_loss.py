@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import MISSIONS, REPO
-from test_flight_virtual import fly_virtual, world_and_plan
+from helpers import MISSIONS, REPO
+from helpers.virtual_flight import fly_virtual, world_and_plan
 
 from gcs_planner.errors import LinkError
 from gcs_planner.flight.vehicles import free_udp_port

@@ -8,8 +8,8 @@ import asyncio
 import math
 
 import pytest
+from helpers.link_peer import FakeVehicle, connected, in_virtual_time
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import FakeVehicle, connected, in_virtual_time
 
 from gcs_planner.link import (
     ARDUPILOT,

@@ -16,8 +16,8 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import pytest
+from helpers.link_peer import in_virtual_time, in_wall_time
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_link_peer import in_virtual_time, in_wall_time
 
 from gcs_planner.link import (
     DEFAULT_RATES_HZ,

@@ -9,7 +9,7 @@ import os
 import socket
 
 import pytest
-from test_link_peer import in_virtual_time, in_wall_time
+from helpers.link_peer import in_virtual_time, in_wall_time
 
 from gcs_planner.errors import LinkError
 from gcs_planner.link.transport import MemoryTransport, make_transport

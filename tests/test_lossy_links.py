@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 
 import pytest
-from conftest import REPO
+from helpers import REPO
 
 from gcs_planner.link.clock import run_virtual
 from sitl_stub.transport import FaultSettings

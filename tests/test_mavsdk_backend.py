@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import MISSIONS, run_cli
-from flight_helpers import SPEEDUP as STUB_SPEEDUP
-from flight_helpers import StubProcess, Watcher, finish, start_fly
+from helpers import MISSIONS, run_cli
+from helpers.flight import SPEEDUP as STUB_SPEEDUP
+from helpers.flight import StubProcess, Watcher, finish, start_fly
+from helpers.mqtt_broker import Mosquitto
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
-from mqtt_broker import Mosquitto
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.core.controller import VelocityCommand

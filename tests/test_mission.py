@@ -8,7 +8,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from conftest import MISSIONS, REPO, write_png
+from helpers import MISSIONS, REPO, write_png
+from helpers.mission_fields import numeric_fields
 
 from gcs_planner.errors import MissionError
 from gcs_planner.mission import Mission, load_mission
@@ -159,26 +160,8 @@ def test_readme_mission_reference_is_current():
         assert f"`{name}" in tables
 
 
-def _numeric_fields() -> list[tuple[str, str]]:
-    """(section, field) of every number in the mission model (floats, ints, tuples of them)."""
-    import typing
-
-    from gcs_planner.mission.model import Mission
-
-    found = []
-    for section, info in Mission.model_fields.items():
-        model = info.annotation
-        for arg in typing.get_args(model) or (model,):  # Optional sections
-            if isinstance(arg, type) and hasattr(arg, "model_fields"):
-                for name, field in arg.model_fields.items():
-                    text = str(field.annotation)
-                    if any(word in text for word in ("float", "int")) and "Path" not in text:
-                        found.append((section, name))
-    return found
-
-
-@pytest.mark.parametrize("section, name", _numeric_fields(),
-                         ids=[f"{s}.{n}" for s, n in _numeric_fields()])
+@pytest.mark.parametrize("section, name", numeric_fields(),
+                         ids=[f"{s}.{n}" for s, n in numeric_fields()])
 def test_every_numeric_field_refuses_what_is_not_a_finite_number(tmp_path, section, name):
     """NaN and infinities are refused in one line naming the field, in every section; other
     extremes (0, negative, tiny, huge) are either refused so or accepted, never a crash."""

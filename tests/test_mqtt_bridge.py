@@ -21,7 +21,7 @@ from typing import Any
 import aiomqtt
 import numpy as np
 import pytest
-from mqtt_broker import MOSQUITTO, Mosquitto
+from helpers.mqtt_broker import MOSQUITTO, Mosquitto
 
 from gcs_planner.mission.model import MqttSettings
 from gcs_planner.mqtt import Abort, Goto, MqttBridge, Pause, Resume, Topics, telemetry_sample

@@ -17,8 +17,8 @@ from typing import Any
 
 import aiomqtt
 import pytest
-from conftest import MISSIONS, run_cli
-from mqtt_broker import (
+from helpers import MISSIONS, run_cli
+from helpers.mqtt_broker import (
     MOSQUITTO,
     MOSQUITTO_PASSWD,
     OPENSSL,
@@ -366,7 +366,7 @@ def fuzzed_commands(count: int, seed: int = 11) -> list[bytes]:
 @pytest.mark.e2e
 def test_wrong_credentials_are_reported_once_and_the_flight_still_flies(
         site_broker: Mosquitto, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from flight_helpers import finish, start_fly
+    from helpers.flight import finish, start_fly
 
     monkeypatch.setenv(MQTT_PASSWORD_ENV, "not-the-password")
     code, out = finish(start_fly(tmp_path, f"mqtt://{AGENT}@127.0.0.1:{site_broker.port}"))
@@ -385,7 +385,7 @@ def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
     comes back on the restarted broker (which kept no retained state)."""
     import time
 
-    from flight_helpers import Watcher, finish, start_fly
+    from helpers.flight import Watcher, finish, start_fly
 
     monkeypatch.setenv(MQTT_PASSWORD_ENV, AGENT_PASSWORD)
     site_broker.kill()  # down at start

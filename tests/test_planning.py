@@ -8,7 +8,14 @@ import json
 
 import numpy as np
 import pytest
-from plan_maps import blocks, dense_clearance, enclosed, path_length, wall_with_gap, world_of
+from helpers.plan_maps import (
+    blocks,
+    dense_clearance,
+    enclosed,
+    path_length,
+    wall_with_gap,
+    world_of,
+)
 
 from gcs_planner.core.objective import cost_model
 from gcs_planner.errors import MissionError, PlanningBudgetError, UnreachableGoalError

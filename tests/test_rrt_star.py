@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from plan_maps import CEILING_M, blocks, dense_clearance, enclosed, wall_with_gap, world_of
+from helpers.plan_maps import CEILING_M, blocks, dense_clearance, enclosed, wall_with_gap, world_of
 
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.core.rrt_star import alternative_routes, rrt_star, rrt_star_gamma

@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import MISSIONS
+from helpers import MISSIONS
+from helpers.hostile import HostileSender, hostile_messages
 from pymavlink.dialects.v20 import ardupilotmega as M
-from test_hostile_frames import HostileSender, hostile_messages
 
 from gcs_planner import cli
 from gcs_planner.errors import MissionError
@@ -207,7 +207,7 @@ def test_fly_signed_on_the_built_in_sitl_child_process(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    from conftest import REPO
+    from helpers import REPO
 
     key = key_file(tmp_path, os.urandom(32))  # raw bytes this time
     proc = subprocess.run(

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
-from conftest import REPO, write_png
+from helpers import REPO, write_png
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 

@@ -18,7 +18,7 @@ import time
 
 import pymap3d
 import pytest
-from conftest import REPO
+from helpers import REPO
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync

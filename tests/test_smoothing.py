@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from plan_maps import WALL_M, dense_clearance, world_of
+from helpers.plan_maps import WALL_M, dense_clearance, world_of
 from scipy.signal import savgol_filter
 
 from gcs_planner.core.smoothing import smooth_path

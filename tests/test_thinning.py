@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import MISSIONS
+from helpers import MISSIONS
 
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.core.thinning import AUTOPILOT_TRACK_MARGIN_M, corner_free, thin_path

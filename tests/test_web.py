@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
-from conftest import MISSIONS, run_cli
+from helpers import MISSIONS, run_cli
 
 from gcs_planner.cli import main
 from gcs_planner.commands.web import listen_address

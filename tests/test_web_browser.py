@@ -27,7 +27,7 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
-from conftest import MISSIONS
+from helpers import MISSIONS
 
 from gcs_planner.flight import FlyOptions
 from gcs_planner.mission import load_mission

@@ -13,7 +13,7 @@ import time
 
 import aiohttp
 import pytest
-from conftest import MISSIONS, REPO
+from helpers import MISSIONS, REPO
 
 from gcs_planner.mission.model import MqttSettings
 from gcs_planner.mqtt import MqttBridge, telemetry_sample
@@ -114,7 +114,7 @@ async def _wait_for_position(broker_url: str, base: str, position: list[float]) 
 
 
 def test_fly_web_feeds_both_the_live_view_and_the_missions_broker(broker, tmp_path) -> None:
-    from flight_helpers import Watcher, finish, start_fly
+    from helpers.flight import Watcher, finish, start_fly
 
     watcher = Watcher(broker.port)
     proc = start_fly(tmp_path, broker.url, "--web", "127.0.0.1:0")

@@ -20,7 +20,7 @@ from gcs_planner.errors import MissionError
 from gcs_planner.mission.model import Mission, load_mission
 from gcs_planner.mqtt.protocol import Abort, CommandError, Goto, Pause, Resume, parse_command
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SHIPPED_MISSIONS = sorted((REPO / "missions").glob("*.yaml"))
 SECTIONS = {name: field.annotation for name, field in Mission.model_fields.items()}
 

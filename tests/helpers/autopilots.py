@@ -25,7 +25,7 @@ from gcs_planner.geo import map_to_global
 from gcs_planner.mission import load_mission
 from gcs_planner.plan.world import load_world
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "autopilots")
                ) / "with-autopilot"
 """../shared/autopilots beside the checkout, or $GCS_AUTOPILOTS_DIR (a worktree elsewhere)."""
@@ -141,9 +141,8 @@ def pause_fly(after_s: float, hold_s: float, workdir: Path, command: list[str]) 
     """Run `fly` mirrored to a Mosquitto of its own (the namespace reaches no other), publish
     a pause after_s wall seconds after it starts flying and a resume hold_s later; return its
     exit code (python autopilots.py pause AFTER HOLD DIR CMD...)."""
-    from mqtt_broker import Mosquitto  # beside this file (tests/)
-
     from gcs_planner.mqtt.protocol import Topics
+    from helpers.mqtt_broker import Mosquitto
 
     broker = Mosquitto(workdir)
     broker.start()
@@ -181,6 +180,7 @@ def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(REPO / "tests"))  # run as a script: `helpers` is beside this file
     if sys.argv[1] == "pause":
         sys.exit(pause_fly(float(sys.argv[2]), float(sys.argv[3]), Path(sys.argv[4]),
                            sys.argv[5:]))

@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 import paho.mqtt.client as paho
-from conftest import MISSIONS, REPO
+
+from . import MISSIONS, REPO
 
 SPEEDUP = "10"
 """Simulated time runs this much faster than wall time in the flight tests."""
