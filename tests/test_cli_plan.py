@@ -7,49 +7,21 @@ import json
 
 import numpy as np
 import pytest
-from helpers import run_cli, write_png
-from helpers.plan_maps import WALL_M, blocks, enclosed
+from helpers import run_cli
+from helpers.plan_maps import blocks, enclosed, mission_file
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs_planner.cli import main
 from gcs_planner.link import ARDUPILOT, PX4
 from gcs_planner.mission import load_mission
-from gcs_planner.plan.export import write_qgc_plan, write_wpl
-from gcs_planner.plan.mission_items import mission_items, planned_home
+from gcs_planner.plan.export import write_mission_files
 from gcs_planner.plan.pipeline import plan_path
 from gcs_planner.plan.world import load_world
 
-MAX_HEIGHT_M = WALL_M
-
-
-def _mission(tmp_path, heights, start, goal, extra: str = "") -> str:
-    grey = np.round(255 * (1 - np.asarray(heights) / MAX_HEIGHT_M)).astype(np.uint8)
-    write_png(tmp_path / "map.png", grey)
-    text = f"""
-map:
-  image: map.png
-  resolution_m: 1.0
-  max_height_m: {MAX_HEIGHT_M}
-  ceiling_m: 40
-vehicle:
-  clearance_m: 2.0
-start: {start}
-goal: {goal}
-planner:
-  max_iterations: 1500
-  time_budget_s: 0.3
-ga:
-  population: 16
-  generations: 15
-{extra}"""
-    path = tmp_path / "mission.yaml"
-    path.write_text(text)
-    return str(path)
-
 
 def test_plan_writes_every_output_and_one_summary_line(tmp_path, capsys) -> None:
-    mission = _mission(tmp_path, blocks(7), "[3, 45, 8]", "[136, 45, 20]")
+    mission = mission_file(tmp_path, blocks(7), "[3, 45, 8]", "[136, 45, 20]")
     out = tmp_path / "out"
     code = main(["plan", "--mission", mission, "--out", str(out / "plan.json"),
                  "--plot", str(out / "plan.png"), "--qgc", str(out / "plan.plan"),
@@ -71,35 +43,36 @@ def test_plan_writes_every_output_and_one_summary_line(tmp_path, capsys) -> None
     assert commands.count(mavlink.MAV_CMD_NAV_WAYPOINT) == len(data["mission_waypoints"])
 
 
-@pytest.mark.parametrize(("extra", "option", "flavor"), [
-    ("", [], PX4),
-    ("link: {flavor: ardupilot}", [], ARDUPILOT),
-    ("link: {flavor: ardupilot}", ["--flavor", "px4"], PX4),
-], ids=["default", "link-flavor", "flavor-option"])
-def test_mission_files_hold_what_fly_uploads_to_the_flavor(tmp_path, capsys, extra, option,
-                                                           flavor) -> None:
-    mission_file = _mission(tmp_path, blocks(7), "[3, 45, 8]", "[136, 80, 12]", extra)
+@pytest.mark.parametrize(("extra", "option", "flavor", "mode"), [
+    ("", [], PX4, "offboard"),
+    ("link: {flavor: ardupilot}", [], ARDUPILOT, "offboard"),
+    ("link: {flavor: ardupilot}", ["--flavor", "px4"], PX4, "offboard"),
+    ("link: {mode: mission}", [], PX4, "mission"),
+    ("", ["--mode", "mission", "--flavor", "ardupilot"], ARDUPILOT, "mission"),
+    ("link: {mode: mission}", ["--mode", "offboard"], PX4, "offboard"),
+], ids=["default", "link-flavor", "flavor-option", "link-mode", "mode-option", "mode-over-link"])
+def test_mission_files_are_those_of_the_flavor_and_mode_asked(tmp_path, capsys, extra, option,
+                                                              flavor, mode) -> None:
+    """What the files hold is tested against what fly uploads in test_export_flown.py; here,
+    that the command asks for the flavor and the mode it is told."""
+    path = mission_file(tmp_path, blocks(7), "[3, 45, 8]", "[136, 80, 12]", extra)
     qgc, wpl = tmp_path / "out.plan", tmp_path / "out.waypoints"
-    assert main(["plan", "-m", mission_file, "--qgc", str(qgc), "--wpl", str(wpl), "--seed", "1",
+    assert main(["plan", "-m", path, "--qgc", str(qgc), "--wpl", str(wpl), "--seed", "1",
                  *option]) == 0
-    capsys.readouterr()
-    # The same plan (same seed), and the builder call `fly --mode mission` makes for it.
-    mission = load_mission(mission_file)
-    plan = plan_path(load_world(mission), np.asarray(mission.start), np.asarray(mission.goal),
-                     seed=1)
-    v = mission.vehicle
-    items = mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
-                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s)
-    home = planned_home(plan.mission_waypoints[0], mission.home)
-    expected_qgc = write_qgc_plan(tmp_path / "expected.plan", items, home, flavor,
-                                  cruise_speed_m_s=v.max_speed_m_s)
-    assert qgc.read_text() == expected_qgc.read_text()
-    assert wpl.read_text() == write_wpl(tmp_path / "expected.waypoints", items, home,
-                                        flavor).read_text()
+    out, err = capsys.readouterr()
+    assert out.startswith(f"mission: {mode} plan,")
+    assert ("an offboard plan" in err) == (mode == "offboard")
+    world = load_world(load_mission(path).with_overrides(link={"mode": mode}))
+    mission = world.mission
+    plan = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal), seed=1)
+    write_mission_files(world, plan, flavor, qgc=tmp_path / "expected.plan",
+                        wpl=tmp_path / "expected.waypoints")
+    assert qgc.read_text() == (tmp_path / "expected.plan").read_text()
+    assert wpl.read_text() == (tmp_path / "expected.waypoints").read_text()
 
 
 def test_same_seed_same_plan_file(tmp_path, capsys) -> None:
-    mission = _mission(tmp_path, blocks(8), "[3, 45, 8]", "[136, 45, 8]")
+    mission = mission_file(tmp_path, blocks(8), "[3, 45, 8]", "[136, 45, 8]")
     files = []
     for name in ("a.json", "b.json"):
         assert main(["plan", "-m", mission, "--out", str(tmp_path / name), "--seed", "11"]) == 0
@@ -117,7 +90,7 @@ def test_same_seed_same_plan_file(tmp_path, capsys) -> None:
 ], ids=["enclosed-goal", "start-in-wall", "start-vehicle", "goal-above-ceiling"])
 def test_errors_are_one_line_with_their_exit_code(tmp_path, capsys, start, goal, code,
                                                   message) -> None:
-    mission = _mission(tmp_path, enclosed(), start, goal)
+    mission = mission_file(tmp_path, enclosed(), start, goal)
     assert main(["plan", "--mission", mission, "--out", str(tmp_path / "p.json")]) == code
     captured = capsys.readouterr()
     assert captured.out == ""
@@ -127,13 +100,13 @@ def test_errors_are_one_line_with_their_exit_code(tmp_path, capsys, start, goal,
 
 
 def test_fresh_interpreter_exit_codes(tmp_path) -> None:
-    mission = _mission(tmp_path, enclosed(), "[5, 20, 10]", "[45, 20, 10]")
+    mission = mission_file(tmp_path, enclosed(), "[5, 20, 10]", "[45, 20, 10]")
     unreachable = run_cli("plan", "--mission", mission)
     assert unreachable.returncode == 3, unreachable.stderr
     assert unreachable.stderr.strip().splitlines()[-1].startswith("gcs-planner plan: error:")
     missing = run_cli("plan", "--mission", str(tmp_path / "nope.yaml"))
     assert missing.returncode == 2 and "cannot read" in missing.stderr
-    fine = _mission(tmp_path, blocks(9), "[3, 45, 8]", "[136, 45, 8]")
+    fine = mission_file(tmp_path, blocks(9), "[3, 45, 8]", "[136, 45, 8]")
     ok = run_cli("plan", "--mission", fine)
     assert ok.returncode == 0, ok.stderr
     assert len(ok.stdout.strip().splitlines()) == 1

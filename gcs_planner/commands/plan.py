@@ -5,6 +5,7 @@ a QGroundControl .plan and a QGC WPL 110 file. Progress on stderr, one summary l
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from . import add_force_argument, add_mission_argument, check_outputs, seed_number
@@ -19,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wpl", type=Path, help="write a QGC WPL 110 waypoint file (MAVProxy)")
     parser.add_argument("--flavor", choices=["px4", "ardupilot"],
                         help="autopilot the --qgc / --wpl mission is for (default: link.flavor)")
+    parser.add_argument("--mode", choices=("offboard", "mission"),
+                        help="plan for the way `fly --mode` flies it: mission legs keep a track "
+                             "margin offboard paths do not (default: the mission's link.mode)")
     parser.add_argument("--seed", type=seed_number,
                         help="random seed (default: the mission's planner.seed)")
     add_force_argument(parser)
@@ -34,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
+    if args.mode is not None:
+        mission = mission.with_overrides(link={"mode": args.mode})
     check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
                   {"--out": args.out, "--plot": args.plot, "--qgc": args.qgc, "--wpl": args.wpl},
                   force=args.force, figures=("--plot",))
@@ -49,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                            seed=args.seed, progress=progress)
     _write_outputs(args, world, result)
     print(
-        f"{mission.name}: {result.length_m:.1f} m path, {result.timed.duration_s:.1f} s to fly, "
+        f"{mission.name}: {mission.link.mode} plan, {result.length_m:.1f} m path, {result.timed.duration_s:.1f} s to fly, "
         f"min clearance {result.min_clearance_m:.2f} m, {len(result.mission_waypoints)} mission "
         f"waypoints, objective {result.objective}, chosen {result.chosen} of "
         f"{len(result.candidates)} routes (RRT* {result.rrt.length_m:.1f} m), planned in "
@@ -59,22 +65,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_outputs(args: argparse.Namespace, world, result) -> None:
-    from ..plan.export import write_plan_json, write_qgc_plan, write_wpl
-    from ..plan.mission_items import plan_mission_items, planned_home
+    from ..plan.export import write_mission_files, write_plan_json
 
     mission = world.mission
     if args.out:
         write_plan_json(args.out, result, mission.home)
     if args.qgc or args.wpl:
-        # The items `fly --mode mission` uploads to this flavor, built by the same call.
-        flavor = args.flavor or mission.link.flavor
-        items = plan_mission_items(result, mission, flavor)
-        home = planned_home(result.mission_waypoints[0], mission.home)
-        if args.qgc:
-            write_qgc_plan(args.qgc, items, home, flavor,
-                           cruise_speed_m_s=mission.vehicle.max_speed_m_s)
-        if args.wpl:
-            write_wpl(args.wpl, items, home, flavor)
+        if mission.link.mode == "offboard":
+            print(f"{mission.name}: an offboard plan: the mission files hold its legs, verified "
+                  "at the clearance without mission mode's track margin (`--mode mission` "
+                  "plans for flying them as a mission)", file=sys.stderr)
+        write_mission_files(world, result, args.flavor or mission.link.flavor,
+                            qgc=args.qgc, wpl=args.wpl)
     if args.plot:
         from ..report.plots.map import save_figure
         from ..report.plots.plan import plan_figure

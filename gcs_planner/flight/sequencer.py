@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import FlightError, LinkError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
-from ..plan.mission_items import FENCE_CEILING_MARGIN_M, fence_items, fence_margin_m
+from ..plan.mission_items import FENCE_CEILING_MARGIN_M, mission_fence
 from ..plan.world import World, column_clear, home_floor_m, require_apart, require_free
 from .backend import VehicleBackend, VehicleState
 from .channel import GroundChannel
@@ -98,10 +98,9 @@ class FlightSequencer:
             ctx.announce_plan()
         self._check_vertical_legs(start)
         ctx.status("fence")
-        hm, v = ctx.world.height_map, mission.vehicle
+        hm = ctx.world.height_map
         await backend.upload_fence(
-            fence_items(hm.x_max, hm.y_max, mission.home,
-                        fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2)),
+            mission_fence(mission, hm.x_max, hm.y_max),
             fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M
                                   - backend.state.home_floor_m))  # a cap above home
         commands = asyncio.create_task(obey_commands(ctx, backend))

@@ -8,6 +8,8 @@ Each format keeps its own conventions:
   ArduPilot's seq-0 home placeholder is left out and doJumpId counts the items from 1;
   NaN params are null; `firmwareType` is the flavor's MAV_AUTOPILOT.
 - WPL 110: line 0 is home (on ArduPilot, the placeholder itself), the items follow.
+- The fence `fly` uploads goes into the .plan's `geoFence` (one polygon per run of vertices);
+  WPL 110 holds a mission only. Neither holds the fence's altitude cap (a parameter).
 
 Both store coordinates as floating-point degrees, so frames are written as QGroundControl
 writes them, without the _INT variant (GLOBAL_RELATIVE_ALT_INT 6 -> GLOBAL_RELATIVE_ALT 3).
@@ -25,9 +27,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ..errors import GcsPlannerError
 from ..geo import Home, map_to_global
 from ..link import ARDUPILOT, PX4, MissionItem
+from .mission_items import mission_fence, plan_mission_items, planned_home
 from .pipeline import PlanResult
+from .world import World, home_floor_m
 
-__all__ = ["write_plan_json", "write_qgc_plan", "write_wpl"]
+__all__ = ["write_mission_files", "write_plan_json", "write_qgc_plan", "write_wpl"]
 
 _FILE_FRAME = {
     mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
@@ -87,6 +91,28 @@ def _qgc_item(item: MissionItem, jump_id: int) -> dict:
     return entry
 
 
+_FENCE_VERTEX = {mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True,
+                 mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
+
+
+def _qgc_polygons(fence: Sequence[MissionItem]) -> list[dict]:
+    """FENCE polygon vertices as QGroundControl's geoFence polygons (param1: the vertex count
+    of the polygon the vertex belongs to)."""
+    polygons: list[dict] = []
+    k = 0
+    while k < len(fence):
+        first = fence[k]
+        if first.command not in _FENCE_VERTEX:
+            raise GcsPlannerError(f"fence item {k}: command {first.command} is not a polygon "
+                                  "vertex (a .plan holds polygons and circles)")
+        count = max(int(first.param1), 1)
+        vertices = fence[k:k + count]
+        polygons.append({"version": 1, "inclusion": _FENCE_VERTEX[first.command],
+                         "polygon": [[v.lat_deg, v.lon_deg] for v in vertices]})
+        k += count
+    return polygons
+
+
 def write_qgc_plan(
     path: str | Path,
     items: Sequence[MissionItem],
@@ -94,9 +120,10 @@ def write_qgc_plan(
     flavor: str,
     *,
     cruise_speed_m_s: float,
+    fence: Sequence[MissionItem] = (),
 ) -> Path:
-    """QGroundControl .plan (JSON, fileType Plan, mission version 2) of the items `fly` uploads
-    to a `flavor` autopilot; `home` is mission_items.planned_home."""
+    """QGroundControl .plan (JSON, fileType Plan, mission version 2) of the items and the fence
+    `fly` uploads to a `flavor` autopilot; `home` is mission_items.planned_home."""
     plan = {
         "fileType": "Plan",
         "version": 1,
@@ -110,7 +137,7 @@ def write_qgc_plan(
             "plannedHomePosition": [home.lat_deg, home.lon_deg, home.z],
             "items": [_qgc_item(item, k) for k, item in enumerate(_after_home(items, flavor), 1)],
         },
-        "geoFence": {"version": 2, "circles": [], "polygons": []},
+        "geoFence": {"version": 2, "circles": [], "polygons": _qgc_polygons(fence)},
         "rallyPoints": {"version": 2, "points": []},
     }
     return _write(path, json.dumps(plan, indent=2, allow_nan=False) + "\n")
@@ -129,3 +156,20 @@ def write_wpl(path: str | Path, items: Sequence[MissionItem], home: MissionItem,
             f"{item.lat_deg:.7f}", f"{item.lon_deg:.7f}", repr(item.z), str(item.autocontinue),
         ]))
     return _write(path, "\n".join(lines) + "\n")
+
+
+def write_mission_files(world: World, plan: PlanResult, flavor: str, *,
+                        qgc: str | Path | None = None, wpl: str | Path | None = None) -> None:
+    """The .plan (mission and fence) and WPL 110 (mission) of what `fly` uploads for this plan
+    to a `flavor` autopilot standing at the plan's start, built by the calls `fly` makes; the
+    home's floor is read from the map there, as `fly` reads it under the vehicle."""
+    mission, hm = world.mission, world.height_map
+    start = plan.mission_waypoints[0]
+    floor_m = home_floor_m(hm, start[:2])
+    items = plan_mission_items(plan, mission, flavor, home_floor_m=floor_m)
+    home = planned_home(start, mission.home, floor_m)
+    if qgc is not None:
+        write_qgc_plan(qgc, items, home, flavor, cruise_speed_m_s=mission.vehicle.max_speed_m_s,
+                       fence=mission_fence(mission, hm.x_max, hm.y_max))
+    if wpl is not None:
+        write_wpl(wpl, items, home, flavor)

@@ -63,13 +63,14 @@ def leg_speeds(waypoints: np.ndarray, timed: TimedPath, max_climb_m_s: float,
     return speeds
 
 
-def planned_home(start: np.ndarray, home: Home) -> MissionItem:
+def planned_home(start: np.ndarray, home: Home, floor_m: float = 0.0) -> MissionItem:
     """Home as a mission item (seq 0, MAV_FRAME_GLOBAL, altitude above mean sea level): the
-    start's latitude and longitude on the ground, which is at home's altitude (map z = 0).
-    ArduPilot's seq 0, a QGroundControl plan's planned home, WPL 110's line 0."""
+    start's latitude and longitude, on what the vehicle stands on there (floor_m above the
+    ground, which is at home's altitude: map z = 0). ArduPilot's seq 0, a QGroundControl
+    plan's planned home, WPL 110's line 0."""
     lat, lon, _ = map_to_global(np.asarray(start, dtype=np.float64), home)
     return MissionItem.at(0, mavlink.MAV_CMD_NAV_WAYPOINT, float(lat), float(lon),
-                          float(home.alt_m), frame=mavlink.MAV_FRAME_GLOBAL)
+                          float(home.alt_m + floor_m), frame=mavlink.MAV_FRAME_GLOBAL)
 
 
 def mission_items(
@@ -107,7 +108,7 @@ def mission_items(
 
     if flavor == ARDUPILOT:
         # Seq 0 is home on ArduPilot: it overwrites whatever is sent there.
-        items.append(planned_home(wp[0], home))
+        items.append(planned_home(wp[0], home, home_floor_m))
     add(mavlink.MAV_CMD_NAV_TAKEOFF, 0, (0.0, 0.0, 0.0, float("nan")))
     last_speed = None
     for k, speed in enumerate(leg_speeds(wp, timed, max_climb_m_s, max_descent_m_s), start=1):
@@ -178,5 +179,13 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home,
     return fence_polygon(list(zip(lat.tolist(), lon.tolist(), strict=True)), inclusion=True)
 
 
+def mission_fence(mission: Mission, x_max_m: float, y_max_m: float) -> list[MissionItem]:
+    """The fence `fly` uploads for a mission on a map of these bounds (and `plan --qgc`
+    writes): the map's bounds grown by the vehicle's fence_margin_m."""
+    v = mission.vehicle
+    return fence_items(x_max_m, y_max_m, mission.home,
+                       fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2))
+
+
 __all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "FENCE_CEILING_MARGIN_M", "fence_items",
-           "fence_margin_m", "leg_speeds", "mission_items", "mission_legs_note", "planned_home"]
+           "fence_margin_m", "mission_fence", "leg_speeds", "mission_items", "mission_legs_note", "planned_home"]

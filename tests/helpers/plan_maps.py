@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.core.shortcut import path_length
 from gcs_planner.mission.model import Mission
 from gcs_planner.plan.world import World
+
+from . import write_png
 
 CEILING_M = 40.0
 WALL_M = 100.0  # above the ceiling: nothing flies over it
@@ -73,3 +77,30 @@ def dense_clearance(world: World, path: np.ndarray) -> float:
 
 __all__ = ["FAST", "blocks", "dense_clearance", "enclosed", "path_length", "wall_with_gap",
            "world_of"]
+
+
+def mission_file(folder: Path, heights: np.ndarray, start: str, goal: str, extra: str = "") -> str:
+    """A mission YAML and its map image (heights to WALL_M as grey levels) in folder, with a
+    fast planner configuration; `extra` is more YAML. Returns the mission's path."""
+    grey = np.round(255 * (1 - np.asarray(heights) / WALL_M)).astype(np.uint8)
+    write_png(folder / "map.png", grey)
+    text = f"""
+map:
+  image: map.png
+  resolution_m: 1.0
+  max_height_m: {WALL_M}
+  ceiling_m: {CEILING_M:g}
+vehicle:
+  clearance_m: 2.0
+start: {start}
+goal: {goal}
+planner:
+  max_iterations: {FAST["planner"]["max_iterations"]}
+  time_budget_s: {FAST["planner"]["time_budget_s"]}
+ga:
+  population: {FAST["ga"]["population"]}
+  generations: {FAST["ga"]["generations"]}
+{extra}"""
+    path = folder / "mission.yaml"
+    path.write_text(text)
+    return str(path)
