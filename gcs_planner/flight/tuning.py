@@ -1,23 +1,19 @@
 """Autopilot parameters around a flight (pure): those set for its duration, those that cap the
 vehicle's limits (and the plan re-timed within them: `within_limits`), and those only read
-and said.
+and said. What was measured on the real autopilots to choose each one:
+docs/autopilots.md#parameters-and-timing.
 
 - Set (the sequencer restores every value afterwards, also after a failure): mission mode's
   corner check assumes the autopilot turns within the acceptance radius, at the mission's
-  acceleration (a slower one widens the turns: ArduPilot at its 2.5 m/s^2 came within 1.99 m
-  of matter on env2 where 3 m/s^2 kept 2.11 m). ArduPilot ignores the items' own radius (reads
+  acceleration (a slower one widens the turns). ArduPilot ignores the items' own radius (reads
   it back 0): WPNAV_RADIUS.
 - Limits: the plan is timed with the mission's vehicle limits; where the autopilot is set
-  slower, the plan is re-timed with the autopilot's, never the autopilot raised. Raising PX4's
-  MPC_Z_VEL_MAX_DN from 1.5 to the mission's 2 m/s made its env1 descents lag more, not less
-  (offboard max cross-track 1.4 m -> 1.6-2.9 m, vertical speed 0.8 m/s where 2 was asked).
-- Timing only: PX4's horizontal velocity loop is a PI against the airframe's drag (64 % of a
-  step in 1 s, 86 % after 8 s) and its vertical one reaches 92-95 % of a 1.5 m/s step; a plan
-  that descends at MPC_Z_VEL_MAX_DN, PX4's hard limit, leaves the follower no room to correct
-  either lag (its command is clipped there, keeping its direction, so the horizontal part
-  shrinks too): env1's steep descent, 1.43 m cross-track. The plan descends at two thirds of
-  MPC_Z_VEL_MAX_DN (1 m/s; or PX4's own automatic descent speed MPC_Z_V_AUTO_DN, 1.5 m/s as it
-  ships, if slower), and the follower may still command up to MPC_Z_VEL_MAX_DN.
+  slower, the plan is re-timed with the autopilot's, never the autopilot raised (raising PX4's
+  descent limit made its descents lag more, not less).
+- Timing only: a plan that descends at PX4's hard limit MPC_Z_VEL_MAX_DN leaves the follower
+  no room to correct PX4's velocity lags; the plan descends at two thirds of it (or PX4's own
+  automatic descent speed MPC_Z_V_AUTO_DN, if slower), and the follower may still command up
+  to MPC_Z_VEL_MAX_DN.
 """
 
 from __future__ import annotations
@@ -42,21 +38,20 @@ LIMIT_PARAMETERS = {
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
 PX4_DESCENT_SHARE = 2.0 / 3.0
-"""Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: the real one descended at 0.9 m/s
-where 1.5 were asked on env1; this leaves the follower 0.5 m/s to catch up."""
+"""Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: PX4 descends slower than asked, and
+this leaves the follower room to catch up (docs/autopilots.md#parameters-and-timing)."""
 TIMING_PARAMETERS = {"px4": {"MPC_Z_V_AUTO_DN": ("max_descent_m_s", 1.0),
                              "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", PX4_DESCENT_SHARE)}}
 """Flavor -> parameter -> (the mission.vehicle field the plan is timed with, not capped to, SI
 units per parameter unit): the least of them."""
 PX4_OFFBOARD_ACCEL_M_S2 = 1.5
-"""Acceleration a PX4 offboard plan is timed with: its velocity loop is a PI against drag, whose
-integral holds the cruise's drag tilt and unwinds over seconds, so a brake from 8 m/s at 2.4 m/s^2
-left the vehicle 1.5-2 m/s behind the command into env1's steep descent (1.52 m cross-track);
-a brake that lasts as long as that unwinding (5 s from 8 m/s) lets PX4 follow it."""
+"""Acceleration a PX4 offboard plan is timed with: its velocity loop is a PI against drag whose
+integral unwinds over seconds; a brake that lasts as long as that unwinding lets PX4 follow it
+(docs/autopilots.md#parameters-and-timing)."""
 PX4_OFFBOARD_SPEED_SHARE = 0.9
-"""Share of the vehicle's top speed a PX4 offboard plan cruises at: the same slow integral makes
-PX4 fly 6.7 m/s for seconds where 8 was asked after a speed-up, and a command already at the
-top speed leaves the follower's velocity boost nothing to add (env1's first bend: 0.94 m)."""
+"""Share of the vehicle's top speed a PX4 offboard plan cruises at: the same slow integral
+lags a speed-up, and a command already at the top speed leaves the follower's velocity boost
+nothing to add (docs/autopilots.md#parameters-and-timing)."""
 
 
 def flight_parameters(flavor: str, mission: Mission) -> dict[str, float]:
@@ -108,10 +103,9 @@ def reported_parameters(flavor: str, mission: Mission) -> tuple[str, ...]:
 
 
 PX4_VELOCITY_GAIN = 1.0
-"""The follower's boost on PX4's velocity error in offboard (FollowerSettings.velocity_gain).
-PX4's velocity loop is a PI against drag: after a brake from cruise its integral keeps pushing
-for seconds (env1's steep descent: 1.5 m/s flown where 0.6 was asked, 3 s long, 1.3-1.5 m
-cross-track); doubling the error it sees unwinds that faster."""
+"""The follower's boost on PX4's velocity error in offboard (FollowerSettings.velocity_gain):
+after a brake its PI velocity loop keeps pushing for seconds; doubling the error it sees
+unwinds that faster (docs/autopilots.md#parameters-and-timing)."""
 
 
 def offboard_velocity_gain(flavor: str) -> float:
