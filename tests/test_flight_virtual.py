@@ -132,9 +132,14 @@ def test_pause_holds_then_resume_reaches_the_goal() -> None:
         held.append(position(channel))
         await channel.commands.put(Resume())
 
-    outcome, _, _ = fly_virtual(world, plan, during=pause_and_resume)
+    outcome, _, channel = fly_virtual(world, plan, during=pause_and_resume)
     assert outcome.report.reached_goal and outcome.report.collisions == 0
     assert np.linalg.norm(held[1] - held[0]) < 0.5, held  # it held still
+    assert [(a["command"], a["accepted"]) for a in channel.acks] == [("pause", True),
+                                                                     ("resume", True)]
+    phases = [s["phase"] for s in channel.statuses]
+    assert "paused" in phases and phases.index("paused") < len(phases) - 1 - phases[::-1].index(
+        "fly")  # paused, then flying again
     start, speed = paused_at[0]
     braking_m = speed**2 / (2 * world.mission.vehicle.max_accel_m_s2)
     lag_m = 0.5 * speed  # the autopilot's velocity lag, and the pause's own latency
@@ -196,7 +201,8 @@ def test_mission_mode_refuses_goto_and_flies_on() -> None:
 
     outcome, _, channel = fly_virtual(world, plan, during=goto)
     assert outcome.report.reached_goal
-    assert any(s["error"] and "offboard mode only" in s["error"] for s in channel.statuses)
+    assert channel.acks == [{"command": "goto", "accepted": False,
+                             "detail": "goto is supported in offboard mode only"}]
 
 
 def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on() -> None:
@@ -211,8 +217,8 @@ def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on(
             await channel.commands.put(Goto(goal))
 
     outcome, lines, channel = fly_virtual(world, plan, during=goto)
-    refused = [s["error"] for s in channel.statuses if s["error"] and "goto refused" in s["error"]]
-    assert len(set(refused)) == 4, refused
+    refused = [a["detail"] for a in channel.acks if a["command"] == "goto" and not a["accepted"]]
+    assert len(set(refused)) == 4 and len(channel.acks) == 4, channel.acks
     assert not any("replanning" in line for line in lines) and len(channel.plans) == 1
     assert outcome.report.reached_goal and outcome.report.collisions == 0
 

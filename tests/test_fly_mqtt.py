@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import MISSIONS
-from helpers.flight import Watcher, finish, start_fly
+from helpers.flight import PREFIX, Watcher, finish, start_fly
 from helpers.mqtt_broker import Mosquitto
 
 from gcs_planner.mission import load_mission
@@ -100,3 +100,34 @@ def test_broker_killed_mid_flight_does_not_stop_it(tmp_path: Path, broker: Mosqu
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["reached_goal"] and report["collisions"] == 0
     assert report["max_cross_track_m"] <= 1.0
+
+
+def test_a_scripted_abort_waits_for_this_run_and_is_acknowledged(tmp_path: Path,
+                                                                 broker: Mosquitto) -> None:
+    """Issue 19's lost abort: a script that fired "the moment the status said progress 0.6" read
+    an earlier run's retained status (progress 1.0) and published before this run's agent had
+    subscribed, to nobody. The status now says which run and phase it is; the documented
+    condition (phase fly) waits for this run, and the abort is acknowledged."""
+    earlier = {"phase": "done", "progress": 1.0, "error": None, "time": 1.0, "run": "earlier"}
+    seed = Watcher(broker.port)
+    seed.client.publish(f"{PREFIX}/status", json.dumps(earlier), qos=1,
+                        retain=True).wait_for_publish(5)
+    seed.close()
+    watcher = Watcher(broker.port)
+    try:
+        assert watcher.wait_for("status", lambda p: True, 5) == earlier  # what a script sees first
+        proc = start_fly(tmp_path, broker.url)
+        flying = watcher.wait_for(
+            "status", lambda p: p["phase"] == "fly" and p["progress"] >= 0.6, 120)
+        watcher.send({"command": "abort"})
+        acked = watcher.wait_for("status", lambda p: (p.get("ack") or {}).get("command")
+                                 == "abort", 30)
+        code, out = finish(proc)
+    finally:
+        watcher.close()
+    assert flying["run"] != "earlier"
+    assert acked["run"] == flying["run"] and acked["ack"]["accepted"], acked
+    assert "return" in acked["ack"]["detail"]
+    assert code == 5 and "command: Abort()" in out, out[-2000:]
+    first = [p for p in watcher.on("status") if p.get("run") == flying["run"]][0]
+    assert first["phase"] in ("starting", "plan") and first["error"] is None

@@ -196,6 +196,11 @@ def test_status_and_plan_are_retained_in_order_and_seen_by_late_subscribers(
                     status = await late.wait_for(TOPICS.status)
                     retained_plan = await late.wait_for(TOPICS.plan)
                 bridge.publish_status("land", 0.9, "link degraded")
+                bridge.publish_status("land", 0.95)
+                await live.wait_for(TOPICS.status, lambda d: d["progress"] == 0.95)
+                bridge.publish_status("done", 1.0)
+                done = await live.wait_for(TOPICS.status, lambda d: d["phase"] == "done")
+                run_id = bridge.run_id
             closed = await live.wait_for(TOPICS.status, lambda d: d["phase"] == "offline")
 
         phases = [m.data["phase"] for m in live.on(TOPICS.status)]
@@ -213,8 +218,13 @@ def test_status_and_plan_are_retained_in_order_and_seen_by_late_subscribers(
         assert retained_plan.data["length_m"] == 31.2
         assert retained_plan.data["candidates"] == ["mutation", "evolution"]
         assert "time" in retained_plan.data
-        # A clean close says offline, keeping the last progress and error.
-        assert closed.data["progress"] == 0.9 and closed.data["error"] == "link degraded"
+        # An error lasts while its phase does; a later phase clears it.
+        degraded = [m.data for m in live.on(TOPICS.status) if m.data["phase"] == "land"]
+        assert degraded and all(d["error"] == "link degraded" for d in degraded)
+        assert done.data["error"] is None
+        # Every status names the run; a clean close says offline, not running, no error.
+        assert {m.data["run"] for m in live.on(TOPICS.status)} == {run_id}
+        assert closed.data["progress"] is None and closed.data["error"] is None
     run(scenario())
 
 
@@ -255,9 +265,17 @@ def test_last_will_says_offline_when_the_bridge_process_dies(broker: Mosquitto) 
             if process.returncode is None:
                 process.kill()
             await process.wait()
-        assert will.data == {"phase": "offline"}  # the broker's will, not a clean close
-        assert retained.retain and retained.data == {"phase": "offline"}
+        # The broker's will, not a clean close: offline, of the same run.
+        assert (will.data["phase"], will.data["progress"]) == ("offline", None)
+        assert will.data["run"] == flying.data["run"]
+        assert retained.retain and retained.data == will.data
     run(scenario())
+
+
+def _refusal(status: dict) -> str:
+    """The detail of a refused command's acknowledgement in a status ("" if none)."""
+    ack = status.get("ack")
+    return "" if not ack or ack["accepted"] else ack["detail"]
 
 
 def test_commands_arrive_typed_and_malformed_or_retained_ones_are_dropped(
@@ -268,7 +286,7 @@ def test_commands_arrive_typed_and_malformed_or_retained_ones_are_dropped(
             # A stale retained abort must not fire when the bridge (re)subscribes.
             await operator.publish(TOPICS.command, b'{"command": "abort"}', qos=1, retain=True)
             async with MqttBridge(settings(broker.url)) as bridge:
-                await sub.wait_for(TOPICS.status, lambda d: "retained" in (d["error"] or ""))
+                await sub.wait_for(TOPICS.status, lambda d: "retained" in _refusal(d))
                 await operator.publish(TOPICS.command, b"", qos=1, retain=True)  # clear it
                 for payload in [b'{"command": "abort"}', b"\xff\x00not json",
                                 b'{"command": "pause"}', b'{"command":"goto","goal":[1,2,3]}',
@@ -276,17 +294,18 @@ def test_commands_arrive_typed_and_malformed_or_retained_ones_are_dropped(
                                 b'{"command": "dance"}']:
                     await operator.publish(TOPICS.command, payload, qos=1)
                 received = [await asyncio.wait_for(bridge.commands.get(), 5) for _ in range(4)]
-                await sub.wait_for(TOPICS.status, lambda d: "'dance'" in (d["error"] or ""))
+                await sub.wait_for(TOPICS.status, lambda d: "'dance'" in _refusal(d))
                 queued_after_all = bridge.commands.qsize()
                 # An empty message (clearing a retained one) is neither a command nor an error.
                 await operator.publish(TOPICS.command, b"", qos=1)
                 await operator.publish(TOPICS.command, b'{"command": "pause"}', qos=1)
                 last = await asyncio.wait_for(bridge.commands.get(), 5)
-                error_after_empty = bridge.status["error"]
+                ack_after_empty = bridge.status["ack"]
         assert received == [Abort(), Pause(), Goto((1.0, 2.0, 3.0)), Resume()]
         assert queued_after_all == 0
-        assert last == Pause() and "'dance'" in error_after_empty
-        errors = [m.data["error"] for m in sub.on(TOPICS.status) if m.data["error"]]
+        assert last == Pause() and "'dance'" in ack_after_empty["detail"]
+        assert all(m.data["error"] is None for m in sub.on(TOPICS.status))
+        errors = [_refusal(m.data) for m in sub.on(TOPICS.status) if _refusal(m.data)]
         assert any("not valid UTF-8 JSON" in e for e in errors)
         assert any("three finite numbers" in e for e in errors)
     run(scenario())

@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
                            seed=args.seed, progress=progress)
     _write_outputs(args, world, result)
     print(
-        f"{mission.name}: {mission.link.mode} plan, {result.length_m:.1f} m path, {result.timed.duration_s:.1f} s to fly, "
+        f"{mission.name}: {mission.link.mode} plan, {result.length_m:.1f} m path, "
+        f"{result.timed.duration_s:.1f} s to fly, "
         f"min clearance {result.min_clearance_m:.2f} m, {len(result.mission_waypoints)} mission "
         f"waypoints, objective {result.objective}, chosen {result.chosen} of "
         f"{len(result.candidates)} routes (RRT* {result.rrt.length_m:.1f} m), planned in "

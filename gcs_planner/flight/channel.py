@@ -15,7 +15,11 @@ class GroundChannel(Protocol):
     commands: asyncio.Queue[Command]
     """Typed commands (Abort, Pause, Resume, Goto) in arrival order."""
 
-    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None: ...
+    def publish_status(self, phase: str, progress: float | None,
+                       error: str | None = None) -> None: ...
+
+    def acknowledge(self, command: str | None, accepted: bool, detail: str) -> None:
+        """Answer a command: carried out (what it does) or refused (why)."""
 
     def publish_plan(self, plan: Mapping[str, Any]) -> None: ...
 
@@ -24,11 +28,12 @@ class GroundChannel(Protocol):
 
 class LocalChannel:
     """A GroundChannel in memory: the latest telemetry, every status and plan, and `on_publish`
-    listeners called with (kind, value) on each (kind: "status", "plan", "telemetry")."""
+    listeners called with (kind, value) on each (kind: "status", "ack", "plan", "telemetry")."""
 
     def __init__(self) -> None:
         self.commands: asyncio.Queue[Command] = asyncio.Queue()
         self.statuses: list[dict[str, Any]] = []
+        self.acks: list[dict[str, Any]] = []
         self.plans: list[dict[str, Any]] = []
         self.telemetry: dict[str, Any] | None = None
         self.telemetry_count = 0
@@ -38,10 +43,16 @@ class LocalChannel:
         for listener in list(self.on_publish):
             listener(kind, value)
 
-    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
+    def publish_status(self, phase: str, progress: float | None,
+                       error: str | None = None) -> None:
         status = {"phase": phase, "progress": progress, "error": error}
         self.statuses.append(status)
         self._publish("status", status)
+
+    def acknowledge(self, command: str | None, accepted: bool, detail: str) -> None:
+        ack = {"command": command, "accepted": accepted, "detail": detail}
+        self.acks.append(ack)
+        self._publish("ack", ack)
 
     def publish_plan(self, plan: Mapping[str, Any]) -> None:
         self.plans.append(dict(plan))
@@ -62,9 +73,14 @@ class TeeChannel:
         self.commands: asyncio.Queue[Command] = primary.commands
         self.channels: tuple[GroundChannel, ...] = (primary, *mirrors)
 
-    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
+    def publish_status(self, phase: str, progress: float | None,
+                       error: str | None = None) -> None:
         for channel in self.channels:
             channel.publish_status(phase, progress, error)
+
+    def acknowledge(self, command: str | None, accepted: bool, detail: str) -> None:
+        for channel in self.channels:
+            channel.acknowledge(command, accepted, detail)
 
     def publish_plan(self, plan: Mapping[str, Any]) -> None:
         for channel in self.channels:

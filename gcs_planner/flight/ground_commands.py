@@ -1,42 +1,82 @@
 """Commands from the ground channel (MQTT) during a flight: abort, pause, resume, goto. Each
 sets the flight's course in the context; the phase flying reads it (mission mode's pause and
-resume are the autopilot's own hold and mission modes)."""
+resume are the autopilot's own hold and mission modes). Every command is answered on the
+channel: carried out (and what that does) or refused (and why); none is left unanswered."""
 
 from __future__ import annotations
 
 from ..errors import MissionError
-from ..mqtt.protocol import Abort, Goto, Pause, Resume
+from ..mqtt.protocol import Abort, Command, Goto, Pause, Resume, command_name
 from ..plan.world import require_free
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext
 
+ON_THE_GROUND = frozenset({"plan", "connect", "preflight", "fence", "upload"})
+"""Status phases before the take-off: the vehicle is on the ground."""
+
 
 async def obey_commands(ctx: FlightContext, backend: VehicleBackend) -> None:
-    """Until cancelled: each command from the channel, in arrival order."""
+    """Until cancelled: each command from the channel, in arrival order, answered."""
     if ctx.channel is None:
         return
-    mission_mode = ctx.mission.link.mode == "mission"
     while True:
         command = await ctx.channel.commands.get()
         ctx.say(f"command: {command}")
-        match command:
-            case Abort():
-                ctx.aborted = True
-                backend.state.notify()
-            case Pause():
-                ctx.paused = True
-                if mission_mode:
-                    await ctx.safe(backend.set_mode("hold", PHASE_S))
-            case Resume():
-                ctx.paused = False
-                if mission_mode:
-                    await ctx.safe(backend.set_mode("mission", PHASE_S))
-            case Goto(goal=goal):
-                if mission_mode:
-                    ctx.status("fly", error="goto is supported in offboard mode only")
-                    continue
-                try:  # a goal that cannot be flown to is refused here, the flight unchanged
-                    ctx.replan_goal = require_free(ctx.world, "goto goal", goal)
-                except MissionError as exc:
-                    ctx.status("fly", error=f"goto refused: {exc}")
-                    ctx.say(f"goto refused: {exc}")
+        accepted, detail = await obey(ctx, backend, command)
+        ctx.channel.acknowledge(command_name(command), accepted, detail)
+        if not accepted:
+            ctx.say(f"{command_name(command)} refused: {detail}")
+
+
+async def obey(ctx: FlightContext, backend: VehicleBackend,
+               command: Command) -> tuple[bool, str]:
+    """(carried out, what it does) or (False, why not)."""
+    mission_mode = ctx.mission.link.mode == "mission"
+    on_the_ground = ctx.phase[0] in ON_THE_GROUND
+    if ctx.aborted:
+        return False, "the flight is being aborted"
+    match command:
+        case Abort():
+            ctx.aborted = True
+            backend.state.notify()
+            if on_the_ground:
+                return True, "the vehicle stays on the ground"
+            return True, "hold, then return to launch"
+        case Pause():
+            if on_the_ground:
+                return False, "the vehicle is not flying yet"
+            if ctx.paused:
+                return True, "already paused"
+            ctx.paused = True
+            if mission_mode:
+                await ctx.safe(backend.set_mode("hold", PHASE_S))
+                return True, "the autopilot holds where it is"
+            return True, "braking along the path, then holding on it"
+        case Resume():
+            if not ctx.paused:
+                return False, "not paused"
+            ctx.paused = False
+            if mission_mode:
+                await ctx.safe(backend.set_mode("mission", PHASE_S))
+            return True, "following the path again"
+        case Goto(goal=goal):
+            if mission_mode:
+                return False, "goto is supported in offboard mode only"
+            if on_the_ground:
+                return False, "the vehicle is not flying yet"
+            try:  # a goal that cannot be flown to is refused here, the flight unchanged
+                ctx.replan_goal = require_free(ctx.world, "goto goal", goal)
+            except MissionError as exc:
+                return False, str(exc)
+            return True, f"replanning to ({goal[0]:g}, {goal[1]:g}, {goal[2]:g})"
+    return False, "unknown command"  # the parser admits no other
+
+
+def refuse_unread(ctx: FlightContext, why: str) -> None:
+    """Answer every command still queued: refused, `why` (the flight has ended)."""
+    if ctx.channel is None:
+        return
+    while not ctx.channel.commands.empty():
+        command = ctx.channel.commands.get_nowait()
+        ctx.channel.acknowledge(command_name(command), False, why)
+        ctx.say(f"{command_name(command)} refused: {why}")

@@ -44,7 +44,7 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
         backend.check_alive("in flight")
         if not ctx.paused and state.on_ground and not backend.is_mode("mission"):
             raise FlightError(f"the vehicle landed in {state.mode} before the mission's end")
-        ctx.status("fly", max(state.mission_seq, 0) / land_seq)
+        ctx.status("paused" if ctx.paused else "fly", max(state.mission_seq, 0) / land_seq)
         left = ctx.clock.left(deadline)
         if left <= 0:
             raise FlightError("the mission was not finished within four times its plan")

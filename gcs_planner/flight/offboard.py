@@ -84,6 +84,7 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
                 if holding:
                     await backend.send_velocity(None)
                     follower.hold(state.time_s, state.position)
+                    ctx.status("paused", follower.s_ref_m / max(follower.length_m, 1e-9))
                     continue
             else:
                 holding = False
@@ -94,7 +95,8 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
             await backend.send_velocity(None if command.done else command)
             if not command.done:
                 ctx.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
-            ctx.status("fly", follower.s_ref_m / max(follower.length_m, 1e-9))
+            ctx.status("paused" if ctx.paused else "fly",
+                       follower.s_ref_m / max(follower.length_m, 1e-9))
             if command.done:
                 break
             if ctx.clock.left(deadline) <= 0:

@@ -24,7 +24,7 @@ from ..plan.world import World, column_clear, home_floor_m, require_apart, requi
 from .backend import VehicleBackend, VehicleState
 from .channel import GroundChannel
 from .context import FlightContext, Progress, Say, plan_in_thread
-from .ground_commands import obey_commands
+from .ground_commands import obey_commands, refuse_unread
 from .landing import leave_safely
 from .mission_mode import fly_mission
 from .offboard import fly_offboard
@@ -70,16 +70,22 @@ class FlightSequencer:
             backend.watch_foreign_commands(ctx.warn)
             if ctx.channel is not None:
                 backend.state.listeners.append(self._publish_telemetry)
+            commands = asyncio.create_task(obey_commands(ctx, backend))
             try:
                 await self._fly(backend)
-            except (FlightError, LinkError):
+            except (FlightError, LinkError) as exc:
                 report_failed_flight(ctx, flight_record(ctx, backend))
+                refuse_unread(ctx, f"the flight failed: {exc}")
                 raise
             except asyncio.CancelledError:  # the ground station is being stopped
                 await leave_safely(ctx, backend)
                 report_failed_flight(ctx, flight_record(ctx, backend))
+                refuse_unread(ctx, "the ground station was stopped")
                 raise
+            finally:
+                commands.cancel()
             record = flight_record(ctx, backend)
+        refuse_unread(ctx, "the flight has ended")
         return finish(ctx, record)
 
     async def _fly(self, backend: VehicleBackend) -> None:
@@ -103,15 +109,15 @@ class FlightSequencer:
             mission_fence(mission, hm.x_max, hm.y_max),
             fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M
                                   - backend.state.home_floor_m))  # a cap above home
-        commands = asyncio.create_task(obey_commands(ctx, backend))
-        try:
-            async with flight_parameters_set(ctx, backend):
-                if ctx.mission.link.mode == "mission":
-                    await fly_mission(ctx, backend, start)
-                else:
-                    await fly_offboard(ctx, backend, start)
-        finally:
-            commands.cancel()
+        if ctx.aborted:
+            ctx.status("abort")
+            ctx.say("aborted before the take-off: the vehicle stays on the ground")
+            return
+        async with flight_parameters_set(ctx, backend):
+            if ctx.mission.link.mode == "mission":
+                await fly_mission(ctx, backend, start)
+            else:
+                await fly_offboard(ctx, backend, start)
 
     def _home_floor(self, here: np.ndarray) -> float:
         floor = home_floor_m(self.ctx.world.height_map, here[:2])

@@ -5,14 +5,19 @@ Topics (T = PREFIX/VEHICLE, from MqttSettings.prefix and .vehicle):
                only, only new samples (callers publish every sample):
                the dict given to publish_telemetry, plus "time" (Unix s) if absent;
                telemetry_sample() builds the documented schema.
-  T/status     QoS 1, retained: {"phase": str, "progress": 0..1, "error": str | null, "time": s};
-               last will (unclean disconnect) {"phase": "offline"}; a clean close publishes
-               phase "offline" with the last progress and error.
+  T/status     QoS 1, retained, on change (progress at most 4 a second): {"phase": str,
+               "progress": 0..1 | null, "error": str | null, "time": s, "run": str,
+               "ack": null | {"command": str | null, "accepted": bool, "detail": str,
+               "time": s}}; `run` names this agent's run (a retained status of an earlier
+               run has another); an error lasts while its phase does; `ack` answers the latest
+               command; last will (unclean disconnect) and a clean close: phase "offline",
+               progress and error null.
   T/plan       QoS 1, retained: the dict given to publish_plan, plus "time" if absent.
   T/command    subscribed QoS 1: {"command": "abort"|"pause"|"resume"} or
                {"command": "goto", "goal": [x, y, z]} -> Abort(), Pause(), Resume(),
                Goto(goal) on MqttBridge.commands; strict (protocol.parse_command): anything
-               else, and retained commands, are dropped and reported as the status error.
+               else, and retained commands, are refused in the status's `ack`; the flight
+               answers the others there (carried out, or refused with the reason).
 
 Logging in (login.py): the URL's user, a password from a private file or the
 GCS_PLANNER_MQTT_PASSWORD environment variable, TLS (mqtts://) with an optional CA file and
@@ -29,6 +34,7 @@ from .protocol import (
     Pause,
     Resume,
     Topics,
+    command_name,
     encode_json,
     parse_command,
     telemetry_sample,
@@ -44,6 +50,7 @@ __all__ = [
     "Pause",
     "Resume",
     "Topics",
+    "command_name",
     "encode_json",
     "parse_command",
     "telemetry_sample",

@@ -28,24 +28,33 @@ from aiomqtt.exceptions import MqttConnectError
 
 from ..mission.model import MqttSettings
 from .login import BrokerLogin, settings_login
-from .protocol import Command, CommandError, Topics, encode_json, parse_command
+from .protocol import Command, CommandError, Topics, command_name, encode_json, parse_command
 from .throttle import LatestThrottle
 
 log = logging.getLogger(__name__)
 
-OFFLINE_PAYLOAD = encode_json({"phase": "offline"})
-STATUS_MIN_INTERVAL_S = 0.05
-"""Progress-only status updates are coalesced to at most 20 a second; phase changes all go out."""
+STATUS_MIN_INTERVAL_S = 0.25
+"""Progress-only status updates are coalesced to at most 4 a second; phase changes and
+acknowledgements all go out."""
 CLOSE_TIMEOUT_S = 2.0
 COMMAND_QUEUE_SIZE = 64
+
+
+def new_run_id() -> str:
+    """This agent's run on the status topic: its start (UTC) and a random tag, so a retained
+    status left by an earlier run is never read as this one's."""
+    started = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return f"{started}-{secrets.token_hex(3)}"
 
 
 @dataclasses.dataclass(frozen=True)
 class _Status:
     phase: str
-    progress: float
+    progress: float | None
     error: str | None
     time: float
+    run: str
+    ack: dict[str, Any] | None = None
 
     def payload(self) -> bytes:
         return encode_json(dataclasses.asdict(self))
@@ -126,7 +135,9 @@ class MqttBridge:
 
         self._client_id = f"gcs-planner-{settings.vehicle}-{secrets.token_hex(4)}"
         self._lock = threading.Lock()
-        self._status = _Status("starting", 0.0, None, time.time())
+        self.run_id = new_run_id()
+        """Names this run in every status (the last will's too)."""
+        self._status = _Status("starting", 0.0, None, time.time(), self.run_id)
         self._status_pending: deque[_Status] = deque(maxlen=32)
         self._plan: dict[str, Any] | None = None
         self._plan_version = 0
@@ -150,18 +161,38 @@ class MqttBridge:
             self._telemetry.offer(copy)
         self._telemetry_offered.set()
 
-    def publish_status(self, phase: str, progress: float, error: str | None = None) -> None:
-        """Set the retained status; `error` None keeps the last error, a string replaces it."""
-        progress = min(max(float(progress), 0.0), 1.0) if math.isfinite(progress) else 0.0
+    def publish_status(self, phase: str, progress: float | None,
+                       error: str | None = None) -> None:
+        """Set the retained status. `error` None keeps the last error while the phase stays
+        (a later phase clears it), a string replaces it; progress None: not running."""
+        if progress is not None:
+            progress = min(max(float(progress), 0.0), 1.0) if math.isfinite(progress) else 0.0
         with self._lock:
-            status = _Status(str(phase), progress, self._status.error if error is None else error,
-                             time.time())
-            last = self._status_pending[-1] if self._status_pending else None
-            if last is not None and (last.phase, last.error) == (status.phase, status.error):
-                self._status_pending[-1] = status  # same phase, new progress: latest wins
-            else:
-                self._status_pending.append(status)
-            self._status = status
+            last_status = self._status
+            if error is None and phase == last_status.phase:
+                error = last_status.error
+            self._set_status(dataclasses.replace(last_status, phase=str(phase),
+                                                 progress=progress, error=error,
+                                                 time=time.time()))
+
+    def acknowledge(self, command: str | None, accepted: bool, detail: str) -> None:
+        """Answer a command on the status topic: `ack` {command, accepted, detail, time}
+        (command None: one that could not be read)."""
+        now = time.time()
+        with self._lock:
+            ack = {"command": command, "accepted": bool(accepted), "detail": detail, "time": now}
+            self._set_status(dataclasses.replace(self._status, ack=ack, time=now))
+
+    def _set_status(self, status: _Status) -> None:
+        """Under the lock: the new status, queued to go out; a progress-only change replaces
+        the pending one (the latest wins)."""
+        last = self._status_pending[-1] if self._status_pending else None
+        if last is not None and (last.phase, last.error, last.ack) == (
+                status.phase, status.error, status.ack):
+            self._status_pending[-1] = status
+        else:
+            self._status_pending.append(status)
+        self._status = status
         self._wake.set()
 
     def publish_plan(self, plan: Mapping[str, Any]) -> None:
@@ -209,11 +240,12 @@ class MqttBridge:
         await self.close()
 
     async def close(self) -> None:
-        """Publish status "offline" (last progress and error kept) if connected; disconnect."""
+        """Publish status "offline" (no progress, no error: the run has ended) if connected;
+        disconnect."""
         runner = self._runner
         if runner is None or runner.done():
             return
-        self.publish_status("offline", self._status.progress)
+        self.publish_status("offline", None)
         self._stopping = True
         self._wake.set()
         if self.connected:
@@ -256,7 +288,7 @@ class MqttBridge:
             address.host, address.port,
             username=address.username, password=self.login.password,
             identifier=self._client_id,
-            will=aiomqtt.Will(self.topics.status, OFFLINE_PAYLOAD, qos=1, retain=True),
+            will=aiomqtt.Will(self.topics.status, self._offline_payload(), qos=1, retain=True),
             clean_session=True,  # commands sent while we were away are stale: do not queue them
             keepalive=settings.keepalive_s,
             timeout=settings.keepalive_s,
@@ -284,6 +316,9 @@ class MqttBridge:
                 await asyncio.wait(tasks)
             for task in done:
                 task.result()  # re-raise the failure that ended the session
+
+    def _offline_payload(self) -> bytes:
+        return _Status("offline", None, None, time.time(), self.run_id).payload()
 
     async def _publish_retained(self, client: aiomqtt.Client, *, republish: bool) -> None:
         """Pending status snapshots in order, the plan if new; with `republish`, all of it."""
@@ -345,10 +380,11 @@ class MqttBridge:
         try:
             self.commands.put_nowait(command)
         except asyncio.QueueFull:
-            self._reject(f"command dropped: {COMMAND_QUEUE_SIZE} commands are still unread")
+            self._reject(f"command dropped: {COMMAND_QUEUE_SIZE} commands are still unread",
+                         command_name(command))
             return
         log.info("MQTT command %s", command)
 
-    def _reject(self, message: str) -> None:
+    def _reject(self, message: str, command: str | None = None) -> None:
         log.warning("MQTT %s", message)
-        self.publish_status(self._status.phase, self._status.progress, message)
+        self.acknowledge(command, False, message)

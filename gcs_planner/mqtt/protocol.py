@@ -60,6 +60,11 @@ Command = Abort | Pause | Resume | Goto
 _SIMPLE_COMMANDS: dict[str, Command] = {"abort": Abort(), "pause": Pause(), "resume": Resume()}
 
 
+def command_name(command: Command) -> str:
+    """The command's name on the wire: abort, pause, resume, goto."""
+    return type(command).__name__.lower()
+
+
 class CommandError(ValueError):
     """A command payload that is not one of the accepted forms; the message is one line."""
 

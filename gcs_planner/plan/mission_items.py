@@ -188,4 +188,5 @@ def mission_fence(mission: Mission, x_max_m: float, y_max_m: float) -> list[Miss
 
 
 __all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "FENCE_CEILING_MARGIN_M", "fence_items",
-           "fence_margin_m", "mission_fence", "leg_speeds", "mission_items", "mission_legs_note", "planned_home"]
+           "fence_margin_m", "leg_speeds", "mission_fence", "mission_items", "mission_legs_note",
+           "planned_home"]
