@@ -182,7 +182,8 @@ class VehicleBackend(abc.ABC):
                         float(yaw_enu_from_ned(self.state.yaw_rad)))
         return True
 
-    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:
+    # An intentional no-op hook: a backend that cannot see other commanders keeps it.
+    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:  # noqa: B027
         """Call `warn` on signs that another system commands the vehicle, where the backend
         sees them (our link does; MAVSDK hides its own)."""
 

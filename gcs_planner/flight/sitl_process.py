@@ -19,18 +19,21 @@ async def builtin_sitl(arguments: list[str]) -> AsyncIterator[asyncio.subprocess
     proc = await asyncio.create_subprocess_exec(
         *args, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE)
+    # Both are PIPE above, so asyncio gives both streams.
+    stdout, stderr = proc.stdout, proc.stderr
+    assert stdout is not None and stderr is not None
     try:
         try:
-            line = await asyncio.wait_for(proc.stdout.readline(), READY_TIMEOUT_S)
-        except (asyncio.TimeoutError, TimeoutError):
+            line = await asyncio.wait_for(stdout.readline(), READY_TIMEOUT_S)
+        except TimeoutError:
             line = b""
         if b"ready" not in line:
             await _stop(proc)
-            err = (await proc.stderr.read()).decode(errors="replace").strip().splitlines()
+            err = (await stderr.read()).decode(errors="replace").strip().splitlines()
             why = err[-1] if err else f"no ready line within {READY_TIMEOUT_S:g} s"
             raise LinkError(f"built-in SITL did not start: {why}")
         # Keep draining its pipes so a chatty stub never blocks on a full pipe.
-        drains = [asyncio.create_task(_drain(proc.stdout)), asyncio.create_task(_drain(proc.stderr))]
+        drains = [asyncio.create_task(_drain(stdout)), asyncio.create_task(_drain(stderr))]
         try:
             yield proc
         finally:
@@ -43,9 +46,7 @@ async def builtin_sitl(arguments: list[str]) -> AsyncIterator[asyncio.subprocess
             await proc.wait()
 
 
-async def _drain(stream: asyncio.StreamReader | None) -> None:
-    if stream is None:
-        return
+async def _drain(stream: asyncio.StreamReader) -> None:
     while await stream.read(65536):
         pass
 
@@ -56,6 +57,6 @@ async def _stop(proc: asyncio.subprocess.Process) -> None:
     proc.terminate()
     try:
         await asyncio.wait_for(proc.wait(), 5.0)
-    except (asyncio.TimeoutError, TimeoutError):
+    except TimeoutError:
         proc.kill()
         await proc.wait()

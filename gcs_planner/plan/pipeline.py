@@ -156,7 +156,8 @@ class PlanResult:
         return next(c for c in self.candidates if c.name == self.chosen)
 
     def to_json_dict(self) -> dict:
-        """plan.json content (map-frame metres): see docs/planning.md#planjson-and-the-exported-missions."""
+        """plan.json content (map-frame metres): see
+        docs/planning.md#planjson-and-the-exported-missions."""
         return {
             "waypoints": np.round(self.waypoints, 3).tolist(),
             "mission_waypoints": np.round(self.mission_waypoints, 3).tolist(),
