@@ -352,10 +352,12 @@ class PathFollower:
 
     def _yaw_ref(self, s: float) -> float:
         if self.settings.yaw_mode == "fixed" or self._heading is None:
+            assert self._yaw_hold is not None, "set by the first valid update, before any law"
             return float(self._yaw_hold)
         return float(np.interp(s, self.s_m, self._heading))
 
-    def _law(self, position: np.ndarray, yaw: float, s_ref: float, slow: float):
+    def _law(self, position: np.ndarray, yaw: float, s_ref: float,
+             slow: float) -> tuple[np.ndarray, float, float, np.ndarray]:
         """Unsaturated world velocity, yaw rate and yaw reference: u = h_dot_d + K(h~)."""
         # Feed-forward: reference velocity read lead_s ahead on the time law (lag compensation).
         tau_ff = min(self._tau + self.settings.lead_s * slow, self.duration_s)
@@ -382,7 +384,8 @@ class PathFollower:
         yaw_rate = yaw_rate_ff + self._gain_yaw * yaw_error / (1.0 + abs(yaw_error))
         return velocity, yaw_rate, yaw_ref, tangent
 
-    def _command(self, velocity, yaw_rate, yaw, yaw_ref, s_ref, rho) -> VelocityCommand:
+    def _command(self, velocity: np.ndarray, yaw_rate: float, yaw: float, yaw_ref: float,
+                 s_ref: float, rho: float) -> VelocityCommand:
         limit = self.limits.max_yaw_rate_rad_s
         yaw_rate = min(max(yaw_rate, -limit), limit)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -410,7 +413,8 @@ def _saturate(velocity: np.ndarray, limits: FollowerLimits, tangent: np.ndarray)
     across = velocity - along
     share = min(1.0, _along_share(across, along, limits))
     if share >= 0.0:
-        return across + share * along
+        within: np.ndarray = across + share * along
+        return within
     return _scale_within(across, limits)
 
 
@@ -444,7 +448,8 @@ def _scale_within(velocity: np.ndarray, limits: FollowerLimits) -> np.ndarray:
         scale = min(scale, limits.max_climb_m_s / up)
     elif -up > limits.max_descent_m_s:
         scale = min(scale, limits.max_descent_m_s / -up)
-    return velocity * scale
+    scaled: np.ndarray = velocity * scale
+    return scaled
 
 
 def _vertex_headings(tangents: np.ndarray) -> np.ndarray | None:

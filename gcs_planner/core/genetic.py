@@ -135,12 +135,14 @@ def evolve(
     return GaResult(candidates, np.asarray(history), evaluations, hall)
 
 
-def _evaluate(pop: _Population, free, params) -> int:
+def _evaluate(pop: _Population, free: InflatedMap, params: GaParams) -> int:
     pop.cost, pop.collisions = path_costs(pop.paths, free, params)
     return len(pop.paths)
 
 
-def _record(best: dict, fame: dict, pop: _Population, fame_size: int) -> None:
+def _record(best: dict[int, tuple[float, np.ndarray]],
+            fame: dict[bytes, tuple[float, np.ndarray, int]], pop: _Population,
+            fame_size: int) -> None:
     for i in np.argsort(pop.cost, kind="stable"):
         if pop.collisions[i]:
             continue
@@ -161,17 +163,20 @@ def _selection_cdf(cost: np.ndarray) -> np.ndarray:
     spread = cost.max() - cost.min()
     fitness = cost.max() - cost + 0.1 * spread + 1e-12
     cdf = np.cumsum(fitness)
-    return cdf / cdf[-1]
+    probabilities: np.ndarray = cdf / cdf[-1]
+    return probabilities
 
 
-def _pick(pop: _Population, rng, params, cdf) -> int:
+def _pick(pop: _Population, rng: np.random.Generator, params: GaParams,
+          cdf: np.ndarray) -> int:
     if params.selection == "tournament":
         entrants = rng.integers(0, len(pop.paths), params.tournament_size)
         return int(entrants[np.argmin(pop.cost[entrants])])
     return min(int(np.searchsorted(cdf, rng.random(), side="right")), len(cdf) - 1)
 
 
-def _next_generation(pop: _Population, rng, params: GaParams, lo, hi) -> _Population:
+def _next_generation(pop: _Population, rng: np.random.Generator, params: GaParams,
+                     lo: np.ndarray, hi: np.ndarray) -> _Population:
     order = np.argsort(pop.cost, kind="stable")
     paths = [pop.paths[i].copy() for i in order[: params.elite]]
     labels = [pop.labels[i] for i in order[: params.elite]]
@@ -214,7 +219,8 @@ def _fractions(paths: list[np.ndarray]) -> list[np.ndarray]:
     return out
 
 
-def _mutate(path: np.ndarray, rng, sigma: float, lo, hi) -> np.ndarray:
+def _mutate(path: np.ndarray, rng: np.random.Generator, sigma: float, lo: np.ndarray,
+            hi: np.ndarray) -> np.ndarray:
     interior = len(path) - 2
     kind = int(rng.integers(0, 3)) if interior else 1
     if kind == 0:  # Gaussian move of one to three consecutive via points

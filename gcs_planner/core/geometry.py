@@ -68,7 +68,8 @@ def resample_polyline(points: np.ndarray, step_m: float) -> np.ndarray:
     points = points[drop_repeated_points(points)]
     s = arc_length(points)
     if len(points) < 2 or s[-1] == 0.0:
-        return points[:1].copy()
+        first: np.ndarray = points[:1].copy()
+        return first
     count = int(np.ceil(s[-1] / step_m - 1e-9))
     targets = np.linspace(0.0, s[-1], count + 1)
     out = np.column_stack([np.interp(targets, s, points[:, k]) for k in range(3)])
@@ -86,7 +87,8 @@ def segment_tangents(points: np.ndarray) -> np.ndarray:
     """Unit direction (N-1, 3) of each segment; a zero-length segment gets (0, 0, 0)."""
     d = np.diff(_as_polyline(points), axis=0)
     n = np.linalg.norm(d, axis=1, keepdims=True)
-    return np.divide(d, n, out=np.zeros_like(d), where=n > 0)
+    unit: np.ndarray = np.divide(d, n, out=np.zeros_like(d), where=n > 0)
+    return unit
 
 
 def vertex_tangents(points: np.ndarray) -> np.ndarray:
@@ -103,7 +105,8 @@ def vertex_tangents(points: np.ndarray) -> np.ndarray:
     d[-1] = points[-1] - points[-2]
     d[1:-1] = points[2:] - points[:-2]
     n = np.linalg.norm(d, axis=1, keepdims=True)
-    return np.divide(d, n, out=np.zeros_like(d), where=n > 0)
+    unit: np.ndarray = np.divide(d, n, out=np.zeros_like(d), where=n > 0)
+    return unit
 
 
 def heading_rad(vectors: np.ndarray) -> np.ndarray:
@@ -120,7 +123,8 @@ def elevation_rad(vectors: np.ndarray) -> np.ndarray:
 
 def wrap_angle(angle_rad: float | np.ndarray) -> float | np.ndarray:
     """Wrap to [-pi, pi)."""
-    return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
+    wrapped: float | np.ndarray = (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
+    return wrapped
 
 
 def yaw_enu_from_ned(yaw_rad: float | np.ndarray) -> float | np.ndarray:
@@ -143,7 +147,9 @@ class ClosestPoints:
 
 
 @njit(cache=True, nogil=True)
-def _closest_on_segments(points, queries, first, last, seg_out, frac_out, dist_out):
+def _closest_on_segments(points: np.ndarray, queries: np.ndarray, first: int, last: int,
+                         seg_out: np.ndarray, frac_out: np.ndarray,
+                         dist_out: np.ndarray) -> None:
     for m in range(queries.shape[0]):
         qx, qy, qz = queries[m, 0], queries[m, 1], queries[m, 2]
         best = np.inf

@@ -103,7 +103,7 @@ def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
     if h.size > _FIELD_CELLS:
         return np.zeros(0, dtype=np.float32)
     row, col = _north_cell(free, goal)
-    return _field(h, hi[2], row * h.shape[1] + col, res)
+    return _field(h, float(hi[2]), row * h.shape[1] + col, res)
 
 
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
@@ -150,7 +150,7 @@ def _distinct_layers(h: np.ndarray, z: np.ndarray, start_z: float, goal_z: float
 
 
 @njit(cache=True, nogil=True)
-def _heights_between(h, z):
+def _heights_between(h: np.ndarray, z: np.ndarray) -> np.ndarray:
     """between[k]: some cell's height lies in [z[k], z[k + 1]) (z ascending)."""
     gaps = max(z.shape[0] - 1, 0)
     between = np.zeros(gaps, dtype=np.bool_)
@@ -252,7 +252,8 @@ def raise_under_route(free: InflatedMap, heights: np.ndarray, route: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _raise_tube(h, res, dense, first, last, tube, keep):
+def _raise_tube(h: np.ndarray, res: float, dense: np.ndarray, first: np.ndarray,
+                last: np.ndarray, tube: float, keep: float) -> None:
     ny, nx = h.shape
     reach = int(math.ceil(tube / res))
     for k in range(dense.shape[0]):
@@ -315,10 +316,14 @@ def _densify(path: np.ndarray, step: float) -> np.ndarray:
 # numba compiles each array expression, slice assignment, np.argsort or further heapq
 # specialisation for up to a second or more.
 
+_Node = int | np.int64
+"""A lattice node or map cell index: the kernels pass numba's int64 and Python ints alike."""
+
 @njit(cache=True, nogil=True)
-def _rep(v, rep, h, z, stride, nj, ni, offsets):
+def _rep(v: _Node, rep: np.ndarray, h: np.ndarray, z: np.ndarray, stride: int, nj: int,
+         ni: int, offsets: np.ndarray) -> int:
     """Cell (row * cols + col) of node v, or -1 when its block has no free cell at its layer."""
-    r = rep[v]
+    r: int = rep[v]
     if r != -2:
         return r
     ny, nx = h.shape
@@ -333,11 +338,13 @@ def _rep(v, rep, h, z, stride, nj, ni, offsets):
         if col < nx and row < ny and h[row, col] < top:
             rep[v] = row * nx + col
             break
-    return rep[v]
+    placed: int = rep[v]
+    return placed
 
 
 @njit(cache=True, nogil=True)
-def _xyz(v, rep, nx, res, z, plane):
+def _xyz(v: _Node, rep: np.ndarray, nx: int, res: float, z: np.ndarray,
+         plane: int) -> tuple[float, float, float]:
     r = rep[v]
     return (r % nx) * res, (r // nx) * res, z[v // plane]
 
@@ -350,7 +357,7 @@ _FIELD_MOVE_LENGTHS = np.sqrt((_FIELD_MOVES ** 2).sum(axis=1).astype(np.float32)
 
 
 @njit(cache=True, nogil=True)
-def _field(h, top, goal_cell, res):
+def _field(h: np.ndarray, top: float, goal_cell: int, res: float) -> np.ndarray:
     ny, nx = h.shape
     dist = np.full(ny * nx, np.inf, dtype=np.float32)
     if not h.ravel()[goal_cell] < top:
@@ -374,13 +381,14 @@ def _field(h, top, goal_cell, res):
             if e < dist[u]:
                 dist[u] = e
                 heapq.heappush(heap, (np.float64(e), np.int64(u)))
-    for c in range(dist.shape[0]):
-        dist[c] = max(dist[c] * res - 2.0 * res, 0.0)
+    for cell in range(dist.shape[0]):
+        dist[cell] = max(dist[cell] * res - 2.0 * res, 0.0)
     return dist
 
 
 @njit(cache=True, nogil=True)
-def _heuristic(w, field, per_m, weight, cell, x, y, zz, gx, gy, gz):
+def _heuristic(w: np.ndarray, field: np.ndarray, per_m: float, weight: float, cell: int,
+               x: float, y: float, zz: float, gx: float, gy: float, gz: float) -> float:
     """Cost-to-go: the straight line's cost, or the field's when larger, times weight."""
     straight = edge_cost(w, x, y, zz, gx, gy, gz)
     if field.shape[0] == 0:
@@ -389,8 +397,11 @@ def _heuristic(w, field, per_m, weight, cell, x, y, zz, gx, gy, gz):
 
 
 @njit(cache=True, nogil=True)
-def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w, max_expansions,
-                     field, per_m, weight, max_cost):
+def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, z: np.ndarray,
+                     stride: int, nj: int, ni: int, offsets: np.ndarray, start: np.ndarray,
+                     goal: np.ndarray, w: np.ndarray, max_expansions: int, field: np.ndarray,
+                     per_m: float, weight: float,
+                     max_cost: float) -> tuple[np.ndarray, int, int]:
     ny, nx = h.shape
     plane = nj * ni
     nl = z.shape[0]
@@ -403,6 +414,11 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
     gx, gy, gz = goal[0], goal[1], goal[2]
     heap = [(0.0, np.int64(0))]
     heap.pop()
+    # Node and lattice indices are Python ints here and int64 from the heap below.
+    layer: _Node
+    j: _Node
+    i: _Node
+    best_u: _Node
 
     # Seed: lattice nodes around the start that it sees.
     js = min(max(int(math.floor(sy / res + 0.5)), 0), ny - 1) // stride
@@ -415,7 +431,7 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                 j, i = js + dj, is_ + di
                 if j < 0 or i < 0 or j >= nj or i >= ni:
                     continue
-                v = layer * plane + j * ni + i
+                v: _Node = layer * plane + j * ni + i
                 if _rep(v, rep, h, z, stride, nj, ni, offsets) < 0:
                     continue
                 x, y, zz = _xyz(v, rep, nx, res, z, plane)
@@ -425,7 +441,7 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
                     fv = g[v] + _heuristic(w, field, per_m, weight, rep[v], x, y, zz, gx, gy, gz)
                     heapq.heappush(heap, (fv, np.int64(v)))
     best_goal = np.inf
-    goal_parent = -1
+    goal_parent: _Node = -1
     expansions = 0
     status = 1  # not found
     while len(heap) > 0:
@@ -444,7 +460,7 @@ def _lazy_theta_star(h, res, lo, hi, z, stride, nj, ni, offsets, start, goal, w,
         vx, vy, vz = _xyz(v, rep, nx, res, z, plane)
         if f > g[v] + _heuristic(w, field, per_m, weight, rep[v], vx, vy, vz, gx, gy, gz) + 1e-3:
             continue  # stale entry
-        p = np.int64(parent[v])
+        p: _Node = np.int64(parent[v])
         if p == -2:
             px, py, pz = sx, sy, sz
         else:

@@ -57,7 +57,8 @@ def inflation_footprint(clearance_m: float, resolution_m: float) -> np.ndarray:
     gap = np.hypot(d[:, None], d[None, :])
     footprint = gap < clearance_m
     keep_rows = footprint.any(axis=1)
-    return footprint[keep_rows][:, keep_rows].astype(np.uint8)
+    kernel: np.ndarray = footprint[keep_rows][:, keep_rows].astype(np.uint8)
+    return kernel
 
 
 def block_max(heights: np.ndarray, factor: int) -> np.ndarray:
@@ -112,7 +113,8 @@ class HeightMap:
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         """Height of matter under each map-frame (x, y)."""
         row, col = self.cell_of(xy)
-        return self.heights[row, col]
+        height: np.ndarray = self.heights[row, col]
+        return height
 
     def in_bounds(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) -> (...) bool: inside the map's x, y extent and between ground and ceiling."""
@@ -180,7 +182,8 @@ class InflatedMap:
         # array, `heights` its image-order view.
         if clearance_m > 0:
             kernel = inflation_footprint(clearance_m, base.resolution_m)
-            north_up = cv2.dilate(base._north_up, kernel, borderType=cv2.BORDER_REPLICATE)
+            north_up: np.ndarray = cv2.dilate(base._north_up, kernel,
+                                              borderType=cv2.BORDER_REPLICATE)
             north_up += np.float32(clearance_m)
         else:
             north_up = base._north_up.copy()
@@ -191,7 +194,8 @@ class InflatedMap:
 
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         row, col = self.base.cell_of(xy)
-        return self.heights[row, col]
+        height: np.ndarray = self.heights[row, col]
+        return height
 
     @cached_property
     def checker_arrays(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
@@ -209,7 +213,8 @@ class InflatedMap:
         """(N, 3) -> (N,) bool."""
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
         inside = np.all((p >= self.lo) & (p <= self.hi), axis=-1)
-        return inside & (p[:, 2] > self.height_at(p))
+        free: np.ndarray = inside & (p[:, 2] > self.height_at(p))
+        return free
 
     def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(N, 3), (N, 3) -> (N,) bool, by exact cell traversal: no obstacle is ever skipped."""
@@ -250,11 +255,12 @@ class InflatedMap:
             rows = np.maximum(self._north_up[block:block + 1024], lo)
             np.subtract(hi, rows, out=rows)
             total += float(np.clip(rows, 0.0, span, out=rows).sum(dtype=np.float64))
-        return total / (self.heights.size * span)
+        return total / float(self.heights.size * span)
 
 
 @njit(cache=True, nogil=True)
-def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
+def _segment_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, ax: float,
+                  ay: float, az: float, bx: float, by: float, bz: float) -> bool:
     for v, low, high in ((ax, lo[0], hi[0]), (ay, lo[1], hi[1]), (az, lo[2], hi[2]),
                          (bx, lo[0], hi[0]), (by, lo[1], hi[1]), (bz, lo[2], hi[2])):
         if not (low <= v <= high):
@@ -308,7 +314,8 @@ def _segment_free(h, res, lo, hi, ax, ay, az, bx, by, bz):
         else:
             cj += step_j
             t_next_j += t_delta_j
-    return min(az + dz * t, bz) > h[cn, ce]
+    above: bool = min(az + dz * t, bz) > h[cn, ce]
+    return above
 
 
 segment_free_kernel = _segment_free
@@ -317,7 +324,8 @@ segment_free_kernel = _segment_free
 
 
 @njit(cache=True, nogil=True)
-def _segments_free(h, res, lo, hi, a, b):
+def _segments_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, a: np.ndarray,
+                   b: np.ndarray) -> np.ndarray:
     n = a.shape[0]
     out = np.empty(n, dtype=np.bool_)
     for k in range(n):
@@ -329,7 +337,8 @@ _BLOCK = 8  # cells per side of the distance search's pruning blocks
 
 
 @njit(cache=True, nogil=True)
-def _distance_to_columns(h, bmax, block, res, p, cap):
+def _distance_to_columns(h: np.ndarray, bmax: np.ndarray, block: int, res: float,
+                         p: np.ndarray, cap: float) -> np.ndarray:
     # Blocks of cells are visited in rings outward from the point's block; a block is scanned
     # cell by cell only when its box (footprint x [0, tallest cell]) is nearer than the best
     # distance so far. Ring k is at least (k - 1) block widths away horizontally, also for a

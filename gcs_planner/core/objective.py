@@ -54,10 +54,12 @@ class CostModel:
 
     def delta_costs(self, delta: np.ndarray) -> np.ndarray:
         """Cost of each segment b - a given as (M, 3) deltas."""
-        return (self.weight_length * np.linalg.norm(delta, axis=1)
-                + self.weight_time * _times(delta, self.max_speed_m_s, self.max_climb_m_s,
-                                            self.max_descent_m_s)
-                + self.weight_climb * np.maximum(delta[:, 2], 0.0))
+        costs: np.ndarray = (
+            self.weight_length * np.linalg.norm(delta, axis=1)
+            + self.weight_time * _times(delta, self.max_speed_m_s, self.max_climb_m_s,
+                                        self.max_descent_m_s)
+            + self.weight_climb * np.maximum(delta[:, 2], 0.0))
+        return costs
 
 
 def cost_model(objective: str, max_speed_m_s: float, max_climb_m_s: float,
@@ -79,7 +81,8 @@ def cost_model(objective: str, max_speed_m_s: float, max_climb_m_s: float,
 
 def _times(delta: np.ndarray, v: float, climb: float, descent: float) -> np.ndarray:
     vertical = np.where(delta[:, 2] > 0, delta[:, 2] / climb, -delta[:, 2] / descent)
-    return np.maximum(np.hypot(delta[:, 0], delta[:, 1]) / v, vertical)
+    seconds: np.ndarray = np.maximum(np.hypot(delta[:, 0], delta[:, 1]) / v, vertical)
+    return seconds
 
 
 def segment_times_s(path: np.ndarray, max_speed_m_s: float, max_climb_m_s: float,
@@ -110,7 +113,8 @@ def path_energy_j(path: np.ndarray, max_speed_m_s: float, max_climb_m_s: float,
 
 
 @njit(cache=True, nogil=True)
-def edge_cost(w, ax, ay, az, bx, by, bz):
+def edge_cost(w: np.ndarray, ax: float, ay: float, az: float, bx: float, by: float,
+              bz: float) -> float:
     """The per-segment cost for numba kernels; w is CostModel.as_array()."""
     dx, dy, dz = bx - ax, by - ay, bz - az
     horizontal = (dx * dx + dy * dy) ** 0.5

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -50,7 +52,7 @@ class RrtStats:
     radius_m: float
     """Choose-parent / rewire radius at the last iteration."""
 
-    def to_json_dict(self) -> dict:
+    def to_json_dict(self) -> dict[str, Any]:
         return {
             "iterations": self.iterations,
             "time_s": round(self.time_s, 4),
@@ -95,7 +97,8 @@ def rrt_star_gamma(free: InflatedMap) -> float:
     d = 3, with 10 % margin over the theoretical bound."""
     volume = free_volume_m3(free)
     unit_ball = 4.0 / 3.0 * math.pi
-    return 1.1 * 2.0 * (4.0 / 3.0) ** (1.0 / 3.0) * (volume / unit_ball) ** (1.0 / 3.0)
+    # float ** float is typed Any (a negative base gives a complex); volume is >= 0.
+    return float(1.1 * 2.0 * (4.0 / 3.0) ** (1.0 / 3.0) * (volume / unit_ball) ** (1.0 / 3.0))
 
 
 def rrt_star(
@@ -115,7 +118,7 @@ def rrt_star(
     initial_path: np.ndarray | None = None,
     path_bias: float = 0.0,
     path_sigma_m: float = 1.0,
-    progress=None,
+    progress: Callable[[float], object] | None = None,
 ) -> RrtResult:
     """Grow an RRT* tree from start towards goal (both (3,) free points, map metres).
 
@@ -218,7 +221,7 @@ def alternative_routes(
     already kept somewhere along their length (compared at 32 equal arc-length fractions),
     so they tend to be different ways around obstacles rather than copies.
     """
-    if not tree.success or count <= 0:
+    if tree.path is None or count <= 0:  # no solution: no routes
         return []
     goal = tree.nodes[_GOAL]
     others = np.arange(2, len(tree.nodes))
@@ -229,7 +232,7 @@ def alternative_routes(
     visible = free.segments_free(tree.nodes[near], np.repeat(goal[None], len(near), axis=0))
     near = near[visible]
     total = tree.costs[near] + np.linalg.norm(tree.nodes[near] - goal, axis=1)
-    kept = [tree.path]
+    kept: list[np.ndarray] = [tree.path]
     signatures = [_signature(tree.path)]
     for node in near[np.argsort(total, kind="stable")]:
         route = np.vstack([tree.branch_to(int(node)), goal])
@@ -307,7 +310,8 @@ def _spheroid_frame(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _reattach(node, new_parent, parent, first_child, next_sibling):
+def _reattach(node: int | np.int64, new_parent: int | np.int64, parent: np.ndarray,
+              first_child: np.ndarray, next_sibling: np.ndarray) -> None:
     old = parent[node]
     if old >= 0:
         if first_child[old] == node:
@@ -323,7 +327,8 @@ def _reattach(node, new_parent, parent, first_child, next_sibling):
 
 
 @njit(cache=True, nogil=True)
-def _shift_subtree(root, delta, cost, first_child, next_sibling, stack):
+def _shift_subtree(root: int | np.int64, delta: float, cost: np.ndarray, first_child: np.ndarray,
+                   next_sibling: np.ndarray, stack: np.ndarray) -> None:
     """Add delta to the cost of every descendant of root (root itself already updated)."""
     top = 0
     c = first_child[root]
@@ -343,7 +348,8 @@ def _shift_subtree(root, delta, cost, first_child, next_sibling, stack):
 
 
 @njit(cache=True, nogil=True)
-def _sort_indices(values, count, order, scratch):
+def _sort_indices(values: np.ndarray, count: int, order: np.ndarray,
+                  scratch: np.ndarray) -> None:
     """order[:count]: the indices of values[:count], least first, ties in index order (a
     bottom-up merge sort: np.argsort would compile a quicksort, about a second cold)."""
     for k in range(count):
@@ -371,9 +377,12 @@ def _sort_indices(values, count, order, scratch):
 
 
 @njit(cache=True, nogil=True)
-def _grow(h, res, lo, hi, nodes, parent, cost, first_child, next_sibling, state, iteration0,
-          u_goal, box, ball, biased, goal_bias, informed, frame, c_min, step, fixed_radius, gamma,
-          last_radius):
+def _grow(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray,
+          parent: np.ndarray, cost: np.ndarray, first_child: np.ndarray,
+          next_sibling: np.ndarray, state: np.ndarray, iteration0: int, u_goal: np.ndarray,
+          box: np.ndarray, ball: np.ndarray, biased: np.ndarray, goal_bias: float,
+          informed: bool, frame: np.ndarray, c_min: float, step: float, fixed_radius: float,
+          gamma: float, last_radius: np.ndarray) -> None:
     start = nodes[0]
     goal = nodes[1]
     centre = np.empty(3)

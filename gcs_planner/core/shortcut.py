@@ -44,8 +44,8 @@ def shortcut(path: np.ndarray, free: InflatedMap) -> np.ndarray:
     p = np.ascontiguousarray(path, dtype=np.float64)
     if len(p) <= 2:
         return p.copy()
-    keep = _shortcut_indices(*checker_arrays(free), p)
-    return p[keep]
+    kept: np.ndarray = p[_shortcut_indices(*checker_arrays(free), p)]
+    return kept
 
 
 def prune(path: np.ndarray, free: InflatedMap) -> np.ndarray:
@@ -53,7 +53,8 @@ def prune(path: np.ndarray, free: InflatedMap) -> np.ndarray:
     p = np.ascontiguousarray(path, dtype=np.float64)
     if len(p) <= 2:
         return p.copy()
-    return p[_prune_indices(*checker_arrays(free), p)]
+    kept: np.ndarray = p[_prune_indices(*checker_arrays(free), p)]
+    return kept
 
 
 def local_search(
@@ -82,12 +83,14 @@ def local_search(
 
 
 @njit(cache=True, nogil=True)
-def _free(h, res, lo, hi, a, b):
+def _free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, a: np.ndarray,
+          b: np.ndarray) -> bool:
     return segment_free(h, res, lo, hi, a[0], a[1], a[2], b[0], b[1], b[2])
 
 
 @njit(cache=True, nogil=True)
-def _shortcut_indices(h, res, lo, hi, p):
+def _shortcut_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+                      p: np.ndarray) -> np.ndarray:
     n = p.shape[0]
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
@@ -104,7 +107,8 @@ def _shortcut_indices(h, res, lo, hi, p):
 
 
 @njit(cache=True, nogil=True)
-def _prune_indices(h, res, lo, hi, p):
+def _prune_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+                   p: np.ndarray) -> np.ndarray:
     n = p.shape[0]
     keep = np.empty(n, dtype=np.int64)
     keep[0] = 0
@@ -119,7 +123,8 @@ def _prune_indices(h, res, lo, hi, p):
 
 
 @njit(cache=True, nogil=True)
-def _descend(h, res, lo, hi, p, sweeps, settled):
+def _descend(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, p: np.ndarray,
+             sweeps: int, settled: float) -> None:
     n = p.shape[0]
     trial = np.empty(3)
     for _ in range(sweeps):

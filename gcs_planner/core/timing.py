@@ -18,6 +18,7 @@ at rest.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,9 @@ class TimedPath:
     def length_m(self) -> float:
         return float(self.s_m[-1])
 
-    def _locate(self, t: np.ndarray | float):
+    def _locate(
+        self, t: np.ndarray | float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Segment index, time into it, its start speed, acceleration and length, for each t."""
         t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration_s)
         last = max(len(self.t_s) - 2, 0)
@@ -57,7 +60,8 @@ class TimedPath:
     def s_at(self, t: np.ndarray | float) -> np.ndarray:
         """Arc length reached at time t (clipped to [0, duration])."""
         seg, tau, v0, accel, ds = self._locate(t)
-        return self.s_m[seg] + np.clip(v0 * tau + 0.5 * accel * tau * tau, 0.0, ds)
+        s: np.ndarray = self.s_m[seg] + np.clip(v0 * tau + 0.5 * accel * tau * tau, 0.0, ds)
+        return s
 
     def state_at(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Reference position (..., 3) and velocity (..., 3) at time t, as the profile flies it."""
@@ -76,9 +80,10 @@ class TimedPath:
         """Profile speed at arc length s (v^2 is linear in s between samples)."""
         s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length_m)
         v2 = np.interp(s, self.s_m, self.speed_m_s**2)
-        return np.sqrt(np.maximum(v2, 0.0))
+        speed: np.ndarray = np.sqrt(np.maximum(v2, 0.0))
+        return speed
 
-    def to_json_dict(self) -> dict:
+    def to_json_dict(self) -> dict[str, Any]:
         return {
             "duration_s": round(self.duration_s, 3),
             "points": np.round(self.points, 3).tolist(),
