@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 import pymap3d
 
 __all__ = ["Home", "global_to_map", "map_to_global"]
@@ -33,9 +34,10 @@ def map_to_global(points: np.ndarray, home: Home) -> tuple[np.ndarray, np.ndarra
 
 
 def global_to_map(
-    lat_deg: np.ndarray, lon_deg: np.ndarray, alt_rel_m: np.ndarray, home: Home
+    lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_rel_m: npt.ArrayLike, home: Home
 ) -> np.ndarray:
-    """(lat_deg, lon_deg, alt_rel_m) arrays of one shape -> map-frame points (..., 3)."""
+    """(lat_deg, lon_deg, alt_rel_m) arrays (or scalars) of one shape -> map-frame points
+    (..., 3)."""
     lat = np.asarray(lat_deg, dtype=np.float64)
     lon = np.asarray(lon_deg, dtype=np.float64)
     # The chart point lies on the tangent plane (up = 0), which rises above the ellipsoid

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from ..mission.model import MqttFileField, MqttFiles
     from ..mqtt.login import BrokerLogin
     from ..web import MapImage
 
@@ -22,8 +23,9 @@ def listen_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-MQTT_LOGIN_OPTIONS = {"mqtt_password_file": "password_file", "mqtt_ca": "ca_file",
-                      "mqtt_cert": "cert_file", "mqtt_key": "key_file"}
+MQTT_LOGIN_OPTIONS: dict[str, MqttFileField] = {
+    "mqtt_password_file": "password_file", "mqtt_ca": "ca_file", "mqtt_cert": "cert_file",
+    "mqtt_key": "key_file"}
 """Command-line option (argparse dest) -> the mqtt section's field it sets."""
 
 
@@ -41,10 +43,13 @@ def add_mqtt_login_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mqtts: PEM private key of --mqtt-cert, unencrypted, private")
 
 
-def mqtt_login_fields(args: argparse.Namespace) -> dict[str, Path]:
+def mqtt_login_fields(args: argparse.Namespace) -> MqttFiles:
     """The mqtt section's file fields given on the command line, as absolute paths."""
-    return {field: getattr(args, dest).absolute() for dest, field in MQTT_LOGIN_OPTIONS.items()
-            if getattr(args, dest) is not None}
+    files: MqttFiles = {}
+    for dest, field in MQTT_LOGIN_OPTIONS.items():
+        if getattr(args, dest) is not None:
+            files[field] = getattr(args, dest).absolute()
+    return files
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

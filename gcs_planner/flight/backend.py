@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from ..core.controller import VelocityCommand
 from ..core.geometry import yaw_enu_from_ned
@@ -169,7 +170,7 @@ class VehicleBackend(abc.ABC):
                                 float(yaw_enu_from_ned(self.state.yaw_rad)))
         return self.held_at
 
-    def hold_at(self, point: Sequence[float]) -> bool:
+    def hold_at(self, point: npt.ArrayLike) -> bool:
         """Hold at `point` (map frame) rather than at the stopping point, until
         `release_hold`: the map-frame offset from the latest position, added to the local
         NED one (the two frames differ by their origins only). False without both."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal, TypedDict
 from urllib.parse import unquote, urlsplit
 
 import yaml
@@ -22,6 +22,9 @@ from pydantic import (
 )
 
 from ..errors import MissionError
+
+if TYPE_CHECKING:
+    from pydantic_core import ErrorDetails
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -356,13 +359,26 @@ class MqttSettings(Section):
             raise ValueError("key_file needs cert_file")
         return self
 
-    def file_fields(self) -> dict[str, Path]:
+    def file_fields(self) -> MqttFiles:
         """The file settings given (password and TLS files), by field name."""
-        return {name: path for name in MQTT_FILE_FIELDS
-                if (path := getattr(self, name)) is not None}
+        files: MqttFiles = {}
+        for name in MQTT_FILE_FIELDS:
+            if (path := getattr(self, name)) is not None:
+                files[name] = path
+        return files
 
 
-MQTT_FILE_FIELDS = ("password_file", "ca_file", "cert_file", "key_file")
+MqttFileField = Literal["password_file", "ca_file", "cert_file", "key_file"]
+MQTT_FILE_FIELDS: tuple[MqttFileField, ...] = ("password_file", "ca_file", "cert_file", "key_file")
+
+
+class MqttFiles(TypedDict, total=False):
+    """The mqtt section's file fields that are given: broker_login's keyword arguments."""
+
+    password_file: Path
+    ca_file: Path
+    cert_file: Path
+    key_file: Path
 
 
 class Mission(Section):
@@ -421,7 +437,7 @@ class Mission(Section):
 _POINT_ERRORS = {"tuple_type", "too_long", "too_short", "missing", "literal_error"}
 
 
-def _describe(error: dict) -> str:
+def _describe(error: ErrorDetails) -> str:
     # Union branches add their type names ("tuple[float, ...]") to loc: keep field names only.
     parts = [p for p in error["loc"] if isinstance(p, int) or str(p).isidentifier()]
     loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".")

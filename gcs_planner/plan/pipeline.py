@@ -155,6 +155,13 @@ class PlanResult:
     def chosen_candidate(self) -> Candidate:
         return next(c for c in self.candidates if c.name == self.chosen)
 
+    @property
+    def rrt_path(self) -> np.ndarray:
+        """The RRT* path (K, 3): every PlanResult has one (plan_path raises without)."""
+        path = self.rrt.path
+        assert path is not None, "plan_path raises when RRT* finds no path"
+        return path
+
     def to_json_dict(self) -> dict:
         """plan.json content (map-frame metres): see
         docs/planning.md#planjson-and-the-exported-missions."""
@@ -170,7 +177,7 @@ class PlanResult:
             "guidance": None if self.guidance is None else self.guidance.to_json_dict(),
             "rrt": {
                 "length_m": round(self.rrt.length_m, 3),
-                "path": np.round(self.rrt.path, 3).tolist(),
+                "path": np.round(self.rrt_path, 3).tolist(),
                 "stats": self.rrt.stats.to_json_dict(),
             },
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
@@ -271,10 +278,11 @@ def plan_path(
             # The margin may close the narrowest ways: plan with the bare clearance when its
             # best route is clearly cheaper (smoothing then rounds fewer corners), else with
             # the margin (a search that gives up once its route cannot be cheap enough).
-            wide = _first_route(world, space, start, goal, cost, field,
-                                max_cost=found.cost / _MARGIN_WORTH)
-            if wide.path is not None or found.path is None:
-                found = replace(wide, expansions=wide.expansions + found.expansions)
+            with_margin = _first_route(world, space, start, goal, cost, field,
+                                       max_cost=found.cost / _MARGIN_WORTH)
+            if with_margin.path is not None or found.path is None:
+                found = replace(with_margin,
+                                expansions=with_margin.expansions + found.expansions)
             else:
                 space = free
         routes, stats = _alternatives(world, space, start, goal, cost, found, field)
@@ -298,7 +306,7 @@ def plan_path(
         space = free
         rrt = grow(space, None)
     t = lap("rrt", t)
-    if not rrt.success:
+    if rrt.path is None:  # no solution (rrt.success is False)
         spent = "" if stats is None else (
             f" and {stats.expansions} guidance node expansions" if stats.budget_hit else "")
         raise PlanningBudgetError(

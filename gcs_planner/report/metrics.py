@@ -237,7 +237,7 @@ class PlanSegment:
     against the time planned to where the vehicle left it."""
 
     @classmethod
-    def of(cls, first_sample: int, plan, goal: Sequence[float]) -> PlanSegment:
+    def of(cls, first_sample: int, plan, goal: Iterable[float]) -> PlanSegment:
         """The segment of a PlanResult followed from first_sample towards goal."""
         timed = plan.timed
         t_s = timed.t_s if len(timed.t_s) == len(plan.waypoints) else None

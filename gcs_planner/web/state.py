@@ -127,7 +127,8 @@ class LiveState:
                 if position is not None and (
                         not view.trail
                         or math.dist(view.trail[-1], position) >= TRAIL_STEP_M):
-                    view.trail.append(tuple(round(v, 2) for v in position))
+                    x, y, z = position  # x_m, y_m, z_m
+                    view.trail.append((round(x, 2), round(y, 2), round(z, 2)))
         self._notify()
 
     def _notify(self) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, TypedDict, TypeGuard
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -13,12 +14,25 @@ from matplotlib.image import AxesImage
 from ...core.heightmap import HeightMap, block_max
 from ...errors import GcsPlannerError
 
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d import Axes3D
+
 HEIGHT_CMAP = "viridis"
-START_STYLE = {"color": "tab:green", "marker": "o", "label": "start"}
-GOAL_STYLE = {"color": "tab:red", "marker": "*", "label": "goal"}
 
 
-def _is_3d(ax: Axes) -> bool:
+class MarkerStyle(TypedDict):
+    """Keyword arguments of Axes.scatter that mark an endpoint."""
+
+    color: str
+    marker: str
+    label: str
+
+
+START_STYLE: MarkerStyle = {"color": "tab:green", "marker": "o", "label": "start"}
+GOAL_STYLE: MarkerStyle = {"color": "tab:red", "marker": "*", "label": "goal"}
+
+
+def _is_3d(ax: Axes) -> TypeGuard[Axes3D]:
     return hasattr(ax, "zaxis")
 
 
@@ -54,7 +68,7 @@ def draw_height_map(ax: Axes, height_map: HeightMap, vmax: float | None = None) 
     return image
 
 
-def draw_matter_3d(ax: Axes, height_map: HeightMap, max_cells: int = 140) -> None:
+def draw_matter_3d(ax: Axes3D, height_map: HeightMap, max_cells: int = 140) -> None:
     """The matter as a surface over the map, downsampled to at most max_cells per side."""
     factor = max(1, int(np.ceil(max(height_map.rows, height_map.cols) / max_cells)))
     coarse = block_max(height_map.heights[::-1], factor)  # [north, east] from y = 0; keeps towers
@@ -89,8 +103,8 @@ def draw_endpoints(ax: Axes, start: Sequence[float] | None, goal: Sequence[float
             ax.scatter([x], [y], [z], s=160, edgecolors="white", depthshade=False, zorder=11,
                        **style)
         else:
-            ax.scatter([x], [y], s=160, edgecolors="white", zorder=5,
-                       **{**style, "label": f"{style['label']} (z {z:g} m)"})
+            ax.scatter([x], [y], s=160, edgecolors="white", zorder=5, color=style["color"],
+                       marker=style["marker"], label=f"{style['label']} (z {z:g} m)")
     if not _is_3d(ax):
         ax.legend(loc="upper right", fontsize="small", framealpha=0.8)
 

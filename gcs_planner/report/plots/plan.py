@@ -4,6 +4,8 @@ with length, flight time and climb), the chosen and the smoothed path (thesis fi
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
@@ -14,8 +16,18 @@ from ...plan.world import World
 from .map import draw_endpoints, draw_height_map, draw_matter_3d
 
 CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
-RRT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
-FINAL_STYLE = {"color": "black", "linewidth": 2.2}
+
+
+class LineStyle(TypedDict, total=False):
+    """Keyword arguments of Axes.plot that style a path."""
+
+    color: str
+    linestyle: str
+    linewidth: float
+
+
+RRT_STYLE: LineStyle = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
+FINAL_STYLE: LineStyle = {"color": "black", "linewidth": 2.2}
 
 
 def _tree_segments(result: PlanResult) -> np.ndarray:
@@ -36,16 +48,18 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     image = draw_height_map(top, world.height_map)
     figure.colorbar(image, ax=top, label="height of matter [m]", shrink=0.8)
     edges = _tree_segments(result)
-    top.add_collection(LineCollection(edges[:, :, :2], colors="white", linewidths=0.3,
-                                      alpha=0.5, label=f"RRT* tree ({len(edges)} edges)"))
+    # An (E, 2, 2) array is a sequence of segments; matplotlib's stubs say Sequence only.
+    top.add_collection(LineCollection(edges[:, :, :2],  # type: ignore[arg-type]
+                                      colors="white", linewidths=0.3, alpha=0.5,
+                                      label=f"RRT* tree ({len(edges)} edges)"))
     space.add_collection3d(_tree_3d(edges))
-    rrt = result.rrt.path
-    lines = [(rrt, f"RRT* {result.rrt.length_m:.1f} m", RRT_STYLE)]
+    lines = [(result.rrt_path, f"RRT* {result.rrt.length_m:.1f} m", RRT_STYLE)]
     for k, c in enumerate(result.candidates):
         mark = " (chosen)" if c.name == result.chosen else ""
         lines.append((c.path, f"{c.name}: {c.length_m:.1f} m, {c.duration_s:.1f} s, "
                               f"climb {c.climb_m:.1f} m{mark}",
-                      {"color": CANDIDATE_COLORS[k % len(CANDIDATE_COLORS)], "linewidth": 1.4}))
+                      LineStyle(color=CANDIDATE_COLORS[k % len(CANDIDATE_COLORS)],
+                                linewidth=1.4)))
     lines.append((result.waypoints, f"smoothed {result.length_m:.1f} m", FINAL_STYLE))
     for path, label, style in lines:
         top.plot(path[:, 0], path[:, 1], label=label, **style)
