@@ -23,14 +23,14 @@ import numpy.typing as npt
 from ..core.controller import VelocityCommand
 from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
-from ..link.clock import VehicleClock
+from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..link.mission import MissionItem
 
 ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
 """What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
 PositionListener = Callable[["VehicleState"], None]
 
-LINK_LOSS_FLOOR_S = 0.2
+LINK_LOSS_FLOOR_S = LoopSeconds(0.2)
 """Loop seconds: the shortest silence taken for a lost link, however fast the vehicle's clock
 runs (link.heartbeat_timeout_s 3 s holds up to speedup 15; at 20 it is 4 s): at 0.1 s a
 loaded machine lost the link for nothing in a few of 50 flights at speedup 20."""
@@ -40,7 +40,7 @@ HOLD_EXTRAPOLATION_MAX_S = 1.0
 sequencer holds after STALE_POSITION_S, 0.5 s, without one); older, a backend holds with a
 zero-velocity setpoint instead."""
 
-LONG_WAIT_FLOOR_S = 20.0
+LONG_WAIT_FLOOR_S = LoopSeconds(20.0)
 """Shortest loop-time budget of a long wait (take-off, landing) however fast the vehicle's
 clock runs: a busy machine must not look like a stuck vehicle."""
 
@@ -71,7 +71,7 @@ class VehicleState:
     """Vehicle time (time_boot_ms) of the latest position."""
     positions: int = 0
     """Positions received so far."""
-    received_at: float | None = None
+    received_at: LoopSeconds | None = None
     """Loop time at which the latest position arrived (how stale it is)."""
     mode: str = "?"
     """The autopilot's own name of its flight mode."""
@@ -101,7 +101,7 @@ class VehicleState:
         self.time_s, self.position, self.velocity = t, p, v
         self.lat_lon_alt = lat_lon_alt
         self.positions += 1
-        self.received_at = asyncio.get_running_loop().time()
+        self.received_at = LoopSeconds(asyncio.get_running_loop().time())
         for listener in list(self.listeners):
             listener(self)
         self.notify()
@@ -142,7 +142,7 @@ class VehicleBackend(abc.ABC):
         self.say = say
         self.state = VehicleState()
         self.local_ned: tuple[tuple[float, float, float], tuple[float, float, float],
-                              float] | None = None
+                              LoopSeconds] | None = None
         """The latest position and velocity in the vehicle's local NED frame (its EKF origin),
         and the loop time they arrived: what a hold's position setpoint is made of."""
         self.hold_decel_m_s2 = 3.0
@@ -164,7 +164,7 @@ class VehicleBackend(abc.ABC):
         HOLD_EXTRAPOLATION_MAX_S (then a zero velocity)."""
         if self.held_at is None and self.local_ned is not None:
             position, velocity, received_at = self.local_ned
-            age_s = (self.clock.now() - received_at) * self.clock.speedup
+            age_s = self.clock.vehicle_s(LoopSeconds(self.clock.now() - received_at))
             if age_s <= HOLD_EXTRAPOLATION_MAX_S:
                 self.held_at = (*stopping_point(position, velocity, age_s, self.hold_decel_m_s2),
                                 float(yaw_enu_from_ned(self.state.yaw_rad)))
@@ -205,13 +205,16 @@ class VehicleBackend(abc.ABC):
                          fail_on_collision: bool = True) -> None:
         """Until condition() holds, re-checked on every state change; `timeout_s` in vehicle
         seconds (FlightError after it)."""
-        deadline = self.clock.deadline(timeout_s, min(timeout_s, LONG_WAIT_FLOOR_S))
+        # The floor: LONG_WAIT_FLOOR_S, or the timeout itself when shorter.
+        deadline = self.clock.deadline(VehicleSeconds(timeout_s),
+                                       LoopSeconds(min(timeout_s, LONG_WAIT_FLOOR_S)))
         while not condition():
             self.check_alive(f"while waiting for {what}", collisions=fail_on_collision)
             left = self.clock.left(deadline)
             if left <= 0:
                 raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
-            await self.state.changed(min(left, self.clock.loop_s(0.5, 0.05)))
+            await self.state.changed(
+                min(left, self.clock.loop_s(VehicleSeconds(0.5), LoopSeconds(0.05))))
 
     async def hold_vehicle_time(self, seconds: float, timeout_s: float) -> None:
         """Let `seconds` of the vehicle's own time pass."""

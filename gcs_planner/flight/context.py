@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import FlightError, LinkError
-from ..link.clock import VehicleClock
+from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..mission import Mission
 from ..plan.mission_items import mission_legs_note
 from ..plan.pipeline import PlanResult, plan_path
@@ -33,7 +33,7 @@ from .recorder import Recorder
 Say = Callable[[str], None]
 Progress = Callable[[str, float], None]
 
-PHASE_S = 300.0
+PHASE_S = VehicleSeconds(300.0)
 """Vehicle-time budget of one phase (take-off, landing, a mode change)."""
 
 
@@ -135,9 +135,11 @@ class FlightContext:
             return plan_path(self.world, start, goal, seed=self.options.seed)
         return await plan_in_process(self.world, start, goal, self.options.seed)
 
-    def flight_deadline(self) -> float:
+    def flight_deadline(self) -> LoopSeconds:
         """Loop time by which the path must be flown: four times its plan, plus a phase."""
-        return self.clock.deadline(4.0 * self.require_plan().timed.duration_s + PHASE_S, 60.0)
+        return self.clock.deadline(
+            VehicleSeconds(4.0 * self.require_plan().timed.duration_s + PHASE_S),
+            LoopSeconds(60.0))
 
     def record_from(self, backend: VehicleBackend, role: ModeRole, altitude_m: float) -> None:
         """Record from the first position in the flight's mode at the start's altitude."""

@@ -49,7 +49,7 @@ from ..link import (
     takeoff,
     upload_mission,
 )
-from ..link.clock import VehicleClock
+from ..link.clock import VehicleClock, VehicleSeconds
 from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
@@ -77,7 +77,8 @@ async def connect_mavlink(target: str | Transport, mission: Mission, clock: Vehi
     url, transport = (target, None) if isinstance(target, str) else (None, target)
     conn = MavlinkConnection.from_settings(link, url, clock=clock, transport=transport)
     # The timeout is vehicle time: a sped-up SITL's heartbeats stop as fast as its clock runs.
-    conn.heartbeat_timeout_s = clock.loop_s(link.heartbeat_timeout_s, LINK_LOSS_FLOOR_S)
+    conn.heartbeat_timeout_s = clock.loop_s(VehicleSeconds(link.heartbeat_timeout_s),
+                                            LINK_LOSS_FLOOR_S)
     async with conn, (after_bind or contextlib.nullcontext()):
         heartbeat = await conn.wait_heartbeat(link.connect_timeout_s)
         say(f"connected: {conn.flavor} autopilot, system {conn.target_system}, "

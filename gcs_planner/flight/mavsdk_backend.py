@@ -68,7 +68,7 @@ from ..core.controller import VelocityCommand
 from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..geo import Home, global_to_map
-from ..link.clock import VehicleClock
+from ..link.clock import VehicleClock, VehicleSeconds
 from ..link.connection import ARDUPILOT, LOOP_STALL_S, PX4
 from ..link.mission import MissionItem, mission_differences
 from ..mission import Mission
@@ -337,7 +337,8 @@ class MavsdkBackend(VehicleBackend):
     async def _watch_heartbeats(self) -> None:
         """The link is lost after link.heartbeat_timeout_s of vehicle time without the
         autopilot's HEARTBEAT (MAVSDK's own connection state counts 3 s of wall time)."""
-        timeout = self.clock.loop_s(self.link_settings.heartbeat_timeout_s, LINK_LOSS_FLOOR_S)
+        timeout = self.clock.loop_s(VehicleSeconds(self.link_settings.heartbeat_timeout_s),
+                                    LINK_LOSS_FLOOR_S)
         loop = asyncio.get_running_loop()
         while True:
             asleep_at = loop.time()
@@ -357,7 +358,7 @@ class MavsdkBackend(VehicleBackend):
         while True:
             with contextlib.suppress(MavsdkError):
                 await self.direct.send_message(message)
-            await self.clock.sleep(1.0)
+            await self.clock.sleep(VehicleSeconds(1.0))
 
     # --- retries ------------------------------------------------------------------------------
 
@@ -370,7 +371,7 @@ class MavsdkBackend(VehicleBackend):
     async def retry(self, what: str, call: Callable[[], Awaitable[Any]], timeout_s: float, *,
                     done: Callable[[], bool] = lambda: False) -> None:
         """Call until it is accepted or `done()` shows it worked anyway (a refused resend)."""
-        deadline = self.clock.deadline(timeout_s)
+        deadline = self.clock.deadline(VehicleSeconds(timeout_s))
         while True:
             try:
                 await call()
@@ -511,7 +512,7 @@ class MavsdkBackend(VehicleBackend):
         state = self.state
         arm_s = max(timeout_s, self.link_settings.arm_timeout_s)
         await self.leave_landing_mode(timeout_s)
-        deadline = self.clock.deadline(arm_s)
+        deadline = self.clock.deadline(VehicleSeconds(arm_s))
         while True:
             await self.retry("arming", self.action.arm, arm_s, done=lambda: state.armed is True)
             await self.wait_until(lambda: state.armed is True, "the armed state", timeout_s)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import FlightError
+from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.mission_items import plan_mission_items
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext
@@ -35,7 +36,8 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
             outage = await ride_out_outage(
                 ctx, backend, "during the mission",
                 "the vehicle flies its mission on by itself; waiting for the link")
-            deadline += ctx.clock.loop_s(outage.duration_s or 0.0)
+            deadline = LoopSeconds(
+                deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
             if not (backend.is_mode("mission") or ctx.paused or state.mission_seq >= land_seq):
                 await not_continued(ctx, backend, outage)
             outage.action = f"kept monitoring the mission (now at item {state.mission_seq})"
@@ -48,7 +50,8 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
         left = ctx.clock.left(deadline)
         if left <= 0:
             raise FlightError("the mission was not finished within four times its plan")
-        await state.changed(min(left, ctx.clock.loop_s(0.25, 0.05)))
+        await state.changed(
+            min(left, ctx.clock.loop_s(VehicleSeconds(0.25), LoopSeconds(0.05))))
     ctx.status("land")
     ctx.say("last waypoint reached: landing")
     await landed(ctx, backend, "landing", PHASE_S)

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..core.controller import PathFollower
 from ..errors import FlightError, LinkError, MissionError
+from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.pipeline import PlanResult
 from ..plan.world import follower_settings
 from ..report.metrics import PlanSegment
@@ -21,10 +22,10 @@ from .landing import abort, landed, not_continued
 from .outage import ride_out_outage
 from .tuning import offboard_velocity_gain
 
-STALE_POSITION_S = 0.5
+STALE_POSITION_S = VehicleSeconds(0.5)
 """Vehicle time without a new position after which offboard streams a hold instead of the
 controller's last command (nothing is computed from a stale position)."""
-STALE_FLOOR_S = 0.05
+STALE_FLOOR_S = LoopSeconds(0.05)
 """Loop seconds: the shortest such wait however fast the vehicle's clock runs."""
 START_SETTLE_M = 0.3
 """How near the path's first point the vehicle is brought, holding there, before it follows
@@ -62,7 +63,8 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
         while not ctx.aborted:
             outage = await next_offboard_position(ctx, backend)
             if outage is not None:
-                deadline += ctx.clock.loop_s(outage.duration_s or 0.0)
+                deadline = LoopSeconds(
+                    deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
                 follower.hold(state.time_s, state.position)
             backend.check_alive("in flight")
             if ctx.aborted:
@@ -143,7 +145,7 @@ async def next_offboard_position(ctx: FlightContext,
     state, clock = backend.state, ctx.clock
     seen = state.positions
     stale_at = clock.deadline(STALE_POSITION_S, STALE_FLOOR_S)
-    give_up = clock.deadline(PHASE_S, 60.0)
+    give_up = clock.deadline(PHASE_S, LoopSeconds(60.0))
     held = False
     while state.positions == seen or state.link_lost:  # a position, then the loss timer
         if state.link_lost:
@@ -164,7 +166,8 @@ async def next_offboard_position(ctx: FlightContext,
         if left <= 0:
             raise FlightError(f"timed out after {PHASE_S:g} s waiting for a position "
                               "in offboard")
-        await state.changed(min(left, clock.loop_s(STALE_POSITION_S / 2, 0.01)))
+        await state.changed(
+            min(left, clock.loop_s(VehicleSeconds(STALE_POSITION_S / 2), LoopSeconds(0.01))))
     return None
 
 

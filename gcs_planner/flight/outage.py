@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import LinkError
+from ..link.clock import LoopSeconds, VehicleSeconds
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext, LinkOutage
 
-LINK_RETURN_S = 120.0
+LINK_RETURN_S = VehicleSeconds(120.0)
 """Vehicle time a lost link may take to come back before the flight is given up."""
 RESYNC_S = 1.0
 """Vehicle time of telemetry read after the link returns before deciding anything: mode and
@@ -24,14 +25,14 @@ async def ride_out_outage(ctx: FlightContext, backend: VehicleBackend, where: st
     state, clock = backend.state, ctx.clock
     now = clock.now()
     received = state.received_at if state.received_at is not None else now
-    outage = LinkOutage(state.time_s, (now - received) * clock.speedup)
+    outage = LinkOutage(state.time_s, clock.vehicle_s(LoopSeconds(now - received)))
     ctx.outages.append(outage)
     positions_at_loss = state.positions
     lost = (f"link lost {where} at t={outage.start_s:.1f} s (no heartbeat from the vehicle; "
             f"detected {outage.detected_after_s:.1f} s after its last position)")
     ctx.say(f"{lost}: {doing}")
     ctx.status("link_lost", 0.0, lost)
-    deadline = clock.deadline(LINK_RETURN_S, 10.0)
+    deadline = clock.deadline(LINK_RETURN_S, LoopSeconds(10.0))
     while True:
         while state.link_lost:
             left = clock.left(deadline)
@@ -39,7 +40,7 @@ async def ride_out_outage(ctx: FlightContext, backend: VehicleBackend, where: st
                 outage.action = f"waited {LINK_RETURN_S:g} s; the link did not come back"
                 raise LinkError(f"link to the vehicle lost {where} and not back within "
                                 f"{LINK_RETURN_S:g} s")
-            await state.changed(min(left, clock.loop_s(0.5, 0.01)))
+            await state.changed(min(left, clock.loop_s(VehicleSeconds(0.5), LoopSeconds(0.01))))
         try:
             if state.positions == positions_at_loss:
                 await backend.next_position("a position after the link came back", PHASE_S)

@@ -7,6 +7,9 @@ station must scale its waits by 1/S. `VehicleClock` is the one place that does t
 everything reads time from the running event loop (never `time.monotonic`), so the same code
 runs on a real vehicle (S = 1), a sped-up SITL (S > 1) and the virtual loop of the tests.
 
+The rule, type-checked: durations the vehicle counts are `VehicleSeconds`, the loop's times,
+deadlines and waits are `LoopSeconds`, and only `VehicleClock` turns one into the other.
+
 `VirtualTimeLoop` is an asyncio loop whose clock only moves when every task is waiting: then
 it jumps to the next timer instead of sleeping. A ground station and the stub's autopilot in
 one process, joined by in-memory transports, fly a whole mission in a few seconds of CPU,
@@ -18,14 +21,19 @@ from __future__ import annotations
 import asyncio
 import selectors
 from collections.abc import Awaitable, Callable
-from typing import Any, TypeVar
+from typing import Any, NewType, TypeVar
 
 T = TypeVar("T")
 
-REPLY_FLOOR_S = 0.2
+LoopSeconds = NewType("LoopSeconds", float)
+"""A time or a duration on the running event loop's clock (what asyncio waits in)."""
+VehicleSeconds = NewType("VehicleSeconds", float)
+"""A duration on the vehicle's clock (what MAVLink timeouts, periods and budgets are)."""
+
+REPLY_FLOOR_S = LoopSeconds(0.2)
 """Loop seconds: the shortest wait for a reply (an ack, a mission request), however fast the
 vehicle's clock runs; a busy loop or machine must not look like loss."""
-PERIOD_FLOOR_S = 0.002
+PERIOD_FLOOR_S = LoopSeconds(0.002)
 """Loop seconds: the shortest period of anything we send periodically (heartbeats, setpoints,
 retries), so a very high speedup does not turn a stream into a busy loop."""
 
@@ -38,10 +46,15 @@ class VehicleClock:
             raise ValueError(f"speedup must be a positive number, got {speedup}")
         self.speedup = float(speedup)
 
-    def loop_s(self, vehicle_s: float, floor_s: float = 0.0) -> float:
+    def loop_s(self, vehicle_s: VehicleSeconds,
+               floor_s: LoopSeconds = LoopSeconds(0.0)) -> LoopSeconds:
         """Loop seconds for a duration in vehicle seconds, not below floor_s (loop seconds: a
         reply timeout must not shrink below what a busy machine needs to answer)."""
-        return max(vehicle_s / self.speedup, floor_s)
+        return LoopSeconds(max(vehicle_s / self.speedup, floor_s))
+
+    def vehicle_s(self, loop_s: LoopSeconds) -> VehicleSeconds:
+        """Vehicle seconds for a duration in loop seconds (an age of something received)."""
+        return VehicleSeconds(loop_s * self.speedup)
 
     @staticmethod
     def is_virtual() -> bool:
@@ -50,20 +63,22 @@ class VehicleClock:
         return isinstance(asyncio.get_running_loop(), VirtualTimeLoop)
 
     @staticmethod
-    def now() -> float:
+    def now() -> LoopSeconds:
         """The running loop's time (loop seconds): the base of every deadline."""
-        return asyncio.get_running_loop().time()
+        return LoopSeconds(asyncio.get_running_loop().time())
 
-    def deadline(self, vehicle_s: float, floor_s: float = 0.0) -> float:
+    def deadline(self, vehicle_s: VehicleSeconds,
+                 floor_s: LoopSeconds = LoopSeconds(0.0)) -> LoopSeconds:
         """Loop time at which `vehicle_s` vehicle seconds from now will have passed."""
-        return self.now() + self.loop_s(vehicle_s, floor_s)
+        return LoopSeconds(self.now() + self.loop_s(vehicle_s, floor_s))
 
     @staticmethod
-    def left(deadline: float) -> float:
+    def left(deadline: LoopSeconds) -> LoopSeconds:
         """Loop seconds until a deadline (negative once it passed)."""
-        return deadline - asyncio.get_running_loop().time()
+        return LoopSeconds(deadline - asyncio.get_running_loop().time())
 
-    async def sleep(self, vehicle_s: float, floor_s: float = 0.0) -> None:
+    async def sleep(self, vehicle_s: VehicleSeconds,
+                    floor_s: LoopSeconds = LoopSeconds(0.0)) -> None:
         await asyncio.sleep(self.loop_s(vehicle_s, floor_s))
 
 
@@ -107,4 +122,5 @@ def run_virtual(main: Awaitable[T] | Callable[[], Awaitable[T]]) -> T:
         return runner.run(main() if callable(main) else main)  # type: ignore[arg-type]
 
 
-__all__ = ["PERIOD_FLOOR_S", "REPLY_FLOOR_S", "VehicleClock", "VirtualTimeLoop", "run_virtual"]
+__all__ = ["PERIOD_FLOOR_S", "REPLY_FLOOR_S", "LoopSeconds", "VehicleClock", "VehicleSeconds",
+           "VirtualTimeLoop", "run_virtual"]

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
-from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S
+from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S, VehicleSeconds
 from .connection import ARDUPILOT, PX4, MavlinkConnection, Message
 
 _FORCE_MAGIC = 21196  # param2 of ARM_DISARM that skips the autopilot's checks
@@ -50,9 +50,9 @@ async def _exchange(
     conn: MavlinkConnection,
     command: int,
     make: Callable[[int], Message],
-    timeout_s: float,
+    timeout_s: VehicleSeconds,
     retries: int,
-    in_progress_timeout_s: float,
+    in_progress_timeout_s: VehicleSeconds,
 ) -> Message:
     started = conn.clock.now()
     reply_s = conn.clock.loop_s(timeout_s, REPLY_FLOOR_S)
@@ -115,9 +115,9 @@ async def command_long(
         lambda attempt: mavlink.MAVLink_command_long_message(
             system, component, command, min(attempt, 255), *full
         ),
-        timeout_s,
+        VehicleSeconds(timeout_s),
         retries,
-        in_progress_timeout_s,
+        VehicleSeconds(in_progress_timeout_s),
     )
 
 
@@ -145,9 +145,9 @@ async def command_int(
         lambda _attempt: mavlink.MAVLink_command_int_message(
             system, component, frame, command, 0, 0, param1, param2, param3, param4, x, y, z
         ),
-        timeout_s,
+        VehicleSeconds(timeout_s),
         retries,
-        in_progress_timeout_s,
+        VehicleSeconds(in_progress_timeout_s),
     )
 
 
@@ -162,14 +162,14 @@ async def wait_armed(conn: MavlinkConnection, armed: bool = True, timeout_s: flo
     await conn.recv(
         "HEARTBEAT",
         lambda m: is_armed(m) == armed,
-        timeout=conn.clock.loop_s(timeout_s, REPLY_FLOOR_S),
+        timeout=conn.clock.loop_s(VehicleSeconds(timeout_s), REPLY_FLOOR_S),
     )
 
 
 async def _retry_not_ready(
     conn: MavlinkConnection,
-    timeout_s: float,
-    retry_interval_s: float,
+    timeout_s: VehicleSeconds,
+    retry_interval_s: VehicleSeconds,
     refusals: tuple[int, ...],
     command: int,
     *params: float,
@@ -198,8 +198,8 @@ async def arm(
     try:
         await _retry_not_ready(
             conn,
-            timeout_s,
-            retry_interval_s,
+            VehicleSeconds(timeout_s),
+            VehicleSeconds(retry_interval_s),
             _NOT_READY,
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
             1,
@@ -276,7 +276,7 @@ async def _climbing(conn: MavlinkConnection, within_s: float = 3.0) -> bool:
         await conn.recv(
             ("EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT"),
             airborne,
-            timeout=conn.clock.loop_s(within_s, REPLY_FLOOR_S),
+            timeout=conn.clock.loop_s(VehicleSeconds(within_s), REPLY_FLOOR_S),
         )
     except LinkError:
         return False
@@ -306,8 +306,8 @@ async def start_mission(
     refusals = _NOT_READY + (mavlink.MAV_RESULT_DENIED,)
     await _retry_not_ready(
         conn,
-        ready_timeout_s,
-        retry_interval_s,
+        VehicleSeconds(ready_timeout_s),
+        VehicleSeconds(retry_interval_s),
         refusals,
         mavlink.MAV_CMD_MISSION_START,
         first_item,
@@ -372,7 +372,8 @@ def decode_param(flavor: str | None, value: float, param_type: int) -> float:
 
 
 async def _param_exchange(
-    conn: MavlinkConnection, name: str, make: Callable[[], Message], timeout_s: float, retries: int
+    conn: MavlinkConnection, name: str, make: Callable[[], Message], timeout_s: VehicleSeconds,
+    retries: int,
 ) -> Message:
     reply_s = conn.clock.loop_s(timeout_s, REPLY_FLOOR_S)
     with conn.subscribe("PARAM_VALUE") as values:
@@ -395,7 +396,7 @@ async def get_param(
         conn,
         name,
         lambda: mavlink.MAVLink_param_request_read_message(system, component, name.encode(), -1),
-        timeout_s,
+        VehicleSeconds(timeout_s),
         retries,
     )
     return decode_param(conn.flavor, reply.param_value, reply.param_type), reply.param_type
@@ -415,7 +416,7 @@ async def set_param(
         lambda: mavlink.MAVLink_param_set_message(
             system, component, name.encode(), wire, param_type
         ),
-        timeout_s,
+        VehicleSeconds(timeout_s),
         retries,
     )
     echoed = decode_param(conn.flavor, reply.param_value, reply.param_type)

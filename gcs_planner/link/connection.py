@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError, MissionError
-from .clock import PERIOD_FLOOR_S, VehicleClock
+from .clock import PERIOD_FLOOR_S, LoopSeconds, VehicleClock, VehicleSeconds
 from .framing import FrameParser, SigningCodec
 from .transport import Transport, make_transport
 from .urls import parse_url
@@ -152,7 +152,7 @@ class Subscription:
         seconds) or close."""
         loop = asyncio.get_running_loop()
         clock = self._conn.clock
-        deadline = None if timeout is None else clock.now() + timeout
+        deadline = None if timeout is None else LoopSeconds(clock.now() + timeout)
         while True:
             while self._queue:
                 msg = self._queue.popleft()
@@ -253,7 +253,7 @@ class MavlinkConnection:
         self.last_heartbeat: Message | None = None
         self.received_types: set[str] = set()
         """Every message type received so far (from anyone)."""
-        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=_STATUSTEXT_KEPT)
+        self.statustexts: deque[tuple[LoopSeconds, int, str]] = deque(maxlen=_STATUSTEXT_KEPT)
         """(loop time, severity, text) of the target's STATUSTEXT messages, newest last."""
         self.link_alive = asyncio.Event()
         """Set while the target's heartbeats arrive within heartbeat_timeout_s."""
@@ -269,7 +269,7 @@ class MavlinkConnection:
             signing.secret_key = bytes(signing_key)
             signing.sign_outgoing = True
             signing.link_id = signing_link_id
-        self.last_command_t = -math.inf
+        self.last_command_t = LoopSeconds(-math.inf)
         """Loop time of the last command (COMMAND_LONG/INT, SET_MODE) we sent."""
         self.requested_mode: int | None = None
         """custom_mode we last asked for, until a command lets the autopilot choose its modes
@@ -280,7 +280,7 @@ class MavlinkConnection:
         self._target_found = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self._loss_timer: asyncio.TimerHandle | None = None
-        self._opened_at = 0.0
+        self._opened_at = LoopSeconds(0.0)
         self._heartbeat = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
@@ -523,7 +523,7 @@ class MavlinkConnection:
     async def _heartbeat_loop(self) -> None:
         while True:
             self.send(self._heartbeat)
-            await self.clock.sleep(self.heartbeat_interval_s, PERIOD_FLOOR_S)
+            await self.clock.sleep(VehicleSeconds(self.heartbeat_interval_s), PERIOD_FLOOR_S)
 
     def _dispatch(self, msg: Message) -> None:
         kind = msg.get_type()

@@ -24,7 +24,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
-from .clock import REPLY_FLOOR_S
+from .clock import REPLY_FLOOR_S, LoopSeconds, VehicleSeconds
 from .connection import ARDUPILOT, MavlinkConnection, Message
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
@@ -387,7 +387,7 @@ async def _drive(
         clock.now,
         target_system=system,
         target_component=component,
-        timeout_s=clock.loop_s(timeout_s, REPLY_FLOOR_S),
+        timeout_s=clock.loop_s(VehicleSeconds(timeout_s), REPLY_FLOOR_S),
         retries=retries,
     )
 
@@ -397,7 +397,8 @@ async def _drive(
     with conn.subscribe(*PROTOCOL_MESSAGES, maxsize=1024) as messages:
         start(transfer)
         while not transfer.done:
-            msg = await messages.get(max(0.0, clock.left(transfer.deadline)), ours)
+            # The transfer runs on clock.now: its deadline is loop time.
+            msg = await messages.get(max(0.0, clock.left(LoopSeconds(transfer.deadline))), ours)
             if msg is not None:
                 transfer.handle(msg)
             transfer.poll()

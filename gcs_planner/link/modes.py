@@ -11,7 +11,7 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
-from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S
+from .clock import PERIOD_FLOOR_S, REPLY_FLOOR_S, VehicleSeconds
 from .commands import CommandError, command_long
 from .connection import ARDUPILOT, PX4, MavlinkConnection
 
@@ -74,7 +74,7 @@ MODE_ALIASES: dict[str, dict[str, str]] = {
     "position": {PX4: "POSCTL", ARDUPILOT: "LOITER"},
     "manual": {PX4: "MANUAL", ARDUPILOT: "STABILIZE"},
 }
-_SET_MODE_RESEND_S = 0.5
+_SET_MODE_RESEND_S = VehicleSeconds(0.5)
 """Vehicle seconds between SET_MODE messages when falling back to them."""
 _PX4_BY_CODE = {main_sub: name for name, main_sub in PX4_MODES.items()}
 _ARDUPILOT_BY_CODE = {code: name for name, code in ARDUPILOT_COPTER_MODES.items()}
@@ -147,7 +147,7 @@ async def set_mode(conn: MavlinkConnection, name: str, *, timeout_s: float = 3.0
                 raise
             fallback = True
         clock = conn.clock
-        deadline = clock.deadline(timeout_s, REPLY_FLOOR_S)
+        deadline = clock.deadline(VehicleSeconds(timeout_s), REPLY_FLOOR_S)
         resend_s = clock.loop_s(_SET_MODE_RESEND_S, PERIOD_FLOOR_S)
         while True:
             if fallback:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .clock import PERIOD_FLOOR_S
+from .clock import PERIOD_FLOOR_S, LoopSeconds, VehicleSeconds
 from .connection import MavlinkConnection, Message, cancel_tasks
 
 IGNORE_POSITION = 0b000000000111
@@ -119,7 +119,7 @@ class OffboardStreamer:
         self.rate_hz = rate_hz
         self.latest: Setpoint | None = initial
         self.sent = 0
-        self._last_sent = -math.inf
+        self._last_sent = LoopSeconds(-math.inf)
         self._task: asyncio.Task[None] | None = None
 
     def update(self, setpoint: Setpoint) -> None:
@@ -137,9 +137,9 @@ class OffboardStreamer:
 
     async def _run(self) -> None:
         clock = self.conn.clock
-        period = clock.loop_s(1.0 / self.rate_hz, PERIOD_FLOOR_S)
+        period = clock.loop_s(VehicleSeconds(1.0 / self.rate_hz), PERIOD_FLOOR_S)
         while True:
-            wait = clock.left(self._last_sent + period)
+            wait = clock.left(LoopSeconds(self._last_sent + period))
             if wait <= 0:
                 self._send()
                 wait = period

@@ -15,15 +15,15 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .clock import REPLY_FLOOR_S
+from .clock import REPLY_FLOOR_S, LoopSeconds, VehicleSeconds
 from .connection import MavlinkConnection, Message
 from .modes import mode_name
 
 Warn = Callable[[str], None]
 
-COMMAND_GRACE_S = 3.0
+COMMAND_GRACE_S = VehicleSeconds(3.0)
 """Vehicle seconds after a command of ours during which mode and arming changes are ours."""
-REPEAT_S = 5.0
+REPEAT_S = VehicleSeconds(5.0)
 """Vehicle seconds before the same sign is reported again."""
 
 
@@ -42,7 +42,7 @@ class ForeignCommandWatch:
         """Signs seen (each reported at most every REPEAT_S)."""
         self._armed: bool | None = None
         self._mode: int | None = None
-        self._told: dict[str, float] = {}
+        self._told: dict[str, LoopSeconds] = {}
         self._removers = [conn.add_listener(self._on_ack, "COMMAND_ACK"),
                           conn.add_listener(self._on_heartbeat, "HEARTBEAT")]
 
