@@ -35,6 +35,7 @@ from gcs_planner.link.clock import VehicleClock, run_virtual  # noqa: E402
 from gcs_planner.link.mission import MissionItem, mission_differences  # noqa: E402
 from gcs_planner.link.transport import MemoryTransport  # noqa: E402
 from gcs_planner.mission import Mission, load_mission  # noqa: E402
+from sitl_stub import SitlSettings  # noqa: E402
 from sitl_stub.server import Sitl, SitlConfig  # noqa: E402
 from sitl_stub.transport import FaultSettings  # noqa: E402
 
@@ -118,7 +119,7 @@ def offboard_flight(env: str, loss: float, seed: int) -> tuple[str, dict]:
 
     try:
         outcome, _, _ = fly_virtual(*world_and_plan(env, "offboard"), seed=seed,
-                                    sitl_args=("--loss", f"{loss:g}", "--seed", str(seed)))
+                                    sitl=SitlSettings(loss=loss))
     except (LinkError, FlightError) as exc:
         return outcome_flavor(env), {"error": str(exc)}
     r = outcome.report

@@ -3,7 +3,9 @@
 Prints one line when listening, e.g.
 `sitl_stub ready: udpin://127.0.0.1:14540 flavor=px4 sysid=1 speedup=20`, and exits 0 on
 SIGTERM / SIGINT. Bad input: one line on stderr, exit 2; a port that cannot be bound: exit 4.
-Heavy imports wait until `run`, so building the parser stays cheap.
+Heavy imports wait until `run`, so building the parser stays cheap. Parsed arguments become a
+`SitlSettings` (`settings_from_args`), which builds the server's config; `argv_of` turns
+settings back into a command line (for a stub process), next to the parser it must match.
 """
 
 from __future__ import annotations
@@ -12,18 +14,20 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-GCS_LOSS_PARAMS = {
-    "px4": ("NAV_DLL_ACT", {"none": 0, "hold": 1, "rtl": 2, "land": 3}),
-    "ardupilot": ("FS_GCS_ENABLE", {"none": 0, "rtl": 1, "land": 5}),
-}
-OFFBOARD_LOSS = {"hold": 5, "rtl": 3, "land": 4, "disarm": 7}  # PX4 COM_OBL_RC_ACT
-MAX_SPEEDUP = 50.0
-"""Fastest simulated time that stub and agent keep up with on 2 cores under load (measured:
-docs/sitl-stub.md#speedup)."""
+from .settings import DEFAULT_URL, MAX_SPEEDUP, OFFBOARD_LOSS, SitlSettings
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from .server import Sitl, SitlConfig
+
+__all__ = ["MAX_SPEEDUP", "OFFBOARD_LOSS", "add_arguments", "argv_of", "config_from_args",
+           "main", "run", "settings_from_args"]
 
 
-def _floats(count: tuple[int, ...], what: str):
+def _floats(count: tuple[int, ...], what: str) -> Callable[[str], tuple[float, ...]]:
     def parse(text: str) -> tuple[float, ...]:
         try:
             values = tuple(float(v) for v in text.split(","))
@@ -35,7 +39,8 @@ def _floats(count: tuple[int, ...], what: str):
     return parse
 
 
-def _number(low: float, high: float, what: str, low_open: bool = False):
+def _number(low: float, high: float, what: str,
+            low_open: bool = False) -> Callable[[str], float]:
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -148,55 +153,95 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(repeatable): a ground station losing its link")
 
 
-def config_from_args(args: argparse.Namespace):
-    """The SitlConfig of parsed arguments."""
-    from .server import SitlConfig
-    from .transport import FaultSettings, read_key_file
-    from .world import SitlError, load_mission_world
-
-    flavor = args.flavor
-    world = load_mission_world(args.mission) if args.mission is not None else None
-    if flavor is None and world is not None:
-        flavor = world.flavor
-    if args.spawn is not None and world is not None:
-        rows, cols = world.grid.heights.shape
-        x_max, y_max = (cols - 1) * world.grid.resolution_m, (rows - 1) * world.grid.resolution_m
-        x, y = args.spawn[:2]
-        if not (0.0 <= x <= x_max and 0.0 <= y <= y_max):
-            raise SitlError(f"--spawn {x:g},{y:g}: outside the map (x 0..{x_max:g} m, "
-                            f"y 0..{y_max:g} m)")
-    flavor = flavor or "px4"
-    params = dict(args.param)
-    if args.gcs_loss is not None:
-        name, values = GCS_LOSS_PARAMS[flavor]
-        if args.gcs_loss not in values:
-            raise SitlError(f"--gcs-loss {args.gcs_loss}: not available on {flavor}")
-        params[name] = values[args.gcs_loss]
-    if args.offboard_loss is not None:
-        if flavor != "px4":
-            raise SitlError("--offboard-loss applies to the px4 flavor only")
-        params["COM_OBL_RC_ACT"] = OFFBOARD_LOSS[args.offboard_loss]
-    wind = args.wind or (0.0, 0.0, 0.0)
-    signing_key = None if args.signing_key_file is None else read_key_file(args.signing_key_file)
-    return SitlConfig(
-        urls=tuple(args.mavlink or ("udpin://127.0.0.1:14540",)), flavor=flavor,
-        home=args.home, mission=args.mission, spawn=args.spawn, speedup=args.speedup,
-        seed=args.seed, faults=FaultSettings(args.loss, args.duplicate, args.reorder,
-                                             args.latency_ms),
-        wind_ned=tuple(wind[:3]), gust_m_s=wind[3] if len(wind) > 3 else 0.0,
-        log=args.log, log_hz=args.log_hz, physics_hz=args.physics_hz, system_id=args.sysid,
-        estimator_delay_s=args.estimator_delay, params=params, signing_key=signing_key,
-        battery_wh=args.battery_wh, link_outages=tuple(args.link_outage))
+def settings_from_args(args: argparse.Namespace) -> SitlSettings:
+    """The SitlSettings of parsed arguments (`argv_of` is the way back)."""
+    wind: tuple[float, ...] = args.wind or (0.0, 0.0, 0.0)
+    return SitlSettings(
+        urls=tuple(args.mavlink or (DEFAULT_URL,)), flavor=args.flavor, home=args.home,
+        mission=args.mission, spawn=args.spawn, speedup=args.speedup, seed=args.seed,
+        loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
+        latency_ms=args.latency_ms, wind_ned=(wind[0], wind[1], wind[2]),
+        gust_m_s=wind[3] if len(wind) > 3 else 0.0, log=args.log, log_hz=args.log_hz,
+        physics_hz=args.physics_hz, system_id=args.sysid,
+        estimator_delay_s=args.estimator_delay, gcs_loss=args.gcs_loss,
+        offboard_loss=args.offboard_loss, params=dict(args.param),
+        signing_key_file=args.signing_key_file, battery_wh=args.battery_wh,
+        link_outages=tuple(args.link_outage))
 
 
-def ready_line(sitl) -> str:
+def argv_of(settings: SitlSettings) -> list[str]:
+    """The command line that `add_arguments` parses back into `settings` (options left at their
+    defaults are left out; `--flag=VALUE` so a negative number is not taken for a flag).
+    Numbers as repr, so they come back exactly. A stub process needs a URL: settings without
+    one raise SitlError."""
+    s, default = settings, SitlSettings()
+    if not s.urls:
+        from .world import SitlError
+
+        raise SitlError("a stub process needs at least one --mavlink URL")
+
+    def number(value: float) -> str:
+        return repr(float(value))  # exact, and plain for numpy floats too
+
+    def numbers(values: tuple[float, ...]) -> str:
+        return ",".join(number(v) for v in values)
+
+    argv = [] if s.urls == default.urls else [f"--mavlink={url}" for url in s.urls]
+    for flag, text in (
+            ("flavor", s.flavor), ("home", None if s.home is None else numbers(s.home)),
+            ("mission", None if s.mission is None else str(s.mission)),
+            ("spawn", None if s.spawn is None else numbers(s.spawn))):
+        if text is not None:
+            argv.append(f"--{flag}={text}")
+    if s.speedup != default.speedup:
+        argv.append(f"--speedup={number(s.speedup)}")
+    if s.seed != default.seed:
+        argv.append(f"--seed={int(s.seed)}")
+    for flag, value, at_default in (
+            ("loss", s.loss, default.loss), ("duplicate", s.duplicate, default.duplicate),
+            ("reorder", s.reorder, default.reorder),
+            ("latency-ms", s.latency_ms, default.latency_ms)):
+        if value != at_default:
+            argv.append(f"--{flag}={number(value)}")
+    if s.wind_ned != default.wind_ned or s.gust_m_s != default.gust_m_s:
+        argv.append(f"--wind={numbers((*s.wind_ned, s.gust_m_s))}")
+    if s.log is not None:
+        argv.append(f"--log={s.log}")
+    if s.log_hz != default.log_hz:
+        argv.append(f"--log-hz={number(s.log_hz)}")
+    if s.physics_hz != default.physics_hz:
+        argv.append(f"--physics-hz={number(s.physics_hz)}")
+    if s.system_id != default.system_id:
+        argv.append(f"--sysid={int(s.system_id)}")
+    for flag, text in (
+            ("estimator-delay",
+             None if s.estimator_delay_s is None else number(s.estimator_delay_s)),
+            ("gcs-loss", s.gcs_loss), ("offboard-loss", s.offboard_loss)):
+        if text is not None:
+            argv.append(f"--{flag}={text}")
+    argv += [f"--param={name}={number(value)}" for name, value in s.params.items()]
+    if s.signing_key_file is not None:
+        argv.append(f"--signing-key-file={s.signing_key_file}")
+    if s.battery_wh is not None:
+        argv.append(f"--battery-wh={number(s.battery_wh)}")
+    argv += [f"--link-outage={number(start)}:{number(length)}" + (":down" if down else "")
+             for start, length, down in s.link_outages]
+    return argv
+
+
+def config_from_args(args: argparse.Namespace) -> SitlConfig:
+    """The SitlConfig of parsed arguments (through SitlSettings, as a stub in process)."""
+    return settings_from_args(args).to_config()
+
+
+def ready_line(sitl: Sitl) -> str:
     c = sitl.config
     return (f"sitl_stub ready: {' '.join(sitl.bound_urls)} flavor={sitl.settings.flavor} "
             f"sysid={c.system_id} speedup={c.speedup:g}"
             + (" signing=on" if c.signing_key is not None else ""))
 
 
-async def _serve(config) -> None:
+async def _serve(config: SitlConfig) -> None:
     import asyncio
     import signal
 

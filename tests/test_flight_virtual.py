@@ -30,6 +30,7 @@ from gcs_planner.link.clock import run_virtual
 from gcs_planner.mission import load_mission
 from gcs_planner.mqtt import Abort, Goto, Pause, Resume
 from gcs_planner.plan.world import load_world
+from sitl_stub import SitlSettings
 
 FLAVOR = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"}
 
@@ -78,7 +79,7 @@ def test_offboard_brings_a_vehicle_off_the_start_to_it_before_following() -> Non
     world, plan = world_and_plan("env3", "offboard")
     start = np.asarray(world.mission.start, dtype=float)
     outcome, _, _ = fly_virtual(world, plan,
-                                sitl_args=("--spawn", f"{start[0] + 1.5:g},{start[1]:g}"))
+                                sitl=SitlSettings(spawn=(float(start[0]) + 1.5, float(start[1]))))
     report = outcome.report
     assert report.reached_goal and report.collisions == 0
     assert np.linalg.norm(outcome.samples.position[0] - start) <= START_SETTLE_M + 0.05
@@ -100,7 +101,7 @@ def test_a_take_off_from_a_roof_flies_at_the_plans_heights(env: str, tmp_path: P
     assert roof > 10.0
     world = load_world(mission.with_overrides(start=[x, y, roof + 4.0], link={"mode": "mission"}))
     log = tmp_path / "truth.csv"
-    outcome, lines, _ = fly_virtual(world, sitl_args=("--log", str(log), "--spawn", f"{x:g},{y:g}"))
+    outcome, lines, _ = fly_virtual(world, sitl=SitlSettings(log=log, spawn=(x, y)))
     assert outcome.report.reached_goal and outcome.report.collisions == 0
     assert any(f"stands on matter {roof:.1f} m high" in line for line in lines), lines
     truth = np.loadtxt(log, delimiter=",", skiprows=1, usecols=(1, 2, 3))
@@ -220,7 +221,7 @@ def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on(
 def test_vehicle_far_from_the_start_is_not_flown() -> None:
     world, plan = world_and_plan("env3", "offboard")
     with pytest.raises(FlightError, match="100.0 m from the mission's start"):
-        fly_virtual(world, plan, sitl_args=("--spawn", "450,10"))
+        fly_virtual(world, plan, sitl=SitlSettings(spawn=(450, 10)))
 
 
 def test_start_vehicle_plans_from_where_the_vehicle_boots(tmp_path: Path) -> None:
@@ -229,7 +230,7 @@ def test_start_vehicle_plans_from_where_the_vehicle_boots(tmp_path: Path) -> Non
     path.write_text(text.replace("image: env3.png", f"image: {MISSIONS / 'env3.png'}")
                     .replace("start: [550, 10, 5]", "start: vehicle"))
     world = load_world(load_mission(path))
-    outcome, lines, _ = fly_virtual(world, None, sitl_args=("--spawn", "540,12"))
+    outcome, lines, _ = fly_virtual(world, None, sitl=SitlSettings(spawn=(540, 12)))
     assert outcome.report.reached_goal, lines[-3:]
     first = outcome.samples.position[0]
     assert np.linalg.norm(first[:2] - [540.0, 12.0]) < 2.0

@@ -23,9 +23,11 @@ from helpers.virtual_flight import fly_virtual, world_and_plan
 
 from gcs_planner.errors import LinkError
 from gcs_planner.flight.vehicles import free_udp_port
+from sitl_stub import SitlSettings
 
 OUTAGE_AT_S, OUTAGE_S = 40.0, 10.0
 OUTAGE = ("--link-outage", f"{OUTAGE_AT_S:g}:{OUTAGE_S:g}")
+OUTAGE_SITL = SitlSettings(link_outages=((OUTAGE_AT_S, OUTAGE_S, False),))
 
 
 def check_outage(outage: dict, mode_after: str, action: str,
@@ -48,7 +50,7 @@ def test_offboard_holds_through_an_outage_then_reenters_offboard_and_reaches_the
     """PX4 fails safe into a hold when the setpoints stop reaching it (COM_OF_LOSS_T 1 s,
     COM_OBL_RC_ACT hold); the agent takes it back into OFFBOARD and finishes the path."""
     outcome, lines, channel = fly_virtual(*world_and_plan("env3", "offboard"),
-                                          sitl_args=OUTAGE)
+                                          sitl=OUTAGE_SITL)
     r = outcome.report
     assert r.reached_goal and r.collisions == 0, lines[-5:]
     assert r.goal_error_m <= 1.0 and r.max_cross_track_m <= 1.0, r
@@ -65,7 +67,8 @@ def test_a_downlink_outage_sends_a_hold_not_the_last_command() -> None:
     must not fly on with the command of before the loss: a hold within STALE_POSITION_S
     (0.5 s) of the last position, well before the loss is declared (2-3 s), then braking."""
     world, plan = world_and_plan("env3", "offboard")
-    outcome, lines, _ = fly_virtual(world, plan, sitl_args=(OUTAGE[0], OUTAGE[1] + ":down"))
+    outcome, lines, _ = fly_virtual(world, plan, sitl=SitlSettings(
+        link_outages=((OUTAGE_AT_S, OUTAGE_S, True),)))
     r = outcome.report
     assert r.reached_goal and r.collisions == 0, lines[-5:]
     (outage,) = r.link_outages
@@ -78,7 +81,7 @@ def test_a_downlink_outage_sends_a_hold_not_the_last_command() -> None:
 
 
 def test_a_mission_flies_on_through_an_outage_and_is_monitored_to_its_end() -> None:
-    outcome, lines, _ = fly_virtual(*world_and_plan("env3", "mission"), sitl_args=OUTAGE)
+    outcome, lines, _ = fly_virtual(*world_and_plan("env3", "mission"), sitl=OUTAGE_SITL)
     r = outcome.report
     assert r.reached_goal and r.collisions == 0, lines[-5:]
     (outage,) = r.link_outages
@@ -94,7 +97,8 @@ def test_a_vehicle_that_failed_safe_into_a_landing_ends_the_flight_with_exit_4(
     # by a building's edge, and the stub's land detector called it landed 9 m up).
     with pytest.raises(LinkError, match="failed safe into AUTO.LAND") as caught:
         fly_virtual(*world_and_plan("env3", "offboard"),
-                    sitl_args=("--link-outage", f"50:{OUTAGE_S:g}", "--offboard-loss", "land"),
+                    sitl=SitlSettings(link_outages=((50.0, OUTAGE_S, False),),
+                                      offboard_loss="land"),
                     report_dir=tmp_path)
     assert caught.value.exit_code == 4
     report = json.loads((tmp_path / "report.json").read_text())

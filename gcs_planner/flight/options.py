@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from sitl_stub import SitlSettings
+
 from ..plan.pipeline import PlanResult
 
 
@@ -19,7 +21,9 @@ class FlyOptions:
     the built-in SITL is started so."""
     report_dir: Path | None = None
     seed: int | None = None
-    sitl_args: tuple[str, ...] = ()
+    sitl: SitlSettings | None = None
+    """Built-in SITL only: its settings (faults, wind, spawn, log, outages, ...); the flavor,
+    mission file and signing key file are the mission's, the speedup and seed these options'."""
     plan: PlanResult | None = None
     """Fly this verified plan instead of planning (e.g. one GA candidate after another)."""
     in_process: bool = False

@@ -6,8 +6,14 @@ in-memory link: on a VirtualTimeLoop the whole flight runs on virtual time)."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import socket
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+from sitl_stub import SitlSettings
+from sitl_stub.cli import argv_of
 
 from ..link.clock import VehicleClock
 from ..mission import Mission
@@ -15,6 +21,14 @@ from .backend import VehicleBackend
 from .options import FlyOptions
 
 Say = Callable[[str], None]
+
+
+class Connect(Protocol):
+    """connect_mavlink or connect_mavsdk."""
+
+    def __call__(self, url: str, mission: Mission, clock: VehicleClock, say: Say, /,
+                 after_bind: Any = None) -> contextlib.AbstractAsyncContextManager[VehicleBackend]:
+        ...
 
 
 def free_udp_port() -> int:
@@ -29,6 +43,7 @@ async def open_backend(mission: Mission, options: FlyOptions, clock: VehicleCloc
     """A connected backend for the mission's vehicle ."""
     link = mission.link
     url = options.connect or link.url
+    connect: Connect
     if link.backend == "mavsdk":
         from .mavsdk_backend import connect_mavsdk as connect
     else:
@@ -47,30 +62,28 @@ async def open_backend(mission: Mission, options: FlyOptions, clock: VehicleCloc
     say(f"starting the built-in SITL ({link.flavor}, speedup {clock.speedup:g}) on udp "
         f"127.0.0.1:{port}")
     # The client binds first (it is a listening URL); the stub starts sending after.
-    sitl = builtin_sitl(["--mavlink", f"udpout://127.0.0.1:{port}",
-                         *sitl_arguments(mission, options, clock)])
+    sitl = builtin_sitl(argv_of(dataclasses.replace(
+        sitl_settings(mission, options, clock), urls=(f"udpout://127.0.0.1:{port}",))))
     async with connect(f"udpin://127.0.0.1:{port}", mission, clock, say,
                        after_bind=sitl) as backend:
         yield backend
 
 
-def sitl_arguments(mission: Mission, options: FlyOptions, clock: VehicleClock) -> list[str]:
-    """The built-in SITL's command line (a child process's, or parsed for one in process)."""
-    args = ["--flavor", mission.link.flavor, "--speedup", f"{clock.speedup:g}",
-            "--seed", str(options.seed or 0), *options.sitl_args]
+def sitl_settings(mission: Mission, options: FlyOptions, clock: VehicleClock) -> SitlSettings:
+    """The built-in SITL's settings (a child process's or one in process): `options.sitl`, with
+    the mission's flavor, file and signing key file, the clock's speedup and `options.seed`."""
+    settings = dataclasses.replace(options.sitl or SitlSettings(), flavor=mission.link.flavor,
+                                   speedup=clock.speedup, seed=options.seed or 0,
+                                   mission=Path(mission.source))
     if mission.link.signing_key_file is not None:  # the stub reads the same key file
-        args += ["--signing-key-file", str(mission.link.signing_key_file)]
-    return args + ([] if mission.source is None else ["--mission", str(mission.source)])
+        settings = dataclasses.replace(settings, signing_key_file=mission.link.signing_key_file)
+    return settings
 
 
 @contextlib.asynccontextmanager
 async def _in_process_sitl(mission: Mission, options: FlyOptions, clock: VehicleClock,
                            say: Say) -> AsyncIterator[VehicleBackend]:
-    import argparse
-    import dataclasses
-
-    from sitl_stub.cli import add_arguments, config_from_args
-    from sitl_stub.server import Sitl
+    from sitl_stub import Sitl
 
     from ..errors import MissionError
     from ..link.transport import MemoryTransport
@@ -78,10 +91,8 @@ async def _in_process_sitl(mission: Mission, options: FlyOptions, clock: Vehicle
 
     if mission.link.backend != "pymavlink":
         raise MissionError("the in-process SITL talks to link.backend pymavlink only")
-    parser = argparse.ArgumentParser(prog="built-in SITL")
-    add_arguments(parser)
-    config = config_from_args(parser.parse_args(sitl_arguments(mission, options, clock)))
-    sitl = Sitl(dataclasses.replace(config, urls=()))
+    settings = sitl_settings(mission, options, clock)
+    sitl = Sitl(dataclasses.replace(settings, urls=()).to_config())
     transport = MemoryTransport(name="sitl")
     transport.to_peer = sitl.attach_memory_link(transport.feed)
     say(f"built-in SITL in process ({sitl.settings.flavor})")
