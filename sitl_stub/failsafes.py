@@ -50,12 +50,12 @@ class Failsafes:
             if last is None or core.t - last > timeout:
                 self._act("offboard", action, "offboard control lost")
         if self.gcs_heartbeat_t is not None and not self._gcs_lost:
-            timeout, action = core.flavor.gcs_loss(core.params)
-            if core.gcs_now() - self._gcs_heartbeat_clock > timeout:
+            gcs_timeout, gcs_action = core.flavor.gcs_loss(core.params)
+            if core.gcs_now() - self._gcs_heartbeat_clock > gcs_timeout:
                 self._gcs_lost = True
-                if action is not None and not core.vehicle.on_ground and \
+                if gcs_action is not None and not core.vehicle.on_ground and \
                         core.behaviour not in (RTL, LAND):
-                    self._act("gcs", action, "GCS connection lost")
+                    self._act("gcs", gcs_action, "GCS connection lost")
         if not core.vehicle.on_ground and battery_remaining(core.vehicle, core.vparams) < 0.05 \
                 and core.behaviour != LAND and core.failsafe != "battery":
             self._act("battery", "land", "battery critical")
