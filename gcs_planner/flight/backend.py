@@ -13,7 +13,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -45,7 +45,7 @@ LONG_WAIT_FLOOR_S = LoopSeconds(20.0)
 clock runs: a busy machine must not look like a stuck vehicle."""
 
 
-def stopping_point(position: Sequence[float], velocity: Sequence[float], age_s: float,
+def stopping_point(position: npt.ArrayLike, velocity: npt.ArrayLike, age_s: float,
                    decel_m_s2: float) -> tuple[float, float, float]:
     """Where a vehicle seen at `position` `age_s` ago, flying at `velocity` (any one frame),
     comes to rest braking at `decel_m_s2`: ahead by v age + v |v| / (2 a) along its velocity.

@@ -71,6 +71,8 @@ class FlightContext:
     goal: np.ndarray
     """The goal flown to (a `goto` replaces the mission's)."""
     plan: PlanResult | None = None
+    start: np.ndarray | None = None
+    """Where the traverse starts: above the take-off's verified column (an abort returns here)."""
     recorder: Recorder = field(default_factory=Recorder)
     aborted: bool = False
     paused: bool = False
@@ -84,6 +86,11 @@ class FlightContext:
     @property
     def mission(self) -> Mission:
         return self.world.mission
+
+    def require_start(self) -> np.ndarray:
+        if self.start is None:
+            raise FlightError("no start point")  # a sequencing bug: set before the take-off
+        return self.start
 
     def require_plan(self) -> PlanResult:
         if self.plan is None:

@@ -1,5 +1,6 @@
-"""The ends of a flight: waiting for a landing, the abort, leaving the vehicle safe when the
-ground station is stopped, and watching a failsafe landing after an outage."""
+"""The ends of a flight: waiting for a landing, leaving the vehicle safe when the ground
+station is stopped, and watching a failsafe landing after an outage (an abort's verified return
+is the flying phase's: offboard.return_to_start)."""
 
 from __future__ import annotations
 
@@ -28,16 +29,6 @@ async def landed(ctx: FlightContext, backend: VehicleBackend, what: str,
             outage.action = f"kept watching the {what}"
     ctx.recorder.stop()
     await backend.settle_disarmed(timeout_s / 4)
-
-
-async def abort(ctx: FlightContext, backend: VehicleBackend) -> None:
-    """Hold, then return to launch and wait for the landing."""
-    ctx.status("abort")
-    ctx.say("abort: hold, then return to launch")
-    await ctx.safe(backend.set_mode("hold", PHASE_S))
-    await backend.hold_vehicle_time(1.0, PHASE_S)
-    await backend.return_to_launch()
-    await landed(ctx, backend, "return to launch", 4 * PHASE_S)
 
 
 async def leave_safely(ctx: FlightContext, backend: VehicleBackend) -> None:

@@ -1,6 +1,7 @@
 """Mission mode: the plan uploaded as the autopilot's own mission (verified by reading it
 back), started, and watched to its landing; a pause holds the autopilot, a lost link is ridden
-out while the vehicle flies on by itself."""
+out while the vehicle flies on by itself. An abort holds once the autopilot's straight stop is
+clear of matter, then flies a verified return to the start in offboard."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import numpy as np
 from ..errors import FlightError
 from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.mission_items import plan_mission_items
-from .backend import VehicleBackend
+from .backend import VehicleBackend, stopping_point
 from .context import PHASE_S, FlightContext
-from .landing import abort, landed, not_continued
+from .landing import landed, not_continued
+from .offboard import SETTLED_SPEED_M_S, follow, land_here, return_to_start
 from .outage import ride_out_outage
 
 
@@ -30,7 +32,7 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
     deadline = ctx.flight_deadline()
     while state.mission_seq < land_seq:
         if ctx.aborted:
-            await abort(ctx, backend)
+            await abort_mission(ctx, backend, land_seq)
             return
         if state.link_lost:
             outage = await ride_out_outage(
@@ -55,3 +57,52 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
     ctx.status("land")
     ctx.say("last waypoint reached: landing")
     await landed(ctx, backend, "landing", PHASE_S)
+
+
+STOP_LAG_S = 0.5
+"""Vehicle seconds the autopilot flies on before its hold brakes (command, mode change, its
+velocity loop's lag): part of the straight stop that must be clear."""
+
+
+def straight_stop_clear(ctx: FlightContext, position: np.ndarray,
+                        velocity: tuple[float, float, float]) -> bool:
+    """Does the autopilot's hold from here (it brakes straight along its velocity, at the
+    mission's acceleration or harder) stay clear of matter with the clearance?"""
+    stop = np.array(stopping_point(position, velocity, STOP_LAG_S,
+                                   ctx.mission.vehicle.max_accel_m_s2), dtype=np.float64)
+    free = ctx.world.free
+    return bool(free.segments_free(np.asarray(position)[None], stop[None])[0])
+
+
+async def abort_mission(ctx: FlightContext, backend: VehicleBackend, land_seq: int) -> None:
+    """The mission flies on (verified) until a straight stop from where the vehicle is stays
+    clear; then hold, and once stopped fly a verified return to the start in offboard, and
+    land there. Already landing (the last item): the mission's own landing is watched."""
+    state = backend.state
+    ctx.status("abort")
+    ctx.say("abort: holding once the stop ahead is clear of matter, then a verified return "
+            "to the start")
+    while state.mission_seq < land_seq:
+        assert state.position is not None
+        if straight_stop_clear(ctx, state.position, state.velocity):
+            break
+        backend.check_alive("in flight")
+        await state.changed(ctx.clock.loop_s(VehicleSeconds(0.25), LoopSeconds(0.05)))
+    else:
+        ctx.say("abort: the mission is landing already: watching its landing")
+        await landed(ctx, backend, "landing", PHASE_S)
+        return
+    await backend.set_mode("hold", PHASE_S)
+    await backend.wait_until(
+        lambda: float(np.linalg.norm(state.velocity)) <= SETTLED_SPEED_M_S,
+        "the vehicle stopped in its hold", PHASE_S)
+    assert state.position is not None
+    here = state.position.copy()
+    try:
+        await backend.start_offboard(PHASE_S)
+        follower = await return_to_start(ctx, backend, here)
+        await follow(ctx, backend, follower, returning=True)
+        ctx.say("back over the start: landing")
+        await land_here(ctx, backend)
+    finally:
+        await backend.end_offboard()

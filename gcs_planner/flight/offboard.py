@@ -11,14 +11,14 @@ import dataclasses
 import numpy as np
 
 from ..core.controller import PathFollower
-from ..errors import FlightError, LinkError, MissionError
+from ..errors import FlightError, GcsPlannerError, LinkError
 from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.pipeline import PlanResult
-from ..plan.world import follower_settings
+from ..plan.world import column_clear, follower_settings
 from ..report.metrics import PlanSegment
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext, LinkOutage
-from .landing import abort, landed, not_continued
+from .landing import landed, not_continued
 from .outage import ride_out_outage
 from .tuning import offboard_velocity_gain
 
@@ -57,62 +57,114 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
         await settle_at(ctx, backend, plan.timed.points[0])
         # From here (ArduPilot took off in GUIDED already: not from the climb).
         ctx.record_from(backend, "offboard", float(start[2]))
-        ctx.say(f"following the path in {state.mode}")
-        deadline = ctx.flight_deadline()
-        holding = False  # paused, stopped on the path, and held there
-        while not ctx.aborted:
-            outage = await next_offboard_position(ctx, backend)
-            if outage is not None:
-                deadline = LoopSeconds(
-                    deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
-                follower.hold(state.time_s, state.position)
-            backend.check_alive("in flight")
-            if ctx.aborted:
-                break
-            if not ctx.paused and not backend.is_mode("offboard"):
-                raise FlightError(f"the vehicle left offboard (now {state.mode}): "
-                                  "failsafe or pilot override")
-            if ctx.replan_goal is not None:
-                follower = await replan_offboard(ctx, backend)
-            if ctx.paused:  # brake along the path, then hold on it where it stopped
-                if not holding:
-                    follower.brake(state.time_s)
-                    if follower.stopped and float(
-                            np.linalg.norm(state.velocity)) <= SETTLED_SPEED_M_S:
-                        # On the path, not where the vehicle is (which may have left it in
-                        # the brake): the hold keeps the verified path.
-                        backend.hold_at(follower.reference_point)
-                        holding = True
-                if holding:
+        if ctx.aborted:  # in the take-off's column, which was verified for the climb
+            ctx.status("abort")
+            ctx.say("abort before the traverse: landing in the take-off's column")
+        else:
+            ctx.say(f"following the path in {state.mode}")
+            returned = await follow(ctx, backend, follower)
+            ctx.say("back over the start: landing" if returned else "goal reached: landing")
+        await land_here(ctx, backend)
+    finally:
+        await backend.end_offboard()
+
+
+async def land_here(ctx: FlightContext, backend: VehicleBackend) -> None:
+    """Land where the vehicle is (a verified column: the goal's, the start's) and wait."""
+    await backend.hold_vehicle_time(1.0, PHASE_S)
+    ctx.status("land")
+    await backend.land(PHASE_S)
+    await landed(ctx, backend, "landing", PHASE_S)
+
+
+async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFollower,
+                 returning: bool = False) -> bool:
+    """Follow to the path's end. A pause, a goto and an abort first brake along the verified
+    path and hold where it stopped; then a pause waits there, a goto replans from there, an
+    abort plans a verified return to the start and follows it. True: the end reached is the
+    start's (an abort's return)."""
+    state = backend.state
+    deadline = ctx.flight_deadline()
+    holding = False  # stopped on the path, and held there
+    while True:
+        outage = await next_offboard_position(ctx, backend)
+        if outage is not None:
+            deadline = LoopSeconds(
+                deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
+            follower.hold(state.time_s, state.position)
+        backend.check_alive("in flight")
+        if not (ctx.paused or holding) and not backend.is_mode("offboard"):
+            raise FlightError(f"the vehicle left offboard (now {state.mode}): "
+                              "failsafe or pilot override")
+        turning_back = ctx.aborted and not returning
+        if ctx.paused or turning_back or ctx.replan_goal is not None:
+            if not holding:
+                follower.brake(state.time_s)
+                if follower.stopped and float(
+                        np.linalg.norm(state.velocity)) <= SETTLED_SPEED_M_S:
+                    # On the path, not where the vehicle is (which may have left it in the
+                    # brake): the hold keeps the verified path.
+                    backend.hold_at(follower.reference_point)
+                    holding = True
+            if holding:
+                here = follower.reference_point.copy()
+                if turning_back:
+                    follower, returning = await return_to_start(ctx, backend, here), True
+                elif ctx.replan_goal is not None:
+                    follower = await replan_offboard(ctx, backend, here)
+                else:
                     await backend.send_velocity(None)
                     follower.hold(state.time_s, state.position)
                     ctx.status("paused", follower.s_ref_m / max(follower.length_m, 1e-9))
                     continue
-            else:
                 holding = False
-                follower.release(state.time_s)
-            assert state.position is not None
-            command = follower.update(state.time_s, state.position, state.yaw_rad,
-                                      np.asarray(state.velocity))
-            await backend.send_velocity(None if command.done else command)
-            if not command.done:
-                ctx.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
-            ctx.status("paused" if ctx.paused else "fly",
-                       follower.s_ref_m / max(follower.length_m, 1e-9))
-            if command.done:
-                break
-            if ctx.clock.left(deadline) <= 0:
-                raise FlightError("the path was not finished within four times its plan")
-        if ctx.aborted:
-            await abort(ctx, backend)
-            return
-        ctx.say("goal reached: landing")
-        await backend.hold_vehicle_time(1.0, PHASE_S)
-        ctx.status("land")
-        await backend.land(PHASE_S)
-        await landed(ctx, backend, "landing", PHASE_S)
-    finally:
-        await backend.end_offboard()
+                backend.release_hold()
+                deadline = ctx.flight_deadline()
+                continue
+        else:
+            holding = False
+            follower.release(state.time_s)
+        assert state.position is not None
+        command = follower.update(state.time_s, state.position, state.yaw_rad,
+                                  np.asarray(state.velocity))
+        await backend.send_velocity(None if command.done else command)
+        if not command.done:
+            ctx.recorder.note_command(command.east_m_s, command.north_m_s, command.up_m_s)
+        phase = "abort" if returning or turning_back else "paused" if ctx.paused else "fly"
+        ctx.status(phase, follower.s_ref_m / max(follower.length_m, 1e-9))
+        if command.done:
+            return returning
+        if ctx.clock.left(deadline) <= 0:
+            raise FlightError("the path was not finished within four times its plan")
+
+
+async def return_to_start(ctx: FlightContext, backend: VehicleBackend,
+                          here: np.ndarray) -> PathFollower:
+    """Abort: a path from `here` (held, on a verified path) back over the start (the take-off's
+    verified column), planned and verified like the traverse, to follow. Without one: land here
+    if the column below is clear, else hold (FlightError, the vehicle left holding)."""
+    start = ctx.require_start()
+    ctx.status("abort")
+    ctx.say(f"abort: stopped at ({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f}); "
+            f"planning a verified return to the start ({start[0]:.1f}, {start[1]:.1f}, "
+            f"{start[2]:.1f})")
+    if not ctx.segments:
+        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    try:
+        plan = await ctx.plan_in_flight(here, start)
+    except GcsPlannerError as exc:
+        if column_clear(ctx.world, here):
+            ctx.say(f"abort: no verified return ({exc}); the column below is clear: landing here")
+            await land_here(ctx, backend)
+            raise FlightError(f"aborted: no verified return ({exc}); landed where it "
+                              "stopped, its column clear") from None
+        ctx.status("abort", error=f"no verified return: {exc}")
+        raise FlightError(f"aborted: no verified return ({exc}) and the column below is not "
+                          "clear: the vehicle holds where it stopped") from None
+    ctx.plan = plan
+    ctx.announce_plan()
+    ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), plan, start, purpose="return"))
+    return path_follower(ctx, plan, backend.flavor)
 
 
 async def settle_at(ctx: FlightContext, backend: VehicleBackend, point: np.ndarray) -> None:
@@ -195,25 +247,22 @@ async def take_back_offboard(ctx: FlightContext, backend: VehicleBackend,
     ctx.say(f"link outage ridden out: {outage.action}")
 
 
-async def replan_offboard(ctx: FlightContext, backend: VehicleBackend) -> PathFollower:
-    """`goto`: hold, plan from here to the new goal, verify, and follow the new path."""
+async def replan_offboard(ctx: FlightContext, backend: VehicleBackend,
+                          here: np.ndarray) -> PathFollower:
+    """`goto`: from `here` (held, on the verified path), plan to the new goal, verify, and
+    follow the new path."""
     goal, ctx.replan_goal = ctx.replan_goal, None
-    ctx.paused = True
-    await backend.send_velocity(None)
-    assert backend.state.position is not None and goal is not None
-    here = backend.state.position.copy()
+    assert goal is not None
     if not ctx.segments:
         ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
     ctx.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
             f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
     try:
         ctx.plan = await ctx.plan_in_flight(here, goal)
-    except (MissionError, FlightError) as exc:
+    except GcsPlannerError as exc:
         ctx.status("fly", error=f"goto refused: {exc}")
         ctx.say(f"goto refused: {exc}")
         raise FlightError(f"goto refused: {exc}") from None
-    finally:
-        ctx.paused = False
     ctx.announce_plan()
     ctx.goal = goal
     ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), ctx.plan, goal))

@@ -97,7 +97,7 @@ class FlightSequencer:
         ctx.status("preflight")
         here = await backend.preflight(max(PREFLIGHT_S, mission.link.connect_timeout_s))
         backend.state.home_floor_m = self._home_floor(here)
-        start = self._start_point(here)
+        start = ctx.start = self._start_point(here)
         if ctx.plan is None:
             ctx.status("plan")
             ctx.plan = await ctx.plan_in_flight(start, ctx.goal)

@@ -199,8 +199,8 @@ def flight_metrics(
     cross_track = closest_point_on_polyline(planned, traverse).distance_m
     if energy_wh is None and battery is not None:
         energy_wh, energy_source = energy_wh_from_battery(*battery), "battery"
-    ratio = None
-    if planned_duration_s is not None and planned_duration_s > 0:
+    ratio = None  # only for a goal reached: a flight cut short took no comparable time
+    if len(arrived) and planned_duration_s is not None and planned_duration_s > 0:
         ratio = traverse_time / planned_duration_s
     return FlightReport(
         reached_goal=bool(len(arrived)),
@@ -235,13 +235,17 @@ class PlanSegment:
     planned_t_s: np.ndarray | None = None
     """(N,) the plan's time at each waypoint, when known: an interrupted segment is judged
     against the time planned to where the vehicle left it."""
+    purpose: str = "traverse"
+    """traverse (to the mission's goal or a goto's), or return (an abort's, to the start):
+    a flight that ends on a return did not reach its goal."""
 
     @classmethod
-    def of(cls, first_sample: int, plan, goal: Iterable[float]) -> PlanSegment:
+    def of(cls, first_sample: int, plan, goal: Iterable[float],
+           purpose: str = "traverse") -> PlanSegment:
         """The segment of a PlanResult followed from first_sample towards goal."""
         timed = plan.timed
         t_s = timed.t_s if len(timed.t_s) == len(plan.waypoints) else None
-        return cls(first_sample, plan.waypoints, tuple(goal), timed.duration_s, t_s)
+        return cls(first_sample, plan.waypoints, tuple(goal), timed.duration_s, t_s, purpose)
 
 
 def segmented_flight_metrics(
@@ -286,7 +290,8 @@ def segmented_flight_metrics(
         cross[begin:end + 1] = closest_point_on_polyline(planned, flown[begin:end + 1]).distance_m
         parts.append(part)
         summary.append({"first_sample": begin, "goal": [round(float(v), 3) for v in segment.goal],
-                        "interrupted": not last, **{key: part.to_json_dict()[key] for key in (
+                        "purpose": segment.purpose, "interrupted": not last,
+                        **{key: part.to_json_dict()[key] for key in (
                             "reached_goal", "traverse_time_s", "planned_duration_s",
                             "flown_length_m", "planned_length_m", "max_cross_track_m",
                             "rms_cross_track_m", "traverse_samples")}})
@@ -298,13 +303,14 @@ def segmented_flight_metrics(
     if len(segments) == 1:
         return whole, cross
     final = parts[-1]
+    reached = final.reached_goal and segments[-1].purpose != "return"
     traverse = [p.traverse_samples for p in parts]
     time_s = sum(p.traverse_time_s for p in parts)
     planned_s = sum(p.planned_duration_s or 0.0 for p in parts)
     sq = sum(p.rms_cross_track_m ** 2 * n for p, n in zip(parts, traverse, strict=True))
     flown_m = sum(p.flown_length_m for p in parts)
     report = FlightReport(
-        reached_goal=final.reached_goal, collisions=int(collisions), traverse_time_s=time_s,
+        reached_goal=reached, collisions=int(collisions), traverse_time_s=time_s,
         flown_length_m=flown_m,
         planned_length_m=sum(p.planned_length_m for p in parts),
         max_cross_track_m=max(p.max_cross_track_m for p in parts),
@@ -312,7 +318,7 @@ def segmented_flight_metrics(
         energy_wh=whole.energy_wh, goal_error_m=final.goal_error_m,
         mean_speed_m_s=flown_m / time_s if time_s > 0 else 0.0, samples=int(len(t)),
         planned_duration_s=planned_s or None,
-        time_ratio=time_s / planned_s if planned_s > 0 else None,
+        time_ratio=time_s / planned_s if planned_s > 0 and reached else None,
         traverse_samples=segments[-1].first_sample + final.traverse_samples,
         energy_source=whole.energy_source, objective=objective, segments=tuple(summary))
     return report, cross

@@ -1,0 +1,76 @@
+"""An abort never takes the vehicle into matter (issue 19): it stops on the verified path (in
+mission mode: holds once the autopilot's straight stop is clear), plans a verified return to
+the start, flies it and lands in the take-off's column. Each track is judged against the map by
+HeightMap.distance, not by the planner's own checks: no sample within the clearance less
+0.5 m, the take-off and landing columns aside. On virtual time; the full sweep (10 points, every
+env, mode and flavor) is bench/abort_bench.py."""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pytest
+from helpers.virtual_flight import fly_virtual, until_status, world_and_plan
+
+from gcs_planner.flight.channel import LocalChannel
+from gcs_planner.mqtt.protocol import Abort
+from gcs_planner.plan.world import World
+
+JUDGE_SLACK_M = 0.5
+COLUMN_RADIUS_M = 1.5
+"""Samples this near the start's column, below the start's altitude: the take-off and landing."""
+
+
+def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> float:
+    """Least distance to matter (columns and ground) over the track, the take-off and landing
+    in the start's column left out."""
+    track = np.asarray(track, dtype=np.float64)
+    in_column = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
+                 & (track[:, 2] <= start[2] + 0.5))
+    return float(world.height_map.distance(track[~in_column], max_distance_m=20.0).min())
+
+
+def fly_and_abort(env: str, mode: str, flavor: str, progress: float):
+    world, plan = world_and_plan(env, mode)
+    world = World(world.mission.with_overrides(link={"flavor": flavor}), world.height_map,
+                  world.free)
+
+    async def abort(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", progress)
+        await channel.commands.put(Abort())
+
+    outcome, lines, channel = fly_virtual(world, plan, during=abort)
+    return world, plan, outcome, lines, channel
+
+
+def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:
+    world, plan, outcome, lines, channel = fly_and_abort(env, mode, flavor, progress)
+    start = np.asarray(plan.waypoints[0])
+    assert outcome.aborted and not outcome.report.reached_goal, lines[-5:]
+    assert outcome.report.time_ratio is None
+    assert channel.acks[0]["command"] == "abort" and channel.acks[0]["accepted"]
+    assert outcome.report.collisions == 0, lines[-5:]
+    closest = closest_approach_m(world, outcome.samples.position, start)
+    assert closest >= world.mission.vehicle.clearance_m - JUDGE_SLACK_M, (closest, lines[-8:])
+    last = outcome.samples.position[-1]
+    assert np.linalg.norm(last[:2] - start[:2]) < COLUMN_RADIUS_M and last[2] < 1.0, last
+    segments = outcome.report.segments
+    assert segments is not None and segments[-1]["purpose"] == "return"
+    return closest
+
+
+@pytest.mark.parametrize(("mode", "progress"), [("offboard", 0.6), ("mission", 0.3)])
+def test_abort_over_env2s_ridge_returns_clear_of_it(mode: str, progress: float) -> None:
+    """The reported case: the autopilot's own return flew through env2's ridge."""
+    check_abort("env2", mode, "ardupilot", progress)
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
+@pytest.mark.parametrize("mode", ["offboard", "mission"])
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_aborts_along_every_env_keep_the_clearance(env: str, mode: str, flavor: str) -> None:
+    seeded = np.random.default_rng(zlib.crc32(f"{env} {mode} {flavor}".encode()))
+    for progress in np.sort(seeded.uniform(0.05, 0.95, 2)):
+        check_abort(env, mode, flavor, float(progress))
