@@ -11,37 +11,7 @@ import zlib
 
 import numpy as np
 import pytest
-from helpers.virtual_flight import fly_virtual, until_status, world_and_plan
-
-from gcs_planner.flight.channel import LocalChannel
-from gcs_planner.mqtt.protocol import Abort
-from gcs_planner.plan.world import World
-
-JUDGE_SLACK_M = 0.5
-COLUMN_RADIUS_M = 1.5
-"""Samples this near the start's column, below the start's altitude: the take-off and landing."""
-
-
-def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> float:
-    """Least distance to matter (columns and ground) over the track, the take-off and landing
-    in the start's column left out."""
-    track = np.asarray(track, dtype=np.float64)
-    in_column = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
-                 & (track[:, 2] <= start[2] + 0.5))
-    return float(world.height_map.distance(track[~in_column], max_distance_m=20.0).min())
-
-
-def fly_and_abort(env: str, mode: str, flavor: str, progress: float):
-    world, plan = world_and_plan(env, mode)
-    world = World(world.mission.with_overrides(link={"flavor": flavor}), world.height_map,
-                  world.free)
-
-    async def abort(channel: LocalChannel) -> None:
-        await until_status(channel, "fly", progress)
-        await channel.commands.put(Abort())
-
-    outcome, lines, channel = fly_virtual(world, plan, during=abort)
-    return world, plan, outcome, lines, channel
+from helpers.aborts import COLUMN_RADIUS_M, JUDGE_SLACK_M, closest_approach_m, fly_and_abort
 
 
 def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:

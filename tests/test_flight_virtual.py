@@ -265,9 +265,9 @@ def test_report_files_agree_with_the_flight(tmp_path: Path) -> None:
 @pytest.mark.parametrize("mode", ["offboard", "mission"])
 def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
         tmp_path: Path, mode: str) -> None:
-    """What SIGINT/SIGTERM/SIGHUP do in the CLI: offboard holds and lands where it is; a
-    mission flies on to its own landing (we stop watching); the report of what was flown is
-    written either way."""
+    """What SIGINT/SIGTERM/SIGHUP do in the CLI: offboard brakes along the verified path and
+    lands there, its column below clear (issue 19); a mission flies on to its own landing (we
+    stop watching); the report of what was flown is written either way."""
     world, plan = world_and_plan("env3", mode)
     lines: list[str] = []
     channel = LocalChannel()
@@ -289,8 +289,15 @@ def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
     assert "interrupted" in [s["phase"] for s in channel.statuses]
     rows = np.loadtxt(tmp_path / "flight.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
     if mode == "offboard":
-        assert any("land where the vehicle is" in line for line in lines)
+        assert any("the column below is clear: landing here" in line for line in lines)
         assert np.linalg.norm(rows[-1, :2] - where[0][:2]) < 15.0  # braking, then down
+        stop = rows[-1]  # the landing column aside, nothing within the clearance less 0.5 m
+        landing = (np.linalg.norm(rows[:, :2] - stop[:2], axis=1) < 1.5) & (
+            rows[:, 2] < rows[:, 2].max() - 1.0)
+        start_column = np.linalg.norm(rows[:, :2] - rows[0, :2], axis=1) < 1.5
+        flown = rows[~landing & ~start_column]
+        clearance = world.mission.vehicle.clearance_m
+        assert world.height_map.distance(flown, max_distance_m=20.0).min() >= clearance - 0.5
         assert rows[-1, 2] < 1.0 or rows[-1, 2] < rows[:, 2].max() - 5.0
     else:
         assert any("the mission's last item lands it" in line for line in lines)

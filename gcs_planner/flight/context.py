@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.controller import PathFollower
 from ..errors import FlightError, LinkError
 from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..mission import Mission
@@ -75,6 +76,8 @@ class FlightContext:
     """Where the traverse starts: above the take-off's verified column (an abort returns here)."""
     recorder: Recorder = field(default_factory=Recorder)
     aborted: bool = False
+    interrupted: bool = False
+    """The ground station is being stopped (a signal): land on a verified spot."""
     paused: bool = False
     replan_goal: np.ndarray | None = None
     """A `goto` goal waiting for the offboard loop to replan."""
@@ -82,6 +85,8 @@ class FlightContext:
     """After a goto: each plan flown, from its first sample (the report judges each)."""
     outages: list[LinkOutage] = field(default_factory=list)
     phase: tuple[str, float] = ("connect", 0.0)
+    follower: PathFollower | None = None
+    """The path follower flying now (offboard): an interruption brakes with it."""
 
     @property
     def mission(self) -> Mission:

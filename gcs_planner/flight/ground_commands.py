@@ -41,7 +41,7 @@ async def obey(ctx: FlightContext, backend: VehicleBackend,
             backend.state.notify()
             if on_the_ground:
                 return True, "the vehicle stays on the ground"
-            return True, "stop on the verified path, then a verified return to the start; land there"
+            return True, "stop on the verified path, return to the start on a verified path, land"
         case Pause():
             if on_the_ground:
                 return False, "the vehicle is not flying yet"

@@ -13,7 +13,7 @@ from ..plan.mission_items import plan_mission_items
 from .backend import VehicleBackend, stopping_point
 from .context import PHASE_S, FlightContext
 from .landing import landed, not_continued
-from .offboard import SETTLED_SPEED_M_S, follow, land_here, return_to_start
+from .offboard import ENDS, SETTLED_SPEED_M_S, follow, land_here, return_to_start
 from .outage import ride_out_outage
 
 
@@ -102,7 +102,7 @@ async def abort_mission(ctx: FlightContext, backend: VehicleBackend, land_seq: i
         await backend.start_offboard(PHASE_S)
         follower = await return_to_start(ctx, backend, here)
         await follow(ctx, backend, follower, returning=True)
-        ctx.say("back over the start: landing")
+        ctx.say(ENDS["start"])
         await land_here(ctx, backend)
     finally:
         await backend.end_offboard()

@@ -6,6 +6,7 @@ is ridden out holding, and the vehicle taken back into offboard if it failed saf
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 
 import numpy as np
@@ -62,11 +63,35 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
             ctx.say("abort before the traverse: landing in the take-off's column")
         else:
             ctx.say(f"following the path in {state.mode}")
-            returned = await follow(ctx, backend, follower)
-            ctx.say("back over the start: landing" if returned else "goal reached: landing")
+            try:
+                end = await follow(ctx, backend, follower)
+            except asyncio.CancelledError:  # SIGINT, SIGTERM, SIGHUP: once; a second stops
+                await land_after_signal(ctx, backend)
+                raise
+            ctx.say(ENDS[end])
         await land_here(ctx, backend)
     finally:
         await backend.end_offboard()
+
+
+ENDS = {"goal": "goal reached: landing", "start": "back over the start: landing",
+        "here": "the column below is clear: landing here"}
+"""What `follow` ended at -> what is said before the landing there."""
+
+
+async def land_after_signal(ctx: FlightContext, backend: VehicleBackend) -> None:
+    """The ground station is being stopped: brake along the verified path, hold, and land on a
+    verified spot (the column below if clear, else back over the start), then let it stop."""
+    task = asyncio.current_task()
+    if task is not None:
+        task.uncancel()
+    ctx.interrupted = True
+    ctx.status("interrupted")
+    ctx.say("interrupted: stopping on the verified path, then landing on a verified spot")
+    assert ctx.follower is not None
+    end = await follow(ctx, backend, ctx.follower, returning=ctx.aborted)
+    ctx.say(f"interrupted: {ENDS[end]}")
+    await land_here(ctx, backend)
 
 
 async def land_here(ctx: FlightContext, backend: VehicleBackend) -> None:
@@ -78,15 +103,17 @@ async def land_here(ctx: FlightContext, backend: VehicleBackend) -> None:
 
 
 async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFollower,
-                 returning: bool = False) -> bool:
-    """Follow to the path's end. A pause, a goto and an abort first brake along the verified
-    path and hold where it stopped; then a pause waits there, a goto replans from there, an
-    abort plans a verified return to the start and follows it. True: the end reached is the
-    start's (an abort's return)."""
+                 returning: bool = False) -> str:
+    """Follow to the path's end. A pause, a goto, an abort and an interruption first brake
+    along the verified path and hold where it stopped; then a pause waits there, a goto
+    replans from there, an abort plans a verified return to the start and follows it, an
+    interruption ends there if the column below is clear, else returns as an abort does.
+    Where it ended (ENDS): "goal", "start" (a return's end) or "here"."""
     state = backend.state
     deadline = ctx.flight_deadline()
     holding = False  # stopped on the path, and held there
     while True:
+        ctx.follower = follower
         outage = await next_offboard_position(ctx, backend)
         if outage is not None:
             deadline = LoopSeconds(
@@ -96,7 +123,7 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
         if not (ctx.paused or holding) and not backend.is_mode("offboard"):
             raise FlightError(f"the vehicle left offboard (now {state.mode}): "
                               "failsafe or pilot override")
-        turning_back = ctx.aborted and not returning
+        turning_back = (ctx.aborted or ctx.interrupted) and not returning
         if ctx.paused or turning_back or ctx.replan_goal is not None:
             if not holding:
                 follower.brake(state.time_s)
@@ -108,6 +135,8 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
                     holding = True
             if holding:
                 here = follower.reference_point.copy()
+                if ctx.interrupted and not returning and column_clear(ctx.world, here):
+                    return "here"
                 if turning_back:
                     follower, returning = await return_to_start(ctx, backend, here), True
                 elif ctx.replan_goal is not None:
@@ -133,7 +162,7 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
         phase = "abort" if returning or turning_back else "paused" if ctx.paused else "fly"
         ctx.status(phase, follower.s_ref_m / max(follower.length_m, 1e-9))
         if command.done:
-            return returning
+            return "start" if returning else "goal"
         if ctx.clock.left(deadline) <= 0:
             raise FlightError("the path was not finished within four times its plan")
 

@@ -1,0 +1,42 @@
+"""Aborts on virtual time and their judge, independent of the planner's checks (HeightMap.distance
+over the flown track): shared by tests/test_abort.py and bench/abort_bench.py."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs_planner.flight import FlightOutcome
+from gcs_planner.flight.channel import LocalChannel
+from gcs_planner.mqtt.protocol import Abort
+from gcs_planner.plan.pipeline import PlanResult
+from gcs_planner.plan.world import World
+
+from .virtual_flight import fly_virtual, until_status, world_and_plan
+
+JUDGE_SLACK_M = 0.5
+COLUMN_RADIUS_M = 1.5
+"""Samples this near the start's column, below the start's altitude: the take-off and landing."""
+
+
+def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> float:
+    """Least distance to matter (columns and ground) over the track, the take-off and landing
+    in the start's column left out."""
+    track = np.asarray(track, dtype=np.float64)
+    in_column = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
+                 & (track[:, 2] <= start[2] + 0.5))
+    return float(world.height_map.distance(track[~in_column], max_distance_m=20.0).min())
+
+
+def fly_and_abort(env: str, mode: str, flavor: str, progress: float
+                  ) -> tuple[World, PlanResult, FlightOutcome, list[str], LocalChannel]:
+    """Fly the env in mode on flavor; abort once the traverse is `progress` done."""
+    world, plan = world_and_plan(env, mode)
+    world = World(world.mission.with_overrides(link={"flavor": flavor}), world.height_map,
+                  world.free)
+
+    async def abort(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", progress)
+        await channel.commands.put(Abort())
+
+    outcome, lines, channel = fly_virtual(world, plan, during=abort)
+    return world, plan, outcome, lines, channel
