@@ -27,6 +27,11 @@ def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:
     assert np.linalg.norm(last[:2] - start[:2]) < COLUMN_RADIUS_M and last[2] < 1.0, last
     segments = outcome.report.segments
     assert segments is not None and segments[-1]["purpose"] == "return"
+    assert segments[-1]["reached_goal"]  # the return's own goal: the start
+    flight, landing = outcome.report.flight, outcome.report.landing
+    assert flight is not None and (flight["ending"], flight["mode"], flight["flavor"]) == (
+        "abort", mode, flavor)
+    assert landing is not None and landing["drift_m"] < 1.0, landing
     return closest
 
 

@@ -287,6 +287,10 @@ def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
     report = json.loads((tmp_path / "report.json").read_text())
     assert not report["reached_goal"] and report["collisions"] == 0
     assert "interrupted" in [s["phase"] for s in channel.statuses]
+    assert report["time_ratio"] is None  # a flight cut short took no comparable time
+    assert report["flight"]["ending"] == "interrupted"
+    assert {"mission", "mode", "flavor", "backend", "started_utc", "tool_version"} <= set(
+        report["flight"])
     rows = np.loadtxt(tmp_path / "flight.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
     if mode == "offboard":
         assert any("the column below is clear: landing here" in line for line in lines)

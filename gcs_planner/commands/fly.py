@@ -105,11 +105,15 @@ def run(args: argparse.Namespace) -> int:
             flight = fly(world, options, say=out.print, progress=progress)
         outcome = asyncio.run(until_signal(flight))
     report = outcome.report
+    ending = "goal reached" if report.reached_goal else "goal NOT reached"
+    if outcome.aborted:
+        ending += ", aborted: back at the start" if report.segments and \
+            report.segments[-1]["purpose"] == "return" else ", aborted"
+    planned_s = report.planned_duration_s or outcome.plan.timed.duration_s
     print(
-        f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: "
-        f"{'goal reached' if report.reached_goal else 'goal NOT reached'}, "
+        f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: {ending}, "
         f"{report.collisions} collisions, {report.traverse_time_s:.1f} s "
-        f"(plan {outcome.plan.timed.duration_s:.1f} s, objective {outcome.plan.objective}), "
+        f"(plan {planned_s:.1f} s, objective {outcome.plan.objective}), "
         f"flown {report.flown_length_m:.1f} m "
         f"of {report.planned_length_m:.1f} m, cross-track max {report.max_cross_track_m:.2f} m "
         f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh")

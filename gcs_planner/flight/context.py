@@ -13,6 +13,7 @@ import asyncio
 import concurrent.futures
 import dataclasses
 import multiprocessing
+import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
@@ -85,6 +86,10 @@ class FlightContext:
     """After a goto: each plan flown, from its first sample (the report judges each)."""
     outages: list[LinkOutage] = field(default_factory=list)
     phase: tuple[str, float] = ("connect", 0.0)
+    landing_from: int | None = None
+    """The recorded sample the final landing began at (the report judges it apart)."""
+    started_utc: str = field(default_factory=lambda: time.strftime(
+        "%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     follower: PathFollower | None = None
     """The path follower flying now (offboard): an interruption brakes with it."""
 

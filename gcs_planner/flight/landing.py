@@ -39,6 +39,7 @@ async def leave_safely(ctx: FlightContext, backend: VehicleBackend) -> None:
     if task is not None:
         task.uncancel()
     state = backend.state
+    ctx.interrupted = True
     ctx.status("interrupted")
     if state.armed is not True or state.on_ground:
         ctx.say("interrupted on the ground")

@@ -55,6 +55,7 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
         await state.changed(
             min(left, ctx.clock.loop_s(VehicleSeconds(0.25), LoopSeconds(0.05))))
     ctx.status("land")
+    ctx.landing_from = len(ctx.recorder.t_s)
     ctx.say("last waypoint reached: landing")
     await landed(ctx, backend, "landing", PHASE_S)
 

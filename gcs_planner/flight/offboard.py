@@ -98,6 +98,7 @@ async def land_here(ctx: FlightContext, backend: VehicleBackend) -> None:
     """Land where the vehicle is (a verified column: the goal's, the start's) and wait."""
     await backend.hold_vehicle_time(1.0, PHASE_S)
     ctx.status("land")
+    ctx.landing_from = len(ctx.recorder.t_s)
     await backend.land(PHASE_S)
     await landed(ctx, backend, "landing", PHASE_S)
 

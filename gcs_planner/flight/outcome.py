@@ -9,6 +9,8 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import FlightError
 from ..plan.pipeline import PlanResult
 from ..report.metrics import (
@@ -16,6 +18,7 @@ from ..report.metrics import (
     FlightSamples,
     PlanSegment,
     battery_or_model_energy_wh,
+    landing_metrics,
     segmented_flight_metrics,
     write_report,
 )
@@ -39,6 +42,18 @@ def flight_record(ctx: FlightContext, backend: VehicleBackend) -> FlightRecord:
                         backend.state.collisions, backend.energy_used_j(), backend.flavor)
 
 
+def flight_facts(ctx: FlightContext, record: FlightRecord) -> dict[str, str]:
+    """What was flown, for the report: mission, mode, autopilot flavor, backend, ending, when,
+    by which version."""
+    from .. import __version__
+
+    mission = ctx.mission
+    ending = ("interrupted" if ctx.interrupted else "abort" if ctx.aborted else "goal")
+    return {"mission": mission.name, "mission_file": str(mission.source), "mode": mission.link.mode,
+            "flavor": record.flavor, "backend": mission.link.backend, "ending": ending,
+            "started_utc": ctx.started_utc, "tool_version": __version__}
+
+
 def report_failed_flight(ctx: FlightContext, record: FlightRecord) -> None:
     """Still write the report of what was flown, when something was (for the post-mortem)."""
     if ctx.plan is None or not len(record.samples.t_s) or ctx.options.report_dir is None:
@@ -58,11 +73,19 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
         ctx.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
                 " Wh): energy from the power model")
     segments = ctx.segments or [PlanSegment.of(0, plan, ctx.goal)]
+    # The plans are judged up to the final landing; the landing on its own.
+    judged = len(samples.t_s)
+    if ctx.landing_from is not None and segments[-1].first_sample < ctx.landing_from < judged:
+        judged = ctx.landing_from
     report, cross_track = segmented_flight_metrics(
-        samples.t_s, samples.position, segments,
+        samples.t_s[:judged], samples.position[:judged], segments,
         goal_tolerance_m=mission.controller.goal_tolerance_m,
         collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
         objective=plan.objective)
+    if judged < len(samples.t_s):
+        cross_track = np.concatenate([cross_track, np.full(len(samples.t_s) - judged, np.nan)])
+        report = dataclasses.replace(report, landing=landing_metrics(samples.position, judged))
+    report = dataclasses.replace(report, flight=flight_facts(ctx, record))
     samples = dataclasses.replace(samples, cross_track_m=cross_track)
     if ctx.outages:
         report = dataclasses.replace(

@@ -97,6 +97,13 @@ class FlightReport:
     link_outages: tuple[dict, ...] = ()
     """Each loss of the vehicle's link in flight: start_s, detected_after_s, duration_s,
     mode_after, action (flight.context.LinkOutage)."""
+    landing: dict | None = None
+    """The final landing, judged apart from the plans (whose figures above stop where it
+    began): first_sample, from [x, y, z], touchdown [x, y, z], drift_m (the largest horizontal
+    distance from where it began)."""
+    flight: dict | None = None
+    """What was flown: mission, mission_file, mode, flavor, backend, ending (goal, abort,
+    interrupted), started_utc, tool_version."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -322,6 +329,17 @@ def segmented_flight_metrics(
         traverse_samples=segments[-1].first_sample + final.traverse_samples,
         energy_source=whole.energy_source, objective=objective, segments=tuple(summary))
     return report, cross
+
+
+def landing_metrics(flown: np.ndarray, first_sample: int) -> dict:
+    """The landing from `first_sample` to the last sample: where it began and touched down,
+    and how far it drifted sideways."""
+    part = np.asarray(flown, dtype=np.float64)[first_sample:]
+    drift = np.linalg.norm(part[:, :2] - part[0, :2], axis=1)
+    return {"first_sample": int(first_sample),
+            "from": [round(float(v), 3) for v in part[0]],
+            "touchdown": [round(float(v), 3) for v in part[-1]],
+            "drift_m": round(float(drift.max()), 3)}
 
 
 def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples) -> Path:
