@@ -132,12 +132,15 @@ def test_an_mqtt_pause_holds_the_real_autopilot_and_resume_flies_on(
 def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(
         tmp_path: Path, sig: signal.Signals, code: int) -> None:
     """Ctrl-C or a service manager stopping `fly` while the real PX4 follows the path in
-    offboard: the vehicle holds and lands in place, the report of what was flown is written,
-    exit 128 + the signal (issue 11, item 5)."""
+    offboard: the vehicle brakes along the verified path and lands there, its column clear
+    (else back over the start), the report of what was flown is written, exit 128 + the signal
+    (issue 11, item 5; issue 19)."""
     f = fly_on_autopilot(MISSIONS / "env1.yaml", "px4", tmp_path, "--mode", "offboard",
                          interrupt=(sig, 4.0))
     assert f.returncode == code, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
-    assert f"sent {sig.name}" in f.output and "land where the vehicle is" in f.output
+    here = "interrupted: the column below is clear: landing here" in f.output
+    assert f"sent {sig.name}" in f.output and (
+        here or "interrupted: back over the start" in f.output), f.output[-2500:]
     assert "Traceback" not in f.output, f.output[-2500:]
     assert f.report is not None and f.samples is not None, f.output[-2500:]
     assert not f.report["reached_goal"] and f.report["collisions"] == 0
@@ -147,5 +150,32 @@ def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(
     assert len(airborne) and f.samples[-1, 2] < 1.0, f.samples[-5:]
     stopped = f.samples[airborne[-1]]
     assert np.linalg.norm(f.samples[-1, :2] - stopped[:2]) < 5.0, (stopped, f.samples[-1])
+    assert f.report["flight"]["ending"] == "interrupted"
+    assert closest_approach_m(MISSIONS / "env1.yaml", f.samples[:f.report["landing"][
+        "first_sample"]] if here else f.samples) >= CLEARANCE_M - 0.5
     goal = np.asarray(load_mission(MISSIONS / "env1.yaml").goal[:2])
     assert np.linalg.norm(f.samples[-1, :2] - goal) > 50.0
+
+
+CLEARANCE_M = load_mission(MISSIONS / "env2.yaml").vehicle.clearance_m
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_an_abort_over_env2s_ridge_returns_clear_of_it_on_the_real_autopilot(
+        tmp_path: Path, autopilot: str) -> None:
+    """Issue 19: the autopilot's own return flew through env2's ridge (181 samples inside
+    matter on the real ArduPilot). An MQTT abort near the ridge now stops on the verified path,
+    flies a verified return to the start and lands there; the track, judged against the map
+    (the take-off and landing columns aside), keeps the clearance less 0.5 m."""
+    mission_path = MISSIONS / "env2.yaml"
+    f = fly_on_autopilot(mission_path, autopilot, tmp_path, "--mode", "offboard",
+                         abort=8.0 if autopilot == "ardupilot" else 10.0)
+    assert f.returncode == 5, f.output[-2500:] + "\nautopilot:\n" + f.console[-1500:]
+    assert "command: Abort()" in f.output and "back over the start: landing" in f.output, \
+        f.output[-2500:]
+    r = f.report
+    assert r is not None and f.samples is not None and not r["reached_goal"]
+    assert r["flight"]["ending"] == "abort" and r["segments"][-1]["purpose"] == "return"
+    assert closest_approach_m(mission_path, f.samples) >= CLEARANCE_M - 0.5, r
+    start = np.asarray(load_mission(mission_path).start[:2])
+    assert np.linalg.norm(f.samples[-1, :2] - start) < 3.0 and f.samples[-1, 2] < 1.0

@@ -86,12 +86,13 @@ class AutopilotFlight:
 def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
                      timeout_s: float = 400.0,
                      interrupt: tuple[signal.Signals, float] | None = None,
-                     pause: tuple[float, float] | None = None) -> AutopilotFlight:
+                     pause: tuple[float, float] | None = None,
+                     abort: float | None = None) -> AutopilotFlight:
     """`gcs-planner fly` on the real autopilot; the report goes to out_dir. interrupt (signal,
     wall seconds): send it that long after the flight starts following the path (offboard) or
     flying the mission. pause (after, for: wall seconds): with a Mosquitto of its own in the
     namespace, send an MQTT pause that long after the flight starts, and resume after the
-    second."""
+    second. abort (wall seconds): so, an MQTT abort that long after the flight starts."""
     speedup = SPEEDUP[autopilot]
     console = out_dir / "autopilot.log"
     command = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
@@ -101,8 +102,10 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
     if interrupt is not None:
         command = f"{sys.executable} {__file__} {int(interrupt[0])} {interrupt[1]} {command}"
     elif pause is not None:
-        command = (f"{sys.executable} {__file__} pause {pause[0]} {pause[1]} {out_dir} "
-                   f"{command}")
+        command = (f"{sys.executable} {__file__} commands pause:{pause[0]},resume:{pause[1]} "
+                   f"{out_dir} {command}")
+    elif abort is not None:
+        command = f"{sys.executable} {__file__} commands abort:{abort} {out_dir} {command}"
     fly = f'{command}; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code'
     # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
@@ -137,10 +140,10 @@ def _echo_until_flying(proc: subprocess.Popen[str]) -> bool:
     return False
 
 
-def pause_fly(after_s: float, hold_s: float, workdir: Path, command: list[str]) -> int:
-    """Run `fly` mirrored to a Mosquitto of its own (the namespace reaches no other), publish
-    a pause after_s wall seconds after it starts flying and a resume hold_s later; return its
-    exit code (python autopilots.py pause AFTER HOLD DIR CMD...)."""
+def command_fly(schedule: list[tuple[str, float]], workdir: Path, command: list[str]) -> int:
+    """Run `fly` mirrored to a Mosquitto of its own (the namespace reaches no other); once it
+    starts flying, publish each (command, wall seconds after the one before) of the schedule;
+    return its exit code (python autopilots.py commands pause:4,resume:4 DIR CMD...)."""
     from gcs_planner.mqtt.protocol import Topics
     from helpers.mqtt_broker import Mosquitto
 
@@ -151,7 +154,7 @@ def pause_fly(after_s: float, hold_s: float, workdir: Path, command: list[str]) 
                             stderr=subprocess.STDOUT, text=True)
     try:
         if _echo_until_flying(proc):
-            for wait_s, word in ((after_s, "pause"), (hold_s, "resume")):
+            for word, wait_s in schedule:
                 time.sleep(wait_s)
                 subprocess.run(["mosquitto_pub", "-p", str(broker.port), "-q", "1", "-t", topic,
                                 "-m", json.dumps({"command": word})], check=True)
@@ -181,7 +184,8 @@ def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO / "tests"))  # run as a script: `helpers` is beside this file
-    if sys.argv[1] == "pause":
-        sys.exit(pause_fly(float(sys.argv[2]), float(sys.argv[3]), Path(sys.argv[4]),
-                           sys.argv[5:]))
+    if sys.argv[1] == "commands":
+        steps = [(word, float(wait)) for word, wait in
+                 (step.split(":") for step in sys.argv[2].split(","))]
+        sys.exit(command_fly(steps, Path(sys.argv[3]), sys.argv[4:]))
     sys.exit(interrupt_fly(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3:]))
