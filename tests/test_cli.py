@@ -98,7 +98,8 @@ def test_map_of_a_bad_mission_is_exit_2(city):
 def test_map_to_an_unwritable_place_is_exit_1(city, tmp_path):
     (city / "m.yaml").write_text(GOOD)
     (tmp_path / "file").write_text("")
-    result = run_cli("map", "--mission", str(city / "m.yaml"), "--out", str(tmp_path / "file" / "x.png"))
+    result = run_cli("map", "--mission", str(city / "m.yaml"),
+                     "--out", str(tmp_path / "file" / "x.png"))
     assert result.returncode == 1 and len(result.stderr.splitlines()) == 1
     assert "cannot write figure" in result.stderr
 
@@ -221,7 +222,8 @@ def _assert_one_line_and_documented_code(results: list[dict]) -> None:
         lines = r["stderr"].splitlines()
         assert "Traceback" not in r["stderr"], r
         if r["code"]:
-            assert len(lines) == 1 and lines[0].startswith(f"gcs-planner {r['command']}: error: "), r
+            assert len(lines) == 1, r
+            assert lines[0].startswith(f"gcs-planner {r['command']}: error: "), r
 
 
 def test_every_numeric_field_huge_or_tiny_is_checked_in_one_line_under_a_memory_cap(city):

@@ -159,7 +159,8 @@ def test_plan_json_has_the_documented_keys(tmp_path, result) -> None:
     assert {c["name"]: c["length_m"] for c in data["candidates"]} == pytest.approx(
         {c.name: c.length_m for c in result.candidates}, abs=1e-3)
     assert data["rrt"]["length_m"] == pytest.approx(result.rrt.length_m, abs=1e-3)
-    assert {"iterations", "nodes", "first_solution_iteration", "time_s"} <= set(data["rrt"]["stats"])
+    assert {"iterations", "nodes", "first_solution_iteration", "time_s"} <= set(
+        data["rrt"]["stats"])
     lat, lon, _ = map_to_global(result.mission_waypoints, home)
     glob = np.array(data["mission_waypoints_global"])
     assert np.abs(glob[:, 0] - lat).max() < 1e-7 and np.abs(glob[:, 1] - lon).max() < 1e-7

@@ -40,7 +40,8 @@ def test_ga_never_longer_than_its_best_input_and_candidates_are_free(seed, selec
         assert cost == pytest.approx(path_length(path))
         np.testing.assert_array_equal(path[[0, -1]], [START, GOAL])
     assert result.candidates["reproduction"][1] <= best_input + 1e-9
-    refined = {name: local_search(path, world.free, 60) for name, (path, _) in result.candidates.items()}
+    refined = {name: local_search(path, world.free, 60)
+               for name, (path, _) in result.candidates.items()}
     chosen = min(path_length(p) for p in refined.values())
     assert chosen <= best_input + 1e-9
     for name, path in refined.items():

@@ -28,7 +28,7 @@ def _random_polyline(rng: np.random.Generator, n: int) -> np.ndarray:
 def _dense(points: np.ndarray, step_m: float) -> np.ndarray:
     """Independent dense sampling: every segment split into pieces <= step_m."""
     out = [points[:1]]
-    for a, b in zip(points[:-1], points[1:]):
+    for a, b in zip(points[:-1], points[1:], strict=True):
         k = max(int(np.ceil(np.linalg.norm(b - a) / step_m)), 1)
         out.append(a + (b - a) * (np.arange(1, k + 1)[:, None] / k))
     return np.concatenate(out)

@@ -110,7 +110,8 @@ def brute_force_inflate(h: np.ndarray, res: float, r: float) -> np.ndarray:
     out = np.empty_like(h)
     for i in range(rows):
         for j in range(cols):
-            gap = np.hypot(np.maximum(np.abs(rr - i) - 1, 0), np.maximum(np.abs(cc - j) - 1, 0)) * res
+            gap = np.hypot(np.maximum(np.abs(rr - i) - 1, 0),
+                           np.maximum(np.abs(cc - j) - 1, 0)) * res
             near = (gap < r) | ((rr == i) & (cc == j))
             out[i, j] = h[near].max() + np.float32(r)
     return out
@@ -125,7 +126,8 @@ def test_inflation_equals_brute_force(seed):
         inflated = HeightMap(h, res, 100.0).inflate(r)
         np.testing.assert_array_equal(inflated.heights, brute_force_inflate(h, res, r))
         np.testing.assert_array_equal(inflated.lo, [0, 0, r])
-        np.testing.assert_array_equal(inflated.hi, [(h.shape[1] - 1) * res, (h.shape[0] - 1) * res, 100 - r])
+        np.testing.assert_array_equal(
+            inflated.hi, [(h.shape[1] - 1) * res, (h.shape[0] - 1) * res, 100 - r])
 
 
 @pytest.mark.parametrize("clearance, res", [(2.0, 1.0), (2.5, 1.0), (3.0, 1.5), (1.0, 0.4)])
@@ -173,8 +175,9 @@ def exact_reference(free, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     h = free.heights[::-1]  # [north, east]
     res = free.resolution_m
     out = np.empty(len(a), bool)
-    for k, (p, q) in enumerate(zip(a, b)):
-        if not (np.all((p >= free.lo) & (p <= free.hi)) and np.all((q >= free.lo) & (q <= free.hi))):
+    for k, (p, q) in enumerate(zip(a, b, strict=True)):
+        if not (np.all((p >= free.lo) & (p <= free.hi))
+                and np.all((q >= free.lo) & (q <= free.hi))):
             out[k] = False
             continue
         u0, du = p[:2] / res + 0.5, (q[:2] - p[:2]) / res
@@ -189,7 +192,8 @@ def exact_reference(free, a: np.ndarray, b: np.ndarray) -> np.ndarray:
                 t_hi = np.where(inside, t_hi, -1.0)
             else:
                 t1, t2 = (cell - start) / delta, (cell + 1 - start) / delta
-                t_lo, t_hi = np.maximum(t_lo, np.minimum(t1, t2)), np.minimum(t_hi, np.maximum(t1, t2))
+                t_lo = np.maximum(t_lo, np.minimum(t1, t2))
+                t_hi = np.minimum(t_hi, np.maximum(t1, t2))
         hit = t_lo <= t_hi
         z_low = np.minimum(p[2] + (q[2] - p[2]) * t_lo, p[2] + (q[2] - p[2]) * t_hi)
         out[k] = not np.any(hit & (z_low <= h[jj, ii]))
@@ -199,7 +203,7 @@ def exact_reference(free, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def dense_reference(free, a: np.ndarray, b: np.ndarray, step_cells: float = 0.02) -> np.ndarray:
     """Point checks every `step_cells` along each segment."""
     out = np.empty(len(a), bool)
-    for k, (p, q) in enumerate(zip(a, b)):
+    for k, (p, q) in enumerate(zip(a, b, strict=True)):
         n = int(np.linalg.norm(q[:2] - p[:2]) / free.resolution_m / step_cells) + 2
         t = np.linspace(0.0, 1.0, n)[:, None]
         out[k] = free.points_free(p + t * (q - p)).all()
@@ -280,7 +284,8 @@ def test_thin_wall_and_diagonal_corners():
 def test_segments_leaving_the_map_or_altitudes_are_not_free():
     free = corner_map().inflate(1.0)
     a = np.tile([1.0, 1.0, 5.0], (5, 1))
-    b = np.array([[1.0, 1.0, 5.0], [-0.5, 1.0, 5.0], [1.0, 11.5, 5.0], [1.0, 1.0, 49.5], [1.0, 1.0, 0.5]])
+    b = np.array([[1.0, 1.0, 5.0], [-0.5, 1.0, 5.0], [1.0, 11.5, 5.0], [1.0, 1.0, 49.5],
+                  [1.0, 1.0, 0.5]])
     assert free.segments_free(a, b).tolist() == [True, False, False, False, False]
 
 
@@ -323,7 +328,8 @@ def test_distance_known_values():
     h = np.zeros((5, 5), np.float32)
     h[2, 2] = 10.0
     hm = HeightMap(h, 1.0, 50.0)
-    d = hm.distance(np.array([[2.0, 2.0, 5.0], [2.0, 2.0, 13.0], [4.5, 2.0, 20.0], [2.0, 2.0, 3.0]]))
+    d = hm.distance(np.array([[2.0, 2.0, 5.0], [2.0, 2.0, 13.0], [4.5, 2.0, 20.0],
+                              [2.0, 2.0, 3.0]]))
     assert d == pytest.approx([0.0, 3.0, math.hypot(4.5 - 2.5, 10.0), 0.0])
     assert hm.distance(np.array([4.0, 4.0, 30.0]))[0] == pytest.approx(math.hypot(1.5, 1.5, 20.0))
 

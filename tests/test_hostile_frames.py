@@ -340,7 +340,7 @@ class Intruder(threading.Thread):
             try:
                 while self.sock.recv(65536):
                     self.replies += 1
-            except (TimeoutError, socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 pass
 
     def close(self) -> None:

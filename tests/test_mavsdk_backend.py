@@ -65,7 +65,7 @@ def test_mavsdk_flies_the_plan_on_the_builtin_sitl(tmp_path: Path, env: str, mod
     rows = list(csv.DictReader((report / "flight.csv").open()))
     modes = {row["mode"] for row in rows}
     t = [float(row["t_s"]) for row in rows]
-    assert all(b > a for a, b in zip(t, t[1:])), "vehicle time must increase"
+    assert all(b > a for a, b in zip(t[:-1], t[1:], strict=True)), "vehicle time must increase"
     # Samples are stamped with vehicle time: the recorded span matches the flown traverse.
     assert t[-1] - t[0] >= r["traverse_time_s"]
     if mode == "offboard":
@@ -115,7 +115,7 @@ def test_mavsdk_mission_survives_loss_duplication_and_reordering(tmp_path: Path)
     assert r["reached_goal"] and r["collisions"] == 0, r
     # Duplicated and reordered positions are not recorded twice or backwards.
     t = [float(row["t_s"]) for row in csv.DictReader((report / "flight.csv").open())]
-    assert all(b > a for a, b in zip(t, t[1:]))
+    assert all(b > a for a, b in zip(t[:-1], t[1:], strict=True))
     assert r["flown_length_m"] <= 1.02 * r["planned_length_m"], r
 
 
@@ -214,7 +214,7 @@ def test_mission_items_survive_the_round_trip_through_mavsdk_items() -> None:
     assert isinstance(raw[0], RawItem)
     back = [from_raw_item(r) for r in raw]
     assert mission_differences(items, back, ARDUPILOT) == []
-    for sent, got in zip(items, back):
+    for sent, got in zip(items, back, strict=True):
         assert (got.seq, got.frame, got.command, got.x, got.y, got.z, got.mission_type) == \
             (sent.seq, sent.frame, sent.command, sent.x, sent.y, sent.z, sent.mission_type)
     moved = [from_raw_item(r) for r in raw]

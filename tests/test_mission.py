@@ -33,7 +33,8 @@ def test_minimal_mission_takes_defaults_and_resolves_the_image(tmp_path):
     mission = load_mission(write_mission(tmp_path, MINIMAL))
     assert mission.name == "mission" and mission.source == str(tmp_path / "mission.yaml")
     assert mission.map.image == tmp_path / "map.png"
-    assert (mission.map.resolution_m, mission.map.max_height_m, mission.map.ceiling_m) == (1.0, 60.0, 120.0)
+    assert (mission.map.resolution_m, mission.map.max_height_m, mission.map.ceiling_m) == (
+        1.0, 60.0, 120.0)
     assert mission.vehicle.clearance_m == 2.0 and mission.mqtt is None
     assert mission.start == (5.0, 5.0, 10.0)
 
@@ -43,7 +44,8 @@ def test_overrides_validate_again_and_keep_the_source(tmp_path):
     changed = mission.with_overrides(vehicle={"clearance_m": 3.5}, goal=(1.0, 2.0, 3.0))
     assert changed.vehicle.clearance_m == 3.5 and changed.goal == (1.0, 2.0, 3.0)
     assert changed.source == mission.source and mission.vehicle.clearance_m == 2.0
-    with pytest.raises(MissionError, match=r"mission.yaml: vehicle.clearance_m: Input should be greater than 0$"):
+    with pytest.raises(MissionError,
+                       match=r"mission.yaml: vehicle.clearance_m: Input should be greater than 0$"):
         mission.with_overrides(vehicle={"clearance_m": -1})
 
 
@@ -57,14 +59,20 @@ def test_start_from_vehicle_skips_the_start_check(tmp_path):
 
 @pytest.mark.parametrize("text, expected", [
     (MINIMAL + "speed: 3\n", r"mission.yaml: speed: unknown key$"),
-    (MINIMAL.replace("{image: map.png}", "{image: map.png, colour: red}"), r": map.colour: unknown key$"),
-    (MINIMAL.replace("[5, 5, 10]", "[5, 5]"), r": start: must be \[x, y, z\] in metres or 'vehicle'$"),
-    (MINIMAL.replace("[5, 5, 10]", "home"), r": start: must be \[x, y, z\] in metres or 'vehicle'$"),
-    (MINIMAL.replace("[50, 30, 10]", "[50, x, 10]"), r": goal\[1\]: Input should be a valid number"),
+    (MINIMAL.replace("{image: map.png}", "{image: map.png, colour: red}"),
+     r": map.colour: unknown key$"),
+    (MINIMAL.replace("[5, 5, 10]", "[5, 5]"),
+     r": start: must be \[x, y, z\] in metres or 'vehicle'$"),
+    (MINIMAL.replace("[5, 5, 10]", "home"),
+     r": start: must be \[x, y, z\] in metres or 'vehicle'$"),
+    (MINIMAL.replace("[50, 30, 10]", "[50, x, 10]"),
+     r": goal\[1\]: Input should be a valid number"),
     (MINIMAL.replace("[50, 30, 10]", "50"), r": goal: must be \[x, y, z\] in metres$"),
-    (MINIMAL + "vehicle: {clearance_m: 0}\n", r": vehicle.clearance_m: Input should be greater than 0$"),
+    (MINIMAL + "vehicle: {clearance_m: 0}\n",
+     r": vehicle.clearance_m: Input should be greater than 0$"),
     (MINIMAL + "link: {mode: fast}\n", r": link.mode: Input should be 'offboard' or 'mission'$"),
-    (MINIMAL + "home: {lat_deg: 91}\n", r": home.lat_deg: Input should be less than or equal to 90$"),
+    (MINIMAL + "home: {lat_deg: 91}\n",
+     r": home.lat_deg: Input should be less than or equal to 90$"),
     (MINIMAL + "map: {image: b.png}\n", r": not valid YAML at line 4: duplicate key 'map'$"),
     ("map: 3\nstart: [1, 1, 5]\ngoal: [2, 2, 5]\n", r": map: must be a mapping of fields$"),
     ("map: {image: }\nstart: [1, 1, 5]\ngoal: [2, 2, 5]\n", r": map.image: must be a file path$"),
@@ -93,13 +101,16 @@ def test_world_errors_name_file_and_field(tmp_path):
     image = np.full((40, 60), 255, np.uint8)
     image[10:30, 20:40] = 0  # a 60 m block around x 20..39, y 10..29
     path = write_mission(tmp_path, MINIMAL.replace("[5, 5, 10]", "[30, 20, 40]"), image)
-    with pytest.raises(MissionError, match=r"mission.yaml: start \(30, 20, 40\) is inside an obstacle"):
+    with pytest.raises(MissionError,
+                       match=r"mission.yaml: start \(30, 20, 40\) is inside an obstacle"):
         check_mission(load_world(load_mission(path)))
     path.write_text(MINIMAL.replace("[50, 30, 10]", "[80, 30, 10]"))
-    with pytest.raises(MissionError, match=r"mission.yaml: goal \(80, 30, 10\) is outside the map \(x 0..59"):
+    with pytest.raises(MissionError,
+                       match=r"mission.yaml: goal \(80, 30, 10\) is outside the map \(x 0..59"):
         check_mission(load_world(load_mission(path)))
     path.write_text(MINIMAL.replace("[50, 30, 10]", "[50, 30, 119]"))
-    with pytest.raises(MissionError, match=r"goal \(50, 30, 119\) is outside the flyable altitudes 2..118"):
+    with pytest.raises(MissionError,
+                       match=r"goal \(50, 30, 119\) is outside the flyable altitudes 2..118"):
         check_mission(load_world(load_mission(path)))
     (tmp_path / "map.png").unlink()
     with pytest.raises(MissionError, match=r"mission.yaml: map.image: image not found: .*map.png$"):
@@ -141,7 +152,8 @@ def test_generator_is_deterministic(tmp_path):
     for shipped in SHIPPED:
         assert (tmp_path / shipped.name).read_text() == shipped.read_text()
         image = shipped.with_suffix(".png")
-        np.testing.assert_array_equal(cv2.imread(str(tmp_path / image.name)), cv2.imread(str(image)))
+        np.testing.assert_array_equal(cv2.imread(str(tmp_path / image.name)),
+                                      cv2.imread(str(image)))
 
 
 @pytest.mark.parametrize("section, name", numeric_fields(),

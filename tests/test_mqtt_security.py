@@ -9,7 +9,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import os
 import re
 import subprocess
 from pathlib import Path
@@ -217,7 +216,8 @@ def test_right_credentials_publish_and_take_commands_wrong_ones_are_reported(
 
 
 def test_tls_with_a_client_certificate_and_the_password_from_the_environment(
-        site_broker: Mosquitto, certificates: Certificates, monkeypatch: pytest.MonkeyPatch) -> None:
+        site_broker: Mosquitto, certificates: Certificates,
+        monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(MQTT_PASSWORD_ENV, AGENT_PASSWORD)
     url = f"mqtts://{AGENT}@127.0.0.1:{site_broker.tls_port}"
     with_cert = settings(url, ca_file=certificates.ca, cert_file=certificates.client_cert,

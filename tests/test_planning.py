@@ -52,7 +52,8 @@ def test_every_returned_path_keeps_the_clearance(seed: int) -> None:
     assert result.min_clearance_m >= clearance - 1e-6
     # Planned with the smoothing margin, so smoothing never had to fall back here.
     assert result.planning_clearance_m == clearance + world.mission.smoothing.margin_m
-    assert result.min_clearance_m == pytest.approx(dense_clearance(world, result.waypoints), abs=0.05)
+    assert result.min_clearance_m == pytest.approx(dense_clearance(world, result.waypoints),
+                                                   abs=0.05)
     assert result.length_m == pytest.approx(path_length(result.waypoints))
     assert [c.name for c in result.candidates] == [f"route{k + 1}"
                                                    for k in range(len(result.candidates))]

@@ -306,7 +306,7 @@ def test_mission_upload_download_and_flight(flavor: str):
             assert set(seen) == {"MISSION_REQUEST"}
         back = gcs.download()
         assert len(back) == len(items)
-        for got, sent in list(zip(back, items))[1 if flavor == "ardupilot" else 0:]:
+        for got, sent in list(zip(back, items, strict=True))[1 if flavor == "ardupilot" else 0:]:
             assert (got.command, got.x, got.y, got.z) == (sent[1], sent[6], sent[7], sent[8])
             if got.command != M.MAV_CMD_DO_CHANGE_SPEED:
                 expected = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT if flavor == "ardupilot"
@@ -592,7 +592,8 @@ def test_collision_with_a_building_is_reported_and_ends_the_flight(tmp_path: Pat
         assert text.severity == M.MAV_SEVERITY_CRITICAL
         gcs.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert sitl.collisions == 1 and not sitl.armed
-        assert 39.0 < sitl.position_enu[0] < 39.6  # stopped at the wall (x 39.5), then fell to the ground
+        # Stopped at the wall (x 39.5), then fell to the ground.
+        assert 39.0 < sitl.position_enu[0] < 39.6
         gcs.wait("LOCAL_POSITION_NED", lambda m: m.z > -0.01, timeout=5)
         assert sitl.collisions == 1
 

@@ -74,7 +74,7 @@ async def first(gen, predicate, timeout_s: float, what: str):
                 return value
     try:
         return await asyncio.wait_for(scan(), timeout_s)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise AssertionError(f"timed out waiting for {what}") from None
 
 
@@ -118,7 +118,7 @@ async def fly(flavor: str) -> None:
         await mission_raw.upload_mission(items)
         back = await mission_raw.download_mission()
         assert len(back) == len(items)
-        for got, sent in list(zip(back, items))[1 if flavor == "ardupilot" else 0:]:
+        for got, sent in list(zip(back, items, strict=True))[1 if flavor == "ardupilot" else 0:]:
             assert (got.command, got.x, got.y, got.z) == (sent.command, sent.x, sent.y, sent.z)
 
         await with_retries(action.arm)

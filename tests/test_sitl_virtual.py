@@ -339,7 +339,8 @@ def test_fence_and_rally_lists_and_vehicle_side_retries() -> None:
             assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
             requests = gcs.of("MISSION_REQUEST", since)
             assert {m.seq for _, m in requests} == {0} and len(requests) == 6
-            gaps = [(b - a) * 20.0 for (a, _), (b, _) in zip(requests, requests[1:])]
+            gaps = [(b - a) * 20.0
+                    for (a, _), (b, _) in zip(requests[:-1], requests[1:], strict=True)]
             assert gaps == pytest.approx([1.5] * 5, abs=0.03)  # simulated seconds
             assert len(await download(gcs)) == len(mission)  # still the old mission
 

@@ -29,7 +29,7 @@ def test_the_corner_an_autopilot_may_cut_is_checked_and_kept_free() -> None:
     assert free.path_free(path)
     plain = path[thin_path(path, free, max_deviation_m=0.1)]
     assert [list(p[:2]) for p in plain] == [[5, 25], [35, 25], [35, 64]]  # one right angle
-    corners = list(zip(plain[:-2], plain[1:-1], plain[2:]))
+    corners = list(zip(plain[:-2], plain[1:-1], plain[2:], strict=True))
     # Cutting 8 m either side of the turn passes within the clearance of the block's corner,
     # 1 m does not ...
     assert all(corner_free(free, *corner, 1.0) for corner in corners)
@@ -37,7 +37,7 @@ def test_the_corner_an_autopilot_may_cut_is_checked_and_kept_free() -> None:
     # ... so with the cut checked the turn is split into corners that can be cut.
     checked = path[thin_path(path, free, max_deviation_m=0.1, corner_cut_m=8.0)]
     assert len(checked) > len(plain) and free.path_free(checked)
-    for before, at, after in zip(checked[:-2], checked[1:-1], checked[2:]):
+    for before, at, after in zip(checked[:-2], checked[1:-1], checked[2:], strict=True):
         assert corner_free(free, before, at, after, 8.0)
 
 
@@ -88,7 +88,7 @@ def test_the_block_scan_stops_where_one_chord_at_a_time_stops() -> None:
         return best
 
     rng = np.random.default_rng(3)
-    for trial in range(60):
+    for _trial in range(60):
         n = int(rng.integers(3, 600))
         noise = rng.choice([0.01, 0.1, 1.0])
         steps = np.array([1.0, 0.2, 0.0]) + rng.normal(0.0, noise, (n, 3))

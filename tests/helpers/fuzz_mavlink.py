@@ -87,8 +87,8 @@ def random_message(rng: random.Random, target: int) -> Any:
     `target` when it has a target."""
     cls = rng.choice(HANDLED) if rng.random() < 0.8 else M.mavlink_map[rng.choice(MSG_IDS)]
     values = []
-    for name, kind, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
-        def one() -> Any:
+    for name, kind, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths, strict=True):
+        def one(kind: str = kind) -> Any:
             if kind in ("float", "double"):
                 return rng.choice(_FLOATS) if rng.random() < 0.5 else rng.gauss(0, 1000)
             if kind == "char":

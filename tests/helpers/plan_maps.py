@@ -64,7 +64,7 @@ def dense_clearance(world: World, path: np.ndarray) -> float:
     """Independent check: least HeightMap.distance over the path sampled every 5 cm."""
     path = np.asarray(path, dtype=np.float64)
     pieces = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in zip(path[:-1], path[1:], strict=True):
         k = max(int(np.ceil(np.linalg.norm(b - a) / 0.05)), 1)
         pieces.append(a + (b - a) * (np.arange(1, k + 1)[:, None] / k))
     dense = np.concatenate(pieces)
