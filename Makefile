@@ -32,8 +32,10 @@ lint: setup
 
 # The fast tier (virtual time, in-process); the e2e tier flies over real sockets and processes;
 # the autopilots tier flies the real PX4 and ArduPilot SITL of ../shared/autopilots.
+# The fast tier runs in TEST_WORKERS pytest-xdist processes (0: in this one), work-stealing.
+TEST_WORKERS ?= 2
 test: setup
-	$(BIN)/python -m pytest -q -m "not e2e and not autopilots"
+	$(BIN)/python -m pytest -q -m "not e2e and not autopilots" -n $(TEST_WORKERS) --dist worksteal
 
 test-e2e: setup
 	$(BIN)/python -m pytest -q -m e2e

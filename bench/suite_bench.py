@@ -25,12 +25,14 @@ TIERS = {
     "e2e": "e2e",
     "autopilots": "autopilots",
 }
+WORKERS = {"fast": ["-n", "2", "--dist", "worksteal"]}
+"""Per tier, the pytest-xdist options its make target runs it with."""
 
 
-def run_tier(marker: str) -> tuple[float, dict[str, int]]:
+def run_tier(marker: str, extra: list[str]) -> tuple[float, dict[str, int]]:
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                          "-m", marker], cwd=REPO, capture_output=True, text=True)
+                          "-m", marker, *extra], cwd=REPO, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     tail = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else ""
     counts = {word: int(n) for n, word in re.findall(r"(\d+) (passed|failed|skipped|error)", tail)}
@@ -45,7 +47,7 @@ def main() -> None:
     print("| tier | marker | passed | failed | skipped | wall |")
     print("|---|---|---|---|---|---|")
     for tier in tiers:
-        wall, counts = run_tier(TIERS[tier])
+        wall, counts = run_tier(TIERS[tier], WORKERS.get(tier, []))
         print(f"| {tier} | `{TIERS[tier]}` | {counts.get('passed', 0)} | "
               f"{counts.get('failed', 0) + counts.get('error', 0)} | {counts.get('skipped', 0)} | "
               f"{wall:.0f} s |", flush=True)
