@@ -1,4 +1,8 @@
-"""The CLI as a user runs it: `python -m gcs_planner check|map`, exit codes, stderr lines."""
+"""The CLI as a user runs it: `python -m gcs_planner check|map`, exit codes, stderr lines.
+
+Each command's exit codes and one-line errors are checked in a fresh interpreter (`run_cli`)
+at least once; the many variations of a case run `main` in this process (`run_main`), which
+reports the same exit code, stdout and stderr without starting an interpreter each."""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers import MISSIONS, run_cli, write_png
+from helpers import MISSIONS, run_cli, run_main, write_png
 
 GOOD = "map: {image: city.png}\nstart: [5, 5, 10]\ngoal: [70, 40, 10]\n"
 
@@ -35,12 +39,18 @@ BAD_MISSIONS = {
 }
 
 
+FRESH_BAD_MISSIONS = {"image not an image"}
+"""Run in a fresh interpreter: what OpenCV would print itself (to fd 2, past sys.stderr)
+shows there only."""
+
+
 @pytest.mark.parametrize("case", BAD_MISSIONS, ids=str)
 def test_bad_mission_is_one_line_and_exit_2(city, case):
     text, field = BAD_MISSIONS[case]
     (city / "junk.png").write_text("not an image")
     (city / "m.yaml").write_text(text)
-    result = run_cli("check", "--mission", str(city / "m.yaml"))
+    run = run_cli if case in FRESH_BAD_MISSIONS else run_main
+    result = run("check", "--mission", str(city / "m.yaml"))
     assert result.returncode == 2, result.stderr
     lines = result.stderr.splitlines()
     assert len(lines) == 1, result.stderr
@@ -68,7 +78,7 @@ def test_good_mission_checks_ok(city):
 
 @pytest.mark.parametrize("path", sorted(MISSIONS.glob("env*.yaml")), ids=lambda p: p.stem)
 def test_check_passes_every_shipped_mission(path):
-    result = run_cli("check", "--mission", str(path))
+    result = run_main("check", "--mission", str(path))
     assert result.returncode == 0, result.stderr
     assert ": ok: 700 x 450 cells" in result.stdout
 
@@ -90,7 +100,7 @@ def test_map_writes_a_png(tmp_path, three_d, width, height):
 
 def test_map_of_a_bad_mission_is_exit_2(city):
     (city / "m.yaml").write_text(GOOD + "bogus: 1\n")
-    result = run_cli("map", "--mission", str(city / "m.yaml"), "--out", str(city / "x.png"))
+    result = run_main("map", "--mission", str(city / "m.yaml"), "--out", str(city / "x.png"))
     assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
     assert "bogus: unknown key" in result.stderr and not (city / "x.png").exists()
 
@@ -128,6 +138,12 @@ def _bad_command_lines(city):
     }
 
 
+FRESH_COMMAND_LINES = {"plan --out is the mission", "map --out is the map image",
+                       "fly --report is a file", "negative seed"}
+"""One case of each command (and an argparse error) in a fresh interpreter; the rest in this
+process."""
+
+
 @pytest.mark.parametrize("case", list(_bad_command_lines(Path("/x"))), ids=str)
 def test_bad_command_line_is_refused_up_front_and_loses_nothing(city, case):
     """Refused in one line with exit 2 before anything is planned, flown or written; the
@@ -135,7 +151,7 @@ def test_bad_command_line_is_refused_up_front_and_loses_nothing(city, case):
     (city / "m.yaml").write_text(GOOD)
     args, where, why = _bad_command_lines(city)[case]
     before = {p.name: p.read_bytes() for p in city.iterdir()}
-    result = run_cli(*args, timeout_s=60)
+    result = run_cli(*args, timeout_s=60) if case in FRESH_COMMAND_LINES else run_main(*args)
     assert result.returncode == 2, result.stderr
     last = result.stderr.strip().splitlines()[-1]
     assert why in last and (where is None or where in last), last
@@ -145,8 +161,8 @@ def test_bad_command_line_is_refused_up_front_and_loses_nothing(city, case):
 
 def test_force_writes_over_an_input(city):
     (city / "m.yaml").write_text(GOOD)
-    result = run_cli("map", "-m", str(city / "m.yaml"), "--no-3d", "--out",
-                     str(city / "city.png"), "--force", timeout_s=60)
+    result = run_main("map", "-m", str(city / "m.yaml"), "--no-3d", "--out",
+                      str(city / "city.png"), "--force")
     assert result.returncode == 0, result.stderr
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import MISSIONS
-from helpers.virtual_flight import fly_virtual, position, until_status, world_and_plan
+from helpers.virtual_flight import flown, fly_virtual, position, until_status, world_and_plan
 
 from gcs_planner.errors import FlightError
 from gcs_planner.flight import FlyOptions, fly
@@ -36,7 +36,7 @@ FLAVOR = {"env1": "px4", "env2": "ardupilot", "env3": "px4", "env4": "ardupilot"
 
 @pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
 def test_offboard_meets_tracking_targets(env: str) -> None:
-    outcome, lines, channel = fly_virtual(*world_and_plan(env, "offboard"))
+    outcome, lines, channel = flown(env, "offboard")
     r = outcome.report
     assert outcome.flavor == FLAVOR[env]
     assert r.reached_goal and r.collisions == 0, lines[-3:]
@@ -54,7 +54,7 @@ def test_offboard_meets_tracking_targets(env: str) -> None:
 
 @pytest.mark.parametrize("env", ["env1", "env2", "env3", "env4"])
 def test_mission_mode_reaches_goal(env: str) -> None:
-    outcome, lines, _ = fly_virtual(*world_and_plan(env, "mission"))
+    outcome, lines, _ = flown(env, "mission")
     r = outcome.report
     assert r.reached_goal and r.collisions == 0, lines[-3:]
     assert r.max_cross_track_m <= 3.0, r
@@ -63,8 +63,10 @@ def test_mission_mode_reaches_goal(env: str) -> None:
 
 
 def test_a_flight_on_virtual_time_is_deterministic() -> None:
+    """The same plan flown again, here after whatever else this process has flown since the
+    session's first flight of it, gives the same samples."""
     world, plan = world_and_plan("env3", "offboard")
-    first, _, _ = fly_virtual(world, plan)
+    first, _, _ = flown("env3", "offboard")
     second, _, _ = fly_virtual(world, plan)
     assert len(first.samples.t_s) > 1000
     np.testing.assert_array_equal(first.samples.t_s, second.samples.t_s)

@@ -1,7 +1,8 @@
 """Flights on virtual time for the fast tier: the shipped envs' worlds and plans, each computed
 once per session (every test that flies env3 shares one plan), and `fly_virtual`, the flight
 sequencer and the pymavlink backend against the stub's autopilot in this process over an
-in-memory link on a VirtualTimeLoop (see tests/test_flight_virtual.py)."""
+in-memory link on a VirtualTimeLoop (see tests/test_flight_virtual.py). `flown` is the plain
+flight of an env's plan, also flown once per session, for the tests that only read it."""
 
 from __future__ import annotations
 
@@ -33,6 +34,13 @@ def world_and_plan(env: str, mode: str) -> tuple[World, PlanResult]:
 def plan_of(env: str) -> PlanResult:
     world = load_world(load_mission(MISSIONS / f"{env}.yaml"))
     return plan_path(world, np.asarray(world.mission.start), np.asarray(world.mission.goal))
+
+
+@functools.cache
+def flown(env: str, mode: str) -> tuple[FlightOutcome, list[str], LocalChannel]:
+    """`fly_virtual(*world_and_plan(env, mode))`, flown once per session: read it, never
+    change it (every test that reads it gets the same objects)."""
+    return fly_virtual(*world_and_plan(env, mode))
 
 
 def fly_virtual(world: World, plan: PlanResult | None = None, *,
