@@ -28,22 +28,32 @@ HOME = (-0.3142, -78.4437, 2500.0)
 
 class MemoryGcs:
     """A ground station joined to a stub in memory: records what it receives with the loop
-    time, sends what it is told, and heartbeats every `heartbeat_s` loop seconds (None: not)."""
+    time, sends what it is told, and heartbeats every `heartbeat_s` loop seconds (None: not).
+    Frames are decoded, in order, when `received` is read: a long hover nobody watches costs
+    no decoding of its telemetry."""
 
     def __init__(self, sitl: Sitl, heartbeat_s: float | None) -> None:
         self.mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
         self.mav.robust_parsing = True
         self.parser = M.MAVLink(None)
         self.parser.robust_parsing = True
-        self.received: list[tuple[float, Any]] = []
+        self._received: list[tuple[float, Any]] = []
+        self._frames: list[tuple[float, bytes]] = []
         self._to_stub = sitl.attach_memory_link(self._from_stub)
         self.heartbeat_s = heartbeat_s
         self._beat: asyncio.Task | None = None
 
     def _from_stub(self, frame: bytes) -> None:
-        now = asyncio.get_running_loop().time()
-        for msg in self.parser.parse_buffer(frame) or []:
-            self.received.append((now, msg))
+        self._frames.append((asyncio.get_running_loop().time(), bytes(frame)))
+
+    @property
+    def received(self) -> list[tuple[float, Any]]:
+        """(loop time of arrival, message), every message received so far."""
+        frames, self._frames = self._frames, []
+        for now, frame in frames:
+            for msg in self.parser.parse_buffer(frame) or []:
+                self._received.append((now, msg))
+        return self._received
 
     def send(self, msg: Any) -> None:
         self._to_stub(msg.pack(self.mav))
