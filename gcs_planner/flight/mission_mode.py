@@ -102,7 +102,8 @@ async def abort_mission(ctx: FlightContext, backend: VehicleBackend, land_seq: i
     try:
         await backend.start_offboard(PHASE_S)
         follower = await return_to_start(ctx, backend, here)
-        await follow(ctx, backend, follower, returning=True)
+        if follower is not None:
+            await follow(ctx, backend, follower, returning=True)
         ctx.say(ENDS["start"])
         await land_here(ctx, backend)
     finally:

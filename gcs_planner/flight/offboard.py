@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import math
 
 import numpy as np
 
@@ -139,7 +140,10 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
                 if ctx.interrupted and not returning and column_clear(ctx.world, here):
                     return "here"
                 if turning_back:
-                    follower, returning = await return_to_start(ctx, backend, here), True
+                    back = await return_to_start(ctx, backend, here)
+                    if back is None:
+                        return "start"
+                    follower, returning = back, True
                 elif ctx.replan_goal is not None:
                     follower = await replan_offboard(ctx, backend, here)
                 else:
@@ -169,11 +173,15 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
 
 
 async def return_to_start(ctx: FlightContext, backend: VehicleBackend,
-                          here: np.ndarray) -> PathFollower:
+                          here: np.ndarray) -> PathFollower | None:
     """Abort: a path from `here` (held, on a verified path) back over the start (the take-off's
-    verified column), planned and verified like the traverse, to follow. Without one: land here
-    if the column below is clear, else hold (FlightError, the vehicle left holding)."""
+    verified column), planned and verified like the traverse, to follow; None when `here` is
+    over the start already. Without one: land here if the column below is clear, else hold
+    (FlightError, the vehicle left holding)."""
     start = ctx.require_start()
+    if math.dist(here, start) <= ctx.mission.controller.goal_tolerance_m:
+        ctx.status("abort")
+        return None
     ctx.status("abort")
     ctx.say(f"abort: stopped at ({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f}); "
             f"planning a verified return to the start ({start[0]:.1f}, {start[1]:.1f}, "

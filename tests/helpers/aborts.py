@@ -24,7 +24,10 @@ def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> fl
     track = np.asarray(track, dtype=np.float64)
     in_column = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
                  & (track[:, 2] <= start[2] + 0.5))
-    return float(world.height_map.distance(track[~in_column], max_distance_m=20.0).min())
+    away = track[~in_column]
+    if not len(away):
+        return float("inf")  # it never left the start's column
+    return float(world.height_map.distance(away, max_distance_m=20.0).min())
 
 
 def fly_and_abort(env: str, mode: str, flavor: str, progress: float
