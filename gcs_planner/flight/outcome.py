@@ -73,18 +73,25 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
         ctx.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
                 " Wh): energy from the power model")
     segments = ctx.segments or [PlanSegment.of(0, plan, ctx.goal)]
-    # The plans are judged up to the final landing; the landing on its own.
-    judged = len(samples.t_s)
-    if ctx.landing_from is not None and segments[-1].first_sample < ctx.landing_from < judged:
-        judged = ctx.landing_from
-    report, cross_track = segmented_flight_metrics(
-        samples.t_s[:judged], samples.position[:judged], segments,
-        goal_tolerance_m=mission.controller.goal_tolerance_m,
-        collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
-        objective=plan.objective)
-    if judged < len(samples.t_s):
-        cross_track = np.concatenate([cross_track, np.full(len(samples.t_s) - judged, np.nan)])
-        report = dataclasses.replace(report, landing=landing_metrics(samples.position, judged))
+    def judge(count: int) -> tuple[FlightReport, np.ndarray]:
+        return segmented_flight_metrics(
+            samples.t_s[:count], samples.position[:count], segments,
+            goal_tolerance_m=mission.controller.goal_tolerance_m,
+            collisions=record.collisions, energy_wh=energy_wh, energy_source=source,
+            objective=plan.objective)
+
+    # The plans are judged up to the goal, or, not reached, up to the final landing; the
+    # landing on its own (a descent judged against a plan's track is not a cross-track).
+    total = len(samples.t_s)
+    report, cross_track = judge(total)
+    landing_from = report.traverse_samples if report.reached_goal else ctx.landing_from
+    if not report.reached_goal and landing_from is not None and \
+            segments[-1].first_sample < landing_from < total:
+        report, cross_track = judge(landing_from)
+        cross_track = np.concatenate([cross_track, np.full(total - landing_from, np.nan)])
+    if landing_from is not None and 0 < landing_from < total:
+        report = dataclasses.replace(report, landing=landing_metrics(samples.position,
+                                                                     landing_from))
     report = dataclasses.replace(report, flight=flight_facts(ctx, record))
     samples = dataclasses.replace(samples, cross_track_m=cross_track)
     if ctx.outages:
