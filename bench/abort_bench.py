@@ -2,7 +2,8 @@
 points of the traverse, on virtual time in process; each track judged against the map by
 HeightMap.distance (tests/helpers/aborts.py: the take-off and landing columns aside). Prints one
 row per env, mode and flavor: the closest approach to matter over its aborts (the target: the
-clearance less 0.5 m), where it was, and the aborts that failed or landed away from the start.
+clearance less 0.5 m), where it was, and the aborts that failed or landed away from the start
+(an abort in mission mode once the last item is landing lets it land at the goal).
 
     .venv/bin/python bench/abort_bench.py [--points 10] [--envs env1,env2] [--modes offboard]
 """
@@ -46,8 +47,8 @@ def main() -> int:
                 began = time.perf_counter()
                 for progress in points:
                     try:
-                        world, plan, outcome, _, _ = fly_and_abort(env, mode, flavor,
-                                                                   float(progress))
+                        world, plan, outcome, lines, _ = fly_and_abort(env, mode, flavor,
+                                                                       float(progress))
                     except GcsPlannerError as exc:
                         bad.append(f"{progress:.2f}: {exc}"[:60])
                         continue
@@ -56,7 +57,9 @@ def main() -> int:
                     if d < closest:
                         closest, at = d, float(progress)
                     last = outcome.samples.position[-1]
-                    if np.linalg.norm(last[:2] - start[:2]) > COLUMN_RADIUS_M or last[2] > 1.0:
+                    landing_already = any("landing already" in line for line in lines)
+                    home = plan.waypoints[-1] if landing_already else start
+                    if np.linalg.norm(last[:2] - home[:2]) > COLUMN_RADIUS_M or last[2] > 1.0:
                         bad.append(f"{progress:.2f}: landed at {np.round(last, 1).tolist()}")
                 clearance = world.mission.vehicle.clearance_m
                 worst_margin = min(worst_margin, closest - clearance)

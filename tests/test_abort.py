@@ -24,7 +24,11 @@ def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:
     closest = closest_approach_m(world, outcome.samples.position, start)
     assert closest >= world.mission.vehicle.clearance_m - JUDGE_SLACK_M, (closest, lines[-8:])
     last = outcome.samples.position[-1]
-    assert np.linalg.norm(last[:2] - start[:2]) < COLUMN_RADIUS_M and last[2] < 1.0, last
+    assert last[2] < 1.0, last
+    if any("the mission is landing already" in line for line in lines):  # it lands at the goal
+        assert np.linalg.norm(last[:2] - plan.waypoints[-1][:2]) < COLUMN_RADIUS_M, last
+        return closest
+    assert np.linalg.norm(last[:2] - start[:2]) < COLUMN_RADIUS_M, last
     segments = outcome.report.segments
     assert segments is not None and segments[-1]["purpose"] == "return"
     assert segments[-1]["reached_goal"]  # the return's own goal: the start

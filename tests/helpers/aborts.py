@@ -19,14 +19,22 @@ COLUMN_RADIUS_M = 1.5
 
 
 def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> float:
-    """Least distance to matter (columns and ground) over the track, the take-off and landing
-    in the start's column left out."""
+    """Least distance to matter (columns and ground) over the track, the take-off in the
+    start's column and the final landing in the touchdown's column left out."""
     track = np.asarray(track, dtype=np.float64)
-    in_column = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
-                 & (track[:, 2] <= start[2] + 0.5))
-    away = track[~in_column]
+    touchdown = track[-1]
+    in_start = ((np.linalg.norm(track[:, :2] - start[:2], axis=1) <= COLUMN_RADIUS_M)
+                & (track[:, 2] <= start[2] + 0.5))
+    near_touchdown = np.linalg.norm(track[:, :2] - touchdown[:2], axis=1) <= COLUMN_RADIUS_M
+    # The landing: the last run of samples over the touchdown.
+    landing = np.zeros(len(track), dtype=bool)
+    k = len(track) - 1
+    while k >= 0 and near_touchdown[k]:
+        landing[k] = True
+        k -= 1
+    away = track[~(in_start | landing)]
     if not len(away):
-        return float("inf")  # it never left the start's column
+        return float("inf")  # it never left the take-off and landing columns
     return float(world.height_map.distance(away, max_distance_m=20.0).min())
 
 
