@@ -5,6 +5,7 @@ bench/fuzz_mission_bench.py runs the same strategies for longer, with random see
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import timedelta
 from pathlib import Path
 
@@ -78,12 +79,15 @@ def test_fuzzed_commands_through_the_bridge_queue_only_well_formed_ones() -> Non
         expected = check_command(payload) if payload else None
         before = bridge.commands.qsize()
         bridge._accept_command(payload, retained=False)
+        ack = bridge.status["ack"]
         if expected is None:
             assert bridge.commands.qsize() == before  # no effect
-            if payload:
-                assert bridge.status["error"], payload  # answered on the status topic
+            if payload:  # refused on the status topic, with the reason
+                assert ack is not None and not ack["accepted"] and ack["detail"], payload
         else:
             assert bridge.commands.get_nowait() == expected
-        bridge.publish_status("fly", 0.5, "")  # clear the error for the next example
+            assert ack is None  # the flight answers a command it takes, not the bridge
+        bridge.acknowledge(None, True, "")  # a fresh answer for the next example
+        bridge._status = dataclasses.replace(bridge._status, ack=None)
 
     accept()

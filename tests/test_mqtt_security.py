@@ -287,7 +287,7 @@ def test_the_acl_denies_the_agent_outside_its_prefix_and_the_bridge_never_tries(
                 bridge.publish_plan({"waypoints": [[0, 0, 1]]})
                 bridge.publish_telemetry({"local": {"x_m": 1.0}})
                 await op.publish(TOPICS.command, b'{"command": "dance"}', qos=1)
-                while "dance" not in (bridge.status["error"] or ""):
+                while "dance" not in (bridge.status["ack"] or {}).get("detail", ""):
                     await asyncio.sleep(0.05)
             await asyncio.sleep(0.3)
             collector.cancel()
@@ -378,6 +378,12 @@ def test_wrong_credentials_are_reported_once_and_the_flight_still_flies(
 
 
 @pytest.mark.e2e
+def _refusal(status: dict) -> str:
+    """The reason a status's acknowledgement gives for a refused command ("" if none)."""
+    ack = status.get("ack") or {}
+    return "" if ack.get("accepted", True) else ack.get("detail", "")
+
+
 def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
         site_broker: Mosquitto, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The flight starts with the broker down, meets 200 malformed commands once it is up, loses
@@ -402,8 +408,7 @@ def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
         for _ in range(10):  # a flood beyond the bridge's 64-message queue is dropped: retry
             watchers[0].send({"command": "last-of-the-fuzz"})
             with contextlib.suppress(AssertionError):
-                watchers[0].wait_for("status", lambda p: "last-of-the-fuzz" in (p.get("error")
-                                                                                 or ""), 1.0)
+                watchers[0].wait_for("status", lambda p: "last-of-the-fuzz" in _refusal(p), 1.0)
                 break
         else:
             raise AssertionError("the bridge answers no more commands")
@@ -420,7 +425,7 @@ def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
             proc.kill()
     assert code == 0, out[-2000:]
     assert "command:" not in out  # not one of them reached the flight
-    errors = {p.get("error") for p in watchers[0].on("status") if p.get("error")}
+    errors = {_refusal(p) for p in watchers[0].on("status") if _refusal(p)}
     assert len(errors) >= 3, errors  # answered on the status topic, in several ways
     assert resumed["progress"] > 0
     report = json.loads((tmp_path / "report" / "report.json").read_text())
