@@ -18,7 +18,7 @@ async def builtin_sitl(arguments: list[str]) -> AsyncIterator[asyncio.subprocess
     args = [sys.executable, "-m", "sitl_stub", *arguments]
     proc = await asyncio.create_subprocess_exec(
         *args, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE)
+        stderr=asyncio.subprocess.PIPE, preexec_fn=_die_with_parent)
     # Both are PIPE above, so asyncio gives both streams.
     stdout, stderr = proc.stdout, proc.stderr
     assert stdout is not None and stderr is not None
@@ -44,6 +44,19 @@ async def builtin_sitl(arguments: list[str]) -> AsyncIterator[asyncio.subprocess
         if proc.returncode is None:
             proc.kill()
             await proc.wait()
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when `fly` dies, however (a SIGKILLed `fly` left its stub flying
+    a vehicle nobody watches). Linux only (prctl); elsewhere the stub outlives a killed parent."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
 
 
 async def _drain(stream: asyncio.StreamReader) -> None:

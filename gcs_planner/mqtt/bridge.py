@@ -59,6 +59,13 @@ class _Status:
     def payload(self) -> bytes:
         return encode_json(dataclasses.asdict(self))
 
+    def same_but_progress(self, other: _Status) -> bool:
+        """The same phase, error and answer (but for their times): the later replaces this one
+        before it is sent (a flood of one refusal goes out once, as its latest)."""
+        def answer(status: _Status) -> dict[str, Any] | None:
+            return None if status.ack is None else {**status.ack, "time": None}
+        return (self.phase, self.error, answer(self)) == (other.phase, other.error, answer(other))
+
 
 class _ThreadsafeEvent:
     """An asyncio.Event any thread may set; sets from other threads are coalesced."""
@@ -138,7 +145,8 @@ class MqttBridge:
         self.run_id = new_run_id()
         """Names this run in every status (the last will's too)."""
         self._status = _Status("starting", 0.0, None, time.time(), self.run_id)
-        self._status_pending: deque[_Status] = deque(maxlen=32)
+        # Every answer goes out: a round of at most the command queue's size fits.
+        self._status_pending: deque[_Status] = deque(maxlen=COMMAND_QUEUE_SIZE)
         self._plan: dict[str, Any] | None = None
         self._plan_version = 0
         self._plan_sent_version = 0
@@ -187,8 +195,7 @@ class MqttBridge:
         """Under the lock: the new status, queued to go out; a progress-only change replaces
         the pending one (the latest wins)."""
         last = self._status_pending[-1] if self._status_pending else None
-        if last is not None and (last.phase, last.error, last.ack) == (
-                status.phase, status.error, status.ack):
+        if last is not None and last.same_but_progress(status):
             self._status_pending[-1] = status
         else:
             self._status_pending.append(status)
