@@ -242,8 +242,9 @@ class Guidance:
         if self.rtl is None:
             x, y, z = core.here()
             hx, hy, hz = core.home_enu or (x, y, z)
-            rtl_alt = core.flavor.rtl_alt_m(core.params)
-            self.rtl = Leg("rtl", -1, (hx, hy, hz), altitude=max(z, hz + rtl_alt), phase="climb")
+            climb_to = hz + core.flavor.return_altitude_m(core.params, math.hypot(hx - x, hy - y),
+                                                          z - hz)
+            self.rtl = Leg("rtl", -1, (hx, hy, hz), altitude=climb_to, phase="climb")
             if core.vehicle.on_ground or math.hypot(hx - x, hy - y) < 1.0:
                 self.rtl.phase = "land"
         return self.rtl

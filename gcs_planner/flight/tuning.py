@@ -161,3 +161,90 @@ def within_limits(plan: PlanResult, mission: Mission, flavor: str,
     else:
         note = f"plan re-timed for the {flavor} autopilot {before} -> {after} s ({'; '.join(said)})"
     return LimitedFlight(mission, retimed, note)
+
+
+RETURN_MARGIN_M = 1.0
+"""Added to the clearance for the autopilot's own return, every way: a return that starts up to
+this far off the path (cross-track error, ArduPilot's braking to its stopping point, mission
+mode's straight legs within 0.5 m of the smoothed path) or flies up to this much below its
+return altitude (PX4's altitude jumps of about 1.5 m peak to peak) still keeps the clearance."""
+RETURN_ALT_PARAMETER = {"px4": ("RTL_RETURN_ALT", 1.0), ARDUPILOT: ("RTL_ALT", 100.0)}
+"""Flavor -> (the return altitude parameter, its units per metre)."""
+RETURN_SHAPE_PARAMETERS = {"px4": ("RTL_CONE_ANG", "RTL_TYPE", "RTL_DESCEND_ALT"),
+                           ARDUPILOT: ("RTL_CONE_SLOPE", "RTL_CLIMB_MIN")}
+"""Flavor -> the parameters that change where the return flies, read and set where they would
+take it off the straight line at the return altitude."""
+
+
+@dataclass(frozen=True)
+class ReturnSettings:
+    """The autopilot's return parameters for the flight and what to say about them."""
+
+    values: dict[str, float]
+    """Parameter -> the value to fly with (autopilot units): only those that change."""
+    altitude_m: float
+    """The return altitude above home the autopilot will use."""
+    reasons: dict[str, str]
+    """Parameter -> why it is set (or kept)."""
+
+
+def return_parameter_names(flavor: str) -> tuple[str, ...]:
+    """The return altitude parameter, then those that shape the return."""
+    name, _ = RETURN_ALT_PARAMETER.get(flavor, RETURN_ALT_PARAMETER["px4"])
+    return (name, *RETURN_SHAPE_PARAMETERS.get(flavor, RETURN_SHAPE_PARAMETERS["px4"]))
+
+
+def return_settings(flavor: str, needed_m: float, top_m: float, path_top_m: float,
+                    read: dict[str, float | None]) -> ReturnSettings:
+    """The return parameters so that a straight return from every point of the path is above
+    `needed_m` (metres above home, 0: no point needs a climb) and below `top_m` (the flyable
+    ceiling above home), from the values `read` (None: the autopilot has no such parameter).
+
+    The return altitude: the lowest above `needed_m` (rounded up to 0.1 m); one already set
+    higher is kept while within `top_m` (higher is as free of matter on a 2.5D map and it is the
+    owner's choice), lowered to `top_m` above it (the fence and the map's airspace end there).
+    The cone that lowers the return near home (PX4 RTL_CONE_ANG within RTL_MIN_DIST, ArduPilot
+    RTL_CONE_SLOPE) is switched off: the lines to home are verified at the return altitude,
+    not below it. PX4: RTL_TYPE 0 (straight to home; the mission-path types fly elsewhere),
+    RTL_DESCEND_ALT not above the return altitude (the descent is over home's clear column
+    either way). ArduPilot: RTL_CLIMB_MIN (a climb of at least that much from wherever the
+    return starts) 0 where it would climb from the path's top above `top_m`."""
+    alt_name, scale = RETURN_ALT_PARAMETER.get(flavor, RETURN_ALT_PARAMETER["px4"])
+    lowest = (math.floor(needed_m * 10.0 + 1e-9) + 1) / 10.0 if needed_m > 0 else 0.0
+    top = math.floor(top_m * 10.0 + 1e-9) / 10.0
+    current = read.get(alt_name)
+    values: dict[str, float] = {}
+    reasons: dict[str, str] = {}
+    if current is not None and lowest <= current / scale <= top:
+        altitude = current / scale
+        reasons[alt_name] = ("kept: higher than needed, within the ceiling"
+                             if current / scale > lowest + 0.05 else "kept")
+    elif current is not None and current / scale > top:
+        altitude = top
+        reasons[alt_name] = "lowered to the ceiling less the clearance"
+    else:
+        altitude = max(lowest, 2.0 if flavor == ARDUPILOT else 0.0)  # RTL_ALT's least: 2 m
+        reasons[alt_name] = "raised to clear the matter on the way home"
+    if current is None or not math.isclose(current, round(altitude * scale, 6), abs_tol=1e-6):
+        values[alt_name] = round(altitude * scale, 6)
+    if flavor == ARDUPILOT:
+        slope, climb = read.get("RTL_CONE_SLOPE"), read.get("RTL_CLIMB_MIN")
+        if slope is not None and slope >= 0.5:  # below 0.5 ArduPilot ignores the cone
+            values["RTL_CONE_SLOPE"] = 0.0
+            reasons["RTL_CONE_SLOPE"] = "no cone: the full return altitude near home too"
+        if climb is not None and climb > 0 and path_top_m + climb / 100.0 > top:
+            values["RTL_CLIMB_MIN"] = 0.0
+            reasons["RTL_CLIMB_MIN"] = "its climb from the path's top would pass the ceiling"
+    else:
+        cone, rtl_type = read.get("RTL_CONE_ANG"), read.get("RTL_TYPE")
+        descend = read.get("RTL_DESCEND_ALT")
+        if cone is not None and cone != 0:
+            values["RTL_CONE_ANG"] = 0.0
+            reasons["RTL_CONE_ANG"] = "no cone: the full return altitude near home too"
+        if rtl_type is not None and rtl_type != 0:
+            values["RTL_TYPE"] = 0.0
+            reasons["RTL_TYPE"] = "straight to home"
+        if descend is not None and descend > altitude:
+            values["RTL_DESCEND_ALT"] = round(altitude, 6)
+            reasons["RTL_DESCEND_ALT"] = "not above the return altitude"
+    return ReturnSettings(values, altitude, reasons)

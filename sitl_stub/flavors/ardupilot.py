@@ -127,7 +127,10 @@ class ArduPilot(Flavor):
         ParamSpec("WPNAV_JERK", 1.0, minimum=1.0, maximum=20.0),  # m/s^3, as it ships
         ParamSpec("WPNAV_ACCEL_Z", 100.0, minimum=50.0, maximum=500.0),
         ParamSpec("PSC_VELXY_P", 2.0, minimum=0.1, maximum=6.0),
-        ParamSpec("RTL_ALT", 1500.0, minimum=200.0, maximum=300000.0),
+        int_param("RTL_ALT", 1500, 200, 300000, mavlink.MAV_PARAM_TYPE_INT32),
+        int_param("RTL_CLIMB_MIN", 0, 0, 3000, mavlink.MAV_PARAM_TYPE_INT16),
+        ParamSpec("RTL_CONE_SLOPE", 3.0, minimum=0.0, maximum=10.0),
+        int_param("RTL_ALT_FINAL", 0, 0, 1000, mavlink.MAV_PARAM_TYPE_INT16),  # stored: lands
         ParamSpec("LAND_SPEED", 50.0, minimum=30.0, maximum=200.0),
         int_param("FS_GCS_ENABLE", 0, 0, 7, mavlink.MAV_PARAM_TYPE_INT8),  # off, as it ships
         ParamSpec("FS_GCS_TIMEOUT", 5.0, minimum=2.0, maximum=120.0),
@@ -271,8 +274,18 @@ class ArduPilot(Flavor):
     def land_speeds_m_s(self, p: ParamStore) -> tuple[float, float]:
         return p["LAND_SPEED"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0
 
-    def rtl_alt_m(self, p: ParamStore) -> float:
-        return p["RTL_ALT"] / 100
+    def return_altitude_m(self, p: ParamStore, distance_m: float, height_m: float) -> float:
+        """mode_rtl.cpp compute_return_target: RTL_ALT (at least RTL_ALT_MIN 0.3 m), at least
+        RTL_CLIMB_MIN above the current height; within the cone RTL_CONE_SLOPE (from 0.5) over
+        home only what it allows (at least 2.5 m more); under an enabled altitude fence
+        (FENCE_ALT_MAX less FENCE_MARGIN); never below the current height."""
+        target = max(p["RTL_ALT"] / 100.0, 0.3, height_m + max(p["RTL_CLIMB_MIN"], 0.0) / 100.0)
+        slope = p["RTL_CONE_SLOPE"]
+        if slope >= 0.5:
+            target = max(height_m, min(target, max(distance_m * slope, height_m + 2.5)))
+        if p["FENCE_ENABLE"] == 1 and int(p["FENCE_TYPE"]) & 1:
+            target = min(target, p["FENCE_ALT_MAX"] - p["FENCE_MARGIN"])
+        return max(target, height_m)
 
     def acceptance_m(self, p: ParamStore) -> float:
         return p["WPNAV_RADIUS"] / 100.0

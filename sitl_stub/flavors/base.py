@@ -302,8 +302,9 @@ class Flavor(ABC):
         """Descent speed (below 10 m, above) of a landing."""
 
     @abstractmethod
-    def rtl_alt_m(self, p: ParamStore) -> float:
-        """Return altitude above home."""
+    def return_altitude_m(self, p: ParamStore, distance_m: float, height_m: float) -> float:
+        """The altitude above home a return (RTL) entered `distance_m` from home at `height_m`
+        above it climbs to (or keeps) before flying home straight."""
 
     @abstractmethod
     def acceptance_m(self, p: ParamStore) -> float:

@@ -98,6 +98,10 @@ class Px4(Flavor):
         ParamSpec("MIS_TAKEOFF_ALT", 2.5, minimum=0.0, maximum=80.0),
         ParamSpec("NAV_ACC_RAD", 2.0, minimum=0.05, maximum=200.0),
         ParamSpec("RTL_RETURN_ALT", 60.0, minimum=0.0, maximum=150.0),
+        ParamSpec("RTL_DESCEND_ALT", 30.0, minimum=2.0, maximum=100.0),  # stored: lands on
+        ParamSpec("RTL_MIN_DIST", 10.0, minimum=0.5, maximum=100.0),
+        int_param("RTL_CONE_ANG", 45, 0, 90, mavlink.MAV_PARAM_TYPE_INT32),
+        int_param("RTL_TYPE", 0, 0, 0, mavlink.MAV_PARAM_TYPE_INT32),  # straight home only
         int_param("COM_OBL_RC_ACT", 5, 0, 7, mavlink.MAV_PARAM_TYPE_INT32),
         ParamSpec("COM_OF_LOSS_T", 1.0, minimum=0.0, maximum=60.0),
         # GCS-loss failsafe off, as PX4 ships (NAV_DLL_ACT 0 on the real SITL).
@@ -251,8 +255,22 @@ class Px4(Flavor):
     def land_speeds_m_s(self, p: ParamStore) -> tuple[float, float]:
         return p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"]
 
-    def rtl_alt_m(self, p: ParamStore) -> float:
-        return p["RTL_RETURN_ALT"]
+    def return_altitude_m(self, p: ParamStore, distance_m: float, height_m: float) -> float:
+        """navigator/rtl.cpp computeReturnAltitude: RTL_RETURN_ALT, but within RTL_MIN_DIST of
+        home only the cone of half-angle RTL_CONE_ANG over it (at least twice NAV_ACC_RAD;
+        within NAV_ACC_RAD twice the distance); never below the current height. Cone 0: no
+        cone."""
+        ret, cone = p["RTL_RETURN_ALT"], p["RTL_CONE_ANG"]
+        if cone <= 0:
+            return max(height_m, ret)
+        acc, alt = p["NAV_ACC_RAD"], ret
+        if distance_m <= acc:
+            alt = 2.0 * distance_m
+        else:
+            if distance_m <= p["RTL_MIN_DIST"]:
+                alt = min(distance_m / math.tan(math.radians(min(max(cone, 1.0), 89.0))), alt)
+            alt = max(alt, 2.0 * acc)
+        return height_m if alt < height_m else min(alt, ret)
 
     def acceptance_m(self, p: ParamStore) -> float:
         return p["NAV_ACC_RAD"]
