@@ -11,6 +11,7 @@ traverse <= 1.15 x planned duration; mission mode <= 1.25 x.
 from __future__ import annotations
 
 import functools
+import re
 import signal
 import tempfile
 from pathlib import Path
@@ -149,3 +150,16 @@ def test_a_signal_mid_flight_leaves_the_real_px4_landed_where_it_was(
     assert np.linalg.norm(f.samples[-1, :2] - stopped[:2]) < 5.0, (stopped, f.samples[-1])
     goal = np.asarray(load_mission(MISSIONS / "env1.yaml").goal[:2])
     assert np.linalg.norm(f.samples[-1, :2] - goal) > 50.0
+
+
+@pytest.mark.parametrize("env", ["env1", "env2"])
+def test_the_return_altitude_is_set_before_take_off_and_restored_after(env: str) -> None:
+    """Issue 19 item 2 on the flights above (no flight of its own): the preflight line says the
+    autopilot's return parameters, and each one changed is restored after the flight."""
+    f = flight(env, "offboard", "pymavlink")
+    said = next((line for line in f.output.splitlines() if "return altitude" in line), None)
+    assert said is not None and "clears matter" in said, f.output[-2500:]
+    changed = [name for name, _ in re.findall(r"(RTL_\w+) [-\d.]+ -> ([-\d.]+)", said)]
+    restored = next((line for line in f.output.splitlines()
+                     if "autopilot parameters restored" in line), "")
+    assert all(name in restored for name in changed), (said, restored)
