@@ -11,6 +11,7 @@ traverse <= 1.15 x planned duration; mission mode <= 1.25 x.
 from __future__ import annotations
 
 import functools
+import re
 import signal
 import tempfile
 from pathlib import Path
@@ -179,3 +180,16 @@ def test_an_abort_over_env2s_ridge_returns_clear_of_it_on_the_real_autopilot(
     assert closest_approach_m(mission_path, f.samples) >= CLEARANCE_M - 0.5, r
     start = np.asarray(load_mission(mission_path).start[:2])
     assert np.linalg.norm(f.samples[-1, :2] - start) < 3.0 and f.samples[-1, 2] < 1.0
+
+
+@pytest.mark.parametrize("env", ["env1", "env2"])
+def test_the_return_altitude_is_set_before_take_off_and_restored_after(env: str) -> None:
+    """Issue 19 item 2 on the flights above (no flight of its own): the preflight line says the
+    autopilot's return parameters, and each one changed is restored after the flight."""
+    f = flight(env, "offboard", "pymavlink")
+    said = next((line for line in f.output.splitlines() if "return altitude" in line), None)
+    assert said is not None and "clears matter" in said, f.output[-2500:]
+    changed = [name for name, _ in re.findall(r"(RTL_\w+) [-\d.]+ -> ([-\d.]+)", said)]
+    restored = next((line for line in f.output.splitlines()
+                     if "autopilot parameters restored" in line), "")
+    assert all(name in restored for name in changed), (said, restored)
