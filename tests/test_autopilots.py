@@ -177,7 +177,9 @@ def test_an_abort_over_env2s_ridge_returns_clear_of_it_on_the_real_autopilot(
     r = f.report
     assert r is not None and f.samples is not None and not r["reached_goal"]
     assert r["flight"]["ending"] == "abort" and r["segments"][-1]["purpose"] == "return"
-    assert closest_approach_m(mission_path, f.samples) >= CLEARANCE_M - 0.5, r
+    flown = f.samples[:r["landing"]["first_sample"]]  # the landing is judged on its own
+    assert closest_approach_m(mission_path, flown) >= CLEARANCE_M - 0.5, r
+    assert r["landing"]["drift_m"] < 3.0, r["landing"]
     start = np.asarray(load_mission(mission_path).start[:2])
     assert np.linalg.norm(f.samples[-1, :2] - start) < 3.0 and f.samples[-1, 2] < 1.0
 
