@@ -184,9 +184,33 @@ class VehicleBackend(abc.ABC):
         return True
 
     # An intentional no-op hook: a backend that cannot see other commanders keeps it.
-    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:  # noqa: B027
-        """Call `warn` on signs that another system commands the vehicle, where the backend
-        sees them (our link does; MAVSDK hides its own)."""
+    def watch_foreign_commands(self, warn: Callable[[str], None],  # noqa: B027
+                               on_commander: Callable[[str], None] | None = None) -> None:
+        """Call `warn` on signs that another system is on the link or commands the vehicle,
+        `on_commander` on signs that another ground station commands it (link/watch.py),
+        where the backend sees them (our link does; MAVSDK hides its own)."""
+
+    watches_stations = False
+    """True if the backend sees other ground stations (watch_foreign_commands does something)."""
+
+    def foreign_commander(self) -> str | None:
+        """The refusal line of the first sign that another ground station commands the
+        vehicle since the watch began (None: none, or the backend cannot tell)."""
+        return None
+
+    def listened_s(self) -> float:
+        """Vehicle seconds the watch has listened (0 without one)."""
+        return 0.0
+
+    def claim_vehicle(self) -> None:  # noqa: B027
+        """Tell other ground stations (other agents) that we fly the vehicle from now on."""
+
+    def refuse_if_commanded(self) -> None:
+        """FlightError (the flight's one line) if another ground station commands the vehicle:
+        called before anything is armed."""
+        line = self.foreign_commander()
+        if line is not None:
+            raise FlightError(line)
 
     def release_hold(self) -> None:
         """A real command came (or offboard starts anew): the next hold is a new point."""

@@ -49,7 +49,7 @@ from ..link import (
     takeoff,
     upload_mission,
 )
-from ..link.clock import VehicleClock, VehicleSeconds
+from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..link.mission import MissionItem
 from ..link.telemetry import request_intervals
 from ..link.transport import Transport
@@ -116,13 +116,30 @@ class MavlinkBackend(VehicleBackend):
                               "MISSION_CURRENT", "MISSION_ITEM_REACHED", "BATTERY_STATUS",
                               "SYS_STATUS")]
         self._watch = asyncio.create_task(self._watch_link())
+        self._foreign: ForeignCommandWatch | None = None
 
-    def watch_foreign_commands(self, warn: Callable[[str], None]) -> None:
-        ForeignCommandWatch(self.conn, warn)
+    watches_stations = True
+
+    def watch_foreign_commands(self, warn: Callable[[str], None],
+                               on_commander: Callable[[str], None] | None = None) -> None:
+        self._foreign = ForeignCommandWatch(self.conn, warn, on_commander)
+
+    def foreign_commander(self) -> str | None:
+        return None if self._foreign is None else self._foreign.commander
+
+    def claim_vehicle(self) -> None:
+        self.conn.claim()
+
+    def listened_s(self) -> float:
+        if self._foreign is None:
+            return 0.0
+        return self.clock.vehicle_s(LoopSeconds(self.clock.now() - self._foreign.started))
 
     async def close(self) -> None:
         for remove in self._removers:
             remove()
+        if self._foreign is not None:
+            self._foreign.close()
         self._watch.cancel()
         await self.end_offboard()
 
@@ -244,6 +261,7 @@ class MavlinkBackend(VehicleBackend):
                 self.say(f"fence: {name} not set ({exc})")
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        self.refuse_if_commanded()
         if self.flavor == ARDUPILOT:
             await set_mode(self.conn, "GUIDED")
         await self.leave_landing_mode(timeout_s)
@@ -275,6 +293,7 @@ class MavlinkBackend(VehicleBackend):
             await self.takeoff(altitude_m, timeout_s)
             await set_mode(self.conn, "mission")
         else:  # PX4 arms on MISSION_START and climbs by itself
+            self.refuse_if_commanded()
             await self.leave_landing_mode(timeout_s)
             await arm(self.conn, timeout_s=self.link_settings.arm_timeout_s)
             await start_mission(self.conn)

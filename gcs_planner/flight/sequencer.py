@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 
 import numpy as np
 
@@ -23,8 +24,8 @@ from ..plan.mission_items import FENCE_CEILING_MARGIN_M, mission_fence
 from ..plan.world import World, column_clear, home_floor_m, require_apart, require_free
 from .backend import VehicleBackend, VehicleState
 from .channel import GroundChannel
-from .context import FlightContext, Progress, Say, plan_in_thread
-from .ground_commands import obey_commands, refuse_unread
+from .context import PHASE_S, FlightContext, Progress, Say, plan_in_thread
+from .ground_commands import ON_THE_GROUND, obey_commands, refuse_unread
 from .landing import leave_safely
 from .mission_mode import fly_mission
 from .offboard import fly_offboard
@@ -35,6 +36,15 @@ from .vehicles import open_backend
 
 PREFLIGHT_S = 60.0
 """Vehicle-time budget for a position, home and a fix (ArduPilot's estimator takes ~30 s)."""
+LISTEN_S = 3.0
+"""Vehicle seconds listened for other ground stations before the first change to the vehicle
+(three of their heartbeats at 1 Hz)."""
+LISTEN_READY_S = 1.5
+"""Vehicle seconds listened at least after the vehicle is ready: ArduPilot's and the stub's
+HEARTBEAT (mode, armed) comes at 1 Hz, and another station's first command may wait for the
+same readiness (ArduPilot refuses GUIDED before its estimator has a position)."""
+LISTEN_JITTER_S = 1.5
+"""Up to this many vehicle seconds more, at random (see _listen_for_other_stations)."""
 
 
 class FlightSequencer:
@@ -45,6 +55,7 @@ class FlightSequencer:
         self.ctx = FlightContext(world, options, say, channel, progress,
                                  VehicleClock(options.speedup),
                                  goal=np.asarray(world.mission.goal, dtype=np.float64))
+        self._holding: asyncio.Task[None] | None = None
 
     async def run(self) -> FlightOutcome:
         try:
@@ -67,7 +78,8 @@ class FlightSequencer:
         ctx.status("connect")
         async with open_backend(mission, ctx.options, ctx.clock, ctx.say) as backend:
             backend.state.listeners.append(ctx.recorder)
-            backend.watch_foreign_commands(ctx.warn)
+            backend.watch_foreign_commands(ctx.warn, lambda line: self._on_commander(backend,
+                                                                                   line))
             if ctx.channel is not None:
                 backend.state.listeners.append(self._publish_telemetry)
             commands = asyncio.create_task(obey_commands(ctx, backend))
@@ -103,6 +115,7 @@ class FlightSequencer:
             ctx.plan = await ctx.plan_in_flight(start, ctx.goal)
             ctx.announce_plan()
         self._check_vertical_legs(start)
+        await self._listen_for_other_stations(backend)
         ctx.status("fence")
         hm = ctx.world.height_map
         await backend.upload_fence(
@@ -118,6 +131,48 @@ class FlightSequencer:
                 await fly_mission(ctx, backend, start)
             else:
                 await fly_offboard(ctx, backend, start)
+
+    async def _listen_for_other_stations(self, backend: VehicleBackend) -> None:
+        """Before anything on the vehicle is changed (fence, parameters, arming): listen at
+        least LISTEN_S of vehicle time since connecting and LISTEN_READY_S since the vehicle
+        was ready, and a random 0..LISTEN_JITTER_S more, for another ground station commanding
+        the vehicle (link/watch.py); FlightError if one does, else claim the vehicle (our
+        heartbeat says so from now on). The jitter breaks the tie of two agents started
+        together: the first to end its listening claims, the other hears the claim within
+        its own and refuses. Claims crossing on the link (ends within the link's latency):
+        each hears the other's before arming, both refuse (the safe side)."""
+        if not backend.watches_stations:
+            return
+        ctx = self.ctx
+        seed = ctx.options.seed or 0  # on virtual time a flight stays deterministic
+        rng = random.Random(seed) if ctx.clock.is_virtual() else random.SystemRandom()
+        listen_s = max(LISTEN_READY_S, LISTEN_S - backend.listened_s()) + \
+            rng.uniform(0.0, LISTEN_JITTER_S)
+        until = backend.state.time_s + listen_s
+        await backend.wait_until(lambda: backend.foreign_commander() is not None
+                                 or backend.state.time_s >= until,
+                                 "the listening for other ground stations", listen_s + 30.0)
+        backend.refuse_if_commanded()
+        backend.claim_vehicle()
+
+    def _on_commander(self, backend: VehicleBackend, line: str) -> None:
+        """Another ground station commands the vehicle: on the ground the take-off is refused
+        (before arming); in flight warn and hold where the vehicle is (offboard: braking on the
+        verified path; mission mode: the autopilot's hold) until a resume."""
+        ctx = self.ctx
+        if ctx.phase[0] in ON_THE_GROUND:
+            ctx.say(line)  # the listening, or the check before arming, refuses
+            return
+        if ctx.phase[0] not in ("takeoff", "fly", "paused") or ctx.aborted or ctx.interrupted:
+            ctx.warn(line)  # landing, aborting: what the flight does is already a stop
+            return
+        ctx.warn(f"{line}; holding (resume to fly on)")
+        if ctx.paused:
+            return
+        ctx.paused = True
+        backend.state.notify()
+        if ctx.mission.link.mode == "mission":
+            self._holding = asyncio.create_task(ctx.safe(backend.set_mode("hold", PHASE_S)))
 
     def _home_floor(self, here: np.ndarray) -> float:
         floor = home_floor_m(self.ctx.world.height_map, here[:2])

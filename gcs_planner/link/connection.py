@@ -72,6 +72,10 @@ MODE_COMMANDS = frozenset({
     mavlink.MAV_CMD_NAV_TAKEOFF})
 """Commands after which the autopilot picks its modes itself (see `requested_mode`), but
 MISSION_START (it asks for the mission mode) and an ArduPilot take-off (it stays in GUIDED)."""
+CLAIM_CUSTOM_MODE = 0x47435350
+"""custom_mode of our GCS HEARTBEAT once we fly the vehicle ("GCSP"; 0 before): a ground
+station's custom_mode means nothing to an autopilot, and another agent hearing it (PX4 forwards
+heartbeats between its links, ArduPilot routes them) knows at once that the vehicle is taken."""
 _MISSION_MODE: dict[str | None, int] = {PX4: 4 << 16 | 4 << 24, ARDUPILOT: 3}
 """custom_mode of AUTO.MISSION (PX4) and AUTO (ArduPilot)."""
 
@@ -271,6 +275,14 @@ class MavlinkConnection:
             signing.link_id = signing_link_id
         self.last_command_t = LoopSeconds(-math.inf)
         """Loop time of the last command (COMMAND_LONG/INT, SET_MODE) we sent."""
+        self.sent_commands: dict[int, LoopSeconds] = {}
+        """Loop time we last sent each command (MAV_CMD; a SET_MODE under the ids it is
+        acknowledged with): a COMMAND_ACK to us of one we did not send is someone else's."""
+        self.last_mission_t = LoopSeconds(-math.inf)
+        """Loop time of the last mission-protocol message (MISSION_COUNT, _ITEM_INT, _REQUEST,
+        _ACK, _CLEAR_ALL ...) we sent: the vehicle's outside our transfers answer another."""
+        self.sent_heartbeats = 0
+        """Our own HEARTBEATs sent (no autopilot sends them back to the link they came from)."""
         self.requested_mode: int | None = None
         """custom_mode we last asked for, until a command lets the autopilot choose its modes
         (take-off, land, RTL, mission start...): leaving it unasked is someone else's doing."""
@@ -376,10 +388,25 @@ class MavlinkConnection:
         kind = msg.get_type()
         if kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
             self._note_command(msg, kind)
+        elif kind.startswith("MISSION_") and kind != "MISSION_SET_CURRENT":
+            self.last_mission_t = self.clock.now()
         self.codec.send(msg)
+
+    def claim(self) -> None:
+        """From now on our heartbeat says we fly the vehicle (CLAIM_CUSTOM_MODE); one at once."""
+        self._heartbeat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, CLAIM_CUSTOM_MODE,
+            mavlink.MAV_STATE_ACTIVE, 3)
+        self.send(self._heartbeat)
+        self.sent_heartbeats += 1
 
     def _note_command(self, msg: Message, kind: str) -> None:
         self.last_command_t = self.clock.now()
+        if kind == "SET_MODE":  # acknowledged as DO_SET_MODE (PX4) or as SET_MODE's id (ArduPilot)
+            for command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAVLINK_MSG_ID_SET_MODE):
+                self.sent_commands[command] = self.last_command_t
+        else:
+            self.sent_commands[msg.command] = self.last_command_t
         if kind == "SET_MODE":
             self.requested_mode = msg.custom_mode
         elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
@@ -523,6 +550,7 @@ class MavlinkConnection:
     async def _heartbeat_loop(self) -> None:
         while True:
             self.send(self._heartbeat)
+            self.sent_heartbeats += 1
             await self.clock.sleep(VehicleSeconds(self.heartbeat_interval_s), PERIOD_FLOOR_S)
 
     def _dispatch(self, msg: Message) -> None:

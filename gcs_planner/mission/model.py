@@ -210,9 +210,13 @@ class LinkSettings(Section):
     start_tolerance_m: Positive = 5.0
     """The vehicle must stand this close (horizontally) to `start`, or nothing is flown."""
     system_id: Annotated[int, Field(ge=1, le=255)] = 255
-    """Our MAVLink system id (ground stations use 255 by convention)."""
-    component_id: Annotated[int, Field(ge=0, le=255)] = 190
-    """Our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER, a ground station)."""
+    """Our MAVLink system id (ground stations use 255 by convention; give each ground station
+    on one vehicle its own). Both backends send with it (MAVSDK: its Configuration's)."""
+    component_id: Annotated[int, Field(ge=1, le=255)] = 190
+    """Our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER, a ground station; 0 is
+    everyone's). Before arming the pymavlink backend listens for another ground station
+    commanding the vehicle and refuses to take off (docs/flying.md); MAVSDK's Python API shows
+    no other station's traffic to this backend: it does not look."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing: file holding the 32-byte key (64 hex digits or 32 raw bytes),
     readable by its owner only (relative to the mission file; `fly --signing-key-file`
