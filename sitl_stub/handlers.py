@@ -100,8 +100,10 @@ class Handlers:
             core.send(core.mav.timesync_encode(int(core.t * 1e9), msg.ts1), origin)
 
     def _ack(self, command: int, result: int, msg: Any, origin: Any) -> None:
+        """Addressed to the sender: back to it, or on every link (flavor.acks_on_every_link)."""
         self.core.send(self.core.mav.command_ack_encode(
-            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), origin)
+            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+            None if self.core.flavor.acks_on_every_link else origin)
 
     def _on_command(self, msg: Any, origin: Any) -> None:
         p = [msg.param1, msg.param2, msg.param3, msg.param4]

@@ -318,7 +318,21 @@ class Sitl:
     def _on_message(self, msg: Any, peer: Peer) -> None:
         self._catch_up()
         if not self._cut(sending=False):
+            self._route(msg, peer)
             self.autopilot.handle(msg, peer)
+
+    def _route(self, msg: Any, peer: Peer) -> None:
+        """MAVLink routing, as both autopilots do it between their links (PX4's forwarding,
+        on for its ground-station links; ArduPilot's routing between channels): a message not
+        addressed to this vehicle alone (a HEARTBEAT, anything broadcast or for another
+        system) goes on, unchanged, to every other ground station; never back to its sender.
+        So two ground stations on one vehicle hear each other's heartbeats."""
+        if getattr(msg, "target_system", 0) == self.config.system_id or \
+                msg.get_type() == "BAD_DATA" or self._cut(sending=True):
+            return
+        data = bytes(msg.get_msgbuf())
+        for endpoint in self.endpoints:
+            endpoint.forward(data, peer)
 
     def _on_rejected(self, endpoint: Endpoint) -> None:
         """Say so (at most every REJECTED_REPORT_S): someone without the key talks to us."""

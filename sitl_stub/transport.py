@@ -242,6 +242,13 @@ class Endpoint:
         for address in targets:
             self._out.push(data, functools.partial(self._write, address=address))
 
+    def forward(self, data: bytes, origin: Peer) -> None:
+        """Another system's frame as it came (its ids, sequence and signature), to every peer
+        of this link but the one it came from."""
+        for address in self._targets():
+            if origin.link is not self or address != origin.address:
+                self._out.push(data, functools.partial(self._write, address=address))
+
     def _received(self, data: bytes, address: Any) -> None:
         self.bytes_in += len(data)
         self._in.push(data, lambda d: self._parse(d, address))

@@ -182,8 +182,12 @@ def test_the_agent_warns_when_another_system_commands_the_vehicle() -> None:
             return armed_by_intruder, quiet, warnings, sitl.mode
 
     armed_by_intruder, quiet, warnings, mode = run_virtual(scenario())
-    assert len(armed_by_intruder) == 1 and "armed without a command from us" in \
-        armed_by_intruder[0]
+    # PX4 acknowledges on every link: the intruder's ARM is seen, then the arming itself.
+    assert armed_by_intruder == [
+        "another ground station, system 66, commands this vehicle: the vehicle acknowledged "
+        "its MAV_CMD_COMPONENT_ARM_DISARM (result 0)",
+        "another ground station, system 66, commands this vehicle: the vehicle armed without "
+        "a command from us"]
     assert quiet == armed_by_intruder  # our own arming and mode change raised nothing
     assert mode == "AUTO.LAND"  # without signing the intruder's command is obeyed ...
     assert "left AUTO.LOITER for AUTO.LAND without a command from us" in warnings[-1]  # ... seen
@@ -217,7 +221,9 @@ def test_the_agent_warns_when_another_system_takes_the_vehicle_out_of_its_missio
 
     quiet, warnings, mode = run_virtual(scenario())
     assert quiet == [] and mode == "AUTO.LOITER"
-    assert len(warnings) == 1 and "left AUTO.MISSION for AUTO.LOITER" in warnings[0]
+    assert len(warnings) == 2 and "system 66, commands this vehicle" in warnings[0] and \
+        "DO_SET_MODE" in warnings[0]  # the ack PX4 sends on every link
+    assert "left AUTO.MISSION for AUTO.LOITER" in warnings[1]
 
 
 # --- garbage never makes its sender a peer ---------------------------------------------------

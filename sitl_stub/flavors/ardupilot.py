@@ -147,6 +147,7 @@ class ArduPilot(Flavor):
     mode_rejected_result = arm_rejected_result = mavlink.MAV_RESULT_FAILED
     command_denied_result = mavlink.MAV_RESULT_FAILED
     set_mode_ack_command = mavlink.MAVLINK_MSG_ID_SET_MODE
+    acks_on_every_link = False
     home_at_seq0 = float_frames_on_readback = legacy_requests_only = True
     mission_activation_s = 0.0
     no_mission_total = 0

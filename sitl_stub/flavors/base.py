@@ -163,6 +163,10 @@ class Flavor(ABC):
     arm_rejected_result: ClassVar[int]
     command_denied_result: ClassVar[int]  # MISSION_START without a mission and the like
     set_mode_ack_command: ClassVar[int]  # COMMAND_ACK.command answering a SET_MODE message
+    acks_on_every_link: ClassVar[bool]
+    """True: a COMMAND_ACK goes out on every link (PX4: each MAVLink instance sends the
+    vehicle_command_ack it sees, addressed to the command's sender); False: only back to the
+    sender (ArduPilot answers on the channel the command came in on)."""
     home_at_seq0: ClassVar[bool]
     float_frames_on_readback: ClassVar[bool]  # GLOBAL_RELATIVE_ALT = 3 even in ITEM_INT
     legacy_requests_only: ClassVar[bool]

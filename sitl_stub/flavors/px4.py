@@ -127,6 +127,7 @@ class Px4(Flavor):
     mode_rejected_result = arm_rejected_result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     command_denied_result = mavlink.MAV_RESULT_DENIED
     set_mode_ack_command = mavlink.MAV_CMD_DO_SET_MODE
+    acks_on_every_link = True
     home_at_seq0 = float_frames_on_readback = legacy_requests_only = False
     mission_activation_s = 1.0
     no_mission_total = 65535
