@@ -18,9 +18,10 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from helpers import MISSIONS
-from helpers.virtual_flight import world_and_plan
+from helpers.virtual_flight import position, until_status, world_and_plan
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from gcs_planner.errors import FlightError
@@ -31,6 +32,7 @@ from gcs_planner.flight.vehicles import free_udp_port, sitl_settings
 from gcs_planner.link.clock import VehicleClock, run_virtual
 from gcs_planner.link.transport import MemoryTransport
 from gcs_planner.mission import Mission
+from gcs_planner.mqtt.protocol import Resume
 from sitl_stub import Sitl
 
 REFUSAL = re.compile(r"^another ground station, system (\d+), commands this vehicle")
@@ -148,6 +150,48 @@ def test_two_agents_on_one_vehicle_one_flies_the_other_refuses(
     assert flown[0].report.reached_goal and sitl.collisions == 0
     winner = lines[results.index(flown[0])]
     assert not any("commands this vehicle" in line for line in winner), winner
+
+
+def test_another_station_commanding_in_flight_is_warned_and_held(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A flight command acknowledged for another system mid-flight (PX4 acks on every link):
+    warn, hold on the path (paused) until a resume, then fly on to the goal."""
+    world, plan = world_and_plan("env1", "offboard")
+    lines: list[str] = []
+    channel = LocalChannel()
+    held: list[np.ndarray] = []
+
+    async def intrude(sitl: Sitl) -> None:
+        await until_status(channel, "fly", 0.3)
+        feed = sitl.attach_memory_link(lambda data: None, name="intruder")
+        feed(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 5, -1, 0,
+                                            0, 0, 0).pack(M.MAVLink(None, 66, 190)))
+        await until_status(channel, "paused")
+        await asyncio.sleep(8.0)
+        held.append(position(channel))
+        await asyncio.sleep(3.0)
+        held.append(position(channel))
+        await channel.commands.put(Resume())
+
+    async def main() -> Any:
+        async with _stub_for(world.mission, "px4") as sitl:
+            _share(monkeypatch, sitl)
+            helper = asyncio.create_task(intrude(sitl))
+            try:
+                return await sequencer.fly(world, FlyOptions(plan=plan, in_process=True),
+                                           lines.append, channel=channel)
+            finally:
+                helper.cancel()
+
+    outcome = run_virtual(main)
+    warned = [line for line in lines if "commands this vehicle" in line]
+    assert len(warned) == 1 and warned[0].startswith(
+        "WARNING: another ground station, system 66, commands this vehicle: the vehicle "
+        "acknowledged its MAV_CMD_DO_CHANGE_SPEED") and warned[0].endswith(
+        "holding (resume to fly on)"), lines
+    assert len(held) == 2 and np.linalg.norm(held[1] - held[0]) < 0.5, held
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+    assert [(a["command"], a["accepted"]) for a in channel.acks] == [("resume", True)]
 
 
 @pytest.mark.e2e

@@ -16,11 +16,12 @@ we can notice, refuse to take off, and in flight say so and hold. What MAVLink s
 - mission-protocol messages (MISSION_REQUEST[_INT], MISSION_ACK, MISSION_COUNT, MISSION_ITEM
   [_INT]) addressed to another system, or to us outside our own transfers: someone uploads or
   downloads mission items;
-- the vehicle arming, or changing mode while disarmed, without a command from us in the last
-  COMMAND_GRACE_S; or, while armed and with no command of ours in the last COMMAND_GRACE_S,
-  leaving the mode we set (or the mission mode after MISSION_START) for another (after a land,
-  RTL or PX4 take-off the autopilot picks its modes itself: not a sign). A failsafe that
-  switches mode in flight looks the same: warned, never taken for another station.
+- the vehicle arming, or changing mode while disarmed before its first arming, without a flight
+  command from us in the last COMMAND_GRACE_S; or, while armed and with no command of ours in
+  the last COMMAND_GRACE_S, leaving the mode we set (or the mission mode after MISSION_START)
+  for another (after a land, RTL or PX4 take-off the autopilot picks its modes itself: not a
+  sign). A failsafe that switches mode in flight looks the same: warned, never taken for
+  another station.
 
 *Commanding* signs (`commander`): another agent's claim, an acknowledged flight command
 (arming, take-off, land, return, a mode, a mission start, a reposition ...) or a mission
@@ -100,6 +101,7 @@ class ForeignCommandWatch:
         self.stations: dict[tuple[int, int], LoopSeconds] = {}
         """(system, component) of the other ground stations heard, and when first heard."""
         self._commanders: list[int] = []
+        self._has_armed = False
         self._armed: bool | None = None
         self._mode: int | None = None
         self._told: dict[str, LoopSeconds] = {}
@@ -215,11 +217,14 @@ class ForeignCommandWatch:
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         mode, was_armed, was_mode = msg.custom_mode, self._armed, self._mode
         self._armed, self._mode = armed, mode
+        before_flight = not self._has_armed
+        self._has_armed = self._has_armed or armed
         if not self._quiet_in_flight_commands():
             return
         if was_armed is False and armed:
             self._commanding("armed", None, "the vehicle armed without a command from us")
-        elif not armed and was_armed is False and was_mode is not None and mode != was_mode:
+        elif before_flight and not armed and was_armed is False and was_mode is not None and \
+                mode != was_mode:  # after a landing the autopilot picks its modes itself
             self._commanding(f"ground mode {mode}", None,
                              f"on the ground the vehicle left {mode_name(conn.flavor, was_mode)}"
                              f" for {mode_name(conn.flavor, mode)} without a command from us")
