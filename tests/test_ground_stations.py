@@ -88,10 +88,11 @@ async def _intruder(sitl: Sitl, system: int, component: int, flavor: str,
 
 
 def _fly_beside(monkeypatch: pytest.MonkeyPatch, flavor: str, intruder: tuple | None,
-                seeds: tuple[int, ...]) -> tuple[list[Any], list[list[str]], Sitl]:
+                seeds: tuple[int, ...], mode: str = "offboard",
+                ) -> tuple[list[Any], list[list[str]], Sitl]:
     """Flights (one per seed) on one stub, beside an optional intruder (system, component,
     command_after_s); each flight's outcome or exception, its lines, and the stub."""
-    world, plan = world_and_plan("env1", "offboard")
+    world, plan = world_and_plan("env1", mode)
     world = dataclasses.replace(world, mission=world.mission.with_overrides(
         link={"flavor": flavor}))
     lines: list[list[str]] = [[] for _ in seeds]
@@ -139,10 +140,11 @@ def test_a_watching_station_is_reported_and_the_flight_flies(
     assert not any("commands this vehicle" in line for line in lines)
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+@pytest.mark.parametrize(("flavor", "mode"), [("px4", "offboard"), ("ardupilot", "offboard"),
+                                              ("px4", "mission"), ("ardupilot", "mission")])
 def test_two_agents_on_one_vehicle_one_flies_the_other_refuses(
-        monkeypatch: pytest.MonkeyPatch, flavor: str) -> None:
-    results, lines, sitl = _fly_beside(monkeypatch, flavor, None, (1, 2))
+        monkeypatch: pytest.MonkeyPatch, flavor: str, mode: str) -> None:
+    results, lines, sitl = _fly_beside(monkeypatch, flavor, None, (1, 2), mode)
     refused = [r for r in results if isinstance(r, FlightError)]
     flown = [r for r in results if not isinstance(r, BaseException)]
     assert len(refused) == 1 and len(flown) == 1, (results, lines)
