@@ -200,3 +200,15 @@ def test_start_within_the_goal_tolerance_is_refused(tmp_path):
     world = load_world(load_mission(path))
     with pytest.raises(MissionError, match=r"0\.50 m apart, within controller\.goal_tolerance_m"):
         check_mission(world)
+
+
+@pytest.mark.parametrize(("field", "value", "why"), [
+    ("system_id", 0, "greater than or equal to 1"), ("system_id", 256, "less than or equal to 255"),
+    ("component_id", 0, "greater than or equal to 1"),
+    ("component_id", 256, "less than or equal to 255")])
+def test_our_mavlink_ids_are_1_to_255(tmp_path, field, value, why):
+    mission = load_mission(write_mission(tmp_path, MINIMAL))
+    assert (mission.link.system_id, mission.link.component_id) == (255, 190)
+    assert mission.with_overrides(link={field: 7}).link.model_dump()[field] == 7
+    with pytest.raises(MissionError, match=rf"mission.yaml: link.{field}: Input should be {why}$"):
+        mission.with_overrides(link={field: value})

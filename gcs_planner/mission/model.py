@@ -215,8 +215,9 @@ class LinkSettings(Section):
     component_id: Annotated[int, Field(ge=1, le=255)] = 190
     """Our MAVLink component id (190: MAV_COMP_ID_MISSIONPLANNER, a ground station; 0 is
     everyone's). Before arming the pymavlink backend listens for another ground station
-    commanding the vehicle and refuses to take off (docs/flying.md); MAVSDK's Python API shows
-    no other station's traffic to this backend: it does not look."""
+    commanding the vehicle and refuses to take off (docs/flying.md); the MAVSDK backend sends
+    with these ids (MAVSDK's Configuration) but does not look for other stations: not
+    implemented there (MAVSDK answers and filters the acks and mission messages itself)."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing: file holding the 32-byte key (64 hex digits or 32 raw bytes),
     readable by its owner only (relative to the mission file; `fly --signing-key-file`
