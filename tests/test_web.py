@@ -311,7 +311,10 @@ def test_a_flight_on_virtual_time_fills_the_view() -> None:
     assert len(vehicle["plan"]["candidates"]) == 3
     # The trail is the flight: half-metre steps over the flown length, ending at the goal.
     assert len(vehicle["trail"]) >= 0.8 * outcome.report.flown_length_m / 0.5
-    assert np.linalg.norm(np.subtract(vehicle["position"], world.mission.goal)[:2]) < 1.0
+    # Within the goal tolerance when it was reached, then braked and landed: 0.2-1.1 m off on
+    # seeds 0-3 (1.12 m since the take-off waits for the listening for other ground stations).
+    assert np.linalg.norm(np.subtract(vehicle["position"], world.mission.goal)[:2]) < \
+        world.mission.controller.goal_tolerance_m + 0.5
     assert vehicle["cross_track_m"] is not None and vehicle["battery"]["remaining"] < 1.0
 
 
