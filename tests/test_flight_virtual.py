@@ -291,7 +291,8 @@ def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
     assert "interrupted" in [s["phase"] for s in channel.statuses]
     assert report["time_ratio"] is None  # a flight cut short took no comparable time
     assert report["flight"]["ending"] == "interrupted"
-    assert {"mission", "mode", "flavor", "backend", "started_utc", "tool_version"} <= set(
+    assert {"mission", "mode", "autopilot", "flavor", "backend", "started_utc",
+            "tool_version"} <= set(
         report["flight"])
     rows = np.loadtxt(tmp_path / "flight.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
     if mode == "offboard":
@@ -307,3 +308,31 @@ def test_cancelled_flight_leaves_the_vehicle_safe_and_writes_its_report(
         assert rows[-1, 2] < 1.0 or rows[-1, 2] < rows[:, 2].max() - 5.0
     else:
         assert any("the mission's last item lands it" in line for line in lines)
+
+
+def test_mission_mode_pause_holds_once_the_straight_stop_is_clear_and_resume_flies_on() -> None:
+    """In mission mode the autopilot's own hold brakes straight ahead: it is commanded only once
+    that stop stays clear of matter (issue 19); it holds still; resume flies the mission on."""
+    world, plan = world_and_plan("env3", "mission")
+    held: list[np.ndarray] = []
+
+    async def pause_and_resume(channel: LocalChannel) -> None:
+        await until_status(channel, "fly", 0.3)
+        await channel.commands.put(Pause())
+        await until_status(channel, "paused")
+        await asyncio.sleep(8.0)  # virtual seconds: braking, then the hold
+        held.append(position(channel))
+        await asyncio.sleep(4.0)
+        held.append(position(channel))
+        await channel.commands.put(Resume())
+
+    outcome, _, channel = fly_virtual(world, plan, during=pause_and_resume)
+    assert outcome.report.reached_goal and outcome.report.collisions == 0
+    assert np.linalg.norm(held[1] - held[0]) < 0.5, held
+    assert [(a["command"], a["accepted"]) for a in channel.acks] == [("pause", True),
+                                                                     ("resume", True)]
+    track = outcome.samples.position
+    legs = np.array([plan.waypoints[0][:2], plan.waypoints[-1][:2]])
+    away = np.min(np.linalg.norm(track[:, None, :2] - legs[None], axis=2), axis=1) > 2.0
+    assert world.height_map.distance(track[away], max_distance_m=20.0).min() >= \
+        world.mission.vehicle.clearance_m - 0.5

@@ -9,7 +9,7 @@ from ..errors import MissionError
 from ..mqtt.protocol import Abort, Command, Goto, Pause, Resume, command_name
 from ..plan.world import require_free
 from .backend import VehicleBackend
-from .context import PHASE_S, FlightContext
+from .context import FlightContext
 
 ON_THE_GROUND = frozenset({"plan", "connect", "preflight", "fence", "upload"})
 """Status phases before the take-off: the vehicle is on the ground."""
@@ -48,16 +48,15 @@ async def obey(ctx: FlightContext, backend: VehicleBackend,
             if ctx.paused:
                 return True, "already paused"
             ctx.paused = True
+            backend.state.notify()
             if mission_mode:
-                await ctx.safe(backend.set_mode("hold", PHASE_S))
-                return True, "the autopilot holds where it is"
+                return True, "the autopilot holds once its straight stop is clear of matter"
             return True, "braking along the path, then holding on it"
         case Resume():
             if not ctx.paused:
                 return False, "not paused"
             ctx.paused = False
-            if mission_mode:
-                await ctx.safe(backend.set_mode("mission", PHASE_S))
+            backend.state.notify()
             return True, "following the path again"
         case Goto(goal=goal):
             if mission_mode:

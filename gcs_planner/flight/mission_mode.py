@@ -1,7 +1,7 @@
 """Mission mode: the plan uploaded as the autopilot's own mission (verified by reading it
 back), started, and watched to its landing; a pause holds the autopilot, a lost link is ridden
-out while the vehicle flies on by itself. An abort holds once the autopilot's straight stop is
-clear of matter, then flies a verified return to the start in offboard."""
+out while the vehicle flies on by itself. A pause and an abort hold once the autopilot's straight
+stop is clear of matter; an abort then flies a verified return to the start in offboard."""
 
 from __future__ import annotations
 
@@ -30,7 +30,17 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
     ctx.say("flying the mission")
     land_seq = len(items) - 1  # the final NAV_LAND: current once every waypoint is reached
     deadline = ctx.flight_deadline()
+    held = False  # a pause's hold commanded
     while state.mission_seq < land_seq:
+        if ctx.paused != held and not state.link_lost and state.position is not None:
+            # A pause holds once the autopilot's straight stop is clear (the mission flies on,
+            # verified, until then); a resume flies the mission on.
+            if not held and straight_stop_clear(ctx, state.position, state.velocity):
+                await ctx.safe(backend.set_mode("hold", PHASE_S))
+                held = True
+            elif held:
+                await ctx.safe(backend.set_mode("mission", PHASE_S))
+                held = False
         if ctx.aborted:
             await abort_mission(ctx, backend, land_seq)
             return

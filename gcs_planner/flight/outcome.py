@@ -43,14 +43,16 @@ def flight_record(ctx: FlightContext, backend: VehicleBackend) -> FlightRecord:
 
 
 def flight_facts(ctx: FlightContext, record: FlightRecord) -> dict[str, str]:
-    """What was flown, for the report: mission, mode, autopilot flavor, backend, ending, when,
-    by which version."""
+    """What was flown, for the report: mission, mode, autopilot (where `fly` connected) and its
+    flavor, backend, ending, when, by which version."""
     from .. import __version__
 
     mission = ctx.mission
     ending = ("interrupted" if ctx.interrupted else "abort" if ctx.aborted else "goal")
+    autopilot = ctx.options.connect or mission.link.url or "built-in SITL"
     return {"mission": mission.name, "mission_file": str(mission.source), "mode": mission.link.mode,
-            "flavor": record.flavor, "backend": mission.link.backend, "ending": ending,
+            "autopilot": autopilot, "flavor": record.flavor, "backend": mission.link.backend,
+            "ending": ending,
             "started_utc": ctx.started_utc, "tool_version": __version__}
 
 

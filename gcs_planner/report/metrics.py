@@ -102,8 +102,8 @@ class FlightReport:
     began): first_sample, from [x, y, z], touchdown [x, y, z], drift_m (the largest horizontal
     distance from where it began)."""
     flight: dict | None = None
-    """What was flown: mission, mission_file, mode, flavor, backend, ending (goal, abort,
-    interrupted), started_utc, tool_version."""
+    """What was flown: mission, mission_file, mode, autopilot (the link URL or "built-in
+    SITL"), flavor, backend, ending (goal, abort, interrupted), started_utc, tool_version."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
