@@ -12,6 +12,9 @@ import zlib
 import numpy as np
 import pytest
 from helpers.aborts import COLUMN_RADIUS_M, JUDGE_SLACK_M, closest_approach_m, fly_and_abort
+from helpers.plan_maps import world_of
+
+from gcs_planner.plan.world import lifted_clear
 
 
 def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:
@@ -30,8 +33,10 @@ def check_abort(env: str, mode: str, flavor: str, progress: float) -> float:
         return closest
     assert np.linalg.norm(last[:2] - start[:2]) < COLUMN_RADIUS_M, last
     segments = outcome.report.segments
-    assert segments is not None and segments[-1]["purpose"] == "return"
-    assert segments[-1]["reached_goal"]  # the return's own goal: the start
+    if segments:  # a return along a verified path, reaching its own goal: the start
+        assert segments[-1]["purpose"] == "return" and segments[-1]["reached_goal"], segments
+    else:  # aborted over the start already: landed there
+        assert any("back over the start: landing" in line for line in lines), lines[-5:]
     flight, landing = outcome.report.flight, outcome.report.landing
     assert flight is not None and (flight["ending"], flight["mode"], flight["flavor"]) == (
         "abort", mode, flavor)
@@ -53,3 +58,16 @@ def test_aborts_along_every_env_keep_the_clearance(env: str, mode: str, flavor: 
     seeded = np.random.default_rng(zlib.crc32(f"{env} {mode} {flavor}".encode()))
     for progress in np.sort(seeded.uniform(0.05, 0.95, 2)):
         check_abort(env, mode, flavor, float(progress))
+
+
+def test_a_hold_a_hair_inside_the_clearance_is_lifted_clear_before_the_return_is_planned() -> None:
+    heights = np.zeros((30, 30), np.float32)
+    heights[10:20, 10:20] = 10.0  # a 10 m block; clearance 2 m: free from 12 m up over it
+    world = world_of(heights, (2, 2, 5), (27, 27, 5))
+    free_point = np.array([3.0, 3.0, 5.0])
+    assert lifted_clear(world, free_point) is free_point or np.array_equal(
+        lifted_clear(world, free_point), free_point)
+    lifted = lifted_clear(world, np.array([15.0, 15.0, 11.6]))
+    assert lifted is not None and lifted[:2].tolist() == [15.0, 15.0]
+    assert 12.0 < lifted[2] <= 12.1 and world.free.points_free(lifted[None])[0]
+    assert lifted_clear(world, np.array([15.0, 15.0, 10.5])) is None  # more than 1 m inside

@@ -16,7 +16,7 @@ from ..core.controller import PathFollower
 from ..errors import FlightError, GcsPlannerError, LinkError
 from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.pipeline import PlanResult
-from ..plan.world import column_clear, follower_settings
+from ..plan.world import column_clear, follower_settings, lifted_clear
 from ..report.metrics import PlanSegment
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext, LinkOutage
@@ -189,7 +189,10 @@ async def return_to_start(ctx: FlightContext, backend: VehicleBackend,
     if not ctx.segments:
         ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
     try:
-        plan = await ctx.plan_in_flight(here, start)
+        # Held a hair inside the clearance band (an autopilot's hold is not exact): plan from
+        # just above, where the climb only moves away from matter.
+        origin = lifted_clear(ctx.world, here)
+        plan = await ctx.plan_in_flight(here if origin is None else origin, start)
     except GcsPlannerError as exc:
         if column_clear(ctx.world, here):
             ctx.say(f"abort: no verified return ({exc}); the column below is clear: landing here")

@@ -211,6 +211,26 @@ def column_clear(world: World, xy: np.ndarray) -> bool:
     return floor <= ground + world.free.clearance_m + 1e-6
 
 
+LIFT_MAX_M = 1.0
+"""How far below the inflated map's free space a held vehicle may be and still be lifted
+clear: an autopilot holds within some decimetres of a point set at the clearance."""
+
+
+def lifted_clear(world: World, point: np.ndarray) -> np.ndarray | None:
+    """The point, if it is free with the clearance; else the point straight above it where it
+    is (a 2.5D map has nothing overhead, so the climb only moves away from matter), when that
+    is at most LIFT_MAX_M up and under the flyable ceiling; else None."""
+    p = np.asarray(point, dtype=np.float64)
+    free = world.free
+    if bool(free.points_free(p[None])[0]):
+        return p
+    floor = float(free.height_at(p[None, :2])[0]) + 0.05
+    if floor - p[2] > LIFT_MAX_M:
+        return None
+    lifted = np.array([p[0], p[1], max(p[2], floor)])
+    return lifted if bool(free.points_free(lifted[None])[0]) else None
+
+
 def follower_settings(mission: Mission) -> FollowerSettings:
     """The path follower's settings: the mission's controller tuning and vehicle limits."""
     c, v = mission.controller, mission.vehicle

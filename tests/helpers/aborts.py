@@ -3,15 +3,18 @@ over the flown track): shared by tests/test_abort.py and bench/abort_bench.py.""
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 
+from gcs_planner.core.geometry import arc_length, closest_point_on_polyline
 from gcs_planner.flight import FlightOutcome
 from gcs_planner.flight.channel import LocalChannel
 from gcs_planner.mqtt.protocol import Abort
 from gcs_planner.plan.pipeline import PlanResult
 from gcs_planner.plan.world import World
 
-from .virtual_flight import fly_virtual, until_status, world_and_plan
+from .virtual_flight import fly_virtual, position, world_and_plan
 
 JUDGE_SLACK_M = 0.5
 COLUMN_RADIUS_M = 1.5
@@ -38,15 +41,34 @@ def closest_approach_m(world: World, track: np.ndarray, start: np.ndarray) -> fl
     return float(world.height_map.distance(away, max_distance_m=20.0).min())
 
 
+async def until_along(channel: LocalChannel, path: np.ndarray, fraction: float) -> None:
+    """Until the vehicle is `fraction` of the way along the path (its closest point's arc
+    length): the same measure in both modes (mission mode's status counts items)."""
+    total = float(arc_length(path)[-1])
+    there = asyncio.Event()
+
+    def check(kind: str, _value: object) -> None:
+        if kind == "telemetry" and channel.telemetry is not None:
+            along = closest_point_on_polyline(path, position(channel)[None]).s_m[0]
+            if along >= fraction * total:
+                there.set()
+
+    channel.on_publish.append(check)
+    try:
+        await there.wait()
+    finally:
+        channel.on_publish.remove(check)
+
+
 def fly_and_abort(env: str, mode: str, flavor: str, progress: float
                   ) -> tuple[World, PlanResult, FlightOutcome, list[str], LocalChannel]:
-    """Fly the env in mode on flavor; abort once the traverse is `progress` done."""
+    """Fly the env in mode on flavor; abort once `progress` of the way along the plan."""
     world, plan = world_and_plan(env, mode)
     world = World(world.mission.with_overrides(link={"flavor": flavor}), world.height_map,
                   world.free)
 
     async def abort(channel: LocalChannel) -> None:
-        await until_status(channel, "fly", progress)
+        await until_along(channel, plan.waypoints, progress)
         await channel.commands.put(Abort())
 
     outcome, lines, channel = fly_virtual(world, plan, during=abort)
