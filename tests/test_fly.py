@@ -164,8 +164,8 @@ def test_vehicle_vanishing_mid_flight_is_a_link_error_with_a_report(tmp_path: Pa
 def test_a_signal_mid_flight_lands_reports_and_stops_the_builtin_sitl(
         tmp_path: Path, sig: signal.Signals, code: int) -> None:
     """A service manager stopping the ground station (SIGTERM), or its terminal going away
-    (SIGHUP): the vehicle holds and lands where it is, the report is written, the built-in
-    SITL is stopped with us (no orphan), exit 128 + the signal."""
+    (SIGHUP): the vehicle stops on the verified path and lands on a verified spot, the report
+    is written, the built-in SITL is stopped with us (no orphan), exit 128 + the signal."""
     report = tmp_path / "report"
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs_planner", "fly", "--mission", str(MISSIONS / "env3.yaml"),
@@ -184,7 +184,8 @@ def test_a_signal_mid_flight_lands_reports_and_stops_the_builtin_sitl(
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == code, out[-2000:]
-    assert "land where the vehicle is" in out and "Traceback" not in out
+    assert "interrupted: stopping on the verified path" in out and "Traceback" not in out
+    assert "the column below is clear: landing here" in out or "back over the start" in out
     r = read_report(report)
     assert not r["reached_goal"] and r["collisions"] == 0
     z = np.loadtxt(report / "flight.csv", delimiter=",", skiprows=1, usecols=(3,))
