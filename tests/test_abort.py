@@ -56,7 +56,7 @@ def test_abort_over_env2s_ridge_returns_clear_of_it(mode: str, progress: float) 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_aborts_along_every_env_keep_the_clearance(env: str, mode: str, flavor: str) -> None:
     seeded = np.random.default_rng(zlib.crc32(f"{env} {mode} {flavor}".encode()))
-    for progress in np.sort(seeded.uniform(0.05, 0.95, 2)):
+    for progress in seeded.uniform(0.05, 0.95, 1):  # bench/abort_bench.py: --points N
         check_abort(env, mode, flavor, float(progress))
 
 

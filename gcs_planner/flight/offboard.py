@@ -122,7 +122,7 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
                 deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
             follower.hold(state.time_s, state.position)
         backend.check_alive("in flight")
-        if not (ctx.paused or holding) and not backend.is_mode("offboard"):
+        if not backend.is_mode("offboard"):  # a pause holds in offboard too
             raise FlightError(f"the vehicle left offboard (now {state.mode}): "
                               "failsafe or pilot override")
         turning_back = (ctx.aborted or ctx.interrupted) and not returning
