@@ -462,13 +462,18 @@ class MavsdkBackend(VehicleBackend):
             raise LinkError(f"parameter {name}: {_why(exc)}") from None
 
     async def set_param(self, name: str, value: float) -> None:
+        # Set with the parameter's own type, read first: the real PX4 leaves a PARAM_SET of
+        # the wrong type unanswered (MAVSDK retried RTL_CONE_ANG, an int32, as a float until
+        # its timeout), where a WRONG_TYPE answer would have let us try the other.
         try:
+            as_int = False
             try:
-                await self._set_param(name, value, False)
+                await self.param.get_param_float(name)
             except ParamError as exc:
                 if exc.result != ParamResult.WRONG_TYPE:
                     raise
-                await self._set_param(name, value, True)
+                as_int = True
+            await self._set_param(name, value, as_int)
         except MavsdkError as exc:
             raise LinkError(f"parameter {name}: set {value:g} refused ({_why(exc)})") from None
 
