@@ -20,6 +20,9 @@ def run(args: argparse.Namespace) -> int:
     world = load_world(mission)
     check_mission(world)
     hm = world.height_map
+    if world.place is not None:
+        for line in world.place.describe():
+            print(f"{args.mission}: {line}")
     print(
         f"{args.mission}: ok: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m "
         f"({hm.x_max:g} x {hm.y_max:g} m), matter up to {float(hm.heights.max()):.1f} m, "

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from ._progress import console, plan_progress
 
     mission = load_mission(args.mission)
-    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+    check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--report": args.report}, force=args.force, directories=("--report",))
     link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),
                               ("backend", args.backend), ("flavor", args.flavor),

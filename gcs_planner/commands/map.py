@@ -19,16 +19,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
-    from ..plan.world import mission_height_map
+    from ..plan.world import load_world, mission_height_map
     from ..report.plots import map_figure, save_figure
 
     mission = load_mission(args.mission)
-    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+    check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--out": args.out}, force=args.force, figures=("--out",))
-    hm = mission_height_map(mission)  # drawn only: no inflated map needed
-    start = None if mission.start == "vehicle" else mission.start
+    if mission.map.source is not None:  # placing it puts start and goal in map metres
+        world = load_world(mission)
+        mission, hm = world.mission, world.height_map
+    else:
+        hm = mission_height_map(mission)  # drawn only: no inflated map needed
+    start = mission.start_m
     title = (f"{mission.name}: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "
              f"matter up to {float(hm.heights.max()):.1f} m, ceiling {hm.ceiling_m:g} m")
-    path = save_figure(map_figure(hm, start, mission.goal, title, args.three_d), args.out)
+    path = save_figure(map_figure(hm, start, mission.goal_m, title, args.three_d), args.out)
     print(f"{path}: written")
     return 0

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if args.mode is not None:
         mission = mission.with_overrides(link={"mode": args.mode})
-    check_outputs({"the mission file": args.mission, "the map image": mission.map.image},
+    check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--out": args.out, "--plot": args.plot, "--qgc": args.qgc, "--wpl": args.wpl},
                   force=args.force, figures=("--plot",))
     if mission.start == "vehicle":
@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         )
     world = load_world(mission)
     check_mission(world)
+    mission = world.mission
     with plan_progress(console()) as progress:
         result = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
                            seed=args.seed, progress=progress)
@@ -70,7 +71,7 @@ def _write_outputs(args: argparse.Namespace, world, result) -> None:
 
     mission = world.mission
     if args.out:
-        write_plan_json(args.out, result, mission.home)
+        write_plan_json(args.out, result, mission.home, world.place)
     if args.qgc or args.wpl:
         if mission.link.mode == "offboard":
             print(f"{mission.name}: an offboard plan: the mission files hold its legs, verified "

@@ -85,12 +85,10 @@ def run(args: argparse.Namespace) -> int:
     image = None
     if args.mission is not None:
         from ..mission import load_mission
-        from ..plan.world import load_height_map
+        from ..plan.world import mission_height_map
         from ..web import height_map_image
 
-        m = load_mission(args.mission).map
-        image = height_map_image(load_height_map(m.image, m.resolution_m, m.max_height_m,
-                                                 m.ceiling_m, m.invert))
+        image = height_map_image(mission_height_map(load_mission(args.mission)))
     host, port = args.listen
     asyncio.run(_serve(login, prefix, host, port, image))
     return 0

@@ -120,7 +120,7 @@ class FlightSequencer:
         hm = ctx.world.height_map
         await backend.upload_fence(
             mission_fence(mission, hm.x_max, hm.y_max),
-            fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M
+            fence_altitude_params(backend.flavor, hm.ceiling_m + FENCE_CEILING_MARGIN_M
                                   - backend.state.home_floor_m))  # a cap above home
         if ctx.aborted:
             ctx.status("abort")

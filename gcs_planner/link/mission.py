@@ -6,7 +6,7 @@ below drive it over a MavlinkConnection. Both MISSION_REQUEST_INT and the legacy
 are answered with MISSION_ITEM_INT (ArduPilot asks with the legacy one; PX4 for seq 0); any
 requested seq is answered, so duplicated and reordered requests are fine. Every step times out
 (1.5 s of vehicle time: `conn.clock` turns it into loop seconds, at least REPLY_FLOOR_S) and is
-retried (5 times) by resending the last message.
+retried (RETRIES times) by resending the last message.
 
 Fences: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items (param1 = vertex count) with
 mission_type FENCE, in a global frame; both PX4 and ArduPilot store only lat/lon (ArduPilot reads
@@ -26,6 +26,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ..errors import LinkError
 from .clock import REPLY_FLOOR_S, LoopSeconds, VehicleSeconds
 from .connection import ARDUPILOT, MavlinkConnection, Message
+
+RETRIES = 10
+"""Resends of one step before a transfer fails. At 20 % loss each way a try fails 36 % of the
+time: QGroundControl's 5 retries lose one step in 450 (a 20-item round trip in 10), 10 in 77,000."""
+
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -183,7 +188,7 @@ class MissionTransfer:
         target_system: int,
         target_component: int,
         timeout_s: float = 1.5,
-        retries: int = 5,
+        retries: int = RETRIES,
     ) -> None:
         self._send = send
         self._clock = clock
@@ -413,7 +418,7 @@ async def upload_mission(
     *,
     mission_type: int = MISSION,
     timeout_s: float = 1.5,
-    retries: int = 5,
+    retries: int = RETRIES,
 ) -> None:
     """Upload items (numbered 0..N-1; for ArduPilot missions item 0 is the home placeholder)."""
     await _drive(conn, lambda t: t.upload(items, mission_type), timeout_s, retries)
@@ -424,7 +429,7 @@ async def download_mission(
     *,
     mission_type: int = MISSION,
     timeout_s: float = 1.5,
-    retries: int = 5,
+    retries: int = RETRIES,
 ) -> list[MissionItem]:
     """Read the vehicle's items back."""
     transfer = await _drive(conn, lambda t: t.download(mission_type), timeout_s, retries)
@@ -437,13 +442,13 @@ async def clear_mission(
     *,
     mission_type: int = MISSION,
     timeout_s: float = 1.5,
-    retries: int = 5,
+    retries: int = RETRIES,
 ) -> None:
     await _drive(conn, lambda t: t.clear(mission_type), timeout_s, retries)
 
 
 async def set_current_item(
-    conn: MavlinkConnection, seq: int, *, timeout_s: float = 1.5, retries: int = 5
+    conn: MavlinkConnection, seq: int, *, timeout_s: float = 1.5, retries: int = RETRIES
 ) -> None:
     """MISSION_SET_CURRENT, confirmed by MISSION_CURRENT."""
     await _drive(conn, lambda t: t.set_current(seq), timeout_s, retries)

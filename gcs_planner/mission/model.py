@@ -49,19 +49,127 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-class MapSettings(Section):
-    """The top-view image and how its grey levels become heights."""
+DEFAULT_BUILDING_HEIGHT_M = 25.0
+"""OSM buildings with neither height nor levels: 25 m, above the 90th percentile of the
+tagged heights in central Helsinki's extract (8 storeys); a guess too low flies into a
+building, one too high only climbs."""
 
-    image: Path
-    """Top-view image, relative to the mission file."""
-    resolution_m: Positive = 1.0
-    """Metres per pixel."""
+
+class BoundsSettings(Section):
+    """A crop of a large source: WGS84 degrees, or x/y in the source's own CRS."""
+
+    lat_min_deg: Annotated[float, Field(ge=-90, le=90)] | None = None
+    lon_min_deg: Annotated[float, Field(ge=-180, le=180)] | None = None
+    lat_max_deg: Annotated[float, Field(ge=-90, le=90)] | None = None
+    lon_max_deg: Annotated[float, Field(ge=-180, le=180)] | None = None
+    x_min: float | None = None
+    y_min: float | None = None
+    x_max: float | None = None
+    y_max: float | None = None
+
+    @model_validator(mode="after")
+    def _one_complete_box(self) -> BoundsSettings:
+        degrees = (self.lon_min_deg, self.lat_min_deg, self.lon_max_deg, self.lat_max_deg)
+        metres = (self.x_min, self.y_min, self.x_max, self.y_max)
+        given = [box for box in (degrees, metres) if any(v is not None for v in box)]
+        if len(given) != 1 or any(v is None for v in given[0]):
+            raise ValueError("give all four of lat_min_deg, lon_min_deg, lat_max_deg, "
+                             "lon_max_deg, or all four of x_min, y_min, x_max, y_max")
+        x0, y0, x1, y1 = given[0]
+        if not (x0 < x1 and y0 < y1):  # type: ignore[operator]
+            raise ValueError("each minimum must be below its maximum")
+        return self
+
+    @property
+    def box(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max); for degrees x is the longitude."""
+        if self.lat_min_deg is not None:
+            return (self.lon_min_deg, self.lat_min_deg,  # type: ignore[return-value]
+                    self.lon_max_deg, self.lat_max_deg)
+        return (self.x_min, self.y_min, self.x_max, self.y_max)  # type: ignore[return-value]
+
+    @property
+    def in_degrees(self) -> bool:
+        return self.lat_min_deg is not None
+
+
+_SOURCE_ONLY = ("ground", "crs", "bounds", "nodata", "level_height_m",
+                "default_building_height_m")
+_IMAGE_ONLY = ("max_height_m", "invert")
+
+
+class MapSettings(Section):
+    """The map: a top-view picture (`image`) or a real place's survey data (`source`)."""
+
+    image: Path | None = None
+    """Top-view image, relative to the mission file. Exactly one of image and source."""
+    source: Path | None = None
+    """Survey file of a real place, relative to the mission file, its kind read from its
+    contents: a surface raster (GeoTIFF...), a point cloud (LAS/LAZ), OpenStreetMap
+    (.osm, .osm.pbf) or CityJSON (docs/real-maps.md)."""
+    ground: Path | None = None
+    """source: a bare-terrain raster; None: the ground comes from the source (docs/real-maps.md)."""
+    crs: str | None = None
+    """source: its CRS ("EPSG:28992") where the file has none, and over the file's."""
+    bounds: BoundsSettings | None = None
+    """source: read only this part of it."""
+    resolution_m: Positive | None = None
+    """Metres per cell (image: per pixel, default 1; source: default the source's own)."""
     max_height_m: Positive = 60.0
-    """Height of the darkest (invert: true) or brightest (invert: false) pixel."""
+    """image: height of the darkest (invert: true) or brightest (invert: false) pixel."""
     ceiling_m: Positive = 120.0
-    """Highest altitude above ground the vehicle may fly (before clearance)."""
+    """Highest height above the ground below the vehicle may fly (before clearance): the EU's
+    and the FAA's 120 m / 400 ft AGL; over terrain it rises and falls with the ground."""
     invert: bool = True
-    """True: the thesis's convention, white is ground and black the tallest matter."""
+    """image: True is the thesis's convention, white is ground and black the tallest matter."""
+    nodata: Literal["fill", "matter"] = "fill"
+    """source: cells without data (lidar over water, gaps): filled from the surface around
+    them, or made matter up to the ceiling."""
+    level_height_m: Positive = 3.0
+    """OSM: height of one building level (building:levels, roof:levels, building:min_level)."""
+    default_building_height_m: Positive = DEFAULT_BUILDING_HEIGHT_M
+    """OSM: height of a building that has neither height nor levels."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _image_resolution(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("image") is not None \
+                and data.get("resolution_m") is None:
+            return {**data, "resolution_m": 1.0}
+        return data
+
+    @model_validator(mode="after")
+    def _one_map(self) -> MapSettings:
+        if (self.image is None) == (self.source is None):
+            raise ValueError("give exactly one of image (a top-view picture) and source (a "
+                             "survey file)")
+        # By value, not fields_set: with_overrides re-validates a full dump of the model.
+        fields = type(self).model_fields
+        wrong = [k for k in (_SOURCE_ONLY if self.image is not None else _IMAGE_ONLY)
+                 if getattr(self, k) != fields[k].default]
+        if wrong:
+            needs = "source" if self.image is not None else "image"
+            raise ValueError(f"{wrong[0]} is a setting of map.{needs}")
+        return self
+
+    @field_validator("crs")
+    @classmethod
+    def _known_crs(cls, value: str | None) -> str | None:
+        if value is None:
+            return value
+        from pyproj import CRS
+        from pyproj.exceptions import CRSError
+
+        try:
+            CRS.from_user_input(value)
+        except CRSError:
+            raise ValueError(f"{value!r} is not a CRS pyproj knows (e.g. EPSG:28992)") from None
+        return value
+
+    @property
+    def file(self) -> Path:
+        """The map's file: image or source."""
+        return self.image if self.image is not None else self.source  # type: ignore[return-value]
 
 
 class VehicleSettings(Section):
@@ -90,6 +198,15 @@ class HomeSettings(Section):
     """WGS84 longitude of the map origin."""
     alt_m: float = 2500.0
     """Altitude of the map origin's ground above mean sea level."""
+
+
+class GeoPoint(Section):
+    """A point on Earth: WGS84 degrees, and metres above the ground there."""
+
+    lat_deg: Annotated[float, Field(ge=-90, le=90)]
+    lon_deg: Annotated[float, Field(ge=-180, le=180)]
+    height_m: float
+    """Above the ground under the point (not above the map's datum)."""
 
 
 class PlannerSettings(Section):
@@ -391,11 +508,14 @@ class Mission(Section):
     """Shown in reports; defaults to the file's stem."""
     map: MapSettings
     vehicle: VehicleSettings = VehicleSettings()
-    start: Point3 | Literal["vehicle"]
-    """Map-frame metres, or `vehicle`: plan from where the vehicle is at connect time."""
-    goal: Point3
-    """Map-frame metres: where the flight ends."""
+    start: Point3 | GeoPoint | Literal["vehicle"]
+    """Map-frame metres, {lat_deg, lon_deg, height_m} on a georeferenced map, or `vehicle`:
+    plan from where the vehicle is at connect time."""
+    goal: Point3 | GeoPoint
+    """Map-frame metres, or {lat_deg, lon_deg, height_m}: where the flight ends."""
     home: HomeSettings = HomeSettings()
+    """Picture maps: where the map's origin is on Earth. Real maps place themselves: only
+    alt_m may be given (the flat ground of an OSM map)."""
     planner: PlannerSettings = PlannerSettings()
     ga: GaSettings = GaSettings()
     smoothing: SmoothingSettings = SmoothingSettings()
@@ -414,14 +534,43 @@ class Mission(Section):
     @classmethod
     def _start_form(cls, value: object) -> object:
         if isinstance(value, str) and value != "vehicle":
-            raise ValueError("must be [x, y, z] in metres or 'vehicle'")
+            raise ValueError("must be [x, y, z] in metres, {lat_deg, lon_deg, height_m} or "
+                             "'vehicle'")
         return value
+
+    @model_validator(mode="after")
+    def _coordinates_need_a_place(self) -> Mission:
+        geo = [name for name in ("start", "goal") if isinstance(getattr(self, name), GeoPoint)]
+        if geo and self.map.source is None and self.home == HomeSettings():
+            raise ValueError(f"{geo[0]}: lat_deg/lon_deg need a map placed on Earth: a "
+                             "map.source, or home for a picture map")
+        if self.map.source is not None and (self.home.lat_deg, self.home.lon_deg) != (
+                HomeSettings().lat_deg, HomeSettings().lon_deg):
+            raise ValueError("home: a real map places itself (home is the start's ground); "
+                             "only home.alt_m may be given")
+        return self
 
     @model_validator(mode="after")
     def _ceiling_above_clearance(self) -> Mission:
         if self.map.ceiling_m <= 2 * self.vehicle.clearance_m:
             raise ValueError("map.ceiling_m must exceed twice vehicle.clearance_m")
         return self
+
+    @property
+    def start_m(self) -> Point3 | None:
+        """The start in map metres (None: 'vehicle'), once plan.world has placed the mission."""
+        if self.start == "vehicle":
+            return None
+        if isinstance(self.start, GeoPoint):
+            raise MissionError(f"{self.source}: start: not placed on the map yet")
+        return self.start
+
+    @property
+    def goal_m(self) -> Point3:
+        """The goal in map metres, once plan.world has placed the mission."""
+        if isinstance(self.goal, GeoPoint):
+            raise MissionError(f"{self.source}: goal: not placed on the map yet")
+        return self.goal
 
     def with_overrides(self, **sections: dict) -> Mission:
         """A copy with some fields of some sections replaced, validated again (MissionError)."""
@@ -439,7 +588,8 @@ class Mission(Section):
         return mission
 
 
-_POINT_ERRORS = {"tuple_type", "too_long", "too_short", "missing", "literal_error"}
+_POINT_ERRORS = {"tuple_type", "too_long", "too_short", "missing", "literal_error",
+                 "model_type", "model_attributes_type"}
 
 
 def _describe(error: ErrorDetails) -> str:
@@ -452,7 +602,8 @@ def _describe(error: ErrorDetails) -> str:
         msg = "unknown key"
     elif parts and parts[0] in ("start", "goal") and kind in _POINT_ERRORS:
         loc = str(parts[0])
-        msg = "must be [x, y, z] in metres" + (" or 'vehicle'" if loc == "start" else "")
+        msg = ("must be [x, y, z] in metres, {lat_deg, lon_deg, height_m}"
+               + (" or 'vehicle'" if loc == "start" else ""))
     elif kind == "missing":
         msg = "required field missing"
     elif kind == "model_type":
@@ -512,7 +663,7 @@ def load_mission(path: str | Path) -> Mission:
         raise MissionError(f"{path}: not valid YAML{where}{detail}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: expected a mapping of sections at the top level")
-    for section, keys in (("map", ("image",)), ("mqtt", MQTT_FILE_FIELDS),
+    for section, keys in (("map", ("image", "source", "ground")), ("mqtt", MQTT_FILE_FIELDS),
                           ("link", ("signing_key_file",))):
         fields = data.get(section)
         for key in keys:

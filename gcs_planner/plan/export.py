@@ -22,13 +22,16 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import GcsPlannerError
 from ..geo import Home, map_to_global
 from ..link import ARDUPILOT, PX4, MissionItem
+from ..maps.grid import LocalGrid, crs_label
 from .mission_items import mission_fence, plan_mission_items, planned_home
 from .pipeline import PlanResult
+from .place import Place
 from .world import World, home_floor_m
 
 __all__ = ["write_mission_files", "write_plan_json", "write_qgc_plan", "write_wpl"]
@@ -64,16 +67,34 @@ def _file_frame(item: MissionItem) -> int:
     return _FILE_FRAME.get(item.frame, item.frame)
 
 
-def write_plan_json(path: str | Path, result: PlanResult, home: Home) -> Path:
-    """plan.json: PlanResult.to_json_dict() plus home and the mission waypoints in lat/lon."""
-    lat, lon, alt = map_to_global(result.mission_waypoints, home)
+def write_plan_json(path: str | Path, result: PlanResult, home: Home,
+                    place: Place | None = None) -> Path:
+    """plan.json: PlanResult.to_json_dict() plus where it is on Earth: `home` (the vehicle's:
+    a real map's start ground, a picture map's origin), `crs` (the map frame's grid),
+    `path_wgs84` and `mission_waypoints_wgs84` ([lat_deg, lon_deg, alt_amsl_m]) and
+    `mission_waypoints_global` (altitude relative to home, as the mission flies)."""
     data = result.to_json_dict()
-    data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
-    data["mission_waypoints_global"] = [
-        [round(float(a), 9), round(float(b), 9), round(float(c), 3)]
-        for a, b, c in zip(lat, lon, alt, strict=True)
-    ]
+    if place is None:
+        data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
+        data["crs"] = LocalGrid(home.lat_deg, home.lon_deg, 1.0, 1, 1).crs.to_proj4()
+    else:
+        data["home"] = {"lat_deg": round(place.home_lat_deg, 9),
+                        "lon_deg": round(place.home_lon_deg, 9), "alt_m": round(place.datum_m, 3)}
+        data["crs"] = place.grid.crs.to_proj4()
+        data["map_origin"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg}
+        data["source_crs"] = crs_label(place.survey.source_crs)
+        data["vertical_datum"] = place.survey.vertical_datum
+    lat, lon, alt = map_to_global(result.mission_waypoints, home)
+    data["mission_waypoints_global"] = _rows(lat, lon, alt)
+    data["mission_waypoints_wgs84"] = _rows(lat, lon, alt + home.alt_m)
+    lat, lon, alt = map_to_global(result.waypoints, home)
+    data["path_wgs84"] = _rows(lat, lon, alt + home.alt_m)
     return _write(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
+
+
+def _rows(lat: np.ndarray, lon: np.ndarray, alt: np.ndarray) -> list[list[float]]:
+    return [[round(float(a), 9), round(float(b), 9), round(float(c), 3)]
+            for a, b, c in zip(lat, lon, alt, strict=True)]
 
 
 def _qgc_item(item: MissionItem, jump_id: int) -> dict:

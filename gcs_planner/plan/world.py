@@ -18,6 +18,7 @@ from ..core.heightmap import HeightMap, InflatedMap, heights_from_image, inflati
 from ..errors import LinkError, MissionError
 from ..link.urls import parse_url
 from ..mission import Mission
+from .place import Place, place_picture_points, real_height_map
 
 MAX_MAP_CELLS = 100_000_000
 """Largest map image, in pixels (10000 x 10000): the read image and each float32 map layer
@@ -43,26 +44,29 @@ def image_size(path: Path) -> tuple[int, int] | None:
         return None
 
 
-def check_resources(mission: Mission, cols: int, rows: int) -> None:
+def check_resources(mission: Mission, cols: int, rows: int,
+                    resolution_m: float | None = None) -> None:
     """Before any big allocation: refuse, in one line naming the field and the limit
     (MissionError: exit 2), a mission whose arrays or work would not fit the fixed limits
     above (fixed, not a fraction of free memory, so a mission that passes on one machine
     passes on another)."""
     source, m = mission.source, mission.map
+    resolution_m = resolution_m or m.resolution_m or 1.0
     if rows * cols > MAX_MAP_CELLS:
         raise MissionError(f"{source}: map.image: {cols} x {rows} px is over the limit of "
                            f"{MAX_MAP_CELLS / 1e6:g} M px (10000 x 10000)")
     clearance = mission.vehicle.clearance_m + mission.smoothing.margin_m
-    reach = math.ceil(clearance / m.resolution_m) + 1
+    reach = math.ceil(clearance / resolution_m) + 1
     kernel_cells = float(2 * reach + 1) ** 2
     if rows * cols * kernel_cells > INFLATION_WORK_LIMIT:
         raise MissionError(
             f"{source}: vehicle.clearance_m: {mission.vehicle.clearance_m:g} m (+ "
             f"smoothing.margin_m) is {reach - 1:.3g} cells of map.resolution_m "
-            f"{m.resolution_m:g} m: inflating the {cols} x {rows} map by it takes about "
+            f"{resolution_m:g} m: inflating the {cols} x {rows} map by it takes about "
             f"{rows * cols * kernel_cells:.2g} cell operations, over the limit of "
             f"{INFLATION_WORK_LIMIT:.0e}; lower the clearance or coarsen the resolution")
-    if mission.start == "vehicle":
+    if mission.start == "vehicle" or not isinstance(mission.start, tuple) \
+            or not isinstance(mission.goal, tuple):
         distance = 0.0
     else:
         distance = math.dist(mission.start, mission.goal)
@@ -84,8 +88,11 @@ def check_resources(mission: Mission, cols: int, rows: int) -> None:
 @dataclass(frozen=True)
 class World:
     mission: Mission
+    """In map terms: start and goal map-frame metres, home the map origin's anchor."""
     height_map: HeightMap
     free: InflatedMap
+    place: Place | None = None
+    """A real map's survey and placing; None for a picture map."""
 
 
 def read_image(path: str | Path, invert: bool = True) -> np.ndarray:
@@ -129,7 +136,10 @@ def load_height_map(
 def mission_height_map(mission: Mission) -> HeightMap:
     """The mission's height map, its size and the work it implies checked first (MissionError
     naming map.image or the field over a limit)."""
+    if mission.map.source is not None:
+        return load_world(mission).height_map
     m = mission.map
+    assert m.image is not None and m.resolution_m is not None
     size = image_size(m.image) if m.image.is_file() else None
     if size is not None:
         check_resources(mission, *size)
@@ -143,8 +153,15 @@ def mission_height_map(mission: Mission) -> HeightMap:
 
 
 def load_world(mission: Mission) -> World:
-    height_map = mission_height_map(mission)
-    return World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m))
+    """The mission's world; for a real map, the mission comes back in map terms."""
+    place = None
+    if mission.map.source is not None:
+        height_map, mission, place = real_height_map(mission)
+        check_resources(mission, height_map.cols, height_map.rows, height_map.resolution_m)
+    else:
+        mission = place_picture_points(mission)
+        height_map = mission_height_map(mission)
+    return World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m), place)
 
 
 def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]) -> np.ndarray:
@@ -190,10 +207,10 @@ def check_mission(world: World) -> None:
     than the goal tolerance apart; a link URL must parse (before any planning, not at
     connect time)."""
     mission = world.mission
-    if mission.start != "vehicle":
-        require_free(world, "start", mission.start)
-        require_apart(world, mission.start, mission.goal)
-    require_free(world, "goal", mission.goal)
+    if (start := mission.start_m) is not None:
+        require_free(world, "start", start)
+        require_apart(world, start, mission.goal_m)
+    require_free(world, "goal", mission.goal_m)
     if mission.link.url is not None:
         try:
             parse_url(mission.link.url)

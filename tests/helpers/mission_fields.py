@@ -12,6 +12,8 @@ def numeric_fields() -> list[tuple[str, str]]:
     """(section, field) of every number in the mission model (floats, ints, tuples of them)."""
     found = []
     for section, info in Mission.model_fields.items():
+        if section in ("start", "goal"):  # points: tests/test_mission.py's own cases
+            continue
         model = info.annotation
         for arg in typing.get_args(model) or (model,):  # Optional sections
             if isinstance(arg, type) and hasattr(arg, "model_fields"):
