@@ -108,6 +108,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "for southern or western coordinates)")
     parser.add_argument("--mission", type=Path, metavar="YAML",
                         help="mission file: its map (collisions), home, flavor, start, limits")
+    parser.add_argument("--heights", type=Path, metavar="NPZ",
+                        help="a real map's grid (numpy .npz: heights in map metres, image row "
+                             "order, and resolution_m), as gcs-planner fly writes it; it "
+                             "replaces the mission's map")
     parser.add_argument("--spawn", type=_floats((2, 3), "X,Y[,Z]"), metavar="X,Y[,Z]",
                         help="boot position in map metres (default: under the mission's start)")
     parser.add_argument("--speedup", type=_speedup, default=1.0,
@@ -158,7 +162,8 @@ def settings_from_args(args: argparse.Namespace) -> SitlSettings:
     wind: tuple[float, ...] = args.wind or (0.0, 0.0, 0.0)
     return SitlSettings(
         urls=tuple(args.mavlink or (DEFAULT_URL,)), flavor=args.flavor, home=args.home,
-        mission=args.mission, spawn=args.spawn, speedup=args.speedup, seed=args.seed,
+        mission=args.mission, heights=args.heights, spawn=args.spawn, speedup=args.speedup,
+        seed=args.seed,
         loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
         latency_ms=args.latency_ms, wind_ned=(wind[0], wind[1], wind[2]),
         gust_m_s=wind[3] if len(wind) > 3 else 0.0, log=args.log, log_hz=args.log_hz,
@@ -190,6 +195,7 @@ def argv_of(settings: SitlSettings) -> list[str]:
     for flag, text in (
             ("flavor", s.flavor), ("home", None if s.home is None else numbers(s.home)),
             ("mission", None if s.mission is None else str(s.mission)),
+            ("heights", None if s.heights is None else str(s.heights)),
             ("spawn", None if s.spawn is None else numbers(s.spawn))):
         if text is not None:
             argv.append(f"--{flag}={text}")

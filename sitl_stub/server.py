@@ -58,6 +58,8 @@ class SitlConfig:
     home: tuple[float, float, float] | None = None
     """Map origin (lat_deg, lon_deg, alt_m AMSL); None: the mission's home, else a default."""
     mission: Path | None = None
+    heights: Path | None = None
+    """A real map's grid (.npz), replacing the mission's map."""
     spawn: tuple[float, ...] | None = None
     """Boot position in map metres (x, y[, z]); None: on the ground under the mission start."""
     speedup: float = 1.0
@@ -93,7 +95,7 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
         raise SitlError("the signing key must be 32 bytes (64 hex digits)")
     grid, origin, flavor, spawn_xy, vehicle = FLAT, DEFAULT_HOME, None, (0.0, 0.0), VehicleParams()
     if config.mission is not None:
-        world = load_mission_world(config.mission)
+        world = load_mission_world(config.mission, config.heights)
         grid, origin, flavor = world.grid, world.home, world.flavor
         spawn_xy = world.start_xy or spawn_xy
         limits = world.vehicle_limits

@@ -57,6 +57,8 @@ class SitlSettings:
     """(--home) map origin (lat_deg, lon_deg, alt_m AMSL); None: the mission's, else a default."""
     mission: Path | None = None
     """(--mission) mission YAML: its map (collisions), home, flavor, start, limits."""
+    heights: Path | None = None
+    """(--heights) a real map's grid (.npz: heights, resolution_m): replaces the mission's map."""
     spawn: tuple[float, float] | tuple[float, float, float] | None = None
     """(--spawn) boot position in map metres; None: on the ground under the mission's start."""
     speedup: float = 1.0
@@ -166,7 +168,8 @@ class SitlSettings:
         from .world import SitlError, load_mission_world
 
         flavor: str | None = self.flavor
-        world = load_mission_world(self.mission) if self.mission is not None else None
+        world = load_mission_world(self.mission, self.heights) \
+            if self.mission is not None else None
         if flavor is None and world is not None:
             flavor = world.flavor
         if self.spawn is not None and world is not None:
@@ -192,6 +195,7 @@ class SitlSettings:
             else read_key_file(self.signing_key_file)
         return SitlConfig(
             urls=self.urls, flavor=flavor, home=self.home, mission=self.mission,
+            heights=self.heights,
             spawn=self.spawn, speedup=self.speedup, seed=self.seed,
             faults=FaultSettings(self.loss, self.duplicate, self.reorder, self.latency_ms),
             wind_ned=self.wind_ned, gust_m_s=self.gust_m_s, log=self.log, log_hz=self.log_hz,

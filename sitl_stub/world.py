@@ -136,8 +136,23 @@ VEHICLE_KEYS = ("max_speed_m_s", "max_climb_m_s", "max_descent_m_s", "max_accel_
                 "max_yaw_rate_deg_s")
 
 
-def load_mission_world(path: Path) -> MissionWorld:
-    """Read the map, home, flavor, start and vehicle limits of a mission YAML."""
+def load_heights(path: Path) -> HeightGrid:
+    """A real map's grid as gcs-planner writes it: .npz with `heights` (rows, cols, image row
+    order, map metres) and `resolution_m`."""
+    try:
+        with np.load(path) as data:
+            heights = np.asarray(data["heights"], dtype=np.float32)
+            resolution = float(data["resolution_m"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise SitlError(f"--heights {path}: not a map grid ({exc})") from None
+    if heights.ndim != 2 or not (resolution > 0 and math.isfinite(resolution)):
+        raise SitlError(f"--heights {path}: expected 2-D heights and a positive resolution_m")
+    return HeightGrid(heights, resolution)
+
+
+def load_mission_world(path: Path, heights: Path | None = None) -> MissionWorld:
+    """Read the map, home, flavor, start and vehicle limits of a mission YAML; a real map's grid
+    comes from `heights` (the stub reads picture maps only)."""
     import yaml
 
     try:
@@ -149,15 +164,22 @@ def load_mission_world(path: Path) -> MissionWorld:
     if not isinstance(data, dict):
         raise SitlError(f"{path}: expected a mapping of sections at the top level")
     map_section = _section(data, "map", path)
-    if "image" not in map_section:
+    if heights is not None:
+        grid = load_heights(heights)
+    elif "source" in map_section:
+        raise SitlError(f"{path}: map.source: a real map; give its grid with --heights "
+                        "(gcs-planner fly does)")
+    elif "image" not in map_section:
         raise SitlError(f"{path}: map.image: required field missing")
-    image = Path(str(map_section["image"]))
-    image = image if image.is_absolute() else Path(path).parent / image
-    resolution = _number(map_section, "resolution_m", 1.0, f"{path}: map")
-    max_height = _number(map_section, "max_height_m", 60.0, f"{path}: map")
-    if resolution <= 0 or max_height <= 0:
-        raise SitlError(f"{path}: map.resolution_m and map.max_height_m must be positive")
-    grid = load_height_grid(image, resolution, max_height, bool(map_section.get("invert", True)))
+    else:
+        image = Path(str(map_section["image"]))
+        image = image if image.is_absolute() else Path(path).parent / image
+        resolution = _number(map_section, "resolution_m", 1.0, f"{path}: map")
+        max_height = _number(map_section, "max_height_m", 60.0, f"{path}: map")
+        if resolution <= 0 or max_height <= 0:
+            raise SitlError(f"{path}: map.resolution_m and map.max_height_m must be positive")
+        grid = load_height_grid(image, resolution, max_height,
+                                bool(map_section.get("invert", True)))
 
     home_section = _section(data, "home", path)
     home = (

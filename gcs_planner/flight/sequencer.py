@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 
@@ -228,6 +229,19 @@ async def fly(world: World, options: FlyOptions, say: Say, progress: Progress | 
               channel: GroundChannel | None = None) -> FlightOutcome:
     """Plan and fly the world's mission. Status, plan and telemetry go to `channel`, or to the
     mission's MQTT broker when it has an mqtt section; commands come from there."""
+    if world.place is not None and options.connect is None and world.mission.link.url is None:
+        import tempfile
+
+        from .vehicles import sitl_on_a_real_map
+
+        with tempfile.TemporaryDirectory(prefix="gcs-planner-map-") as directory:
+            options = sitl_on_a_real_map(world, options, Path(directory))
+            return await _fly(world, options, say, progress, channel)
+    return await _fly(world, options, say, progress, channel)
+
+
+async def _fly(world: World, options: FlyOptions, say: Say, progress: Progress | None,
+               channel: GroundChannel | None) -> FlightOutcome:
     mqtt_settings = world.mission.mqtt
     if channel is not None or mqtt_settings is None:
         return await FlightSequencer(world, options, say, channel, progress).run()

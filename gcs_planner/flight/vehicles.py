@@ -17,6 +17,7 @@ from sitl_stub.cli import argv_of
 
 from ..link.clock import VehicleClock
 from ..mission import Mission
+from ..plan.world import World
 from .backend import VehicleBackend
 from .options import FlyOptions
 
@@ -78,6 +79,24 @@ def sitl_settings(mission: Mission, options: FlyOptions, clock: VehicleClock) ->
     if mission.link.signing_key_file is not None:  # the stub reads the same key file
         settings = dataclasses.replace(settings, signing_key_file=mission.link.signing_key_file)
     return settings
+
+
+def sitl_on_a_real_map(world: World, options: FlyOptions, directory: Path) -> FlyOptions:
+    """A real map's built-in SITL (the stub reads picture maps only): its grid as a .npz in
+    `directory`, the map's anchor as home and the start as the spawn, unless given."""
+    import numpy as np
+
+    hm, mission = world.height_map, world.mission
+    path = directory / "heights.npz"
+    np.savez(path, heights=np.asarray(hm.heights, dtype=np.float32),
+             resolution_m=hm.resolution_m)
+    sitl = options.sitl or SitlSettings()
+    start = mission.start_m
+    home = (mission.home.lat_deg, mission.home.lon_deg, mission.home.alt_m)
+    sitl = dataclasses.replace(
+        sitl, heights=path, home=sitl.home or home,
+        spawn=sitl.spawn or (None if start is None else (start[0], start[1])))
+    return dataclasses.replace(options, sitl=sitl)
 
 
 @contextlib.asynccontextmanager
