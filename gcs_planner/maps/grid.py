@@ -21,10 +21,13 @@ from pyproj import CRS, Transformer
 __all__ = [
     "Bounds",
     "LocalGrid",
+    "MAX_RESOLUTION_M",
+    "MIN_RESOLUTION_M",
     "SourceError",
     "SourceOptions",
     "Survey",
     "WGS84",
+    "clamp_resolution",
     "crs_label",
     "grid_covering",
     "horizontal_unit_m",
@@ -35,6 +38,10 @@ WGS84 = CRS.from_epsg(4326)
 MAX_SOURCE_CELLS = 100_000_000
 """Cells of the planning grid (10000 x 10000 at the chosen resolution), checked before any
 array of that size is made: each float32 layer stays under 0.5 GB."""
+MIN_RESOLUTION_M = 0.25
+"""The finest default cell: finer than any UAV's position error, and 16 cells per m² already."""
+MAX_RESOLUTION_M = 100.0
+"""The coarsest default cell: a coarser map would hide whole buildings."""
 
 
 class SourceError(ValueError):
@@ -85,7 +92,9 @@ class LocalGrid:
     def crs(self) -> CRS:
         return CRS.from_proj4(
             f"+proj=tmerc +lat_0={self.origin_lat_deg:.10f} +lon_0={self.origin_lon_deg:.10f} "
-            "+k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs")
+            # +datum, not only +ellps: without a datum PROJ joins other datums to the grid by a
+            # "ballpark" null shift (RD New's Amersfoort: 110 m off).
+            "+k=1 +x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs")
 
     @property
     def transform(self) -> Affine:
@@ -142,6 +151,11 @@ def crs_label(crs: CRS) -> str:
     return f"EPSG:{code} ({crs.name})" if code is not None else crs.name
 
 
+def clamp_resolution(resolution_m: float) -> float:
+    """A source's own cell size as a default grid resolution: within MIN/MAX_RESOLUTION_M."""
+    return min(max(resolution_m, MIN_RESOLUTION_M), MAX_RESOLUTION_M)
+
+
 def horizontal_unit_m(crs: CRS) -> float | None:
     """Metres per unit of the CRS's horizontal axes; None for a geographic CRS (degrees)."""
     horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
@@ -179,19 +193,30 @@ def grid_covering(crs: CRS, window: tuple[float, float, float, float], resolutio
         raise SourceError(f"resolution {resolution_m} m is not a positive number")
     lon_min, lat_min, lon_max, lat_max = _transformer(crs, WGS84).transform_bounds(
         *window, densify_pts=21)
-    centre = LocalGrid((lat_min + lat_max) / 2, (lon_min + lon_max) / 2, resolution_m, 1, 1)
-    # The extent in a frame at its centre, then the grid whose origin is its south-west cell.
-    x0, y0, x1, y1 = _transformer(crs, centre.crs).transform_bounds(*window, densify_pts=21)
-    cols = math.ceil((x1 - x0) / resolution_m) + 1
-    rows = math.ceil((y1 - y0) / resolution_m) + 1
+    frame = LocalGrid((lat_min + lat_max) / 2, (lon_min + lon_max) / 2, resolution_m, 1, 1)
+    # The extent in a frame at its centre, then in the frame at its south-west cell (whose
+    # north turns from the centre's by the meridian convergence), until the two agree; the
+    # extent's west and south edges end 1-3 mm inside the grid, never a hair outside.
+    inside = resolution_m / 2 - 2 * _FRAME_TOLERANCE_M
+    for _ in range(_FRAME_ITERATIONS):
+        x0, y0, x1, y1 = _transformer(crs, frame.crs).transform_bounds(*window, densify_pts=21)
+        if max(abs(x0 + inside), abs(y0 + inside)) <= _FRAME_TOLERANCE_M:
+            break
+        lon0, lat0 = _transformer(frame.crs, WGS84).transform(x0 + inside, y0 + inside)
+        frame = LocalGrid(float(lat0), float(lon0), resolution_m, 1, 1)
+    # Cells [(c - 1/2) res, (c + 1/2) res): the last one holds the extent's closed east edge.
+    cols = max(math.floor(x1 / resolution_m + 0.5) + 1, 1)
+    rows = max(math.floor(y1 / resolution_m + 0.5) + 1, 1)
     if rows * cols > max_cells:
         raise SourceError(
             f"{(x1 - x0) / 1000:.3g} x {(y1 - y0) / 1000:.3g} km at {resolution_m:g} m is "
             f"{cols} x {rows} cells, over the limit of {max_cells / 1e6:g} M; crop it "
             "(map.bounds) or coarsen it (map.resolution_m)")
-    lon0, lat0 = _transformer(centre.crs, WGS84).transform(x0 + resolution_m / 2,
-                                                           y0 + resolution_m / 2)
-    return LocalGrid(float(lat0), float(lon0), resolution_m, rows, cols)
+    return LocalGrid(frame.origin_lat_deg, frame.origin_lon_deg, resolution_m, rows, cols)
+
+
+_FRAME_ITERATIONS = 5
+_FRAME_TOLERANCE_M = 0.001
 
 
 def _transformer(src: CRS, dst: CRS) -> Transformer:
