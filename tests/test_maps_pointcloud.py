@@ -268,3 +268,35 @@ def test_the_cubic_agrees_with_proj_and_a_huge_area_falls_back_to_proj(
     ex, ey = Transformer.from_crs(RD_NEW, grid.crs, always_xy=True).transform(x, y)
     terms = cubic.terms(x, y)
     assert np.max(np.hypot(terms @ cubic.coef_x - ex, terms @ cubic.coef_y - ey)) < 1e-4
+
+
+def test_geotiff_keys_in_feet_over_a_metre_crs_and_a_vertical_key(tmp_path: Path) -> None:
+    # UTM 31N (metres) with ProjLinearUnits = foot and NAP heights in feet: x, y, z in feet
+    keys = laspy.vlrs.known.GeoKeyDirectoryVlr()
+    keys.geo_keys_header.key_directory_version = 1
+    keys.geo_keys_header.key_revision = 1
+    keys.geo_keys = []
+    for key_id, value in ((1024, 1), (3072, 32631), (3076, 9002), (4096, 5709), (4099, 9002)):
+        entry = laspy.vlrs.known.GeoKeyEntryStruct()
+        entry.id, entry.tiff_tag_location, entry.count, entry.value_offset = key_id, 0, 1, value
+        keys.geo_keys.append(entry)
+    keys.geo_keys_header.number_of_keys = len(keys.geo_keys)
+    header = laspy.LasHeader(point_format=1, version="1.2")
+    header.scales = np.array([0.001, 0.001, 0.001])
+    header.offsets = np.array([1_640_000.0, 16_404_000.0, 0.0])
+    header.vlrs.append(keys)
+    points = laspy.ScaleAwarePointRecord.zeros(4, header=header)
+    east, north = np.array([0.0, 30.0, 0.0, 30.0]), np.array([0.0, 0.0, 30.0, 30.0])
+    points.x = (500_000 + east) / 0.3048
+    points.y = (5_000_000 + north) / 0.3048
+    points.z = np.array([100.0, 100.0, 100.0, 200.0])
+    path = tmp_path / "keys.las"
+    laspy.LasData(header, points).write(path)
+    survey = read_point_cloud(path, SourceOptions(resolution_m=1.0))
+    assert survey.source_crs.to_epsg() == 32631 and "NAP height" in survey.vertical_datum
+    assert 30 <= survey.grid.cols <= 32  # 30 m, not 98 "m" of feet
+    assert np.nanmax(survey.surface_m) == pytest.approx(200 * 0.3048, abs=0.001)
+    # the data's south-west corner: the south-west cell's corner, half a cell from its centre
+    corner = survey.grid.from_crs(CRS.from_epsg(32631)).transform(500_000, 5_000_000)
+    assert corner == pytest.approx((-0.5, -0.5), abs=0.01)
+    assert any("GeoTIFF linear-unit key" in n for n in survey.notes)
