@@ -77,7 +77,7 @@ def read_point_cloud(path: Path, options: SourceOptions) -> Survey:
         header = reader.header
         _check_header(path, header)
         found = _file_crs(header)
-        crs, notes = source_crs(found.crs, options, name, missing=found.problem)
+        crs, notes = source_crs(found.crs, found.problem, options, name)
         hcrs = horizontal_crs(crs)
         xy_unit_scale, unit_note = _coordinate_scale(found, crs)
         heights = _heights(found, crs)

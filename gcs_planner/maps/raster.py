@@ -53,18 +53,19 @@ def read_raster(path: Path, options: SourceOptions) -> Survey:
     with _quiet_gdal(), _open(path) as ds:
         band = _height_band(ds, name)
         _check_georeferenced(ds, name)
-        crs, notes = source_crs(_file_crs(ds), options, name)
+        crs, notes = source_crs(*_file_crs(ds), options, name)
         heights = _heights(ds, band, crs)
         hcrs = horizontal_crs(crs)
         window = source_window(hcrs, _extent(ds.transform, ds.width, ds.height), options.bounds)
         resolution = options.resolution_m
         if resolution is None:
-            native_m = _pixel_size_m(ds.transform, hcrs, window)
-            native_rounded = float(f"{native_m:.3g}")
-            resolution = clamp_resolution(native_rounded)
-            clamped = ", clamped" if resolution != native_rounded else ""
-            notes += (f"resolution {resolution:g} m: the source's cell size "
-                      f"({native_m:.3g} m{clamped})",)
+            width_m, height_m = _pixel_size_m(ds.transform, hcrs, window)
+            native_m = float(f"{math.sqrt(width_m * height_m):.3g}")  # a square of its area
+            resolution = clamp_resolution(native_m)
+            size = (f"{width_m:.3g} m" if math.isclose(width_m, height_m, rel_tol=0.01)
+                    else f"{width_m:.3g} x {height_m:.3g} m")
+            clamped = ", clamped" if resolution != native_m else ""
+            notes += (f"resolution {resolution:g} m: the source's cell size ({size}{clamped})",)
         grid = grid_covering(hcrs, window, resolution, options.max_cells)
         pixels = _pixels_for(ds, grid, hcrs, name)
         values, implausible = _read_heights(ds, band, pixels, heights, name)
@@ -95,10 +96,10 @@ def read_ground_raster(path: Path, grid: LocalGrid, options: SourceOptions) -> n
     with _quiet_gdal(), _open(path) as ds:
         band = _height_band(ds, name)
         _check_georeferenced(ds, name)
-        crs = _file_crs(ds)
+        crs, problem = _file_crs(ds)
         if crs is None:
             if options.crs is None:
-                raise SourceError(f"{name} has no CRS; give map.crs: EPSG:N (used for "
+                raise SourceError(f"{name} {problem}; give map.crs: EPSG:N (used for "
                                   "map.ground too where that file has none)")
             crs = options.crs
         hcrs = horizontal_crs(crs)
@@ -163,11 +164,14 @@ def _check_georeferenced(ds: DatasetReader, name: str) -> None:
                       "a map")
 
 
-def _file_crs(ds: DatasetReader) -> CRS | None:
-    if not ds.crs:
-        return None
-    wkt = ds.crs.to_wkt()
-    return CRS.from_wkt(wkt) if wkt else None
+def _file_crs(ds: DatasetReader) -> tuple[CRS | None, str]:
+    """The file's CRS, or None and what is wrong (for source_crs's message)."""
+    if not ds.crs or not (wkt := ds.crs.to_wkt()):
+        return None, "has no CRS"
+    try:
+        return CRS.from_wkt(wkt), ""
+    except Exception:  # pyproj's CRSError: GDAL read a CRS PROJ cannot take
+        return None, "has a CRS PROJ cannot read"
 
 
 def _heights(ds: DatasetReader, band: int, crs: CRS) -> Heights:
@@ -183,9 +187,9 @@ def _extent(transform: Affine, width: int, height: int) -> _BOX:
     return min(xs), min(ys), max(xs), max(ys)
 
 
-def _pixel_size_m(transform: Affine, crs: CRS, window: _BOX) -> float:
-    """The side in metres of a square with the area of a pixel at the window's centre (for
-    degrees: a pixel is narrower east-west than north-south)."""
+def _pixel_size_m(transform: Affine, crs: CRS, window: _BOX) -> tuple[float, float]:
+    """Width and height in metres of a pixel at the window's centre (in degrees, a pixel is
+    narrower east-west than north-south)."""
     col, row = ~transform @ ((window[0] + window[2]) / 2, (window[1] + window[3]) / 2)
     corners = [transform @ (col + dc, row + dr) for dc, dr in ((0, 0), (1, 0), (0, 1))]
     x, y = zip(*corners, strict=True)
@@ -196,7 +200,7 @@ def _pixel_size_m(transform: Affine, crs: CRS, window: _BOX) -> float:
     dy = math.hypot(gx[2] - gx[0], gy[2] - gy[0])
     if not (dx > 0 and dy > 0 and math.isfinite(dx * dy)):
         raise SourceError(f"cell size cannot be measured in {crs_label(crs)}")
-    return math.sqrt(dx * dy)
+    return dx, dy
 
 
 def _to_wgs84(crs: CRS, x: float, y: float) -> tuple[float, float]:

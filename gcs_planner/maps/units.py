@@ -40,10 +40,11 @@ def unit_m_named(name: str) -> float | None:
     return _UNIT_NAMES_M.get(name.strip().lower())
 
 
-def source_crs(file_crs: CRS | None, options: SourceOptions, name: str,
-               missing: str = "has no CRS") -> tuple[CRS, tuple[str, ...]]:
+def source_crs(file_crs: CRS | None, missing: str, options: SourceOptions,
+               name: str) -> tuple[CRS, tuple[str, ...]]:
     """The CRS to read `name` in: map.crs over the file's own, else the file's; SourceError
-    (asking for map.crs) when neither is there or the file's cannot be placed on the Earth.
+    (`name` `missing`, asking for map.crs) when neither is there or the file's cannot be placed
+    on the Earth.
     Returns it with a note when map.crs replaced a different CRS of the file."""
     if options.crs is not None:
         _check_placeable(options.crs, "map.crs")
