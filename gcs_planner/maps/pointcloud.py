@@ -95,19 +95,15 @@ def read_point_cloud(path: Path, options: SourceOptions) -> Survey:
         ground = np.full(grid.rows * grid.cols, np.inf, dtype=np.float32)
         counts = np.zeros(5, dtype=np.int64)
         read = 0
-        try:
-            for points in reader.chunk_iterator(CHUNK_POINTS):
-                x, y = _coordinates(points, header, xy_unit_scale)
-                if cubic is None:
-                    x, y = (np.asarray(a) for a in exact.transform(x, y))
-                z = np.asarray(points.Z, dtype=np.float64) * header.scales[2] + header.offsets[2]
-                bin_points(x, y, z, np.asarray(points.classification, dtype=np.uint8),
-                           np.asarray(points.withheld, dtype=np.bool_), to_grid,
-                           grid.resolution_m, grid.rows, grid.cols, surface, ground, counts)
-                read += len(points)
-        except Exception as exc:  # a corrupt LAZ stream or short records: laspy / lazrs fail
-            raise SourceError(f"{name}: its points cannot be read after {read:,} of "
-                              f"{header.point_count:,} ({_first_line(exc)})") from None
+        for points in _chunks(reader, name):
+            x, y = _coordinates(points, header, xy_unit_scale)
+            if cubic is None:
+                x, y = (np.asarray(a) for a in exact.transform(x, y))
+            z = np.asarray(points.Z, dtype=np.float64) * header.scales[2] + header.offsets[2]
+            bin_points(x, y, z, np.asarray(points.classification, dtype=np.uint8),
+                       np.asarray(points.withheld, dtype=np.bool_), to_grid,
+                       grid.resolution_m, grid.rows, grid.cols, surface, ground, counts)
+            read += len(points)
     if read < header.point_count:
         raise SourceError(f"{name} is truncated: {read:,} of the {header.point_count:,} points "
                           "its header promises")
@@ -195,6 +191,22 @@ def _open(path: Path) -> Iterator[laspy.LasReader]:
                           f"({_first_line(exc)})") from None
     with reader:
         yield reader
+
+
+def _chunks(reader: laspy.LasReader, name: str) -> Iterator[laspy.ScaleAwarePointRecord]:
+    """The points, CHUNK_POINTS at a time; a failure to read them is a SourceError."""
+    chunks = iter(reader.chunk_iterator(CHUNK_POINTS))
+    read = 0
+    while True:
+        try:
+            points = next(chunks)
+        except StopIteration:
+            return
+        except Exception as exc:  # a corrupt LAZ stream or short records: laspy / lazrs fail
+            raise SourceError(f"{name}: its points cannot be read after {read:,} of "
+                              f"{reader.header.point_count:,} ({_first_line(exc)})") from None
+        read += len(points)
+        yield points
 
 
 def _check_header(path: Path, header: laspy.LasHeader) -> None:
