@@ -97,7 +97,8 @@ def reference_path(world: World, start: np.ndarray, goal: np.ndarray) -> np.ndar
     a, b = nearest_visible(start), nearest_visible(goal)
     if a is None or b is None:
         return None
-    voxels = _lazy_theta_star(heights, res, free.lo, free.hi, free_vox, origin, cell, a, b)
+    voxels = _lazy_theta_star(heights, free.checker_arrays[1], res, free.lo, free.hi, free_vox,
+                              origin, cell, a, b)
     if len(voxels) == 0:
         return None
     path = shortcut(np.vstack([start, voxels, goal]), free)

@@ -31,18 +31,22 @@ OMPL_PLANNERS = ("RRTstar", "InformedRRTstar", "BITstar", "RRTConnect")
 
 
 _SIGNATURE = types.boolean(types.CPointer(types.float32), types.intp, types.intp,
+                           types.CPointer(types.float32), types.intp, types.intp,
                            types.CPointer(types.float64), types.float64, types.float64,
                            types.float64, types.float64, types.float64, types.float64)
 
 
 @cfunc(_SIGNATURE, cache=True, nopython=True)
-def _segment_cfunc(h_ptr, rows, cols, box_ptr, ax, ay, az, bx, by, bz):
+def _segment_cfunc(h_ptr, rows, cols, top_ptr, top_rows, top_cols, box_ptr, ax, ay, az, bx, by,
+                   bz):
     h = carray(h_ptr, (rows, cols))
+    top = carray(top_ptr, (top_rows, top_cols))
     box = carray(box_ptr, (7,))
-    return segment_free_kernel(h, box[0], box[1:4], box[4:7], ax, ay, az, bx, by, bz)
+    return segment_free_kernel(h, top, box[0], box[1:4], box[4:7], ax, ay, az, bx, by, bz)
 
 
 _CALL = ctypes.CFUNCTYPE(ctypes.c_bool, ctypes.POINTER(ctypes.c_float), ctypes.c_ssize_t,
+                         ctypes.c_ssize_t, ctypes.POINTER(ctypes.c_float), ctypes.c_ssize_t,
                          ctypes.c_ssize_t, ctypes.POINTER(ctypes.c_double), *[ctypes.c_double] * 6)
 
 
@@ -50,12 +54,15 @@ class CompiledChecker:
     """segment_free over one inflated map as a ctypes call into a numba cfunc."""
 
     def __init__(self, world: World) -> None:
-        h, res, lo, hi = checker_arrays(world.free)
+        h, top, res, lo, hi = checker_arrays(world.free)
         self.h = np.ascontiguousarray(h, dtype=np.float32)
+        self.top = np.ascontiguousarray(top, dtype=np.float32)
         self.box = np.concatenate([[res], lo, hi]).astype(np.float64)
         self.fn = _CALL(_segment_cfunc.address)
         self.args = (self.h.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), self.h.shape[0],
-                     self.h.shape[1], self.box.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                     self.h.shape[1], self.top.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
+                     self.top.shape[0], self.top.shape[1],
+                     self.box.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
 
     def segment(self, ax, ay, az, bx, by, bz) -> bool:
         return self.fn(*self.args, ax, ay, az, bx, by, bz)

@@ -56,7 +56,7 @@ BIG_SIZE = 4000
 # -- reference: Lazy Theta* on a voxel grid --------------------------------------------------
 
 @njit(cache=True)
-def _lazy_theta_star(h, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
+def _lazy_theta_star(h, top, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
     nx, ny, nz = free_vox.shape
     g = np.full(nx * ny * nz, np.inf)
     parent = np.full(nx * ny * nz, -1, dtype=np.int64)
@@ -78,7 +78,7 @@ def _lazy_theta_star(h, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
         p = parent[v]
         pk, pj, pi = p % nz, (p // nz) % ny, p // (nz * ny)
         px, py, pz = origin[0] + pi * cell[0], origin[1] + pj * cell[1], origin[2] + pk * cell[2]
-        if p != v and not segment_free(h, res, lo, hi, px, py, pz, vx, vy, vz):
+        if p != v and not segment_free(h, top, res, lo, hi, px, py, pz, vx, vy, vz):
             # Lazy Theta*: no line of sight to the parent; take the best closed neighbour.
             best, best_w = np.inf, -1
             for di in range(-1, 2):
@@ -95,7 +95,7 @@ def _lazy_theta_star(h, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
                                              + (dk * cell[2]) ** 2)
                         wx, wy = origin[0] + a * cell[0], origin[1] + b * cell[1]
                         wz = origin[2] + c * cell[2]
-                        if d < best and segment_free(h, res, lo, hi, wx, wy, wz, vx, vy, vz):
+                        if d < best and segment_free(h, top, res, lo, hi, wx, wy, wz, vx, vy, vz):
                             best, best_w = d, w
             if best_w < 0:
                 continue
@@ -120,7 +120,7 @@ def _lazy_theta_star(h, res, lo, hi, free_vox, origin, cell, start_v, goal_v):
                     wx = origin[0] + a * cell[0]
                     wy = origin[1] + b * cell[1]
                     wz = origin[2] + c * cell[2]
-                    if not segment_free(h, res, lo, hi, vx, vy, vz, wx, wy, wz):
+                    if not segment_free(h, top, res, lo, hi, vx, vy, vz, wx, wy, wz):
                         continue
                     d = g[p] + math.sqrt((px - wx) ** 2 + (py - wy) ** 2 + (pz - wz) ** 2)
                     if d < g[w]:
@@ -170,7 +170,8 @@ def reference_path(world: World, start, goal, cell_xy: float, cell_z: float) -> 
         raise ValueError("no voxel centre in sight of an endpoint")
 
     start, goal = np.asarray(start, float), np.asarray(goal, float)
-    voxels = _lazy_theta_star(heights, free.resolution_m, free.lo, free.hi, free_vox, origin,
+    voxels = _lazy_theta_star(heights, free.checker_arrays[1], free.resolution_m, free.lo,
+                              free.hi, free_vox, origin,
                               cell, visible_voxel(start), visible_voxel(goal))
     if len(voxels) == 0:
         return None

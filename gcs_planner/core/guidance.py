@@ -2,11 +2,13 @@
 route between them, before RRT* refines it.
 
 Connectivity (exact, complete at map resolution). In a height map each cell's free space is
-one interval (inflated height, ceiling - r], and every such interval reaches the ceiling
-layer. So the free space is connected exactly where the cells with inflated height below
-the ceiling layer are 4-connected (the exact segment check walks cells 4-connected), and a
-path exists iff start's and goal's cells share a component: `connected` is that proof, one
-connected-components pass over the map.
+one interval (inflated height, inflated top]. Under a flat ceiling every such interval reaches
+the ceiling layer, so the free space is connected exactly where the cells with inflated height
+below the ceiling layer are 4-connected (the exact segment check walks cells 4-connected), and
+a path exists iff start's and goal's cells share a component: `connected` is that proof, one
+flood fill over the map. Under a per-cell ceiling two neighbouring cells are joined where their
+intervals overlap (the larger height below the smaller top), and the flood fill follows those
+joins.
 
 Route (coarse to fine). Lazy Theta* (Nash, Koenig & Tovey 2010) over a layered lattice the
 height map allows: the map is cut into stride x stride blocks, and each block has one node
@@ -18,10 +20,13 @@ earlier node it sees (exact segment check), so routes are any-angle. The cost is
 objective's per-segment cost (core.objective) and the heuristic its straight-line cost or,
 when larger, the goal-distance field's (`goal_field`: a Dijkstra over the cells free at some
 altitude, which knows the walls and detours a straight line does not). Layers with the same
-free cells (no height between them) are merged. `guidance_route` starts coarse and halves
-the stride while nothing is found; at stride 1 the ceiling layer holds every free cell, so
-the search is complete there. A weight > 1 makes it weighted A*: the route costs at most
-that factor more than the lattice's best, for far fewer expansions where ways nearly tie.
+free cells (no height or top between them) are merged. A node is placed only where its
+altitude is under the cell's inflated top. `guidance_route` starts coarse and halves the
+stride while nothing is found; at stride 1 under a flat ceiling the ceiling layer holds every
+free cell, so the search is complete there (under a per-cell ceiling it is not: RRT* then
+searches on its own, and `connected` has proven a path exists). A weight > 1 makes it
+weighted A*: the route costs at most that factor more than the lattice's best, for far fewer
+expansions where ways nearly tie.
 The search is deterministic (no random numbers, ties broken by node index) and bounded by a
 count of node expansions, not by the clock.
 
@@ -77,15 +82,55 @@ def connected(free: InflatedMap, start: np.ndarray, goal: np.ndarray,
               heights: np.ndarray | None = None) -> bool:
     """True iff a collision-free path joins start and goal (both free points) in `free`, or in
     `heights` (north-up, at least free's) when given. Exact at map resolution."""
-    h = checker_arrays(free)[0] if heights is None else heights
-    passable = (h < free.hi[2]).view(np.uint8)  # bool as 0/1 bytes, no copy
+    h0, top, _, lo, hi = checker_arrays(free)
+    h = h0 if heights is None else np.ascontiguousarray(heights, dtype=np.float32)
     (rs, cs), (rg, cg) = _north_cell(free, start), _north_cell(free, goal)
+    if free.ceiling_varies:
+        return bool(_joined(h, top, float(lo[2]), rs * h.shape[1] + cs, rg * h.shape[1] + cg))
+    passable = (h < hi[2]).view(np.uint8)  # bool as 0/1 bytes, no copy
     if not passable[rs, cs]:
         return False
     # A 4-connected flood fill from the start (2 where it reaches) rather than labelling
     # every component: no int32 label per cell (8000 x 8000: 256 MB less).
     cv2.floodFill(passable, None, (cs, rs), 2, 0, 0, 4)
     return bool(passable[rg, cg] == 2)
+
+
+@njit(cache=True, nogil=True)
+def _joined(h: np.ndarray, top: np.ndarray, floor: float, start_cell: int,
+            goal_cell: int) -> bool:
+    """Under a per-cell ceiling: does a 4-connected flood fill from start's cell reach goal's,
+    crossing between neighbours only where their free intervals (h, top] above the floor
+    overlap? The stack grows as needed (most maps' fronts are far smaller than the map)."""
+    ny, nx = h.shape
+    seen = np.zeros(ny * nx, dtype=np.bool_)
+    stack = np.empty(max(1024, 4 * (ny + nx)), dtype=np.int64)
+    sj, si = start_cell // nx, start_cell % nx
+    if not (h[sj, si] < top[sj, si] and top[sj, si] >= floor):
+        return False
+    seen[start_cell] = True
+    stack[0] = start_cell
+    size = 1
+    while size > 0:
+        size -= 1
+        c = stack[size]
+        if c == goal_cell:
+            return True
+        j, i = c // nx, c % nx
+        for dj, di in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            b, a = j + dj, i + di
+            if b < 0 or a < 0 or b >= ny or a >= nx or seen[b * nx + a]:
+                continue
+            lowest_top = min(top[j, i], top[b, a])
+            if max(h[j, i], h[b, a]) < lowest_top and lowest_top >= floor:
+                seen[b * nx + a] = True
+                if size == stack.shape[0]:
+                    grown = np.empty(2 * size, dtype=np.int64)
+                    grown[:size] = stack
+                    stack = grown
+                stack[size] = b * nx + a
+                size += 1
+    return False
 
 
 def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
@@ -99,11 +144,11 @@ def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
     classes' candidates make up the rest). Empty on maps above
     _FIELD_CELLS cells (the coarse lattice suffices there, and the field would cost more
     than it saves)."""
-    h, res, _, hi = checker_arrays(free)
+    h, top, res, _, hi = checker_arrays(free)
     if h.size > _FIELD_CELLS:
         return np.zeros(0, dtype=np.float32)
     row, col = _north_cell(free, goal)
-    return _field(h, float(hi[2]), row * h.shape[1] + col, res)
+    return _field(h, top, float(hi[2]), row * h.shape[1] + col, res)
 
 
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
@@ -131,12 +176,16 @@ def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: flo
     return np.array(sorted(chosen))
 
 
-def _distinct_layers(h: np.ndarray, z: np.ndarray, start_z: float, goal_z: float) -> np.ndarray:
-    """z without layers that repeat a neighbour: where no cell's height lies between two
-    layers, both have the same free cells (and nodes), and a route gains nothing by changing
-    between them; of each such run keep the layers nearest start's and goal's altitudes (the
-    top one holds every free cell, as the ceiling layer does)."""
+def _distinct_layers(h: np.ndarray, top: np.ndarray, z: np.ndarray, start_z: float,
+                     goal_z: float) -> np.ndarray:
+    """z without layers that repeat a neighbour: where no cell's height (nor, under a per-cell
+    ceiling, its top) lies between two layers, both have the same free cells (and nodes), and
+    a route gains nothing by changing between them; of each such run keep the layers nearest
+    start's and goal's altitudes (the top one holds every free cell, as the ceiling layer
+    does)."""
     between = _heights_between(h, z)
+    if top.size > 1:
+        between |= _heights_between(top, z)
     keep: list[float] = []
     first = 0
     for k in range(len(z)):
@@ -200,12 +249,12 @@ def guidance_route(
     inflates the heuristic (weighted A*): the route costs at most weight times the best, and
     the search expands far fewer nodes. max_cost: only a route cheaper than this is wanted;
     the search stops (path None) once none can be, and the stride is not refined then."""
-    h0, res, lo, hi = checker_arrays(free)
+    h0, top, res, lo, hi = checker_arrays(free)
     h = h0 if heights is None else np.ascontiguousarray(heights, dtype=np.float32)
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
     w = cost.as_array()
-    if segment_free(h, res, lo, hi, *start, *goal):
+    if segment_free(h, top, res, lo, hi, *start, *goal):
         return GuidanceResult(np.stack([start, goal]), cost.path_cost(np.stack([start, goal])),
                               0, 0, 0, False)
     ny, nx = h.shape
@@ -223,9 +272,9 @@ def guidance_route(
         z = _layers(h, lo[2], hi[2], start[2], goal[2], count)
         if s == 1:
             z = np.unique(np.append(z, hi[2]))[-count:]  # the ceiling layer: complete
-        z = _distinct_layers(h, z, start[2], goal[2])
+        z = _distinct_layers(h, top, z, start[2], goal[2])
         points, status, used = _lazy_theta_star(
-            h, res, lo, hi, z, s, nj, ni, _block_offsets(s), start, goal, w,
+            h, top, res, lo, hi, z, s, nj, ni, _block_offsets(s), start, goal, w,
             max(max_expansions - expansions, 1), field,
             per_m if s <= _FINE_STRIDE else per_m / _GRID_STRETCH, float(weight),
             float(max_cost))
@@ -320,22 +369,24 @@ _Node = int | np.int64
 """A lattice node or map cell index: the kernels pass numba's int64 and Python ints alike."""
 
 @njit(cache=True, nogil=True)
-def _rep(v: _Node, rep: np.ndarray, h: np.ndarray, z: np.ndarray, stride: int, nj: int,
-         ni: int, offsets: np.ndarray) -> int:
+def _rep(v: _Node, rep: np.ndarray, h: np.ndarray, top: np.ndarray, z: np.ndarray, stride: int,
+         nj: int, ni: int, offsets: np.ndarray) -> int:
     """Cell (row * cols + col) of node v, or -1 when its block has no free cell at its layer."""
     r: int = rep[v]
     if r != -2:
         return r
     ny, nx = h.shape
+    varies = top.shape[0] > 1 or top.shape[1] > 1  # else top (1, 1): the layers are under it
     layer = v // (nj * ni)
     j = (v // ni) % nj
     i = v % ni
-    top = z[layer]
+    altitude = z[layer]
     rep[v] = -1
     for k in range(offsets.shape[0]):
         col = i * stride + offsets[k, 0]
         row = j * stride + offsets[k, 1]
-        if col < nx and row < ny and h[row, col] < top:
+        if (col < nx and row < ny and h[row, col] < altitude
+                and (not varies or altitude <= top[row, col])):
             rep[v] = row * nx + col
             break
     placed: int = rep[v]
@@ -357,10 +408,21 @@ _FIELD_MOVE_LENGTHS = np.sqrt((_FIELD_MOVES ** 2).sum(axis=1).astype(np.float32)
 
 
 @njit(cache=True, nogil=True)
-def _field(h: np.ndarray, top: float, goal_cell: int, res: float) -> np.ndarray:
+def _cell_open(h: np.ndarray, top: np.ndarray, ceiling: float, j: int, i: int) -> bool:
+    """Free at some altitude: below the cell's top (top (1, 1): the flat ceiling's)."""
+    if top.shape[0] > 1 or top.shape[1] > 1:
+        return bool(h[j, i] < top[j, i])
+    return bool(h[j, i] < ceiling)
+
+
+@njit(cache=True, nogil=True)
+def _field(h: np.ndarray, top: np.ndarray, ceiling: float, goal_cell: int,
+           res: float) -> np.ndarray:
+    # Cells free at some altitude, each on its own (a relaxation of the joins between them
+    # under a per-cell ceiling, so still a lower bound).
     ny, nx = h.shape
     dist = np.full(ny * nx, np.inf, dtype=np.float32)
-    if not h.ravel()[goal_cell] < top:
+    if not _cell_open(h, top, ceiling, goal_cell // nx, goal_cell % nx):
         return dist
     moves, lengths = _FIELD_MOVES, _FIELD_MOVE_LENGTHS
     dist[goal_cell] = 0.0
@@ -374,7 +436,7 @@ def _field(h: np.ndarray, top: float, goal_cell: int, res: float) -> np.ndarray:
         j, i = c // nx, c % nx
         for k in range(moves.shape[0]):
             b, a = j + moves[k, 0], i + moves[k, 1]
-            if b < 0 or a < 0 or b >= ny or a >= nx or not h[b, a] < top:
+            if b < 0 or a < 0 or b >= ny or a >= nx or not _cell_open(h, top, ceiling, b, a):
                 continue
             e = d + lengths[k]
             u = b * nx + a
@@ -397,10 +459,10 @@ def _heuristic(w: np.ndarray, field: np.ndarray, per_m: float, weight: float, ce
 
 
 @njit(cache=True, nogil=True)
-def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, z: np.ndarray,
-                     stride: int, nj: int, ni: int, offsets: np.ndarray, start: np.ndarray,
-                     goal: np.ndarray, w: np.ndarray, max_expansions: int, field: np.ndarray,
-                     per_m: float, weight: float,
+def _lazy_theta_star(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
+                     hi: np.ndarray, z: np.ndarray, stride: int, nj: int, ni: int,
+                     offsets: np.ndarray, start: np.ndarray, goal: np.ndarray, w: np.ndarray,
+                     max_expansions: int, field: np.ndarray, per_m: float, weight: float,
                      max_cost: float) -> tuple[np.ndarray, int, int]:
     ny, nx = h.shape
     plane = nj * ni
@@ -432,10 +494,10 @@ def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, 
                 if j < 0 or i < 0 or j >= nj or i >= ni:
                     continue
                 v: _Node = layer * plane + j * ni + i
-                if _rep(v, rep, h, z, stride, nj, ni, offsets) < 0:
+                if _rep(v, rep, h, top, z, stride, nj, ni, offsets) < 0:
                     continue
                 x, y, zz = _xyz(v, rep, nx, res, z, plane)
-                if segment_free(h, res, lo, hi, sx, sy, sz, x, y, zz):
+                if segment_free(h, top, res, lo, hi, sx, sy, sz, x, y, zz):
                     g[v] = edge_cost(w, sx, sy, sz, x, y, zz)
                     parent[v] = -2
                     fv = g[v] + _heuristic(w, field, per_m, weight, rep[v], x, y, zz, gx, gy, gz)
@@ -465,7 +527,7 @@ def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, 
             px, py, pz = sx, sy, sz
         else:
             px, py, pz = _xyz(p, rep, nx, res, z, plane)
-        if not segment_free(h, res, lo, hi, px, py, pz, vx, vy, vz):
+        if not segment_free(h, top, res, lo, hi, px, py, pz, vx, vy, vz):
             # Lazy Theta*: no line of sight to the parent; take the best closed neighbour.
             best, best_u = np.inf, -1
             layer, j, i = v // plane, (v // ni) % nj, v % ni
@@ -480,7 +542,7 @@ def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, 
                             continue
                         ux, uy, uz = _xyz(u, rep, nx, res, z, plane)
                         d = g[u] + edge_cost(w, ux, uy, uz, vx, vy, vz)
-                        if d < best and segment_free(h, res, lo, hi, ux, uy, uz, vx, vy, vz):
+                        if d < best and segment_free(h, top, res, lo, hi, ux, uy, uz, vx, vy, vz):
                             best, best_u = d, u
             if best_u < 0:
                 g[v] = np.inf
@@ -499,10 +561,10 @@ def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, 
         if abs(j - jg) <= 1 and abs(i - ig) <= 1:
             # Offer the goal, from the parent first (any-angle), else from v.
             d = gp + edge_cost(w, px, py, pz, gx, gy, gz)
-            if d < best_goal and segment_free(h, res, lo, hi, px, py, pz, gx, gy, gz):
+            if d < best_goal and segment_free(h, top, res, lo, hi, px, py, pz, gx, gy, gz):
                 best_goal, goal_parent = d, p
             d = g[v] + edge_cost(w, vx, vy, vz, gx, gy, gz)
-            if d < best_goal and segment_free(h, res, lo, hi, vx, vy, vz, gx, gy, gz):
+            if d < best_goal and segment_free(h, top, res, lo, hi, vx, vy, vz, gx, gy, gz):
                 best_goal, goal_parent = d, v
         for dl in range(-1, 2):
             for dj in range(-1, 2):
@@ -511,7 +573,7 @@ def _lazy_theta_star(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, 
                     if a < 0 or b < 0 or c < 0 or a >= nl or b >= nj or c >= ni:
                         continue
                     u = a * plane + b * ni + c
-                    if u == v or closed[u] or _rep(u, rep, h, z, stride, nj, ni, offsets) < 0:
+                    if u == v or closed[u] or _rep(u, rep, h, top, z, stride, nj, ni, offsets) < 0:
                         continue
                     ux, uy, uz = _xyz(u, rep, nx, res, z, plane)
                     d = gp + edge_cost(w, px, py, pz, ux, uy, uz)

@@ -3,17 +3,21 @@ The image arrives as an array (gcs_planner.plan.world reads the file).
 
 Frames (DESIGN.md): map frame is ENU, x east = col * res, y north = (rows - 1 - row) * res,
 z up. Pixel (row, col) is the cell centred there. A point collides when z is at or below
-the height of its cell.
+the height of its cell. The map's box spans floor_m..ceiling_m in z; a per-cell ceiling (real
+maps: the ground below plus the ceiling above it) lowers the top over each cell.
 
 Inflation is conservative for *any* point of a cell, not only its centre: cell p takes the
 maximum height of every cell q whose footprint comes closer than r to p's footprint, plus r.
 So a point that is free in the inflated map is at least r from all matter, which is what
 lets `segments_free` on the inflated map serve as the flight verifier. The price: gaps must
-be about one cell wider than 2 r to stay open.
+be about one cell wider than 2 r to stay open. The ceiling is inflated the other way: cell p
+takes the lowest ceiling of the same cells q, less r (an erosion), so a free point is at least
+r below the ceiling of every cell within r.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -71,19 +75,52 @@ def block_max(heights: np.ndarray, factor: int) -> np.ndarray:
     return np.ascontiguousarray(out)
 
 
+def _north_up_float32(image_order: np.ndarray) -> np.ndarray:
+    """A float32 layer kept north-up and contiguous (what the kernels index), returned as its
+    image-order (flipped) view: one array, not two; no copy when it is one already."""
+    north_up = np.ascontiguousarray(np.asarray(image_order)[::-1], dtype=np.float32)
+    image: np.ndarray = north_up[::-1]
+    return image
+
+
 @dataclass(frozen=True, eq=False)
 class HeightMap:
-    """Height of matter per cell. `heights` is (rows, cols) float32 in image row order."""
+    """Height of matter per cell. `heights` is (rows, cols) float32 in image row order.
+
+    The map's box spans floor_m..ceiling_m in z. `ceiling`, when given, is the highest z the
+    vehicle may reach over each cell (before clearance), (rows, cols) float32 in image row
+    order like `heights`; ceiling_m is then its maximum (computed when left out, checked when
+    given). None: a flat ceiling at ceiling_m.
+    """
 
     heights: np.ndarray
     resolution_m: float
-    ceiling_m: float
+    ceiling_m: float = math.nan
+    ceiling: np.ndarray | None = None
+    floor_m: float = 0.0
 
     def __post_init__(self) -> None:
-        # Kept north-up and contiguous (what the kernels index), `heights` a flipped view of
-        # it: one array, not two. No copy when heights_from_image made it.
-        north_up = np.ascontiguousarray(np.asarray(self.heights)[::-1], dtype=np.float32)
-        object.__setattr__(self, "heights", north_up[::-1])
+        object.__setattr__(self, "heights", _north_up_float32(self.heights))
+        if self.ceiling is not None:
+            ceiling = _north_up_float32(self.ceiling)
+            if ceiling.shape != self.heights.shape:
+                raise ValueError(f"ceiling is {ceiling.shape[1]} x {ceiling.shape[0]} cells, "
+                                 f"the heights {self.cols} x {self.rows}")
+            if not np.isfinite(ceiling).all():
+                raise ValueError("ceiling has cells that are not finite")
+            highest = float(ceiling.max())
+            # Given by the caller in float64 of a float32 array: equal up to the rounding.
+            if not math.isnan(self.ceiling_m) and not math.isclose(
+                    self.ceiling_m, highest, rel_tol=1e-6, abs_tol=1e-4):
+                raise ValueError(f"ceiling_m {self.ceiling_m:g} m is not the maximum of the "
+                                 f"ceiling array ({highest:g} m): leave it out or pass that")
+            object.__setattr__(self, "ceiling", ceiling)
+            object.__setattr__(self, "ceiling_m", highest)
+        if not math.isfinite(self.ceiling_m):
+            raise ValueError("ceiling_m must be a finite number (or give a ceiling array)")
+        if not (math.isfinite(self.floor_m) and self.floor_m < self.ceiling_m):
+            raise ValueError(f"floor_m {self.floor_m:g} m must be below ceiling_m "
+                             f"{self.ceiling_m:g} m")
 
     @property
     def rows(self) -> int:
@@ -116,13 +153,23 @@ class HeightMap:
         height: np.ndarray = self.heights[row, col]
         return height
 
+    def ceiling_at(self, xy: np.ndarray) -> np.ndarray:
+        """The ceiling over each map-frame (x, y): its cell's, or the flat ceiling_m."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if self.ceiling is None:
+            return np.full(xy.shape[:-1], self.ceiling_m)
+        row, col = self.cell_of(xy)
+        ceiling: np.ndarray = self.ceiling[row, col]
+        return ceiling
+
     def in_bounds(self, points: np.ndarray) -> np.ndarray:
-        """(..., 3) -> (...) bool: inside the map's x, y extent and between ground and ceiling."""
+        """(..., 3) -> (...) bool: inside the map's x, y extent and between the floor and the
+        ceiling over the point's cell."""
         p = np.asarray(points, dtype=np.float64)
         return (
             (p[..., 0] >= 0.0) & (p[..., 0] <= self.x_max)
             & (p[..., 1] >= 0.0) & (p[..., 1] <= self.y_max)
-            & (p[..., 2] >= 0.0) & (p[..., 2] <= self.ceiling_m)
+            & (p[..., 2] >= self.floor_m) & (p[..., 2] <= self.ceiling_at(p[..., :2]))
         )
 
     def inflate(self, clearance_m: float) -> InflatedMap:
@@ -159,6 +206,10 @@ class HeightMap:
         # Kernels index [north, east]: row 0 is the southern edge (y = 0). Not a copy.
         return self.heights[::-1]
 
+    @property
+    def _ceiling_north_up(self) -> np.ndarray | None:
+        return None if self.ceiling is None else self.ceiling[::-1]
+
     @cached_property
     def _block_max(self) -> np.ndarray:
         # Coarse layout of _north_up that prunes the distance search.
@@ -168,8 +219,10 @@ class HeightMap:
 class InflatedMap:
     """The validity checker every planner stage and the verifier share.
 
-    Free space: inside the map's x/y bounds, r < z <= ceiling - r, and above the inflated
-    height of the cell.
+    Free space: inside the map's x/y bounds, floor + r <= z <= ceiling_m - r, above the
+    inflated height of the cell and at or below its inflated top (the per-cell ceiling eroded
+    by the footprint, less r). `top` is (1, 1) for a flat ceiling: the box's hi[2] everywhere,
+    with no full-size array (the kernels test the box only then).
     """
 
     def __init__(self, base: HeightMap, clearance_m: float) -> None:
@@ -178,10 +231,10 @@ class InflatedMap:
         self.base = base
         self.clearance_m = clearance_m
         self.resolution_m = base.resolution_m
-        # Dilated north-up (the footprint is symmetric, so flipping commutes with it); one
-        # array, `heights` its image-order view.
-        if clearance_m > 0:
-            kernel = inflation_footprint(clearance_m, base.resolution_m)
+        # Dilated (the ceiling eroded) north-up: the footprint is symmetric, so flipping
+        # commutes with it; one array each, `heights` and `top` their image-order views.
+        kernel = inflation_footprint(clearance_m, base.resolution_m) if clearance_m > 0 else None
+        if kernel is not None:
             north_up: np.ndarray = cv2.dilate(base._north_up, kernel,
                                               borderType=cv2.BORDER_REPLICATE)
             north_up += np.float32(clearance_m)
@@ -189,20 +242,44 @@ class InflatedMap:
             north_up = base._north_up.copy()
         self._north_up = north_up
         self.heights = north_up[::-1]
-        self.lo = np.array([0.0, 0.0, clearance_m])
+        self.lo = np.array([0.0, 0.0, base.floor_m + clearance_m])
         self.hi = np.array([base.x_max, base.y_max, base.ceiling_m - clearance_m])
+        ceiling = base._ceiling_north_up
+        self.ceiling_varies = ceiling is not None
+        if ceiling is None:
+            top = np.full((1, 1), self.hi[2], dtype=np.float32)  # no full-size array
+        elif kernel is not None:
+            eroded: np.ndarray = cv2.erode(ceiling, kernel, borderType=cv2.BORDER_REPLICATE)
+            eroded -= np.float32(clearance_m)
+            top = eroded
+        else:
+            top = ceiling.copy()
+        self._top_north_up = top
+        self.top = top[::-1]
 
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         row, col = self.base.cell_of(xy)
         height: np.ndarray = self.heights[row, col]
         return height
 
+    def top_at(self, xy: np.ndarray) -> np.ndarray:
+        """The highest free z over each map-frame (x, y): its cell's inflated top (hi[2] for a
+        flat ceiling)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if not self.ceiling_varies:
+            return np.full(xy.shape[:-1], self.hi[2])
+        row, col = self.base.cell_of(xy)
+        top: np.ndarray = self.top[row, col]
+        return top
+
     @cached_property
-    def checker_arrays(self) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-        """(heights [north, east] float32, resolution_m, lo (3,), hi (3,)): the arguments of
-        `segment_free_kernel` for the planner's compiled loops."""
-        return (np.ascontiguousarray(self._north_up, dtype=np.float32), float(self.resolution_m),
-                self.lo.astype(np.float64), self.hi.astype(np.float64))
+    def checker_arrays(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+        """(heights [north, east] float32, top [north, east] float32 or (1, 1) for a flat
+        ceiling, resolution_m, lo (3,), hi (3,)): the arguments of `segment_free_kernel` for the
+        planner's compiled loops."""
+        return (np.ascontiguousarray(self._north_up, dtype=np.float32),
+                np.ascontiguousarray(self._top_north_up, dtype=np.float32),
+                float(self.resolution_m), self.lo.astype(np.float64), self.hi.astype(np.float64))
 
     @cached_property
     def free_volume_m3(self) -> float:
@@ -214,13 +291,16 @@ class InflatedMap:
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
         inside = np.all((p >= self.lo) & (p <= self.hi), axis=-1)
         free: np.ndarray = inside & (p[:, 2] > self.height_at(p))
+        if self.ceiling_varies:
+            free &= p[:, 2] <= self.top_at(p[:, :2])
         return free
 
     def segments_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(N, 3), (N, 3) -> (N,) bool, by exact cell traversal: no obstacle is ever skipped."""
         a = np.ascontiguousarray(np.atleast_2d(a), dtype=np.float64)
         b = np.ascontiguousarray(np.atleast_2d(b), dtype=np.float64)
-        return _segments_free(self._north_up, float(self.resolution_m), self.lo, self.hi, a, b)
+        return _segments_free(self._north_up, self._top_north_up, float(self.resolution_m),
+                              self.lo, self.hi, a, b)
 
     def path_free(self, path: np.ndarray) -> bool:
         """A polyline (N, 3) is free when every one of its segments is."""
@@ -253,19 +333,22 @@ class InflatedMap:
         total = 0.0
         for block in range(0, self.heights.shape[0], 1024):
             rows = np.maximum(self._north_up[block:block + 1024], lo)
-            np.subtract(hi, rows, out=rows)
+            top = self._top_north_up[block:block + 1024] if self.ceiling_varies else hi
+            np.subtract(top, rows, out=rows)
             total += float(np.clip(rows, 0.0, span, out=rows).sum(dtype=np.float64))
         return total / float(self.heights.size * span)
 
 
 @njit(cache=True, nogil=True)
-def _segment_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, ax: float,
-                  ay: float, az: float, bx: float, by: float, bz: float) -> bool:
+def _segment_free(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+                  ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> bool:
     for v, low, high in ((ax, lo[0], hi[0]), (ay, lo[1], hi[1]), (az, lo[2], hi[2]),
                          (bx, lo[0], hi[0]), (by, lo[1], hi[1]), (bz, lo[2], hi[2])):
         if not (low <= v <= high):
             return False
     rows, cols = h.shape
+    # A flat ceiling's top is the box's: z is linear, so the ends' test above covers it.
+    varies = top.shape[0] > 1 or top.shape[1] > 1
     # Cell coordinates: cell i spans [i, i + 1), so floor() is the cell index as in cell_of.
     u0 = ax / res + 0.5
     v0 = ay / res + 0.5
@@ -298,14 +381,17 @@ def _segment_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, ax:
     for _ in range(abs(ce - ci) + abs(cn - cj)):
         step_east = cj == cn or (ci != ce and t_next_i < t_next_j)
         t_exit = min(max(t_next_i if step_east else t_next_j, t), 1.0)
-        if min(az + dz * t, az + dz * t_exit) <= h[cj, ci]:
+        z_in, z_out = az + dz * t, az + dz * t_exit
+        if min(z_in, z_out) <= h[cj, ci]:
+            return False
+        if varies and max(z_in, z_out) > top[cj, ci]:
             return False
         if ci != ce and cj != cn and abs(t_next_i - t_next_j) <= 1e-9:
             # Through a cell corner: it touches both cells beside the diagonal, and the walk
             # visits one of them only; so whatever the rounding, a piece of this segment
             # is never judged freer than the whole.
             other_i, other_j = (ci, cj + step_j) if step_east else (ci + step_i, cj)
-            if az + dz * t_exit <= h[other_j, other_i]:
+            if z_out <= h[other_j, other_i] or (varies and z_out > top[other_j, other_i]):
                 return False
         t = t_exit
         if step_east:
@@ -314,22 +400,27 @@ def _segment_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, ax:
         else:
             cj += step_j
             t_next_j += t_delta_j
-    above: bool = min(az + dz * t, bz) > h[cn, ce]
+    z_in = az + dz * t
+    if varies and max(z_in, bz) > top[cn, ce]:
+        return False
+    above: bool = min(z_in, bz) > h[cn, ce]
     return above
 
 
 segment_free_kernel = _segment_free
 """The exact cell-traversal test of one segment, for other numba kernels (the planner's):
-(h, res, lo, hi, ax, ay, az, bx, by, bz) -> bool, h the inflated heights north-up."""
+(h, top, res, lo, hi, ax, ay, az, bx, by, bz) -> bool, h the inflated heights and top the
+inflated ceiling north-up (top (1, 1): a flat ceiling, hi[2])."""
 
 
 @njit(cache=True, nogil=True)
-def _segments_free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, a: np.ndarray,
-                   b: np.ndarray) -> np.ndarray:
+def _segments_free(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+                   a: np.ndarray, b: np.ndarray) -> np.ndarray:
     n = a.shape[0]
     out = np.empty(n, dtype=np.bool_)
     for k in range(n):
-        out[k] = _segment_free(h, res, lo, hi, a[k, 0], a[k, 1], a[k, 2], b[k, 0], b[k, 1], b[k, 2])
+        out[k] = _segment_free(h, top, res, lo, hi, a[k, 0], a[k, 1], a[k, 2], b[k, 0], b[k, 1],
+                               b[k, 2])
     return out
 
 

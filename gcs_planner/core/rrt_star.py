@@ -139,14 +139,14 @@ def rrt_star(
     tree.nodes[_START], tree.nodes[_GOAL] = start, goal
     tree.cost[_START] = 0.0
     state = np.array([2, -1], dtype=np.int64)  # node count, first-solution iteration
-    heights, res, lo, hi = checker_arrays(free)
+    heights, top, res, lo, hi = checker_arrays(free)
     c_min = float(np.linalg.norm(goal - start))
     frame = _spheroid_frame(start, goal)
     gamma = rrt_star_gamma(free)
     fixed_radius = float(radius_m) if radius_m else 0.0
     last_radius = np.zeros(1)
 
-    direct = segment_free(heights, res, lo, hi, *start, *goal)
+    direct = segment_free(heights, top, res, lo, hi, *start, *goal)
     guide = None
     if initial_path is not None and not direct:
         guide = np.asarray(initial_path, dtype=np.float64)
@@ -158,7 +158,7 @@ def rrt_star(
     if not direct:
         # Compile (or load from numba's cache) before the clock starts: the time budget is a
         # safety cap on search, and spending it on JIT would change the result of a seed.
-        _grow(heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
+        _grow(heights, top, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
               tree.next_sibling, state, 0, np.empty(0), np.empty((0, 3)),
               np.empty((0, _BALL_TRIES, 3)), np.empty(0, dtype=np.bool_), goal_bias, informed,
               frame, c_min, step_m,
@@ -182,7 +182,7 @@ def rrt_star(
             noise = rng.normal(0.0, path_sigma_m, along.shape)
             box[biased] = np.clip(along + noise, lo, hi)
         _grow(
-            heights, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
+            heights, top, res, lo, hi, tree.nodes, tree.parent, tree.cost, tree.first_child,
             tree.next_sibling, state, done, u_goal, box, ball, biased, goal_bias, informed,
             frame, c_min, step_m, fixed_radius, gamma, last_radius,
         )
@@ -377,7 +377,8 @@ def _sort_indices(values: np.ndarray, count: int, order: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _grow(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, nodes: np.ndarray,
+def _grow(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+          nodes: np.ndarray,
           parent: np.ndarray, cost: np.ndarray, first_child: np.ndarray,
           next_sibling: np.ndarray, state: np.ndarray, iteration0: int, u_goal: np.ndarray,
           box: np.ndarray, ball: np.ndarray, biased: np.ndarray, goal_bias: float,
@@ -480,16 +481,17 @@ def _grow(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, nodes: np.n
                 first = m
         chosen = -1
         j = near_idx[first]
-        if segment_free(h, res, lo, hi, nodes[j, 0], nodes[j, 1], nodes[j, 2],
-                         new[0], new[1], new[2]):
+        if segment_free(h, top, res, lo, hi, nodes[j, 0], nodes[j, 1], nodes[j, 2],
+                        new[0], new[1], new[2]):
             chosen = first
         else:
             _sort_indices(order_cost, count, order, scratch)
             for o in range(count):
                 k = order[o]
                 j = near_idx[k]
-                if k != first and segment_free(h, res, lo, hi, nodes[j, 0], nodes[j, 1],
-                                               nodes[j, 2], new[0], new[1], new[2]):
+                if k != first and segment_free(h, top, res, lo, hi, nodes[j, 0],
+                                               nodes[j, 1], nodes[j, 2], new[0], new[1],
+                                               new[2]):
                     chosen = k
                     break
         if chosen < 0:
@@ -509,7 +511,8 @@ def _grow(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, nodes: np.n
                 continue
             candidate = cost[q] + near_d[k]
             if candidate < cost[j] - 1e-9 and segment_free(
-                    h, res, lo, hi, new[0], new[1], new[2], nodes[j, 0], nodes[j, 1], nodes[j, 2]):
+                    h, top, res, lo, hi, new[0], new[1], new[2], nodes[j, 0], nodes[j, 1],
+                    nodes[j, 2]):
                 delta = candidate - cost[j]
                 cost[j] = candidate
                 _reattach(j, q, parent, first_child, next_sibling)
@@ -517,7 +520,7 @@ def _grow(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, nodes: np.n
         # --- offer the goal
         dg = math.sqrt((goal[0] - new[0]) ** 2 + (goal[1] - new[1]) ** 2 + (goal[2] - new[2]) ** 2)
         if dg <= step and cost[q] + dg < cost[1] - 1e-9 and segment_free(
-                h, res, lo, hi, new[0], new[1], new[2], goal[0], goal[1], goal[2]):
+                h, top, res, lo, hi, new[0], new[1], new[2], goal[0], goal[1], goal[2]):
             cost[1] = cost[q] + dg
             _reattach(np.int64(1), q, parent, first_child, next_sibling)
             if state[1] < 0:

@@ -83,13 +83,15 @@ def local_search(
 
 
 @njit(cache=True, nogil=True)
-def _free(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, a: np.ndarray,
+def _free(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
+          hi: np.ndarray, a: np.ndarray,
           b: np.ndarray) -> bool:
-    return segment_free(h, res, lo, hi, a[0], a[1], a[2], b[0], b[1], b[2])
+    return segment_free(h, top, res, lo, hi, a[0], a[1], a[2], b[0], b[1], b[2])
 
 
 @njit(cache=True, nogil=True)
-def _shortcut_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+def _shortcut_indices(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
+          hi: np.ndarray,
                       p: np.ndarray) -> np.ndarray:
     n = p.shape[0]
     keep = np.empty(n, dtype=np.int64)
@@ -98,7 +100,7 @@ def _shortcut_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
     i = 0
     while i < n - 1:
         j = n - 1
-        while j > i + 1 and not _free(h, res, lo, hi, p[i], p[j]):
+        while j > i + 1 and not _free(h, top, res, lo, hi, p[i], p[j]):
             j -= 1
         keep[count] = j
         count += 1
@@ -107,7 +109,8 @@ def _shortcut_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _prune_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
+def _prune_indices(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
+          hi: np.ndarray,
                    p: np.ndarray) -> np.ndarray:
     n = p.shape[0]
     keep = np.empty(n, dtype=np.int64)
@@ -115,7 +118,7 @@ def _prune_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
     count = 1
     for i in range(1, n - 1):
         # keep[count - 1] is the last kept vertex; drop i when it sees i + 1 directly.
-        if not _free(h, res, lo, hi, p[keep[count - 1]], p[i + 1]):
+        if not _free(h, top, res, lo, hi, p[keep[count - 1]], p[i + 1]):
             keep[count] = i
             count += 1
     keep[count] = n - 1
@@ -123,7 +126,8 @@ def _prune_indices(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _descend(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, p: np.ndarray,
+def _descend(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
+          hi: np.ndarray, p: np.ndarray,
              sweeps: int, settled: float) -> None:
     n = p.shape[0]
     trial = np.empty(3)
@@ -149,8 +153,8 @@ def _descend(h: np.ndarray, res: float, lo: np.ndarray, hi: np.ndarray, p: np.nd
                                      + (trial[2] - p[i + 1, 2]) ** 2))
                 if after >= before - 1e-9:
                     break  # already (numerically) on the chord
-                if (_free(h, res, lo, hi, p[i - 1], trial)
-                        and _free(h, res, lo, hi, trial, p[i + 1])):
+                if (_free(h, top, res, lo, hi, p[i - 1], trial)
+                        and _free(h, top, res, lo, hi, trial, p[i + 1])):
                     gain += before - after
                     p[i, 0] = trial[0]
                     p[i, 1] = trial[1]

@@ -98,12 +98,14 @@ def return_needs(ctx: FlightContext) -> tuple[ReturnAltitude, bool]:
     world, plan = ctx.world, ctx.require_plan()
     path, home = plan.waypoints, plan.waypoints[0, :2]
     clearance = world.free.clearance_m
+    bare = return_altitude(world.free, path, home)
     with_margin = return_altitude(world.height_map.inflated(clearance + RETURN_MARGIN_M),
                                   path, home)
-    with_margin = dataclasses.replace(with_margin, top_m=float(world.free.hi[2]))
+    # The margin is for matter; the ceiling is judged with the clearance alone.
+    with_margin = dataclasses.replace(with_margin, top_m=bare.top_m, top_xy=bare.top_xy,
+                                      above_top=bare.above_top)
     if with_margin.fits:
         return with_margin, True
-    bare = return_altitude(world.free, path, home)
     if not bare.fits:
         raise FlightError(f"the autopilot's own return (RTL) cannot be made safe: "
                           f"{bare.refusal(world.mission.map.ceiling_m)}; refusing to take off")

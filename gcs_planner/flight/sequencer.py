@@ -118,10 +118,12 @@ class FlightSequencer:
         await self._listen_for_other_stations(backend)
         ctx.status("fence")
         hm = ctx.world.height_map
+        # A cap above home at the map's highest ceiling (the fence has one altitude; a
+        # per-cell ceiling below it is kept by the verified plan).
         await backend.upload_fence(
             mission_fence(mission, hm.x_max, hm.y_max),
-            fence_altitude_params(backend.flavor, mission.map.ceiling_m + FENCE_CEILING_MARGIN_M
-                                  - backend.state.home_floor_m))  # a cap above home
+            fence_altitude_params(backend.flavor, hm.ceiling_m + FENCE_CEILING_MARGIN_M
+                                  - backend.state.home_floor_m))
         if ctx.aborted:
             ctx.status("abort")
             ctx.say("aborted before the take-off: the vehicle stays on the ground")

@@ -9,6 +9,11 @@ column (checked by the sequencer); what remains is the horizontal line: at altit
 free when z is above the inflated height of every cell the line's x, y passes over.
 The cells are walked exactly (the 4-connected traversal of core.heightmap's segment check,
 corner crossings counting both cells beside them), so no matter is ever skipped.
+
+Under a per-cell ceiling (terrain below it) the line, and the climb and descent at its ends,
+must also stay at or under the inflated top of every cell it passes over: the return altitude
+must be under the lowest top of every line, and a point above its own line's lowest top
+would return at its own altitude, which no return altitude lowers (no return fits then).
 """
 
 from __future__ import annotations
@@ -20,7 +25,21 @@ from numba import njit
 
 from ..core.heightmap import InflatedMap
 
-__all__ = ["ReturnAltitude", "line_max_heights", "return_altitude"]
+__all__ = ["AboveTop", "ReturnAltitude", "line_max_heights", "line_min_tops", "return_altitude"]
+
+
+@dataclass(frozen=True)
+class AboveTop:
+    """A point of the path above the lowest top of its own straight return line (a per-cell
+    ceiling): it would return at its own altitude and pass over the ceiling there."""
+
+    fraction: float
+    """Where along the path (share of its length) the point is."""
+    point: tuple[float, float, float]
+    top_m: float
+    """The lowest inflated top on its line."""
+    top_xy: tuple[float, float]
+    """The cell of that top."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +50,8 @@ class ReturnAltitude:
     """The altitude every return line must be above (the highest inflated height on the line
     of a point at or below it); 0 where no point needs a climb."""
     top_m: float
-    """The flyable ceiling: map.ceiling_m less the clearance."""
+    """The flyable ceiling: map.ceiling_m less the clearance; under a per-cell ceiling the
+    lowest inflated top on any point's return line."""
     clearance_m: float
     """Of the inflated map judged against (the vehicle's, plus any margin)."""
     fraction: float
@@ -42,21 +62,34 @@ class ReturnAltitude:
     """Height of the matter that sets it (its inflated height less the clearance)."""
     matter_xy: tuple[float, float]
     """The cell of the return line over which the inflated height is highest."""
+    top_xy: tuple[float, float] | None = None
+    """Under a per-cell ceiling: the cell of top_m (None: a flat ceiling)."""
+    above_top: AboveTop | None = None
+    """Under a per-cell ceiling: the point highest above its own line's top, if any is."""
 
     @property
     def fits(self) -> bool:
         """A return altitude within the ceiling exists."""
-        return self.needed_m < self.top_m
+        return self.above_top is None and self.needed_m < self.top_m
 
     def refusal(self, ceiling_m: float) -> str:
         """Why no return altitude fits, in one line."""
+        if self.above_top is not None:
+            a = self.above_top
+            (x, y, z), (tx, ty) = a.point, a.top_xy
+            return (f"a return from {100 * a.fraction:.0f} % of the path ({x:.0f}, {y:.0f}, "
+                    f"{z:.1f} m) would fly at its own altitude over ({tx:.0f}, {ty:.0f}), where "
+                    f"the ceiling less the {self.clearance_m:g} m clearance is {a.top_m:.1f} m: "
+                    f"no return altitude keeps it under the ceiling")
         x, y, z = self.point
         mx, my = self.matter_xy
+        where = "" if self.top_xy is None else (
+            f" over ({self.top_xy[0]:.0f}, {self.top_xy[1]:.0f})")
         return (f"a return from {100 * self.fraction:.0f} % of the path ({x:.0f}, {y:.0f}, "
                 f"{z:.1f} m) would cross the {self.matter_m:.0f} m matter at ({mx:.0f}, {my:.0f}): "
                 f"it needs a return altitude above {self.needed_m:.1f} m, and the ceiling of "
                 f"{ceiling_m:g} m less the {self.clearance_m:g} m clearance leaves no room "
-                f"(top {self.top_m:.1f} m)")
+                f"(top {self.top_m:.1f} m{where})")
 
 
 def return_altitude(free: InflatedMap, path: np.ndarray, home_xy: np.ndarray,
@@ -73,17 +106,23 @@ def return_altitude(free: InflatedMap, path: np.ndarray, home_xy: np.ndarray,
     home = np.asarray(home_xy, dtype=np.float64)[:2]
     heights, cells = line_max_heights(free, samples[:, :2], home)
     needs = samples[:, 2] <= heights
-    top = float(free.hi[2])
     length = float(s[-1]) if s[-1] > 0 else 1.0
-    if not needs.any():
-        k = int(np.argmax(heights))
-        return ReturnAltitude(0.0, top, free.clearance_m, float(s[k]) / length,
-                              _point(samples[k]), float(heights[k]) - free.clearance_m,
-                              _xy(free, cells[k]))
-    k = int(np.flatnonzero(needs)[np.argmax(heights[needs])])
-    return ReturnAltitude(float(heights[k]), top, free.clearance_m, float(s[k]) / length,
-                          _point(samples[k]), float(heights[k]) - free.clearance_m,
-                          _xy(free, cells[k]))
+    top, top_xy, above_top = float(free.hi[2]), None, None
+    if free.ceiling_varies:
+        tops, top_cells = line_min_tops(free, samples[:, :2], home)
+        lowest = int(np.argmin(tops))
+        top, top_xy = float(tops[lowest]), _xy(free, top_cells[lowest])
+        over = samples[:, 2] - tops
+        worst = int(np.argmax(over))
+        if over[worst] > 0:
+            above_top = AboveTop(float(s[worst]) / length, _point(samples[worst]),
+                                 float(tops[worst]), _xy(free, top_cells[worst]))
+    k = (int(np.argmax(heights)) if not needs.any()
+         else int(np.flatnonzero(needs)[np.argmax(heights[needs])]))
+    return ReturnAltitude(float(heights[k]) if needs.any() else 0.0, top, free.clearance_m,
+                          float(s[k]) / length, _point(samples[k]),
+                          float(heights[k]) - free.clearance_m, _xy(free, cells[k]), top_xy,
+                          above_top)
 
 
 def line_max_heights(free: InflatedMap, starts_xy: np.ndarray,
@@ -92,9 +131,22 @@ def line_max_heights(free: InflatedMap, starts_xy: np.ndarray,
     line to `end_xy`, and that cell's (north, east) index (N, 2)."""
     starts = np.ascontiguousarray(np.atleast_2d(starts_xy)[:, :2], dtype=np.float64)
     end = np.asarray(end_xy, dtype=np.float64)
-    heights, cells = _lines_max(free.checker_arrays[0], float(free.resolution_m), starts,
-                                float(end[0]), float(end[1]))
+    heights, cells = _lines_extreme(free.checker_arrays[0], 1.0, float(free.resolution_m),
+                                    starts, float(end[0]), float(end[1]))
     return heights, cells
+
+
+def line_min_tops(free: InflatedMap, starts_xy: np.ndarray,
+                  end_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each start (N, 2): the lowest inflated top over the cells of the straight x, y line
+    to `end_xy` (hi[2] under a flat ceiling), and that cell's (north, east) index (N, 2)."""
+    starts = np.ascontiguousarray(np.atleast_2d(starts_xy)[:, :2], dtype=np.float64)
+    end = np.asarray(end_xy, dtype=np.float64)
+    if not free.ceiling_varies:
+        return np.full(len(starts), float(free.hi[2])), np.zeros((len(starts), 2), np.int64)
+    tops, cells = _lines_extreme(free.checker_arrays[1], -1.0, float(free.resolution_m),
+                                 starts, float(end[0]), float(end[1]))
+    return tops, cells
 
 
 def _densify(path: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -123,8 +175,9 @@ def _xy(free: InflatedMap, cell: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True, nogil=True)
-def _line_max(h: np.ndarray, res: float, ax: float, ay: float, bx: float,
-              by: float) -> tuple[float, int, int]:
+def _line_extreme(h: np.ndarray, sign: float, res: float, ax: float, ay: float, bx: float,
+                  by: float) -> tuple[float, int, int]:
+    """The highest (sign 1) or lowest (sign -1) value of h over the line's cells."""
     rows, cols = h.shape
     u0 = ax / res + 0.5
     v0 = ay / res + 0.5
@@ -149,34 +202,34 @@ def _line_max(h: np.ndarray, res: float, ax: float, ay: float, bx: float,
     else:
         t_next_j = inf
         t_delta_j = inf
-    best = float(h[cj, ci])
+    best = sign * float(h[cj, ci])
     best_j, best_i = cj, ci
     for _ in range(abs(ce - ci) + abs(cn - cj)):
         step_east = cj == cn or (ci != ce and t_next_i < t_next_j)
         if ci != ce and cj != cn and abs(t_next_i - t_next_j) <= 1e-9:
             # Through a cell corner: both cells beside the diagonal count.
             oi, oj = (ci, cj + step_j) if step_east else (ci + step_i, cj)
-            if h[oj, oi] > best:
-                best, best_j, best_i = float(h[oj, oi]), oj, oi
+            if sign * h[oj, oi] > best:
+                best, best_j, best_i = sign * float(h[oj, oi]), oj, oi
         if step_east:
             ci += step_i
             t_next_i += t_delta_i
         else:
             cj += step_j
             t_next_j += t_delta_j
-        if h[cj, ci] > best:
-            best, best_j, best_i = float(h[cj, ci]), cj, ci
-    return best, best_j, best_i
+        if sign * h[cj, ci] > best:
+            best, best_j, best_i = sign * float(h[cj, ci]), cj, ci
+    return sign * best, best_j, best_i
 
 
 @njit(cache=True, nogil=True)
-def _lines_max(h: np.ndarray, res: float, starts: np.ndarray, bx: float,
-               by: float) -> tuple[np.ndarray, np.ndarray]:
+def _lines_extreme(h: np.ndarray, sign: float, res: float, starts: np.ndarray, bx: float,
+                   by: float) -> tuple[np.ndarray, np.ndarray]:
     n = starts.shape[0]
     heights = np.empty(n, dtype=np.float64)
     cells = np.empty((n, 2), dtype=np.int64)
     for k in range(n):
-        best, j, i = _line_max(h, res, starts[k, 0], starts[k, 1], bx, by)
+        best, j, i = _line_extreme(h, sign, res, starts[k, 0], starts[k, 1], bx, by)
         heights[k] = best
         cells[k, 0] = j
         cells[k, 1] = i

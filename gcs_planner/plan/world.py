@@ -161,6 +161,12 @@ def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]
             f"{where} is outside the flyable altitudes {free.lo[2]:g}..{free.hi[2]:g} m "
             f"(ground and ceiling less the {free.clearance_m:g} m clearance)"
         )
+    top = float(free.top_at(p[None, :2])[0])
+    if p[2] > top:  # under a per-cell ceiling
+        raise MissionError(
+            f"{where} is above the ceiling there less the {free.clearance_m:g} m clearance "
+            f"({top:.1f} m)"
+        )
     if not free.points_free(p[None])[0]:
         ground = float(world.height_map.height_at(p[None, :2])[0])
         raise MissionError(
@@ -261,7 +267,7 @@ error)."""
 def home_floor_m(height_map: HeightMap, xy: np.ndarray) -> float:
     """The map height a vehicle at `xy` stands on (home, where it arms): the lowest matter within
     HOME_FLOOR_RADIUS_M, so that near a roof's edge it is the ground below, and a wrong roof can
-    only raise the flight, never lower it."""
+    only raise the flight, never lower it; not below the map's floor (its lowest ground)."""
     hm = height_map
     footprint = inflation_footprint(HOME_FLOOR_RADIUS_M, hm.resolution_m)
     reach = footprint.shape[0] // 2
@@ -269,6 +275,6 @@ def home_floor_m(height_map: HeightMap, xy: np.ndarray) -> float:
     rows, cols = np.nonzero(footprint)
     rows, cols = rows + int(row) - reach, cols + int(col) - reach
     inside = (rows >= 0) & (rows < hm.rows) & (cols >= 0) & (cols < hm.cols)
-    # Every cell within reach; outside the map is open ground.
-    floor = float(hm.heights[rows[inside], cols[inside]].min()) if inside.all() else 0.0
-    return max(floor, 0.0)
+    # Every cell within reach; outside the map is open ground, at the map's floor at the lowest.
+    floor = float(hm.heights[rows[inside], cols[inside]].min()) if inside.all() else hm.floor_m
+    return max(floor, hm.floor_m)

@@ -83,10 +83,11 @@ def draw_matter_3d(ax: Axes3D, height_map: HeightMap, max_cells: int = 140) -> N
                     antialiased=False, rcount=coarse.shape[0], ccount=coarse.shape[1], zorder=1)
     ax.set_xlim(0, height_map.x_max)
     ax.set_ylim(0, height_map.y_max)
-    ax.set_zlim(0, height_map.ceiling_m)
+    ax.set_zlim(height_map.floor_m, height_map.ceiling_m)
     # True proportions would make a flat slab; keep z at least a third of the longest side.
     longest = max(height_map.x_max, height_map.y_max)
-    ax.set_box_aspect((height_map.x_max, height_map.y_max, max(height_map.ceiling_m, longest / 3)))
+    ax.set_box_aspect((height_map.x_max, height_map.y_max,
+                       max(height_map.ceiling_m - height_map.floor_m, longest / 3)))
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_zlabel("z up [m]")

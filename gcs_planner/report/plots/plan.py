@@ -74,9 +74,13 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     s = arc_length(result.waypoints)
     ground = world.height_map.height_at(result.waypoints[:, :2])
     inflated = world.free.height_at(result.waypoints[:, :2])
-    profile.fill_between(s, 0.0, ground, color="0.6", step="mid", label="matter under the path")
+    floor = world.height_map.floor_m
+    profile.fill_between(s, floor, ground, color="0.6", step="mid", label="matter under the path")
     profile.plot(s, inflated, color="0.35", linewidth=0.8, linestyle=":",
                  label=f"matter + clearance {world.free.clearance_m:g} m")
+    if world.free.ceiling_varies:
+        profile.plot(s, world.free.top_at(result.waypoints[:, :2]), color="tab:red",
+                     linewidth=0.8, linestyle=":", label="ceiling less the clearance")
     for (path, label, style), c in zip(lines[1:-1], result.candidates, strict=True):
         if c.name != result.chosen:  # the chosen one is the smoothed path below
             cs = arc_length(path)
@@ -88,7 +92,7 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile.set_xlabel("distance along the path [m]")
     profile.set_ylabel("altitude [m]")
     profile.set_xlim(0.0, max(s[-1], *(arc_length(c.path)[-1] for c in result.candidates)))
-    profile.set_ylim(0.0, world.height_map.ceiling_m)
+    profile.set_ylim(floor, world.height_map.ceiling_m)
     profile.legend(loc="upper left", fontsize="small")
     profile.set_title(
         f"objective {result.objective}: {result.length_m:.1f} m, "
