@@ -152,10 +152,12 @@ def goal_field(free: InflatedMap, goal: np.ndarray) -> np.ndarray:
 
 
 def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: float,
-            count: int) -> np.ndarray:
+            count: int, spread_first: bool = False) -> np.ndarray:
     """count altitudes in [lo_z, hi_z]: start, goal and ceiling, just above the commonest roof
     heights, the rest evenly spread; ascending and at least a fiftieth of the span apart.
-    The commonest roofs of a map above _ROOF_SAMPLE cells come from a regular subsample."""
+    The commonest roofs of a map above _ROOF_SAMPLE cells come from a regular subsample.
+    spread_first (a per-cell ceiling): the even spread over the whole span before the roofs,
+    so that no gap between layers is wider than the span over count - 3."""
     span = hi_z - lo_z
     fixed = [start_z, goal_z, hi_z]
     step = max(1, math.ceil(math.sqrt(h.size / _ROOF_SAMPLE)))
@@ -166,14 +168,28 @@ def _layers(h: np.ndarray, lo_z: float, hi_z: float, start_z: float, goal_z: flo
         values, counts = np.unique(np.round(roofs, 1), return_counts=True)
         order = np.argsort(-counts, kind="stable")[: max(count // 2, 1)]
         above = [min(float(values[k]) + 0.02 * span + 0.05, hi_z) for k in order]
-    even = list(np.linspace(lo_z + 0.02 * span, hi_z, max(count, 2)))
+    even = list(np.linspace(lo_z + 0.02 * span, hi_z, max(count - 2 if spread_first else count,
+                                                            2)))
     chosen: list[float] = []
-    for z in fixed + above + even:
+    for z in fixed + (even + above if spread_first else above + even):
         if len(chosen) >= count:
             break
         if all(abs(z - c) >= span / 50.0 for c in chosen):
             chosen.append(float(z))
     return np.array(sorted(chosen))
+
+
+def _band_layers(h: np.ndarray, top: np.ndarray, lo_z: float, hi_z: float) -> int:
+    """Under a per-cell ceiling: layers enough that an even spread over lo_z..hi_z puts them at
+    most half the thin free bands apart (the 10th percentile of top - height over the open
+    cells of a subsample), so that every band holds two and the lattice climbs through them."""
+    step = max(1, math.ceil(math.sqrt(h.size / _ROOF_SAMPLE)))
+    band = top[::step, ::step] - np.maximum(h[::step, ::step], np.float32(lo_z))
+    band = band[band > 0]
+    if band.size == 0:
+        return 0
+    spacing = 0.5 * float(np.percentile(band, 10))
+    return 3 + math.ceil((hi_z - lo_z) / max(spacing, 1e-3))
 
 
 def _distinct_layers(h: np.ndarray, top: np.ndarray, z: np.ndarray, start_z: float,
@@ -266,10 +282,12 @@ def guidance_route(
     per_m = w[0] + w[1] / w[3]
     expansions = 0
     s = max(int(stride), 1)
+    terrain = free.ceiling_relief_m > 0  # else the flat ceiling's layers, as for a scalar one
+    wanted = max(layers, _band_layers(h, top, lo[2], hi[2])) if terrain else layers
     while True:
         nj, ni = -(-ny // s), -(-nx // s)
-        count = int(min(layers, max(max_nodes // (nj * ni), 1)))
-        z = _layers(h, lo[2], hi[2], start[2], goal[2], count)
+        count = int(min(wanted, max(max_nodes // (nj * ni), 1)))
+        z = _layers(h, lo[2], hi[2], start[2], goal[2], count, spread_first=terrain)
         if s == 1:
             z = np.unique(np.append(z, hi[2]))[-count:]  # the ceiling layer: complete
         z = _distinct_layers(h, top, z, start[2], goal[2])

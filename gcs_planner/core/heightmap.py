@@ -282,6 +282,12 @@ class InflatedMap:
                 float(self.resolution_m), self.lo.astype(np.float64), self.hi.astype(np.float64))
 
     @cached_property
+    def ceiling_relief_m(self) -> float:
+        """How far the inflated top varies over the map: 0 under a flat ceiling (also one given
+        as a constant array)."""
+        return float(self._top_north_up.max() - self._top_north_up.min())
+
+    @cached_property
     def free_volume_m3(self) -> float:
         """Volume of free space: the flyable box times its free fraction."""
         return float(np.prod(np.maximum(self.hi - self.lo, 0.0))) * self.free_fraction()
