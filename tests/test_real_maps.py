@@ -1,0 +1,168 @@
+"""Real maps end to end through the CLI: a survey file -> check -> plan, on the shipped real
+places (missions/helsinki.yaml, missions/delft.yaml), the Texas terrain model of
+../shared/maps, and synthetic GeoTIFFs written here (rasterio)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+from helpers import MISSIONS, run_main
+from helpers.real_maps import real_map
+from rasterio.transform import from_origin
+
+from gcs_planner.mission import load_mission
+from gcs_planner.plan.world import load_world
+
+FAST = """planner: {max_iterations: 1500, time_budget_s: 0.5}
+ga: {population: 16, generations: 15, local_search_iterations: 40}
+"""
+
+
+def write_dsm(path: Path, heights: np.ndarray, crs: str | None = "EPSG:32631",
+              origin: tuple[float, float] = (500_000.0, 5_800_000.0), res: float = 1.0) -> Path:
+    """A float32 single-band GeoTIFF, row 0 north, origin its north-west corner."""
+    profile = {"driver": "GTiff", "width": heights.shape[1], "height": heights.shape[0],
+               "count": 1, "dtype": "float32", "transform": from_origin(*origin, res, res),
+               "nodata": float("nan")}
+    if crs is not None:
+        profile["crs"] = crs
+    with rasterio.open(path, "w", **profile) as dst:
+        dst.write(heights.astype(np.float32), 1)
+    return path
+
+
+def mission_on(folder: Path, source: str, start: str, goal: str, extra: str = "") -> Path:
+    path = folder / "mission.yaml"
+    path.write_text(f"map:\n  source: {source}\n{extra}start: {start}\ngoal: {goal}\n{FAST}")
+    return path
+
+
+def ramp_with_blocks() -> np.ndarray:
+    """300 x 200 m: ground rising 0 -> 150 m AMSL west to east (plus 40 m), three blocks."""
+    ground = 40.0 + np.linspace(0.0, 150.0, 300, dtype=np.float32)[None, :].repeat(200, 0)
+    surface = ground.copy()
+    for c0 in (80, 150, 220):
+        surface[40:160, c0:c0 + 15] += 35.0
+    return surface
+
+
+def test_a_surface_raster_on_terrain_plans_within_the_ceiling_above_the_ground(tmp_path):
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
+    # Map z is above the start's ground (45 m AMSL): the goal's ground is 140.5 m above it.
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[290, 100, 155]",
+                         "  ceiling_m: 60\n")
+    out = tmp_path / "plan.json"
+    result = run_main("plan", "--mission", str(mission), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    plan = json.loads(out.read_text())
+    world = load_world(load_mission(mission))
+    assert world.place is not None
+    path = np.asarray(plan["waypoints"])
+    ground = world.place.ground_m - world.place.datum_m
+    rows, cols = world.height_map.cell_of(path[:, :2])
+    above_ground = path[:, 2] - ground[rows, cols]
+    # Kept the clearance from the surface and from the 60 m AGL ceiling, all the way up.
+    assert plan["min_clearance_m"] >= 2.0 - 1e-6
+    assert above_ground.max() <= 60.0 - 2.0 + 1e-3
+    assert path[-1, 2] - path[0, 2] > 100.0  # the goal's ground is ~150 m higher
+    assert plan["home"]["alt_m"] == pytest.approx(40.0 + 150.0 * 10 / 299, abs=1.0)
+    lat, lon, alt = np.asarray(plan["path_wgs84"]).T
+    assert alt == pytest.approx(path[:, 2] + plan["home"]["alt_m"], abs=1e-3)
+    assert np.all((lat > 52.0) & (lat < 52.5) & (lon > 2.9) & (lon < 3.1))  # UTM 31N, 500 km E
+
+
+def test_a_raster_without_a_crs_needs_map_crs_and_then_plans(tmp_path):
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks(), crs=None)
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 15]")
+    result = run_main("check", "--mission", str(mission))
+    assert result.returncode == 2
+    assert "map.source" in result.stderr and "map.crs" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 15]",
+                         "  crs: EPSG:32631\n")
+    result = run_main("check", "--mission", str(mission))
+    assert result.returncode == 0, result.stderr
+    assert "home (the start's ground)" in result.stdout
+
+
+@pytest.mark.parametrize("start, expected", [
+    ("{lat_deg: 10.0, lon_deg: 3.0, height_m: 10}", "outside the map's data"),
+    ("[150, 100, 5]", "inside an obstacle"),  # on a block: 35 m high
+])
+def test_a_start_outside_the_data_or_in_matter_is_refused_in_one_line(tmp_path, start,
+                                                                       expected):
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
+    mission = mission_on(tmp_path, "dsm.tif", start, "[290, 100, 155]")
+    result = run_main("check", "--mission", str(mission))
+    assert result.returncode == 2 and expected in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_nodata_is_filled_or_made_matter_and_counted(tmp_path):
+    surface = ramp_with_blocks()
+    surface[90:110, 30:50] = np.nan  # a pond the lidar did not see
+    write_dsm(tmp_path / "dsm.tif", surface)
+    for mode, free in (("fill", True), ("matter", False)):
+        mission = mission_on(tmp_path, "dsm.tif", "[40, 100, 10]", "[290, 100, 155]",
+                             f"  nodata: {mode}\n")
+        result = run_main("check", "--mission", str(mission))
+        assert ("cells had no data" in result.stdout) == free, result.stdout + result.stderr
+        assert (result.returncode == 0) == free, result.stderr
+
+
+def test_delft_lidar_plans_between_its_houses_with_the_clearance():
+    mission = MISSIONS / "delft.yaml"
+    check = run_main("check", "--mission", str(mission))
+    assert check.returncode == 0, check.stderr
+    assert "EPSG:28992" in check.stdout
+    world = load_world(load_mission(mission))
+    assert world.place is not None and world.place.survey.kind == "point cloud"
+    assert -3.0 < world.place.datum_m < 3.0  # Delft's streets lie about at NAP
+
+
+def test_helsinki_osm_says_how_many_heights_it_guessed():
+    check = run_main("check", "--mission", str(MISSIONS / "helsinki.yaml"))
+    assert check.returncode == 0, check.stderr
+    assert "had no height" in check.stdout
+    assert "home (the start's ground): 60.17" in check.stdout
+
+
+def test_the_texas_terrain_model_in_degrees_plans_over_its_relief(tmp_path):
+    dem = real_map("pysheds_dem.tif")
+    mission = mission_on(tmp_path, str(dem), "{lat_deg: 32.60, lon_deg: -97.40, height_m: 30}",
+                         "{lat_deg: 32.74, lon_deg: -97.26, height_m: 30}",
+                         "  resolution_m: 90\n")
+    out = tmp_path / "plan.json"
+    result = run_main("plan", "--mission", str(mission), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    plan = json.loads(out.read_text())
+    world = load_world(load_mission(mission))
+    assert world.place is not None
+    path = np.asarray(plan["waypoints"])
+    ground = world.place.ground_m - world.place.datum_m
+    rows, cols = world.height_map.cell_of(path[:, :2])
+    assert np.all(path[:, 2] - ground[rows, cols] <= 120.0)
+    assert plan["min_clearance_m"] >= 2.0 - 1e-6
+
+
+def test_a_picture_map_with_a_home_takes_lat_lon_points(tmp_path):
+    from gcs_planner.geo import map_to_global
+
+    text = (MISSIONS / "env1.yaml").read_text()
+    base = load_mission(MISSIONS / "env1.yaml")
+    lat, lon, _ = map_to_global(np.array([base.start_m, base.goal_m]), base.home)
+    path = tmp_path / "env1.yaml"
+    (tmp_path / "env1.png").symlink_to(MISSIONS / "env1.png")
+    lines = [line for line in text.splitlines() if not line.startswith(("start:", "goal:"))]
+    lines.append(f"start: {{lat_deg: {lat[0]:.9f}, lon_deg: {lon[0]:.9f}, "
+                 f"height_m: {base.start_m[2]}}}")
+    lines.append(f"goal: {{lat_deg: {lat[1]:.9f}, lon_deg: {lon[1]:.9f}, "
+                 f"height_m: {base.goal_m[2]}}}")
+    path.write_text("\n".join(lines) + "\n")
+    placed = load_world(load_mission(path)).mission
+    assert placed.start_m == pytest.approx(base.start_m, abs=0.01)
+    assert placed.goal_m == pytest.approx(base.goal_m, abs=0.01)
