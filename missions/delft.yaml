@@ -1,14 +1,14 @@
 # Delft centre from airborne lidar (AHN3, CC0): canals, gabled houses, trees. The LAZ has no
-# CRS record: map.crs says it is RD New (its heights are NAP metres).
+# CRS record: map.crs says it is RD New with NAP heights.
 name: delft
 map:
   source: data/delft_ahn3_1.laz
-  crs: EPSG:28992
+  crs: EPSG:7415   # RD New + NAP heights
   resolution_m: 0.5
   ceiling_m: 120.0
 vehicle:
   clearance_m: 2.0
-start: {lat_deg: 52.010746, lon_deg: 4.364975, height_m: 8}
-goal: {lat_deg: 52.012610, lon_deg: 4.367409, height_m: 8}
+start: {lat_deg: 52.0117873, lon_deg: 4.3649387, height_m: 8}
+goal: {lat_deg: 52.0123400, lon_deg: 4.3673419, height_m: 8}
 link:
   flavor: ardupilot

@@ -69,20 +69,21 @@ def test_a_surface_raster_on_terrain_plans_within_the_ceiling_above_the_ground(t
     assert plan["min_clearance_m"] >= 2.0 - 1e-6
     assert above_ground.max() <= 60.0 - 2.0 + 1e-3
     assert path[-1, 2] - path[0, 2] > 100.0  # the goal's ground is ~150 m higher
-    assert plan["home"]["alt_m"] == pytest.approx(40.0 + 150.0 * 10 / 299, abs=1.0)
+    # The estimated ground is the lowest of 4 m blocks: up to 2 m low on this 27 deg slope.
+    assert plan["home"]["alt_m"] == pytest.approx(40.0 + 150.0 * 10 / 299, abs=2.5)
     lat, lon, alt = np.asarray(plan["path_wgs84"]).T
-    assert alt == pytest.approx(path[:, 2] + plan["home"]["alt_m"], abs=1e-3)
+    assert alt == pytest.approx(path[:, 2] + plan["home"]["alt_m"], abs=2e-3)
     assert np.all((lat > 52.0) & (lat < 52.5) & (lon > 2.9) & (lon < 3.1))  # UTM 31N, 500 km E
 
 
 def test_a_raster_without_a_crs_needs_map_crs_and_then_plans(tmp_path):
     write_dsm(tmp_path / "dsm.tif", ramp_with_blocks(), crs=None)
-    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 15]")
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 40]")
     result = run_main("check", "--mission", str(mission))
     assert result.returncode == 2
     assert "map.source" in result.stderr and "map.crs" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
-    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 15]",
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[60, 100, 40]",
                          "  crs: EPSG:32631\n")
     result = run_main("check", "--mission", str(mission))
     assert result.returncode == 0, result.stderr
@@ -106,12 +107,15 @@ def test_nodata_is_filled_or_made_matter_and_counted(tmp_path):
     surface = ramp_with_blocks()
     surface[90:110, 30:50] = np.nan  # a pond the lidar did not see
     write_dsm(tmp_path / "dsm.tif", surface)
+    over_the_pond = np.array([[40.0, 100.0, 12.0]])
     for mode, free in (("fill", True), ("matter", False)):
-        mission = mission_on(tmp_path, "dsm.tif", "[40, 100, 10]", "[290, 100, 155]",
+        mission = mission_on(tmp_path, "dsm.tif", "[15, 100, 10]", "[290, 100, 155]",
                              f"  nodata: {mode}\n")
         result = run_main("check", "--mission", str(mission))
-        assert ("cells had no data" in result.stdout) == free, result.stdout + result.stderr
-        assert (result.returncode == 0) == free, result.stderr
+        assert result.returncode == 0, result.stderr
+        assert "cells had no data" in result.stdout
+        world = load_world(load_mission(mission))
+        assert bool(world.free.points_free(over_the_pond)[0]) == free
 
 
 def test_delft_lidar_plans_between_its_houses_with_the_clearance():

@@ -90,11 +90,16 @@ class LocalGrid:
 
     @cached_property
     def crs(self) -> CRS:
-        return CRS.from_proj4(
-            f"+proj=tmerc +lat_0={self.origin_lat_deg:.10f} +lon_0={self.origin_lon_deg:.10f} "
-            # +datum, not only +ellps: without a datum PROJ joins other datums to the grid by a
-            # "ballpark" null shift (RD New's Amersfoort: 110 m off).
-            "+k=1 +x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs")
+        return CRS.from_proj4(self.proj_string)
+
+    @property
+    def proj_string(self) -> str:
+        """The grid's CRS as a PROJ string (plan.json's `crs`)."""
+        # +datum, not only +ellps: without a datum PROJ joins other datums to the grid by a
+        # "ballpark" null shift (RD New's Amersfoort: 110 m off).
+        return (f"+proj=tmerc +lat_0={self.origin_lat_deg:.10f} "
+                f"+lon_0={self.origin_lon_deg:.10f} +k=1 +x_0=0 +y_0=0 +datum=WGS84 +units=m "
+                "+no_defs")
 
     @property
     def transform(self) -> Affine:

@@ -16,6 +16,8 @@ GROUND_WINDOW_M = 80.0
 """Width of the opening that takes the ground from a surface: anything narrower (a building,
 a tree, a block of houses) is removed; wider, it counts as ground. Too narrow only lowers the
 ground under big buildings, which lowers the AGL ceiling there: the safe side."""
+FILL_SEARCH_CELLS = 200.0
+"""How far fillnodata looks for data around a hole; a bigger hole's middle takes the nearest."""
 _GROUND_CELL_M = 4.0
 """The opening runs on blocks of about this size (their lowest cell): the ground varies slowly
 and a 16 M-cell grid opens in well under a second."""
@@ -23,22 +25,26 @@ and a 16 M-cell grid opens in well under a second."""
 
 def fill_nodata(surface: np.ndarray, mode: Literal["fill", "matter"],
                 matter_top_m: float) -> tuple[np.ndarray, int]:
-    """(surface without NaN, cells that were NaN). fill: each NaN cell takes the value of the
-    nearest cell with data (the surface around it: a canal becomes its banks' height, a hole in
-    a roof the roof); matter: NaN cells become matter up to matter_top_m."""
+    """(surface without NaN, cells that were NaN). fill: GDAL's fillnodata (inverse-distance
+    weighting of the cells with data around each hole, up to FILL_SEARCH_CELLS away: a canal
+    becomes a surface spanning its banks, a hole in a roof the roof), the nearest cell with
+    data beyond; matter: NaN cells become matter up to matter_top_m."""
     missing = np.isnan(surface)
     count = int(missing.sum())
     if count == 0:
         return surface, 0
     if count == surface.size:
         raise ValueError("no cell of the map has data")
-    out = surface.copy()
     if mode == "matter":
+        out = surface.copy()
         out[missing] = np.float32(matter_top_m)
-    else:
-        nearest = ndimage.distance_transform_edt(missing, return_distances=False,
-                                                 return_indices=True)
-        out[missing] = surface[nearest[0][missing], nearest[1][missing]]
+        return out, count
+    from rasterio.fill import fillnodata
+
+    out = fillnodata(np.nan_to_num(surface, nan=0.0), mask=~missing,
+                     max_search_distance=FILL_SEARCH_CELLS).astype(np.float32)
+    left = missing & ~np.isfinite(out)
+    out, _ = fill_ground(np.where(left, np.float32(np.nan), out))
     return out, count
 
 

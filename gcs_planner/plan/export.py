@@ -76,11 +76,11 @@ def write_plan_json(path: str | Path, result: PlanResult, home: Home,
     data = result.to_json_dict()
     if place is None:
         data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
-        data["crs"] = LocalGrid(home.lat_deg, home.lon_deg, 1.0, 1, 1).crs.to_proj4()
+        data["crs"] = LocalGrid(home.lat_deg, home.lon_deg, 1.0, 1, 1).proj_string
     else:
         data["home"] = {"lat_deg": round(place.home_lat_deg, 9),
                         "lon_deg": round(place.home_lon_deg, 9), "alt_m": round(place.datum_m, 3)}
-        data["crs"] = place.grid.crs.to_proj4()
+        data["crs"] = place.grid.proj_string
         data["map_origin"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg}
         data["source_crs"] = crs_label(place.survey.source_crs)
         data["vertical_datum"] = place.survey.vertical_datum
