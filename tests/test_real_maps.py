@@ -107,7 +107,7 @@ def test_nodata_is_filled_or_made_matter_and_counted(tmp_path):
     surface = ramp_with_blocks()
     surface[90:110, 30:50] = np.nan  # a pond the lidar did not see
     write_dsm(tmp_path / "dsm.tif", surface)
-    over_the_pond = np.array([[40.0, 100.0, 12.0]])
+    over_the_pond = np.array([[40.0, 100.0, 25.0]])  # ~12 m above the ramp there
     for mode, free in (("fill", True), ("matter", False)):
         mission = mission_on(tmp_path, "dsm.tif", "[15, 100, 10]", "[290, 100, 155]",
                              f"  nodata: {mode}\n")
@@ -122,7 +122,7 @@ def test_delft_lidar_plans_between_its_houses_with_the_clearance():
     mission = MISSIONS / "delft.yaml"
     check = run_main("check", "--mission", str(mission))
     assert check.returncode == 0, check.stderr
-    assert "EPSG:28992" in check.stdout
+    assert "EPSG:7415" in check.stdout and "NAP" in check.stdout
     world = load_world(load_mission(mission))
     assert world.place is not None and world.place.survey.kind == "point cloud"
     assert -3.0 < world.place.datum_m < 3.0  # Delft's streets lie about at NAP
