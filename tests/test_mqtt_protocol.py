@@ -14,6 +14,7 @@ from gcs_planner.mission.model import MqttSettings, load_mission, parse_broker_u
 from gcs_planner.mqtt import (
     Abort,
     CommandError,
+    GeoGoal,
     Goto,
     Pause,
     Resume,
@@ -32,6 +33,8 @@ from gcs_planner.mqtt import (
         (b' {"command":"resume"}\n', Resume()),
         ('{"command": "goto", "goal": [1, 2.5, -3e1]}', Goto((1.0, 2.5, -30.0))),
         (b'{"goal": [0, 0, 1e2], "command": "goto"}', Goto((0.0, 0.0, 100.0))),
+        (b'{"command": "goto", "lat_deg": 60.17, "lon_deg": 24.95, "height_m": 30}',
+         Goto(GeoGoal(60.17, 24.95, 30.0))),
     ],
 )
 def test_commands_parse_into_typed_values(payload: bytes | str, expected: object) -> None:
@@ -60,6 +63,10 @@ def test_commands_parse_into_typed_values(payload: bytes | str, expected: object
         (b'{"command": "goto", "goal": [NaN, 2, 3]}', "not valid UTF-8 JSON"),
         (b'{"command": "goto", "goal": [1e999, 2, 3]}', "three finite numbers"),
         (b'{"command": "goto", "goal": {"x": 1, "y": 2, "z": 3}}', "three finite numbers"),
+        (b'{"command": "goto", "lat_deg": 60.17, "lon_deg": 24.95}', "height_m"),
+        (b'{"command": "goto", "lat_deg": 91, "lon_deg": 24.95, "height_m": 3}', "-90..90"),
+        (b'{"command": "goto", "lat_deg": 60, "lon_deg": 24, "height_m": 3, "goal": [1, 2, 3]}',
+         "takes no 'goal'"),
         (b'{"command": "abort", "pad": "' + b"x" * 5000 + b'"}', "too long"),
         (b'{"command": " Resume "}', "unknown command ' Resume '"),
         (b'{"command": "ABORT"}', "unknown command 'ABORT'"),

@@ -170,3 +170,20 @@ def test_a_picture_map_with_a_home_takes_lat_lon_points(tmp_path):
     placed = load_world(load_mission(path)).mission
     assert placed.start_m == pytest.approx(base.start_m, abs=0.01)
     assert placed.goal_m == pytest.approx(base.goal_m, abs=0.01)
+
+
+def test_a_goto_on_earth_lands_on_the_map_above_its_ground(tmp_path):
+    from gcs_planner.errors import MissionError
+    from gcs_planner.plan.world import point_on_map
+
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
+    world = load_world(load_mission(mission_on(tmp_path, "dsm.tif", "[10, 100, 15]",
+                                               "[290, 100, 155]")))
+    assert world.place is not None
+    lat, lon = world.place.grid.to_wgs84(np.array(250.0), np.array(50.0))
+    x, y, z = point_on_map(world, float(lat), float(lon), 20.0)
+    assert (x, y) == pytest.approx((250.0, 50.0), abs=0.01)
+    ground = 40.0 + 150.0 * 250 / 299 - world.place.datum_m
+    assert z == pytest.approx(ground + 20.0, abs=2.5)  # the estimated ground: see above
+    with pytest.raises(MissionError, match="outside the map"):
+        point_on_map(world, float(lat) + 0.1, float(lon), 20.0)

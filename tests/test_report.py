@@ -14,6 +14,8 @@ import pytest
 
 from gcs_planner.core.heightmap import HeightMap
 from gcs_planner.errors import GcsPlannerError
+from gcs_planner.geo import global_to_map
+from gcs_planner.mission.model import HomeSettings
 from gcs_planner.report.metrics import (
     FLIGHT_CSV_COLUMNS,
     THESIS_TIMES_S,
@@ -94,7 +96,8 @@ def test_write_report_files_read_back(tmp_path) -> None:
     t, flown = _weaving_flight()
     report = flight_metrics(t, flown, PLANNED, goal=GOAL, goal_tolerance_m=1.0)
     samples = _samples(t, flown)
-    out = write_report(tmp_path / "out" / "fly", report, samples)
+    home = HomeSettings(lat_deg=52.0, lon_deg=4.36, alt_m=1.5)
+    out = write_report(tmp_path / "out" / "fly", report, samples, home)
 
     data = json.loads((out / "report.json").read_text())
     for key in ("reached_goal", "collisions", "traverse_time_s", "flown_length_m",
@@ -117,6 +120,10 @@ def test_write_report_files_read_back(tmp_path) -> None:
     assert list(back.mode) == list(samples.mode)
     assert rows[-1][FLIGHT_CSV_COLUMNS.index("cmd_vx")] == ""
     np.testing.assert_allclose(back.command, samples.command, atol=5e-4)  # NaN where none
+    on_earth = np.array([[float(r[FLIGHT_CSV_COLUMNS.index(c)]) for c in
+                          ("lat_deg", "lon_deg", "alt_amsl_m")] for r in rows[1:]])
+    np.testing.assert_allclose(global_to_map(*on_earth.T, home) + [0, 0, -home.alt_m], flown,
+                               atol=2e-3)  # 1e-8 degrees is about a millimetre
 
 
 def test_writers_fail_with_one_line_errors(tmp_path) -> None:
@@ -125,7 +132,7 @@ def test_writers_fail_with_one_line_errors(tmp_path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     with pytest.raises(GcsPlannerError, match="cannot write report"):
-        write_report(blocker / "out", report, _samples(t, flown))
+        write_report(blocker / "out", report, _samples(t, flown), HomeSettings())
     with pytest.raises(GcsPlannerError, match="not a flight.csv"):
         read_flight_csv(blocker)
     with pytest.raises(ValueError):

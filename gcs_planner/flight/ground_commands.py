@@ -6,8 +6,8 @@ channel: carried out (and what that does) or refused (and why); none is left una
 from __future__ import annotations
 
 from ..errors import MissionError
-from ..mqtt.protocol import Abort, Command, Goto, Pause, Resume, command_name
-from ..plan.world import require_free
+from ..mqtt.protocol import Abort, Command, GeoGoal, Goto, Pause, Resume, command_name
+from ..plan.world import point_on_map, require_free
 from .backend import VehicleBackend
 from .context import FlightContext
 
@@ -64,6 +64,8 @@ async def obey(ctx: FlightContext, backend: VehicleBackend,
             if on_the_ground:
                 return False, "the vehicle is not flying yet"
             try:  # a goal that cannot be flown to is refused here, the flight unchanged
+                if isinstance(goal, GeoGoal):
+                    goal = point_on_map(ctx.world, goal.lat_deg, goal.lon_deg, goal.height_m)
                 ctx.replan_goal = require_free(ctx.world, "goto goal", goal)
             except MissionError as exc:
                 return False, str(exc)

@@ -104,7 +104,7 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
             f"{'ever' if o.duration_s is None else f'{o.duration_s:.1f} s'}: {o.action}"
             for o in ctx.outages))
     if ctx.options.report_dir is not None:
-        write_report(ctx.options.report_dir, report, samples)
+        write_report(ctx.options.report_dir, report, samples, ctx.mission.home)
         from ..report.plots.flight import plot_flight  # matplotlib: only when a report is due
 
         plot_flight(Path(ctx.options.report_dir) / "flight.png", samples, plan.waypoints,

@@ -49,10 +49,19 @@ class Resume:
 
 
 @dataclass(frozen=True, slots=True)
-class Goto:
-    """Replan from the current position to a new goal (map-frame metres, ENU)."""
+class GeoGoal:
+    """A goal on Earth: WGS84 degrees and metres above the ground there."""
 
-    goal: tuple[float, float, float]
+    lat_deg: float
+    lon_deg: float
+    height_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Goto:
+    """Replan from the current position to a new goal (map-frame metres, ENU, or on Earth)."""
+
+    goal: tuple[float, float, float] | GeoGoal
 
 
 Command = Abort | Pause | Resume | Goto
@@ -70,7 +79,8 @@ class CommandError(ValueError):
 
 
 def parse_command(payload: bytes | bytearray | str) -> Command:
-    """`{"command": "abort" | "pause" | "resume"}` or `{"command": "goto", "goal": [x, y, z]}`.
+    """`{"command": "abort" | "pause" | "resume"}`, `{"command": "goto", "goal": [x, y, z]}` or
+    `{"command": "goto", "lat_deg": .., "lon_deg": .., "height_m": ..}`.
 
     Strict, since a command moves a vehicle: UTF-8 JSON (no NaN/Infinity literals, no key
     given twice), exactly these keys, the names in lower case; anything else raises
@@ -91,12 +101,16 @@ def parse_command(payload: bytes | bytearray | str) -> Command:
         raise CommandError('command object has no "command" string')
     if name not in _SIMPLE_COMMANDS and name != "goto":
         raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume or goto)")
-    allowed = {"command", "goal"} if name == "goto" else {"command"}
+    allowed = {"command"}
+    if name == "goto":
+        allowed |= set(_GEO_KEYS) if any(k in data for k in _GEO_KEYS) else {"goal"}
     extra = sorted(set(data) - allowed)
     if extra:
         raise CommandError(f"{name} takes no {extra[0][:40]!r} (only {', '.join(sorted(allowed))})")
-    if name == "goto":
+    if name == "goto" and "goal" in allowed:
         return Goto(_point3(data.get("goal")))
+    if name == "goto":
+        return Goto(_geo_goal(data))
     return _SIMPLE_COMMANDS[name]
 
 
@@ -115,6 +129,20 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 def _no_constant(name: str) -> None:
     raise ValueError(f"{name} is not JSON")
+
+
+_GEO_KEYS = ("lat_deg", "lon_deg", "height_m")
+
+
+def _geo_goal(data: dict[str, Any]) -> GeoGoal:
+    values = [data.get(k) for k in _GEO_KEYS]
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+           for v in values):
+        lat, lon, height = (float(v) for v in values)  # type: ignore[arg-type]
+        if -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0:
+            return GeoGoal(lat, lon, height)
+    raise CommandError('goto on Earth needs "lat_deg" (-90..90), "lon_deg" (-180..180) and '
+                       '"height_m" (above the ground there): finite numbers')
 
 
 def _point3(value: object) -> tuple[float, float, float]:

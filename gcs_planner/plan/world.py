@@ -164,6 +164,24 @@ def load_world(mission: Mission) -> World:
     return World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m), place)
 
 
+def point_on_map(world: World, lat_deg: float, lon_deg: float,
+                 height_m: float) -> tuple[float, float, float]:
+    """A point on Earth, height_m above the ground there, in the map frame; MissionError when
+    it is off the map."""
+    from ..geo import global_to_map
+
+    x, y, _ = (float(v) for v in global_to_map(lat_deg, lon_deg, 0.0, world.mission.home))
+    hm = world.height_map
+    if not (0.0 <= x <= hm.x_max and 0.0 <= y <= hm.y_max):
+        raise MissionError(f"{world.mission.source}: ({lat_deg:.7f}, {lon_deg:.7f}) is outside "
+                           f"the map (x {x:.1f}, y {y:.1f} m of 0..{hm.x_max:g}, 0..{hm.y_max:g})")
+    ground = 0.0
+    if world.place is not None:
+        row, col = hm.cell_of(np.array([x, y]))
+        ground = float(world.place.ground_m[row, col]) - world.place.datum_m
+    return (x, y, ground + height_m)
+
+
 def require_free(world: World, label: str, point: np.ndarray | tuple[float, ...]) -> np.ndarray:
     """Return the point as an array, or raise MissionError saying why it cannot be flown to."""
     p = np.asarray(point, dtype=np.float64)

@@ -24,6 +24,7 @@ import numpy as np
 from ..core.energy import PowerModel
 from ..core.geometry import arc_length, closest_point_on_polyline, point_at
 from ..errors import GcsPlannerError
+from ..geo import Home, map_to_global
 
 if TYPE_CHECKING:
     from ..plan.pipeline import Candidate
@@ -45,8 +46,9 @@ __all__ = [
 ]
 
 FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m",
-                      "cmd_vx", "cmd_vy", "cmd_vz")
-"""cmd_v*: the velocity setpoint sent from that position (offboard; empty where none was)."""
+                      "cmd_vx", "cmd_vy", "cmd_vz", "lat_deg", "lon_deg", "alt_amsl_m")
+"""cmd_v*: the velocity setpoint sent from that position (offboard; empty where none was);
+lat_deg, lon_deg, alt_amsl_m: the position on Earth (WGS84; altitude above mean sea level)."""
 CANDIDATE_ORDER = ("mutation", "evolution", "reproduction")
 THESIS_TIMES_S: dict[str, dict[str, float]] = {
     "env1": {"mutation": 48.0, "evolution": 65.0, "reproduction": 53.0},
@@ -342,9 +344,13 @@ def landing_metrics(flown: np.ndarray, first_sample: int) -> dict:
             "drift_m": round(float(drift.max()), 3)}
 
 
-def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples) -> Path:
-    """Write DIR/report.json and DIR/flight.csv (creating DIR); returns DIR."""
+def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples,
+                 home: Home) -> Path:
+    """Write DIR/report.json and DIR/flight.csv (creating DIR); returns DIR. `home` anchors
+    the map frame (geo.py): the CSV's lat/lon/AMSL columns."""
     directory = Path(directory)
+    lat, lon, alt = map_to_global(np.asarray(samples.position, dtype=np.float64).reshape(-1, 3),
+                                  home)
     try:
         directory.mkdir(parents=True, exist_ok=True)
         (directory / "report.json").write_text(json.dumps(report.to_json_dict(), indent=2) + "\n")
@@ -363,6 +369,7 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
                     samples.mode[k],
                     f"{samples.cross_track_m[k]:.3f}",
                     *("" if math.isnan(v) else f"{v:.3f}" for v in command[k]),
+                    f"{lat[k]:.8f}", f"{lon[k]:.8f}", f"{alt[k] + home.alt_m:.3f}",
                 ])
     except OSError as exc:
         raise GcsPlannerError(f"cannot write report to {directory}: {exc.strerror}") from None
