@@ -8,7 +8,7 @@ map:
   ceiling_m: 120.0
 vehicle:
   clearance_m: 2.0
-start: {lat_deg: 52.0117873, lon_deg: 4.3649387, height_m: 8}
-goal: {lat_deg: 52.0123400, lon_deg: 4.3673419, height_m: 8}
+start: {lat_deg: 52.0117514, lon_deg: 4.3648368, height_m: 8}
+goal: {lat_deg: 52.0120299, lon_deg: 4.3675167, height_m: 8}
 link:
   flavor: ardupilot

@@ -544,10 +544,6 @@ class Mission(Section):
         if geo and self.map.source is None and self.home == HomeSettings():
             raise ValueError(f"{geo[0]}: lat_deg/lon_deg need a map placed on Earth: a "
                              "map.source, or home for a picture map")
-        if self.map.source is not None and (self.home.lat_deg, self.home.lon_deg) != (
-                HomeSettings().lat_deg, HomeSettings().lon_deg):
-            raise ValueError("home: a real map places itself (home is the start's ground); "
-                             "only home.alt_m may be given")
         return self
 
     @model_validator(mode="after")

@@ -106,6 +106,10 @@ def read_place(mission: Mission) -> tuple[Survey, np.ndarray, np.ndarray, list[s
 
 def real_height_map(mission: Mission) -> tuple[HeightMap, Mission, Place]:
     """The height map of a real map, the mission in its map frame, and the Place."""
+    if (mission.home.lat_deg, mission.home.lon_deg) != (HomeSettings().lat_deg,
+                                                       HomeSettings().lon_deg):
+        raise MissionError(f"{mission.source}: home: a real map places itself (home is the "
+                           "start's ground); only home.alt_m may be given")
     survey, surface, ground, notes = read_place(mission)
     grid = survey.grid
     start_xy = _map_xy(mission, grid, mission.start, "start")

@@ -242,14 +242,20 @@ def check_mission(world: World) -> None:
             raise MissionError(f"{mission.source}: link.url: {exc}") from None
 
 
+GROUND_ROUGHNESS_M = 0.3
+"""How much higher than the cell it stands on the matter around a vertical climb or descent
+may be and still count as the ground it leaves: a surveyed street has kerbs, drains and lidar
+noise of some centimetres; a car, a bollard or a wall does not pass."""
+
+
 def column_clear(world: World, xy: np.ndarray) -> bool:
     """Can the vehicle climb from (or descend to) the matter at xy vertically without coming
     within the clearance of anything else? True when the inflated height there is only the
-    matter's own height plus the clearance (nothing taller within reach)."""
+    matter's own height (within GROUND_ROUGHNESS_M) plus the clearance."""
     xy = np.asarray(xy, dtype=np.float64)[None, :2]
     floor = float(world.free.height_at(xy)[0])
     ground = float(world.height_map.height_at(xy)[0])
-    return floor <= ground + world.free.clearance_m + 1e-6
+    return floor <= ground + GROUND_ROUGHNESS_M + world.free.clearance_m + 1e-6
 
 
 LIFT_MAX_M = 1.0
