@@ -25,10 +25,9 @@ import osmium
 import shapely
 from osmium.filter import KeyFilter
 from pyproj import CRS, Transformer
-from rasterio.enums import MergeAlg
-from rasterio.features import rasterize
 from shapely.geometry.base import BaseGeometry
 
+from .burn import burn_max, polygon_shapes
 from .grid import (
     WGS84,
     Bounds,
@@ -54,8 +53,8 @@ mismatch, not a piece of building."""
 _BATCH = 20_000
 """Areas turned into shapely geometries (and cropped) at a time: a big extract's WKB is never
 all held at once."""
-_KEYS = ("building", "building:part", "height", "min_height", "building:levels",
-         "roof:levels", "roof:height", "building:min_level")
+_HEIGHT_KEYS = ("height", "min_height", "building:levels", "roof:levels", "roof:height",
+                "building:min_level")
 _FEET_INCHES = re.compile(
     r"""^(\d+(?:\.\d+)?)\s*(?:'|ft|feet|foot)\s*(?:(\d+(?:\.\d+)?)\s*(?:"|''|in))?$""")
 _NUMBER_UNIT = re.compile(r"^([+-]?\d+(?:\.\d+)?|[+-]?\.\d+)\s*([a-z\"']*)$")
@@ -215,58 +214,56 @@ def _read_features(file: osmium.io.File, crop: tuple[float, float, float, float]
     tally = _Tally()
     wkb_factory = osmium.geom.WKBFactory()
     features: list[_Feature] = []
-    pending: list[tuple[str, _Feature]] = []
+    pending: list[tuple[str, bool, dict[str, str | None]]] = []
     extent = [math.inf, math.inf, -math.inf, -math.inf]
     processor = (osmium.FileProcessor(file)
                  .with_areas(KeyFilter("building", "building:part"))
                  .with_filter(KeyFilter("building", "building:part")))
     for obj in processor:
-        tags = {key: obj.tags.get(key) for key in _KEYS}
-        is_building = tags["building"] not in (None, "no")
-        is_part = tags["building:part"] not in (None, "no")
+        tag_list = obj.tags  # a new wrapper on each access: take it once
+        building, part = tag_list.get("building"), tag_list.get("building:part")
+        is_building, is_part = building not in (None, "no"), part not in (None, "no")
         if not (is_building or is_part):
             continue
-        kind = obj.type_str()
-        if kind == "n":
-            tally.point_buildings += is_building
-        elif kind == "w":
-            tally.building_ways += is_building
-            tally.part_ways += is_part and not is_building
-        elif kind == "r":
-            if obj.tags.get("type") == "multipolygon":
-                tally.building_relations += is_building
-                tally.part_relations += is_part and not is_building
-        elif isinstance(obj, osmium.osm.Area):
+        if isinstance(obj, osmium.osm.Area):
             tally.areas += 1
             try:
                 wkb = wkb_factory.create_multipolygon(obj)
             except RuntimeError:  # an area osmium assembled but cannot write: self-touching
                 tally.broken_areas += 1
                 continue
-            height, above_ground, unreadable = _heights(tags, level_m)
             # Both tags: a part that is also tagged a building; its heights are its own.
-            pending.append((wkb, _Feature(None, is_part, height, above_ground, unreadable)))
+            pending.append((wkb, is_part, {key: tag_list.get(key) for key in _HEIGHT_KEYS}))
             if len(pending) >= _BATCH:
-                features += _flush(pending, crop, extent)
-    features += _flush(pending, crop, extent)
+                features += _flush(pending, crop, extent, level_m)
+        elif isinstance(obj, osmium.osm.Way):
+            tally.building_ways += is_building
+            tally.part_ways += is_part and not is_building
+        elif isinstance(obj, osmium.osm.Relation):
+            if tag_list.get("type") == "multipolygon":
+                tally.building_relations += is_building
+                tally.part_relations += is_part and not is_building
+        else:
+            tally.point_buildings += is_building
+    features += _flush(pending, crop, extent, level_m)
     found = extent if math.isfinite(extent[0]) else None
     return features, tally, (found[0], found[1], found[2], found[3]) if found else None
 
 
-def _flush(pending: list[tuple[str, _Feature]], crop: tuple[float, float, float, float] | None,
-           extent: list[float]) -> list[_Feature]:
-    """Turn a batch of WKB into shapely geometries; widen `extent`; keep those in `crop`."""
+def _flush(pending: list[tuple[str, bool, dict[str, str | None]]],
+           crop: tuple[float, float, float, float] | None, extent: list[float],
+           level_m: float) -> list[_Feature]:
+    """Turn a batch of WKB into shapely geometries; widen `extent`; keep those in `crop`,
+    with their heights read."""
     if not pending:
         return []
-    geoms = shapely.from_wkb([wkb for wkb, _ in pending])
+    geoms = shapely.from_wkb([wkb for wkb, _, _ in pending])
     x0, y0, x1, y1 = shapely.total_bounds(geoms)
     extent[:] = [min(extent[0], x0), min(extent[1], y0), max(extent[2], x1), max(extent[3], y1)]
     keep = shapely.intersects(geoms, shapely.box(*crop)) if crop else np.ones(len(geoms), bool)
-    kept = []
-    for (_, feature), geom, inside in zip(pending, geoms, keep, strict=True):
-        if inside:
-            feature.geometry = geom
-            kept.append(feature)
+    kept = [_Feature(geom, is_part, *_heights(tags, level_m))
+            for (_, is_part, tags), geom, inside in zip(pending, geoms, keep, strict=True)
+            if inside]
     pending.clear()
     return kept
 
@@ -288,7 +285,9 @@ def _to_grid(features: list[_Feature], grid: LocalGrid) -> None:
         return np.column_stack([x, y])
 
     geoms = shapely.transform(np.array([f.geometry for f in features], dtype=object), project)
-    for feature, geom in zip(features, shapely.make_valid(geoms), strict=True):
+    invalid = ~shapely.is_valid(geoms)  # few: osmium assembles valid rings
+    geoms[invalid] = shapely.make_valid(geoms[invalid])
+    for feature, geom in zip(features, geoms, strict=True):
         feature.geometry = geom
 
 
@@ -366,13 +365,8 @@ def _survey(grid: LocalGrid, features: list[_Feature], tally: _Tally,
     default = options.default_building_height_m
     shapes, counts = _describe(features, default)
     footprints = [(geom, ground + height) for geom, height in shapes]
-    surface = np.full(grid.shape, ground, dtype=np.float32)
-    if footprints:
-        # Tallest last: with MergeAlg.replace the tallest of overlapping shapes wins.
-        ordered = sorted(footprints, key=lambda item: item[1])
-        surface = rasterize(ordered, out_shape=grid.shape, transform=grid.transform,
-                            fill=ground, all_touched=True, merge_alg=MergeAlg.replace,
-                            dtype="float32")
+    surface = burn_max(polygon_shapes([geom for geom, _ in footprints],
+                                      [top for _, top in footprints]), grid, ground)
     notes = [f"flat ground at {ground:g} m AMSL (map.ground_alt_m): OpenStreetMap has no "
              "terrain; tops = ground + `height`, else (building:levels + roof:levels) x "
              f"{options.level_height_m:g} m"]
