@@ -12,6 +12,7 @@ import osmium
 import pytest
 import shapely
 from helpers.real_maps import real_map
+from pyproj import CRS, Transformer
 
 from gcs_planner.maps.grid import WGS84, Bounds, SourceError, SourceOptions, Survey
 from gcs_planner.maps.osm import parse_height_m, read_osm
@@ -186,6 +187,15 @@ def test_bounds_crop_the_map_and_empty_bounds_are_an_error(town: Path, tmp_path:
     (lon0, lat0), (lon1, lat1) = lonlat(100, 100), lonlat(200, 200)
     with pytest.raises(SourceError, match="no building in lon"):
         read_osm(declared, SourceOptions(bounds=Bounds(lon0, lat0, lon1, lat1, wgs84=True)))
+
+
+def test_bounds_in_another_crs_are_in_map_crs(town: Path) -> None:
+    finland = CRS.from_epsg(3067)  # ETRS-TM35FIN, metres
+    to_tm = Transformer.from_crs(WGS84, finland, always_xy=True)
+    x0, y0 = to_tm.transform(*lonlat(55, -5))
+    x1, y1 = to_tm.transform(*lonlat(75, 15))
+    survey = read_osm(town, SourceOptions(crs=finland, bounds=Bounds(x0, y0, x1, y1, False)))
+    assert survey.counts["buildings"] == 1
 
 
 @pytest.mark.parametrize("content", [

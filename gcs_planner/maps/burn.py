@@ -6,12 +6,14 @@ is several times faster than shapely's `__geo_interface__`, one shape at a time.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import shapely
 from rasterio.enums import MergeAlg
+from rasterio.errors import ShapeSkipWarning
 from rasterio.features import rasterize
 
 from .grid import LocalGrid
@@ -42,14 +44,21 @@ def polygon_shapes(geoms: Sequence[Any], values: Sequence[float]) -> list[Shape]
 
 
 def burn_max(shapes: list[Shape], grid: LocalGrid, fill: float,
-             all_touched: bool = True) -> np.ndarray:
+             all_touched: bool = True) -> tuple[np.ndarray, int]:
     """A float32 grid holding, in each cell, the largest value of the shapes over it (with
-    all_touched: every cell a shape touches, conservative), `fill` where none is."""
+    all_touched: every cell a shape touches, conservative), `fill` where none is; and how
+    many shapes rasterio could not burn (it skips them with a warning: the caller notes it)."""
     if not shapes:
-        return np.full(grid.shape, fill, dtype=np.float32)
+        return np.full(grid.shape, fill, dtype=np.float32), 0
     # Ascending, so that with MergeAlg.replace the tallest of overlapping shapes is burnt last.
     ordered = sorted(shapes, key=lambda shape: shape[1])
-    burnt: np.ndarray = rasterize(ordered, out_shape=grid.shape, transform=grid.transform,
-                                  fill=fill, all_touched=all_touched,
-                                  merge_alg=MergeAlg.replace, dtype="float32")
-    return burnt
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ShapeSkipWarning)
+        burnt: np.ndarray = rasterize(ordered, out_shape=grid.shape, transform=grid.transform,
+                                      fill=fill, all_touched=all_touched,
+                                      merge_alg=MergeAlg.replace, dtype="float32")
+    skipped = sum(issubclass(w.category, ShapeSkipWarning) for w in caught)
+    for w in caught:
+        if not issubclass(w.category, ShapeSkipWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return burnt, skipped

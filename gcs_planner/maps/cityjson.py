@@ -434,7 +434,8 @@ def _survey(pieces: _Pieces, vertices: np.ndarray, horizontal: CRS, crs: CRS,
     flat.xy = np.column_stack([x, y])
     area = _ring_areas(flat)
     closed = _closed(flat)
-    matter = burn_max(_shapes(flat, closed, flat.is_matter, area, flat.top), grid, math.nan)
+    matter, skipped = burn_max(_shapes(flat, closed, flat.is_matter, area, flat.top), grid,
+                               math.nan)
     footprints, bases = _footprints(flat, area, pieces)
     ground, coverage, ground_note = _ground(flat, closed, area, grid, bases)
     surface = np.fmax(ground, matter)
@@ -457,6 +458,8 @@ def _survey(pieces: _Pieces, vertices: np.ndarray, horizontal: CRS, crs: CRS,
     if pieces.lod0_flat:
         notes.append(f"{pieces.lod0_flat} LoD0 buildings (footprints only) were given their "
                      f"measuredHeight, else {options.default_building_height_m:g} m")
+    if skipped:
+        notes.append(f"{skipped} surfaces could not be rasterized (invalid shapes); left out")
     if pieces.extension_objects:
         notes.append(f"{pieces.extension_objects} objects of extension types (+Name) taken "
                      "as matter")
@@ -512,9 +515,11 @@ def _shapes(flat: _Flat, closed: tuple[np.ndarray, np.ndarray], mask: np.ndarray
                            value))
         elif length >= 2:
             end = start + length + (flat.kind[i] == _POLYGON)
-            shapes.append(({"type": "LineString", "coordinates": coords[start:end]}, value))
+            # Lists: rasterio burns numpy coordinates of polygons, not of lines or points.
+            shapes.append(({"type": "LineString", "coordinates": coords[start:end].tolist()},
+                           value))
         else:
-            shapes.append(({"type": "Point", "coordinates": coords[start]}, value))
+            shapes.append(({"type": "Point", "coordinates": coords[start].tolist()}, value))
     return shapes
 
 
@@ -587,12 +592,13 @@ def _ground(flat: _Flat, closed: tuple[np.ndarray, np.ndarray], area: np.ndarray
     the ground was made (see the module's docstring)."""
     terrain = ~flat.is_matter & (area > 1e-6)
     # Negated: burn_max keeps the largest, the ground takes the lowest of overlapping pieces.
-    ground = -burn_max(_shapes(flat, closed, terrain, area, -flat.mean), grid, math.nan)
+    burnt, _ = burn_max(_shapes(flat, closed, terrain, area, -flat.mean), grid, math.nan)
+    ground = -burnt
     from_terrain = np.isfinite(ground)
     if bases:
-        under = -burn_max(polygon_shapes([g for g, _ in bases], [-b for _, b in bases]), grid,
-                          math.nan, all_touched=False)
-        ground = np.where(from_terrain, ground, under)
+        under, _ = burn_max(polygon_shapes([g for g, _ in bases], [-b for _, b in bases]),
+                            grid, math.nan, all_touched=False)
+        ground = np.where(from_terrain, ground, -under)
     known = np.isfinite(ground)
     coverage = from_terrain if terrain.any() else None
     if not known.any():

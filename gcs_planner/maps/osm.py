@@ -365,8 +365,8 @@ def _survey(grid: LocalGrid, features: list[_Feature], tally: _Tally,
     default = options.default_building_height_m
     shapes, counts = _describe(features, default)
     footprints = [(geom, ground + height) for geom, height in shapes]
-    surface = burn_max(polygon_shapes([geom for geom, _ in footprints],
-                                      [top for _, top in footprints]), grid, ground)
+    surface, skipped = burn_max(polygon_shapes([geom for geom, _ in footprints],
+                                               [top for _, top in footprints]), grid, ground)
     notes = [f"flat ground at {ground:g} m AMSL (map.ground_alt_m): OpenStreetMap has no "
              "terrain; tops = ground + `height`, else (building:levels + roof:levels) x "
              f"{options.level_height_m:g} m"]
@@ -391,6 +391,8 @@ def _survey(grid: LocalGrid, features: list[_Feature], tally: _Tally,
         notes.append(f"{missing} building outlines or parts could not be assembled (nodes or "
                      "relation members missing, as at an extract's edge, or broken rings); "
                      "left out")
+    if skipped:
+        notes.append(f"{skipped} footprints could not be rasterized (invalid shapes); left out")
     if tally.point_buildings:
         notes.append(f"{tally.point_buildings} buildings mapped only as points (no outline); "
                      "left out")
