@@ -6,8 +6,10 @@ is several times faster than shapely's `__geo_interface__`, one shape at a time.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -18,9 +20,23 @@ from rasterio.features import rasterize
 
 from .grid import LocalGrid
 
-__all__ = ["burn_max", "polygon_shapes"]
+__all__ = ["burn_max", "many_objects", "polygon_shapes"]
 
 Shape = tuple[dict[str, Any], float]
+
+
+@contextlib.contextmanager
+def many_objects() -> Iterator[None]:
+    """Pause the cyclic garbage collector while millions of small lists and dicts are made
+    (parsed JSON, GeoJSON shapes): it would rescan them all, again and again (a 50 MB
+    CityJSON: 38 s with it, 28 s without). They hold no cycles; it resumes after."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def polygon_shapes(geoms: Sequence[Any], values: Sequence[float]) -> list[Shape]:
@@ -34,13 +50,13 @@ def polygon_shapes(geoms: Sequence[Any], values: Sequence[float]) -> list[Shape]
     if len(parts) == 0:
         return []
     _, coords, (ring_offsets, polygon_offsets) = shapely.to_ragged_array(parts)
-    value_of = np.asarray(values, dtype=float)[index]
-    shapes = []
-    for i in range(len(parts)):
-        rings = [coords[ring_offsets[r]:ring_offsets[r + 1]]
-                 for r in range(polygon_offsets[i], polygon_offsets[i + 1])]
-        shapes.append(({"type": "Polygon", "coordinates": rings}, float(value_of[i])))
-    return shapes
+    # Python lists: rasterio reads them about twice as fast as numpy rows.
+    points, ring_offsets = coords.tolist(), ring_offsets.tolist()
+    rings = [points[a:b] for a, b in zip(ring_offsets[:-1], ring_offsets[1:], strict=True)]
+    bounds = polygon_offsets.tolist()
+    return [({"type": "Polygon", "coordinates": rings[a:b]}, value)
+            for a, b, value in zip(bounds[:-1], bounds[1:],
+                                   np.asarray(values, dtype=float)[index].tolist(), strict=True)]
 
 
 def burn_max(shapes: list[Shape], grid: LocalGrid, fill: float,

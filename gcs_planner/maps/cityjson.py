@@ -29,7 +29,7 @@ from pyproj.crs import CompoundCRS
 from scipy import ndimage
 from shapely.geometry.base import BaseGeometry
 
-from .burn import Shape, burn_max, polygon_shapes
+from .burn import Shape, burn_max, many_objects, polygon_shapes
 from .grid import (
     LocalGrid,
     SourceError,
@@ -97,6 +97,11 @@ class _Pieces:
 def read_cityjson(path: Path, options: SourceOptions) -> Survey:
     """A CityJSON city model as a Survey with its ground; SourceError when it is not one, has
     no CRS (and no map.crs), or holds no building or structure in the window."""
+    with many_objects():
+        return _read(path, options)
+
+
+def _read(path: Path, options: SourceOptions) -> Survey:
     doc, features = _load(path)
     crs = options.crs or crs_of_reference(doc)
     horizontal, vertical_datum, z_to_m = _horizontal(crs)
@@ -507,19 +512,21 @@ def _shapes(flat: _Flat, closed: tuple[np.ndarray, np.ndarray], mask: np.ndarray
     """GeoJSON shapes of the pieces where `mask`: surfaces seen edge-on (walls) as their
     outline, so that they still mark the cells they stand on."""
     coords, starts = closed
+    chosen = np.flatnonzero(mask)
+    # Python lists: rasterio reads them twice as fast as numpy rows (and lines only so).
+    points = coords.tolist()
+    ends = (starts + flat.lengths + (flat.kind == _POLYGON))[chosen].tolist()
+    starts_of, values_of = starts[chosen].tolist(), values[chosen].astype(float).tolist()
+    polygons, lengths = (area[chosen] > 1e-6).tolist(), flat.lengths[chosen].tolist()
     shapes: list[Shape] = []
-    for i in np.flatnonzero(mask):
-        start, length, value = starts[i], flat.lengths[i], float(values[i])
-        if area[i] > 1e-6:
-            shapes.append(({"type": "Polygon", "coordinates": [coords[start:start + length + 1]]},
-                           value))
+    for start, end, value, polygon, length in zip(starts_of, ends, values_of, polygons,
+                                                  lengths, strict=True):
+        if polygon:
+            shapes.append(({"type": "Polygon", "coordinates": [points[start:end]]}, value))
         elif length >= 2:
-            end = start + length + (flat.kind[i] == _POLYGON)
-            # Lists: rasterio burns numpy coordinates of polygons, not of lines or points.
-            shapes.append(({"type": "LineString", "coordinates": coords[start:end].tolist()},
-                           value))
+            shapes.append(({"type": "LineString", "coordinates": points[start:end]}, value))
         else:
-            shapes.append(({"type": "Point", "coordinates": coords[start].tolist()}, value))
+            shapes.append(({"type": "Point", "coordinates": points[start]}, value))
     return shapes
 
 

@@ -27,7 +27,7 @@ from osmium.filter import KeyFilter
 from pyproj import CRS, Transformer
 from shapely.geometry.base import BaseGeometry
 
-from .burn import burn_max, polygon_shapes
+from .burn import burn_max, many_objects, polygon_shapes
 from .grid import (
     WGS84,
     Bounds,
@@ -144,6 +144,11 @@ def read_osm(path: Path, options: SourceOptions) -> Survey:
     """The buildings of an OpenStreetMap extract as a Survey on flat ground
     (options.ground_alt_m); SourceError when the file is not OSM or has no building in the
     window."""
+    with many_objects():
+        return _read(path, options)
+
+
+def _read(path: Path, options: SourceOptions) -> Survey:
     file = osmium.io.File(str(path), _sniff_format(path))
     try:
         header_box = osmium.FileProcessor(file).header.box()
