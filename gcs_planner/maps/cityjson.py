@@ -75,6 +75,7 @@ class _Pieces:
     indices: list[int] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
     block_offset: list[int] = field(default_factory=list)
+    block_size: list[int] = field(default_factory=list)  # the vertices its indices may use
     kind: list[int] = field(default_factory=list)
     group: list[int] = field(default_factory=list)  # the root object's index (a footprint each)
     is_matter: list[bool] = field(default_factory=list)
@@ -115,7 +116,10 @@ def _read(path: Path, options: SourceOptions) -> Survey:
         raise SourceError("the file holds no city object with a geometry")
     vertices_all = np.concatenate(pieces.vertex_blocks)
     vertices_all[:, 2] *= z_to_m
-    return _survey(pieces, vertices_all, horizontal, crs, vertical_datum, options)
+    try:
+        return _survey(pieces, vertices_all, horizontal, crs, vertical_datum, options)
+    except shapely.errors.GEOSException as exc:  # make_valid should leave none: say so
+        raise SourceError(f"a surface defeats GEOS ({_first_line(exc)})") from None
 
 
 def _load(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -295,9 +299,10 @@ def _collect_object(name: str, obj: dict[str, Any], objects: dict[str, Any],
         ok = isinstance(height, int | float) and 0 < height < 1000
         extrude = float(height) if ok else default_m  # type: ignore[arg-type]
     pieces.obj_extrude_m.append(extrude)
-    offset = block[1]
+    offset, size = block[1], len(block[0])
     if geometry.get("type") == "GeometryInstance":
         geometry, offset = _instance(geometry, block[0], templates, pieces)
+        size = len(templates[1])
     gtype, boundaries = geometry["type"], geometry["boundaries"]
     if gtype == "MultiPoint":
         pieces_of: list[tuple[int, list[int]]] = [(_POINT, [i]) for i in boundaries]
@@ -317,6 +322,7 @@ def _collect_object(name: str, obj: dict[str, Any], objects: dict[str, Any],
         pieces.indices.extend(ring)
         pieces.lengths.append(len(ring))
         pieces.block_offset.append(offset)
+        pieces.block_size.append(size)
         pieces.kind.append(piece_kind)
         pieces.group.append(group)
         pieces.is_matter.append(matter)
@@ -364,15 +370,11 @@ class _Flat:
 
 def _flatten(pieces: _Pieces, vertices: np.ndarray) -> _Flat:
     lengths = np.asarray(pieces.lengths, dtype=np.int64)
-    flat = np.asarray(pieces.indices, dtype=np.int64) \
-        + np.repeat(np.asarray(pieces.block_offset, dtype=np.int64), lengths)
-    blocks = np.repeat(np.arange(len(lengths)), lengths)
-    block_end = np.asarray([0, *np.cumsum([len(b) for b in pieces.vertex_blocks])])
-    # An index must stay inside its own document's (or feature's) vertices.
-    limit = block_end[np.searchsorted(block_end, np.asarray(pieces.block_offset), "right")]
-    if len(flat) and (flat.min() < 0 or (flat >= limit[blocks]).any()):
-        raise SourceError(f"a geometry refers to a vertex the file does not have "
-                          f"(of {len(vertices)})")
+    own = np.asarray(pieces.indices, dtype=np.int64)
+    # An index must stay inside its own document's (or feature's, or template's) vertices.
+    if len(own) and (own.min() < 0 or (own >= np.repeat(pieces.block_size, lengths)).any()):
+        raise SourceError("a geometry refers to a vertex the file does not have")
+    flat = own + np.repeat(np.asarray(pieces.block_offset, dtype=np.int64), lengths)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     z = vertices[flat, 2]
     top = np.maximum.reduceat(z, starts)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import osmium
 import shapely
+import shapely.errors
 from osmium.filter import KeyFilter
 from pyproj import CRS, Transformer
 from shapely.geometry.base import BaseGeometry
@@ -176,8 +177,11 @@ def _read(path: Path, options: SourceOptions) -> Survey:
             f"{window[3]:.6f} ({tally.areas} in the file)")
     grid = grid_covering(WGS84, window, options.resolution_m or OSM_RESOLUTION_M,
                          options.max_cells)
-    _to_grid(features, grid)
-    return _survey(grid, features, tally, options)
+    try:
+        _to_grid(features, grid)
+        return _survey(grid, features, tally, options)
+    except shapely.errors.GEOSException as exc:  # make_valid should leave none: say so
+        raise SourceError(f"a building outline defeats GEOS ({_first_line(exc)})") from None
 
 
 def _sniff_format(path: Path) -> str:
