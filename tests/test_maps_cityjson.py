@@ -159,6 +159,24 @@ def test_multi_and_composite_solids_and_a_tree_template(tmp_path: Path) -> None:
     assert any("no terrain or land cover" in note for note in survey.notes)
 
 
+def test_a_tin_relief_is_the_ground_and_outside_the_model_is_no_data(tmp_path: Path) -> None:
+    model = Model()
+    # Two triangles sloping east: z = 2 at x = 0, 6 at x = 40.
+    a, b = model.v(0, 0, 2), model.v(40, 0, 6)
+    c, d = model.v(40, 20, 6), model.v(0, 20, 2)
+    model.add("terrain", "TINRelief", {"type": "CompositeSurface", "lod": "1",
+                                       "boundaries": [[[a, b, c]], [[a, c, d]]]})
+    model.add("kiosk", "Building", solid(model.box_solid(50, 0, 54, 4, 4, 8)))
+    survey = read_cityjson(write(tmp_path / "tin.json", model.doc()), SourceOptions())
+    assert survey.ground_m is not None
+    assert top_at(survey, 35, 5) == pytest.approx((2 + 6 + 6) / 3)  # the triangle's mean
+    assert top_at(survey, 5, 15) == pytest.approx((2 + 6 + 2) / 3)
+    assert top_at(survey, 52, 2) == pytest.approx(8.0)
+    assert np.isnan(top_at(survey, 52, 15))  # neither terrain nor structure: no data
+    assert survey.counts["no_data_cells"] > 0
+    assert np.isfinite(survey.ground_m).all()
+
+
 def test_a_lod0_footprint_gets_its_measured_height(tmp_path: Path) -> None:
     model = Model()
     model.add("shed", "Building", surfaces(model.flat(0, 0, 6, 6, 0.5), lod=0),
