@@ -8,7 +8,9 @@ above a line, still marks its cells. Terrain objects (TINRelief, and the land co
 city model's terrain is made of: Road, Railway, TransportSquare, LandUse, WaterBody,
 Waterway) give the ground: each surface at its mean height, the lowest where they overlap;
 where none is, the base of the building standing there, and elsewhere the nearest of these.
-The surface is the higher of ground and matter.
+The surface is the higher of ground and matter. In a model with terrain, a cell with neither
+terrain nor matter is outside the model: no data (NaN); in a model of structures alone, it is
+free ground (the model claims every structure in its extent, as OSM does).
 """
 
 from __future__ import annotations
