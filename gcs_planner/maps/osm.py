@@ -376,7 +376,7 @@ def _survey(grid: LocalGrid, features: list[_Feature], tally: _Tally,
     footprints = [(geom, ground + height) for geom, height in shapes]
     surface, skipped = burn_max(polygon_shapes([geom for geom, _ in footprints],
                                                [top for _, top in footprints]), grid, ground)
-    notes = [f"flat ground at {ground:g} m AMSL (map.ground_alt_m): OpenStreetMap has no "
+    notes = [f"flat ground at {ground:g} m AMSL (home.alt_m): OpenStreetMap has no "
              "terrain; tops = ground + `height`, else (building:levels + roof:levels) x "
              f"{options.level_height_m:g} m"]
     notes.append(f"{counts.guessed} of {counts.outlines} buildings had no height; given "
@@ -407,7 +407,7 @@ def _survey(grid: LocalGrid, features: list[_Feature], tally: _Tally,
                      "left out")
     return Survey(
         grid=grid, surface_m=surface, ground_m=None, kind="OpenStreetMap", source_crs=WGS84,
-        vertical_datum=f"flat ground at {ground:g} m AMSL (map.ground_alt_m) + OSM building "
+        vertical_datum=f"flat ground at {ground:g} m AMSL (home.alt_m) + OSM building "
                        "heights",
         notes=tuple(notes), footprints=footprints,
         counts={"buildings": counts.outlines, "building_parts": counts.parts,

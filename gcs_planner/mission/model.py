@@ -50,9 +50,9 @@ class Section(BaseModel):
 
 
 DEFAULT_BUILDING_HEIGHT_M = 25.0
-"""OSM buildings with neither height nor levels: 25 m, above the 90th percentile of the
-tagged heights in central Helsinki's extract (8 storeys); a guess too low flies into a
-building, one too high only climbs."""
+"""OSM buildings with neither height nor levels: 25 m, above the 90th percentile of the 170
+level counts tagged in central Helsinki's extract (8 levels x 3 m; median 5); a guess too low
+flies into a building, one too high only climbs."""
 
 
 class BoundsSettings(Section):

@@ -73,14 +73,19 @@ def read_place(mission: Mission) -> tuple[Survey, np.ndarray, np.ndarray, list[s
         survey = read_source(m.source, options)
         notes = list(survey.notes)
         ground = survey.ground_m
+        surface = survey.surface_m
+        flat_ground = survey.kind == "OpenStreetMap"  # its tops stand on options.ground_alt_m
         if m.ground is not None:
             from ..maps.raster import read_ground_raster
 
             key = "map.ground"
             ground = read_ground_raster(m.ground, survey.grid, options)
             notes.append(f"ground from {m.ground.name}")
+            if flat_ground:  # the buildings stand on the terrain instead
+                surface = ground + (surface - np.float32(options.ground_alt_m))
+        elif flat_ground:
+            ground = np.full_like(surface, np.float32(options.ground_alt_m))
         key = "map.source"
-        surface = survey.surface_m
         matter_top = float(np.nanmax(surface)) + m.ceiling_m if np.isfinite(surface).any() \
             else 0.0
         surface, holes = fill_nodata(surface, m.nodata, matter_top)
