@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import MissionError
     from ..mission import load_mission
     from ..plan.pipeline import plan_path
+    from ..plan.place import measure_source_clearance
     from ..plan.world import check_mission, load_world
     from ._progress import console, plan_progress
 
@@ -54,11 +55,17 @@ def run(args: argparse.Namespace) -> int:
     with plan_progress(console()) as progress:
         result = plan_path(world, np.asarray(mission.start), np.asarray(mission.goal),
                            seed=args.seed, progress=progress)
-    _write_outputs(args, world, result)
+    source_clearance = None
+    if world.place is not None:  # a real map: also against the survey itself, not only the grid
+        source_clearance = measure_source_clearance(world.place, result.waypoints,
+                                                    mission.source)
+    _write_outputs(args, world, result, source_clearance)
+    against_source = "" if source_clearance is None else f" (source {source_clearance:.2f} m)"
     print(
         f"{mission.name}: {mission.link.mode} plan, {result.length_m:.1f} m path, "
         f"{result.timed.duration_s:.1f} s to fly, "
-        f"min clearance {result.min_clearance_m:.2f} m, {len(result.mission_waypoints)} mission "
+        f"min clearance {result.min_clearance_m:.2f} m{against_source}, "
+        f"{len(result.mission_waypoints)} mission "
         f"waypoints, objective {result.objective}, chosen {result.chosen} of "
         f"{len(result.candidates)} routes (RRT* {result.rrt.length_m:.1f} m), planned in "
         f"{result.timings_s['total']:.2f} s, seed {result.seed}"
@@ -66,12 +73,14 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_outputs(args: argparse.Namespace, world, result) -> None:
+def _write_outputs(args: argparse.Namespace, world, result,
+                   source_clearance_m: float | None) -> None:
     from ..plan.export import write_mission_files, write_plan_json
 
     mission = world.mission
     if args.out:
-        write_plan_json(args.out, result, mission.home, world.place)
+        write_plan_json(args.out, result, mission.home, world.place,
+                        source_clearance_m=source_clearance_m)
     if args.qgc or args.wpl:
         if mission.link.mode == "offboard":
             print(f"{mission.name}: an offboard plan: the mission files hold its legs, verified "

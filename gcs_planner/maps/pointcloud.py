@@ -20,6 +20,7 @@ import laspy
 import numpy as np
 from numba import njit
 from pyproj import CRS
+from scipy.spatial import cKDTree
 
 from .grid import (
     MAX_RESOLUTION_M,
@@ -35,7 +36,7 @@ from .grid import (
 )
 from .units import Heights, extent_m, heights_of, horizontal_crs, source_crs
 
-__all__ = ["CHUNK_POINTS", "MAX_POINTS", "bin_points", "read_point_cloud"]
+__all__ = ["CHUNK_POINTS", "MAX_POINTS", "bin_points", "read_point_cloud", "read_points_near"]
 
 MAX_POINTS = 200_000_000
 """Points a file may promise: 200 M is a 4 km² tile at 50 points/m² (minutes to read);
@@ -122,6 +123,44 @@ def read_point_cloud(path: Path, options: SourceOptions) -> Survey:
                           "points_outside_grid": int(counts[_OUTSIDE]),
                           "ground_points": int(counts[_GROUND]), "cells": surface_m.size,
                           "cells_no_data": int(np.count_nonzero(np.isnan(surface_m)))})
+
+
+def read_points_near(path: Path, options: SourceOptions, grid: LocalGrid, xy_m: np.ndarray,
+                     reach_m: float) -> np.ndarray:
+    """The file's points within reach_m (horizontally) of any of the grid-metre positions
+    `xy_m` (N, 2), as (K, 3) float64: grid x, y and metres AMSL; noise and withheld points
+    dropped as read_point_cloud drops them. Read in chunks: only the kept points are held."""
+    name = path.name
+    xy_m = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+    near = cKDTree(xy_m)
+    kept: list[np.ndarray] = []
+    with _quiet_laspy(), _open(path) as reader:
+        header = reader.header
+        _check_header(path, header)
+        found = _file_crs(header)
+        crs, _ = source_crs(found.crs, found.problem, options, name)
+        hcrs = horizontal_crs(crs)
+        xy_unit_scale, _ = _coordinate_scale(found, crs)
+        unit_m = _heights(found, crs).unit_m
+        exact = grid.from_crs(hcrs)
+        lo, hi = xy_m.min(axis=0) - reach_m, xy_m.max(axis=0) + reach_m
+        # The box in the file's CRS first: a cheap test that drops most points of a big tile.
+        box = exact.transform_bounds(lo[0], lo[1], hi[0], hi[1], densify_pts=21,
+                                     direction="INVERSE")
+        for points in _chunks(reader, name):
+            x, y = _coordinates(points, header, xy_unit_scale)
+            keep = (x >= box[0]) & (x <= box[2]) & (y >= box[1]) & (y <= box[3])
+            classes = np.asarray(points.classification, dtype=np.uint8)
+            keep &= ~np.isin(classes, NOISE_CLASSES) & ~np.asarray(points.withheld, dtype=bool)
+            if not keep.any():
+                continue
+            gx, gy = (np.asarray(a) for a in exact.transform(x[keep], y[keep]))
+            z = (np.asarray(points.Z, dtype=np.float64)[keep] * header.scales[2]
+                 + header.offsets[2]) * unit_m
+            distance, _ = near.query(np.column_stack([gx, gy]), distance_upper_bound=reach_m)
+            inside = np.isfinite(distance)
+            kept.append(np.column_stack([gx[inside], gy[inside], z[inside]]))
+    return np.concatenate(kept) if kept else np.zeros((0, 3))
 
 
 @njit(cache=True, nogil=True)

@@ -10,6 +10,7 @@ import logging
 import math
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +35,8 @@ from .grid import (
 )
 from .units import Heights, heights_of, horizontal_crs, source_crs, unit_m_named
 
-__all__ = ["MAX_HEIGHT_M", "MAX_WINDOW_PIXELS", "MIN_HEIGHT_M", "read_ground_raster",
-           "read_raster"]
+__all__ = ["MAX_HEIGHT_M", "MAX_WINDOW_PIXELS", "MIN_HEIGHT_M", "SourcePixels",
+           "read_ground_raster", "read_pixels_around", "read_raster"]
 
 MAX_WINDOW_PIXELS = 200_000_000
 """Source pixels read at once (0.8 GB as float32), checked before reading: crop beyond it."""
@@ -110,6 +111,38 @@ def read_ground_raster(path: Path, grid: LocalGrid, options: SourceOptions) -> n
         # Resampling.min: a cell's ground is its lowest, so heights above ground (of objects,
         # of the vehicle under an AGL ceiling) are never understated.
         return _warp(values, ds.window_transform(pixels), hcrs, grid, Resampling.min)
+
+
+@dataclass(frozen=True, eq=False)
+class SourcePixels:
+    """A window of a raster's own pixels, as read (not resampled)."""
+
+    heights_m: np.ndarray
+    """float32 (rows, cols) metres AMSL, NaN where the file has no height."""
+    transform: Affine
+    """Pixel (col, row) of the window -> x, y of `crs` (north-up, south-up or rotated)."""
+    crs: CRS
+    """The horizontal CRS the pixels lie in."""
+
+
+def read_pixels_around(path: Path, options: SourceOptions, grid: LocalGrid,
+                       box_m: tuple[float, float, float, float]) -> SourcePixels | None:
+    """The source's pixels under a box of the grid's metres (x_min, y_min, x_max, y_max), at
+    the source's own resolution, one pixel of margin; None where the box misses the raster."""
+    name = path.name
+    with _quiet_gdal(), _open(path) as ds:
+        band = _height_band(ds, name)
+        _check_georeferenced(ds, name)
+        crs, _ = source_crs(*_file_crs(ds), options, name)
+        hcrs = horizontal_crs(crs)
+        box = tuple(grid.from_crs(hcrs).transform_bounds(*box_m, densify_pts=21,
+                                                         direction="INVERSE"))
+        extent = _extent(ds.transform, ds.width, ds.height)
+        if box[0] > extent[2] or box[2] < extent[0] or box[1] > extent[3] or box[3] < extent[1]:
+            return None
+        pixels = _pixels_in(ds, box, name)  # type: ignore[arg-type]
+        values, _ = _read_heights(ds, band, pixels, _heights(ds, band, crs), name)
+        return SourcePixels(values, ds.window_transform(pixels), hcrs)
 
 
 @contextlib.contextmanager
@@ -222,7 +255,12 @@ def _grid_box(grid: LocalGrid, crs: CRS, name: str) -> _BOX:
 def _pixels_for(ds: DatasetReader, grid: LocalGrid, crs: CRS, name: str) -> Window:
     """The window of pixels under the grid, one pixel of margin for the resampling; SourceError
     when it holds more than MAX_WINDOW_PIXELS (before anything is read)."""
-    box = _grid_box(grid, crs, name)
+    return _pixels_in(ds, _grid_box(grid, crs, name), name)
+
+
+def _pixels_in(ds: DatasetReader, box: _BOX, name: str) -> Window:
+    """The window of pixels under a box of the raster's CRS, one pixel of margin; SourceError
+    when it holds more than MAX_WINDOW_PIXELS or none."""
     # By hand, not windows.from_bounds: that refuses south-up and rotated transforms.
     inverse = ~ds.transform
     cols, rows = zip(*(inverse @ (x, y) for x in (box[0], box[2]) for y in (box[1], box[3])),

@@ -68,11 +68,14 @@ def _file_frame(item: MissionItem) -> int:
 
 
 def write_plan_json(path: str | Path, result: PlanResult, home: Home,
-                    place: Place | None = None) -> Path:
+                    place: Place | None = None, *,
+                    source_clearance_m: float | None = None) -> Path:
     """plan.json: PlanResult.to_json_dict() plus where it is on Earth: `home` (the vehicle's:
     a real map's start ground, a picture map's origin), `crs` (the map frame's grid),
     `path_wgs84` and `mission_waypoints_wgs84` ([lat_deg, lon_deg, alt_amsl_m]) and
-    `mission_waypoints_global` (altitude relative to home, as the mission flies)."""
+    `mission_waypoints_global` (altitude relative to home, as the mission flies); for a real
+    map also `source_clearance_m` (place.measure_source_clearance of the waypoints; null:
+    not measurable against that source)."""
     data = result.to_json_dict()
     if place is None:
         data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
@@ -84,6 +87,8 @@ def write_plan_json(path: str | Path, result: PlanResult, home: Home,
         data["map_origin"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg}
         data["source_crs"] = crs_label(place.survey.source_crs)
         data["vertical_datum"] = place.survey.vertical_datum
+        data["source_clearance_m"] = None if source_clearance_m is None else \
+            round(source_clearance_m, 3)
     lat, lon, alt = map_to_global(result.mission_waypoints, home)
     data["mission_waypoints_global"] = _rows(lat, lon, alt)
     data["mission_waypoints_wgs84"] = _rows(lat, lon, alt + home.alt_m)

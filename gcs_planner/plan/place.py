@@ -9,7 +9,8 @@ terms (start, goal, home = the grid's origin at that datum) for every later stag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +23,11 @@ from ..maps.terrain import estimate_ground, fill_ground, fill_nodata
 from ..mission import Mission
 from ..mission.model import GeoPoint, HomeSettings
 
-__all__ = ["Place", "place_picture_points", "real_height_map"]
+__all__ = ["SOURCE_CLEARANCE_CAP_M", "Place", "measure_source_clearance", "place_picture_points",
+           "real_height_map"]
+
+SOURCE_CLEARANCE_CAP_M = 20.0
+"""The clearance measured against the source is capped here (nothing nearer: this)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +42,10 @@ class Place:
     home_lat_deg: float
     home_lon_deg: float
     notes: tuple[str, ...]
+    source: Path | None = None
+    """The survey file (map.source), read again to measure against it; None: not kept."""
+    options: SourceOptions = field(default_factory=SourceOptions)
+    """What the survey was read with (map.crs, map.bounds, the flat ground's altitude...)."""
 
     @property
     def grid(self) -> LocalGrid:
@@ -118,7 +127,8 @@ def real_height_map(mission: Mission) -> tuple[HeightMap, Mission, Place]:
     height_map = HeightMap(heights, grid.resolution_m, float(ceiling.max()), ceiling=ceiling,
                            floor_m=float(ground.min()) - datum)
     lat, lon = grid.to_wgs84(np.array(start_xy[0]), np.array(start_xy[1]))
-    place = Place(survey, ground, datum, float(lat), float(lon), tuple(notes))
+    place = Place(survey, ground, datum, float(lat), float(lon), tuple(notes),
+                  source=mission.map.source, options=source_options(mission))
     start = _map_point(mission.start, start_xy, grid, ground, datum)
     goal_xy = _map_xy(mission, grid, mission.goal, "goal")
     assert goal_xy is not None
@@ -127,6 +137,22 @@ def real_height_map(mission: Mission) -> tuple[HeightMap, Mission, Place]:
     placed = mission.model_copy(update={"start": start, "goal": goal, "home": home})
     placed._source = mission._source
     return height_map, placed, place
+
+
+def measure_source_clearance(place: Place, path: np.ndarray, mission_source: str = "mission",
+                             cap_m: float = SOURCE_CLEARANCE_CAP_M) -> float | None:
+    """Least distance from a map-frame path (N, 3), resampled densely, to the source's own
+    matter (maps.clearance), capped at cap_m; None where the source cannot be measured so (a
+    raster in degrees). MissionError naming map.source when the file cannot be read again."""
+    from ..maps.clearance import dense_points, source_clearance_m
+
+    if place.source is None:
+        return None
+    try:
+        return source_clearance_m(place.survey, place.source, place.options, dense_points(path),
+                                  place.datum_m, cap_m)
+    except SourceError as exc:
+        raise MissionError(f"{mission_source}: map.source: {exc}") from None
 
 
 def place_picture_points(mission: Mission) -> Mission:
