@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FlightError
-from ..plan.pipeline import PlanResult
+from ..errors import FlightError, GcsPlannerError
+from ..plan.pipeline import PlanResult, measure_clearance
+from ..plan.place import measure_source_clearance
 from ..report.metrics import (
     FlightReport,
     FlightSamples,
@@ -56,6 +57,23 @@ def flight_facts(ctx: FlightContext, record: FlightRecord) -> dict[str, str]:
             "started_utc": ctx.started_utc, "tool_version": __version__}
 
 
+def track_clearances(ctx: FlightContext,
+                     track: np.ndarray) -> tuple[float | None, float | None]:
+    """The flown traverse's least distance to matter, as the plan's is measured: on the grid
+    and, on a real map, against the source itself (None: not measured)."""
+    if len(track) == 0:
+        return None, None
+    world = ctx.world
+    on_grid = measure_clearance(world, track)
+    if world.place is None:
+        return on_grid, None
+    try:
+        return on_grid, measure_source_clearance(world.place, track, ctx.mission.source)
+    except GcsPlannerError as exc:  # the survey file moved or changed since planning
+        ctx.say(f"the flown track's clearance against the source was not measured: {exc}")
+        return on_grid, None
+
+
 def report_failed_flight(ctx: FlightContext, record: FlightRecord) -> None:
     """Still write the report of what was flown, when something was (for the post-mortem)."""
     if ctx.plan is None or not len(record.samples.t_s) or ctx.options.report_dir is None:
@@ -94,7 +112,11 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
     if landing_from is not None and 0 < landing_from < total:
         report = dataclasses.replace(report, landing=landing_metrics(samples.position,
                                                                      landing_from))
-    report = dataclasses.replace(report, flight=flight_facts(ctx, record))
+    grid_clearance, source_clearance = track_clearances(
+        ctx, samples.position[:report.traverse_samples])
+    report = dataclasses.replace(report, flight=flight_facts(ctx, record),
+                                 min_clearance_m=grid_clearance,
+                                 source_clearance_m=source_clearance)
     samples = dataclasses.replace(samples, cross_track_m=cross_track)
     if ctx.outages:
         report = dataclasses.replace(

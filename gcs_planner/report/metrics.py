@@ -92,6 +92,12 @@ class FlightReport:
     implausible: core.energy.PowerModel over the recorded velocities), None."""
     objective: str | None = None
     """The plan's planner.objective (length, time or energy), when known."""
+    min_clearance_m: float | None = None
+    """Least distance from the flown traverse to matter on the map's grid (as the plan's
+    min_clearance_m: HeightMap.distance on a dense resampling); None: not measured."""
+    source_clearance_m: float | None = None
+    """On a real map: the same against the survey itself (maps.clearance: footprints, lidar
+    points, raster pixels at their own resolution); None: a picture map, or not measurable."""
     segments: tuple[dict, ...] = ()
     """After a `goto` replanned mid-flight: each plan flown, judged against itself (its
     samples, time, planned and flown length, cross-track, goal); the figures above are then
