@@ -187,3 +187,15 @@ def test_a_goto_on_earth_lands_on_the_map_above_its_ground(tmp_path):
     assert z == pytest.approx(ground + 20.0, abs=2.5)  # the estimated ground: see above
     with pytest.raises(MissionError, match="outside the map"):
         point_on_map(world, float(lat) + 0.1, float(lon), 20.0)
+
+
+def test_a_placed_real_map_mission_takes_overrides_and_keeps_its_home(tmp_path):
+    # As `fly` caps the vehicle's limits to a slower autopilot's (flight/tuning.py).
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
+    world = load_world(load_mission(mission_on(tmp_path, "dsm.tif", "[10, 100, 15]",
+                                               "[290, 100, 155]")))
+    placed = world.mission
+    capped = placed.with_overrides(vehicle={"max_speed_m_s": 3.0})
+    assert capped.vehicle.max_speed_m_s == 3.0
+    assert capped.home == placed.home and capped.start == placed.start
+    assert capped.source == placed.source
