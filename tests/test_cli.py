@@ -119,8 +119,8 @@ def _bad_command_lines(city):
     return {
         "plan --out is the mission": (["plan", "-m", mission, "--out", mission],
                                       "--out", "would overwrite the mission file"),
-        "map --out is the map image": (["map", "-m", mission, "--out", str(city / "city.png")],
-                                       "--out", "would overwrite the map image"),
+        "map --out is the map file": (["map", "-m", mission, "--out", str(city / "city.png")],
+                                      "--out", "would overwrite the map file"),
         "plan --plot is --out": (["plan", "-m", mission, "--plot", str(city / "x.png"), "--out",
                                   str(city / "x.png")], None, "one would overwrite the other"),
         "map --out without a suffix": (["map", "-m", mission, "--out", str(city / "foo")], "foo",
@@ -138,7 +138,7 @@ def _bad_command_lines(city):
     }
 
 
-FRESH_COMMAND_LINES = {"plan --out is the mission", "map --out is the map image",
+FRESH_COMMAND_LINES = {"plan --out is the mission", "map --out is the map file",
                        "fly --report is a file", "negative seed"}
 """One case of each command (and an argparse error) in a fresh interpreter; the rest in this
 process."""

@@ -571,10 +571,6 @@ class Mission(Section):
     def with_overrides(self, **sections: dict) -> Mission:
         """A copy with some fields of some sections replaced, validated again (MissionError)."""
         data = self.model_dump()
-        placed_home = None
-        if self.map.source is not None and "home" not in sections:
-            # A placed real map's home is its grid's origin, set by plan.place, not given.
-            placed_home, data["home"] = self.home, {"alt_m": self.home.alt_m}
         for section, fields in sections.items():
             if isinstance(data.get(section), dict):
                 data[section].update(fields)
@@ -584,8 +580,6 @@ class Mission(Section):
             mission = Mission.model_validate(data)
         except ValidationError as exc:
             raise MissionError(f"{self.source}: {_first_error(exc)}") from None
-        if placed_home is not None:
-            mission = mission.model_copy(update={"home": placed_home})
         mission._source = self._source
         return mission
 
