@@ -117,7 +117,9 @@ def test_a_solid_building_has_its_top_in_every_version(version: str, transform: 
     assert survey.counts["buildings"] == 1 and survey.counts["structures"] == 2
     house = max(survey.footprints, key=lambda item: item[1])
     assert house[1] == pytest.approx(13.0)
-    assert house[0].area == pytest.approx(100 + 16, rel=1e-3)  # the house with its wing
+    assert house[0].area == pytest.approx(100, rel=1e-3)  # its roof; each surface at its top
+    assert any(top == pytest.approx(5.0) and shape.area == pytest.approx(16, rel=1e-3)
+               for shape, top in survey.footprints)  # the wing's roof
 
 
 def test_multisurface_lod2_and_the_highest_lod_up_to_2_2(tmp_path: Path) -> None:
@@ -316,10 +318,12 @@ def test_delft_vertices_are_scaled_and_translated(delft: Survey) -> None:
     corners = np.array(raw["vertices"])[_indices(house["geometry"][0]["boundaries"])] * scale \
         + translate
     x, y = delft.grid.from_crs(RD).transform(corners[:, 0], corners[:, 1])
-    footprint, top = min(delft.footprints,
-                         key=lambda item: shapely.distance(item[0], shapely.Point(x[0], y[0])))
-    assert shapely.distance(footprint, shapely.points(x, y)).max() < 0.01
-    assert top == pytest.approx(corners[:, 2].max(), abs=1e-6)
+    corner_points = shapely.points(x, y)
+    touching = [(shape, top) for shape, top in delft.footprints
+                if shapely.distance(shape, corner_points).min() < 0.01]
+    outline = shapely.union_all([shape for shape, _ in touching])
+    assert shapely.distance(outline, corner_points).max() < 0.01
+    assert max(top for _, top in touching) == pytest.approx(corners[:, 2].max(), abs=1e-6)
 
 
 def _indices(boundaries: Any) -> list[int]:

@@ -199,3 +199,26 @@ def test_a_placed_real_map_mission_takes_overrides_and_keeps_its_home(tmp_path):
     assert capped.vehicle.max_speed_m_s == 3.0
     assert capped.home == placed.home and capped.start == placed.start
     assert capped.source == placed.source
+
+
+def test_a_path_planned_on_delfts_lidar_keeps_its_clearance_from_delfts_city_model(tmp_path):
+    """Two sources of one place: the lidar's path, moved onto the CityJSON model's own grid
+    through WGS84 (both NAP), measured against the model's surfaces."""
+    from gcs_planner.maps.clearance import dense_points, source_clearance_m
+    from gcs_planner.maps.cityjson import read_cityjson
+    from gcs_planner.maps.grid import SourceOptions
+
+    model = real_map("delft.json")
+    out = tmp_path / "plan.json"
+    result = run_main("plan", "--mission", str(MISSIONS / "delft.yaml"), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    lidar = load_world(load_mission(MISSIONS / "delft.yaml"))
+    assert lidar.place is not None
+    path = dense_points(np.asarray(json.loads(out.read_text())["waypoints"]))
+    lat, lon = lidar.place.grid.to_wgs84(path[:, 0], path[:, 1])
+    city = read_cityjson(model, SourceOptions())
+    x, y = city.grid.from_wgs84(lat, lon)
+    on_the_model = np.column_stack([x, y, path[:, 2]])
+    clearance = source_clearance_m(city, model, SourceOptions(), on_the_model,
+                                   lidar.place.datum_m)
+    assert clearance is not None and clearance >= 2.0, clearance

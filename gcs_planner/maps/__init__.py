@@ -14,7 +14,8 @@ _HEAD_BYTES = 4096
 
 
 def source_kind(path: Path) -> str:
-    """"point cloud", "raster", "OpenStreetMap" or "CityJSON", from the file's contents;
+    """"point cloud", "raster", "OpenStreetMap" or "CityJSON", from the file's contents (JSON
+    is taken for CityJSON and compressed files for OSM: their readers refuse what is not);
     "raster" for anything else (GDAL knows more formats than any list here)."""
     try:
         with path.open("rb") as file:
@@ -29,14 +30,13 @@ def source_kind(path: Path) -> str:
         return "raster"
     if b"OSMHeader" in head[:64]:
         return "OpenStreetMap"  # PBF: a BlobHeader of type OSMHeader comes first
+    if head.startswith((b"\x1f\x8b", b"BZh", b"\xff\xe0\x04o5m2")):
+        return "OpenStreetMap"  # .osm.gz, .osm.bz2, .o5m: the OSM reader says if it is not
     text = head.lstrip(b"\xef\xbb\xbf \t\r\n")
     if text.startswith(b"<") and b"<osm" in head:
         return "OpenStreetMap"
-    if text.startswith(b"{"):
-        if b'"CityJSON"' in head or b"'CityJSON'" in head:
-            return "CityJSON"
-        raise SourceError(f"{path}: a JSON file that is not CityJSON (no \"type\": "
-                          "\"CityJSON\" at its start)")
+    if text.startswith((b"{", b"[")):
+        return "CityJSON"  # its "type" may come last: the reader checks it
     return "raster"
 
 

@@ -536,25 +536,24 @@ def _shapes(flat: _Flat, closed: tuple[np.ndarray, np.ndarray], mask: np.ndarray
 
 def _footprints(flat: _Flat, area: np.ndarray, pieces: _Pieces
                 ) -> tuple[list[tuple[BaseGeometry, float]], list[tuple[BaseGeometry, float]]]:
-    """Per structure (a root object and its parts) its outline seen from above and its top;
-    and per building its outline and its base (the lowest vertex)."""
+    """Per matter surface its outline seen from above (a wall's is a line) at its own top, as
+    the grid burns it (a structure's union at its highest vertex would put a spire's height
+    over its low wings); and per building its outline and its base (the lowest vertex)."""
     surfaces = np.flatnonzero(flat.is_matter & (area > 1e-6))
     geometry = np.empty(len(flat.lengths), dtype=object)
     geometry[surfaces] = _polygons(flat, surfaces)
     others = np.flatnonzero(flat.is_matter & (area <= 1e-6))
     geometry[others] = [_outline(flat, int(i)) for i in others]
-    footprints: list[tuple[BaseGeometry, float]] = []
-    bases: list[tuple[BaseGeometry, float]] = []
     matter = np.flatnonzero(flat.is_matter)
+    footprints = [(geometry[i], float(flat.top[i])) for i in matter]
+    bases: list[tuple[BaseGeometry, float]] = []
     order = matter[np.argsort(flat.group[matter], kind="stable")]
     groups, first = np.unique(flat.group[order], return_index=True)
     for group, members in zip(groups, np.split(order, first[1:]), strict=True):
         with_area = members[area[members] > 1e-6]
-        outline = _outline_union(geometry[with_area]) if len(with_area) \
-            else shapely.union_all(geometry[members])
-        footprints.append((outline, float(flat.top[members].max())))
         if pieces.group_types[group] in BUILDING_TYPES and len(with_area):
-            bases.append((outline, float(flat.base[members].min())))
+            bases.append((_outline_union(geometry[with_area]),
+                          float(flat.base[members].min())))
     return footprints, bases
 
 
