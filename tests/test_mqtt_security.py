@@ -384,6 +384,7 @@ def _refusal(status: dict) -> str:
     return "" if ack.get("accepted", True) else ack.get("detail", "")
 
 
+@pytest.mark.e2e  # a `fly` process, its broker killed and restarted: the slow tier
 def test_broker_down_at_start_fuzzed_commands_and_a_broker_killed_mid_flight(
         site_broker: Mosquitto, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The flight starts with the broker down, meets 200 malformed commands once it is up, loses

@@ -35,9 +35,12 @@ def write_dsm(path: Path, heights: np.ndarray, crs: str | None = "EPSG:32631",
     return path
 
 
-def mission_on(folder: Path, source: str, start: str, goal: str, extra: str = "") -> Path:
+def mission_on(folder: Path, source: str, start: str, goal: str, extra: str = "",
+               more: str = "") -> Path:
+    """A mission over `source`: `extra` is more of its map section, `more` more sections."""
     path = folder / "mission.yaml"
-    path.write_text(f"map:\n  source: {source}\n{extra}start: {start}\ngoal: {goal}\n{FAST}")
+    path.write_text(f"map:\n  source: {source}\n{extra}start: {start}\ngoal: {goal}\n{FAST}"
+                    f"{more}")
     return path
 
 
@@ -139,7 +142,8 @@ def test_the_texas_terrain_model_in_degrees_plans_over_its_relief(tmp_path):
     dem = real_map("pysheds_dem.tif")
     mission = mission_on(tmp_path, str(dem), "{lat_deg: 32.60, lon_deg: -97.40, height_m: 30}",
                          "{lat_deg: 32.74, lon_deg: -97.26, height_m: 30}",
-                         "  resolution_m: 90\n")
+                         "  resolution_m: 90\n",
+                         more="smoothing: {resample_step_m: 10}\n")  # 20 km at 90 m cells
     out = tmp_path / "plan.json"
     result = run_main("plan", "--mission", str(mission), "--out", str(out))
     assert result.returncode == 0, result.stderr
