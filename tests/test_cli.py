@@ -120,7 +120,7 @@ def _bad_command_lines(city):
         "plan --out is the mission": (["plan", "-m", mission, "--out", mission],
                                       "--out", "would overwrite the mission file"),
         "map --out is the map image": (["map", "-m", mission, "--out", str(city / "city.png")],
-                                       "--out", "would overwrite the map image"),
+                                       "--out", "would overwrite the map file"),
         "plan --plot is --out": (["plan", "-m", mission, "--plot", str(city / "x.png"), "--out",
                                   str(city / "x.png")], None, "one would overwrite the other"),
         "map --out without a suffix": (["map", "-m", mission, "--out", str(city / "foo")], "foo",
