@@ -25,14 +25,17 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--out": args.out}, force=args.force, figures=("--out",))
+    place = None
     if mission.map.source is not None:  # placing it puts start and goal in map metres
         world = load_world(mission)
-        mission, hm = world.mission, world.height_map
+        mission, hm, place = world.mission, world.height_map, world.place
     else:
         hm = mission_height_map(mission)  # drawn only: no inflated map needed
     start = mission.start_m
-    title = (f"{mission.name}: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "
+    what = "" if place is None else f"{place.survey.kind}, "
+    title = (f"{mission.name}: {what}{hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m, "
              f"matter up to {float(hm.heights.max()):.1f} m, ceiling {hm.ceiling_m:g} m")
-    path = save_figure(map_figure(hm, start, mission.goal_m, title, args.three_d), args.out)
+    figure = map_figure(hm, start, mission.goal_m, title, args.three_d, place=place)
+    path = save_figure(figure, args.out)
     print(f"{path}: written")
     return 0

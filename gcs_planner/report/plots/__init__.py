@@ -1,7 +1,8 @@
 """Figures with matplotlib (object API, no pyplot state; PNG through the Agg canvas).
 
-Every figure that shows the world draws its background with `draw_height_map` (top view)
-or `draw_matter_3d`, and marks start and goal with `draw_endpoints`, so all plots share one
+Every figure that shows the world draws its background with `draw_top_view` (a picture map by
+height with `draw_height_map`, a real place as its hillshaded relief with `draw_relief`) or
+`draw_matter_3d`, and marks start and goal with `draw_endpoints`, so all plots share one
 colour scale and frame: map-frame metres, x east, y north.
 """
 
@@ -10,15 +11,21 @@ from .map import (
     draw_endpoints,
     draw_height_map,
     draw_matter_3d,
+    draw_top_view,
     map_figure,
     save_figure,
 )
+from .relief import RELIEF_CMAP, draw_relief, shaded_relief
 
 __all__ = [
     "HEIGHT_CMAP",
+    "RELIEF_CMAP",
     "draw_endpoints",
     "draw_height_map",
     "draw_matter_3d",
+    "draw_relief",
+    "draw_top_view",
     "map_figure",
     "save_figure",
+    "shaded_relief",
 ]

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from ...core.geometry import arc_length
 from ...plan.pipeline import PlanResult
 from ...plan.world import World
-from .map import draw_endpoints, draw_height_map, draw_matter_3d
+from .map import draw_endpoints, draw_matter_3d, draw_top_view, endpoint_edge
 
 CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
 
@@ -45,8 +45,8 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile = figure.add_subplot(grid[1, :])
     start, goal = result.waypoints[0], result.waypoints[-1]
 
-    image = draw_height_map(top, world.height_map)
-    figure.colorbar(image, ax=top, label="height of matter [m]", shrink=0.8)
+    colors, label = draw_top_view(top, world.height_map, world.place)
+    figure.colorbar(colors, ax=top, label=label, shrink=0.8)
     edges = _tree_segments(result)
     # An (E, 2, 2) array is a sequence of segments; matplotlib's stubs say Sequence only.
     top.add_collection(LineCollection(edges[:, :, :2],  # type: ignore[arg-type]
@@ -63,12 +63,13 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     lines.append((result.waypoints, f"smoothed {result.length_m:.1f} m", FINAL_STYLE))
     for path, label, style in lines:
         top.plot(path[:, 0], path[:, 1], label=label, **style)
-    draw_endpoints(top, start, goal)  # also draws the legend
+    edge = endpoint_edge(world.place)
+    draw_endpoints(top, start, goal, edge)  # also draws the legend
 
-    draw_matter_3d(space, world.height_map)
+    draw_matter_3d(space, world.height_map, relief=world.place is not None)
     for path, _, style in lines:
         space.plot(path[:, 0], path[:, 1], path[:, 2], zorder=8, **style)
-    draw_endpoints(space, start, goal)
+    draw_endpoints(space, start, goal, edge)
     space.view_init(elev=35, azim=-120)
 
     s = arc_length(result.waypoints)
