@@ -85,10 +85,15 @@ def run(args: argparse.Namespace) -> int:
     image = None
     if args.mission is not None:
         from ..mission import load_mission
-        from ..plan.world import mission_height_map
+        from ..plan.world import load_world, mission_height_map
         from ..web import height_map_image
 
-        image = height_map_image(mission_height_map(load_mission(args.mission)))
+        mission = load_mission(args.mission)
+        if mission.map.source is not None:  # a real place is drawn as its relief
+            world = load_world(mission)
+            image = height_map_image(world.height_map, world.place)
+        else:
+            image = height_map_image(mission_height_map(mission))
     host, port = args.listen
     asyncio.run(_serve(login, prefix, host, port, image))
     return 0
