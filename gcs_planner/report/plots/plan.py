@@ -28,6 +28,9 @@ class LineStyle(TypedDict, total=False):
 
 RRT_STYLE: LineStyle = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
 FINAL_STYLE: LineStyle = {"color": "black", "linewidth": 2.2}
+LEGEND_BESIDE_ASPECT = 1.4
+"""A real place this many times taller than wide has its top view's legend beside the map:
+the legend of a plan covers a third of a narrow map (a wider one has no room beside it)."""
 
 
 def _tree_segments(result: PlanResult) -> np.ndarray:
@@ -65,6 +68,11 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
         top.plot(path[:, 0], path[:, 1], label=label, **style)
     edge = endpoint_edge(world.place)
     draw_endpoints(top, start, goal, edge)  # also draws the legend
+    hm = world.height_map
+    if world.place is not None and hm.y_max > LEGEND_BESIDE_ASPECT * hm.x_max:
+        # A tall place leaves its slot's left empty: the legend goes there, off the map.
+        top.legend(loc="upper right", bbox_to_anchor=(-0.2, 1.0), fontsize="small",
+                   framealpha=0.8)
 
     draw_matter_3d(space, world.height_map, relief=world.place is not None)
     for path, _, style in lines:

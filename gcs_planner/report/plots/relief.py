@@ -88,10 +88,10 @@ def draw_relief(ax: Axes, height_map: HeightMap, place: Place) -> ScalarMappable
                       f"{_degrees(grid.origin_lon_deg, 'E', 'W')})",
               y_label="y north [m] (true north)")
     draw_footprints(ax, place.survey.footprints)
-    draw_scale_bar(ax, height_map.x_max + height_map.resolution_m)
+    res = height_map.resolution_m
+    draw_scale_bar(ax, height_map.x_max + res, height_map.y_max + res)
     draw_north_arrow(ax)
-    norm = relief_norm(height_map)
-    return ScalarMappable(norm=norm, cmap=RELIEF_CMAP)
+    return ScalarMappable(norm=relief_norm(height_map), cmap=RELIEF_CMAP)
 
 
 def draw_footprints(ax: Axes, footprints: object | None) -> LineCollection | None:
@@ -103,7 +103,8 @@ def draw_footprints(ax: Axes, footprints: object | None) -> LineCollection | Non
         return None
     pairs: Sequence[tuple[object, float]] = footprints  # type: ignore[assignment]
     geometries = np.array([geometry for geometry, _ in pairs], dtype=object)
-    # Outlines and holes as one line each: boundary of a polygon is its rings, of a line its ends.
+    # Areas only (a city model's lines and points outline nothing); a polygon's boundary is
+    # its rings, so outlines and courtyards are one line each.
     parts = shapely.get_parts(geometries)
     areas = parts[shapely.get_dimensions(parts) == 2]
     lines = shapely.get_parts(shapely.boundary(areas))
@@ -125,13 +126,15 @@ def scale_length_m(span_m: float) -> float:
     return next(m * power for m in (5.0, 2.0, 1.0) if m * power <= most)
 
 
-def draw_scale_bar(ax: Axes, span_m: float) -> AnchoredSizeBar:
-    """A bar of a round length in the axes' data metres, lower left."""
+def draw_scale_bar(ax: Axes, width_m: float, height_m: float) -> AnchoredSizeBar:
+    """A bar of a round length of at most a fifth of the map's width_m, lower left."""
     from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
-    length = scale_length_m(span_m)
+    length = scale_length_m(width_m)
+    # A hundredth of the map's height is a few points whatever its shape; a short bar thinner.
     bar = AnchoredSizeBar(ax.transData, length, f"{length:g} m", loc="lower left", pad=0.35,
-                          borderpad=0.6, sep=3, frameon=True, size_vertical=length / 12.0,
+                          borderpad=0.6, sep=3, frameon=True,
+                          size_vertical=min(height_m / 100.0, length / 10.0),
                           color="black")
     bar.patch.set(alpha=0.75, edgecolor="none")
     bar.set_gid(SCALE_BAR_GID)
