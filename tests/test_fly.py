@@ -68,6 +68,23 @@ def test_mission_mode_reaches_goal(tmp_path: Path, env: str) -> None:
     assert modes & {"AUTO.MISSION", "AUTO"}
 
 
+@pytest.mark.parametrize("mission, mode", [("delft.yaml", "offboard"),
+                                           ("helsinki.yaml", "mission")])
+def test_a_real_place_flies_keeping_its_clearance_from_the_source(tmp_path: Path, mission: str,
+                                                                  mode: str) -> None:
+    """Delft's lidar (the built-in SITL is handed the grid) offboard, Helsinki's OSM as a
+    mission: the goal reached, the flown track's clearance measured against the source itself,
+    and flight.csv on Earth."""
+    result, report = fly(tmp_path, mission, "--mode", mode)
+    assert result.returncode == 0, result.stderr[-2000:]
+    r = read_report(report)
+    assert r["reached_goal"] and r["collisions"] == 0, r
+    assert r["source_clearance_m"] >= 2.0 - r["max_cross_track_m"], r
+    rows = list(csv.DictReader((report / "flight.csv").open()))
+    lat = np.array([float(row["lat_deg"]) for row in rows])
+    assert np.all(np.abs(lat - {"delft.yaml": 52.01, "helsinki.yaml": 60.17}[mission]) < 0.01)
+
+
 def test_fly_over_tcp_to_a_separately_started_stub(tmp_path: Path) -> None:
     stub = StubProcess("env2.yaml")
     try:
