@@ -383,21 +383,41 @@ def _segment_free(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray, hi
         t_next_j = inf
         t_delta_j = inf
     t = 0.0
-    # 4-connected walk: one axis step per crossing, |ce - ci| + |cn - cj| crossings in all.
+    if not varies:
+        # The walk against the heights alone: the flat ceiling's (two copies of the loop, as
+        # one loop with the top's test behind a flag made this case ~8 % slower).
+        # 4-connected walk: one axis step per crossing, |ce - ci| + |cn - cj| crossings in all.
+        for _ in range(abs(ce - ci) + abs(cn - cj)):
+            step_east = cj == cn or (ci != ce and t_next_i < t_next_j)
+            t_exit = min(max(t_next_i if step_east else t_next_j, t), 1.0)
+            if min(az + dz * t, az + dz * t_exit) <= h[cj, ci]:
+                return False
+            if ci != ce and cj != cn and abs(t_next_i - t_next_j) <= 1e-9:
+                # Through a cell corner: it touches both cells beside the diagonal, and the
+                # walk visits one of them only; so whatever the rounding, a piece of this
+                # segment is never judged freer than the whole.
+                other_i, other_j = (ci, cj + step_j) if step_east else (ci + step_i, cj)
+                if az + dz * t_exit <= h[other_j, other_i]:
+                    return False
+            t = t_exit
+            if step_east:
+                ci += step_i
+                t_next_i += t_delta_i
+            else:
+                cj += step_j
+                t_next_j += t_delta_j
+        above: bool = min(az + dz * t, bz) > h[cn, ce]
+        return above
+    # The same walk, each cell also holding the segment's highest z there at or under its top.
     for _ in range(abs(ce - ci) + abs(cn - cj)):
         step_east = cj == cn or (ci != ce and t_next_i < t_next_j)
         t_exit = min(max(t_next_i if step_east else t_next_j, t), 1.0)
         z_in, z_out = az + dz * t, az + dz * t_exit
-        if min(z_in, z_out) <= h[cj, ci]:
-            return False
-        if varies and max(z_in, z_out) > top[cj, ci]:
+        if min(z_in, z_out) <= h[cj, ci] or max(z_in, z_out) > top[cj, ci]:
             return False
         if ci != ce and cj != cn and abs(t_next_i - t_next_j) <= 1e-9:
-            # Through a cell corner: it touches both cells beside the diagonal, and the walk
-            # visits one of them only; so whatever the rounding, a piece of this segment
-            # is never judged freer than the whole.
             other_i, other_j = (ci, cj + step_j) if step_east else (ci + step_i, cj)
-            if z_out <= h[other_j, other_i] or (varies and z_out > top[other_j, other_i]):
+            if z_out <= h[other_j, other_i] or z_out > top[other_j, other_i]:
                 return False
         t = t_exit
         if step_east:
@@ -407,10 +427,8 @@ def _segment_free(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray, hi
             cj += step_j
             t_next_j += t_delta_j
     z_in = az + dz * t
-    if varies and max(z_in, bz) > top[cn, ce]:
-        return False
-    above: bool = min(z_in, bz) > h[cn, ce]
-    return above
+    free: bool = min(z_in, bz) > h[cn, ce] and max(z_in, bz) <= top[cn, ce]
+    return free
 
 
 segment_free_kernel = _segment_free
