@@ -15,12 +15,12 @@ from helpers.plan_maps import FAST
 
 from gcs_planner.core.guidance import connected
 from gcs_planner.core.heightmap import HeightMap, InflatedMap
-from gcs_planner.errors import UnreachableGoalError
+from gcs_planner.errors import MissionError, UnreachableGoalError
 from gcs_planner.mission import load_mission
 from gcs_planner.mission.model import Mission
 from gcs_planner.plan.pipeline import plan_path
 from gcs_planner.plan.return_altitude import return_altitude
-from gcs_planner.plan.world import World, home_floor_m, load_world
+from gcs_planner.plan.world import World, home_floor_m, load_world, require_free
 
 RES = 5.0
 CLEARANCE = 2.0
@@ -231,6 +231,14 @@ def test_a_negative_floor_bounds_the_box_and_home() -> None:
                                   [100.0, 100.0, -34.0]])).tolist() == [True, False, False]
     assert home_floor_m(hm, np.array([50.0, 100.0])) == -75.0  # not clamped to zero
     assert home_floor_m(hm, np.array([0.0, 0.0])) == -75.0     # off the map: the floor
+
+
+def test_a_point_above_the_ceiling_there_is_refused_saying_so() -> None:
+    world = world_over(ramp_map(), START, GOAL)
+    with pytest.raises(MissionError, match=r"above the ceiling there less the 2 m clearance "
+                                           r"\(38\.0 m\)"):
+        require_free(world, "start", (50.0, 100.0, 60.0))  # under the box's top, not the cell's
+    assert require_free(world, "goal", (950.0, 100.0, 180.0))[2] == 180.0
 
 
 def test_a_return_over_a_lower_ceiling_is_refused() -> None:

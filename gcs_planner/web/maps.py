@@ -14,11 +14,14 @@ a tower one cell wide stays visible."""
 
 
 def height_map_image(height_map: HeightMap) -> MapImage:
-    """Viridis by height (0 m to the tallest matter, as `gcs-planner map` draws it), north up."""
+    """Viridis by height (the map's floor, 0 m on image maps, to the tallest matter, as
+    `gcs-planner map` draws it), north up."""
     factor = max(1, -(-max(height_map.rows, height_map.cols) // MAX_IMAGE_SIDE_PX))
     heights = block_max(height_map.heights, factor) if factor > 1 else height_map.heights
-    top = max(float(height_map.heights.max()), 1.0)
-    grey = np.clip(np.nan_to_num(heights, nan=0.0) / top * 255.0, 0, 255).astype(np.uint8)
+    floor = height_map.floor_m
+    span = max(float(height_map.heights.max()) - floor, 1.0)
+    grey = np.clip((np.nan_to_num(heights, nan=floor) - floor) / span * 255.0, 0,
+                   255).astype(np.uint8)
     ok, png = cv2.imencode(".png", cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS))
     if not ok:
         raise ValueError("could not encode the height map as PNG")

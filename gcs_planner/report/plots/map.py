@@ -57,7 +57,9 @@ def draw_height_map(ax: Axes, height_map: HeightMap, vmax: float | None = None) 
               top - drawn.shape[0] * factor * res, top)
     image = ax.imshow(
         drawn, origin="upper", extent=extent, cmap=HEIGHT_CMAP,
-        vmin=0.0, vmax=vmax if vmax is not None else max(float(height_map.heights.max()), 1.0),
+        vmin=height_map.floor_m,
+        vmax=vmax if vmax is not None else max(float(height_map.heights.max()),
+                                               height_map.floor_m + 1.0),
         interpolation="nearest",
     )
     ax.set_xlim(-half, height_map.x_max + half)
@@ -76,10 +78,11 @@ def draw_matter_3d(ax: Axes3D, height_map: HeightMap, max_cells: int = 140) -> N
     x = np.arange(coarse.shape[1]) * step
     y = np.arange(coarse.shape[0]) * step
     xx, yy = np.meshgrid(np.minimum(x, height_map.x_max), np.minimum(y, height_map.y_max))
-    vmax = max(float(height_map.heights.max()), 1.0)
+    vmin = height_map.floor_m  # the map's lowest ground (0 on image maps)
+    vmax = max(float(height_map.heights.max()), vmin + 1.0)
     # Painter's order by zorder, not depth: markers and paths drawn later stay visible.
     ax.computed_zorder = False
-    ax.plot_surface(xx, yy, coarse, cmap=HEIGHT_CMAP, vmin=0.0, vmax=vmax, linewidth=0,
+    ax.plot_surface(xx, yy, coarse, cmap=HEIGHT_CMAP, vmin=vmin, vmax=vmax, linewidth=0,
                     antialiased=False, rcount=coarse.shape[0], ccount=coarse.shape[1], zorder=1)
     ax.set_xlim(0, height_map.x_max)
     ax.set_ylim(0, height_map.y_max)
