@@ -208,8 +208,8 @@ def test_a_placed_real_map_mission_takes_overrides_and_keeps_its_home(tmp_path):
 def test_a_path_planned_on_delfts_lidar_keeps_its_clearance_from_delfts_city_model(tmp_path):
     """Two sources of one place: the lidar's path, moved onto the CityJSON model's own grid
     through WGS84 (both NAP), measured against the model's surfaces."""
-    from gcs_planner.maps.clearance import dense_points, source_clearance_m
     from gcs_planner.maps.cityjson import read_cityjson
+    from gcs_planner.maps.clearance import dense_points, source_clearance_m
     from gcs_planner.maps.grid import SourceOptions
 
     model = real_map("delft.json")

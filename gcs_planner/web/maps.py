@@ -20,8 +20,9 @@ a tower one cell wide stays visible."""
 
 
 def height_map_image(height_map: HeightMap, place: Place | None = None) -> MapImage:
-    """Viridis by height (0 m to the tallest matter, as `gcs-planner map` draws it); a real
-    place (`place`, World.place) as the figures' hillshaded relief."""
+    """Viridis by height (the map's floor, 0 m on image maps, to the tallest matter, as
+    `gcs-planner map` draws it), north up; a real place (`place`, World.place) as the figures'
+    hillshaded relief."""
     if place is not None:
         # Imported here: the relief is matplotlib's, which a picture map's view never needs.
         from ..report.plots.relief import shaded_relief
@@ -31,8 +32,10 @@ def height_map_image(height_map: HeightMap, place: Place | None = None) -> MapIm
     else:
         factor = max(1, -(-max(height_map.rows, height_map.cols) // MAX_IMAGE_SIDE_PX))
         heights = block_max(height_map.heights, factor) if factor > 1 else height_map.heights
-        top = max(float(height_map.heights.max()), 1.0)
-        grey = np.clip(np.nan_to_num(heights, nan=0.0) / top * 255.0, 0, 255).astype(np.uint8)
+        floor = height_map.floor_m
+        span = max(float(height_map.heights.max()) - floor, 1.0)
+        grey = np.clip((np.nan_to_num(heights, nan=floor) - floor) / span * 255.0, 0,
+                       255).astype(np.uint8)
         bgr = cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS)
     ok, png = cv2.imencode(".png", bgr)
     if not ok:

@@ -51,8 +51,9 @@ def draw_height_map(ax: Axes, height_map: HeightMap, vmax: float | None = None) 
     drawn = height_map.heights if factor == 1 else block_max(height_map.heights, factor)
     image = ax.imshow(
         drawn, origin="upper", extent=block_extent(height_map, drawn.shape, factor),
-        cmap=HEIGHT_CMAP,
-        vmin=0.0, vmax=vmax if vmax is not None else max(float(height_map.heights.max()), 1.0),
+        cmap=HEIGHT_CMAP, vmin=height_map.floor_m,
+        vmax=vmax if vmax is not None else max(float(height_map.heights.max()),
+                                               height_map.floor_m + 1.0),
         interpolation="nearest",
     )
     frame_map(ax, height_map)
@@ -86,8 +87,9 @@ def draw_matter_3d(ax: Axes3D, height_map: HeightMap, max_cells: int = 140,
         ax.plot_surface(xx, yy, coarse, cmap=RELIEF_CMAP, norm=relief_norm(height_map),
                         **surface_style)
     else:
-        vmax = max(float(height_map.heights.max()), 1.0)
-        ax.plot_surface(xx, yy, coarse, cmap=HEIGHT_CMAP, vmin=0.0, vmax=vmax, **surface_style)
+        vmin = height_map.floor_m  # the map's lowest ground (0 on image maps)
+        vmax = max(float(height_map.heights.max()), vmin + 1.0)
+        ax.plot_surface(xx, yy, coarse, cmap=HEIGHT_CMAP, vmin=vmin, vmax=vmax, **surface_style)
     ax.set_xlim(0, height_map.x_max)
     ax.set_ylim(0, height_map.y_max)
     ax.set_zlim(height_map.floor_m, height_map.ceiling_m)
