@@ -140,8 +140,11 @@ def test_a_watching_station_is_reported_and_the_flight_flies(
     assert not any("commands this vehicle" in line for line in lines)
 
 
-@pytest.mark.parametrize(("flavor", "mode"), [("px4", "offboard"), ("ardupilot", "offboard"),
-                                              ("px4", "mission"), ("ardupilot", "mission")])
+# One combination in the fast tier, the rest in e2e (each is two flights on sockets, ~5 s).
+@pytest.mark.parametrize(("flavor", "mode"), [
+    ("px4", "offboard"), pytest.param("ardupilot", "offboard", marks=pytest.mark.e2e),
+    pytest.param("px4", "mission", marks=pytest.mark.e2e),
+    pytest.param("ardupilot", "mission", marks=pytest.mark.e2e)])
 def test_two_agents_on_one_vehicle_one_flies_the_other_refuses(
         monkeypatch: pytest.MonkeyPatch, flavor: str, mode: str) -> None:
     results, lines, sitl = _fly_beside(monkeypatch, flavor, None, (1, 2), mode)

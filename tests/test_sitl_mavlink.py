@@ -517,6 +517,7 @@ def test_commands_acks_capabilities_rates_and_params():
 # ======================================================================================
 # Faults, garbage, collisions
 # ======================================================================================
+@pytest.mark.e2e  # 8 s of resends on a socket; the transfer's loss tests: test_link_mission
 def test_mission_upload_survives_20_percent_loss_both_ways():
     faults = FaultSettings(loss=0.2, duplicate=0.05, reorder=0.05, latency_ms=20.0)
     items = mission_items("px4") * 4  # 20 items
