@@ -8,6 +8,7 @@ where the path begins) and runs `gcs-planner fly --connect $AUTOPILOT_URL` next 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -23,7 +24,7 @@ import numpy as np
 
 from gcs_planner.geo import map_to_global
 from gcs_planner.mission import load_mission
-from gcs_planner.plan.world import load_world
+from gcs_planner.plan.world import World, load_world
 
 REPO = Path(__file__).resolve().parents[2]
 WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "autopilots")
@@ -42,23 +43,49 @@ def unavailable() -> str | None:
     return None
 
 
+@functools.cache
+def placed_world(mission_path: Path) -> World:
+    """The mission's world, its mission placed (start and goal in map metres; for a real map,
+    home the map's anchor at the start's ground): read once per path (a real map takes
+    seconds)."""
+    return load_world(load_mission(mission_path))
+
+
 def boot_home(mission_path: Path) -> str:
-    """LAT,LON,ALT where the autopilot boots: on the ground under the mission's start."""
-    mission = load_mission(mission_path)
-    start = np.array([mission.start[0], mission.start[1], 0.0])
-    lat, lon, _ = map_to_global(start, mission.home)
+    """LAT,LON,ALT where the autopilot boots: on the ground under the mission's start (a real
+    map: the start's lat/lon at its ground AMSL, the map's z = 0; a picture map: the start on
+    the map's chart at home.alt_m)."""
+    world = placed_world(mission_path)
+    if world.place is not None:
+        p = world.place
+        return f"{p.home_lat_deg:.8f},{p.home_lon_deg:.8f},{p.datum_m:.2f}"
+    mission = world.mission
+    start = mission.start_m
+    assert start is not None, f"{mission_path}: start: 'vehicle' has no place to boot at"
+    lat, lon, _ = map_to_global(np.array([start[0], start[1], 0.0]), mission.home)
     return f"{float(lat):.8f},{float(lon):.8f},{mission.home.alt_m:.2f}"
 
 
-def closest_approach_m(mission_path: Path, track: np.ndarray) -> float:
-    """Least distance from the flown track to the map's matter, outside the vertical legs
-    (within the clearance, horizontally, of the start or the goal)."""
-    world = load_world(load_mission(mission_path))
+def closest_approach(mission_path: Path, track: np.ndarray) -> tuple[float, np.ndarray | None]:
+    """Least distance from the flown track (map frame) to the map's matter, outside the
+    vertical legs (within the clearance, horizontally, of the start or the goal), and the
+    track point where it is (None: no point away from those legs)."""
+    world = placed_world(mission_path)
     m = world.mission
-    legs = np.array([m.start[:2], m.goal[:2]], dtype=np.float64)
+    assert m.start_m is not None
+    legs = np.array([m.start_m[:2], m.goal_m[:2]], dtype=np.float64)
     near_leg = np.min(np.linalg.norm(track[:, None, :2] - legs[None], axis=2), axis=1)
     away = track[near_leg > world.free.clearance_m]
-    return float(world.height_map.distance(away).min()) if len(away) else float("inf")
+    if not len(away):
+        return float("inf"), None
+    distance = world.height_map.distance(away)
+    at = int(np.argmin(distance))
+    return float(distance[at]), away[at]
+
+
+def closest_approach_m(mission_path: Path, track: np.ndarray) -> float:
+    """closest_approach's distance."""
+    return closest_approach(mission_path, track)[0]
 
 
 def corner_deviation_m(corners: np.ndarray, track: np.ndarray) -> float:
