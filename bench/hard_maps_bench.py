@@ -63,17 +63,34 @@ def world_of(image: np.ndarray, data: dict) -> World:
 
 # -- reference ---------------------------------------------------------------------------------
 
-def reference_path(world: World, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+def reference_factor(world: World, max_voxels: int = MAX_VOXELS,
+                     top_m: float | None = None) -> int:
+    """Map cells per voxel side the reference runs at: the finest under max_voxels."""
     free = world.free
-    res = free.resolution_m
-    span = free.hi - free.lo
+    return _voxel_grid(free.lo, free.hi if top_m is None else np.array([*free.hi[:2], top_m]),
+                       free.resolution_m, max_voxels)[0]
+
+
+def _voxel_grid(lo: np.ndarray, hi: np.ndarray, res: float,
+                max_voxels: int) -> tuple[int, np.ndarray, np.ndarray]:
+    span = hi - lo
     factor = 1
     while True:
         cell = np.array([res * factor, res * factor, max(2.0, res * factor)])
         shape = np.floor(span / cell).astype(int) + 1
-        if np.prod(shape) <= MAX_VOXELS:
-            break
+        if np.prod(shape) <= max_voxels:
+            return factor, cell, shape
         factor += 1
+
+
+def reference_path(world: World, start: np.ndarray, goal: np.ndarray,
+                   max_voxels: int = MAX_VOXELS, top_m: float | None = None) -> np.ndarray | None:
+    """top_m: the voxels' top (default the flyable top): a shortest path never climbs past
+    the tallest matter's clearance, so a big map's voxels may stop there."""
+    free = world.free
+    res = free.resolution_m
+    hi = free.hi if top_m is None else np.array([free.hi[0], free.hi[1], min(top_m, free.hi[2])])
+    _, cell, shape = _voxel_grid(free.lo, hi, res, max_voxels)
     origin = np.array([free.lo[0], free.lo[1], free.lo[2] + 1e-6])
     axes = [origin[d] + np.arange(shape[d]) * cell[d] for d in range(3)]
     xy = np.stack(np.meshgrid(axes[0], axes[1], indexing="ij"), axis=-1).reshape(-1, 2)
