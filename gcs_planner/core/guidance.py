@@ -101,11 +101,15 @@ def _joined(h: np.ndarray, top: np.ndarray, floor: float, start_cell: int,
             goal_cell: int) -> bool:
     """Under a per-cell ceiling: does a 4-connected flood fill from start's cell reach goal's,
     crossing between neighbours only where their free intervals (h, top] above the floor
-    overlap? The stack grows as needed (most maps' fronts are far smaller than the map)."""
+    overlap? Depth first, the neighbour toward the goal taken first: the same cells are
+    reachable, but on an open map the goal is met after about its distance in cells instead
+    of half the map's (16 M cells: 0.4 s a call). The stack grows as needed (most maps'
+    fronts are far smaller than the map)."""
     ny, nx = h.shape
     seen = np.zeros(ny * nx, dtype=np.bool_)
     stack = np.empty(max(1024, 4 * (ny + nx)), dtype=np.int64)
     sj, si = start_cell // nx, start_cell % nx
+    gj, gi = goal_cell // nx, goal_cell % nx
     if not (h[sj, si] < top[sj, si] and top[sj, si] >= floor):
         return False
     seen[start_cell] = True
@@ -117,7 +121,14 @@ def _joined(h: np.ndarray, top: np.ndarray, floor: float, start_cell: int,
         if c == goal_cell:
             return True
         j, i = c // nx, c % nx
-        for dj, di in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        # Pushed last, popped first: the step toward the goal along its farther axis.
+        toward_j, toward_i = (1 if gj >= j else -1), (1 if gi >= i else -1)
+        rows_first = abs(gj - j) >= abs(gi - i)
+        for n in range(4):
+            if rows_first:
+                dj, di = ((-toward_j, 0), (0, -toward_i), (0, toward_i), (toward_j, 0))[n]
+            else:
+                dj, di = ((0, -toward_i), (-toward_j, 0), (toward_j, 0), (0, toward_i))[n]
             b, a = j + dj, i + di
             if b < 0 or a < 0 or b >= ny or a >= nx or seen[b * nx + a]:
                 continue
