@@ -27,6 +27,20 @@ def _zigzag_corridor(rows: int = 60, cols: int = 90) -> np.ndarray:
     return h
 
 
+def test_a_sealed_room_beside_the_way_does_not_stop_the_stride_refining() -> None:
+    # The lattice reaches the room's nodes (Lazy Theta* pushes neighbours unchecked) but the
+    # goal field marks them unreachable; once only they are left, this stride has no route
+    # and a finer one is tried (it used to stop there as "too dear").
+    h = _zigzag_corridor()
+    h[14:44, 30:60] = 0.0  # between the corridor's first two legs, walled off from both
+    start, goal = np.array([4.0, 49.0, 10.0]), np.array([85.0, 5.0, 10.0])
+    world = world_of(h, start, goal)
+    for stride in (8, 16):
+        found = guidance_route(world.free, start, goal, LENGTH, stride=stride)
+        assert found.path is not None and world.free.path_free(found.path), stride
+        assert found.stride < stride
+
+
 @pytest.mark.parametrize("gap, expected", [(5, True), (4, False)])
 def test_connectivity_is_exact_at_the_narrowest_gap(gap, expected) -> None:
     world = world_of(wall_with_gap(gap), (5, 3, 10), (65, 37, 10))

@@ -539,6 +539,8 @@ def _lazy_theta_star(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
         f, v = heapq.heappop(heap)
         if closed[v]:
             continue
+        if f == np.inf:
+            break  # only nodes the field cannot join to the goal are left: not found here
         if goal_parent == -1 and f >= weight * max_cost:
             status = 3  # every route left costs at least f / weight: none cheap enough
             break
