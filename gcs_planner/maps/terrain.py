@@ -42,9 +42,11 @@ def fill_nodata(surface: np.ndarray, mode: Literal["fill", "matter"],
     from rasterio.fill import fillnodata
 
     out = fillnodata(np.nan_to_num(surface, nan=0.0), mask=~missing,
-                     max_search_distance=FILL_SEARCH_CELLS).astype(np.float32)
+                     max_search_distance=FILL_SEARCH_CELLS).astype(np.float32, copy=False)
     left = missing & ~np.isfinite(out)
-    out, _ = fill_ground(np.where(left, np.float32(np.nan), out))
+    if left.any():  # else no full-size copy (each costs ~0.2 s of fresh pages at 16 M cells)
+        out[left] = np.float32(np.nan)
+        out, _ = fill_ground(out)
     return out, count
 
 
@@ -80,4 +82,7 @@ def estimate_ground(surface: np.ndarray, resolution_m: float) -> np.ndarray:
                         borderType=cv2.BORDER_REPLICATE)
     if block > 1:
         opened = np.repeat(np.repeat(opened, block, axis=0), block, axis=1)[:rows, :cols]
-    return np.minimum(opened, surface).astype(np.float32)
+    # In place (cv2 and np.repeat made it): one full-size array fewer to page in.
+    ground: np.ndarray = np.ascontiguousarray(np.minimum(opened, surface, out=opened),
+                                              dtype=np.float32)
+    return ground

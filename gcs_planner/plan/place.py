@@ -106,7 +106,7 @@ def read_place(mission: Mission) -> tuple[Survey, np.ndarray, np.ndarray, list[s
         if gaps:
             notes.append(f"{gaps} cells had no ground point: ground from the nearest one")
         ground = np.minimum(ground, surface)
-    return survey, surface, ground.astype(np.float32), notes
+    return survey, surface, ground.astype(np.float32, copy=False), notes
 
 
 def real_height_map(mission: Mission) -> tuple[HeightMap, Mission, Place]:
@@ -122,8 +122,11 @@ def real_height_map(mission: Mission) -> tuple[HeightMap, Mission, Place]:
         raise MissionError(f"{mission.source}: start: 'vehicle' is not possible on a real map "
                            "yet: give start as {lat_deg, lon_deg, height_m} or [x, y, z]")
     datum = float(_ground_at(grid, ground, start_xy))
-    heights = surface - np.float32(datum)
-    ceiling = ground - np.float32(datum) + np.float32(mission.map.ceiling_m)
+    # Each made once, north-up (HeightMap's own layout: no copy there), of an image-order view.
+    heights = np.subtract(surface[::-1], np.float32(datum))[::-1]
+    ceiling = np.subtract(ground[::-1], np.float32(datum))
+    ceiling += np.float32(mission.map.ceiling_m)
+    ceiling = ceiling[::-1]
     height_map = HeightMap(heights, grid.resolution_m, float(ceiling.max()), ceiling=ceiling,
                            floor_m=float(ground.min()) - datum)
     lat, lon = grid.to_wgs84(np.array(start_xy[0]), np.array(start_xy[1]))
