@@ -7,6 +7,9 @@ Cases, each timed in a fresh child process (its peak RSS is its own: ru_maxrss f
   courtyards, houses 8-40 m, 5-6 m alleys, trees, a canal of no data, a gentle slope):
   load + map (`load_world`) <= 5 s, plan a ~1.5 km route between two street crossings
   (`plan_path`, as `gcs-planner plan` calls it) <= 5 s, peak RSS <= 2 GB.
+- city raster, street level: the same file and route under map.ceiling_m 12 m (10 m
+  flyable, below every house): the route must thread streets, alleys and trees, as over
+  real dense surfaces; plan <= 5 s and the ratio below.
 - city LAZ: a seeded 10 M-point LAZ of the same kind of city (1 km x 1 km, 10 points/m²:
   roofs class 6, trees class 5, ground class 2, 0.2 % noise class 7, none on water) to the
   0.5 m grid (`load_world`) <= 10 s.
@@ -16,9 +19,10 @@ Cases, each timed in a fresh child process (its peak RSS is its own: ru_maxrss f
   Lazy Theta* on voxels of the inflated map, string-pulled, tightened by the local search):
   target <= 1.03. The reference's voxels stop above the tallest matter there (no shortest
   path climbs higher) and may number REFERENCE_VOXELS; where the map needs coarser voxels
-  than its cells the row says at what size. The city's full route needs 2 m voxels, so
-  "city crop" rows add routes of ~300 m on 300 m crops where the reference runs at the map's
-  0.5 m: the dense-city ratio that means something.
+  than its cells the row says at what size. The city's full routes need 2 m voxels (they
+  miss the 5-6 m alleys, which leave 1-2 m free), so "crop" rows add routes between open
+  ground near opposite corners of crops along our route (300 m; 600 m at street level),
+  where the reference runs at the map's 0.5 m: the dense-city ratio that means something.
 
 Timings are wall seconds inside the child (the interpreter's start and imports apart, shown
 as "import s"); a warm-up child plans Delft first, so numba's caches are compiled. Run under
@@ -26,9 +30,12 @@ as "import s"); a warm-up child plans Delft first, so numba's caches are compile
 
     python bench/geo_bench.py [--quick] [--keep DIR] [--no-reference]
 
---quick: a 1000 x 1000 raster city (500 m, a ~350 m route), a 1 M-point LAZ, one crop: under
-a minute; its targets are the full run's (smaller inputs pass them more easily).
-Exit 1 when a target fails.
+--quick: a 1000 x 1000 raster city (500 m, a ~350 m route), a 600 x 600 cell 1 M-point LAZ,
+one crop per city case: under a minute; its targets are the full run's (smaller inputs pass
+them more easily). Exit 1 when a target fails.
+
+Timings here vary by up to 1.5 s a case: this VM's first touch of fresh huge pages costs
+6-270 ms per 64 MB array (NUMPY_MADVISE_HUGEPAGE=0 steadies it at ~45 ms).
 """
 
 from __future__ import annotations
@@ -55,10 +62,15 @@ CRS = "EPSG:28992"  # RD New: the Netherlands' grid, as AHN's surface models com
 WEST, SOUTH = 84000.0, 445000.0  # the city's south-west corner in RD New (Delft's area)
 RESOLUTION_M = 0.5
 FLIGHT_HEIGHT_M = 10.0  # start and goal above the street: lower than most roofs
+STREET_CEILING_M = 12.0
+"""The street-level case's map.ceiling_m: 10 m flyable, below every house (8 m + 2 m
+clearance): the route threads streets, alleys and the gaps between trees."""
+STREET_HEIGHT_M = 6.0
 REFERENCE_VOXELS = 40_000_000
 """The reference's voxel budget here (hard_maps_bench: 12 M): ~700 MB of search arrays."""
-CROP_M = 300.0
-"""Side of the city crops whose reference runs at the map's own cells."""
+CROP_M = {"city raster": 300.0, "city raster, street level": 600.0}
+"""Side of the city crops whose reference runs at the map's own cells (a thin flyable band
+leaves room for more cells)."""
 LOAD_TARGET_S, PLAN_TARGET_S, RSS_TARGET_MB = 5.0, 5.0, 2048.0
 LAZ_TARGET_S, HELSINKI_TARGET_S, RATIO_TARGET = 10.0, 2.0, 1.03
 
@@ -122,11 +134,12 @@ def route_between(junctions: np.ndarray, length_m: float) -> tuple[np.ndarray, n
     return junctions[a], junctions[b]
 
 
-def write_mission(path: Path, name: str, source: str, start: dict, goal: dict) -> Path:
+def write_mission(path: Path, name: str, source: str, start: dict, goal: dict,
+                  ceiling_m: float = 120.0) -> Path:
     """A real-map mission (missions/delft.yaml's form) over a survey file beside it."""
     path.write_text(
         f"name: {name}\nmap:\n  source: {source}\n  resolution_m: {RESOLUTION_M}\n"
-        f"  ceiling_m: 120.0\nvehicle:\n  clearance_m: 2.0\n"
+        f"  ceiling_m: {ceiling_m:g}\nvehicle:\n  clearance_m: 2.0\n"
         f"start: {json.dumps(start)}\ngoal: {json.dumps(goal)}\n")
     return path
 
@@ -142,6 +155,9 @@ def write_inputs(folder: Path, sizes: Sizes) -> dict[str, Path]:
     missions = {"city raster": write_mission(
         folder / "city.yaml", "city", "city.tif", geo_point(*a, FLIGHT_HEIGHT_M),
         geo_point(*b, FLIGHT_HEIGHT_M))}
+    missions["city raster, street level"] = write_mission(
+        folder / "street.yaml", "city-street", "city.tif", geo_point(*a, STREET_HEIGHT_M),
+        geo_point(*b, STREET_HEIGHT_M), ceiling_m=STREET_CEILING_M)
     del city
     laz_city = make_city(sizes.laz_cells, RESOLUTION_M, seed=1)
     write_point_cloud(laz_city, folder / "city.laz", sizes.laz_points, CRS, WEST, SOUTH, seed=1)
@@ -195,8 +211,9 @@ def crop_world(world, x0: float, y0: float, side_m: float):
     heights = hm.heights[r0:r1, c0:c1].copy()
     ceiling = None if hm.ceiling is None else np.asarray(hm.ceiling)[r0:r1, c0:c1].copy()
     ceiling_m = float(ceiling.max()) if ceiling is not None else hm.ceiling_m
-    cropped = HeightMap(heights, res, ceiling_m, ceiling=ceiling, floor_m=hm.floor_m)
     ground = world.place.ground_m[r0:r1, c0:c1] - np.float32(world.place.datum_m)
+    # The crop's own floor: on a slope the map's lowest ground is far below it (empty voxels).
+    cropped = HeightMap(heights, res, ceiling_m, ceiling=ceiling, floor_m=float(ground.min()))
     return World(world.mission, cropped,
                  cropped.inflated(world.mission.vehicle.clearance_m)), ground
 
@@ -207,7 +224,7 @@ def voxel_top(world, start: np.ndarray, goal: np.ndarray) -> float:
                      start[2], goal[2])) + 2.0
 
 
-def child_reference(mission_file: str, path_file: str, crops: int) -> dict:
+def child_reference(mission_file: str, path_file: str, crops: int, crop_m: float) -> dict:
     """The reference on the case's World; then routes on CROP_M crops (ours and the reference
     on the same cropped World)."""
     from hard_maps_bench import reference_factor, reference_path
@@ -236,17 +253,18 @@ def child_reference(mission_file: str, path_file: str, crops: int) -> dict:
     # Crops centred on points along our route (the dense blocks it threads), each flown
     # corner to corner between free cells 10 m above their ground.
     rng = np.random.default_rng(7)
+    crop_m = min(crop_m, 0.6 * min(world.height_map.x_max, world.height_map.y_max))  # --quick
     along = np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(ours, axis=0), axis=1)])
     for k in range(crops):
         centre = ours[np.searchsorted(along, along[-1] * (k + 1) / (crops + 1))]
-        x0 = float(np.clip(centre[0] - CROP_M / 2, 0, world.height_map.x_max - CROP_M))
-        y0 = float(np.clip(centre[1] - CROP_M / 2, 0, world.height_map.y_max - CROP_M))
-        crop, ground = crop_world(world, x0, y0, CROP_M)
-        ends = street_ends(crop, ground, rng)
+        x0 = float(np.clip(centre[0] - crop_m / 2, 0, world.height_map.x_max - crop_m))
+        y0 = float(np.clip(centre[1] - crop_m / 2, 0, world.height_map.y_max - crop_m))
+        crop, ground = crop_world(world, x0, y0, crop_m)
+        ends = street_ends(crop, ground, min(FLIGHT_HEIGHT_M, m.map.ceiling_m / 2), rng)
         if ends is None:
             continue
         a, b = ends
-        row = {"x0": x0, "y0": y0, "cells": int(crop.height_map.heights.size)}
+        row = {"x0": x0, "y0": y0, "side_m": crop_m, "cells": int(crop.height_map.heights.size)}
         clock = time.perf_counter()
         try:
             result = plan_path(crop, a, b, seed=0)
@@ -264,9 +282,9 @@ def child_reference(mission_file: str, path_file: str, crops: int) -> dict:
     return out
 
 
-def street_ends(crop, ground: np.ndarray,
+def street_ends(crop, ground: np.ndarray, height_m: float,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-    """Two points FLIGHT_HEIGHT_M above open ground (a street, a courtyard) near opposite
+    """Two points height_m above open ground (a street, a courtyard) near opposite
     corners of a crop, free with the clearance and with a clear column under them."""
     from gcs_planner.plan.world import column_clear
 
@@ -278,7 +296,7 @@ def street_ends(crop, ground: np.ndarray,
             xy = (corner + rng.uniform(-0.1, 0.1, 2)) * side
             row, col = hm.cell_of(xy)
             matter = float(hm.heights[row, col])
-            p = np.array([xy[0], xy[1], matter + FLIGHT_HEIGHT_M])
+            p = np.array([xy[0], xy[1], matter + height_m])
             if matter <= float(ground[row, col]) + 0.3 and free.points_free(p[None])[0] \
                     and column_clear(crop, xy):
                 found.append(p)
@@ -315,12 +333,13 @@ def measure(case: str, mission: Path, plan: bool, targets: dict[str, float], fol
     if not (plan and reference and not row.error):
         row.targets.pop("ratio", None)
         return rows
-    ref, _ = run_child(["reference", str(mission), str(path_file), str(crops)])
+    crop_m = CROP_M.get(case, 300.0)
+    ref, _ = run_child(["reference", str(mission), str(path_file), str(crops), str(crop_m)])
     row.reference_m = ref.get("reference_m", math.nan)
     if ref.get("factor", 1) > 1:
         row.reference_note = f"voxels {ref['voxel_m']:g} m"
     for k, crop in enumerate(ref.get("crops", [])):
-        rows.append(Row(f"{case} crop {k + 1} ({CROP_M:g} m at {crop['x0']:.0f}, "
+        rows.append(Row(f"{case} crop {k + 1} ({crop['side_m']:g} m at {crop['x0']:.0f}, "
                         f"{crop['y0']:.0f})", cells=crop["cells"],
                         plan_s=crop.get("plan_s", math.nan),
                         length_m=crop.get("length_m", math.nan),
@@ -363,7 +382,7 @@ def main() -> int:
         if kind == "case":
             out = child_case(rest[0], rest[1] == "plan", rest[2])
         else:
-            out = child_reference(rest[0], rest[1], int(rest[2]))
+            out = child_reference(rest[0], rest[1], int(rest[2]), float(rest[3]))
         print(json.dumps(out))
         return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -384,6 +403,8 @@ def main() -> int:
         rows = measure("city raster", missions["city raster"], True,
                        {"load": LOAD_TARGET_S, "plan": PLAN_TARGET_S, "rss": RSS_TARGET_MB,
                         **ratio}, folder, sizes.crops, reference)
+        rows += measure("city raster, street level", missions["city raster, street level"],
+                        True, {"plan": PLAN_TARGET_S, **ratio}, folder, sizes.crops, reference)
         rows += measure("city LAZ", missions["city LAZ"], False, {"load": LAZ_TARGET_S}, folder,
                         0, False)
         rows += measure("Helsinki (OSM)", helsinki, True, {"load": HELSINKI_TARGET_S, **ratio},

@@ -40,6 +40,8 @@ TREE_RADIUS_M = (2.0, 5.0)
 TREE_HEIGHT_M = (6.0, 16.0)
 TREES_PER_KM2 = 1500
 """Scattered trees (courtyards, quays, open ground)."""
+STREET_LANE_M = 6.0
+"""The middle of a street no canopy overhangs (a bus's lane)."""
 STREET_TREE_SPACING_M = (8.0, 14.0)
 """Rows of trees along both sides of half the streets at least 11 m wide."""
 CANAL_M = (18.0, 30.0)
@@ -171,8 +173,8 @@ def _block(rng: np.random.Generator, above: np.ndarray, kind: np.ndarray, west: 
 
 def _trees(rng: np.random.Generator, above: np.ndarray, kind: np.ndarray, res: float,
            east_west: list, north_south: list) -> None:
-    """Domes on open ground: along the wide streets' sides and in courtyards (a street
-    keeps its middle 4 m open: the junctions the bench flies between)."""
+    """Domes on open ground: along the wide streets' sides and in courtyards (a street keeps
+    its middle STREET_LANE_M open, a narrow one all of it: a way at street level)."""
     cells = above.shape[0]
     size_m = cells * res
     count = int(TREES_PER_KM2 * (size_m / 1000.0) ** 2)
@@ -192,9 +194,8 @@ def _trees(rng: np.random.Generator, above: np.ndarray, kind: np.ndarray, res: f
     keep_open = np.zeros((cells, cells), np.bool_)
     for streets, axis in ((east_west, 0), (north_south, 1)):
         for centre, width, _ in streets:
-            lo, hi = int((centre - 2.0) / res), int((centre + 2.0) / res)
-            if width < 11.0:
-                lo, hi = int((centre - width / 2) / res), int((centre + width / 2) / res)
+            lane = width if width < 11.0 else STREET_LANE_M
+            lo, hi = int((centre - lane / 2) / res), int((centre + lane / 2) / res)
             index = slice(max(lo, 0), max(hi, 0))
             if axis == 0:
                 keep_open[index, :] = True
