@@ -59,6 +59,7 @@ def _footprints(ax: Axes) -> list[LineCollection]:
             if isinstance(c, LineCollection) and c.get_gid() == FOOTPRINTS_GID]
 
 
+@pytest.mark.e2e  # the whole command with its 3D view: the slow tier
 @pytest.mark.parametrize("name, extra", [("delft", ["--no-3d"]), ("helsinki", [])])
 def test_map_of_a_real_place_writes_a_png(tmp_path, name, extra):
     out = tmp_path / f"{name}.png"

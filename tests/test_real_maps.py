@@ -205,6 +205,7 @@ def test_a_placed_real_map_mission_takes_overrides_and_keeps_its_home(tmp_path):
     assert capped.source == placed.source
 
 
+@pytest.mark.e2e  # two real sources read and a plan: the slow tier
 def test_a_path_planned_on_delfts_lidar_keeps_its_clearance_from_delfts_city_model(tmp_path):
     """Two sources of one place: the lidar's path, moved onto the CityJSON model's own grid
     through WGS84 (both NAP), measured against the model's surfaces."""

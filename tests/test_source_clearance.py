@@ -157,6 +157,7 @@ def test_vector_footprints_are_prisms_measured_exactly(ground):
                               datum) == pytest.approx(10.0, abs=1e-9)
 
 
+@pytest.mark.e2e  # a whole plan or flight: the slow tier
 def test_delft_lidar_plan_keeps_the_clearance_from_the_points_themselves(tmp_path):
     out = tmp_path / "plan.json"
     result = run_main("plan", "--mission", str(MISSIONS / "delft.yaml"), "--out", str(out))
@@ -170,6 +171,7 @@ def test_delft_lidar_plan_keeps_the_clearance_from_the_points_themselves(tmp_pat
     assert source >= grid - 1e-3
 
 
+@pytest.mark.e2e  # a whole plan or flight: the slow tier
 def test_a_flight_over_a_raster_reports_both_clearances_of_its_track(tmp_path):
     from helpers.virtual_flight import fly_virtual
 
@@ -192,6 +194,7 @@ def test_a_flight_over_a_raster_reports_both_clearances_of_its_track(tmp_path):
     assert source >= grid + 0.5
 
 
+@pytest.mark.e2e  # a whole plan or flight: the slow tier
 def test_a_flight_over_a_picture_map_reports_the_grid_clearance_only():
     from helpers.virtual_flight import flown, world_and_plan
 
