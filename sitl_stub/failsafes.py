@@ -46,8 +46,7 @@ class Failsafes:
             if core.behaviour == OFFBOARD else None
         if offboard_loss is not None:
             timeout, action = offboard_loss
-            last = self.guidance.last_setpoint_t
-            if last is None or core.t - last > timeout:
+            if self.guidance.setpoints_lost(timeout):
                 self._act("offboard", action, "offboard control lost")
         if self.gcs_heartbeat_t is not None and not self._gcs_lost:
             gcs_timeout, gcs_action = core.flavor.gcs_loss(core.params)

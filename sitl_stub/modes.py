@@ -82,8 +82,7 @@ class Modes:
         if behaviour == MANUAL and core.flavor.manual_refused_when_armed and core.armed:
             return "no RC: position control modes are not available while armed"
         offboard_loss = core.flavor.offboard_loss(core.params) if behaviour == OFFBOARD else None
-        last = self.guidance.last_setpoint_t
-        if offboard_loss is not None and (last is None or core.t - last > offboard_loss[0]):
+        if offboard_loss is not None and self.guidance.setpoints_lost(offboard_loss[0]):
             return "no offboard setpoints"
         if behaviour == MISSION and not self.mission.has_mission():
             return "no mission"

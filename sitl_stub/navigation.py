@@ -18,6 +18,9 @@ from .mission import Item, MissionServer
 from .vehicle import HOLD as HOLD_COMMAND
 from .vehicle import Command, wrap_angle
 
+SETPOINT_WALL_FLOOR_S = 0.25
+"""Wall seconds without a setpoint a sped-up stub needs before offboard counts as lost (see
+Guidance.setpoints_lost); the real autopilots run at speedup 1, where 0.5 s is 0.5 s."""
 STOPPED_M_S = 0.6
 """Where a mission stops (a hold, a reversal, its end), a waypoint counts as reached once
 within its acceptance radius and slower than this."""
@@ -85,6 +88,8 @@ class Guidance:
         self.land: Leg | None = None
         self.setpoint: Setpoint | None = None
         self.last_setpoint_t: float | None = None
+        self.last_setpoint_gcs_t: float | None = None
+        """When it came on the ground stations' clock (core.gcs_now: wall time when sped up)."""
         self.speed_override: float | None = None
         """DO_CHANGE_SPEED's, until the mission changes."""
 
@@ -140,8 +145,22 @@ class Guidance:
             yaw_rate = -yaw_rate_ned
         self.setpoint = Setpoint(position, velocity, yaw, yaw_rate, self.core.t)
         self.last_setpoint_t = self.core.t
+        self.last_setpoint_gcs_t = self.core.gcs_now()
         if self.core.flavor.takeoff_mode is None:  # a setpoint ends a GUIDED takeoff
             self.takeoff_z = None
+
+    def setpoints_lost(self, timeout_s: float) -> bool:
+        """No setpoint for timeout_s of simulated time and, when sped up, for at least
+        SETPOINT_WALL_FLOOR_S of the ground station's own clock: at speedup 10, PX4's 0.5 s is
+        50 ms of wall time, which a busy ground station's loop stalls for without losing
+        anything (its stream runs in vehicle time)."""
+        last, last_gcs = self.last_setpoint_t, self.last_setpoint_gcs_t
+        if last is None or last_gcs is None:
+            return True
+        if self.core.t - last <= timeout_s:
+            return False
+        return self.core.gcs_clock is None or \
+            self.core.gcs_now() - last_gcs > SETPOINT_WALL_FLOOR_S
 
     def finish_takeoff(self) -> None:
         """At the takeoff altitude: hold there (TAKEOFF: in the hold mode)."""
