@@ -102,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
 async def _serve(login: BrokerLogin, prefix: str, host: str, port: int,
                  image: MapImage | None) -> None:
     import asyncio
+    import signal
     import sys
 
     from ..web import LiveServer, LiveState
@@ -113,7 +114,11 @@ async def _serve(login: BrokerLogin, prefix: str, host: str, port: int,
     state = LiveState()
     if image is not None:
         state.set_map(image)
+    # Ctrl-C stops it even when a shell started it with SIGINT ignored (a script's `&`).
+    interrupted = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGINT, interrupted.set)
     async with MqttFeed(state, login, prefix, warn), LiveServer(state, host, port) as server:
         print(f"live view: {server.url} (vehicles under {prefix or '(no prefix)'}/ on "
               f"{login.address.display}; Ctrl-C stops)", flush=True)
-        await asyncio.Event().wait()  # serve until interrupted
+        await interrupted.wait()
+    raise KeyboardInterrupt  # the CLI says "interrupted", exit 130
