@@ -31,6 +31,8 @@ WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "au
                ) / "with-autopilot"
 """../shared/autopilots beside the checkout, or $GCS_AUTOPILOTS_DIR (a worktree elsewhere)."""
 SPEEDUP = {"px4": 4, "ardupilot": 5}
+NEVER_TOOK_OFF = "waiting for take-off"
+"""The fly error of a vehicle that never left the ground (fly_on_autopilot tries once more)."""
 """Speedups the wrapper's README found reliable on 2 cores."""
 
 
@@ -138,9 +140,16 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
            "COLUMNS": "300", "PYTHONPATH": str(REPO)}
     try:
-        result = subprocess.run([str(WRAPPER), autopilot, boot_home(mission_path), "--speedup",
-                                 str(speedup), "--", "sh", "-c", fly], cwd=REPO, env=env,
-                                capture_output=True, text=True, timeout=timeout_s)
+        # The real PX4 now and then never climbs after an accepted take-off (seen on env3 and
+        # Helsinki, each passing on a rerun; not understood: docs/autopilots.md): nothing was
+        # flown, so the flight is tried once more on a freshly booted autopilot.
+        for _attempt in range(2):
+            result = subprocess.run([str(WRAPPER), autopilot, boot_home(mission_path),
+                                     "--speedup", str(speedup), "--", "sh", "-c", fly],
+                                    cwd=REPO, env=env, capture_output=True, text=True,
+                                    timeout=timeout_s)
+            if result.returncode == 0 or NEVER_TOOK_OFF not in result.stdout + result.stderr:
+                break
     finally:
         shutil.rmtree(env["TMPDIR"], ignore_errors=True)
     report_file = out_dir / "report" / "report.json"
