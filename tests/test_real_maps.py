@@ -53,11 +53,9 @@ def ramp_with_blocks() -> np.ndarray:
     return surface
 
 
-def test_a_surface_raster_on_terrain_plans_within_the_ceiling_above_the_ground(tmp_path):
-    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
-    # Map z is above the start's ground (45 m AMSL): the goal's ground is 140.5 m above it.
-    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[290, 100, 155]",
-                         "  ceiling_m: 60\n")
+def plan_above_ground(tmp_path: Path, mission: Path) -> tuple[dict, np.ndarray, np.ndarray]:
+    """`plan` the mission through the CLI: (plan.json, its waypoints, their height above the
+    map's ground)."""
     out = tmp_path / "plan.json"
     result = run_main("plan", "--mission", str(mission), "--out", str(out))
     assert result.returncode == 0, result.stderr
@@ -67,7 +65,15 @@ def test_a_surface_raster_on_terrain_plans_within_the_ceiling_above_the_ground(t
     path = np.asarray(plan["waypoints"])
     ground = world.place.ground_m - world.place.datum_m
     rows, cols = world.height_map.cell_of(path[:, :2])
-    above_ground = path[:, 2] - ground[rows, cols]
+    return plan, path, path[:, 2] - ground[rows, cols]
+
+
+def test_a_surface_raster_on_terrain_plans_within_the_ceiling_above_the_ground(tmp_path):
+    write_dsm(tmp_path / "dsm.tif", ramp_with_blocks())
+    # Map z is above the start's ground (45 m AMSL): the goal's ground is 140.5 m above it.
+    mission = mission_on(tmp_path, "dsm.tif", "[10, 100, 15]", "[290, 100, 155]",
+                         "  ceiling_m: 60\n")
+    plan, path, above_ground = plan_above_ground(tmp_path, mission)
     # Kept the clearance from the surface and from the 60 m AGL ceiling, all the way up.
     assert plan["min_clearance_m"] >= 2.0 - 1e-6
     assert above_ground.max() <= 60.0 - 2.0 + 1e-3
@@ -144,16 +150,8 @@ def test_the_texas_terrain_model_in_degrees_plans_over_its_relief(tmp_path):
                          "{lat_deg: 32.74, lon_deg: -97.26, height_m: 30}",
                          "  resolution_m: 90\n",
                          more="smoothing: {resample_step_m: 10}\n")  # 20 km at 90 m cells
-    out = tmp_path / "plan.json"
-    result = run_main("plan", "--mission", str(mission), "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    plan = json.loads(out.read_text())
-    world = load_world(load_mission(mission))
-    assert world.place is not None
-    path = np.asarray(plan["waypoints"])
-    ground = world.place.ground_m - world.place.datum_m
-    rows, cols = world.height_map.cell_of(path[:, :2])
-    assert np.all(path[:, 2] - ground[rows, cols] <= 120.0)
+    plan, _, above_ground = plan_above_ground(tmp_path, mission)
+    assert np.all(above_ground <= 120.0)
     assert plan["min_clearance_m"] >= 2.0 - 1e-6
 
 
