@@ -22,6 +22,7 @@ from pydantic import (
 )
 
 from ..errors import MissionError
+from .zones import ZoneSettings
 
 if TYPE_CHECKING:
     from pydantic_core import ErrorDetails
@@ -523,6 +524,9 @@ class Mission(Section):
     link: LinkSettings = LinkSettings()
     mqtt: MqttSettings | None = None
     """MQTT telemetry bridge; absent: no MQTT."""
+    zones: tuple[ZoneSettings, ...] = ()
+    """Keep-out volumes planned around with the vehicle's clearance and uploaded to the
+    autopilot as exclusion fences (docs/zones.md)."""
     _source: str | None = PrivateAttr(default=None)
 
     @property
@@ -544,6 +548,15 @@ class Mission(Section):
         if geo and self.map.source is None and self.home == HomeSettings():
             raise ValueError(f"{geo[0]}: lat_deg/lon_deg need a map placed on Earth: a "
                              "map.source, or home for a picture map")
+        placed = self.map.source is not None or self.home != HomeSettings()
+        for k, zone in enumerate(self.zones):
+            if zone.geographic and not placed:
+                raise ValueError(f"zones[{k}]: WGS84 corners need a map placed on Earth: a "
+                                 "map.source, or home for a picture map")
+        ids = [zone.id for zone in self.zones]
+        if len(set(ids)) != len(ids):
+            twice = next(i for i in ids if ids.count(i) > 1)
+            raise ValueError(f"zones: id {twice!r} is given twice")
         return self
 
     @model_validator(mode="after")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -19,6 +20,9 @@ from ..errors import LinkError, MissionError
 from ..link.urls import parse_url
 from ..mission import Mission
 from .place import Place, place_picture_points, real_height_map
+
+if TYPE_CHECKING:
+    from .zones import Zone
 
 MAX_MAP_CELLS = 100_000_000
 """Largest map image, in pixels (10000 x 10000): the read image and each float32 map layer
@@ -93,6 +97,14 @@ class World:
     free: InflatedMap
     place: Place | None = None
     """A real map's survey and placing; None for a picture map."""
+    zones: tuple[Zone, ...] = ()
+    """The keep-out zones burnt into height_map (plan.zones)."""
+    unzoned: HeightMap | None = None
+    """The map before the zones (None: no zones, height_map itself)."""
+
+    @property
+    def bare_height_map(self) -> HeightMap:
+        return self.height_map if self.unzoned is None else self.unzoned
 
 
 def read_image(path: str | Path, invert: bool = True) -> np.ndarray:
@@ -161,16 +173,43 @@ def load_world(mission: Mission) -> World:
     else:
         mission = place_picture_points(mission)
         height_map = mission_height_map(mission)
-    return World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m), place)
+    world = World(mission, height_map, height_map.inflated(mission.vehicle.clearance_m), place)
+    if mission.zones:
+        from .zones import place_zone, with_zones
+
+        world = with_zones(world, [place_zone(world, zone) for zone in mission.zones])
+    return world
+
+
+def map_xy(world: World, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """A point on Earth in the map frame: through a real map's grid, or a picture map's home."""
+    from ..geo import global_to_map
+
+    if world.place is not None:
+        x, y = world.place.grid.from_wgs84(np.array(lat_deg), np.array(lon_deg))
+        return float(x), float(y)
+    p = global_to_map(lat_deg, lon_deg, 0.0, world.mission.home)
+    return float(p[0]), float(p[1])
+
+
+def wgs84_of(world: World, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map-frame points (N, 2+) on Earth: (lat_deg, lon_deg) arrays, as map_xy's inverse."""
+    from ..geo import map_to_global
+
+    p = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+    if world.place is not None:
+        lat, lon = world.place.grid.to_wgs84(p[:, 0], p[:, 1])
+        return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+    flat = np.column_stack([p[:, 0], p[:, 1], np.zeros(len(p))])
+    lat, lon, _ = map_to_global(flat, world.mission.home)
+    return lat, lon
 
 
 def point_on_map(world: World, lat_deg: float, lon_deg: float,
                  height_m: float) -> tuple[float, float, float]:
     """A point on Earth, height_m above the ground there, in the map frame; MissionError when
     it is off the map."""
-    from ..geo import global_to_map
-
-    x, y, _ = (float(v) for v in global_to_map(lat_deg, lon_deg, 0.0, world.mission.home))
+    x, y = map_xy(world, lat_deg, lon_deg)
     hm = world.height_map
     if not (0.0 <= x <= hm.x_max and 0.0 <= y <= hm.y_max):
         raise MissionError(f"{world.mission.source}: ({lat_deg:.7f}, {lon_deg:.7f}) is outside "
@@ -231,6 +270,7 @@ def check_mission(world: World) -> None:
     than the goal tolerance apart; a link URL must parse (before any planning, not at
     connect time)."""
     mission = world.mission
+    _check_zones_leave(world)
     if (start := mission.start_m) is not None:
         require_free(world, "start", start)
         require_apart(world, start, mission.goal_m)
@@ -240,6 +280,22 @@ def check_mission(world: World) -> None:
             parse_url(mission.link.url)
         except LinkError as exc:
             raise MissionError(f"{mission.source}: link.url: {exc}") from None
+
+
+def _check_zones_leave(world: World) -> None:
+    """A mission zone over the start or the goal: said as such (not as matter there)."""
+    from .zones import zone_holds
+
+    mission = world.mission
+    for label, point in (("start", mission.start_m), ("goal", mission.goal_m)):
+        if point is None:
+            continue
+        for zone in world.zones:
+            if zone_holds(world, zone, np.asarray(point)):
+                raise MissionError(
+                    f"{mission.source}: {label} ({', '.join(f'{v:g}' for v in point)}) is "
+                    f"inside zone {zone.id} or within the {world.free.clearance_m:g} m "
+                    "clearance of it")
 
 
 GROUND_ROUGHNESS_M = 0.3

@@ -12,7 +12,7 @@ def numeric_fields() -> list[tuple[str, str]]:
     """(section, field) of every number in the mission model (floats, ints, tuples of them)."""
     found = []
     for section, info in Mission.model_fields.items():
-        if section in ("start", "goal"):  # points: tests/test_mission.py's own cases
+        if section in ("start", "goal", "zones"):  # points, lists: their own tests
             continue
         model = info.annotation
         for arg in typing.get_args(model) or (model,):  # Optional sections
