@@ -133,7 +133,8 @@ class FlightContext:
         if self.mission.link.mode == "mission":
             self.say(mission_legs_note(plan, self.world.free.clearance_m))
         if self.channel is not None:
-            self.channel.publish_plan(plan.to_json_dict())
+            self.channel.publish_plan({**plan.to_json_dict(),
+                                       "zones": [z.to_json_dict() for z in self.world.zones]})
 
     async def safe(self, operation: Awaitable[object]) -> None:
         """Run a command whose failure the flight survives: say it (line, status)."""
