@@ -177,7 +177,8 @@ def test_goto_replans_and_arrives_at_the_new_goal() -> None:
         await channel.commands.put(Goto(new_goal))
 
     outcome, lines, channel = fly_virtual(world, plan, during=goto)
-    assert any("replanning" in line for line in lines)
+    [ack] = channel.acks
+    assert ack["accepted"] and "in motion" in ack["detail"], ack
     assert len(channel.plans) == 2 and np.allclose(channel.plans[-1]["waypoints"][-1], new_goal)
     assert outcome.report.reached_goal and outcome.report.collisions == 0
     # Each plan judged against itself, the flight as their sum (not all against the last).
@@ -189,7 +190,8 @@ def test_goto_replans_and_arrives_at_the_new_goal() -> None:
         assert abs(first[key] + second[key] - getattr(report, key)) < 1e-3
     assert abs(report.max_cross_track_m
                - max(first["max_cross_track_m"], second["max_cross_track_m"])) < 1e-3
-    assert report.max_cross_track_m < 3.0  # every sample near its own plan (braking at goto)
+    assert report.max_cross_track_m < 1.0  # every sample near its own plan: no braking
+    assert second["reason"] == "goto" and second["latency_s"] is not None
     assert report.flown_length_m < 1.2 * report.planned_length_m
     cross = outcome.samples.cross_track_m  # flight.csv's column: against each sample's own plan
     assert abs(cross[:second["first_sample"]].max() - first["max_cross_track_m"]) < 1e-3
@@ -205,7 +207,7 @@ def test_mission_mode_refuses_goto_and_flies_on() -> None:
     outcome, _, channel = fly_virtual(world, plan, during=goto)
     assert outcome.report.reached_goal
     assert channel.acks == [{"command": "goto", "accepted": False,
-                             "detail": "goto is supported in offboard mode only"}]
+                             "detail": "the flight cannot change course now (fly)"}]
 
 
 def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on() -> None:

@@ -67,7 +67,7 @@ def test_commands_parse_into_typed_values(payload: bytes | str, expected: object
         (b'{"command": "goto", "lat_deg": 91, "lon_deg": 24.95, "height_m": 3}', "-90..90"),
         (b'{"command": "goto", "lat_deg": 60, "lon_deg": 24, "height_m": 3, "goal": [1, 2, 3]}',
          "takes no 'goal'"),
-        (b'{"command": "abort", "pad": "' + b"x" * 5000 + b'"}', "too long"),
+        (b'{"command": "abort", "pad": "' + b"x" * 20000 + b'"}', "too long"),
         (b'{"command": " Resume "}', "unknown command ' Resume '"),
         (b'{"command": "ABORT"}', "unknown command 'ABORT'"),
         (b'{"command": "abort", "id": 17}', "abort takes no 'id'"),

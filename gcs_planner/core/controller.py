@@ -221,6 +221,31 @@ class PathFollower:
     def done(self) -> bool:
         return self._done
 
+    @property
+    def reference_speed_m_s(self) -> float:
+        """How fast the reference moves now: the time law's speed at it, times the share
+        a brake or a resume's ramp allows."""
+        speed = float(np.interp(self.s_ref_m, self.s_m, self.speed_m_s))
+        return speed * (self._share if self._last_t is not None else 1.0)
+
+    @property
+    def braking(self) -> bool:
+        return self._brake is not None
+
+    def take_over(self, previous: PathFollower, s_m: float) -> None:
+        """Continue where `previous` (following another path) is: the reference at arc
+        length s_m of this path, moving, and the command, its acceleration limit and the yaw
+        held going on from the last one (a hand-over in motion: no stop, no jump)."""
+        s_m = min(max(float(s_m), 0.0), self.length_m)
+        self._tau = float(np.interp(s_m, self.s_m, self.t_law_s))
+        self._s_vehicle = s_m
+        self._last_t = previous._last_t
+        self._last_velocity = previous._last_velocity.copy()
+        self._last_command = previous._last_command
+        self._yaw_hold = previous._yaw_hold
+        self._held_until = previous._held_until
+        self._share = previous._share
+
     def update(self, t_s: float, position: np.ndarray, yaw_rad: float,
                velocity: np.ndarray | None = None) -> VelocityCommand:
         """The command for the vehicle at `position` (map ENU, m) with map-frame `yaw_rad`,

@@ -145,8 +145,10 @@ def time_parameterize(
     max_tangential_accel_m_s2: float | None = None,
     lag_s: float = 0.3,
     max_step_m: float = 1.0,
+    start_speed_m_s: float = 0.0,
 ) -> TimedPath:
-    """Speed profile along a polyline, at rest at both ends.
+    """Speed profile along a polyline, at rest at both ends (or starting at start_speed_m_s,
+    within the first point's limits: a path taken over in motion).
 
     max_speed_m_s bounds the horizontal speed, max_climb_m_s / max_descent_m_s the vertical
     one; lateral and tangential accelerations default to 0.6 and 0.8 x max_accel_m_s2.
@@ -187,7 +189,8 @@ def time_parameterize(
     cap = np.minimum(cap, bend_cap)
 
     v = np.minimum(cap, np.inf)
-    v[0] = v[-1] = 0.0
+    v[0] = min(v[0], max(float(start_speed_m_s), 0.0))
+    v[-1] = 0.0
     for i in range(len(p) - 1):  # forward: accelerate
         v[i + 1] = min(v[i + 1], np.sqrt(v[i] * v[i] + 2.0 * a_tan * ds[i]))
     for i in range(len(p) - 2, -1, -1):  # backward: brake

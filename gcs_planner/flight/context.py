@@ -16,6 +16,7 @@ import multiprocessing
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from .backend import ModeRole, VehicleBackend
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import Recorder
+
+if TYPE_CHECKING:
+    from .replanning import Change, Handover
 
 Say = Callable[[str], None]
 Progress = Callable[[str, float], None]
@@ -92,6 +96,16 @@ class FlightContext:
         "%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     follower: PathFollower | None = None
     """The path follower flying now (offboard): an interruption brakes with it."""
+    on_change: Callable[[Change], Awaitable[tuple[bool, str]]] | None = None
+    """How the phase flying now carries out a zone, clear_zone or goto (None: it cannot)."""
+    handover: Handover | None = None
+    """A new path planned in motion, for the follow loop to take over (flight.replanning)."""
+    blocked: str | None = None
+    """Why the vehicle holds with no path to its goal (a zone closed the last way)."""
+    replan_reason: str = "goto"
+    """What the stop-and-replan waiting in replan_goal is for."""
+    replan_wall_s: float = 0.15
+    """Wall seconds a replan in motion is expected to take (the last ones measured)."""
 
     @property
     def mission(self) -> Mission:
@@ -134,6 +148,12 @@ class FlightContext:
             self.say(mission_legs_note(plan, self.world.free.clearance_m))
         if self.channel is not None:
             self.channel.publish_plan({**plan.to_json_dict(),
+                                       "zones": [z.to_json_dict() for z in self.world.zones]})
+
+    def announce_zones(self) -> None:
+        """The zones changed and the plan did not: publish the plan with the zones now."""
+        if self.channel is not None and self.plan is not None:
+            self.channel.publish_plan({**self.plan.to_json_dict(),
                                        "zones": [z.to_json_dict() for z in self.world.zones]})
 
     async def safe(self, operation: Awaitable[object]) -> None:

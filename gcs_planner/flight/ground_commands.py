@@ -1,4 +1,5 @@
-"""Commands from the ground channel (MQTT) during a flight: abort, pause, resume, goto. Each
+"""Commands from the ground channel (MQTT) during a flight: abort, pause, resume, and the
+changes of course (goto, zone, clear_zone: flight.replanning). Each
 sets the flight's course in the context; the phase flying reads it (mission mode's pause and
 resume are the autopilot's own hold and mission modes). Every command is answered on the
 channel: carried out (and what that does) or refused (and why); none is left unanswered."""
@@ -6,10 +7,10 @@ channel: carried out (and what that does) or refused (and why); none is left una
 from __future__ import annotations
 
 from ..errors import MissionError
-from ..mqtt.protocol import Abort, Command, GeoGoal, Goto, Pause, Resume, command_name
-from ..plan.world import point_on_map, require_free
+from ..mqtt.protocol import Abort, ClearZone, Command, Goto, Pause, Resume, Zone, command_name
 from .backend import VehicleBackend
 from .context import FlightContext
+from .replanning import world_change
 
 ON_THE_GROUND = frozenset({"plan", "connect", "preflight", "fence", "upload"})
 """Status phases before the take-off: the vehicle is on the ground."""
@@ -53,23 +54,24 @@ async def obey(ctx: FlightContext, backend: VehicleBackend,
                 return True, "the autopilot holds once its straight stop is clear of matter"
             return True, "braking along the path, then holding on it"
         case Resume():
+            if ctx.blocked is not None:
+                return False, f"{ctx.blocked}: clear_zone, goto or abort"
             if not ctx.paused:
                 return False, "not paused"
             ctx.paused = False
             backend.state.notify()
             return True, "following the path again"
-        case Goto(goal=goal):
-            if mission_mode:
-                return False, "goto is supported in offboard mode only"
+        case Goto() | Zone() | ClearZone():
             if on_the_ground:
-                return False, "the vehicle is not flying yet"
-            try:  # a goal that cannot be flown to is refused here, the flight unchanged
-                if isinstance(goal, GeoGoal):
-                    goal = point_on_map(ctx.world, goal.lat_deg, goal.lon_deg, goal.height_m)
-                ctx.replan_goal = require_free(ctx.world, "goto goal", goal)
+                what = "add it to the mission's zones" if isinstance(command, Zone) else ""
+                return False, "the vehicle is not flying yet" + (f": {what}" if what else "")
+            if ctx.on_change is None:
+                return False, f"the flight cannot change course now ({ctx.phase[0]})"
+            try:  # refused here, the flight unchanged
+                change = world_change(ctx, command, backend.state.position)
             except MissionError as exc:
                 return False, str(exc)
-            return True, f"replanning to ({goal[0]:g}, {goal[1]:g}, {goal[2]:g})"
+            return await ctx.on_change(change)
     return False, "unknown command"  # the parser admits no other
 
 

@@ -7,7 +7,6 @@ is ridden out holding, and the vehicle taken back into offboard if it failed saf
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import math
 
 import numpy as np
@@ -15,14 +14,13 @@ import numpy as np
 from ..core.controller import PathFollower
 from ..errors import FlightError, GcsPlannerError, LinkError
 from ..link.clock import LoopSeconds, VehicleSeconds
-from ..plan.pipeline import PlanResult
-from ..plan.world import column_clear, follower_settings, lifted_clear
+from ..plan.world import column_clear, lifted_clear
 from ..report.metrics import PlanSegment
 from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext, LinkOutage
 from .landing import landed, not_continued
 from .outage import ride_out_outage
-from .tuning import offboard_velocity_gain
+from .replanning import path_follower, replan_in_motion, take_handover
 
 STALE_POSITION_S = VehicleSeconds(0.5)
 """Vehicle time without a new position after which offboard streams a hold instead of the
@@ -36,12 +34,6 @@ SETTLED_SPEED_M_S = 0.3
 """How still the vehicle must be, there and after a pause's brake, to count as stopped."""
 START_SETTLE_S = 15.0
 """Vehicle time that hold may take; then the path is followed from where the vehicle is."""
-
-
-def path_follower(ctx: FlightContext, plan: PlanResult, flavor: str) -> PathFollower:
-    settings = dataclasses.replace(follower_settings(ctx.mission),
-                                   velocity_gain=offboard_velocity_gain(flavor))
-    return PathFollower(plan.timed.points, plan.timed.speed_m_s, settings)
 
 
 async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.ndarray) -> None:
@@ -64,11 +56,15 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
             ctx.say("abort before the traverse: landing in the take-off's column")
         else:
             ctx.say(f"following the path in {state.mode}")
+            ctx.on_change = lambda change: replan_in_motion(ctx, backend.flavor, change)
             try:
                 end = await follow(ctx, backend, follower)
             except asyncio.CancelledError:  # SIGINT, SIGTERM, SIGHUP: once; a second stops
+                ctx.on_change = None
                 await land_after_signal(ctx, backend)
                 raise
+            finally:
+                ctx.on_change = None
             ctx.say(ENDS[end])
         await land_here(ctx, backend)
     finally:
@@ -126,7 +122,9 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
             raise FlightError(f"the vehicle left offboard (now {state.mode}): "
                               "failsafe or pilot override")
         turning_back = (ctx.aborted or ctx.interrupted) and not returning
-        if ctx.paused or turning_back or ctx.replan_goal is not None:
+        if ctx.handover is not None and not (turning_back or returning):
+            follower = ctx.follower = take_handover(ctx, follower, len(ctx.recorder.t_s))
+        if ctx.paused or ctx.blocked or turning_back or ctx.replan_goal is not None:
             if not holding:
                 follower.brake(state.time_s)
                 if follower.stopped and float(
@@ -145,7 +143,7 @@ async def follow(ctx: FlightContext, backend: VehicleBackend, follower: PathFoll
                         return "start"
                     follower, returning = back, True
                 elif ctx.replan_goal is not None:
-                    follower = await replan_offboard(ctx, backend, here)
+                    follower = await replan_offboard(ctx, backend, here, follower)
                 else:
                     await backend.send_velocity(None)
                     follower.hold(state.time_s, state.position)
@@ -288,23 +286,30 @@ async def take_back_offboard(ctx: FlightContext, backend: VehicleBackend,
     ctx.say(f"link outage ridden out: {outage.action}")
 
 
-async def replan_offboard(ctx: FlightContext, backend: VehicleBackend,
-                          here: np.ndarray) -> PathFollower:
+async def replan_offboard(ctx: FlightContext, backend: VehicleBackend, here: np.ndarray,
+                          follower: PathFollower) -> PathFollower:
     """`goto`: from `here` (held, on the verified path), plan to the new goal, verify, and
     follow the new path."""
     goal, ctx.replan_goal = ctx.replan_goal, None
     assert goal is not None
+    reason = ctx.replan_reason
     if not ctx.segments:
         ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
-    ctx.say(f"goto ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}): replanning from "
+    ctx.say(f"{reason}: replanning to ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}) from "
             f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
     try:
-        ctx.plan = await ctx.plan_in_flight(here, goal)
+        origin = lifted_clear(ctx.world, here)  # held a hair inside a new zone's clearance
+        ctx.plan = await ctx.plan_in_flight(here if origin is None else origin, goal)
     except GcsPlannerError as exc:
-        ctx.status("fly", error=f"goto refused: {exc}")
-        ctx.say(f"goto refused: {exc}")
-        raise FlightError(f"goto refused: {exc}") from None
+        if reason == "goto":
+            ctx.status("fly", error=f"goto refused: {exc}")
+            ctx.say(f"goto refused: {exc}")
+            raise FlightError(f"goto refused: {exc}") from None
+        ctx.blocked = f"{reason} leaves no path to the goal"
+        ctx.warn(f"{ctx.blocked}: holding (clear_zone, goto or abort): {exc}")
+        return follower
     ctx.announce_plan()
     ctx.goal = goal
-    ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), ctx.plan, goal))
+    ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), ctx.plan, goal, reason=reason,
+                                       at_s=backend.state.time_s))
     return path_follower(ctx, ctx.plan, backend.flavor)

@@ -14,8 +14,10 @@ Topics (T = PREFIX/VEHICLE, from MqttSettings.prefix and .vehicle):
                progress and error null.
   T/plan       QoS 1, retained: the dict given to publish_plan, plus "time" if absent.
   T/command    subscribed QoS 1: {"command": "abort"|"pause"|"resume"} or
-               {"command": "goto", "goal": [x, y, z]} -> Abort(), Pause(), Resume(),
-               Goto(goal) on MqttBridge.commands; strict (protocol.parse_command): anything
+               {"command": "goto", "goal": [x, y, z]}, {"command": "zone", "id": ..,
+               "polygon": [[x, y], ...], ...} or {"command": "clear_zone", "id": ..} ->
+               Abort(), Pause(), Resume(), Goto(goal), Zone(settings), ClearZone(id) on
+               MqttBridge.commands (docs/mqtt.md); strict (protocol.parse_command): anything
                else, and retained commands, are refused in the status's `ack`; the flight
                answers the others there (carried out, or refused with the reason).
 
@@ -28,6 +30,7 @@ Settings and broker URLs are the mission model's (gcs_planner.mission.model.Mqtt
 from .bridge import MqttBridge
 from .protocol import (
     Abort,
+    ClearZone,
     Command,
     CommandError,
     GeoGoal,
@@ -35,6 +38,7 @@ from .protocol import (
     Pause,
     Resume,
     Topics,
+    Zone,
     command_name,
     encode_json,
     parse_command,
@@ -44,6 +48,7 @@ from .protocol import (
 
 __all__ = [
     "Abort",
+    "ClearZone",
     "Command",
     "CommandError",
     "GeoGoal",
@@ -52,6 +57,7 @@ __all__ = [
     "Pause",
     "Resume",
     "Topics",
+    "Zone",
     "command_name",
     "encode_json",
     "parse_command",

@@ -9,13 +9,18 @@ from __future__ import annotations
 import enum
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
-MAX_COMMAND_BYTES = 4096
+from ..mission.zones import ZONE_ID_PATTERN, ZoneSettings
+
+MAX_COMMAND_BYTES = 16384
+"""A zone of MAX_ZONE_VERTICES WGS84 corners at full precision is about 4 KB."""
 
 
 @dataclass(frozen=True)
@@ -64,14 +69,28 @@ class Goto:
     goal: tuple[float, float, float] | GeoGoal
 
 
-Command = Abort | Pause | Resume | Goto
+@dataclass(frozen=True, slots=True)
+class Zone:
+    """Keep out of a new zone (replanned from motion where it meets the path)."""
+
+    settings: ZoneSettings
+
+
+@dataclass(frozen=True, slots=True)
+class ClearZone:
+    """Drop a zone given before (in the mission or by `zone`)."""
+
+    id: str
+
+
+Command = Abort | Pause | Resume | Goto | Zone | ClearZone
 
 _SIMPLE_COMMANDS: dict[str, Command] = {"abort": Abort(), "pause": Pause(), "resume": Resume()}
 
 
 def command_name(command: Command) -> str:
-    """The command's name on the wire: abort, pause, resume, goto."""
-    return type(command).__name__.lower()
+    """The command's name on the wire: abort, pause, resume, goto, zone, clear_zone."""
+    return "clear_zone" if isinstance(command, ClearZone) else type(command).__name__.lower()
 
 
 class CommandError(ValueError):
@@ -80,7 +99,9 @@ class CommandError(ValueError):
 
 def parse_command(payload: bytes | bytearray | str) -> Command:
     """`{"command": "abort" | "pause" | "resume"}`, `{"command": "goto", "goal": [x, y, z]}` or
-    `{"command": "goto", "lat_deg": .., "lon_deg": .., "height_m": ..}`.
+    `{"command": "goto", "lat_deg": .., "lon_deg": .., "height_m": ..}`,
+    `{"command": "zone", "id": .., "polygon" | "polygon_wgs84" | "circle": .., "floor_m": ..,
+    "ceiling_m": ..}` (mission.zones.ZoneSettings) or `{"command": "clear_zone", "id": ..}`.
 
     Strict, since a command moves a vehicle: UTF-8 JSON (no NaN/Infinity literals, no key
     given twice), exactly these keys, the names in lower case; anything else raises
@@ -99,8 +120,16 @@ def parse_command(payload: bytes | bytearray | str) -> Command:
     name = data.get("command")
     if not isinstance(name, str):
         raise CommandError('command object has no "command" string')
+    if name == "zone":
+        return _zone(data)
+    if name == "clear_zone":
+        if set(data) != {"command", "id"} or not isinstance(data["id"], str) \
+                or not re.match(ZONE_ID_PATTERN, data["id"]):
+            raise CommandError('clear_zone needs exactly "id": the zone\'s id')
+        return ClearZone(data["id"])
     if name not in _SIMPLE_COMMANDS and name != "goto":
-        raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume or goto)")
+        raise CommandError(f"unknown command {name[:40]!r} (expected abort, pause, resume, "
+                           "goto, zone or clear_zone)")
     allowed = {"command"}
     if name == "goto":
         allowed |= set(_GEO_KEYS) if any(k in data for k in _GEO_KEYS) else {"goal"}
@@ -143,6 +172,18 @@ def _geo_goal(data: dict[str, Any]) -> GeoGoal:
             return GeoGoal(lat, lon, height)
     raise CommandError('goto on Earth needs "lat_deg" (-90..90), "lon_deg" (-180..180) and '
                        '"height_m" (above the ground there): finite numbers')
+
+
+def _zone(data: dict[str, Any]) -> Zone:
+    fields = {k: v for k, v in data.items() if k != "command"}
+    try:
+        return Zone(ZoneSettings.model_validate(fields))
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(p) for p in error["loc"] if isinstance(p, (str, int)))
+        what = "unknown key" if error["type"] == "extra_forbidden" else \
+            error["msg"].removeprefix("Value error, ")
+        raise CommandError(f"zone: {where + ': ' if where else ''}{what}"[:300]) from None
 
 
 def _point3(value: object) -> tuple[float, float, float]:

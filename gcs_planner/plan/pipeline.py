@@ -261,14 +261,7 @@ def plan_path(
             f"{mission.name}: the goal is unreachable: no collision-free path joins start and "
             f"goal with {free.clearance_m:g} m clearance (an exact search of every map cell: the "
             f"goal is enclosed, or every way to it is narrower than 2 x clearance + one cell)")
-    # Plan with the smoothing margin when start, goal and a path allow it, else with the bare
-    # clearance.
-    space = free
-    for margin in _planning_margins(mission):
-        wide = world.height_map.inflated(free.clearance_m + margin)
-        if wide.points_free(np.stack([start, goal])).all() and connected(wide, start, goal):
-            space = wide
-            break
+    space = planning_space(world, start, goal)
     routes: list[np.ndarray] = []
     stats = None
     if planner.guidance:
@@ -451,6 +444,17 @@ def _candidate(world: World, name: str, path: np.ndarray, path_cost: float,
                      origin)
 
 
+def planning_space(world: World, start: np.ndarray, goal: np.ndarray) -> InflatedMap:
+    """Plan with the smoothing margin when start, goal and a path allow it, else with the
+    bare clearance."""
+    free = world.free
+    for margin in _planning_margins(world.mission):
+        wide = world.height_map.inflated(free.clearance_m + margin)
+        if wide.points_free(np.stack([start, goal])).all() and connected(wide, start, goal):
+            return wide
+    return free
+
+
 def _planning_margins(mission) -> list[float]:
     """Margins beyond the clearance to plan with, widest first (the first that connects start
     and goal is used): smoothing.margin_m, and in mission mode AUTOPILOT_TRACK_MARGIN_M on top
@@ -460,8 +464,9 @@ def _planning_margins(mission) -> list[float]:
     return [m for m in (*margins, smooth) if m > 0]
 
 
-def _finish(world: World, path: np.ndarray) -> dict:
-    """Smooth, thin, verify and time one path: the PlanResult fields that depend on it."""
+def _finish(world: World, path: np.ndarray, start_speed_m_s: float = 0.0) -> dict:
+    """Smooth, thin, verify and time one path: the PlanResult fields that depend on it
+    (start_speed_m_s: taken over in motion, see plan.replan)."""
     mission, free = world.mission, world.free
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -489,7 +494,8 @@ def _finish(world: World, path: np.ndarray) -> dict:
     v = mission.vehicle
     spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
     timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
-                              v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m))
+                              v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m),
+                              start_speed_m_s=start_speed_m_s)
     timings["timing"] = time.perf_counter() - t
     return dict(waypoints=waypoints, mission_waypoints=sparse, timed=timed,
                 length_m=path_length(waypoints), min_clearance_m=clearance,

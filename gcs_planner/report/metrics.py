@@ -253,14 +253,24 @@ class PlanSegment:
     purpose: str = "traverse"
     """traverse (to the mission's goal or a goto's), or return (an abort's, to the start):
     a flight that ends on a return did not reach its goal."""
+    reason: str = "start"
+    """Why this plan was flown: start, "zone crane-3", "clear_zone crane-3", goto, abort."""
+    at_s: float | None = None
+    """Vehicle time the plan took over (None: the first)."""
+    latency_s: float | None = None
+    """Wall seconds from the command's arrival to the plan's first setpoint (in motion)."""
+    extra_m: float | None = None
+    """How much longer the path is than the rest of the one it replaced."""
 
     @classmethod
-    def of(cls, first_sample: int, plan, goal: Iterable[float],
-           purpose: str = "traverse") -> PlanSegment:
+    def of(cls, first_sample: int, plan, goal: Iterable[float], purpose: str = "traverse",
+           reason: str = "start", at_s: float | None = None, latency_s: float | None = None,
+           extra_m: float | None = None) -> PlanSegment:
         """The segment of a PlanResult followed from first_sample towards goal."""
         timed = plan.timed
         t_s = timed.t_s if len(timed.t_s) == len(plan.waypoints) else None
-        return cls(first_sample, plan.waypoints, tuple(goal), timed.duration_s, t_s, purpose)
+        return cls(first_sample, plan.waypoints, tuple(goal), timed.duration_s, t_s, purpose,
+                   reason, at_s, latency_s, extra_m)
 
 
 def segmented_flight_metrics(
@@ -306,6 +316,11 @@ def segmented_flight_metrics(
         parts.append(part)
         summary.append({"first_sample": begin, "goal": [round(float(v), 3) for v in segment.goal],
                         "purpose": segment.purpose, "interrupted": not last,
+                        "reason": segment.reason,
+                        "at_s": None if segment.at_s is None else round(segment.at_s, 3),
+                        "latency_s": None if segment.latency_s is None
+                        else round(segment.latency_s, 4),
+                        "extra_m": None if segment.extra_m is None else round(segment.extra_m, 2),
                         **{key: part.to_json_dict()[key] for key in (
                             "reached_goal", "traverse_time_s", "planned_duration_s",
                             "flown_length_m", "planned_length_m", "max_cross_track_m",

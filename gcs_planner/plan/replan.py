@@ -1,0 +1,131 @@
+"""Replanning from motion: a new verified path that begins where the vehicle is going, taken
+over without stopping.
+
+The vehicle keeps following its verified path while the new one is planned, so the new path
+begins with a head: the old path from the reference point to the hand-over point `lead_m`
+ahead (already flown through, verified again here against the changed world). From the
+hand-over point the global guidance route to the goal, shortcut and tightened by the local
+search, is joined to the head; the whole is smoothed (the junction rounded like any corner),
+thinned, verified and timed from the reference's speed. RRT* and the GA are left out: on the
+700 x 450 maps the guidance route after the local search is within 0.3 % of the full
+pipeline's length (bench/replan_bench.py measures it against a fresh plan), in a tenth of its
+time. Pure computation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.geometry import arc_length, point_at
+from ..core.guidance import connected, goal_field
+from ..core.rrt_star import RrtResult, RrtStats
+from ..core.shortcut import local_search, path_length, shortcut
+from ..errors import PlanningBudgetError, UnreachableGoalError
+from .pipeline import (
+    Candidate,
+    GuidanceStats,
+    PlanResult,
+    _finish,
+    _first_route,
+    objective_model,
+    planning_space,
+)
+from .world import World, require_free
+
+__all__ = ["LOCAL_SEARCH_SWEEPS", "head_of", "replan_path", "first_blocked_m"]
+
+LOCAL_SEARCH_SWEEPS = 20
+"""Local-search sweeps on the replanned route (the full pipeline's GA candidates get
+ga.local_search_iterations)."""
+
+
+def head_of(points: np.ndarray, s_from_m: float, lead_m: float) -> np.ndarray:
+    """The polyline's piece from arc length s_from_m to s_from_m + lead_m (clipped to its
+    end), its end points interpolated: (K >= 2, 3)."""
+    s = arc_length(points)
+    end = min(s_from_m + lead_m, float(s[-1]))
+    inside = (s > s_from_m) & (s < end)
+    ends = point_at(points, s, np.array([s_from_m, end]))
+    return np.vstack([ends[:1], points[inside], ends[1:]])
+
+
+def first_blocked_m(world: World, points: np.ndarray) -> float | None:
+    """Arc length along the polyline to the start of its first segment that is not free in
+    the world (None: all free)."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 2:
+        return None
+    bad = np.flatnonzero(~world.free.segments_free(p[:-1], p[1:]))
+    if len(bad) == 0:
+        return None
+    return float(arc_length(p)[bad[0]])
+
+
+def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
+                start_speed_m_s: float = 0.0) -> PlanResult:
+    """A verified plan that begins with `head` (K >= 1 points: one is planning from rest)
+    and ends at the goal, timed from start_speed_m_s. Raises UnreachableGoalError when the
+    hand-over point and the goal are not connected (an exact search), MissionError when the
+    goal or the hand-over point is not free, PlanningBudgetError when the guidance finds no
+    route within its expansions."""
+    clock = time.perf_counter()
+    head = np.atleast_2d(np.asarray(head, dtype=np.float64))
+    handover = require_free(world, "hand-over point", head[-1])
+    goal = require_free(world, "goal", goal)
+    if len(head) > 1 and not world.free.path_free(head):
+        raise PlanningBudgetError("the path ahead up to the hand-over point is not free")
+    free = world.free
+    if not connected(free, handover, goal):
+        raise UnreachableGoalError(
+            f"no collision-free path joins ({handover[0]:.1f}, {handover[1]:.1f}, "
+            f"{handover[2]:.1f}) and the goal with {free.clearance_m:g} m clearance (an exact "
+            "search of every map cell)")
+    cost = objective_model(world)
+    space = planning_space(world, handover, goal)
+    field = goal_field(free, goal)
+    found = _first_route(world, space, handover, goal, cost, field)
+    if found.path is None and space is not free:
+        space = free
+        found = _first_route(world, space, handover, goal, cost, field)
+    if found.path is None:
+        raise PlanningBudgetError(
+            f"no route found within planner.guidance_expansions "
+            f"({world.mission.planner.guidance_expansions}), though one exists")
+    route = local_search(shortcut(found.path, space), space, LOCAL_SEARCH_SWEEPS)
+    guidance_s = time.perf_counter() - clock
+    joined = np.vstack([head[:-1], route]) if len(head) > 1 else route
+    finished = _finish(world, joined, start_speed_m_s)
+    timings = {"guidance": guidance_s, **finished.pop("timings")}
+    timings["total"] = time.perf_counter() - clock
+    length = path_length(route)
+    candidate = Candidate("route1", route, length, float(cost.path_cost(route)),
+                          finished["timed"].duration_s, 0.0, 0.0, "guidance")
+    chain = RrtResult(route, length, route, np.arange(-1, len(route) - 1),
+                      arc_length(route), RrtStats(0, 0.0, len(route), None, False, 0.0))
+    return PlanResult(**finished, candidates=(candidate,), chosen="route1", rrt=chain,
+                      timings_s=timings, seed=world.mission.planner.seed,
+                      objective=cost.objective,
+                      guidance=GuidanceStats(found.expansions, found.stride, found.layers, 1,
+                                             found.budget_hit),
+                      planning_clearance_m=space.clearance_m)
+
+
+@dataclass(frozen=True)
+class Lead:
+    """How far ahead of the reference the new path takes over."""
+
+    lead_m: float
+    shortest_m: float
+    """The least lead worth trying: what the vehicle flies while the plan is made."""
+
+
+def lead_for(speed_m_s: float, latency_vehicle_s: float, window_m: float) -> Lead:
+    """The hand-over lead at this speed: twice the expected planning time flown (so the plan
+    is ready before the vehicle gets there), at least a smoothing window (so the junction's
+    rounding keeps off the vehicle); the shortest: once that time, plus a few metres."""
+    flown = speed_m_s * latency_vehicle_s
+    shortest = flown + max(0.5 * speed_m_s, 2.0)
+    return Lead(max(2.0 * flown + speed_m_s, window_m, shortest), shortest)
