@@ -80,7 +80,7 @@ def _write_outputs(args: argparse.Namespace, world, result,
     mission = world.mission
     if args.out:
         write_plan_json(args.out, result, mission.home, world.place,
-                        source_clearance_m=source_clearance_m)
+                        source_clearance_m=source_clearance_m, zones=world.zones)
     if args.qgc or args.wpl:
         if mission.link.mode == "offboard":
             print(f"{mission.name}: an offboard plan: the mission files hold its legs, verified "

@@ -254,6 +254,13 @@ class MavlinkBackend(VehicleBackend):
             self.conn, timeout_s=timeout_s, retries=retries))
         await self._transfer("fence upload", lambda timeout_s, retries: upload_mission(
             self.conn, items, mission_type=FENCE, timeout_s=timeout_s, retries=retries))
+        # Read back: an exclusion zone the autopilot dropped would be flown without its fence.
+        read_back = await self._transfer("fence read-back", lambda timeout_s, retries:
+                                         download_mission(self.conn, mission_type=FENCE,
+                                                          timeout_s=timeout_s, retries=retries))
+        problems = mission_differences(items, read_back, self.flavor)
+        if problems:  # nothing is flown: the sequencer stops here
+            raise FlightError(f"fence read back differs from the upload: {problems[0]}")
         for name, value in altitude_params.items():
             try:
                 await set_param(self.conn, name, value)

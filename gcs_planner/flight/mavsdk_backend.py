@@ -438,6 +438,12 @@ class MavsdkBackend(VehicleBackend):
         # waypoint far away from home", "Geofence violation for waypoint 1"): clear it first.
         await self.transfer("mission clear", self.mission_raw.clear_mission)
         await self.transfer("geofence upload", lambda: self.mission_raw.upload_geofence(raw))
+        # Read back: an exclusion zone the autopilot dropped would be flown without its fence.
+        back = [from_raw_item(r) for r in
+                await self.transfer("geofence download", self.mission_raw.download_geofence)]
+        problems = mission_differences(items, back, self.flavor)
+        if problems:  # nothing is flown: the sequencer stops here
+            raise FlightError(f"fence read back differs from the upload: {problems[0]}")
         for name, value in altitude_params.items():
             as_int = name in INTEGER_PARAMS
             try:

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import FlightError, LinkError
 from ..link.clock import VehicleClock
 from ..link.commands import fence_altitude_params
-from ..plan.mission_items import FENCE_CEILING_MARGIN_M, mission_fence
+from ..plan.mission_items import FENCE_CEILING_MARGIN_M, mission_fence, zones_left_out_note
 from ..plan.world import World, column_clear, home_floor_m, require_apart, require_free
 from .backend import VehicleBackend, VehicleState
 from .channel import GroundChannel
@@ -121,8 +121,10 @@ class FlightSequencer:
         hm = ctx.world.height_map
         # A cap above home at the map's highest ceiling (the fence has one altitude; a
         # per-cell ceiling below it is kept by the verified plan).
+        if (left_out := zones_left_out_note(ctx.world.zones)) is not None:
+            ctx.say(left_out)
         await backend.upload_fence(
-            mission_fence(mission, hm.x_max, hm.y_max),
+            mission_fence(mission, hm.x_max, hm.y_max, ctx.world.zones),
             fence_altitude_params(backend.flavor, hm.ceiling_m + FENCE_CEILING_MARGIN_M
                                   - backend.state.home_floor_m))  # a cap above home
         if ctx.aborted:

@@ -8,9 +8,10 @@ requested seq is answered, so duplicated and reordered requests are fine. Every 
 (1.5 s of vehicle time: `conn.clock` turns it into loop seconds, at least REPLY_FLOOR_S) and is
 retried (RETRIES times) by resending the last message.
 
-Fences: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION items (param1 = vertex count) with
-mission_type FENCE, in a global frame; both PX4 and ArduPilot store only lat/lon (ArduPilot reads
-back z = 0). Neither takes a maximum altitude from fence items: set it as parameters, see
+Fences: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION items (param1 = vertex count)
+and MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION (param1 = radius) with mission_type FENCE, in a global
+frame; both PX4 and ArduPilot store only lat/lon and param1 (ArduPilot reads back z = 0).
+Neither takes a maximum altitude from fence items: set it as parameters, see
 commands.fence_altitude_params.
 """
 
@@ -558,4 +559,23 @@ def fence_polygon(
             mission_type=FENCE,
         )
         for i, (lat, lon) in enumerate(vertices_deg)
+    ]
+
+
+def fence_circle(
+    lat_deg: float, lon_deg: float, radius_m: float, *, inclusion: bool = True,
+    first_seq: int = 0
+) -> list[MissionItem]:
+    """One FENCE item for a circle (param1 = radius in metres, > 0)."""
+    if not (math.isfinite(radius_m) and radius_m > 0.0):
+        raise MissionTransferError(f"a fence circle needs a radius above 0 m, got {radius_m:g}")
+    command = (
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+        if inclusion
+        else mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+    )
+    return [
+        MissionItem.at(first_seq, command, lat_deg, lon_deg, 0.0,
+                       frame=mavlink.MAV_FRAME_GLOBAL, params=(float(radius_m),),
+                       mission_type=FENCE)
     ]

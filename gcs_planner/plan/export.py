@@ -8,8 +8,10 @@ Each format keeps its own conventions:
   ArduPilot's seq-0 home placeholder is left out and doJumpId counts the items from 1;
   NaN params are null; `firmwareType` is the flavor's MAV_AUTOPILOT.
 - WPL 110: line 0 is home (on ArduPilot, the placeholder itself), the items follow.
-- The fence `fly` uploads goes into the .plan's `geoFence` (one polygon per run of vertices);
-  WPL 110 holds a mission only. Neither holds the fence's altitude cap (a parameter).
+- The fence `fly` uploads goes into the .plan's `geoFence`: one polygon per run of vertices
+  (the map's bounds, inclusion; each keep-out zone that reaches the sky, "inclusion": false)
+  and one circle per circle zone ("inclusion": false); WPL 110 holds a mission only. Neither
+  holds the fence's altitude cap (a parameter).
 
 Both store coordinates as floating-point degrees, so frames are written as QGroundControl
 writes them, without the _INT variant (GLOBAL_RELATIVE_ALT_INT 6 -> GLOBAL_RELATIVE_ALT 3).
@@ -33,6 +35,7 @@ from .mission_items import mission_fence, plan_mission_items, planned_home
 from .pipeline import PlanResult
 from .place import Place
 from .world import World, home_floor_m
+from .zones import Zone
 
 __all__ = ["write_mission_files", "write_plan_json", "write_qgc_plan", "write_wpl"]
 
@@ -69,14 +72,17 @@ def _file_frame(item: MissionItem) -> int:
 
 def write_plan_json(path: str | Path, result: PlanResult, home: Home,
                     place: Place | None = None, *,
-                    source_clearance_m: float | None = None) -> Path:
+                    source_clearance_m: float | None = None,
+                    zones: Sequence[Zone] = ()) -> Path:
     """plan.json: PlanResult.to_json_dict() plus where it is on Earth: `home` (the vehicle's:
     a real map's start ground, a picture map's origin), `crs` (the map frame's grid),
     `path_wgs84` and `mission_waypoints_wgs84` ([lat_deg, lon_deg, alt_amsl_m]) and
     `mission_waypoints_global` (altitude relative to home, as the mission flies); for a real
     map also `source_clearance_m` (place.measure_source_clearance of the waypoints; null:
-    not measurable against that source)."""
+    not measurable against that source); `zones`: the keep-out zones planned around
+    (Zone.to_json_dict, as the flight publishes them)."""
     data = result.to_json_dict()
+    data["zones"] = [zone.to_json_dict() for zone in zones]
     if place is None:
         data["home"] = {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m}
         data["crs"] = LocalGrid(home.lat_deg, home.lon_deg, 1.0, 1, 1).proj_string
@@ -119,24 +125,38 @@ def _qgc_item(item: MissionItem, jump_id: int) -> dict:
 
 _FENCE_VERTEX = {mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True,
                  mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
+_FENCE_CIRCLE = {mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True,
+                 mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False}
+_QGC_FENCE_SHAPE_VERSION = 1
+"""QGroundControl's QGCFencePolygon / QGCFenceCircle JSON version (the geoFence's is 2)."""
 
 
-def _qgc_polygons(fence: Sequence[MissionItem]) -> list[dict]:
-    """FENCE polygon vertices as QGroundControl's geoFence polygons (param1: the vertex count
-    of the polygon the vertex belongs to)."""
+def _qgc_geofence(fence: Sequence[MissionItem]) -> dict:
+    """FENCE items as QGroundControl's geoFence (version 2): polygons (param1: the vertex count
+    of the polygon the vertex belongs to) and circles (param1: the radius), each with its
+    inclusion flag."""
     polygons: list[dict] = []
+    circles: list[dict] = []
     k = 0
     while k < len(fence):
         first = fence[k]
+        if first.command in _FENCE_CIRCLE:
+            circles.append({"version": _QGC_FENCE_SHAPE_VERSION,
+                            "inclusion": _FENCE_CIRCLE[first.command],
+                            "circle": {"center": [first.lat_deg, first.lon_deg],
+                                       "radius": first.param1}})
+            k += 1
+            continue
         if first.command not in _FENCE_VERTEX:
             raise GcsPlannerError(f"fence item {k}: command {first.command} is not a polygon "
-                                  "vertex (a .plan holds polygons and circles)")
+                                  "vertex or a circle (a .plan holds polygons and circles)")
         count = max(int(first.param1), 1)
         vertices = fence[k:k + count]
-        polygons.append({"version": 1, "inclusion": _FENCE_VERTEX[first.command],
+        polygons.append({"version": _QGC_FENCE_SHAPE_VERSION,
+                         "inclusion": _FENCE_VERTEX[first.command],
                          "polygon": [[v.lat_deg, v.lon_deg] for v in vertices]})
         k += count
-    return polygons
+    return {"version": 2, "circles": circles, "polygons": polygons}
 
 
 def write_qgc_plan(
@@ -163,7 +183,7 @@ def write_qgc_plan(
             "plannedHomePosition": [home.lat_deg, home.lon_deg, home.z],
             "items": [_qgc_item(item, k) for k, item in enumerate(_after_home(items, flavor), 1)],
         },
-        "geoFence": {"version": 2, "circles": [], "polygons": _qgc_polygons(fence)},
+        "geoFence": _qgc_geofence(fence),
         "rallyPoints": {"version": 2, "points": []},
     }
     return _write(path, json.dumps(plan, indent=2, allow_nan=False) + "\n")
@@ -196,6 +216,6 @@ def write_mission_files(world: World, plan: PlanResult, flavor: str, *,
     home = planned_home(start, mission.home, floor_m)
     if qgc is not None:
         write_qgc_plan(qgc, items, home, flavor, cruise_speed_m_s=mission.vehicle.max_speed_m_s,
-                       fence=mission_fence(mission, hm.x_max, hm.y_max))
+                       fence=mission_fence(mission, hm.x_max, hm.y_max, world.zones))
     if wpl is not None:
         write_wpl(wpl, items, home, flavor)

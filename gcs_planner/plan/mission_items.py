@@ -14,6 +14,7 @@ waypoints move with its in-flight home corrections. `mission_items` is the one b
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,11 +25,12 @@ from ..core.thinning import AUTOPILOT_TRACK_MARGIN_M
 from ..core.timing import TimedPath
 from ..geo import Home, map_to_global
 from ..link.connection import ARDUPILOT
-from ..link.mission import FENCE, MissionItem, fence_polygon
+from ..link.mission import FENCE, MissionItem, fence_circle, fence_polygon
 
 if TYPE_CHECKING:
     from ..mission import Mission
     from .pipeline import PlanResult
+    from .zones import Zone
 
 _SPEED_STEP_M_S = 0.5
 """A new speed item only when a leg's speed differs by more than this from the last one."""
@@ -179,14 +181,47 @@ def fence_items(x_max_m: float, y_max_m: float, home: Home,
     return fence_polygon(list(zip(lat.tolist(), lon.tolist(), strict=True)), inclusion=True)
 
 
-def mission_fence(mission: Mission, x_max_m: float, y_max_m: float) -> list[MissionItem]:
+def zone_fence_items(zones: Sequence[Zone], first_seq: int = 0) -> list[MissionItem]:
+    """The zones that reach the sky as exclusion fence items: a circle as one
+    MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION (param1 its radius), a polygon as its
+    MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION vertices, at the zone's own place on Earth. A
+    zone with a floor or a ceiling is left out: an autopilot's fence is 2D, it would breach
+    where the plan flies over or under the zone (zones_left_out_note says so)."""
+    items: list[MissionItem] = []
+    for zone in zones:
+        if not zone.reaches_the_sky:
+            continue
+        if zone.circle is not None and zone.circle_wgs84 is not None:
+            lat, lon = zone.circle_wgs84
+            items += fence_circle(lat, lon, zone.circle[2], inclusion=False,
+                                  first_seq=first_seq + len(items))
+        else:
+            vertices = [(float(lat), float(lon)) for lat, lon in zone.polygon_wgs84]
+            items += fence_polygon(vertices, inclusion=False, first_seq=first_seq + len(items))
+    return items
+
+
+def zones_left_out_note(zones: Sequence[Zone]) -> str | None:
+    """One line naming the zones not uploaded as fences (None: every zone is, or none given)."""
+    left_out = [zone for zone in zones if not zone.reaches_the_sky]
+    if not left_out:
+        return None
+    return ("fence: zones " + ", ".join(z.describe() for z in left_out) + " not uploaded: "
+            "an autopilot's fence is 2D and the plan flies over or under them (kept out by the "
+            "plan only)")
+
+
+def mission_fence(mission: Mission, x_max_m: float, y_max_m: float,
+                  zones: Sequence[Zone] = ()) -> list[MissionItem]:
     """The fence `fly` uploads for a mission on a map of these bounds (and `plan --qgc`
-    writes): the map's bounds grown by the vehicle's fence_margin_m."""
+    writes): the map's bounds grown by the vehicle's fence_margin_m, then the zones that reach
+    the sky as exclusion polygons and circles (zone_fence_items)."""
     v = mission.vehicle
-    return fence_items(x_max_m, y_max_m, mission.home,
-                       fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2))
+    inclusion = fence_items(x_max_m, y_max_m, mission.home,
+                            fence_margin_m(v.max_speed_m_s, v.max_accel_m_s2))
+    return inclusion + zone_fence_items(zones, first_seq=len(inclusion))
 
 
 __all__ = ["ACCEPTANCE_RADIUS_M", "FENCE", "FENCE_CEILING_MARGIN_M", "fence_items",
            "fence_margin_m", "leg_speeds", "mission_fence", "mission_items", "mission_legs_note",
-           "planned_home"]
+           "planned_home", "zone_fence_items", "zones_left_out_note"]
