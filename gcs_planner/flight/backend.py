@@ -313,6 +313,10 @@ class VehicleBackend(abc.ABC):
         """Upload, read back and compare as the autopilot means it; FlightError on a mismatch."""
 
     @abc.abstractmethod
+    async def set_current_item(self, seq: int) -> None:
+        """Make mission item seq the one flown to now (MISSION_SET_CURRENT, confirmed)."""
+
+    @abc.abstractmethod
     async def start_mission(self, altitude_m: float, timeout_s: float) -> None:
         """Get the uploaded mission flying from the ground (take-off as the flavor needs)."""
 

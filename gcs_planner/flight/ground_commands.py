@@ -25,8 +25,8 @@ async def obey_commands(ctx: FlightContext, backend: VehicleBackend) -> None:
         ctx.say(f"command: {command}")
         accepted, detail = await obey(ctx, backend, command)
         ctx.channel.acknowledge(command_name(command), accepted, detail)
-        if not accepted:
-            ctx.say(f"{command_name(command)} refused: {detail}")
+        ctx.say(f"{command_name(command)}: {detail}" if accepted
+                else f"{command_name(command)} refused: {detail}")
 
 
 async def obey(ctx: FlightContext, backend: VehicleBackend,

@@ -43,6 +43,7 @@ from ..link import (
     mission_differences,
     resolve_mode,
     return_to_launch,
+    set_current_item,
     set_mode,
     set_param,
     start_mission,
@@ -293,6 +294,10 @@ class MavlinkBackend(VehicleBackend):
                      "uploading again")
         self.telemetry.clear_reached()
         self._mission_total = len(items)
+
+    async def set_current_item(self, seq: int) -> None:
+        await self._transfer("mission current item", lambda timeout_s, retries: set_current_item(
+            self.conn, seq, timeout_s=timeout_s, retries=retries))
 
     async def start_mission(self, altitude_m: float, timeout_s: float) -> None:
         if self.flavor == ARDUPILOT:

@@ -549,6 +549,11 @@ class MavsdkBackend(VehicleBackend):
         self._uploaded_total = len(items)
         self.state.mission_seq = -1
 
+    async def set_current_item(self, seq: int) -> None:
+        mission_raw = self.mission_raw
+        await self.transfer("mission current item",
+                            lambda: mission_raw.set_current_mission_item(seq))
+
     async def start_mission(self, altitude_m: float, timeout_s: float) -> None:
         await self.takeoff(altitude_m, timeout_s)
         await self.set_mode("mission", timeout_s)

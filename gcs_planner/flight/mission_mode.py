@@ -10,39 +10,58 @@ import numpy as np
 from ..errors import FlightError
 from ..link.clock import LoopSeconds, VehicleSeconds
 from ..plan.mission_items import plan_mission_items
-from .backend import VehicleBackend, stopping_point
+from .backend import VehicleBackend
 from .context import PHASE_S, FlightContext
 from .landing import landed, not_continued
+from .mission_replan import FlownMission, replan_mission, straight_stop_clear
 from .offboard import ENDS, SETTLED_SPEED_M_S, follow, land_here, return_to_start
 from .outage import ride_out_outage
 
 
 async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.ndarray) -> None:
     state = backend.state
-    items = plan_mission_items(ctx.require_plan(), ctx.mission, backend.flavor,
+    plan = ctx.require_plan()
+    items = plan_mission_items(plan, ctx.mission, backend.flavor,
                                state.home_amsl_m, state.home_floor_m)
     ctx.status("upload")
+    t0 = state.time_s
     await backend.upload_mission(items)
+    flown = FlownMission(items, plan.mission_waypoints,
+                         upload_vehicle_s=max(state.time_s - t0, 0.1))
     ctx.say(f"mission uploaded and verified: {len(items)} items")
     ctx.status("takeoff")
     ctx.record_from(backend, "mission", float(start[2]))
     await backend.start_mission(float(start[2]), PHASE_S)
     ctx.say("flying the mission")
-    land_seq = len(items) - 1  # the final NAV_LAND: current once every waypoint is reached
+    ctx.on_change = lambda change: replan_mission(ctx, backend, flown, change)
+    try:
+        await _watch_mission(ctx, backend, flown)
+    finally:
+        ctx.on_change = None
+
+
+async def _watch_mission(ctx: FlightContext, backend: VehicleBackend,
+                         flown: FlownMission) -> None:
+    """Until the mission's last waypoint (its NAV_LAND current; a change of course replaces
+    the mission and flown with it), then watch the landing."""
+    state = backend.state
     deadline = ctx.flight_deadline()
-    held = False  # a pause's hold commanded
-    while state.mission_seq < land_seq:
-        if ctx.paused != held and not state.link_lost and state.position is not None:
+    held = False  # a pause's (or a block's) hold commanded
+    while state.mission_seq < flown.land_seq:
+        holding = ctx.paused or ctx.blocked is not None
+        if holding != held and not state.link_lost and state.position is not None:
             # A pause holds once the autopilot's straight stop is clear (the mission flies on,
             # verified, until then); a resume flies the mission on.
-            if not held and straight_stop_clear(ctx, state.position, state.velocity):
+            world = flown.hold_world if ctx.blocked is not None else None
+            if not held and straight_stop_clear(ctx, state.position, state.velocity, world):
                 await ctx.safe(backend.set_mode("hold", PHASE_S))
                 held = True
             elif held:
                 await ctx.safe(backend.set_mode("mission", PHASE_S))
                 held = False
         if ctx.aborted:
-            await abort_mission(ctx, backend, land_seq)
+            ctx.on_change = None
+            await abort_mission(ctx, backend, flown.land_seq)
             return
         if state.link_lost:
             outage = await ride_out_outage(
@@ -50,39 +69,26 @@ async def fly_mission(ctx: FlightContext, backend: VehicleBackend, start: np.nda
                 "the vehicle flies its mission on by itself; waiting for the link")
             deadline = LoopSeconds(
                 deadline + ctx.clock.loop_s(VehicleSeconds(outage.duration_s or 0.0)))
-            if not (backend.is_mode("mission") or ctx.paused or state.mission_seq >= land_seq):
+            if not (backend.is_mode("mission") or ctx.paused or
+                    state.mission_seq >= flown.land_seq):
                 await not_continued(ctx, backend, outage)
             outage.action = f"kept monitoring the mission (now at item {state.mission_seq})"
             ctx.say(f"link outage ridden out: {outage.action}")
             continue
         backend.check_alive("in flight")
-        if not ctx.paused and state.on_ground and not backend.is_mode("mission"):
+        if not holding and state.on_ground and not backend.is_mode("mission"):
             raise FlightError(f"the vehicle landed in {state.mode} before the mission's end")
-        ctx.status("paused" if ctx.paused else "fly", max(state.mission_seq, 0) / land_seq)
+        ctx.status("paused" if holding else "fly", max(state.mission_seq, 0) / flown.land_seq)
         left = ctx.clock.left(deadline)
         if left <= 0:
             raise FlightError("the mission was not finished within four times its plan")
         await state.changed(
             min(left, ctx.clock.loop_s(VehicleSeconds(0.25), LoopSeconds(0.05))))
+    ctx.on_change = None
     ctx.status("land")
     ctx.landing_from = len(ctx.recorder.t_s)
     ctx.say("last waypoint reached: landing")
     await landed(ctx, backend, "landing", PHASE_S)
-
-
-STOP_LAG_S = 0.5
-"""Vehicle seconds the autopilot flies on before its hold brakes (command, mode change, its
-velocity loop's lag): part of the straight stop that must be clear."""
-
-
-def straight_stop_clear(ctx: FlightContext, position: np.ndarray,
-                        velocity: tuple[float, float, float]) -> bool:
-    """Does the autopilot's hold from here (it brakes straight along its velocity, at the
-    mission's acceleration or harder) stay clear of matter with the clearance?"""
-    stop = np.array(stopping_point(position, velocity, STOP_LAG_S,
-                                   ctx.mission.vehicle.max_accel_m_s2), dtype=np.float64)
-    free = ctx.world.free
-    return bool(free.segments_free(np.asarray(position)[None], stop[None])[0])
 
 
 async def abort_mission(ctx: FlightContext, backend: VehicleBackend, land_seq: int) -> None:

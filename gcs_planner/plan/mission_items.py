@@ -14,6 +14,7 @@ waypoints move with its in-flight home corrections. `mission_items` is the one b
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -136,6 +137,32 @@ def plan_mission_items(plan: PlanResult, mission: Mission, flavor: str | None,
     return mission_items(plan.mission_waypoints, plan.timed, mission.home, flavor,
                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s,
                          home_amsl_m=home_amsl_m, home_floor_m=home_floor_m)
+
+
+def airborne_mission_items(plan: PlanResult, mission: Mission, flavor: str | None,
+                           first_waypoint: int, at_seq: int, home_amsl_m: float | None = None,
+                           home_floor_m: float = 0.0) -> list[MissionItem]:
+    """Items for a plan replanned in flight, uploaded while the vehicle flies its mission: no
+    take-off; plan.mission_waypoints[first_waypoint] is the first NAV_WAYPOINT and sits at
+    seq at_seq (padded before with the first leg's speed item), so that an autopilot that keeps
+    its current seq across the upload (ArduPilot) or starts over (PX4) flies to it."""
+    if not 1 <= first_waypoint < len(plan.mission_waypoints):
+        raise ValueError(f"first_waypoint {first_waypoint} is not a waypoint after the start")
+    v = mission.vehicle
+    ahead = plan.mission_waypoints[first_waypoint - 1:]
+    items = mission_items(ahead, plan.timed, mission.home, flavor,
+                          max_climb_m_s=v.max_climb_m_s, max_descent_m_s=v.max_descent_m_s,
+                          home_amsl_m=home_amsl_m, home_floor_m=home_floor_m)
+    home = [items[0]] if flavor == ARDUPILOT else []
+    body = items[len(home) + 1:]  # the take-off left out
+    first = next(k for k, item in enumerate(body) if item.command == mavlink.MAV_CMD_NAV_WAYPOINT)
+    speed = body[:first] or [MissionItem(0, mavlink.MAV_FRAME_MISSION,
+                                         mavlink.MAV_CMD_DO_CHANGE_SPEED, param1=1.0,
+                                         param2=float(np.median(plan.timed.speed_m_s)),
+                                         param3=-1.0)]
+    padding = max(at_seq - len(home) - len(speed), 0)
+    ordered = home + speed[:1] * padding + speed + body[first:]
+    return [dataclasses.replace(item, seq=k) for k, item in enumerate(ordered)]
 
 
 def mission_legs_note(plan: PlanResult, clearance_m: float) -> str:

@@ -116,25 +116,31 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
                      timeout_s: float = 400.0,
                      interrupt: tuple[signal.Signals, float] | None = None,
                      pause: tuple[float, float] | None = None,
-                     abort: float | None = None) -> AutopilotFlight:
+                     abort: float | None = None,
+                     commands: list[tuple[dict[str, object], float]] | None = None,
+                     ) -> AutopilotFlight:
     """`gcs-planner fly` on the real autopilot; the report goes to out_dir. interrupt (signal,
     wall seconds): send it that long after the flight starts following the path (offboard) or
     flying the mission. pause (after, for: wall seconds): with a Mosquitto of its own in the
     namespace, send an MQTT pause that long after the flight starts, and resume after the
-    second. abort (wall seconds): so, an MQTT abort that long after the flight starts."""
+    second. abort (wall seconds): so, an MQTT abort that long after the flight starts.
+    commands: (payload, wall seconds after the one before) published so (a zone, a goto)."""
     speedup = SPEEDUP[autopilot]
     console = out_dir / "autopilot.log"
     command = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
                f'--connect "$AUTOPILOT_URL" --speedup {speedup} --report {out_dir / "report"} '
                + " ".join(extra))
     # This file, run inside the namespace, starts `fly` and signals or pauses it.
+    if pause is not None:
+        commands = [({"command": "pause"}, pause[0]), ({"command": "resume"}, pause[1])]
+    elif abort is not None:
+        commands = [({"command": "abort"}, abort)]
     if interrupt is not None:
         command = f"{sys.executable} {__file__} {int(interrupt[0])} {interrupt[1]} {command}"
-    elif pause is not None:
-        command = (f"{sys.executable} {__file__} commands pause:{pause[0]},resume:{pause[1]} "
-                   f"{out_dir} {command}")
-    elif abort is not None:
-        command = f"{sys.executable} {__file__} commands abort:{abort} {out_dir} {command}"
+    elif commands is not None:
+        schedule = out_dir / "commands.json"
+        schedule.write_text(json.dumps(commands))
+        command = f"{sys.executable} {__file__} commands {schedule} {out_dir} {command}"
     fly = f'{command}; code=$?; tail -40 "$AUTOPILOT_LOG" > {console}; exit $code'
     # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
@@ -176,10 +182,11 @@ def _echo_until_flying(proc: subprocess.Popen[str]) -> bool:
     return False
 
 
-def command_fly(schedule: list[tuple[str, float]], workdir: Path, command: list[str]) -> int:
+def command_fly(schedule: list[tuple[dict[str, object], float]], workdir: Path,
+                command: list[str]) -> int:
     """Run `fly` mirrored to a Mosquitto of its own (the namespace reaches no other); once it
-    starts flying, publish each (command, wall seconds after the one before) of the schedule;
-    return its exit code (python autopilots.py commands pause:4,resume:4 DIR CMD...)."""
+    starts flying, publish each (payload, wall seconds after the one before) of the schedule;
+    return its exit code (python autopilots.py commands SCHEDULE.json DIR CMD...)."""
     from gcs_planner.mqtt.protocol import Topics
     from helpers.mqtt_broker import Mosquitto
 
@@ -190,11 +197,11 @@ def command_fly(schedule: list[tuple[str, float]], workdir: Path, command: list[
                             stderr=subprocess.STDOUT, text=True)
     try:
         if _echo_until_flying(proc):
-            for word, wait_s in schedule:
+            for payload, wait_s in schedule:
                 time.sleep(wait_s)
                 subprocess.run(["mosquitto_pub", "-p", str(broker.port), "-q", "1", "-t", topic,
-                                "-m", json.dumps({"command": word})], check=True)
-                print(f"(sent {word})", flush=True)
+                                "-m", json.dumps(payload)], check=True)
+                print(f"(sent {payload['command']})", flush=True)
         assert proc.stdout is not None
         for line in proc.stdout:
             sys.stdout.write(line)
@@ -221,7 +228,7 @@ def interrupt_fly(sig: int, after_s: float, command: list[str]) -> int:
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO / "tests"))  # run as a script: `helpers` is beside this file
     if sys.argv[1] == "commands":
-        steps = [(word, float(wait)) for word, wait in
-                 (step.split(":") for step in sys.argv[2].split(","))]
+        steps = [(payload, float(wait)) for payload, wait in
+                 json.loads(Path(sys.argv[2]).read_text())]
         sys.exit(command_fly(steps, Path(sys.argv[3]), sys.argv[4:]))
     sys.exit(interrupt_fly(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3:]))
