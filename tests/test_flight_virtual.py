@@ -197,17 +197,23 @@ def test_goto_replans_and_arrives_at_the_new_goal() -> None:
     assert abs(cross[:second["first_sample"]].max() - first["max_cross_track_m"]) < 1e-3
 
 
-def test_mission_mode_refuses_goto_and_flies_on() -> None:
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_mission_mode_goto_uploads_the_new_route_in_flight(flavor: str) -> None:
     world, plan = world_and_plan("env3", "mission")
+    world = load_world(world.mission.with_overrides(link={"mode": "mission", "flavor": flavor}))
+    new_goal = (300.0, 60.0, 30.0)
 
     async def goto(channel: LocalChannel) -> None:
-        await until_status(channel, "fly", 0.1)
-        await channel.commands.put(Goto((300.0, 60.0, 30.0)))
+        await until_status(channel, "fly", 0.3)
+        await channel.commands.put(Goto(new_goal))
 
     outcome, _, channel = fly_virtual(world, plan, during=goto)
-    assert outcome.report.reached_goal
-    assert channel.acks == [{"command": "goto", "accepted": False,
-                             "detail": "the flight cannot change course now (fly)"}]
+    [ack] = channel.acks
+    assert ack["accepted"] and "mission uploaded in flight" in ack["detail"], ack
+    report = outcome.report
+    assert report.reached_goal and report.collisions == 0
+    assert [s["reason"] for s in report.segments] == ["start", "goto"]
+    assert np.linalg.norm(outcome.samples.position[-1][:2] - new_goal[:2]) < 3.0
 
 
 def test_goto_outside_the_map_or_into_matter_is_refused_and_the_flight_flies_on() -> None:

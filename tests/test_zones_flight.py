@@ -25,9 +25,10 @@ def _speed(channel: LocalChannel) -> float:
     return float(np.linalg.norm([v["x_m_s"], v["y_m_s"], v["z_m_s"]]))
 
 
-@pytest.mark.parametrize("env", ["env1", "env3"])
-def test_a_zone_across_the_path_is_flown_around_without_stopping(env: str) -> None:
-    world, plan = world_and_plan(env, "offboard")
+@pytest.mark.parametrize("env, mode", [("env1", "offboard"), ("env3", "offboard"),
+                                       ("env3", "mission"), ("env2", "mission")])
+def test_a_zone_across_the_path_is_flown_around_without_stopping(env: str, mode: str) -> None:
+    world, plan = world_and_plan(env, mode)
     command = _zone_ahead(plan, 0.6)
     speeds: list[float] = []
 
@@ -40,6 +41,7 @@ def test_a_zone_across_the_path_is_flown_around_without_stopping(env: str) -> No
     ack = channel.acks[-1]
     assert ack["command"] == "zone" and ack["accepted"], channel.acks
     assert "crosses the path" in ack["detail"] and "in motion" in ack["detail"], ack
+    assert ("mission uploaded in flight" in ack["detail"]) == (mode == "mission"), ack
     report = outcome.report
     assert report.reached_goal and report.collisions == 0
     zone = place_zone(world, command.settings)

@@ -61,7 +61,12 @@ def first_blocked_m(world: World, points: np.ndarray) -> float | None:
     bad = np.flatnonzero(~world.free.segments_free(p[:-1], p[1:]))
     if len(bad) == 0:
         return None
-    return float(arc_length(p)[bad[0]])
+    s = arc_length(p)
+    k = int(bad[0])  # where on that segment, to a metre (a mission leg may be long)
+    along = np.arange(0.0, s[k + 1] - s[k] + 1.0, 1.0)
+    direction = (p[k + 1] - p[k]) / max(float(s[k + 1] - s[k]), 1e-9)
+    blocked = np.flatnonzero(~world.free.points_free(p[k] + along[:, None] * direction))
+    return float(s[k] + (along[blocked[0]] if len(blocked) else 0.0))
 
 
 def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
