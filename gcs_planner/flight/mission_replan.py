@@ -16,6 +16,7 @@ the autopilot holds, and the route is planned and uploaded from the stop
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -177,6 +178,10 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
     head_m = float(arc_length(head)[-1]) if len(head) > 1 else 0.0
     if keep:
         extra = plan.length_m + to_waypoint - remaining_m
+    ctx.say(f"{change.reason}: uploading the new route in flight; it begins "
+            + (f"at the waypoint the autopilot flies to (item {state.mission_seq}, "
+               f"{to_waypoint:.0f} m ahead)" if keep else
+               f"{head_m:.0f} m ahead on the current leg (item {state.mission_seq})"))
     try:
         done = await _upload_and_switch(ctx, backend, flown, change, plan, head_m, from_rest,
                                         flown.items[state.mission_seq] if keep else None)
@@ -189,7 +194,11 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
     ctx.replan_wall_s = max(0.5 * ctx.replan_wall_s + 0.5 * latency_s, latency_s)
     was_blocked, ctx.blocked = ctx.blocked, None
     flown.hold_world = None
-    _record(ctx, change, plan, latency_s, extra, backend.state.time_s)
+    lead_in = None
+    if keep:
+        assert backend.state.position is not None
+        lead_in = backend.state.position[None]
+    _record(ctx, change, plan, latency_s, extra, backend.state.time_s, lead_in)
     lead_text = "from the hold" if from_rest else "in motion"
     if change.kind == "goto":
         return True, (f"goto: replanned to {', '.join(f'{v:g}' for v in change.goal)} "
@@ -285,13 +294,21 @@ def _first_waypoint_ahead(world: World, waypoints: np.ndarray, here: np.ndarray,
 
 
 def _record(ctx: FlightContext, change: Change, plan: PlanResult, latency_s: float,
-            extra_m: float | None, at_s: float) -> None:
+            extra_m: float | None, at_s: float, lead_in: np.ndarray | None = None) -> None:
+    """The new plan flown from now; lead_in: the points the vehicle flies through before the
+    plan's start (on its old leg to the kept waypoint), part of the segment judged."""
     if not ctx.segments:
         ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
     ctx.world, ctx.goal, ctx.plan = change.world, change.goal, plan
-    ctx.segments.append(PlanSegment.of(len(ctx.recorder.t_s), plan, change.goal,
-                                       reason=change.reason, at_s=at_s, latency_s=latency_s,
-                                       extra_m=extra_m))
+    segment = PlanSegment.of(len(ctx.recorder.t_s), plan, change.goal, reason=change.reason,
+                             at_s=at_s, latency_s=latency_s, extra_m=extra_m)
+    if lead_in is not None:
+        stretch_m = float(np.linalg.norm(plan.waypoints[0] - lead_in[-1]))
+        speed = max(float(plan.timed.speed_m_s[0]), 0.5)
+        segment = dataclasses.replace(
+            segment, planned=np.vstack([lead_in, plan.waypoints]), planned_t_s=None,
+            planned_duration_s=(segment.planned_duration_s or 0.0) + stretch_m / speed)
+    ctx.segments.append(segment)
     ctx.announce_plan()
 
 
