@@ -410,6 +410,14 @@ class MissionExecutor:
     def changed(self) -> None:
         """A new mission (or none) was uploaded."""
         self.ready_t = self.core.t + self.core.flavor.mission_activation_s
+        flying = self.mission_state == mavlink.MISSION_STATE_ACTIVE and \
+            self.core.behaviour == MISSION
+        if flying and self.core.flavor.keeps_seq_on_upload and self.seq < len(self.items()):
+            self.leg = None
+            self._carried = None
+            self.guidance.speed_override = None
+            self.send_current()
+            return
         self.seq = self.first_seq()
         self.leg = None
         self._jumps_done.clear()

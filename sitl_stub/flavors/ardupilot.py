@@ -153,6 +153,7 @@ class ArduPilot(Flavor):
     acks_on_every_link = False
     home_at_seq0 = float_frames_on_readback = legacy_requests_only = True
     mission_activation_s = 0.0
+    keeps_seq_on_upload = True
     no_mission_total = 0
     reached_repeats = 0
     mission_finished_text = None

@@ -173,6 +173,10 @@ class Flavor(ABC):
     """True: always MISSION_REQUEST; False: MISSION_REQUEST_INT after the first ITEM_INT."""
     mission_activation_s: ClassVar[float]
     """Delay between a mission's ACK and MISSION_CURRENT (and MISSION_START) knowing it."""
+    keeps_seq_on_upload: ClassVar[bool] = False
+    """A mission uploaded while it is being flown keeps the current seq, its leg restarted from
+    where the vehicle is (ArduPilot: AP_Mission keeps its index; Copter's waypoint controller
+    re-initialises, measured slowing 8 -> 2.5 m/s); otherwise it starts over at the first."""
     no_mission_total: ClassVar[int]  # MISSION_CURRENT.total without a mission
     reached_repeats: ClassVar[int]  # MISSION_ITEM_REACHED sent again, once a second
     mission_finished_text: ClassVar[str | None]
