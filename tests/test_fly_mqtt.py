@@ -81,7 +81,7 @@ def test_goto_replans_to_the_new_goal(tmp_path: Path, broker: Mosquitto) -> None
     finally:
         watcher.close()
     assert code == 0, out[-2000:]
-    assert "replanning" in out
+    assert "goto: replanned to 300, 60, 30 in motion" in out, out[-2000:]
     assert len(plans) >= 2 and np.allclose(plans[-1]["waypoints"][-1], new_goal, atol=0.01)
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["reached_goal"] and report["collisions"] == 0

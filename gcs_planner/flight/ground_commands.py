@@ -6,7 +6,9 @@ channel: carried out (and what that does) or refused (and why); none is left una
 
 from __future__ import annotations
 
-from ..errors import MissionError
+import asyncio
+
+from ..errors import GcsPlannerError, MissionError
 from ..mqtt.protocol import Abort, ClearZone, Command, Goto, Pause, Resume, Zone, command_name
 from .backend import VehicleBackend
 from .context import FlightContext
@@ -16,17 +18,62 @@ ON_THE_GROUND = frozenset({"plan", "connect", "preflight", "fence", "upload"})
 """Status phases before the take-off: the vehicle is on the ground."""
 
 
+CHANGES = (Goto, Zone, ClearZone)
+"""Changes of course: carried out one after another beside the other commands, so that an
+abort or a pause is obeyed while a replan or an upload in flight is under way."""
+
+
 async def obey_commands(ctx: FlightContext, backend: VehicleBackend) -> None:
-    """Until cancelled: each command from the channel, in arrival order, answered."""
+    """Until cancelled: each command from the channel answered; the changes of course in
+    arrival order among themselves, the others at once (an abort abandons a change under
+    way)."""
     if ctx.channel is None:
         return
+    changes: asyncio.Queue[Command] = asyncio.Queue()
+    current: list[asyncio.Task[tuple[bool, str]]] = []
+    worker = asyncio.create_task(_carry_out_changes(ctx, backend, changes, current))
+    try:
+        while True:
+            command = await ctx.channel.commands.get()
+            ctx.say(f"command: {command}")
+            if isinstance(command, CHANGES):
+                changes.put_nowait(command)
+                continue
+            _answer(ctx, command, *await obey(ctx, backend, command))
+            if ctx.aborted:
+                for task in current:
+                    task.cancel()
+    finally:
+        worker.cancel()
+        for task in current:
+            task.cancel()
+
+
+async def _carry_out_changes(ctx: FlightContext, backend: VehicleBackend,
+                             changes: asyncio.Queue[Command],
+                             current: list[asyncio.Task[tuple[bool, str]]]) -> None:
     while True:
-        command = await ctx.channel.commands.get()
-        ctx.say(f"command: {command}")
-        accepted, detail = await obey(ctx, backend, command)
-        ctx.channel.acknowledge(command_name(command), accepted, detail)
-        ctx.say(f"{command_name(command)}: {detail}" if accepted
-                else f"{command_name(command)} refused: {detail}")
+        command = await changes.get()
+        task = asyncio.ensure_future(obey(ctx, backend, command))
+        current[:] = [task]
+        try:
+            await asyncio.wait({task})
+        finally:
+            current.clear()
+        if task.cancelled():
+            ctx.handover = None
+            _answer(ctx, command, False, "abandoned: the flight is being aborted")
+        elif isinstance(task.exception(), GcsPlannerError):
+            _answer(ctx, command, False, str(task.exception()))
+        else:
+            _answer(ctx, command, *task.result())
+
+
+def _answer(ctx: FlightContext, command: Command, accepted: bool, detail: str) -> None:
+    assert ctx.channel is not None
+    ctx.channel.acknowledge(command_name(command), accepted, detail)
+    ctx.say(f"{command_name(command)}: {detail}" if accepted
+            else f"{command_name(command)} refused: {detail}")
 
 
 async def obey(ctx: FlightContext, backend: VehicleBackend,
