@@ -233,12 +233,13 @@ def draw_scenario(index: int, seed: int, case: MapCase, mode: str, flavor: str) 
 
 def scenarios_of(maps: list[MapCase], count: int, first: int, seed: int, modes: list[str],
                  flavors: list[str]) -> list[Scenario]:
-    """count scenarios from index `first`: maps in turn; each map's modes and flavors in turn."""
+    """count scenarios from index `first`: maps in turn, modes and flavors in turn (shifted by
+    one each round of the maps, so that each map meets each of them)."""
     combos = [(m, f) for m in modes for f in flavors]
     out = []
     for i in range(count):
         case = maps[i % len(maps)]
-        mode, flavor = combos[(i // len(maps)) % len(combos)]
+        mode, flavor = combos[(i + i // len(maps)) % len(combos)]
         out.append(draw_scenario(first + i, seed, case, mode, flavor))
     return out
 
@@ -303,7 +304,8 @@ class Drop:
     plan_wall_s: float | None = None
     new_plan: dict[str, Any] | None = None
     ack: dict[str, Any] | None = None
-    cleared: bool = False
+    cleared_at: np.ndarray | None = None
+    """Where the vehicle was when the bench cleared a zone that left no path."""
     watchdog: bool = False
 
 
@@ -317,6 +319,8 @@ class Result:
     entries: int | None = None
     margin_m: float | None = None
     """Least distance of the track after the drop to the zone, less the clearance."""
+    planned_margin_m: float | None = None
+    """The same of the new plan (its waypoints, sampled every 0.25 m)."""
     latency_s: float | None = None
     latency_bench_s: float | None = None
     speed_fraction: float | None = None
@@ -370,7 +374,7 @@ def drop_zone(scenario: Scenario, plan: PlanResult, clearance_m: float, drop: Dr
         assert drop.ack is not None
         if drop.ack["accepted"] and "leaves no path" in drop.ack["detail"]:
             await asyncio.sleep(HOLD_BEFORE_CLEAR_S)
-            drop.cleared = True
+            drop.cleared_at = position(channel)
             await channel.commands.put(ClearZone(ZONE_ID))
         # A flight still going long after it should have ended: abort it (counted failed).
         await asyncio.sleep(4.0 * plan.timed.duration_s + 300.0)
@@ -434,20 +438,38 @@ def run_scenario(scenario: Scenario, worlds: Worlds) -> Result:
     return result
 
 
+def nearest_sample(track: np.ndarray, point: np.ndarray, first: int = 0,
+                   last: int | None = None) -> int:
+    """The sample in track[first:last] nearest to the point (where the vehicle was then)."""
+    part = track[first:last if last is None else max(last, first + 1)]
+    return first + int(np.argmin(np.linalg.norm(part - point, axis=1)))
+
+
+def densified(points: np.ndarray, step_m: float = 0.25) -> np.ndarray:
+    s = arc_length(points)
+    return point_at(points, s, np.linspace(0.0, float(s[-1]), int(s[-1] / step_m) + 2))
+
+
 def judge_track(result: Result, outcome: FlightOutcome, drop: Drop, clearance_m: float) -> None:
-    """Zone entries after the drop; the refused zones too (flown through, by the old path)."""
+    """Zone entries from the drop (to the bench's clear_zone, for a zone that left no path);
+    the refused zones' too (flown through on the old path)."""
     report, samples = outcome.report, outcome.samples
     assert drop.shape is not None and drop.here is not None
     track = samples.position[:report.traverse_samples]
+    if not len(track):
+        return
     ends = [s["first_sample"] for s in report.segments if s["reason"] == f"zone {ZONE_ID}"]
-    before = ends[0] if ends else len(track)
-    k = int(np.argmin(np.linalg.norm(track[:max(before, 1)] - drop.here, axis=1)))
-    after = track[k:]
+    k = nearest_sample(track, drop.here, 0, ends[0] if ends else None)
+    end = None if drop.cleared_at is None else nearest_sample(track, drop.cleared_at, k)
+    after = track[k:end]
     if not len(after):
         return
     d = drop.shape.distance(after)
     result.entries = int((d < clearance_m).sum())
     result.margin_m = float(d.min() - clearance_m)
+    if drop.new_plan is not None and result.outcome == "replanned":
+        planned = densified(np.asarray(drop.new_plan["waypoints"], dtype=np.float64))
+        result.planned_margin_m = float(drop.shape.distance(planned).min() - clearance_m)
 
 
 def judge_replan(result: Result, outcome: FlightOutcome, drop: Drop, world: World) -> None:
@@ -509,13 +531,17 @@ def ms(value: float | None) -> str:
 def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> str:
     exist = [r for r in results if r.path_exists]
     ok = [r for r in exist if r.success]
-    no_path = len(results) - len(exist)
+    holds = sum(1 for r in results if r.outcome == "no path" and "holds" in r.detail)
+    closed = len(results) - len(exist) - holds
     refused: dict[str, int] = {}
     for r in results:
         if r.outcome in ("refused", "failed"):
             key = f"{r.outcome}: {r.detail}"[:70]
             refused[key] = refused.get(key, 0) + 1
-    entries = [r.entries for r in results if r.entries is not None and r.outcome != "refused"]
+    judged = [r for r in results if r.entries is not None and r.outcome != "refused"]
+    entries = [r.entries for r in judged if r.entries is not None]
+    margins = [r.margin_m for r in judged if r.margin_m is not None]
+    plan_margins = [r.planned_margin_m for r in judged if r.planned_margin_m is not None]
     entered = sum(1 for e in entries if e > 0)
     lat = [r.latency_s for r in results if r.latency_s is not None]
     lat_b = [r.latency_bench_s for r in results if r.latency_bench_s is not None]
@@ -542,8 +568,11 @@ def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> st
     if extra and max(extra) > TARGET_EXTRA:
         marks.append("extra")
     extra_cell = f"{statistics.median(extra):.3f} / {max(extra):.3f}" if extra else "n/a"
-    return (f"| {label} | {mode} | {len(results)} | {success} | {no_path} "
-            f"| {sum(entries)} in {entered} | {lat_cell(lat)} | {lat_cell(lat_b)} "
+    return (f"| {label} | {mode} | {len(results)} | {success} | {holds} / {closed} "
+            f"| {sum(entries)} in {entered} "
+            f"| {f'{min(margins):+.2f}' if margins else 'n/a'} / "
+            f"{f'{min(plan_margins):+.2f}' if plan_margins else 'n/a'} "
+            f"| {lat_cell(lat)} | {lat_cell(lat_b)} "
             f"| {f'{min(speeds):.2f}' if speeds else 'n/a'} "
             f"({f'{min(planned):.2f}' if planned else 'n/a'}) | {extra_cell} "
             f"| {'; '.join(f'{n}x {k}' for k, n in refused.items()) or '-'} "
@@ -551,12 +580,14 @@ def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> st
 
 
 def print_table(results: list[Result]) -> bool:
-    print("\n| maps | mode | scenarios | success (path exists) | no path | zone entries "
-          "(samples in scenarios) | latency p50 / p95 / max ms (report) | latency p50 / p95 / "
+    print("\n| maps | mode | scenarios | success (path exists) | no path: the zone holds the "
+          "vehicle or goal / closes every way | zone entries "
+          "(samples in scenarios) | least distance to the zone less the clearance m (flown "
+          "/ new plans) | latency p50 / p95 / max ms (report) | latency p50 / p95 / "
           "max ms (bench: command put -> new plan on the channel) | min hand-over speed "
           "fraction (the new plans' own) | extra length ratio median / max | refused or failed "
           "| targets |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     met = True
     groups: dict[tuple[str, str], list[Result]] = {}
     for r in results:
@@ -574,7 +605,8 @@ def print_table(results: list[Result]) -> bool:
         if len({r.scenario.case.family for r in small}) > 1:
             line = row("all 700 x 450", mode, small, TARGET_P95_S)
             print(line.replace("| all 700 x 450 |", "| **all 700 x 450** |"))
-    print(f"| targets | | | {TARGET_SUCCESS:.0%} | (apart) | 0 | p95 <= {TARGET_P95_S * 1000:.0f} "
+    print(f"| targets | | | {TARGET_SUCCESS:.0%} | (apart) | 0 | >= 0 "
+          f"| p95 <= {TARGET_P95_S * 1000:.0f} "
           f"(city <= {TARGET_P95_CITY_S * 1000:.0f}) | (report) | >= {TARGET_SPEED_FRACTION} "
           f"| max <= {TARGET_EXTRA} | 0 | |")
     return met
@@ -585,11 +617,17 @@ def failures(results: list[Result], rerun: Callable[[Result], str]) -> list[str]
     for r in results:
         why = list(r.problems)
         city = r.scenario.case.family == "city"
-        if r.path_exists and not r.success:
+        if r.outcome == "refused":
+            why.append(f"refused: {r.detail} (flown through on the old path: {r.entries} "
+                       "samples within the zone's clearance)")
+        elif r.path_exists and not r.success:
             why.append(f"{r.outcome}: reached {r.reached}, entries {r.entries}: {r.detail}")
         elif r.entries:
-            why.append(f"{r.entries} samples within the clearance of the zone "
-                       f"(margin {r.margin_m:+.2f} m)")
+            why.append(f"{r.entries} samples within the clearance of the zone")
+        if r.entries and r.outcome != "refused":
+            planned = "n/a" if r.planned_margin_m is None else f"{r.planned_margin_m:+.2f}"
+            why.append(f"least distance to the zone less the clearance: flown "
+                       f"{r.margin_m or 0:+.2f} m, the new plan's {planned} m")
         if r.latency_s is not None and r.latency_s > (TARGET_P95_CITY_S if city
                                                       else TARGET_P95_S):
             why.append(f"latency {ms(r.latency_s)} ms (bench {ms(r.latency_bench_s)} ms)")
@@ -610,7 +648,8 @@ def result_line(r: Result) -> str:
         return "-" if value is None else format(value, fmt)
 
     return (f"{r.scenario.label} -> {r.outcome}, reached {r.reached}, entries {r.entries}, "
-            f"margin {num(r.margin_m, '+.2f')} m, latency {ms(r.latency_s)} ms (bench "
+            f"margin {num(r.margin_m, '+.2f')} m (plan {num(r.planned_margin_m, '+.2f')}), "
+            f"latency {ms(r.latency_s)} ms (bench "
             f"{ms(r.latency_bench_s)}), speed {num(r.speed_fraction, '.2f')} (planned "
             f"{num(r.planned_speed_fraction, '.2f')}), extra "
             f"{num(r.extra_ratio, '.3f')} (planned {num(r.planned_ratio, '.3f')}), "
