@@ -17,7 +17,9 @@ Judged per scenario:
   zone's own shape (shapely on the polygon, the exact circle, floor and ceiling above the
   ground), not the planner's free-space check;
 - hand-over speed: least speed from 2 s before to 5 s after the new plan's first sample, as a
-  fraction of the speed when the zone was dropped;
+  fraction of the speed when the zone was dropped; beside it the new plan's own least planned
+  speed over its first 5 s (same fraction): a low one is the new path's corner, not the
+  hand-over; likewise the new plan's own least distance to the zone beside the flown one;
 - latency: report.json's (segments[-1].latency_s: the command's arrival to the first setpoint
   of the new plan) and the bench's own (wall time from putting the command on the channel to
   the channel showing the new plan);
@@ -27,7 +29,9 @@ Judged per scenario:
 Zones that would hold the vehicle or the goal (the agent refuses them) and zones that leave no
 path (the agent holds outside every zone: the bench clears the zone 5 s later and the flight
 goes on) are counted apart as "no path". A zone the agent refuses otherwise (mission mode
-before in-flight replanning there) counts as "refused", the reason in the table.
+before in-flight replanning there) counts as "refused", the reason in the table. Every
+scenario off a target is listed under the table with the command that flies it alone
+(`--only N`: the same scenario, bit for bit on virtual time; only wall-clock latencies vary).
 
     .venv/bin/python bench/replan_bench.py [--scenarios 56] [--seed 1] [--city 4]
         [--modes offboard,mission] [--flavors px4,ardupilot] [--quick] [--only 3,17]
@@ -402,7 +406,7 @@ def run_scenario(scenario: Scenario, worlds: Worlds) -> Result:
                                     during=drop_zone(scenario, plan, clearance, drop))
     except GcsPlannerError as exc:
         return Result(scenario, "failed", f"flight failed: {exc}"[:160])
-    except Exception as exc:  # noqa: BLE001 - a crash is a result here, not the end of the bench
+    except Exception as exc:  # a crash is a result here, not the end of the bench
         return Result(scenario, "failed", f"crashed: {exc!r}"[:160])
     if drop.ack is None or drop.settings is None or drop.shape is None or drop.here is None:
         return Result(scenario, "failed", "the flight ended before the zone was answered",
