@@ -2,8 +2,8 @@
 
 Every figure that shows the world draws its background with `draw_top_view` (a picture map by
 height with `draw_height_map`, a real place as its hillshaded relief with `draw_relief`) or
-`draw_matter_3d`, and marks start and goal with `draw_endpoints`, so all plots share one
-colour scale and frame: map-frame metres, x east, y north.
+`draw_matter_3d`, marks start and goal with `draw_endpoints` and the keep-out zones with
+`draw_zones`, so all plots share one colour scale and frame: map-frame metres, x east, y north.
 """
 
 from .map import (
@@ -12,6 +12,7 @@ from .map import (
     draw_height_map,
     draw_matter_3d,
     draw_top_view,
+    draw_zones,
     map_figure,
     save_figure,
 )
@@ -25,6 +26,7 @@ __all__ = [
     "draw_matter_3d",
     "draw_relief",
     "draw_top_view",
+    "draw_zones",
     "map_figure",
     "save_figure",
     "shaded_relief",

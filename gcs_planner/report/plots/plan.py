@@ -13,7 +13,8 @@ from matplotlib.figure import Figure
 from ...core.geometry import arc_length
 from ...plan.pipeline import PlanResult
 from ...plan.world import World
-from .map import draw_endpoints, draw_matter_3d, draw_top_view, endpoint_edge
+from ...plan.zones import ground_z
+from .map import draw_endpoints, draw_matter_3d, draw_top_view, draw_zones, endpoint_edge
 
 CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
 
@@ -40,15 +41,17 @@ def _tree_segments(result: PlanResult) -> np.ndarray:
 
 
 def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
-    """Top view (tree, RRT* path, candidates, final), 3D view and altitude profile."""
+    """Top view (tree, RRT* path, candidates, final, keep-out zones), 3D view and altitude
+    profile; the map is drawn as it is before the zones, which are drawn on it."""
     figure = Figure(figsize=(16.0, 9.0), dpi=100, layout="constrained")
     grid = figure.add_gridspec(2, 2, height_ratios=(3, 1.3))
     top = figure.add_subplot(grid[0, 0])
     space = figure.add_subplot(grid[0, 1], projection="3d")
     profile = figure.add_subplot(grid[1, :])
     start, goal = result.waypoints[0], result.waypoints[-1]
+    bare = world.bare_height_map
 
-    colors, label = draw_top_view(top, world.height_map, world.place)
+    colors, label = draw_top_view(top, bare, world.place)
     figure.colorbar(colors, ax=top, label=label, shrink=0.8)
     edges = _tree_segments(result)
     # An (E, 2, 2) array is a sequence of segments; matplotlib's stubs say Sequence only.
@@ -67,6 +70,7 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     for path, label, style in lines:
         top.plot(path[:, 0], path[:, 1], label=label, **style)
     edge = endpoint_edge(world.place)
+    draw_zones(top, world.zones, bare)
     draw_endpoints(top, start, goal, edge)  # also draws the legend
     hm = world.height_map
     if world.place is not None and hm.y_max > LEGEND_BESIDE_ASPECT * hm.x_max:
@@ -74,19 +78,21 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
         top.legend(loc="upper right", bbox_to_anchor=(-0.2, 1.0), fontsize="small",
                    framealpha=0.8)
 
-    draw_matter_3d(space, world.height_map, relief=world.place is not None)
+    draw_matter_3d(space, bare, relief=world.place is not None)
+    draw_zones(space, world.zones, bare, ground_z(world))
     for path, _, style in lines:
         space.plot(path[:, 0], path[:, 1], path[:, 2], zorder=8, **style)
     draw_endpoints(space, start, goal, edge)
     space.view_init(elev=35, azim=-120)
 
     s = arc_length(result.waypoints)
-    ground = world.height_map.height_at(result.waypoints[:, :2])
+    ground = bare.height_at(result.waypoints[:, :2])
     inflated = world.free.height_at(result.waypoints[:, :2])
-    floor = world.height_map.floor_m
+    floor = bare.floor_m
     profile.fill_between(s, floor, ground, color="0.6", step="mid", label="matter under the path")
+    kept = "matter and zones" if world.zones else "matter"
     profile.plot(s, inflated, color="0.35", linewidth=0.8, linestyle=":",
-                 label=f"matter + clearance {world.free.clearance_m:g} m")
+                 label=f"{kept} + clearance {world.free.clearance_m:g} m")
     if world.free.ceiling_varies:
         profile.plot(s, world.free.top_at(result.waypoints[:, :2]), color="tab:red",
                      linewidth=0.8, linestyle=":", label="ceiling less the clearance")
@@ -101,7 +107,7 @@ def plan_figure(world: World, result: PlanResult, title: str = "") -> Figure:
     profile.set_xlabel("distance along the path [m]")
     profile.set_ylabel("altitude [m]")
     profile.set_xlim(0.0, max(s[-1], *(arc_length(c.path)[-1] for c in result.candidates)))
-    profile.set_ylim(floor, world.height_map.ceiling_m)
+    profile.set_ylim(floor, bare.ceiling_m)
     profile.legend(loc="upper left", fontsize="small")
     profile.set_title(
         f"objective {result.objective}: {result.length_m:.1f} m, "
