@@ -14,6 +14,7 @@ import numpy as np
 from ..errors import FlightError, GcsPlannerError
 from ..plan.pipeline import PlanResult, measure_clearance
 from ..plan.place import measure_source_clearance
+from ..plan.zones import ground_z
 from ..report.metrics import (
     FlightReport,
     FlightSamples,
@@ -129,8 +130,11 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
         write_report(ctx.options.report_dir, report, samples, ctx.mission.home)
         from ..report.plots.flight import plot_flight  # matplotlib: only when a report is due
 
+        # The zones the flight ended with: a zone or clear_zone in flight replaced ctx.world.
+        world = ctx.world
         plot_flight(Path(ctx.options.report_dir) / "flight.png", samples, plan.waypoints,
-                    report, height_map=ctx.world.height_map,
-                    title=f"{mission.name}: {mission.link.mode} flight")
+                    report, height_map=world.bare_height_map,
+                    title=f"{mission.name}: {mission.link.mode} flight", zones=world.zones,
+                    segments=ctx.segments, ground=ground_z(world))
     ctx.status("done", 1.0)
     return FlightOutcome(plan, report, samples, record.flavor, mission.link.mode, ctx.aborted)

@@ -1,18 +1,31 @@
 """Flight figures (thesis figures 4.13 a and b): flown vs planned in 3D, and the distance to
-the path over time. One PNG with both panels."""
+the path over time. One PNG with both panels; a flight replanned in the air (a zone, a
+clear_zone, a goto) has each hand-over marked on both and the plans it replaced drawn faintly,
+and the keep-out zones it ended with are drawn in 3D."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ...core.heightmap import HeightMap
-from ..metrics import FlightReport, FlightSamples
-from .map import draw_endpoints, draw_matter_3d, save_figure
+from ..metrics import FlightReport, FlightSamples, PlanSegment
+from .map import draw_endpoints, draw_matter_3d, draw_zones, save_figure
 
-__all__ = ["plot_flight"]
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d import Axes3D
+
+    from ...plan.zones import Zone
+
+__all__ = ["handover_text", "plot_flight"]
+
+HANDOVER_COLOR = "gold"
+HANDOVER_GID = "hand-over"
 
 
 def plot_flight(
@@ -24,13 +37,19 @@ def plot_flight(
     height_map: HeightMap | None = None,
     cross_track_limit_m: float | None = None,
     title: str = "",
+    zones: Sequence[Zone] = (),
+    segments: Sequence[PlanSegment] = (),
+    ground: np.ndarray | None = None,
 ) -> Path:
     """Write the flight figure to `path` (PNG by suffix) and return the path.
 
-    (a) planned path and flown track in 3D (over the matter when a map is given);
+    (a) planned path and flown track in 3D (over the matter when a map is given: the map
+    before the zones), the keep-out zones (draw_zones; ground: the bare ground's z per cell)
+    and each hand-over to a new plan (segments after the first: a marker on the track at the
+    segment's first sample, its reason and latency), the plans replaced drawn faintly;
     (b) cross-track error over time with its maximum and RMS (and a limit line, e.g. the
-    1 m target). Statistics cover the report's traverse, as the report's do; the landing
-    after it is drawn apart and labelled excluded."""
+    1 m target), each hand-over a vertical line. Statistics cover the report's traverse, as
+    the report's do; the landing after it is drawn apart and labelled excluded."""
     planned = np.asarray(planned, dtype=np.float64)
     flown = np.asarray(samples.position, dtype=np.float64)
     figure = Figure(figsize=(14.0, 5.6), dpi=100, layout="constrained")
@@ -43,11 +62,23 @@ def plot_flight(
         space.set_xlabel("x east [m]")
         space.set_ylabel("y north [m]")
         space.set_zlabel("z up [m]")
+    if zones:
+        if height_map is None:
+            raise ValueError("drawing zones needs the height map")
+        draw_zones(space, zones, height_map, ground)
+    for k, segment in enumerate(segments[:-1]):
+        space.plot(*np.asarray(segment.planned, dtype=np.float64).T, color="tab:blue",
+                   linewidth=1.0, linestyle=":", alpha=0.6, zorder=5,
+                   label="replaced plans" if k == 0 else None)
     space.plot(*planned.T, color="tab:blue", linewidth=2.0, label="planned", zorder=5)
     if len(flown):
         space.plot(*flown.T, color="tab:orange", linewidth=1.4, linestyle="--", label="flown",
                    zorder=6)
-    draw_endpoints(space, planned[0], planned[-1])
+    handovers = [(min(s.first_sample, len(flown) - 1), handover_text(s))
+                 for s in segments[1:]] if len(flown) else []
+    _mark_handovers_3d(space, flown, handovers)
+    first = np.asarray(segments[0].planned, dtype=np.float64) if segments else planned
+    draw_endpoints(space, first[0], planned[-1])
     space.legend(loc="upper left", fontsize="small")
     space.set_title("a) flown vs planned")
     space.view_init(elev=30, azim=-120)
@@ -68,6 +99,7 @@ def plot_flight(
     if cross_track_limit_m is not None:
         error.axhline(cross_track_limit_m, color="grey", linestyle="--", linewidth=0.8,
                       label=f"limit {cross_track_limit_m:g} m")
+    _mark_handovers_in_time(error, t, handovers)
     error.set_xlabel("time [s]")
     error.set_ylabel("distance to closest path point [m]")
     error.set_ylim(bottom=0.0)
@@ -77,3 +109,32 @@ def plot_flight(
     if title:
         figure.suptitle(title)
     return save_figure(figure, path)
+
+
+def handover_text(segment: PlanSegment) -> str:
+    """A hand-over's annotation: why the plan changed, and how long it took (ms) when known."""
+    if segment.latency_s is None:
+        return segment.reason
+    return f"{segment.reason}, {segment.latency_s * 1000.0:.0f} ms"
+
+
+def _mark_handovers_3d(space: Axes3D, flown: np.ndarray,
+                       handovers: list[tuple[int, str]]) -> None:
+    for k, (sample, text) in enumerate(handovers):
+        x, y, z = (float(v) for v in flown[sample])
+        space.scatter([x], [y], [z], s=90, marker="D", color=HANDOVER_COLOR, edgecolors="black",
+                      depthshade=False, zorder=12, gid=HANDOVER_GID,
+                      label="hand-over to a new plan" if k == 0 else None)
+        space.text(x, y, z + 4.0, text, fontsize="small", zorder=13, ha="left", va="bottom",
+                   bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "alpha": 0.8,
+                         "edgecolor": HANDOVER_COLOR})
+
+
+def _mark_handovers_in_time(error: Axes, t: np.ndarray,
+                            handovers: list[tuple[int, str]]) -> None:
+    for k, (sample, text) in enumerate(handovers):
+        error.axvline(float(t[sample]), color="goldenrod", linewidth=1.0, linestyle="-.",
+                      gid=HANDOVER_GID, label="hand-over" if k == 0 else None)
+        error.annotate(text, xy=(float(t[sample]), 1.0), xycoords=("data", "axes fraction"),
+                       xytext=(3, -3), textcoords="offset points", ha="left", va="top",
+                       rotation=90, fontsize="x-small", color="0.25")
