@@ -84,6 +84,43 @@ def test_bad_payloads_leave_a_vehicle_without_a_position_instead_of_failing() ->
     assert vehicle["cross_track_m"] is None and vehicle["plan"]["waypoints"] == [[1, 2]]
 
 
+ZONES = [
+    {"id": "crane-3", "polygon": [[10, 10], [40, 10], [40, 30]], "polygon_wgs84": [],
+     "floor_m": 0.0, "ceiling_m": None},
+    {"id": "bridge", "polygon": [[50, 5], [60, 5], [60, 15], [50, 15]], "floor_m": 8.0,
+     "ceiling_m": 20.0, "circle": None},
+]
+
+
+def test_the_plan_brings_its_zones_and_a_new_plan_replaces_them() -> None:
+    state = fed_state()
+    assert state.vehicle("uav1")["plan"]["zones"] == []  # a plan without zones
+    state.feed("uav1", "plan", {**PLAN, "zones": ZONES})
+    zones = state.vehicle("uav1")["plan"]["zones"]
+    assert zones == [
+        {"id": "crane-3", "polygon": [[10.0, 10.0], [40.0, 10.0], [40.0, 30.0]], "floor_m": 0.0,
+         "ceiling_m": None},
+        {"id": "bridge", "polygon": [[50.0, 5.0], [60.0, 5.0], [60.0, 15.0], [50.0, 15.0]],
+         "floor_m": 8.0, "ceiling_m": 20.0}]
+    state.feed("uav1", "plan", {**PLAN, "zones": ZONES[1:]})  # clear_zone crane-3
+    assert [z["id"] for z in state.vehicle("uav1")["plan"]["zones"]] == ["bridge"]
+    assert state.vehicle("uav1")["plan_version"] == 3
+
+
+@pytest.mark.parametrize("zone", [
+    "crane-3", {"polygon": [[0, 0], [1, 0], [1, 1]]},
+    {"id": 3, "polygon": [[0, 0], [1, 0], [1, 1]]},
+    {"id": "a", "polygon": [[0, 0], [1, 0]]}, {"id": "a", "polygon": [[0, 0], [1, 0], [1, "x"]]},
+    {"id": "a", "polygon": [[0, 0, 0], [1, 0, 0], [1, 1, 0]]},
+    {"id": "a", "polygon": [[0, 0], [1, 0], [1, float("nan")]]}, {"id": "a"}])
+def test_a_zone_the_page_could_not_draw_is_left_out(zone: object) -> None:
+    state = fed_state()
+    state.feed("uav1", "plan", {**PLAN, "zones": [zone, ZONES[0]]})
+    assert [z["id"] for z in state.vehicle("uav1")["plan"]["zones"]] == ["crane-3"]
+    state.feed("uav1", "plan", {**PLAN, "zones": {"id": "not a list"}})
+    assert state.vehicle("uav1")["plan"]["zones"] == []
+
+
 def test_a_feed_from_another_thread_wakes_the_servers_loop() -> None:
     async def main() -> bool:
         state = LiveState()
@@ -159,7 +196,9 @@ def test_the_page_its_files_and_the_map_are_served() -> None:
         client = await _client(state)
         try:
             page = await client.get("/")
-            assert page.status == 200 and '<canvas id="map"' in await page.text()
+            html = await page.text()
+            assert page.status == 200 and '<canvas id="map"' in html
+            assert '<i class="swatch zone"></i>keep-out zone' in html
             for name, kind in (("live.js", "javascript"), ("live.css", "css")):
                 response = await client.get(f"/static/{name}")
                 assert response.status == 200 and kind in response.content_type
@@ -308,7 +347,7 @@ def test_a_flight_on_virtual_time_fills_the_view() -> None:
     vehicle = state.vehicle("uav1")
     assert vehicle["phase"] == "done"
     assert vehicle["plan"]["waypoints"] == outcome.plan.to_json_dict()["waypoints"]
-    assert len(vehicle["plan"]["candidates"]) == 3
+    assert len(vehicle["plan"]["candidates"]) == 3 and vehicle["plan"]["zones"] == []
     # The trail is the flight: half-metre steps over the flown length, ending at the goal.
     assert len(vehicle["trail"]) >= 0.8 * outcome.report.flown_length_m / 0.5
     # Within the goal tolerance when it was reached, then braked and landed: 0.2-1.1 m off on

@@ -325,3 +325,76 @@ async def _watch(flight: asyncio.Task, lines: list[str], tmp_path: Path) -> None
         for index in (1, 2):
             shutil.copy(tmp_path / f"live_view_{index}.png",
                         Path(os.environ["LIVE_VIEW_SCREENSHOTS"]) / f"live_view_{index}.png")
+
+
+ZONE_BGR = (60, 20, 220)  # live.js COLORS.zone, crimson
+
+
+def _zone_plan(zones: list[dict[str, Any]]) -> dict[str, Any]:
+    path = [[20.0, 180.0, 10.0], [280.0, 180.0, 10.0]]  # north of every zone
+    return {"waypoints": path, "chosen": "route1", "length_m": 260.0, "zones": zones,
+            "candidates": [{"name": "route1", "length_m": 260.0, "path": path}]}
+
+
+def _zone_pixels(image: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> tuple[int, float]:
+    """In a screen box (corner, opposite corner): the pixels of the zone's colour (outline,
+    label), and the share of its inner half that is hatched (reddish over viridis' blue)."""
+    (x0, y0), (x1, y1) = np.sort(np.vstack(box), axis=0).astype(int)
+    area = image[y0:y1, x0:x1].astype(int)
+    outline = int((np.abs(area - np.array(ZONE_BGR)).max(axis=2) <= 40).sum())
+    h, w = area.shape[:2]
+    inner = area[h // 4:3 * h // 4, w // 4:3 * w // 4]
+    hatched = float((inner[..., 2] - inner[..., 0] > 40).mean())
+    return outline, hatched
+
+
+def test_the_latest_plans_zones_are_drawn_in_chromium() -> None:
+    asyncio.run(_zones_drawn())
+
+
+async def _zones_drawn() -> None:
+    from gcs_planner.core.heightmap import HeightMap
+    from gcs_planner.web import LiveServer, LiveState, height_map_image
+
+    square = {"id": "crane-3", "polygon": [[40, 40], [120, 40], [120, 120], [40, 120]],
+              "floor_m": 0.0, "ceiling_m": None}
+    angle = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
+    circle = {"id": "works", "floor_m": 6.0, "ceiling_m": 30.0,  # a floor: dashed
+              "polygon": np.column_stack([220 + 30 * np.cos(angle),
+                                          90 + 30 * np.sin(angle)]).tolist()}
+    state = LiveState()
+    state.set_map(height_map_image(HeightMap(np.zeros((200, 300), np.float32), 1.0, 120.0)))
+    state.feed("uav1", "status", {"phase": "fly", "progress": 0.5, "error": None})
+    state.feed("uav1", "plan", _zone_plan([square, circle]))
+    async with LiveServer(state, "127.0.0.1", 0) as server, Chromium() as browser:
+        page = await browser.open(server.url)
+        await page.wait_until("document.getElementById('map').dataset.zones === 'crane-3 works'")
+        canvas = await page.evaluate(
+            "(() => { const r = document.getElementById('map').getBoundingClientRect();"
+            " return {left: r.left, top: r.top, width: r.width, height: r.height}; })()")
+        extent = [-0.5, 299.5, -0.5, 199.5]
+        boxes = {"crane-3": (to_screen([35, 35], extent, canvas),
+                             to_screen([125, 125], extent, canvas)),
+                 "works": (to_screen([185, 55], extent, canvas),
+                           to_screen([255, 125], extent, canvas))}
+        both = await page.screenshot()
+        text = await page.evaluate("document.querySelector('.vehicle-card').innerText")
+        assert "crane-3, works" in text, text
+        legend = await page.evaluate("document.querySelector('.legend').innerText")
+        assert "keep-out zone" in legend
+
+        state.feed("uav1", "plan", _zone_plan([square]))  # clear_zone works: a new plan
+        await page.wait_until("document.getElementById('map').dataset.zones === 'crane-3'")
+        await asyncio.sleep(0.3)  # the frame after it
+        one = await page.screenshot()
+        assert page.errors() == []
+
+    for name, box in boxes.items():
+        outline, hatched = _zone_pixels(both, box)
+        assert outline > 300 and 0.1 < hatched < 0.7, (name, outline, hatched)
+    outline, hatched = _zone_pixels(one, boxes["crane-3"])
+    assert outline > 300 and 0.1 < hatched < 0.7, (outline, hatched)
+    outline, hatched = _zone_pixels(one, boxes["works"])
+    assert outline < 20 and hatched < 0.01, (outline, hatched)  # gone with its plan
+    if os.environ.get("LIVE_VIEW_SCREENSHOTS"):
+        cv2.imwrite(str(Path(os.environ["LIVE_VIEW_SCREENSHOTS"]) / "live_view_zones.png"), both)

@@ -90,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
 
         mission = load_mission(args.mission)
         if mission.map.source is not None:  # a real place is drawn as its relief
-            world = load_world(mission)
-            image = height_map_image(world.height_map, world.place)
+            world = load_world(mission)  # the zones: drawn from each plan, not in the map
+            image = height_map_image(world.bare_height_map, world.place)
         else:
             image = height_map_image(mission_height_map(mission))
     host, port = args.listen

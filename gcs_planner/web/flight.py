@@ -30,7 +30,8 @@ async def fly_with_live_view(world: World, options: FlyOptions, say: Say, host: 
     mqtt = world.mission.mqtt
     vehicle = mqtt.vehicle if mqtt is not None else DEFAULT_VEHICLE
     state = LiveState()
-    state.set_map(height_map_image(world.height_map, world.place))
+    # The map before the zones: the page draws the zones from each plan (they change in flight).
+    state.set_map(height_map_image(world.bare_height_map, world.place))
     local = live_channel(state, vehicle)
     async with LiveServer(state, host, port) as server:
         say(f"live view: {server.url}")

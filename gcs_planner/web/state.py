@@ -47,6 +47,8 @@ class VehicleView:
         default_factory=lambda: deque(maxlen=TRAIL_MAX_POINTS))
     waypoints: np.ndarray | None = None
     """The plan's path as an (N, 3) array, for the cross-track distance."""
+    zones: list[dict[str, Any]] = field(default_factory=list)
+    """The plan's keep-out zones as the page draws them (_zones_of)."""
     updated: float = 0.0
 
     @property
@@ -67,6 +69,41 @@ class VehicleView:
             return None
         closest = closest_point_on_polyline(self.waypoints, np.asarray(position))
         return round(float(closest.distance_m[0]), 3)
+
+
+MAX_ZONES = 100
+"""Zones of one plan the view shows at most (a plan comes from any publisher on the broker)."""
+
+
+def _number(value: object) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
+def _zones_of(value: object) -> list[dict[str, Any]]:
+    """The plan's keep-out zones as the page draws them: id, polygon [[x, y], ...] map metres
+    (a circle's is the polygon around it: plan.zones.Zone.to_json_dict), floor_m and ceiling_m
+    (null: unlimited). A zone that is not of that form is left out."""
+    if not isinstance(value, list):
+        return []
+    zones = []
+    for zone in value[:MAX_ZONES]:
+        if not isinstance(zone, Mapping) or not isinstance(zone.get("id"), str):
+            continue
+        try:
+            polygon = np.asarray(zone.get("polygon"), dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        if polygon.ndim != 2 or polygon.shape[0] < 3 or polygon.shape[1] != 2 \
+                or not np.isfinite(polygon).all():
+            continue
+        floor = _number(zone.get("floor_m"))
+        zones.append({"id": zone["id"][:64], "polygon": polygon.tolist(),
+                      "floor_m": 0.0 if floor is None else floor,
+                      "ceiling_m": _number(zone.get("ceiling_m"))})
+    return zones
 
 
 def _path_of(value: object) -> np.ndarray | None:
@@ -121,6 +158,7 @@ class LiveState:
                 view.plan = dict(payload)
                 view.plan_version += 1
                 view.waypoints = _path_of(payload.get("waypoints"))
+                view.zones = _zones_of(payload.get("zones"))
             else:
                 view.telemetry = dict(payload)
                 position = view.position
@@ -175,7 +213,8 @@ class LiveState:
             }
 
     def vehicle(self, vehicle: str) -> dict[str, Any] | None:
-        """The summary plus the plan (waypoints, candidates, chosen, length) and the trail."""
+        """The summary plus the plan (waypoints, candidates, chosen, length, the keep-out zones
+        it was planned around) and the trail."""
         summary = self.summary(vehicle)
         if summary is None:
             return None
@@ -189,6 +228,7 @@ class LiveState:
                                for c in plan.get("candidates") or [] if isinstance(c, Mapping)],
                 "chosen": plan.get("chosen"),
                 "length_m": plan.get("length_m"),
+                "zones": list(view.zones),
             }
             summary["trail"] = [list(p) for p in view.trail]
         return summary

@@ -1,6 +1,8 @@
 // gcs-planner live view: vehicle summaries arrive over the /api/live WebSocket; a vehicle's plan
 // and trail are fetched from /api/vehicles/ID when it is new or its plan changes. Everything is
-// drawn on one canvas in map-frame metres (x east, y north; north up).
+// drawn on one canvas in map-frame metres (x east, y north; north up). The plan carries the
+// keep-out zones it was planned around: a zone or clear_zone in flight publishes a new plan, so
+// the zones drawn are always the latest plan's.
 "use strict";
 
 const COLORS = {
@@ -9,6 +11,9 @@ const COLORS = {
   trail: "#00ffa0",
   vehicle: "#ff00ff",  // the tests look for this colour in screenshots: keep it unique
   candidates: { mutation: "#ffb000", evolution: "#40c4ff", reproduction: "#ff6e6e" },
+  zone: "#dc143c",  // crimson, as the figures draw zones; the tests look for it too
+  zoneFill: "rgba(220, 20, 60, 0.16)",
+  zoneHatch: "rgba(220, 20, 60, 0.55)",
 };
 const TRAIL_STEP_M = 0.5;
 const RECONNECT_MS = 1000;
@@ -20,6 +25,7 @@ const context = canvas.getContext("2d");
 const list = document.getElementById("vehicles");
 const connection = document.getElementById("connection");
 let drawPending = false;
+let zoneHatch = null;  // the canvas pattern of a zone's hatch, made once
 
 function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
@@ -112,6 +118,7 @@ function bounds(background) {
   };
   for (const vehicle of vehicles.values()) {
     (vehicle.plan?.waypoints || []).forEach(add);
+    (vehicle.plan?.zones || []).forEach((zone) => zone.polygon.forEach(add));
     vehicle.trail.forEach(add);
     if (vehicle.summary.position) add(vehicle.summary.position);
   }
@@ -141,7 +148,62 @@ function draw() {
     context.imageSmoothingEnabled = false;
     context.drawImage(background.image, left, top, scale * (x1 - x0), scale * (y1 - y0));
   }
+  // Zones under every path and vehicle; the ids the canvas shows, for whoever reads the page.
+  const drawn = [];
+  for (const vehicle of vehicles.values()) {
+    for (const zone of vehicle.plan?.zones || []) {
+      drawZone(zone, toScreen);
+      drawn.push(zone.id);
+    }
+  }
+  canvas.dataset.zones = drawn.join(" ");
   for (const vehicle of vehicles.values()) drawVehicle(vehicle, toScreen);
+}
+
+function hatchPattern() {
+  if (zoneHatch) return zoneHatch;
+  const tile = document.createElement("canvas");
+  tile.width = tile.height = 10;
+  const pen = tile.getContext("2d");
+  pen.strokeStyle = COLORS.zoneHatch;
+  pen.lineWidth = 1.5;
+  pen.beginPath();  // one diagonal, and the corners of the next, so the tiles join
+  pen.moveTo(0, 10); pen.lineTo(10, 0);
+  pen.moveTo(-1, 1); pen.lineTo(1, -1);
+  pen.moveTo(9, 11); pen.lineTo(11, 9);
+  pen.stroke();
+  zoneHatch = context.createPattern(tile, "repeat");
+  return zoneHatch;
+}
+
+// A keep-out zone: light fill, hatch, outline (dashed when it has a floor: flown under), its id.
+function drawZone(zone, toScreen) {
+  if (!zone.polygon || zone.polygon.length < 3) return;
+  const corners = zone.polygon.map(toScreen);
+  context.beginPath();
+  corners.forEach(([sx, sy], i) => (i === 0 ? context.moveTo(sx, sy) : context.lineTo(sx, sy)));
+  context.closePath();
+  context.fillStyle = COLORS.zoneFill;
+  context.fill();
+  context.fillStyle = hatchPattern();
+  context.fill();
+  context.strokeStyle = COLORS.zone;
+  context.lineWidth = 2;
+  context.setLineDash(zone.floor_m > 0 ? [7, 5] : []);
+  context.stroke();
+  context.setLineDash([]);
+  const cx = corners.reduce((sum, p) => sum + p[0], 0) / corners.length;
+  const cy = corners.reduce((sum, p) => sum + p[1], 0) / corners.length;
+  context.font = "bold 12px system-ui, sans-serif";
+  context.textAlign = "center";
+  context.textBaseline = "middle";
+  context.lineWidth = 3;
+  context.strokeStyle = "#ffffff";
+  context.strokeText(zone.id, cx, cy);
+  context.fillStyle = COLORS.zone;
+  context.fillText(zone.id, cx, cy);
+  context.textAlign = "start";
+  context.textBaseline = "alphabetic";
 }
 
 function polyline(points, toScreen, color, width, dash = []) {
@@ -239,6 +301,7 @@ function renderList() {
       ...row("cross-track", number(summary.cross_track_m, 2, "m")),
       ...row("battery", battery(summary)),
       ...row("plan", plan ? `${number(plan.length_m, 1, "m")} (${plan.chosen})` : "–"),
+      ...row("zones", plan?.zones?.length ? plan.zones.map((z) => z.id).join(", ") : "–"),
     );
     details.children[1].replaceChildren(phase);
     card.append(title, details);
