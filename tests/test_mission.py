@@ -16,7 +16,7 @@ from gcs_planner.errors import MissionError
 from gcs_planner.mission import load_mission
 from gcs_planner.plan.world import check_mission, load_world
 
-SHIPPED = sorted(MISSIONS.glob("env*.yaml"))
+SHIPPED = sorted(MISSIONS.glob("env?.yaml"))  # the generated four (env3_zones: by hand)
 
 
 def write_mission(tmp_path, text: str, image: np.ndarray | None = None):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -22,14 +22,13 @@ if TYPE_CHECKING:
 
     from ...plan.zones import Zone
 
-__all__ = ["handover_text", "plot_flight"]
+__all__ = ["flight_figure", "handover_text", "plot_flight"]
 
 HANDOVER_COLOR = "gold"
 HANDOVER_GID = "hand-over"
 
 
-def plot_flight(
-    path: str | Path,
+def flight_figure(
     samples: FlightSamples,
     planned: np.ndarray,
     report: FlightReport,
@@ -40,8 +39,8 @@ def plot_flight(
     zones: Sequence[Zone] = (),
     segments: Sequence[PlanSegment] = (),
     ground: np.ndarray | None = None,
-) -> Path:
-    """Write the flight figure to `path` (PNG by suffix) and return the path.
+) -> Figure:
+    """The flight figure:
 
     (a) planned path and flown track in 3D (over the matter when a map is given: the map
     before the zones), the keep-out zones (draw_zones; ground: the bare ground's z per cell)
@@ -108,7 +107,14 @@ def plot_flight(
     error.set_title("b) navigation error")
     if title:
         figure.suptitle(title)
-    return save_figure(figure, path)
+    return figure
+
+
+def plot_flight(path: str | Path, samples: FlightSamples, planned: np.ndarray,
+                report: FlightReport, **options: Any) -> Path:
+    """Write flight_figure(samples, planned, report, **options) to `path` (PNG by suffix) and
+    return the path."""
+    return save_figure(flight_figure(samples, planned, report, **options), path)
 
 
 def handover_text(segment: PlanSegment) -> str:
