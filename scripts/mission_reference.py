@@ -82,13 +82,30 @@ def type_text(annotation: object, metadata: list | None = None) -> str:
         return " or ".join(names) + (" or null" if type(None) in args else "")
     if origin is typing.Literal:
         return " \\| ".join(f"`{a}`" for a in args)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return f"list of {type_text(args[0])}"
     if origin is tuple:
         items = {type_text(a) for a in args}
         return f"[{len(args)} × {items.pop()}]" if len(items) == 1 else "list"
+    if origin is list:
+        return f"list of {type_text(args[0])}{_length(metadata or [])}"
     names = {float: "number", int: "integer", bool: "true/false", str: "text", Path: "path"}
     name = names.get(annotation, getattr(annotation, "__name__", str(annotation)))
     limits = bounds(metadata or [])
     return f"{name} {limits}" if limits else name
+
+
+def _length(metadata: list) -> str:
+    """", 3 to 100 items" from a list's min_length / max_length."""
+    flat = [inner for m in metadata
+            for inner in (m.metadata if isinstance(m, FieldInfo) else [m])]
+    low = next((m.min_length for m in flat if getattr(m, "min_length", None)), None)
+    high = next((m.max_length for m in flat if getattr(m, "max_length", None)), None)
+    if low is None and high is None:
+        return ""
+    if high is None:
+        return f", at least {low} items"
+    return f", {low or 0} to {high} items"
 
 
 def default_text(value: object) -> str:
@@ -113,12 +130,16 @@ def unit_of(name: str) -> str:
     return next((unit for suffix, unit in UNITS if name.endswith(suffix)), "")
 
 
-def rows_of(cls: type[BaseModel], prefix: str) -> list[str]:
+def rows_of(cls: type[BaseModel], prefix: str, nested: bool = False) -> list[str]:
+    """A row per field; with `nested`, a field that is itself a model (a zone's circle) also
+    its fields'."""
     docs = field_docs(cls)
     rows = []
     for name, info in cls.model_fields.items():
         rows.append(f"| `{prefix}{name}` | {type_text(info.annotation, info.metadata)} | "
                     f"{default_text(info.default)} | {unit_of(name)} | {docs.get(name, '')} |")
+        if nested and (inner := section_class(info)) is not None:
+            rows += rows_of(inner, f"{prefix}{name}.", nested)
     return rows
 
 
@@ -141,6 +162,12 @@ def markdown() -> str:
         if cls is None:
             continue
         optional = " (optional: absent means off)" if info.default is None else ""
+        if typing.get_origin(info.annotation) is tuple:  # a list of them (zones)
+            doc = " ".join(top_docs.get(name, "").split())
+            each = " ".join((cls.__doc__ or "").split())
+            out += ["", f"`{name}` (a list, default {default_text(info.default)}): {doc} "
+                        f"Each item: {each}", "", *header, *rows_of(cls, f"{name}[].", nested=True)]
+            continue
         out += ["", f"`{name}`{optional}: {' '.join((cls.__doc__ or '').split())}".rstrip(": "), "",
                 *header, *rows_of(cls, f"{name}.")]
     return "\n".join(out) + "\n"

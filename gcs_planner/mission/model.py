@@ -525,8 +525,8 @@ class Mission(Section):
     mqtt: MqttSettings | None = None
     """MQTT telemetry bridge; absent: no MQTT."""
     zones: tuple[ZoneSettings, ...] = ()
-    """Keep-out volumes planned around with the vehicle's clearance and uploaded to the
-    autopilot as exclusion fences (docs/zones.md)."""
+    """Keep-out volumes planned around with the vehicle's clearance; those from the ground up
+    with no ceiling are also uploaded to the autopilot as exclusion fences (docs/zones.md)."""
     _source: str | None = PrivateAttr(default=None)
 
     @property

@@ -26,11 +26,14 @@ class _Strict(BaseModel):
 
 
 class CircleSettings(_Strict):
+    """A circle: exactly one of center and center_wgs84, and its radius."""
+
     center: XY | None = None
     """Map metres [x, y]."""
     center_wgs84: XY | None = None
-    """[lat_deg, lon_deg]."""
+    """[lat_deg, lon_deg] (a map placed on Earth)."""
     radius_m: Annotated[float, Field(gt=0)]
+    """Kept out as the regular polygon of 64 sides around the circle."""
 
     @model_validator(mode="after")
     def _one_center(self) -> CircleSettings:
@@ -45,15 +48,18 @@ class ZoneSettings(_Strict):
     """One keep-out volume: exactly one of polygon, polygon_wgs84 and circle."""
 
     id: Annotated[str, Field(pattern=ZONE_ID_PATTERN)]
+    """Unique among the zones: 1 to 64 letters, digits and `_ . : -`, the first a letter or
+    digit; the figures, the fence note and MQTT's clear_zone name the zone by it."""
     polygon: Vertices | None = None
-    """[[x, y], ...] map metres, 3 to MAX_ZONE_VERTICES corners."""
+    """[[x, y], ...] map metres."""
     polygon_wgs84: Vertices | None = None
-    """[[lat_deg, lon_deg], ...]."""
+    """[[lat_deg, lon_deg], ...] (a map placed on Earth)."""
     circle: CircleSettings | None = None
+    """{center: [x, y] or center_wgs84: [lat_deg, lon_deg], radius_m}."""
     floor_m: Annotated[float, Field(ge=0)] = 0.0
     """Bottom above the ground under the zone (0: from the ground)."""
     ceiling_m: Annotated[float, Field(gt=0)] | None = None
-    """Top above the ground (None: unlimited)."""
+    """Top above the ground (null: unlimited)."""
 
     @model_validator(mode="after")
     def _one_shape(self) -> ZoneSettings:
