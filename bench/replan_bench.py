@@ -76,8 +76,7 @@ from gcs_planner.mission import load_mission  # noqa: E402
 from gcs_planner.mission.zones import CircleSettings, ZoneSettings  # noqa: E402
 from gcs_planner.mqtt import Abort, ClearZone, Zone  # noqa: E402
 from gcs_planner.plan.pipeline import PlanResult, plan_path  # noqa: E402
-from gcs_planner.plan.world import World, load_world  # noqa: E402
-from gcs_planner.plan.zones import place_zone, with_zones  # noqa: E402
+from gcs_planner.plan.world import World, load_world, place_zone, with_zones  # noqa: E402  # noqa: E402
 
 MISSIONS = REPO / "missions"
 ZONE_ID = "bench-zone"

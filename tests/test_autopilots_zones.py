@@ -18,7 +18,7 @@ from helpers.autopilots import SPEEDUP, fly_on_autopilot, placed_world, unavaila
 
 from gcs_planner.mission.zones import ZoneSettings
 from gcs_planner.plan.pipeline import plan_path
-from gcs_planner.plan.zones import place_zone, zone_distance
+from gcs_planner.plan.world import place_zone, zone_distance
 
 pytestmark = [pytest.mark.autopilots,
               pytest.mark.skipif(unavailable() is not None, reason=unavailable() or "")]

@@ -24,8 +24,8 @@ from gcs_planner.mission import load_mission
 from gcs_planner.plan.export import write_mission_files
 from gcs_planner.plan.mission_items import mission_fence, zone_fence_items, zones_left_out_note
 from gcs_planner.plan.pipeline import PlanResult, plan_path
-from gcs_planner.plan.world import World, load_world
-from gcs_planner.plan.zones import CIRCLE_SIDES, ground_z
+from gcs_planner.plan.world import World, ground_z, load_world
+from gcs_planner.plan.zones import CIRCLE_SIDES
 from gcs_planner.report.metrics import FlightSamples, PlanSegment, segmented_flight_metrics
 from gcs_planner.report.plots import draw_zones, map_figure
 from gcs_planner.report.plots.flight import HANDOVER_GID, flight_figure, plot_flight
@@ -323,7 +323,7 @@ def test_a_fly_report_draws_the_zones_the_flight_ended_with(tmp_path, monkeypatc
 
 
 def test_the_shipped_mission_with_zones_goes_around_them() -> None:
-    from gcs_planner.plan.zones import zone_distance
+    from gcs_planner.plan.world import zone_distance
 
     world = load_world(load_mission(MISSIONS / "env3_zones.yaml"))
     assert [(z.id, z.reaches_the_sky) for z in world.zones] == [("crane-3", True),

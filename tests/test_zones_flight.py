@@ -12,7 +12,7 @@ from helpers.virtual_flight import fly_virtual, until_status, world_and_plan
 from gcs_planner.flight.channel import LocalChannel
 from gcs_planner.mission.zones import ZoneSettings
 from gcs_planner.mqtt import ClearZone, Goto, Zone
-from gcs_planner.plan.zones import place_zone, zone_distance
+from gcs_planner.plan.world import place_zone, zone_distance
 
 
 def _zone_ahead(plan, fraction: float, radius: float = 15.0, zone_id: str = "crane-3") -> Zone:

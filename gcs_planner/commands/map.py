@@ -24,8 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
-    from ..plan.world import load_world, mission_height_map
-    from ..plan.zones import ground_z
+    from ..plan.world import ground_z, load_world, mission_height_map
     from ..report.plots import map_figure, save_figure
 
     mission = load_mission(args.mission)

@@ -16,7 +16,6 @@ import multiprocessing
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,12 +28,10 @@ from ..plan.pipeline import PlanResult, plan_path
 from ..plan.world import World
 from ..report.metrics import PlanSegment
 from .backend import ModeRole, VehicleBackend
+from .changes import Change, Handover
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import Recorder
-
-if TYPE_CHECKING:
-    from .replanning import Change, Handover
 
 Say = Callable[[str], None]
 Progress = Callable[[str, float], None]

@@ -33,8 +33,8 @@ from ..plan.replan import first_blocked_m, head_of, lead_for, replan_path
 from ..plan.world import World
 from ..report.metrics import PlanSegment
 from .backend import VehicleBackend, stopping_point
+from .changes import Change
 from .context import PHASE_S, FlightContext
-from .replanning import Change
 
 PASS_MARGIN_M = 3.0
 """The head ends at least this far before the waypoint the autopilot flies to (past its

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import FlightError, GcsPlannerError
 from ..plan.pipeline import PlanResult, measure_clearance
 from ..plan.place import measure_source_clearance
-from ..plan.zones import ground_z
+from ..plan.world import ground_z
 from ..report.metrics import (
     FlightReport,
     FlightSamples,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,10 +23,17 @@ from ..errors import GcsPlannerError, MissionError, UnreachableGoalError
 from ..mqtt.protocol import ClearZone, Command, GeoGoal, Goto, Zone
 from ..plan.pipeline import PlanResult
 from ..plan.replan import first_blocked_m, head_of, lead_for, replan_path
-from ..plan.world import World, follower_settings, point_on_map, require_free
-from ..plan.zones import Zone as PlacedZone
-from ..plan.zones import place_zone, with_zones, zone_holds
+from ..plan.world import (
+    World,
+    follower_settings,
+    place_zone,
+    point_on_map,
+    require_free,
+    with_zones,
+    zone_holds,
+)
 from ..report.metrics import PlanSegment
+from .changes import Change, Handover
 from .context import FlightContext
 from .tuning import offboard_velocity_gain
 
@@ -44,22 +50,6 @@ def path_follower(ctx: FlightContext, plan: PlanResult, flavor: str) -> PathFoll
     settings = dataclasses.replace(follower_settings(ctx.mission),
                                    velocity_gain=offboard_velocity_gain(flavor))
     return PathFollower(plan.timed.points, plan.timed.speed_m_s, settings)
-
-
-@dataclass(frozen=True)
-class Change:
-    """A checked change: the world and goal after it, and what it is."""
-
-    reason: str
-    """"zone crane-3", "clear_zone crane-3", "goto"."""
-    world: World
-    goal: np.ndarray
-    zone: PlacedZone | None = None
-    received_wall_s: float = field(default_factory=time.perf_counter)
-
-    @property
-    def kind(self) -> str:
-        return self.reason.split(" ")[0]
 
 
 def world_change(ctx: FlightContext, command: Command, here: np.ndarray | None) -> Change:
@@ -89,23 +79,6 @@ def world_change(ctx: FlightContext, command: Command, here: np.ndarray | None) 
                 goal = point_on_map(world, goal.lat_deg, goal.lon_deg, goal.height_m)
             return Change("goto", world, require_free(world, "goto goal", goal))
     raise MissionError("not a change of the world")
-
-
-@dataclass(eq=False)
-class Handover:
-    """A verified new path waiting for the follow loop to take it over from `old`."""
-
-    change: Change
-    plan: PlanResult
-    follower: PathFollower
-    old: PathFollower
-    s_from_m: float
-    """Where on the old path the new one begins (the reference when it was planned)."""
-    head_m: float
-    """How much of the old path the new one begins with: passed that, it is stale."""
-    extra_m: float
-    taken: asyncio.Event = field(default_factory=asyncio.Event)
-    taken_wall_s: float | None = None
 
 
 def take_handover(ctx: FlightContext, follower: PathFollower, sample: int) -> PathFollower:

@@ -266,12 +266,12 @@ def plan_path(
     stats = None
     if planner.guidance:
         field = goal_field(free, goal)  # the bare clearance frees the most: it bounds both
-        found = _first_route(world, free, start, goal, cost, field)
+        found = first_route(world, free, start, goal, cost, field)
         if space is not free:
             # The margin may close the narrowest ways: plan with the bare clearance when its
             # best route is clearly cheaper (smoothing then rounds fewer corners), else with
             # the margin (a search that gives up once its route cannot be cheap enough).
-            with_margin = _first_route(world, space, start, goal, cost, field,
+            with_margin = first_route(world, space, start, goal, cost, field,
                                        max_cost=found.cost / _MARGIN_WORTH)
             if with_margin.path is not None or found.path is None:
                 found = replace(with_margin,
@@ -330,7 +330,7 @@ def plan_path(
     chosen = candidates[0]
     t = lap("local_search", t)
 
-    finished = _finish(world, chosen.path)
+    finished = finish_plan(world, chosen.path)
     for label, path in (("RRT* path", rrt.path),
                         *((f"candidate {c.name}", c.path) for c in candidates)):
         if not free.path_free(path):  # cannot happen: every stage only keeps free segments
@@ -354,7 +354,7 @@ def plan_path(
     )
 
 
-def _first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
+def first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
                  cost: CostModel, field: np.ndarray, max_cost: float = math.inf) -> GuidanceResult:
     return guidance_route(space, start, goal, cost, stride=guidance_stride(world.height_map),
                           max_expansions=world.mission.planner.guidance_expansions, field=field,
@@ -464,7 +464,7 @@ def _planning_margins(mission) -> list[float]:
     return [m for m in (*margins, smooth) if m > 0]
 
 
-def _finish(world: World, path: np.ndarray, start_speed_m_s: float = 0.0) -> dict:
+def finish_plan(world: World, path: np.ndarray, start_speed_m_s: float = 0.0) -> dict:
     """Smooth, thin, verify and time one path: the PlanResult fields that depend on it
     (start_speed_m_s: taken over in motion, see plan.replan)."""
     mission, free = world.mission, world.free
@@ -507,7 +507,7 @@ def with_candidate(world: World, result: PlanResult, name: str) -> PlanResult:
     """The same plan with another of its GA candidates chosen, smoothed, verified and timed
     (for flying the three candidates in turn, as the thesis's table does)."""
     candidate = next(c for c in result.candidates if c.name == name)
-    finished = _finish(world, candidate.path)
+    finished = finish_plan(world, candidate.path)
     timings = {**result.timings_s, **finished.pop("timings")}
     return replace(result, **finished, chosen=name, timings_s=timings)
 

@@ -28,8 +28,8 @@ from .pipeline import (
     Candidate,
     GuidanceStats,
     PlanResult,
-    _finish,
-    _first_route,
+    finish_plan,
+    first_route,
     objective_model,
     planning_space,
 )
@@ -91,10 +91,10 @@ def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
     cost = objective_model(world)
     space = planning_space(world, handover, goal)
     field = goal_field(free, goal)
-    found = _first_route(world, space, handover, goal, cost, field)
+    found = first_route(world, space, handover, goal, cost, field)
     if found.path is None and space is not free:
         space = free
-        found = _first_route(world, space, handover, goal, cost, field)
+        found = first_route(world, space, handover, goal, cost, field)
     if found.path is None:
         raise PlanningBudgetError(
             f"no route found within planner.guidance_expansions "
@@ -102,7 +102,7 @@ def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
     route = local_search(shortcut(found.path, space), space, LOCAL_SEARCH_SWEEPS)
     guidance_s = time.perf_counter() - clock
     joined = np.vstack([head[:-1], route]) if len(head) > 1 else route
-    finished = _finish(world, joined, start_speed_m_s)
+    finished = finish_plan(world, joined, start_speed_m_s)
     timings = {"guidance": guidance_s, **finished.pop("timings")}
     timings["total"] = time.perf_counter() - clock
     length = path_length(route)

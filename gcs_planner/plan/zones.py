@@ -1,5 +1,6 @@
 """Keep-out zones on the map: placed in map metres, burnt into the height map the planner and
-the verifier use, and measured against independently of it.
+the verifier use (the world's side: place_zone, with_zones, zone_distance and zone_holds
+are in plan.world).
 
 A height map holds one column of matter per cell and one ceiling over it, no overhang, so a
 zone is kept out as one of two columns: a zone from the ground (floor_m 0) is matter up to
@@ -12,19 +13,16 @@ vehicle's clearance from the cells is its clearance from the zone. Pure computat
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 import shapely
 
 from ..core.heightmap import HeightMap
-from ..errors import MissionError
 from ..mission.zones import ZoneSettings
-from .world import World, map_xy, wgs84_of
 
-__all__ = ["CIRCLE_SIDES", "Zone", "ground_z", "place_zone", "with_zones", "zone_distance",
-           "zone_holds", "zoned_height_map"]
+__all__ = ["CIRCLE_SIDES", "Zone", "zone_cells", "zoned_height_map"]
 
 CIRCLE_SIDES = 64
 """A circle is kept out as the regular polygon of this many sides around it."""
@@ -74,58 +72,6 @@ class Zone:
         return data
 
 
-def place_zone(world: World, settings: ZoneSettings) -> Zone:
-    """The zone in map metres (WGS84 corners through the map's own placing); MissionError
-    when it lies wholly off the map."""
-    circle = circle_wgs84 = None
-    if settings.circle is not None:
-        c = settings.circle
-        if c.center_wgs84 is not None:
-            circle_wgs84 = (float(c.center_wgs84[0]), float(c.center_wgs84[1]))
-            cx, cy = map_xy(world, *circle_wgs84)
-        else:
-            assert c.center is not None
-            cx, cy = float(c.center[0]), float(c.center[1])
-        circle = (cx, cy, float(c.radius_m))
-        # Circumscribed: the polygon's edges touch the circle, its corners lie outside.
-        r = c.radius_m / math.cos(math.pi / CIRCLE_SIDES)
-        angle = np.linspace(0.0, 2.0 * math.pi, CIRCLE_SIDES, endpoint=False)
-        polygon = np.column_stack([cx + r * np.cos(angle), cy + r * np.sin(angle)])
-    elif settings.polygon_wgs84 is not None:
-        lat_lon = np.asarray(settings.polygon_wgs84, dtype=np.float64)
-        polygon = np.array([map_xy(world, lat, lon) for lat, lon in lat_lon])
-    else:
-        polygon = np.asarray(settings.polygon, dtype=np.float64)
-    if circle is not None and circle_wgs84 is None:
-        lat, lon = wgs84_of(world, np.array([circle[:2]]))
-        circle_wgs84 = (float(lat[0]), float(lon[0]))
-    lat, lon = wgs84_of(world, polygon)
-    zone = Zone(settings.id, polygon, np.column_stack([lat, lon]), float(settings.floor_m),
-                settings.ceiling_m, circle, circle_wgs84, settings)
-    hm = world.height_map
-    if not zone.shape.intersects(shapely.box(0.0, 0.0, hm.x_max, hm.y_max)):
-        raise MissionError(f"{world.mission.source}: zone {settings.id} lies wholly off the "
-                           f"map (x 0..{hm.x_max:g}, y 0..{hm.y_max:g} m)")
-    return zone
-
-
-def ground_z(world: World) -> np.ndarray | None:
-    """The bare ground's map z per cell (image row order), None where it is z = 0 (a
-    picture map)."""
-    place = world.place
-    if place is None:
-        return None
-    return (place.ground_m - np.float32(place.datum_m)).astype(np.float32)
-
-
-def _ground_at(world: World, xy: np.ndarray) -> np.ndarray:
-    ground = ground_z(world)
-    if ground is None:
-        return np.zeros(len(xy))
-    row, col = world.height_map.cell_of(xy)
-    return np.asarray(ground[row, col], dtype=np.float64)
-
-
 def zone_cells(height_map: HeightMap, zone: Zone) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) image order of the cells that cover the zone's polygon."""
     res = height_map.resolution_m
@@ -170,27 +116,3 @@ def zoned_height_map(base: HeightMap, zones: tuple[Zone, ...] | list[Zone],
                      None if flat else ceiling, base.floor_m)
 
 
-def with_zones(world: World, zones: tuple[Zone, ...] | list[Zone]) -> World:
-    """The world with exactly these zones kept out (from the map before any zone)."""
-    bare = world.bare_height_map
-    height_map = zoned_height_map(bare, tuple(zones), ground_z(world))
-    free = height_map.inflated(world.free.clearance_m)
-    return replace(world, height_map=height_map, free=free, zones=tuple(zones),
-                   unzoned=None if not zones else bare)
-
-
-def zone_distance(world: World, zone: Zone, points: np.ndarray) -> np.ndarray:
-    """Distance (N,) from map-frame points (N, 3) to the zone's volume (0 inside), measured on
-    the zone's own shape and band above the ground (not on the map's cells)."""
-    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    across = shapely.distance(zone.shape, shapely.points(p[:, :2]))
-    ground = _ground_at(world, p[:, :2])
-    bottom = ground + zone.floor_m
-    top = np.full(len(p), np.inf) if zone.ceiling_m is None else ground + zone.ceiling_m
-    up = np.maximum.reduce([bottom - p[:, 2], p[:, 2] - top, np.zeros(len(p))])
-    return np.asarray(np.hypot(across, up), dtype=np.float64)
-
-
-def zone_holds(world: World, zone: Zone, point: np.ndarray) -> bool:
-    """Is the point inside the zone grown by the vehicle's clearance?"""
-    return bool(zone_distance(world, zone, np.asarray(point)[None])[0] < world.free.clearance_m)

@@ -12,8 +12,7 @@ from matplotlib.figure import Figure
 
 from ...core.geometry import arc_length
 from ...plan.pipeline import PlanResult
-from ...plan.world import World
-from ...plan.zones import ground_z
+from ...plan.world import World, ground_z
 from .map import draw_endpoints, draw_matter_3d, draw_top_view, draw_zones, endpoint_edge
 
 CANDIDATE_COLORS = ("tab:orange", "tab:purple", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
