@@ -394,16 +394,23 @@ def fly_scenario(scenario: Scenario, worlds: Worlds) -> Result:
     return result
 
 
+VERBOSE = False
+"""--verbose: print the end of a failed flight's output."""
+
+
 def run_scenario(scenario: Scenario, worlds: Worlds) -> Result:
     case = scenario.case
     world = worlds.world(case, scenario.mode, scenario.flavor)
     plan = worlds.plan(case, scenario.mode)
     clearance = world.free.clearance_m
     drop = Drop()
+    lines: list[str] = []
     try:
-        outcome, _, _ = fly_virtual(world, plan,
+        outcome, _, _ = fly_virtual(world, plan, lines=lines,
                                     during=drop_zone(scenario, plan, clearance, drop))
     except GcsPlannerError as exc:
+        if VERBOSE:
+            print("\n".join(lines[-40:]))
         return Result(scenario, "failed", f"flight failed: {exc}"[:160])
     except Exception as exc:  # a crash is a result here, not the end of the bench
         return Result(scenario, "failed", f"crashed: {exc!r}"[:160])
@@ -671,7 +678,11 @@ def main() -> int:
                         help="run only these scenario indices (comma-separated), as numbered "
                              "in a full run of the same --scenarios, --city, --seed, --modes "
                              "and --flavors")
+    parser.add_argument("--verbose", action="store_true",
+                        help="print the end of a failed flight's output")
     args = parser.parse_args()
+    global VERBOSE
+    VERBOSE = args.verbose
     if args.quick:
         args.scenarios, args.city = 8, 1
     modes, flavors = args.modes.split(","), args.flavors.split(",")

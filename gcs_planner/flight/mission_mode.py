@@ -46,8 +46,11 @@ async def _watch_mission(ctx: FlightContext, backend: VehicleBackend,
     the mission and flown with it), then watch the landing."""
     state = backend.state
     deadline = ctx.flight_deadline()
+    deadline_plan = ctx.plan
     held = False  # a pause's (or a block's) hold commanded
     while state.mission_seq < flown.land_seq:
+        if ctx.plan is not deadline_plan:  # replanned in flight: four times the new plan
+            deadline, deadline_plan = ctx.flight_deadline(), ctx.plan
         holding = ctx.paused or ctx.blocked is not None
         if holding != held and not state.link_lost and state.position is not None:
             # A pause holds once the autopilot's straight stop is clear (the mission flies on,

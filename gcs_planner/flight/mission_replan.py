@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ..core.geometry import arc_length, closest_point_on_polyline
 from ..errors import GcsPlannerError, UnreachableGoalError
 from ..link.clock import LoopSeconds, VehicleSeconds
+from ..link.connection import ARDUPILOT
 from ..link.mission import MissionItem
 from ..plan.mission_items import ACCEPTANCE_RADIUS_M, airborne_mission_items
 from ..plan.pipeline import PlanResult
@@ -179,12 +180,12 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
     if keep:
         extra = plan.length_m + to_waypoint - remaining_m
     ctx.say(f"{change.reason}: uploading the new route in flight; it begins "
-            + (f"at the waypoint the autopilot flies to (item {state.mission_seq}, "
+            + (f"at the waypoint the autopilot flies to (item {flown.seq_of(target)}, "
                f"{to_waypoint:.0f} m ahead)" if keep else
                f"{head_m:.0f} m ahead on the current leg (item {state.mission_seq})"))
     try:
         done = await _upload_and_switch(ctx, backend, flown, change, plan, head_m, from_rest,
-                                        flown.items[state.mission_seq] if keep else None)
+                                        flown.items[flown.seq_of(target)] if keep else None)
     except GcsPlannerError as exc:
         return False, f"the new mission could not be uploaded ({exc}): the old one flies on"
     if done is None:
@@ -262,7 +263,9 @@ async def _upload_and_switch(ctx: FlightContext, backend: VehicleBackend, flown:
         await backend.upload_mission(old_items)
         await backend.set_current_item(max(state.mission_seq, 1))
         return None
-    if state.mission_seq != new.seq_of(ahead):  # a seq made current again restarts its leg
+    # ArduPilot keeps its current seq across the upload and restarts a leg made current again;
+    # PX4 starts the new mission over (its MISSION_CURRENT may not say so yet): always set.
+    if backend.flavor != ARDUPILOT or state.mission_seq != new.seq_of(ahead):
         await backend.set_current_item(new.seq_of(ahead))
     if not from_rest and not backend.is_mode("mission"):
         await backend.set_mode("mission", PHASE_S)

@@ -45,9 +45,11 @@ def flown(env: str, mode: str) -> tuple[FlightOutcome, list[str], LocalChannel]:
 
 def fly_virtual(world: World, plan: PlanResult | None = None, *,
                 during: Callable[[LocalChannel], Coroutine[Any, Any, None]] | None = None,
+                lines: list[str] | None = None,
                 **options: Any) -> tuple[FlightOutcome, list[str], LocalChannel]:
-    """Fly on virtual time; `during(channel)` runs beside the flight (to send commands)."""
-    lines: list[str] = []
+    """Fly on virtual time; `during(channel)` runs beside the flight (to send commands); the
+    flight's lines go to `lines` (a new list by default: kept when the flight fails)."""
+    lines = [] if lines is None else lines
     channel = LocalChannel()
 
     async def main() -> FlightOutcome:
