@@ -153,23 +153,32 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
     # its waypoint controller from its stopping point: it slowed from 8 to 2.5 m/s).
     keep = not from_rest and target < len(flown.waypoints) - 1 and (
         blocked_at is None or blocked_at > to_waypoint + ACCEPTANCE_RADIUS_M + PASS_MARGIN_M)
+    plan: PlanResult | None = None
+    head = flown.waypoints[target][None]
     if keep:
-        head = flown.waypoints[target][None]
-    else:
+        try:
+            plan = await _plan(ctx, change, head, speed)
+        except GcsPlannerError:
+            plan = None
+        # The corner the autopilot cuts there, between the old leg and the new one, was
+        # verified by neither plan: checked here, else the hand-over goes on the current leg.
+        if plan is None or not _corner_clear(change.world, here, plan.mission_waypoints[:2]):
+            keep, plan = False, None
+    if plan is None:
         free_head = here[None] if from_rest else _free_head(
             change.world, remaining, min(lead.lead_m, room), lead.shortest_m)
         if free_head is None:
             return await _hold_and_replan(ctx, backend, flown, change,
                                           "too near ahead to turn away")
         head = free_head
-    try:
-        plan = await _plan(ctx, change, head, speed)
-    except UnreachableGoalError as exc:
-        return await _no_path(ctx, backend, flown, change, str(exc))
-    except GcsPlannerError as exc:
-        if change.kind == "goto":
-            return False, str(exc)
-        return await _hold_and_replan(ctx, backend, flown, change, str(exc))
+        try:
+            plan = await _plan(ctx, change, head, speed)
+        except UnreachableGoalError as exc:
+            return await _no_path(ctx, backend, flown, change, str(exc))
+        except GcsPlannerError as exc:
+            if change.kind == "goto":
+                return False, str(exc)
+            return await _hold_and_replan(ctx, backend, flown, change, str(exc))
     remaining_m = float(arc_length(remaining)[-1])
     extra = plan.length_m - remaining_m
     if change.kind == "clear_zone" and ctx.blocked is None and extra > -1.0:
@@ -209,6 +218,25 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
              else "frees the way" if was_blocked is None else "opens a way")
     return True, (f"{change.reason} {where}: replanned {lead_text}, mission uploaded in "
                   f"flight, {extra:+.0f} m, {latency_s * 1000:.0f} ms")
+
+
+CORNER_CUT_M = 6.0
+"""How far before and after a kept waypoint the chord an autopilot may cut there is checked
+(past its acceptance radius and PX4's trajectory rounding)."""
+
+
+def _corner_clear(world: World, here: np.ndarray, corner_and_next: np.ndarray) -> bool:
+    """Is the chord across the corner at corner_and_next[0] (arriving from `here`, leaving
+    towards corner_and_next[1]) free, so that a cut corner stays clear?"""
+    corner, after = corner_and_next
+    inbound, outbound = corner - here, after - corner
+    d = min(CORNER_CUT_M, 0.5 * float(np.linalg.norm(inbound)),
+            0.5 * float(np.linalg.norm(outbound)))
+    if d <= 0.0:
+        return True
+    a = corner - inbound / np.linalg.norm(inbound) * d
+    b = corner + outbound / np.linalg.norm(outbound) * d
+    return bool(world.free.segments_free(a[None], b[None])[0])
 
 
 def _free_head(world: World, legs: np.ndarray, lead_m: float,

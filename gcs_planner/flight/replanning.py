@@ -130,11 +130,12 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
     latency_vehicle_s = 0.0 if ctx.clock.is_virtual() else ctx.replan_wall_s * ctx.clock.speedup
     window = ctx.mission.smoothing.window_m
     remaining_m = float(arc_length(remaining)[-1])
+    slow_down_m = 0.0  # more lead for a path whose start is slower than the vehicle
     for attempt in range(HANDOVER_TRIES):
         lead = lead_for(speed, latency_vehicle_s * 2 ** attempt, window)
         s_from = follower.s_ref_m
         head = follower.reference_point[None] if from_rest else _free_head(
-            change.world, follower, s_from, lead.lead_m, lead.shortest_m)
+            change.world, follower, s_from, lead.lead_m + slow_down_m, lead.shortest_m)
         if head is None:
             return _stop_and_replan(ctx, change, "too near ahead to turn away")
         try:
@@ -145,6 +146,16 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
             if change.kind == "goto":
                 return False, str(exc)
             return _stop_and_replan(ctx, change, str(exc))
+        start_m_s = float(plan.timed.speed_m_s[0])
+        if not from_rest and start_m_s < 0.8 * speed - 0.2:
+            # The new path turns sooner after the hand-over than the vehicle can slow down for:
+            # a longer head, or (none free) brake on the old path and replan from there.
+            if attempt == HANDOVER_TRIES - 1:
+                return _stop_and_replan(ctx, change, "the way round turns sooner than the "
+                                        "vehicle can slow down")
+            accel = ctx.mission.vehicle.max_accel_m_s2
+            slow_down_m += (speed ** 2 - start_m_s ** 2) / (2.0 * accel)
+            continue
         extra = plan.length_m - (remaining_m if change.kind != "goto" else plan.length_m)
         if change.kind == "clear_zone" and ctx.blocked is None and extra > -1.0:
             ctx.world = change.world

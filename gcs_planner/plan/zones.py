@@ -6,8 +6,9 @@ A height map holds one column of matter per cell and one ceiling over it, no ove
 zone is kept out as one of two columns: a zone from the ground (floor_m 0) is matter up to
 its ceiling_m (flown over when that is under the flight ceiling); a zone that starts higher
 lowers the ceiling over its cells to its floor (flown under, never over). The cells burnt are
-those whose centres lie within half a cell's diagonal of the polygon, so they cover it: the
-vehicle's clearance from the cells is its clearance from the zone. Pure computation.
+those whose centres lie within half a cell's diagonal (plus ZONE_MARGIN_M) of the polygon, so
+they cover it: the vehicle's clearance from the cells is at least its clearance from the zone.
+Pure computation.
 """
 
 from __future__ import annotations
@@ -24,6 +25,10 @@ from ..mission.zones import ZoneSettings
 
 __all__ = ["CIRCLE_SIDES", "Zone", "zone_cells", "zoned_height_map"]
 
+ZONE_MARGIN_M = 0.5
+"""Burnt this much larger than the zone on every side (out, up, down): a path the planner keeps
+the clearance from at the cells' edge would otherwise graze the zone's clearance by the
+follower's tracking error (the replan bench saw 0.06-0.29 m over a zone's ceiling)."""
 CIRCLE_SIDES = 64
 """A circle is kept out as the regular polygon of this many sides around it."""
 
@@ -75,7 +80,7 @@ class Zone:
 def zone_cells(height_map: HeightMap, zone: Zone) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) image order of the cells that cover the zone's polygon."""
     res = height_map.resolution_m
-    grown = zone.shape.buffer(res * math.sqrt(0.5))
+    grown = zone.shape.buffer(res * math.sqrt(0.5) + ZONE_MARGIN_M)
     x0, y0, x1, y1 = grown.bounds
     cols = np.arange(max(math.ceil(x0 / res), 0),
                      min(math.floor(x1 / res), height_map.cols - 1) + 1)
@@ -105,10 +110,11 @@ def zoned_height_map(base: HeightMap, zones: tuple[Zone, ...] | list[Zone],
             continue
         under = np.float32(0.0) if ground is None else ground[rows, cols]
         if zone.floor_m > 0.0:  # flown under: the ceiling comes down to the zone's floor
-            ceiling[rows, cols] = np.minimum(ceiling[rows, cols], under + np.float32(zone.floor_m))
+            ceiling[rows, cols] = np.minimum(ceiling[rows, cols],
+                                             under + np.float32(zone.floor_m - ZONE_MARGIN_M))
         else:  # matter up to the zone's top; to the ceiling when it has none
             top = ceiling[rows, cols] if zone.ceiling_m is None else \
-                np.minimum(under + np.float32(zone.ceiling_m), ceiling[rows, cols])
+                np.minimum(under + np.float32(zone.ceiling_m + ZONE_MARGIN_M), ceiling[rows, cols])
             heights[rows, cols] = np.maximum(heights[rows, cols], top)
     # The flat ceiling stays flat where no zone lowered it (no full array for the kernels).
     flat = base.ceiling is None and bool((ceiling == np.float32(base.ceiling_m)).all())
