@@ -355,10 +355,11 @@ def plan_path(
 
 
 def first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
-                 cost: CostModel, field: np.ndarray, max_cost: float = math.inf) -> GuidanceResult:
+                cost: CostModel, field: np.ndarray, max_cost: float = math.inf,
+                weight: float = _FIRST_WEIGHT) -> GuidanceResult:
     return guidance_route(space, start, goal, cost, stride=guidance_stride(world.height_map),
                           max_expansions=world.mission.planner.guidance_expansions, field=field,
-                          max_cost=max_cost, weight=_FIRST_WEIGHT)
+                          max_cost=max_cost, weight=weight)
 
 
 def _alternatives(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,

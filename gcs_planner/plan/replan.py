@@ -37,6 +37,10 @@ from .world import World, require_free
 
 __all__ = ["LOCAL_SEARCH_SWEEPS", "head_of", "replan_path", "first_blocked_m"]
 
+ROUTE_WEIGHT = 1.2
+"""The guidance search's heuristic weight in a replan (the first plan's is 1.03): on the dense
+700 x 450 district maps of bench/replan_bench.py it halved the worst latency (486 -> 201 ms)
+and left the flown extra length as it was (the route's class, not the search, makes it)."""
 LOCAL_SEARCH_SWEEPS = 20
 """Local-search sweeps on the replanned route (the full pipeline's GA candidates get
 ga.local_search_iterations)."""
@@ -91,10 +95,10 @@ def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
     cost = objective_model(world)
     space = planning_space(world, handover, goal)
     field = goal_field(free, goal)
-    found = first_route(world, space, handover, goal, cost, field)
+    found = first_route(world, space, handover, goal, cost, field, weight=ROUTE_WEIGHT)
     if found.path is None and space is not free:
         space = free
-        found = first_route(world, space, handover, goal, cost, field)
+        found = first_route(world, space, handover, goal, cost, field, weight=ROUTE_WEIGHT)
     if found.path is None:
         raise PlanningBudgetError(
             f"no route found within planner.guidance_expansions "
