@@ -46,7 +46,7 @@ def test_a_zone_across_the_path_is_flown_around_on_the_real_autopilot(
     f = fly_on_autopilot(mission_path, AUTOPILOT[env], tmp_path, "--mode", mode,
                          commands=[(payload, after_s)])
     assert f.returncode == 0, f.output[-3000:] + "\nautopilot:\n" + f.console[-1500:]
-    acks = [line for line in f.output.splitlines() if line.startswith("zone")]
+    acks = [line for line in f.output.splitlines() if line.startswith("zone: ")]
     assert acks and "crosses the path" in acks[0] and "replanned" in acks[0], f.output[-3000:]
     r = f.report
     assert r is not None and f.samples is not None and r["reached_goal"], f.output[-3000:]
