@@ -49,12 +49,15 @@ def test_a_zone_across_the_path_is_flown_around_without_stopping(env: str, mode:
     assert zone_distance(world, zone, flown).min() >= world.free.clearance_m
     first, second = report.segments
     assert second["reason"] == "zone crane-3" and second["latency_s"] < 1.0
-    # No stop at the hand-over: the speed around it stays above half the plan's there.
+    # No stop at the hand-over: the speed around it stays above half the plans' there (the
+    # speed before, or the new plan's own where its way round turns soon after).
     t = outcome.samples.t_s
     at = second["first_sample"]
     around = (t >= t[at] - 2.0) & (t <= t[at] + 5.0)
     speed = np.linalg.norm(outcome.samples.velocity[around], axis=1)
-    assert speed.min() > 0.5 * speeds[0], (speed.min(), speeds)
+    timed = channel.plans[-1]["timed"]
+    planned = np.asarray(timed["speed_m_s"])[np.asarray(timed["t_s"]) <= 5.0].min()
+    assert speed.min() > 0.5 * min(speeds[0], planned), (speed.min(), speeds, planned)
     assert len(channel.plans) == 2 and channel.plans[-1]["zones"][0]["id"] == "crane-3"
 
 
