@@ -82,12 +82,19 @@ def _hold_and_after(csv_file: Path, first: int, last: int, after_s: float = 15.0
     rows = np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(*range(7), 9), ndmin=2)
     rows = rows[first:last]
     slow = np.linalg.norm(rows[:, 4:7], axis=1) < speed_m_s
-    best, start = (0, 0), None
+    # Gaps under a second (PX4 creeping back to its hold point a little faster) join the runs.
+    t = rows[:, 0]
+    best, start, last_still = (0, 0), None, None
     for i, still in enumerate([*slow, False]):
-        if still and start is None:
-            start = i
-        elif not still and start is not None:
-            best, start = max(best, (i - start, start)), None
+        if still:
+            if start is None or (last_still is not None and t[i] - t[last_still] > 1.0):
+                if start is not None and last_still is not None:
+                    best = max(best, (last_still + 1 - start, start))
+                start = i
+            last_still = i
+        elif start is not None and last_still is not None and (
+                i == len(slow) or t[i] - t[last_still] > 1.0):
+            best, start = max(best, (last_still + 1 - start, start)), None
     n, at = best
     if n == 0:
         return 0.0, rows[:0, 1:4], float("nan")
