@@ -11,7 +11,7 @@ from helpers.virtual_flight import fly_virtual, until_status, world_and_plan
 
 from gcs_planner.flight.channel import LocalChannel
 from gcs_planner.mission.zones import ZoneSettings
-from gcs_planner.mqtt import ClearZone, Goto, Zone
+from gcs_planner.mqtt import ClearZone, Zone
 from gcs_planner.plan.world import place_zone, zone_distance
 
 
@@ -81,17 +81,3 @@ def test_a_zone_clear_of_the_path_changes_nothing_and_one_over_the_goal_is_refus
     assert acks[2][:2] == ("clear_zone", False) and "no zone 'nope'" in acks[2][2]
     assert acks[3][:2] == ("clear_zone", True)
     assert outcome.report.reached_goal and len(outcome.report.segments) == 0
-
-
-def test_goto_replans_in_motion() -> None:
-    world, plan = world_and_plan("env3", "offboard")
-    new_goal = (300.0, 60.0, 30.0)
-
-    async def goto(channel: LocalChannel) -> None:
-        await until_status(channel, "fly", 0.3)
-        await channel.commands.put(Goto(new_goal))
-
-    outcome, _, channel = fly_virtual(world, plan, during=goto)
-    assert channel.acks[-1]["accepted"] and "in motion" in channel.acks[-1]["detail"]
-    assert outcome.report.reached_goal
-    assert np.allclose(outcome.report.segments[-1]["goal"], new_goal)

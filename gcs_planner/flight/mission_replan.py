@@ -15,7 +15,6 @@ the autopilot holds, and the route is planned and uploaded from the stop
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -30,12 +29,13 @@ from ..link.connection import ARDUPILOT
 from ..link.mission import MissionItem
 from ..plan.mission_items import ACCEPTANCE_RADIUS_M, airborne_mission_items
 from ..plan.pipeline import PlanResult
-from ..plan.replan import first_blocked_m, head_of, lead_for, replan_path
+from ..plan.replan import first_blocked_m, lead_for
 from ..plan.world import World
 from ..report.metrics import PlanSegment
 from .backend import VehicleBackend, stopping_point
 from .changes import Change
 from .context import PHASE_S, FlightContext
+from .replanning import free_head, plan_in_motion
 
 PASS_MARGIN_M = 3.0
 """The head ends at least this far before the waypoint the autopilot flies to (past its
@@ -157,7 +157,7 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
     head = flown.waypoints[target][None]
     if keep:
         try:
-            plan = await _plan(ctx, change, head, speed)
+            plan = await plan_in_motion(ctx, change, head, speed)
         except GcsPlannerError:
             plan = None
         # The corner the autopilot cuts there, between the old leg and the new one, was
@@ -165,14 +165,14 @@ async def replan_mission(ctx: FlightContext, backend: VehicleBackend, flown: Flo
         if plan is None or not _corner_clear(change.world, here, plan.mission_waypoints[:2]):
             keep, plan = False, None
     if plan is None:
-        free_head = here[None] if from_rest else _free_head(
-            change.world, remaining, min(lead.lead_m, room), lead.shortest_m)
-        if free_head is None:
+        ahead = here[None] if from_rest else free_head(
+            change.world, remaining, 0.0, min(lead.lead_m, room), lead.shortest_m)
+        if ahead is None:
             return await _hold_and_replan(ctx, backend, flown, change,
                                           "too near ahead to turn away")
-        head = free_head
+        head = ahead
         try:
-            plan = await _plan(ctx, change, head, speed)
+            plan = await plan_in_motion(ctx, change, head, speed)
         except UnreachableGoalError as exc:
             return await _no_path(ctx, backend, flown, change, str(exc))
         except GcsPlannerError as exc:
@@ -237,23 +237,6 @@ def _corner_clear(world: World, here: np.ndarray, corner_and_next: np.ndarray) -
     a = corner - inbound / np.linalg.norm(inbound) * d
     b = corner + outbound / np.linalg.norm(outbound) * d
     return bool(world.free.segments_free(a[None], b[None])[0])
-
-
-def _free_head(world: World, legs: np.ndarray, lead_m: float,
-               shortest_m: float) -> np.ndarray | None:
-    """The longest head along the legs from lead_m down to shortest_m free in the world."""
-    for lead in (lead_m, 0.5 * (lead_m + shortest_m), shortest_m):
-        head = head_of(legs, 0.0, lead)
-        if world.free.path_free(head) and bool(world.free.points_free(head[-1:])[0]):
-            return head
-    return None
-
-
-async def _plan(ctx: FlightContext, change: Change, head: np.ndarray,
-                speed: float) -> PlanResult:
-    if ctx.clock.is_virtual():
-        return replan_path(change.world, change.goal, head, speed)
-    return await asyncio.to_thread(replan_path, change.world, change.goal, head, speed)
 
 
 async def _upload_and_switch(ctx: FlightContext, backend: VehicleBackend, flown: FlownMission,
@@ -364,7 +347,7 @@ async def _hold_and_replan(ctx: FlightContext, backend: VehicleBackend, flown: F
         assert state.position is not None
         here = state.position.copy()
         try:
-            plan = await _plan(ctx, change, here[None], 0.0)
+            plan = await plan_in_motion(ctx, change, here[None], 0.0)
         except UnreachableGoalError as exc:
             ctx.paused = paused
             return await _no_path(ctx, backend, flown, change, str(exc))

@@ -134,12 +134,12 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
     for attempt in range(HANDOVER_TRIES):
         lead = lead_for(speed, latency_vehicle_s * 2 ** attempt, window)
         s_from = follower.s_ref_m
-        head = follower.reference_point[None] if from_rest else _free_head(
-            change.world, follower, s_from, lead.lead_m + slow_down_m, lead.shortest_m)
+        head = follower.reference_point[None] if from_rest else free_head(
+            change.world, follower.points, s_from, lead.lead_m + slow_down_m, lead.shortest_m)
         if head is None:
             return _stop_and_replan(ctx, change, "too near ahead to turn away")
         try:
-            plan = await _plan(ctx, change, head, speed)
+            plan = await plan_in_motion(ctx, change, head, speed)
         except UnreachableGoalError as exc:
             return _no_path(ctx, change, str(exc))
         except GcsPlannerError as exc:
@@ -189,17 +189,18 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
     return _stop_and_replan(ctx, change, "the vehicle passed each hand-over before it was ready")
 
 
-def _free_head(world: World, follower: PathFollower, s_from: float, lead_m: float,
-               shortest_m: float) -> np.ndarray | None:
-    """The longest head from lead_m down to shortest_m that is free in the new world."""
+def free_head(world: World, points: np.ndarray, s_from: float, lead_m: float,
+              shortest_m: float) -> np.ndarray | None:
+    """The longest head of the polyline from s_from, lead_m down to shortest_m long, that is
+    free in the new world."""
     for lead in (lead_m, 0.5 * (lead_m + shortest_m), shortest_m):
-        head = head_of(follower.points, s_from, lead)
+        head = head_of(points, s_from, lead)
         if world.free.path_free(head) and bool(world.free.points_free(head[-1:])[0]):
             return head
     return None
 
 
-async def _plan(ctx: FlightContext, change: Change, head: np.ndarray,
+async def plan_in_motion(ctx: FlightContext, change: Change, head: np.ndarray,
                 speed: float) -> PlanResult:
     """replan_path inline on virtual time (the vehicle waits for us), else in a thread (its
     compiled loops release the GIL: the setpoint stream goes on)."""
