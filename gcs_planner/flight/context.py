@@ -147,6 +147,11 @@ class FlightContext:
             self.channel.publish_plan({**plan.to_json_dict(),
                                        "zones": [z.to_json_dict() for z in self.world.zones]})
 
+    def keep_first_segment(self) -> None:
+        """Before a new plan's segment: the plan flown so far as the first, if none is yet."""
+        if not self.segments:
+            self.segments.append(PlanSegment.of(0, self.require_plan(), self.goal))
+
     def announce_zones(self) -> None:
         """The zones changed and the plan did not: publish the plan with the zones now."""
         if self.channel is not None and self.plan is not None:

@@ -311,8 +311,7 @@ def _record(ctx: FlightContext, change: Change, plan: PlanResult, latency_s: flo
             extra_m: float | None, at_s: float, lead_in: np.ndarray | None = None) -> None:
     """The new plan flown from now; lead_in: the points the vehicle flies through before the
     plan's start (on its old leg to the kept waypoint), part of the segment judged."""
-    if not ctx.segments:
-        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    ctx.keep_first_segment()
     ctx.world, ctx.goal, ctx.plan = change.world, change.goal, plan
     segment = PlanSegment.of(len(ctx.recorder.t_s), plan, change.goal, reason=change.reason,
                              at_s=at_s, latency_s=latency_s, extra_m=extra_m)

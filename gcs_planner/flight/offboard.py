@@ -184,8 +184,7 @@ async def return_to_start(ctx: FlightContext, backend: VehicleBackend,
     ctx.say(f"abort: stopped at ({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f}); "
             f"planning a verified return to the start ({start[0]:.1f}, {start[1]:.1f}, "
             f"{start[2]:.1f})")
-    if not ctx.segments:
-        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    ctx.keep_first_segment()
     try:
         # Held a hair inside the clearance band (an autopilot's hold is not exact): plan from
         # just above, where the climb only moves away from matter.
@@ -293,8 +292,7 @@ async def replan_offboard(ctx: FlightContext, backend: VehicleBackend, here: np.
     goal, ctx.replan_goal = ctx.replan_goal, None
     assert goal is not None
     reason = ctx.replan_reason
-    if not ctx.segments:
-        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    ctx.keep_first_segment()
     ctx.say(f"{reason}: replanning to ({goal[0]:g}, {goal[1]:g}, {goal[2]:g}) from "
             f"({here[0]:.1f}, {here[1]:.1f}, {here[2]:.1f})")
     try:

@@ -93,8 +93,7 @@ def take_handover(ctx: FlightContext, follower: PathFollower, sample: int) -> Pa
         handover.taken.set()  # stale: taken_wall_s stays None
         return follower
     handover.follower.take_over(follower, moved)
-    if not ctx.segments:
-        ctx.segments.append(PlanSegment.of(0, ctx.require_plan(), ctx.goal))
+    ctx.keep_first_segment()
     change = handover.change
     ctx.world, ctx.goal, ctx.plan = change.world, change.goal, handover.plan
     handover.taken_wall_s = time.perf_counter()
