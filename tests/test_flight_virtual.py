@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -269,6 +270,10 @@ def test_report_files_agree_with_the_flight(tmp_path: Path) -> None:
     assert abs((t[near[0]] - t[0]) - r["traverse_time_s"]) < 0.05
     cross = np.array([float(row["cross_track_m"]) for row in rows])[: near[0] + 1]
     assert abs(cross.max() - r["max_cross_track_m"]) < 0.01
+    # The ground station's clock: on the virtual loop at speedup 1 it runs with the vehicle's.
+    unix = np.array([float(row["time_unix_s"]) for row in rows])
+    assert abs(unix[0] - time.time()) < 3600 and np.all(np.diff(unix) >= 0)
+    np.testing.assert_allclose(unix - unix[0], t - t[0], atol=0.05)
     assert (tmp_path / "flight.png").stat().st_size > 10_000
 
 

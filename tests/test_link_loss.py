@@ -109,6 +109,15 @@ def test_a_vehicle_that_failed_safe_into_a_landing_ends_the_flight_with_exit_4(
     assert rows[-1, 2] < 1.0  # the report covers the failsafe landing
 
 
+def test_a_gap_in_the_heartbeats_before_arming_is_waited_out() -> None:
+    """Nothing is armed during preflight: a 6 s silence there (a busy sped-up PX4 went quiet
+    for its 3 s timeout while it started) is waited out, and the flight goes on."""
+    outcome, lines, _ = fly_virtual(*world_and_plan("env1", "offboard"),
+                                    sitl=SitlSettings(link_outages=((0.5, 6.0, False),)))
+    assert outcome.report is not None and outcome.report.reached_goal, lines[-5:]
+    assert outcome.report.link_outages == ()  # the report counts outages in flight
+
+
 @pytest.mark.e2e
 @pytest.mark.parametrize("backend, mode", [("pymavlink", "offboard"), ("mavsdk", "offboard"),
                                            ("pymavlink", "mission")])

@@ -89,7 +89,7 @@ def _samples(t: np.ndarray, flown: np.ndarray) -> FlightSamples:
     cross = np.abs(flown[:, 1])
     command = velocity * 1.1
     command[-10:] = np.nan  # held: no setpoint from those positions
-    return FlightSamples(t, flown, velocity, yaw, mode, cross, command)
+    return FlightSamples(t, flown, velocity, yaw, mode, cross, command, 1.8e9 + t / 4)
 
 
 def test_write_report_files_read_back(tmp_path) -> None:
@@ -124,6 +124,12 @@ def test_write_report_files_read_back(tmp_path) -> None:
                           ("lat_deg", "lon_deg", "alt_amsl_m")] for r in rows[1:]])
     np.testing.assert_allclose(global_to_map(*on_earth.T, home) + [0, 0, -home.alt_m], flown,
                                atol=2e-3)  # 1e-8 degrees is about a millimetre
+    assert back.time_unix_s is not None
+    np.testing.assert_allclose(back.time_unix_s, samples.time_unix_s, atol=5e-4)
+    # A flight.csv of before time_unix_s still reads (the column dropped from every row).
+    (tmp_path / "old.csv").write_text("\n".join(",".join(r[:-1]) for r in rows) + "\n")
+    old = read_flight_csv(tmp_path / "old.csv")
+    assert old.time_unix_s is None and np.allclose(old.position, back.position)
 
 
 def test_writers_fail_with_one_line_errors(tmp_path) -> None:

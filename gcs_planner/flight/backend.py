@@ -218,24 +218,29 @@ class VehicleBackend(abc.ABC):
 
     # --- waiting (shared) -------------------------------------------------------------------
 
-    def check_alive(self, when: str, *, collisions: bool = True) -> None:
-        """Raise if the link is lost or (unless told otherwise) the vehicle reported a collision."""
-        if self.state.link_lost:
+    def check_alive(self, when: str, *, collisions: bool = True, link: bool = True) -> None:
+        """Raise if the link is lost or the vehicle reported a collision (unless told not to
+        mind either)."""
+        if link and self.state.link_lost:
             raise LinkError(f"link to the vehicle lost {when}")
         if collisions and self.state.collisions:
             raise FlightError(f"collision reported by the vehicle {when}")
 
     async def wait_until(self, condition: Callable[[], bool], what: str, timeout_s: float, *,
-                         fail_on_collision: bool = True) -> None:
+                         fail_on_collision: bool = True,
+                         fail_on_link_loss: bool = True) -> None:
         """Until condition() holds, re-checked on every state change; `timeout_s` in vehicle
-        seconds (FlightError after it)."""
+        seconds (FlightError after it; without fail_on_link_loss a lost link is waited out
+        until then)."""
         # The floor: LONG_WAIT_FLOOR_S, or the timeout itself when shorter.
         deadline = self.clock.deadline(VehicleSeconds(timeout_s),
                                        LoopSeconds(min(timeout_s, LONG_WAIT_FLOOR_S)))
         while not condition():
-            self.check_alive(f"while waiting for {what}", collisions=fail_on_collision)
+            self.check_alive(f"while waiting for {what}", collisions=fail_on_collision,
+                             link=fail_on_link_loss)
             left = self.clock.left(deadline)
             if left <= 0:
+                self.check_alive(f"while waiting for {what}", collisions=False)
                 raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
             await self.state.changed(
                 min(left, self.clock.loop_s(VehicleSeconds(0.5), LoopSeconds(0.05))))
@@ -279,8 +284,11 @@ class VehicleBackend(abc.ABC):
             await self.wait_until(lambda: self.is_mode("hold"), "hold mode", timeout_s)
 
     async def preflight(self, timeout_s: float) -> np.ndarray:
-        """Until the vehicle can fly (position, home, fix); its map position."""
-        await self.wait_until(self.ready_to_fly, "a global position and home", timeout_s)
+        """Until the vehicle can fly (position, home, fix); its map position. Nothing is armed
+        yet, so a gap in the heartbeats is waited out (a busy sped-up PX4 went silent for
+        0.75 s, its 3 s of vehicle time, while it started)."""
+        await self.wait_until(lambda: self.ready_to_fly() and not self.state.link_lost,
+                              "a global position and home", timeout_s, fail_on_link_loss=False)
         assert self.state.position is not None
         return self.state.position
 

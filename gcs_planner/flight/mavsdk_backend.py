@@ -362,8 +362,8 @@ class MavsdkBackend(VehicleBackend):
 
     # --- retries ------------------------------------------------------------------------------
 
-    def check_alive(self, when: str, *, collisions: bool = True) -> None:
-        super().check_alive(when, collisions=collisions)
+    def check_alive(self, when: str, *, collisions: bool = True, link: bool = True) -> None:
+        super().check_alive(when, collisions=collisions, link=link)
         for task in self._tasks:
             if task.done() and not task.cancelled() and task.exception() is not None:
                 raise LinkError(f"MAVSDK telemetry failed: {task.exception()}")
@@ -491,21 +491,33 @@ class MavsdkBackend(VehicleBackend):
 
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         """Action.takeoff climbs to the takeoff altitude (PX4: the MIS_TAKEOFF_ALT parameter, at
-        most 80 m); above that, take off to what it allows, then climb straight up with
-        Action.goto_location."""
-        first_m = altitude_m  # map heights; MAVSDK's are above home
-        floor_m = self.state.home_floor_m
+        most 80 m); above that, or where the vehicle ends its take-off lower, climb straight
+        up with Action.goto_location."""
+        floor_m = self.state.home_floor_m  # map heights; MAVSDK's are above home
+        refused: MavsdkError | None = None
         try:
             await self.action.set_takeoff_altitude(altitude_m - floor_m)
         except MavsdkError as exc:
-            try:
-                first_m = float(await self.action.get_takeoff_altitude()) + floor_m
-            except MavsdkError:
+            refused = exc
+        try:
+            first_m = min(float(await self.action.get_takeoff_altitude()) + floor_m, altitude_m)
+        except MavsdkError:
+            if refused is not None:
                 raise FlightError(f"take-off altitude {altitude_m:g} m refused: "
-                                  f"{_why(exc)}") from None
+                                  f"{_why(refused)}") from None
+            first_m = altitude_m
         await self._arm_and_lift_off(timeout_s)
-        await self.wait_altitude(min(first_m, altitude_m), timeout_s)
-        if first_m < altitude_m - 0.5:
+        state = self.state
+        # The real PX4 once took off to its default 2.5 m with MIS_TAKEOFF_ALT set to 5 and
+        # hovered there in AUTO.LOITER: its take-off ends in hold, wherever that is.
+        await self.wait_until(lambda: state.position is not None and (
+            state.position[2] >= first_m - 0.5 or self.is_mode("hold")),
+            f"take-off to {first_m:g} m", timeout_s)
+        assert state.position is not None
+        if state.position[2] < first_m - 0.5:
+            self.say(f"the take-off ended at {state.position[2]:.1f} m, not {first_m:g} m: "
+                     f"climbing on")
+        if state.position[2] < altitude_m - 0.5:
             if self.state.home_amsl_m is None:
                 raise FlightError(f"climb to {altitude_m:g} m: the vehicle reported no home")
             lat, lon, _ = self.state.lat_lon_alt

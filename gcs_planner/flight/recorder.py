@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,6 +41,8 @@ class Recorder:
     mode: list[str] = field(default_factory=list)
     command: list[tuple[float, float, float]] = field(default_factory=list)
     """The velocity setpoint sent from each position (NaN: none was)."""
+    loop_s: list[float] = field(default_factory=list)
+    """The event loop's time at each position (made Unix time by `samples`)."""
     _start: Callable[[VehicleState], bool] | None = None
 
     def start_when(self, condition: Callable[[VehicleState], bool]) -> None:
@@ -59,6 +63,7 @@ class Recorder:
             self.yaw_rad.append(state.yaw_rad)
             self.mode.append(state.mode)
             self.command.append(_NO_COMMAND)
+            self.loop_s.append(asyncio.get_running_loop().time())
 
     def note_command(self, east_m_s: float, north_m_s: float, up_m_s: float) -> None:
         """The setpoint just sent was computed from the last recorded position."""
@@ -66,9 +71,12 @@ class Recorder:
             self.command[-1] = (east_m_s, north_m_s, up_m_s)
 
     def samples(self, planned: np.ndarray) -> FlightSamples:
+        """The samples against `planned`; called on the loop that recorded them."""
         t = np.asarray(self.t_s, dtype=np.float64)
+        unix_now = time.time() - asyncio.get_running_loop().time()
         p = np.asarray(self.position, dtype=np.float64).reshape(-1, 3)
         cross = closest_point_on_polyline(planned, p).distance_m if len(p) else np.zeros(0)
         return FlightSamples(t, p, np.asarray(self.velocity, dtype=np.float64).reshape(-1, 3),
                              np.asarray(self.yaw_rad, dtype=np.float64), list(self.mode), cross,
-                             np.asarray(self.command, dtype=np.float64).reshape(-1, 3))
+                             np.asarray(self.command, dtype=np.float64).reshape(-1, 3),
+                             unix_now + np.asarray(self.loop_s, dtype=np.float64))

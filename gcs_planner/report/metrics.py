@@ -46,9 +46,12 @@ __all__ = [
 ]
 
 FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m",
-                      "cmd_vx", "cmd_vy", "cmd_vz", "lat_deg", "lon_deg", "alt_amsl_m")
+                      "cmd_vx", "cmd_vy", "cmd_vz", "lat_deg", "lon_deg", "alt_amsl_m",
+                      "time_unix_s")
 """cmd_v*: the velocity setpoint sent from that position (offboard; empty where none was);
-lat_deg, lon_deg, alt_amsl_m: the position on Earth (WGS84; altitude above mean sea level)."""
+lat_deg, lon_deg, alt_amsl_m: the position on Earth (WGS84; altitude above mean sea level);
+time_unix_s: the ground station's clock when the sample arrived (Unix seconds: tracks of
+different agents compare instant by instant; empty where unknown)."""
 CANDIDATE_ORDER = ("mutation", "evolution", "reproduction")
 THESIS_TIMES_S: dict[str, dict[str, float]] = {
     "env1": {"mutation": 48.0, "evolution": 65.0, "reproduction": 53.0},
@@ -136,6 +139,9 @@ class FlightSamples:
     command: np.ndarray | None = None
     """(M, 3) map-frame ENU velocity setpoint sent from each sample, NaN where none was (the
     follower's command in offboard; None: no commands recorded)."""
+    time_unix_s: np.ndarray | None = None
+    """(M,) the ground station's clock when each sample arrived, Unix seconds (on a virtual
+    loop: the run's start plus its virtual time); None: unknown."""
 
     def __post_init__(self) -> None:
         count = len(self.t_s)
@@ -147,6 +153,8 @@ class FlightSamples:
             "cross_track_m": (np.shape(self.cross_track_m), (count,)),
             "command": (np.shape(self.command) if self.command is not None else (count, 3),
                         (count, 3)),
+            "time_unix_s": (np.shape(self.time_unix_s) if self.time_unix_s is not None
+                            else (count,), (count,)),
         }
         for name, (shape, expected) in shapes.items():
             if tuple(shape) != expected:
@@ -381,6 +389,8 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
             yaw_deg = np.degrees(np.asarray(samples.yaw_rad, dtype=np.float64))
             command = (samples.command if samples.command is not None
                        else np.full((len(samples.t_s), 3), np.nan))
+            unix_s = (samples.time_unix_s if samples.time_unix_s is not None
+                      else np.full(len(samples.t_s), np.nan))
             for k in range(len(samples.t_s)):
                 writer.writerow([
                     f"{samples.t_s[k]:.3f}",
@@ -391,6 +401,7 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
                     f"{samples.cross_track_m[k]:.3f}",
                     *("" if math.isnan(v) else f"{v:.3f}" for v in command[k]),
                     f"{lat[k]:.8f}", f"{lon[k]:.8f}", f"{alt[k] + home.alt_m:.3f}",
+                    "" if math.isnan(unix_s[k]) else f"{unix_s[k]:.3f}",
                 ])
     except OSError as exc:
         raise GcsPlannerError(f"cannot write report to {directory}: {exc.strerror}") from None
@@ -405,13 +416,16 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
             rows = list(csv.reader(handle))
     except OSError as exc:
         raise GcsPlannerError(f"cannot read {path}: {exc.strerror}") from None
-    if not rows or tuple(rows[0]) != FLIGHT_CSV_COLUMNS:
+    # Files written before time_unix_s was added have every column but that one.
+    if not rows or tuple(rows[0]) not in (FLIGHT_CSV_COLUMNS, FLIGHT_CSV_COLUMNS[:-1]):
         raise GcsPlannerError(f"{path}: not a flight.csv (header {rows[0] if rows else 'missing'})")
     body = rows[1:]
+    dated = len(rows[0]) == len(FLIGHT_CSV_COLUMNS)
     try:
         numbers = np.array([[float(r[i]) for i in (0, 1, 2, 3, 4, 5, 6, 7, 9)]
-                            + [float(r[i] or "nan") for i in (10, 11, 12)] for r in body],
-                           dtype=np.float64).reshape(-1, 12)
+                            + [float(r[i] or "nan") for i in (10, 11, 12)]
+                            + [float(r[16] or "nan") if dated else math.nan] for r in body],
+                           dtype=np.float64).reshape(-1, 13)
     except (ValueError, IndexError):
         raise GcsPlannerError(f"{path}: malformed row") from None
     return FlightSamples(
@@ -422,6 +436,7 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
         mode=[r[8] for r in body],
         cross_track_m=numbers[:, 8],
         command=numbers[:, 9:12],
+        time_unix_s=numbers[:, 12] if dated else None,
     )
 
 

@@ -31,9 +31,12 @@ WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "au
                ) / "with-autopilot"
 """../shared/autopilots beside the checkout, or $GCS_AUTOPILOTS_DIR (a worktree elsewhere)."""
 SPEEDUP = {"px4": 4, "ardupilot": 5}
+"""Speedups the wrapper's README found reliable on 2 cores."""
 NEVER_TOOK_OFF = "waiting for take-off"
 """The fly error of a vehicle that never left the ground (fly_on_autopilot tries once more)."""
-"""Speedups the wrapper's README found reliable on 2 cores."""
+SLOW_PACE = 0.8
+"""A flight whose autopilot ran slower than this share of its speedup (a loaded machine slows a
+lockstep SITL, so the agent's loop-time waits no longer match its clock) is flown again."""
 
 
 def unavailable() -> str | None:
@@ -110,6 +113,21 @@ class AutopilotFlight:
     """flight.csv's x, y, z columns."""
     console: str
     """The end of the autopilot's own console log (its failsafe and mode decisions)."""
+    pace: float | None = None
+    """The autopilot's real speedup over the recorded flight: vehicle seconds per wall second
+    (flight.csv's t_s over time_unix_s; None: no samples)."""
+
+
+def flight_pace(csv_file: Path) -> float | None:
+    """Vehicle seconds per wall second over a flight.csv (None: too short to tell)."""
+    if not csv_file.exists():
+        return None
+    rows = np.genfromtxt(csv_file, delimiter=",", names=True, usecols=("t_s", "time_unix_s"),
+                         ndmin=1)
+    if rows.size < 2 or not np.isfinite(rows["time_unix_s"]).all():
+        return None
+    wall_s = float(rows["time_unix_s"][-1] - rows["time_unix_s"][0])
+    return float(rows["t_s"][-1] - rows["t_s"][0]) / wall_s if wall_s > 0 else None
 
 
 def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
@@ -145,27 +163,36 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
     # PX4 mounts a private /tmp: the wrapper's run folder must live elsewhere.
     env = {**os.environ, "TMPDIR": tempfile.mkdtemp(prefix="ap-", dir="/var/tmp"),
            "COLUMNS": "300", "PYTHONPATH": str(REPO)}
+    report_file = out_dir / "report" / "report.json"
+    csv_file = out_dir / "report" / "flight.csv"
+    retried = ""
     try:
-        # The real PX4 now and then never climbs after an accepted take-off (seen on env3 and
-        # Helsinki, each passing on a rerun; not understood: docs/autopilots.md): nothing was
-        # flown, so the flight is tried once more on a freshly booted autopilot.
+        # Tried once more on a freshly booted autopilot: the real PX4 now and then never
+        # climbs after an accepted take-off (docs/autopilots.md), and a loaded machine may
+        # slow it below its speedup, where the timing targets no longer mean anything.
         for _attempt in range(2):
+            shutil.rmtree(out_dir / "report", ignore_errors=True)
             result = subprocess.run([str(WRAPPER), autopilot, boot_home(mission_path),
                                      "--speedup", str(speedup), "--", "sh", "-c", fly],
                                     cwd=REPO, env=env, capture_output=True, text=True,
                                     timeout=timeout_s)
-            if result.returncode == 0 or NEVER_TOOK_OFF not in result.stdout + result.stderr:
+            pace = flight_pace(csv_file)
+            if NEVER_TOOK_OFF in result.stdout + result.stderr:
+                retried = "flown again: the first never took off\n"
+            elif pace is not None and pace < SLOW_PACE * speedup:
+                retried = (f"flown again: the first ran at speedup {pace:.2f}, not {speedup}\n")
+            else:
                 break
     finally:
         shutil.rmtree(env["TMPDIR"], ignore_errors=True)
-    report_file = out_dir / "report" / "report.json"
-    csv_file = out_dir / "report" / "flight.csv"
+    report = json.loads(report_file.read_text()) if report_file.exists() else None
+    if report is not None:
+        report["autopilot_pace"] = pace  # in the tests' messages beside the figures it explains
     return AutopilotFlight(
-        result.returncode, result.stdout + result.stderr,
-        json.loads(report_file.read_text()) if report_file.exists() else None,
+        result.returncode, result.stdout + result.stderr + retried, report,
         np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(1, 2, 3), ndmin=2)
         if csv_file.exists() else None,
-        console.read_text(errors="replace") if console.exists() else "")
+        console.read_text(errors="replace") if console.exists() else "", pace)
 
 
 FLYING = ("following the path", "flying the mission")
