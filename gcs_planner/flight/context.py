@@ -103,6 +103,8 @@ class FlightContext:
     """What the stop-and-replan waiting in replan_goal is for."""
     replan_wall_s: float = 0.15
     """Wall seconds a replan in motion is expected to take (the last ones measured)."""
+    goal_fields: dict[tuple[float, ...], np.ndarray] = field(default_factory=dict)
+    """plan.replan.bare_goal_field per goal flown to (computed once, for every replan)."""
 
     @property
     def mission(self) -> Mission:

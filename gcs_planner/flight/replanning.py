@@ -22,7 +22,7 @@ from ..core.geometry import arc_length, point_at
 from ..errors import GcsPlannerError, MissionError, UnreachableGoalError
 from ..mqtt.protocol import ClearZone, Command, GeoGoal, Goto, Zone
 from ..plan.pipeline import PlanResult
-from ..plan.replan import first_blocked_m, head_of, lead_for, replan_path
+from ..plan.replan import bare_goal_field, first_blocked_m, head_of, lead_for, replan_path
 from ..plan.world import (
     World,
     follower_settings,
@@ -203,9 +203,20 @@ async def plan_in_motion(ctx: FlightContext, change: Change, head: np.ndarray,
                 speed: float) -> PlanResult:
     """replan_path inline on virtual time (the vehicle waits for us), else in a thread (its
     compiled loops release the GIL: the setpoint stream goes on)."""
+    field = await goal_field_for(ctx, change.world, change.goal)
     if ctx.clock.is_virtual():
-        return replan_path(change.world, change.goal, head, speed)
-    return await asyncio.to_thread(replan_path, change.world, change.goal, head, speed)
+        return replan_path(change.world, change.goal, head, speed, field)
+    return await asyncio.to_thread(replan_path, change.world, change.goal, head, speed, field)
+
+
+async def goal_field_for(ctx: FlightContext, world: World, goal: np.ndarray) -> np.ndarray:
+    """The bare map's goal field for replans to `goal`, computed once per goal (the flight
+    computes the mission goal's before the take-off)."""
+    key = tuple(float(v) for v in goal)
+    if key not in ctx.goal_fields:
+        ctx.goal_fields[key] = (bare_goal_field(world, goal) if ctx.clock.is_virtual()
+                                else await asyncio.to_thread(bare_goal_field, world, goal))
+    return ctx.goal_fields[key]
 
 
 def _stop_and_replan(ctx: FlightContext, change: Change, why: str) -> tuple[bool, str]:

@@ -33,6 +33,7 @@ from .offboard import fly_offboard
 from .options import FlyOptions
 from .outcome import FlightOutcome, finish, flight_record, report_failed_flight
 from .parameters import flight_parameters_set
+from .replanning import goal_field_for
 from .vehicles import open_backend
 
 PREFLIGHT_S = 60.0
@@ -116,6 +117,8 @@ class FlightSequencer:
             ctx.plan = await ctx.plan_in_flight(start, ctx.goal)
             ctx.announce_plan()
         self._check_vertical_legs(start)
+        if ctx.channel is not None:  # a zone or goto may come: its replan's field, ready
+            await goal_field_for(ctx, ctx.world, ctx.goal)
         await self._listen_for_other_stations(backend)
         ctx.status("fence")
         hm = ctx.world.height_map

@@ -35,7 +35,8 @@ from .pipeline import (
 )
 from .world import World, require_free
 
-__all__ = ["LOCAL_SEARCH_SWEEPS", "head_of", "replan_path", "first_blocked_m"]
+__all__ = ["LOCAL_SEARCH_SWEEPS", "bare_goal_field", "head_of", "replan_path",
+           "first_blocked_m"]
 
 ROUTE_WEIGHT = 1.2
 """The guidance search's heuristic weight in a replan (the first plan's is 1.03): on the dense
@@ -73,13 +74,23 @@ def first_blocked_m(world: World, points: np.ndarray) -> float | None:
     return float(s[k] + (along[blocked[0]] if len(blocked) else 0.0))
 
 
+def bare_goal_field(world: World, goal: np.ndarray) -> np.ndarray:
+    """The guidance's goal field on the map without its zones: zones only add matter, so it
+    bounds the way to the goal from below whatever zones come and go, and one computed
+    before the flight serves every replan to that goal (on env1-4 it is 50-65 ms of a
+    replan's 60-90)."""
+    return goal_field(world.bare_height_map.inflated(world.free.clearance_m),
+                      np.asarray(goal, dtype=np.float64))
+
+
 def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
-                start_speed_m_s: float = 0.0) -> PlanResult:
+                start_speed_m_s: float = 0.0, field: np.ndarray | None = None) -> PlanResult:
     """A verified plan that begins with `head` (K >= 1 points: one is planning from rest)
-    and ends at the goal, timed from start_speed_m_s. Raises UnreachableGoalError when the
-    hand-over point and the goal are not connected (an exact search), MissionError when the
-    goal or the hand-over point is not free, PlanningBudgetError when the guidance finds no
-    route within its expansions."""
+    and ends at the goal, timed from start_speed_m_s; `field`: a goal field for the search
+    (bare_goal_field's; None: computed here, on the world with its zones). Raises
+    UnreachableGoalError when the hand-over point and the goal are not connected (an exact
+    search), MissionError when the goal or the hand-over point is not free,
+    PlanningBudgetError when the guidance finds no route within its expansions."""
     clock = time.perf_counter()
     head = np.atleast_2d(np.asarray(head, dtype=np.float64))
     handover = require_free(world, "hand-over point", head[-1])
@@ -94,7 +105,8 @@ def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
             "search of every map cell)")
     cost = objective_model(world)
     space = planning_space(world, handover, goal)
-    field = goal_field(free, goal)
+    if field is None:
+        field = goal_field(free, goal)
     found = first_route(world, space, handover, goal, cost, field, weight=ROUTE_WEIGHT)
     if found.path is None and space is not free:
         space = free
