@@ -414,7 +414,9 @@ class MissionExecutor:
             self.core.behaviour == MISSION
         if flying and self.core.flavor.keeps_seq_on_upload and self.seq < len(self.items()):
             self.leg = None
-            self._carried = None
+            # Copter re-initialises its waypoint controller: the leg's S-curve starts from rest
+            # while the vehicle still flies (the real one slowed 8.06 -> 2.54 m/s, env2).
+            self._carried = (0.0, 0.0)
             self.guidance.speed_override = None
             self.send_current()
             return

@@ -57,7 +57,12 @@ def test_a_zone_across_the_path_is_flown_around_without_stopping(env: str, mode:
     speed = np.linalg.norm(outcome.samples.velocity[around], axis=1)
     timed = channel.plans[-1]["timed"]
     planned = np.asarray(timed["speed_m_s"])[np.asarray(timed["t_s"]) <= 5.0].min()
-    assert speed.min() > 0.5 * min(speeds[0], planned), (speed.min(), speeds, planned)
+    if mode == "mission" and world.mission.link.flavor == "ardupilot":
+        # Copter re-initialises its waypoint controller on an upload (the real one slowed
+        # 8.06 -> 2.54 m/s on env2, the stub so too): slower, never stopped.
+        assert 1.0 < speed.min() < 0.5 * speeds[0], (speed.min(), speeds)
+    else:
+        assert speed.min() > 0.5 * min(speeds[0], planned), (speed.min(), speeds, planned)
     assert len(channel.plans) == 2 and channel.plans[-1]["zones"][0]["id"] == "crane-3"
 
 
