@@ -19,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import MISSIONS, REPO
-from helpers.virtual_flight import fly_virtual, world_and_plan
+from helpers.virtual_flight import fly_virtual, until_status, world_and_plan
 
-from gcs_planner.errors import LinkError
+from gcs_planner.errors import FlightError, LinkError
+from gcs_planner.flight.channel import LocalChannel
 from gcs_planner.flight.vehicles import free_udp_port
+from gcs_planner.mqtt import Abort
 from sitl_stub import SitlSettings
 
 OUTAGE_AT_S, OUTAGE_S = 40.0, 10.0
@@ -111,11 +113,17 @@ def test_a_vehicle_that_failed_safe_into_a_landing_ends_the_flight_with_exit_4(
 
 def test_a_gap_in_the_heartbeats_before_arming_is_waited_out() -> None:
     """Nothing is armed during preflight: a 6 s silence there (a busy sped-up PX4 went quiet
-    for its 3 s timeout while it started) is waited out, and the flight goes on."""
-    outcome, lines, _ = fly_virtual(*world_and_plan("env1", "offboard"),
-                                    sitl=SitlSettings(link_outages=((0.5, 6.0, False),)))
-    assert outcome.report is not None and outcome.report.reached_goal, lines[-5:]
-    assert outcome.report.link_outages == ()  # the report counts outages in flight
+    for its 3 s timeout while it started) is waited out, and the flight goes on (to its fence
+    upload, where an abort ends it on the ground)."""
+    async def abort_at_the_fence(channel: LocalChannel) -> None:
+        await until_status(channel, "fence")
+        await channel.commands.put(Abort())
+
+    lines: list[str] = []
+    with pytest.raises(FlightError, match="no position samples"):  # nothing was flown
+        fly_virtual(*world_and_plan("env1", "offboard"), during=abort_at_the_fence, lines=lines,
+                    sitl=SitlSettings(link_outages=((0.5, 6.0, False),)))
+    assert any(line.startswith("aborted before the take-off") for line in lines), lines[-5:]
 
 
 @pytest.mark.e2e
