@@ -28,7 +28,10 @@ Judged per scenario:
 
 Zones that would hold the vehicle or the goal (the agent refuses them) and zones that leave no
 path (the agent holds outside every zone: the bench clears the zone 5 s later and the flight
-goes on) are counted apart as "no path". A zone the agent refuses otherwise (mission mode
+goes on) are counted apart as "no path"; so are zones whose clearance the path meets nearer
+than the vehicle can stop (v^2 / 2a plus REACTION_S of flight, a the vehicle's deceleration,
+ArduPilot's WPNAV_ACCEL at most): no plan keeps out of those, and their entries are listed
+apart. A zone the agent refuses otherwise (mission mode
 before in-flight replanning there) counts as "refused", the reason in the table. Every
 scenario off a target is listed under the table with the command that flies it alone
 (`--only N`: the same scenario, bit for bit on virtual time; only wall-clock latencies vary).
@@ -315,6 +318,25 @@ class Drop:
     cleared_at: np.ndarray | None = None
     """Where the vehicle was when the bench cleared a zone that left no path."""
     watchdog: bool = False
+    blocked_m: float | None = None
+    """Along the path from the vehicle, where it first comes within the clearance of the zone
+    (the judge's own shape; None: nowhere)."""
+
+
+REACTION_S = 0.5
+"""Seconds of a stop before the vehicle brakes at its full deceleration (the command's way,
+the replan's check, the autopilot's jerk limit)."""
+ARDUPILOT_ACCEL_M_S2 = 2.5
+"""ArduPilot's GUIDED and mission deceleration as its SITL ships it (WPNAV_ACCEL)."""
+
+
+def stopping_m(speed_m_s: float, world: World, flavor: str) -> float:
+    """How far the vehicle flies before it can stand still: a zone nearer than this on the
+    path cannot be kept out of by any plan (judged apart)."""
+    accel = world.mission.vehicle.max_accel_m_s2
+    if flavor == "ardupilot":
+        accel = min(accel, ARDUPILOT_ACCEL_M_S2)
+    return speed_m_s ** 2 / (2.0 * accel) + speed_m_s * REACTION_S
 
 
 @dataclass
@@ -336,6 +358,8 @@ class Result:
     """The new plan's own least speed over the window after the hand-over (its corners), as
     a fraction of the same speed: where the flown one is no higher, the plan slowed there."""
     least_speed_m_s: float | None = None
+    too_near: bool = False
+    """The zone began within the vehicle's stopping distance (stopping_m): judged apart."""
     extra_ratio: float | None = None
     planned_ratio: float | None = None
     wall_s: float = 0.0
@@ -354,7 +378,7 @@ class Result:
 
     @property
     def path_exists(self) -> bool:
-        return self.outcome != "no path"
+        return self.outcome != "no path" and not self.too_near
 
     @property
     def success(self) -> bool:
@@ -378,6 +402,11 @@ def drop_zone(scenario: Scenario, plan: PlanResult, clearance_m: float, drop: Dr
             else plan.waypoints
         drop.settings, drop.shape = zone_for(scenario, path, here, clearance_m)
         drop.here, drop.speed_m_s = here, speed(channel)
+        s = arc_length(path)
+        at = float(closest_point_on_polyline(path, here[None]).s_m[0])
+        along = np.arange(at, float(s[-1]), 0.25)
+        near = np.flatnonzero(drop.shape.distance(point_at(path, s, along)) < clearance_m)
+        drop.blocked_m = float(along[near[0]] - at) if len(near) else None
         acked = asyncio.Event()
 
         def watch(kind: str, value: Any) -> None:
@@ -459,6 +488,8 @@ def run_scenario(scenario: Scenario, worlds: Worlds) -> Result:
         result.outcome = "no change"
     if drop.watchdog:
         result.problems.append("the flight went on long after its plan: aborted by the bench")
+    result.too_near = drop.blocked_m is not None and \
+        drop.blocked_m < stopping_m(drop.speed_m_s, world, scenario.flavor)
     judge_track(result, outcome, drop, clearance)
     if result.outcome == "replanned":
         judge_replan(result, outcome, drop, world)
@@ -560,13 +591,15 @@ def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> st
     exist = [r for r in results if r.path_exists]
     ok = [r for r in exist if r.success]
     holds = sum(1 for r in results if r.outcome == "no path" and "holds" in r.detail)
-    closed = len(results) - len(exist) - holds
+    near = sum(1 for r in results if r.too_near and r.outcome != "no path")
+    closed = len(results) - len(exist) - holds - near
     refused: dict[str, int] = {}
     for r in results:
         if r.outcome in ("refused", "failed"):
             key = f"{r.outcome}: {r.detail}"[:70]
             refused[key] = refused.get(key, 0) + 1
-    judged = [r for r in results if r.entries is not None and r.outcome != "refused"]
+    judged = [r for r in results if r.entries is not None and r.outcome != "refused"
+              and not r.too_near]
     entries = [r.entries for r in judged if r.entries is not None]
     margins = [r.margin_m for r in judged if r.margin_m is not None]
     plan_margins = [r.planned_margin_m for r in judged if r.planned_margin_m is not None]
@@ -591,12 +624,12 @@ def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> st
         marks.append("entries")
     if p95 is not None and p95 > p95_target_s:
         marks.append("p95")
-    if any(r.slowed_too_much for r in results):
+    if any(r.slowed_too_much and not r.too_near for r in results):
         marks.append("speed")
     if extra and max(extra) > TARGET_EXTRA:
         marks.append("extra")
     extra_cell = f"{statistics.median(extra):.3f} / {max(extra):.3f}" if extra else "n/a"
-    return (f"| {label} | {mode} | {len(results)} | {success} | {holds} / {closed} "
+    return (f"| {label} | {mode} | {len(results)} | {success} | {holds} / {closed} / {near} "
             f"| {sum(entries)} in {entered} "
             f"| {f'{min(margins):+.2f}' if margins else 'n/a'} / "
             f"{f'{min(plan_margins):+.2f}' if plan_margins else 'n/a'} "
@@ -609,7 +642,8 @@ def row(label: str, mode: str, results: list[Result], p95_target_s: float) -> st
 
 def print_table(results: list[Result]) -> bool:
     print("\n| maps | mode | scenarios | success (path exists) | no path: the zone holds the "
-          "vehicle or goal / closes every way | zone entries "
+          "vehicle or goal / closes every way / begins within the stopping distance "
+          "| zone entries "
           "(samples in scenarios) | least distance to the zone less the clearance m (flown "
           "/ new plans) | latency p50 / p95 / max ms (report) | latency p50 / p95 / "
           "max ms (bench: command put -> new plan on the channel) | min hand-over speed "
@@ -649,6 +683,13 @@ def failures(results: list[Result], rerun: Callable[[Result], str]) -> list[str]
         if r.outcome == "refused":
             why.append(f"refused: {r.detail} (flown through on the old path: {r.entries} "
                        "samples within the zone's clearance)")
+        elif r.too_near:
+            if r.entries:
+                lines.append(f"- {r.scenario.label} (judged apart: the zone's clearance began "
+                             f"within the stopping distance): {r.entries} samples within it, "
+                             f"{r.margin_m or 0:+.2f} m at the least; {r.detail}\n  "
+                             f"`{rerun(r)}`")
+            continue
         elif r.path_exists and not r.success:
             why.append(f"{r.outcome}: reached {r.reached}, entries {r.entries}: {r.detail}")
         elif r.entries:

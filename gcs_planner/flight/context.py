@@ -103,6 +103,9 @@ class FlightContext:
     """What the stop-and-replan waiting in replan_goal is for."""
     replan_wall_s: float = 0.15
     """Wall seconds a replan in motion is expected to take (the last ones measured)."""
+    timing_limits: dict[str, float] = field(default_factory=dict)
+    """mission.vehicle fields the plans are timed with, below the vehicle's (flight.tuning's
+    timing_limits: PX4 offboard's acceleration), for the replans in flight too."""
     goal_fields: dict[tuple[float, ...], np.ndarray] = field(default_factory=dict)
     """plan.replan.bare_goal_field per goal flown to (computed once, for every replan)."""
 

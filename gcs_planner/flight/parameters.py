@@ -43,6 +43,7 @@ async def fly_within_autopilot_limits(ctx: FlightContext, backend: VehicleBacken
     limited = within_limits(ctx.plan, ctx.mission, backend.flavor, values)
     ctx.world = dataclasses.replace(ctx.world, mission=limited.mission)
     ctx.plan = limited.plan
+    ctx.timing_limits = limited.timing
     if limited.note is not None:
         ctx.say(limited.note)
 

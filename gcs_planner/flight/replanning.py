@@ -204,9 +204,14 @@ async def plan_in_motion(ctx: FlightContext, change: Change, head: np.ndarray,
     """replan_path inline on virtual time (the vehicle waits for us), else in a thread (its
     compiled loops release the GIL: the setpoint stream goes on)."""
     field = await goal_field_for(ctx, change.world, change.goal)
+    world = change.world  # timed as the first plan was: the follower's limits stay the vehicle's
+    if ctx.timing_limits:
+        m = world.mission  # (values of the vehicle's own validated fields: no re-validation)
+        world = dataclasses.replace(world, mission=m.model_copy(
+            update={"vehicle": m.vehicle.model_copy(update=ctx.timing_limits)}))
     if ctx.clock.is_virtual():
-        return replan_path(change.world, change.goal, head, speed, field)
-    return await asyncio.to_thread(replan_path, change.world, change.goal, head, speed, field)
+        return replan_path(world, change.goal, head, speed, field)
+    return await asyncio.to_thread(replan_path, world, change.goal, head, speed, field)
 
 
 async def goal_field_for(ctx: FlightContext, world: World, goal: np.ndarray) -> np.ndarray:

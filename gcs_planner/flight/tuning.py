@@ -34,9 +34,15 @@ LIMIT_PARAMETERS = {
     "px4": {"MPC_XY_VEL_MAX": ("max_speed_m_s", 1.0), "MPC_Z_VEL_MAX_UP": ("max_climb_m_s", 1.0),
             "MPC_Z_VEL_MAX_DN": ("max_descent_m_s", 1.0)},
     ARDUPILOT: {"WPNAV_SPEED_UP": ("max_climb_m_s", 0.01),
-                "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01)},
+                "WPNAV_SPEED_DN": ("max_descent_m_s", 0.01),
+                "WPNAV_ACCEL": ("max_accel_m_s2", 0.01)},
 }
-"""Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit)."""
+"""Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit).
+WPNAV_ACCEL caps GUIDED's velocity steps (offboard); in mission mode it is set for the flight
+(flight_parameters), so it caps nothing there."""
+SET_FOR_MISSIONS = frozenset({"WPNAV_ACCEL"})
+"""LIMIT_PARAMETERS that flight_parameters sets in mission mode (read before it, they would
+cap the mission's own value)."""
 PX4_DESCENT_SHARE = 2.0 / 3.0
 """Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: PX4 descends slower than asked, and
 this leaves the follower room to catch up (docs/autopilots.md#parameters-and-timing)."""
@@ -70,6 +76,8 @@ def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
     vehicle = mission.vehicle
     capped: dict[str, float] = {}
     for name, (field, scale) in LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]).items():
+        if mission.link.mode == "mission" and name in SET_FOR_MISSIONS:
+            continue
         if name in values and 0 < values[name] * scale < getattr(vehicle, field):
             capped[field] = values[name] * scale
     return capped
@@ -128,6 +136,9 @@ class LimitedFlight:
     plan: PlanResult
     note: str | None
     """A progress line, None where nothing a user would notice changed."""
+    timing: dict[str, float] = dataclasses.field(default_factory=dict)
+    """timing_limits': the mission.vehicle fields the plan is timed with, not capped to (a
+    replan in flight is timed with them too)."""
 
 
 def within_limits(plan: PlanResult, mission: Mission, flavor: str,
@@ -139,7 +150,7 @@ def within_limits(plan: PlanResult, mission: Mission, flavor: str,
     mission = mission.with_overrides(vehicle=capped) if capped else mission
     slower = timing_limits(flavor, mission, values)
     if not capped and not slower:
-        return LimitedFlight(mission, plan, None)
+        return LimitedFlight(mission, plan, None, slower)
     v = mission.vehicle.model_copy(update=slower)
     spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
     timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
@@ -147,7 +158,7 @@ def within_limits(plan: PlanResult, mission: Mission, flavor: str,
                               max_step_m=max(spacing, mission.smoothing.resample_step_m))
     retimed = dataclasses.replace(plan, timed=timed)
     if not capped and abs(timed.duration_s - plan.timed.duration_s) < 0.05:
-        return LimitedFlight(mission, retimed, None)  # the limit does not bind on this path
+        return LimitedFlight(mission, retimed, None, slower)  # the limit does not bind here
     said = []
     if capped:
         said.append("its limits: " + ", ".join(f"{k} {v:g}" for k, v in capped.items()))
@@ -160,7 +171,7 @@ def within_limits(plan: PlanResult, mission: Mission, flavor: str,
                 f"unchanged ({'; '.join(said)})")
     else:
         note = f"plan re-timed for the {flavor} autopilot {before} -> {after} s ({'; '.join(said)})"
-    return LimitedFlight(mission, retimed, note)
+    return LimitedFlight(mission, retimed, note, slower)
 
 
 RETURN_MARGIN_M = 1.0
