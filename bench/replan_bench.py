@@ -373,7 +373,8 @@ class Result:
         sc = self.scenario
         if sc.mode == "mission" and sc.flavor == "ardupilot":
             return self.least_speed_m_s <= NO_STOP_M_S
-        plans = min(1.0, self.planned_speed_fraction or 1.0)
+        own = self.planned_speed_fraction
+        plans = min(1.0, 1.0 if own is None else own)
         return self.speed_fraction < TARGET_SPEED_FRACTION * plans
 
     @property
