@@ -299,6 +299,10 @@ class Guidance:
             return self.goto(leg.target, leg.yaw)
         u = line / length
         along = float(np.clip(np.dot(p - a, u), 0.0, length))
+        # The trajectory's point never runs past the waypoint (it converges there): a vehicle
+        # that overshot a short leg is led back to it, not held past it (district-21: 4 m past
+        # a 1 m leg, frozen by MPC_XY_ERR_MAX's stretch for 500 s).
+        leg.ref_lead_m = min(leg.ref_lead_m, length - float(np.dot(p - a, u)))
         closest = a + along * u
         run = math.hypot(u[0], u[1])
         speed = self.cruise_m_s() / run if run > 1e-6 else math.inf
