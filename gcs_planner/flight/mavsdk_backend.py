@@ -509,9 +509,15 @@ class MavsdkBackend(VehicleBackend):
         await self._arm_and_lift_off(timeout_s)
         state = self.state
         # The real PX4 once took off to its default 2.5 m with MIS_TAKEOFF_ALT set to 5 and
-        # hovered there in AUTO.LOITER: its take-off ends in hold, wherever that is.
+        # hovered there in AUTO.LOITER: its take-off ends in hold, wherever that is (a hold
+        # seen while still climbing, or below 1 m, is the mode from before the take-off).
+        def ended_in_hold() -> bool:
+            assert state.position is not None
+            return (self.is_mode("hold") and abs(state.velocity[2]) < 0.3
+                    and state.position[2] > floor_m + 1.0)
+
         await self.wait_until(lambda: state.position is not None and (
-            state.position[2] >= first_m - 0.5 or self.is_mode("hold")),
+            state.position[2] >= first_m - 0.5 or ended_in_hold()),
             f"take-off to {first_m:g} m", timeout_s)
         assert state.position is not None
         if state.position[2] < first_m - 0.5:
