@@ -16,6 +16,7 @@ import multiprocessing
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -32,6 +33,8 @@ from .changes import Change, Handover
 from .channel import GroundChannel
 from .options import FlyOptions
 from .recorder import Recorder
+
+T = TypeVar("T")
 
 Say = Callable[[str], None]
 Progress = Callable[[str, float], None]
@@ -179,6 +182,13 @@ class FlightContext:
         if self.clock.is_virtual():
             return plan_path(self.world, start, goal, seed=self.options.seed)
         return await plan_in_process(self.world, start, goal, self.options.seed)
+
+    async def off_the_loop(self, work: Callable[..., T], *args: Any) -> T:
+        """work(*args) inline on virtual time (the vehicle waits for us), else in a thread
+        (the compiled loops release the GIL: the setpoint stream goes on)."""
+        if self.clock.is_virtual():
+            return work(*args)
+        return await asyncio.to_thread(work, *args)
 
     def flight_deadline(self) -> LoopSeconds:
         """Loop time by which the path must be flown: four times its plan, plus a phase."""

@@ -201,17 +201,14 @@ def free_head(world: World, points: np.ndarray, s_from: float, lead_m: float,
 
 async def plan_in_motion(ctx: FlightContext, change: Change, head: np.ndarray,
                 speed: float) -> PlanResult:
-    """replan_path inline on virtual time (the vehicle waits for us), else in a thread (its
-    compiled loops release the GIL: the setpoint stream goes on)."""
+    """replan_path off the loop (FlightContext.off_the_loop), with the goal's field."""
     field = await goal_field_for(ctx, change.world, change.goal)
     world = change.world  # timed as the first plan was: the follower's limits stay the vehicle's
     if ctx.timing_limits:
         m = world.mission  # (values of the vehicle's own validated fields: no re-validation)
         world = dataclasses.replace(world, mission=m.model_copy(
             update={"vehicle": m.vehicle.model_copy(update=ctx.timing_limits)}))
-    if ctx.clock.is_virtual():
-        return replan_path(world, change.goal, head, speed, field)
-    return await asyncio.to_thread(replan_path, world, change.goal, head, speed, field)
+    return await ctx.off_the_loop(replan_path, world, change.goal, head, speed, field)
 
 
 async def goal_field_for(ctx: FlightContext, world: World, goal: np.ndarray) -> np.ndarray:
@@ -219,8 +216,7 @@ async def goal_field_for(ctx: FlightContext, world: World, goal: np.ndarray) -> 
     computes the mission goal's before the take-off)."""
     key = tuple(float(v) for v in goal)
     if key not in ctx.goal_fields:
-        ctx.goal_fields[key] = (bare_goal_field(world, goal) if ctx.clock.is_virtual()
-                                else await asyncio.to_thread(bare_goal_field, world, goal))
+        ctx.goal_fields[key] = await ctx.off_the_loop(bare_goal_field, world, goal)
     return ctx.goal_fields[key]
 
 

@@ -38,11 +38,8 @@ LIMIT_PARAMETERS = {
                 "WPNAV_ACCEL": ("max_accel_m_s2", 0.01)},
 }
 """Flavor -> parameter -> (the mission.vehicle field it caps, SI units per parameter unit).
-WPNAV_ACCEL caps GUIDED's velocity steps (offboard); in mission mode it is set for the flight
-(flight_parameters), so it caps nothing there."""
-SET_FOR_MISSIONS = frozenset({"WPNAV_ACCEL"})
-"""LIMIT_PARAMETERS that flight_parameters sets in mission mode (read before it, they would
-cap the mission's own value)."""
+WPNAV_ACCEL caps GUIDED's velocity steps (offboard); a parameter flight_parameters sets for
+the flight (WPNAV_ACCEL in mission mode) caps nothing."""
 PX4_DESCENT_SHARE = 2.0 / 3.0
 """Share of MPC_Z_VEL_MAX_DN the plan descends at on PX4: PX4 descends slower than asked, and
 this leaves the follower room to catch up (docs/autopilots.md#parameters-and-timing)."""
@@ -75,8 +72,9 @@ def capped_limits(flavor: str, mission: Mission, values: dict[str, float]) -> di
     """mission.vehicle fields -> the autopilot's lower value, from the LIMIT_PARAMETERS read."""
     vehicle = mission.vehicle
     capped: dict[str, float] = {}
+    set_for_the_flight = flight_parameters(flavor, mission)  # read before they are set
     for name, (field, scale) in LIMIT_PARAMETERS.get(flavor, LIMIT_PARAMETERS["px4"]).items():
-        if mission.link.mode == "mission" and name in SET_FOR_MISSIONS:
+        if name in set_for_the_flight:
             continue
         if name in values and 0 < values[name] * scale < getattr(vehicle, field):
             capped[field] = values[name] * scale

@@ -25,6 +25,7 @@ import numpy as np
 from gcs_planner.geo import map_to_global
 from gcs_planner.mission import load_mission
 from gcs_planner.plan.world import World, load_world
+from gcs_planner.report.metrics import read_flight_csv
 
 REPO = Path(__file__).resolve().parents[2]
 WRAPPER = Path(os.environ.get("GCS_AUTOPILOTS_DIR", REPO.parent / "shared" / "autopilots")
@@ -122,12 +123,11 @@ def flight_pace(csv_file: Path) -> float | None:
     """Vehicle seconds per wall second over a flight.csv (None: too short to tell)."""
     if not csv_file.exists():
         return None
-    rows = np.genfromtxt(csv_file, delimiter=",", names=True, usecols=("t_s", "time_unix_s"),
-                         ndmin=1)
-    if rows.size < 2 or not np.isfinite(rows["time_unix_s"]).all():
+    samples = read_flight_csv(csv_file)
+    t, unix = samples.t_s, samples.time_unix_s
+    if len(t) < 2 or unix is None or not np.isfinite(unix).all() or unix[-1] <= unix[0]:
         return None
-    wall_s = float(rows["time_unix_s"][-1] - rows["time_unix_s"][0])
-    return float(rows["t_s"][-1] - rows["t_s"][0]) / wall_s if wall_s > 0 else None
+    return float(t[-1] - t[0]) / float(unix[-1] - unix[0])
 
 
 def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: str,
