@@ -23,8 +23,11 @@ Judged per scenario:
 - latency: report.json's (segments[-1].latency_s: the command's arrival to the first setpoint
   of the new plan) and the bench's own (wall time from putting the command on the channel to
   the channel showing the new plan);
-- extra length: the track flown on the new plan / a fresh plan_path from the same point (the
-  new segment's first sample) to the goal on the world with the zone, RRT* budget 5 s.
+- extra length: the track flown on the new plan / a fresh plan_path to the goal on the world
+  with the zone (RRT* budget 5 s) from the same state: the vehicle comes at speed, so the fresh
+  plan begins where the new path leaves the old one (the judge's reading of the two) and the
+  track up to there is added to it; beside it the ratio against a plan from rest at the new
+  segment's first sample (free to turn at once).
 
 Zones that would hold the vehicle or the goal (the agent refuses them) and zones that leave no
 path (the agent holds outside every zone: the bench clears the zone 5 s later and the flight
@@ -321,6 +324,8 @@ class Drop:
     blocked_m: float | None = None
     """Along the path from the vehicle, where it first comes within the clearance of the zone
     (the judge's own shape; None: nowhere)."""
+    old_path: np.ndarray | None = None
+    """The path the vehicle flew when the zone was dropped."""
 
 
 REACTION_S = 0.5
@@ -361,7 +366,12 @@ class Result:
     too_near: bool = False
     """The zone began within the vehicle's stopping distance (stopping_m): judged apart."""
     extra_ratio: float | None = None
+    """Flown on the new plan / the same flight up to where the new path leaves the old one,
+    then a fresh plan from there (the judged one)."""
     planned_ratio: float | None = None
+    rest_ratio: float | None = None
+    """Flown on the new plan / a fresh plan from the new segment's first point, from rest (it
+    may turn at once, which a vehicle at speed cannot)."""
     wall_s: float = 0.0
     problems: list[str] = field(default_factory=list)
 
@@ -402,7 +412,7 @@ def drop_zone(scenario: Scenario, plan: PlanResult, clearance_m: float, drop: Dr
         path = np.asarray(channel.plans[-1]["waypoints"], dtype=np.float64) if channel.plans \
             else plan.waypoints
         drop.settings, drop.shape = zone_for(scenario, path, here, clearance_m)
-        drop.here, drop.speed_m_s = here, speed(channel)
+        drop.here, drop.speed_m_s, drop.old_path = here, speed(channel), path
         s = arc_length(path)
         at = float(closest_point_on_polyline(path, here[None]).s_m[0])
         along = np.arange(at, float(s[-1]), 0.25)
@@ -551,31 +561,61 @@ def judge_replan(result: Result, outcome: FlightOutcome, drop: Drop, world: Worl
     if drop.speed_m_s > 0.1 and zone_segments[-1] is report.segments[-1]:
         window = timed.t_s <= HANDOVER_WINDOW_S[1]
         result.planned_speed_fraction = float(timed.speed_m_s[window].min()) / drop.speed_m_s
-    # Extra length: flown on the new plan vs a fresh plan from the same point.
+    # Extra length: flown on the new plan vs a fresh plan from the same state. The vehicle
+    # comes at speed; a plan from rest at its position could turn at once, one from its state
+    # cannot: so the fresh plan begins where the new path leaves the old one (the judge's own
+    # reading of the two paths), and the flight up to there is counted on both sides.
     assert drop.settings is not None
     track = samples.position[first:report.traverse_samples]
     if len(track) < 2:
         return
-    flown_m = float(arc_length(track)[-1])
+    flown = arc_length(track)
     zoned = with_zones(world, [place_zone(world, drop.settings)])
     zoned = dataclasses.replace(zoned, mission=zoned.mission.with_overrides(
         planner={"time_budget_s": FRESH_BUDGET_S}))
     goal = np.asarray(world.mission.goal, dtype=np.float64)
+    departure = None if drop.new_plan is None or drop.old_path is None else departure_point(
+        np.asarray(drop.new_plan["waypoints"], dtype=np.float64), drop.old_path, track[0])
     why = ""
-    starts = [track[0]]
-    if drop.new_plan is not None:
-        starts.append(np.asarray(drop.new_plan["waypoints"][0], dtype=np.float64))
-    for start in starts:
+    for start, kind in ((departure, "state"), (track[0], "rest")):
+        if start is None:
+            continue
         try:
             fresh = plan_path(zoned, start, goal)
         except GcsPlannerError as exc:
             why = str(exc)
             continue
-        result.extra_ratio = flown_m / fresh.length_m
-        if drop.new_plan is not None:
-            result.planned_ratio = float(drop.new_plan["length_m"]) / fresh.length_m
-        return
-    result.problems.append(f"no fresh plan to compare with: {why}"[:160])
+        if kind == "rest":
+            result.rest_ratio = float(flown[-1]) / fresh.length_m
+            continue
+        committed_m = float(flown[nearest_sample(track, start)])
+        result.extra_ratio = float(flown[-1]) / (committed_m + fresh.length_m)
+        assert drop.new_plan is not None
+        new = np.asarray(drop.new_plan["waypoints"], dtype=np.float64)
+        planned_committed = float(closest_point_on_polyline(new, start[None]).s_m[0])
+        result.planned_ratio = float(drop.new_plan["length_m"]) / (planned_committed
+                                                                   + fresh.length_m)
+    if result.extra_ratio is None and departure is None:
+        result.extra_ratio = result.rest_ratio
+    if result.extra_ratio is None:
+        result.problems.append(f"no fresh plan to compare with: {why}"[:160])
+
+
+DEPARTS_M = 1.0
+"""The new path leaves the old one where it is first this far from it."""
+
+
+def departure_point(new: np.ndarray, old: np.ndarray, here: np.ndarray) -> np.ndarray | None:
+    """The last point of the new path (sampled every 0.25 m) before it leaves the old one
+    ahead of `here`: more than DEPARTS_M off it, or turned back along it (None: never)."""
+    s_here = float(closest_point_on_polyline(old, here[None]).s_m[0])
+    s_old = arc_length(old)
+    ahead = np.vstack([point_at(old, s_old, np.array([s_here])), old[s_old > s_here]])
+    dense = densified(new)
+    near = closest_point_on_polyline(ahead, dense)
+    back = near.s_m < np.maximum.accumulate(near.s_m) - DEPARTS_M
+    away = np.flatnonzero((near.distance_m > DEPARTS_M) | back)
+    return None if not len(away) else dense[max(int(away[0]) - 1, 0)]
 
 
 # -- the table ----------------------------------------------------------------------------------
@@ -708,7 +748,8 @@ def failures(results: list[Result], rerun: Callable[[Result], str]) -> list[str]
             why.append(f"hand-over speed {r.speed_fraction:.2f} of the speed before (the new "
                        f"plan's own profile there: {planned})")
         if r.extra_ratio is not None and r.extra_ratio > TARGET_EXTRA:
-            why.append(f"extra length {r.extra_ratio:.3f} (planned {r.planned_ratio or 0:.3f})")
+            why.append(f"extra length {r.extra_ratio:.3f} (planned {r.planned_ratio or 0:.3f}; "
+                       f"against a plan from rest {r.rest_ratio or 0:.3f})")
         if why:
             lines.append(f"- {r.scenario.label}: {'; '.join(why)}\n  `{rerun(r)}`")
     return lines
@@ -723,7 +764,8 @@ def result_line(r: Result) -> str:
             f"latency {ms(r.latency_s)} ms (bench "
             f"{ms(r.latency_bench_s)}), speed {num(r.speed_fraction, '.2f')} (planned "
             f"{num(r.planned_speed_fraction, '.2f')}), extra "
-            f"{num(r.extra_ratio, '.3f')} (planned {num(r.planned_ratio, '.3f')}), "
+            f"{num(r.extra_ratio, '.3f')} (planned {num(r.planned_ratio, '.3f')}, from rest "
+            f"{num(r.rest_ratio, '.3f')}), "
             f"{r.wall_s:.1f} s: {r.detail}")
 
 

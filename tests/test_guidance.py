@@ -129,3 +129,6 @@ def test_weighted_and_cost_capped_searches() -> None:
     # Nothing cheaper than the best exists: no route, no budget hit, the stride kept.
     too_dear = guidance_route(*args, stride=2, max_cost=best.cost * 0.95)
     assert too_dear.path is None and not too_dear.budget_hit and too_dear.stride == 2
+    # Nodes no route through which can be cheap enough are never queued: a search that
+    # cannot succeed ends almost at once.
+    assert too_dear.expansions < best.expansions / 4

@@ -609,9 +609,11 @@ def _lazy_theta_star(h: np.ndarray, top: np.ndarray, res: float, lo: np.ndarray,
                     ux, uy, uz = _xyz(u, rep, nx, res, z, plane)
                     d = gp + edge_cost(w, px, py, pz, ux, uy, uz)
                     if d < g[u] - 1e-6:
+                        hu = _heuristic(w, field, per_m, weight, rep[u], ux, uy, uz, gx, gy, gz)
+                        if d + hu / (weight * _GRID_STRETCH) >= max_cost:
+                            continue  # every route through u costs more than wanted (a bound)
                         g[u], parent[u] = d, p
-                        fu = d + _heuristic(w, field, per_m, weight, rep[u], ux, uy, uz, gx, gy, gz)
-                        heapq.heappush(heap, (fu, np.int64(u)))
+                        heapq.heappush(heap, (d + hu, np.int64(u)))
     if goal_parent != -1:
         status = 0 if best_goal < max_cost else 3
     if status != 0:

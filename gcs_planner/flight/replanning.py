@@ -42,6 +42,8 @@ HANDOVER_WAIT_S = 5.0
 position, a few tens of milliseconds)."""
 HANDOVER_TRIES = 3
 """Plans a hand-over may take before the vehicle passes it (each with twice the lead)."""
+SLOWING_S = 1.0
+"""A new plan may begin as slow as the old one gets this many seconds ahead (slowing_to)."""
 LATENCY_GUESS_S = 0.15
 """Wall seconds a replan is expected to take before the first has been measured."""
 
@@ -146,13 +148,13 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
                 return False, str(exc)
             return _stop_and_replan(ctx, change, str(exc))
         start_m_s = float(plan.timed.speed_m_s[0])
-        if not from_rest and start_m_s < 0.8 * speed - 0.2:
+        if not from_rest and start_m_s < 0.8 * slowing_to(follower, speed) - 0.2:
             # The new path turns sooner after the hand-over than the vehicle can slow down for:
             # a longer head, or (none free) brake on the old path and replan from there.
             if attempt == HANDOVER_TRIES - 1:
                 return _stop_and_replan(ctx, change, "the way round turns sooner than the "
                                         "vehicle can slow down")
-            accel = ctx.mission.vehicle.max_accel_m_s2
+            accel = ctx.timing_limits.get("max_accel_m_s2", ctx.mission.vehicle.max_accel_m_s2)
             slow_down_m += (speed ** 2 - start_m_s ** 2) / (2.0 * accel)
             continue
         extra = plan.length_m - (remaining_m if change.kind != "goto" else plan.length_m)
@@ -186,6 +188,16 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
             return False, "the flight changed course meanwhile (abort, return): not replanned"
         ctx.replan_wall_s *= 2.0
     return _stop_and_replan(ctx, change, "the vehicle passed each hand-over before it was ready")
+
+
+def slowing_to(follower: PathFollower, speed_m_s: float) -> float:
+    """The least speed the old plan flies over the next SLOWING_S from its reference: in a
+    corner's braking the new plan may begin that slow without a jolt."""
+    s0 = follower.s_ref_m
+    ahead = (follower.s_m > s0) & (follower.s_m <= s0 + max(speed_m_s * SLOWING_S, 1.0))
+    share = speed_m_s / max(float(np.interp(s0, follower.s_m, follower.speed_m_s)), 1e-6)
+    least = float(follower.speed_m_s[ahead].min()) * share if ahead.any() else speed_m_s
+    return min(speed_m_s, least)
 
 
 def free_head(world: World, points: np.ndarray, s_from: float, lead_m: float,

@@ -261,24 +261,14 @@ def plan_path(
             f"{mission.name}: the goal is unreachable: no collision-free path joins start and "
             f"goal with {free.clearance_m:g} m clearance (an exact search of every map cell: the "
             f"goal is enclosed, or every way to it is narrower than 2 x clearance + one cell)")
-    space = planning_space(world, start, goal)
     routes: list[np.ndarray] = []
     stats = None
     if planner.guidance:
         field = goal_field(free, goal)  # the bare clearance frees the most: it bounds both
-        found = first_route(world, free, start, goal, cost, field)
-        if space is not free:
-            # The margin may close the narrowest ways: plan with the bare clearance when its
-            # best route is clearly cheaper (smoothing then rounds fewer corners), else with
-            # the margin (a search that gives up once its route cannot be cheap enough).
-            with_margin = first_route(world, space, start, goal, cost, field,
-                                       max_cost=found.cost / _MARGIN_WORTH)
-            if with_margin.path is not None or found.path is None:
-                found = replace(with_margin,
-                                expansions=with_margin.expansions + found.expansions)
-            else:
-                space = free
+        found, space = guided_route(world, start, goal, cost, field)
         routes, stats = _alternatives(world, space, start, goal, cost, found, field)
+    else:
+        space = planning_space(world, start, goal)
     t = lap("guidance", clock)
 
     step = default_step_m(world)
@@ -354,12 +344,39 @@ def plan_path(
     )
 
 
+def guided_route(world: World, start: np.ndarray, goal: np.ndarray, cost: CostModel,
+                 field: np.ndarray, weight: float = _FIRST_WEIGHT,
+                 margin_effort: float = math.inf) -> tuple[GuidanceResult, InflatedMap]:
+    """The guidance's cheapest route and the space it was found in. The margin may close the
+    narrowest ways: the route is planned with the bare clearance when its best is clearly
+    cheaper (smoothing then rounds fewer corners), else with the margin (a search that gives
+    up once its route cannot be cheap enough, or after margin_effort times the bare search's
+    expansions). The field is the bare clearance's."""
+    free = world.free
+    space = planning_space(world, start, goal)
+    found = first_route(world, free, start, goal, cost, field, weight=weight)
+    if space is free:
+        return found, free
+    expansions = world.mission.planner.guidance_expansions
+    if math.isfinite(margin_effort):
+        expansions = min(expansions, int(margin_effort * found.expansions) + 1000)
+    with_margin = first_route(world, space, start, goal, cost, field,
+                              max_cost=found.cost / _MARGIN_WORTH, weight=weight,
+                              max_expansions=expansions)
+    if with_margin.path is not None or found.path is None:
+        return replace(with_margin, expansions=with_margin.expansions + found.expansions), space
+    return found, free
+
+
 def first_route(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,
                 cost: CostModel, field: np.ndarray, max_cost: float = math.inf,
-                weight: float = _FIRST_WEIGHT) -> GuidanceResult:
+                weight: float = _FIRST_WEIGHT, max_expansions: int | None = None
+                ) -> GuidanceResult:
+    expansions = world.mission.planner.guidance_expansions if max_expansions is None \
+        else max_expansions
     return guidance_route(space, start, goal, cost, stride=guidance_stride(world.height_map),
-                          max_expansions=world.mission.planner.guidance_expansions, field=field,
-                          max_cost=max_cost, weight=weight)
+                          max_expansions=expansions, field=field, max_cost=max_cost,
+                          weight=weight)
 
 
 def _alternatives(world: World, space: InflatedMap, start: np.ndarray, goal: np.ndarray,

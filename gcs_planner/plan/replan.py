@@ -4,12 +4,12 @@ over without stopping.
 The vehicle keeps following its verified path while the new one is planned, so the new path
 begins with a head: the old path from the reference point to the hand-over point `lead_m`
 ahead (already flown through, verified again here against the changed world). From the
-hand-over point the global guidance route to the goal, shortcut and tightened by the local
-search, is joined to the head; the whole is smoothed (the junction rounded like any corner),
-thinned, verified and timed from the reference's speed. RRT* and the GA are left out: on the
-700 x 450 maps the guidance route after the local search is within 0.3 % of the full
-pipeline's length (bench/replan_bench.py measures it against a fresh plan), in a tenth of its
-time. Pure computation.
+hand-over point the global guidance route to the goal (on the bare clearance or the smoothing
+margin, chosen as the first plan chooses), shortcut and tightened by the local search, is
+joined to the head; the whole is smoothed (the junction rounded like any corner), thinned,
+verified and timed from the reference's speed. RRT* and the GA are left out: on the 700 x 450
+maps of bench/replan_bench.py the flown replans are within 2 % of a fresh full plan from the
+same state (median 1.000), in a tenth of its time. Pure computation.
 """
 
 from __future__ import annotations
@@ -29,9 +29,8 @@ from .pipeline import (
     GuidanceStats,
     PlanResult,
     finish_plan,
-    first_route,
+    guided_route,
     objective_model,
-    planning_space,
 )
 from .world import World, require_free
 
@@ -39,9 +38,12 @@ __all__ = ["LOCAL_SEARCH_SWEEPS", "bare_goal_field", "head_of", "replan_path",
            "first_blocked_m"]
 
 ROUTE_WEIGHT = 1.2
-"""The guidance search's heuristic weight in a replan (the first plan's is 1.03): on the dense
-700 x 450 district maps of bench/replan_bench.py it halved the worst latency (486 -> 201 ms)
-and left the flown extra length as it was (the route's class, not the search, makes it)."""
+"""The guidance search's heuristic weight in a replan (the first plan's is 1.03): a weighted
+search expands fewer nodes where many ways nearly tie, as on the dense district maps."""
+MARGIN_EFFORT = 2.0
+"""A replan's search with the smoothing margin may expand this many times the bare
+clearance's search, no more (then the bare route is taken): on the dense district maps the
+margin's search flooded the map for 130 ms to find no route within 1 % of the bare one's."""
 LOCAL_SEARCH_SWEEPS = 20
 """Local-search sweeps on the replanned route (the full pipeline's GA candidates get
 ga.local_search_iterations)."""
@@ -104,13 +106,10 @@ def replan_path(world: World, goal: np.ndarray, head: np.ndarray,
             f"{handover[2]:.1f}) and the goal with {free.clearance_m:g} m clearance (an exact "
             "search of every map cell)")
     cost = objective_model(world)
-    space = planning_space(world, handover, goal)
     if field is None:
         field = goal_field(free, goal)
-    found = first_route(world, space, handover, goal, cost, field, weight=ROUTE_WEIGHT)
-    if found.path is None and space is not free:
-        space = free
-        found = first_route(world, space, handover, goal, cost, field, weight=ROUTE_WEIGHT)
+    found, space = guided_route(world, handover, goal, cost, field, weight=ROUTE_WEIGHT,
+                                 margin_effort=MARGIN_EFFORT)
     if found.path is None:
         raise PlanningBudgetError(
             f"no route found within planner.guidance_expansions "
