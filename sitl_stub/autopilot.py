@@ -30,7 +30,16 @@ from .modes import Modes
 from .navigation import Guidance, MissionExecutor
 from .params import ParamStore
 from .telemetry import Telemetry
-from .vehicle import MOTORS_OFF, Command, GaussMarkov, VehicleParams, VehicleState, WindModel, step
+from .vehicle import (
+    MOTORS_OFF,
+    Command,
+    GaussMarkov,
+    VehicleParams,
+    VehicleState,
+    WindField,
+    WindModel,
+    step,
+)
 
 
 class Autopilot:
@@ -38,8 +47,8 @@ class Autopilot:
 
     def __init__(self, settings: AutopilotSettings, send: Send) -> None:
         self.core = core = AutopilotCore(settings, send)
-        n, e, d = settings.wind_ned
-        self.wind = WindModel((e, n, -d), settings.gust_m_s, seed=settings.seed)
+        self.wind = WindModel(gust_m_s=settings.gust_m_s, seed=settings.seed)
+        self._wind_field: WindField | None = None
         error = core.flavor.velocity_estimate_error
         self.velocity_error = None if error is None else GaussMarkov(
             error[0], error[1], seed=settings.seed + 1, high_pass_s=error[2])
@@ -128,8 +137,11 @@ class Autopilot:
         core.begin_step()
         self.telemetry.begin_step()
         prev = core.vehicle
-        core.wind_now = self.wind.sample(core.dt)
-        px, py, _ = prev.position_enu
+        if self._wind_field is not core.wind_field:  # its parameters changed
+            self._wind_field = core.wind_field
+            self.wind.set_field(core.wind_field)
+        px, py, pz = prev.position_enu
+        core.wind_now = self.wind.sample(core.dt, pz - core.home_z())
         ground = core.grid.height_at(px, py)
         command = self._command()
         error = None

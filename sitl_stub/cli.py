@@ -125,8 +125,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="probability that a packet is swapped with the next, each way")
     parser.add_argument("--latency-ms", type=_non_negative, default=0.0,
                         help="one-way latency (simulated milliseconds)")
-    parser.add_argument("--wind", type=_floats((3, 4), "N,E,D[,GUST]"), metavar="N,E,D[,GUST]",
-                        help="mean wind towards N, E, D in m/s, and a gust standard deviation")
+    parser.add_argument("--wind", type=_floats((2, 3), "SPEED,FROM_DEG[,TURB]"),
+                        metavar="SPEED,FROM_DEG[,TURB]",
+                        help="wind in m/s from a compass bearing (where it comes from), and "
+                             "its turbulence in m/s: the flavor's simulator parameters "
+                             "(ardupilot SIM_WIND_SPD/_DIR/_TURB, px4 SIH_WIND_N/_E)")
+    parser.add_argument("--gust", type=_non_negative, default=0.0, metavar="STD",
+                        help="slow gusts (3 s correlation), standard deviation in m/s")
     parser.add_argument("--log", type=Path, metavar="CSV", help="write the true state as CSV")
     parser.add_argument("--log-hz", type=_positive, default=20.0, help="CSV rows per sim second")
     parser.add_argument("--physics-hz", type=_positive, default=100.0,
@@ -159,14 +164,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def settings_from_args(args: argparse.Namespace) -> SitlSettings:
     """The SitlSettings of parsed arguments (`argv_of` is the way back)."""
-    wind: tuple[float, ...] = args.wind or (0.0, 0.0, 0.0)
+    wind: tuple[float, ...] = args.wind or (0.0, 0.0)
     return SitlSettings(
         urls=tuple(args.mavlink or (DEFAULT_URL,)), flavor=args.flavor, home=args.home,
         mission=args.mission, heights=args.heights, spawn=args.spawn, speedup=args.speedup,
         seed=args.seed,
         loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
-        latency_ms=args.latency_ms, wind_ned=(wind[0], wind[1], wind[2]),
-        gust_m_s=wind[3] if len(wind) > 3 else 0.0, log=args.log, log_hz=args.log_hz,
+        latency_ms=args.latency_ms,
+        wind=(wind[0], wind[1], wind[2] if len(wind) > 2 else 0.0), gust_m_s=args.gust,
+        log=args.log, log_hz=args.log_hz,
         physics_hz=args.physics_hz, system_id=args.sysid,
         estimator_delay_s=args.estimator_delay, gcs_loss=args.gcs_loss,
         offboard_loss=args.offboard_loss, params=dict(args.param),
@@ -209,8 +215,10 @@ def argv_of(settings: SitlSettings) -> list[str]:
             ("latency-ms", s.latency_ms, default.latency_ms)):
         if value != at_default:
             argv.append(f"--{flag}={number(value)}")
-    if s.wind_ned != default.wind_ned or s.gust_m_s != default.gust_m_s:
-        argv.append(f"--wind={numbers((*s.wind_ned, s.gust_m_s))}")
+    if s.wind != default.wind:
+        argv.append(f"--wind={numbers(s.wind)}")
+    if s.gust_m_s != default.gust_m_s:
+        argv.append(f"--gust={number(s.gust_m_s)}")
     if s.log is not None:
         argv.append(f"--log={s.log}")
     if s.log_hz != default.log_hz:

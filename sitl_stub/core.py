@@ -40,7 +40,9 @@ class AutopilotSettings:
     """Where the vehicle boots (z None: on whatever is below)."""
     vehicle: VehicleParams = VehicleParams()
     physics_hz: float = 100.0
-    wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """(speed m/s, from compass degrees, turbulence m/s), set as the flavor's simulator
+    parameters at boot (explicit params win)."""
     gust_m_s: float = 0.0
     seed: int = 0
     estimator_delay_s: float | None = None
@@ -80,9 +82,14 @@ class AutopilotCore:
         self.dt = 1.0 / settings.physics_hz
         self.t = 0.0
         self.base_vehicle = settings.vehicle
+        speed, from_deg, turbulence = settings.wind
+        wind = self.flavor.wind_params(speed, from_deg, turbulence) if speed or turbulence \
+            else {}
+        self.turbulence_m_s = turbulence  # the stub's own, where the flavor's has none
         self.params = ParamStore(self.flavor, {**self.flavor.params_from_vehicle(settings.vehicle),
-                                               **settings.params})
+                                               **wind, **settings.params})
         self.vparams = self.flavor.vehicle_limits(self.params, settings.vehicle)
+        self.wind_field = self.flavor.wind(self.params, turbulence)
         x, y, z = settings.spawn_enu
         z = self.grid.height_at(x, y) if z is None else z
         self.vehicle = VehicleState(position_enu=np.array((x, y, z), dtype=float))
@@ -120,6 +127,7 @@ class AutopilotCore:
     def update_limits(self) -> None:
         """The vehicle's limits after a parameter change."""
         self.vparams = self.flavor.vehicle_limits(self.params, self.base_vehicle)
+        self.wind_field = self.flavor.wind(self.params, self.turbulence_m_s)
 
     def gcs_now(self) -> float:
         """Now on the ground stations' clock (see gcs_clock)."""

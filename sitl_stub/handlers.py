@@ -197,7 +197,7 @@ class Handlers:
         msg_id, interval_us = int(p[0]), p[1]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return mavlink.MAV_RESULT_ACCEPTED
-        if msg_id not in STREAMABLE:
+        if not self._streamable(msg_id):
             return mavlink.MAV_RESULT_DENIED
         link = getattr(origin, "link", origin)
         if interval_us < 0:
@@ -209,6 +209,10 @@ class Handlers:
             self.telemetry.stream(link, msg_id, max(interval_us / 1e6, self.core.dt))
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def _streamable(self, msg_id: int) -> bool:
+        """A message it produces: the common telemetry, and its own wind estimate's."""
+        return msg_id in STREAMABLE or msg_id == self.core.flavor.wind_message_id
+
     def _cmd_get_message_interval(self, p: list[float], frame: int, origin: Any) -> int:
         if not (math.isfinite(p[0]) and 0 <= p[0] <= 0xFFFF):  # MESSAGE_INTERVAL's uint16
             return mavlink.MAV_RESULT_DENIED
@@ -216,7 +220,7 @@ class Handlers:
         link = self.core.links[getattr(origin, "link", origin)]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             interval = 1_000_000
-        elif msg_id in STREAMABLE:
+        elif self._streamable(msg_id):
             interval = int(link.intervals[msg_id] * 1e6) if msg_id in link.intervals else -1
         else:
             interval = 0
@@ -230,8 +234,11 @@ class Handlers:
             return mavlink.MAV_RESULT_ACCEPTED
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION and self.core.home_enu is None:
             return mavlink.MAV_RESULT_FAILED
-        if msg_id in STREAMABLE:
-            self._after_ack.append(self.telemetry.build(msg_id))
+        if self._streamable(msg_id):
+            msg = self.telemetry.build(msg_id)
+            if msg is None:  # nothing to report yet (a wind estimate on the ground)
+                return mavlink.MAV_RESULT_FAILED
+            self._after_ack.append(msg)
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_DENIED  # a message this autopilot does not produce
 

@@ -65,7 +65,8 @@ class SitlConfig:
     speedup: float = 1.0
     seed: int = 0
     faults: FaultSettings = FaultSettings()
-    wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """(speed m/s, from compass degrees, turbulence m/s): the flavor's simulator parameters."""
     gust_m_s: float = 0.0
     log: Path | None = None
     log_hz: float = 20.0
@@ -120,7 +121,7 @@ def build_settings(config: SitlConfig) -> AutopilotSettings:
     return AutopilotSettings(
         flavor=flavor, system_id=config.system_id, origin=config.home or origin, grid=grid,
         spawn_enu=spawn, vehicle=vehicle, physics_hz=config.physics_hz,
-        wind_ned=config.wind_ned, gust_m_s=config.gust_m_s, seed=config.seed,
+        wind=config.wind, gust_m_s=config.gust_m_s, seed=config.seed,
         estimator_delay_s=config.estimator_delay_s, params=dict(config.params))
 
 

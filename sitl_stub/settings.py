@@ -3,7 +3,7 @@
 the server's `SitlConfig` (`to_config`, the one builder the CLI and in-process stubs share).
 
     config = SitlSettings(flavor="ardupilot", mission=Path("missions/env2.yaml"),
-                          wind_ned=(2.0, 0.0, 0.0), link_outages=((40.0, 10.0, False),)).to_config()
+                          wind=(8.0, 90.0, 2.0), link_outages=((40.0, 10.0, False),)).to_config()
 
 `sitl_stub.cli` turns parsed arguments into settings and settings into a command line. Light:
 the heavy modules are imported by `to_config` only.
@@ -24,6 +24,7 @@ Flavor = Literal["px4", "ardupilot"]
 GcsLoss = Literal["rtl", "land", "hold", "none"]
 OffboardLoss = Literal["hold", "rtl", "land", "disarm"]
 
+MAX_WIND_M_S = 100.0
 DEFAULT_URL = "udpin://127.0.0.1:14540"
 FLAVORS: tuple[Flavor, ...] = ("px4", "ardupilot")
 GCS_LOSS_ACTIONS: tuple[GcsLoss, ...] = ("rtl", "land", "hold", "none")
@@ -73,10 +74,12 @@ class SitlSettings:
     """(--reorder) probability that a packet is swapped with the next, each way."""
     latency_ms: float = 0.0
     """(--latency-ms) one-way latency in simulated milliseconds."""
-    wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """(--wind N,E,D) mean wind towards north, east, down in m/s."""
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """(--wind SPEED,FROM_DEG[,TURB]) mean wind in m/s from a compass bearing (where it comes
+    from) and its turbulence in m/s, set as the flavor's simulator parameters (ArduPilot
+    SIM_WIND_SPD / _DIR / _TURB, PX4 SIH_WIND_N / _E)."""
     gust_m_s: float = 0.0
-    """(--wind N,E,D,GUST) gust standard deviation in m/s."""
+    """(--gust STD) slow gusts' standard deviation in m/s (3 s correlation)."""
     log: Path | None = None
     """(--log) write the true state as CSV there."""
     log_hz: float = 20.0
@@ -134,8 +137,12 @@ class SitlSettings:
                 return f"--{name} {value:g}: expected a probability 0..1"
         if not 0.0 <= self.latency_ms <= MAX_NUMBER:
             return f"--latency-ms {self.latency_ms:g}: expected a number >= 0"
-        if len(self.wind_ned) != 3 or not _finite((*self.wind_ned, self.gust_m_s)):
-            return f"--wind {_text((*self.wind_ned, self.gust_m_s))}: expected N,E,D[,GUST]"
+        if len(self.wind) != 3 or not _finite(self.wind) or self.wind[0] < 0 or \
+                self.wind[2] < 0 or self.wind[0] > MAX_WIND_M_S:
+            return (f"--wind {_text(self.wind)}: expected SPEED,FROM_DEG[,TURB] (speed "
+                    f"0..{MAX_WIND_M_S:g} m/s, turbulence >= 0)")
+        if not (math.isfinite(self.gust_m_s) and self.gust_m_s >= 0):
+            return f"--gust {self.gust_m_s:g}: expected a number >= 0"
         for name, value in (("log-hz", self.log_hz), ("physics-hz", self.physics_hz)):
             if not 0.0 < value <= MAX_NUMBER:
                 return f"--{name} {value:g}: expected a positive number"
@@ -198,7 +205,7 @@ class SitlSettings:
             heights=self.heights,
             spawn=self.spawn, speedup=self.speedup, seed=self.seed,
             faults=FaultSettings(self.loss, self.duplicate, self.reorder, self.latency_ms),
-            wind_ned=self.wind_ned, gust_m_s=self.gust_m_s, log=self.log, log_hz=self.log_hz,
+            wind=self.wind, gust_m_s=self.gust_m_s, log=self.log, log_hz=self.log_hz,
             physics_hz=self.physics_hz, system_id=self.system_id,
             estimator_delay_s=self.estimator_delay_s, params=params, signing_key=signing_key,
             battery_wh=self.battery_wh, link_outages=self.link_outages)

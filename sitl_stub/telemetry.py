@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .core import AutopilotCore, LinkState
 from .flavors import LAND, MANUAL, MISSION, RTL, TAKEOFF
 from .navigation import Guidance, MissionExecutor
-from .vehicle import battery_remaining, battery_voltage_v, wrap_angle
+from .vehicle import battery_remaining, battery_voltage_v, drag_accel_enu, wrap_angle
 
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -154,7 +154,8 @@ class Telemetry:
 
     def _attitude_angles(self) -> tuple[float, float, float]:
         st = self.core.vehicle
-        ax, ay, _ = st.acceleration_enu
+        drag_x, drag_y = drag_accel_enu(st, self.core.vparams) if not st.on_ground else (0, 0)
+        ax, ay = st.acceleration_enu[0] - drag_x, st.acceleration_enu[1] - drag_y  # tilt holds both
         c, s = math.cos(st.yaw_rad), math.sin(st.yaw_rad)
         forward, left = c * ax + s * ay, -s * ax + c * ay
         pitch = -math.atan2(forward, 9.81)  # nose down to speed up
@@ -233,6 +234,24 @@ class Telemetry:
         return core.mav.vfr_hud_encode(math.hypot(vx - wx, vy - wy), math.hypot(vx, vy), heading,
                                        throttle, core.global_now()[2], vz)
 
+    def _wind(self) -> Any:
+        """ArduPilot's (GCS_Common send_wind): the AHRS estimate, direction it comes from;
+        nothing on the ground (neither real one sent an estimate there)."""
+        if self.core.vehicle.on_ground:
+            return None
+        ex, ey, ez = self.core.vehicle.wind_estimate_enu
+        return self.core.mav.wind_encode(math.degrees(math.atan2(-ex, -ey)) % 360.0,
+                                         math.sqrt(ex * ex + ey * ey + ez * ez), -ez)
+
+    def _wind_cov(self) -> Any:
+        """PX4's: the estimate's north, east (and down) velocity, at the vehicle's altitude;
+        nothing on the ground."""
+        if self.core.vehicle.on_ground:
+            return None
+        ex, ey, ez = self.core.vehicle.wind_estimate_enu
+        return self.core.mav.wind_cov_encode(int(self.core.t * 1e6), ey, ex, -ez, 0.1, 0.1,
+                                             self.core.global_now()[2], 0.3, 0.3)
+
     def _extended_sys_state(self) -> Any:
         core = self.core
         if core.vehicle.on_ground:
@@ -280,4 +299,6 @@ class Telemetry:
         mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
         mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position_streamed,
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+        mavlink.MAVLINK_MSG_ID_WIND: _wind,
+        mavlink.MAVLINK_MSG_ID_WIND_COV: _wind_cov,
     }

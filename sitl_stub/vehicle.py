@@ -19,9 +19,10 @@ The model, per step of `dt` seconds:
   Yaw rate follows the same first-order lag and is clipped to `max_yaw_rate_rad_s`.
 - Position integrates the achieved velocity plus the part of the wind the autopilot has not
   yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
-  push the vehicle and a steady wind costs only energy; less the error of the autopilot's
+  push the vehicle and a steady wind costs energy; less the error of the autopilot's
   velocity estimate where it has one (the state's velocity is that estimate: what its loops
-  control and its telemetry reports).
+  control and its telemetry reports). The tilt limit caps the airspeed (`max_airspeed_m_s`,
+  where the drag takes all the tilt): a headwind beyond it pushes the vehicle back.
 - Ground contact: the vehicle does not sink below `ground_z`; while resting there it has no
   horizontal speed.
 - Battery: electrical power = hover + drag term in airspeed squared + climb term, drained
@@ -72,6 +73,13 @@ class VehicleParams:
     """Proportional gain of the yaw-target law (rad/s per rad of error)."""
     wind_rejection_s: float = 2.0
     """How fast the autopilot's wind estimate converges to the true wind."""
+    max_airspeed_m_s: float = math.inf
+    """The fastest it flies through the air: where the drag takes all the tilt limit allows
+    (a headwind beyond it pushes the vehicle back)."""
+    drag_exponent: float = 1.0
+    """Drag grows as airspeed to this power (1: SIH's linear drag, 2: ArduPilot's frames);
+    it equals g tan(tilt limit) at max_airspeed_m_s."""
+    max_tilt_rad: float = math.radians(45.0)
     offboard_loop: VelocityLoop | None = None
     """How offboard / guided velocity setpoints are followed horizontally (None: as the
     automatic modes, a first-order lag of tau_s within max_accel_m_s2)."""
@@ -229,8 +237,8 @@ def step(
             jerk_cap = params.max_jerk_m_s3 if command.auto_limits else loop.jerk_m_s3
             if command.auto_limits:
                 accel_cap = params.max_accel_m_s2
-            ax = (cx - vx) / tau + ix - loop.drag_1_s * vx
-            ay = (cy - vy) / tau + iy - loop.drag_1_s * vy
+            ax = (cx - vx) / tau + ix - loop.drag_1_s * (vx - ex)  # drag on the airspeed
+            ay = (cy - vy) / tau + iy - loop.drag_1_s * (vy - ey)
         az = (cz - vz) / params.tau_s
         ah = math.hypot(ax, ay)
         if ah > accel_cap:
@@ -259,6 +267,11 @@ def step(
         # The autopilot learns the wind and cancels it.
         blend = min(1.0, dt / params.wind_rejection_s)
         ex, ey, ez = ex + (wx - ex) * blend, ey + (wy - ey) * blend, ez + (wz - ez) * blend
+        # The tilt limit: no faster through the air than the drag it can hold allows.
+        air = math.hypot(vx - ex, vy - ey)
+        if air > params.max_airspeed_m_s:
+            keep = params.max_airspeed_m_s / air
+            vx, vy = ex + (vx - ex) * keep, ey + (vy - ey) * keep
     else:
         # Motors off: horizontal drag towards the wind, free fall to a terminal speed.
         decay = min(1.0, dt / 1.0)
@@ -313,29 +326,108 @@ def step(
     )
 
 
+@dataclass(frozen=True)
+class WindProfile:
+    """How the mean wind grows with height above home, as ArduPilot's SITL shapes it
+    (SIM_WIND_T): "sqrt" (below alt_m: times sqrt(height / alt_m)), "linear" (plus
+    coef_1_s per metre above alt_m, never negative) or "none"."""
+
+    kind: str = "none"
+    alt_m: float = 60.0
+    coef_1_s: float = 0.01
+
+    def scale(self, speed_m_s: float, height_m: float) -> float:
+        if self.kind == "sqrt" and height_m < self.alt_m:
+            return speed_m_s * math.sqrt(max(height_m / self.alt_m, 0.0))
+        if self.kind == "linear":
+            return max(speed_m_s + (height_m - self.alt_m) * self.coef_1_s, 0.0)
+        return speed_m_s
+
+
+@dataclass(frozen=True)
+class WindField:
+    """The wind an autopilot's simulator parameters set (see WindModel)."""
+
+    mean_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence_m_s: float = 0.0
+    change_tc_s: float = 0.0
+    profile: WindProfile = field(default_factory=WindProfile)
+
+
+def wind_towards_enu(speed_m_s: float, from_deg: float, up_deg: float = 0.0
+                     ) -> tuple[float, float, float]:
+    """ENU velocity of a wind of this speed coming from this compass bearing (0 north, 90
+    east), tilted up_deg above the horizontal (an updraft)."""
+    b, u = math.radians(from_deg), math.radians(up_deg)
+    horizontal = speed_m_s * math.cos(u)
+    return (-horizontal * math.sin(b), -horizontal * math.cos(b), speed_m_s * math.sin(u))
+
+
+TURBULENCE_CORRELATION_S = 50.0 / 1200.0
+"""ArduPilot's SITL turbulence: an IIR of 0.98 per physics step at 1200 Hz (its std is
+SIM_WIND_TURB), a new random azimuth every step: close to white noise."""
+
+
 @dataclass
 class WindModel:
-    """Mean wind plus seeded gusts (a first-order Gauss-Markov process per axis), ENU m/s."""
+    """Mean wind (ENU m/s, at full strength) shaped by a height profile, with changes taking
+    effect over change_tc_s, plus ArduPilot-like turbulence (turbulence_m_s) and slower seeded
+    gusts (a first-order Gauss-Markov process per axis, gust_m_s)."""
 
     mean_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_m_s: float = 0.0
     """Standard deviation of the gust on each horizontal axis (vertical: a third of it)."""
     correlation_s: float = 3.0
     seed: int = 0
+    turbulence_m_s: float = 0.0
+    change_tc_s: float = 0.0
+    """Time constant over which a new mean takes effect (ArduPilot's SIM_WIND_TC)."""
+    profile: WindProfile = field(default_factory=WindProfile)
     _gust: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    _turbulence: np.ndarray = field(default_factory=lambda: np.zeros(2), repr=False)
+    _active: tuple[float, float, float] | None = field(default=None, repr=False)
     _rng: np.random.Generator | None = field(default=None, repr=False)
 
-    def sample(self, dt: float) -> np.ndarray:
-        """Wind for the next step of `dt` seconds."""
-        mean = np.asarray(self.mean_enu, dtype=float)
-        if self.gust_m_s <= 0.0:
-            return mean
+    def set_field(self, wind: WindField) -> None:
+        """A new mean wind and its shaping: reached over change_tc_s from the current one."""
+        self.mean_enu, self.turbulence_m_s = wind.mean_enu, wind.turbulence_m_s
+        self.change_tc_s, self.profile = wind.change_tc_s, wind.profile
+
+    def sample(self, dt: float, height_m: float = math.inf) -> np.ndarray:
+        """Wind for the next step of `dt` seconds at this height above home."""
+        tx, ty, tz = (float(v) for v in self.mean_enu)  # plain floats: called every step
+        if self._active is None or self.change_tc_s <= 0.0:
+            ax, ay, az = tx, ty, tz
+        else:
+            k = min(1.0, dt / self.change_tc_s)
+            px, py, pz = self._active
+            ax, ay, az = px + (tx - px) * k, py + (ty - py) * k, pz + (tz - pz) * k
+        self._active = (ax, ay, az)
+        if self.profile.kind != "none":
+            speed = math.sqrt(ax * ax + ay * ay + az * az)
+            if speed > 0.0:
+                k = self.profile.scale(speed, height_m) / speed
+                ax, ay, az = ax * k, ay * k, az * k
+        wind = np.array((ax, ay, az))
+        if self.gust_m_s <= 0.0 and self.turbulence_m_s <= 0.0:
+            return wind
         if self._rng is None:
             self._rng = np.random.default_rng(self.seed)
-        a = math.exp(-dt / self.correlation_s)
-        sigma = self.gust_m_s * np.array((1.0, 1.0, 1.0 / 3.0))
-        self._gust = a * self._gust + math.sqrt(1.0 - a * a) * sigma * self._rng.standard_normal(3)
-        return mean + self._gust
+        if self.gust_m_s > 0.0:
+            a = math.exp(-dt / self.correlation_s)
+            sigma = self.gust_m_s * np.array((1.0, 1.0, 1.0 / 3.0))
+            self._gust = a * self._gust + math.sqrt(1.0 - a * a) * sigma * \
+                self._rng.standard_normal(3)
+            wind = wind + self._gust
+        if self.turbulence_m_s > 0.0:
+            a = math.exp(-dt / TURBULENCE_CORRELATION_S)
+            self._turbulence = a * self._turbulence + math.sqrt(1.0 - a * a) * \
+                self.turbulence_m_s * self._rng.standard_normal(2)
+            azimuth = self._rng.uniform(0.0, 2.0 * math.pi)
+            horizontal, vertical = self._turbulence
+            wind = wind + np.array((math.cos(azimuth) * horizontal,
+                                    math.sin(azimuth) * horizontal, vertical))
+        return wind
 
 
 @dataclass
@@ -361,6 +453,22 @@ class GaussMarkov:
             return self._value
         self._low = self._low + (self._value - self._low) * min(1.0, dt / self.high_pass_s)
         return self._value - self._low
+
+
+def drag_accel_enu(state: VehicleState, params: VehicleParams) -> tuple[float, float]:
+    """The horizontal acceleration the drag takes from the vehicle (its tilt holds it):
+    g tan(max_tilt) at max_airspeed, as airspeed to the power drag_exponent, against the
+    airspeed (the state's velocity less the wind its autopilot compensates)."""
+    if not math.isfinite(params.max_airspeed_m_s):
+        return 0.0, 0.0
+    air_x = float(state.velocity_enu[0] - state.wind_estimate_enu[0])
+    air_y = float(state.velocity_enu[1] - state.wind_estimate_enu[1])
+    air = math.hypot(air_x, air_y)
+    if air < 1e-9:
+        return 0.0, 0.0
+    drag = GRAVITY_M_S2 * math.tan(params.max_tilt_rad) * \
+        (air / params.max_airspeed_m_s) ** params.drag_exponent
+    return -drag * air_x / air, -drag * air_y / air
 
 
 def with_limits(params: VehicleParams, **limits: float | VelocityLoop | None) -> VehicleParams:

@@ -224,7 +224,7 @@ def test_px4_disarms_11_s_after_arming_without_take_off() -> None:
     """COM_DISARM_PRFLT 10 s plus its land detector's second (real PX4 SITL: 11.0 s)."""
 
     async def scenario() -> None:
-        async with stub_and_gcs("px4", speedup=1.0, wind_ned=(2.0, 1.0, 0.0), gust_m_s=2.0) \
+        async with stub_and_gcs("px4", speedup=1.0, wind=(2.2, 63.0, 1.0), gust_m_s=2.0) \
                 as (sitl, gcs):
             await asyncio.sleep(1.0)
             assert await gcs.set_mode(PX4_LOITER) == 0

@@ -42,6 +42,9 @@ HANDOVER_WAIT_S = 5.0
 position, a few tens of milliseconds)."""
 HANDOVER_TRIES = 3
 """Plans a hand-over may take before the vehicle passes it (each with twice the lead)."""
+HANDOVER_SPEED_SHARE = 0.95
+"""A new plan must begin at this share of the speed the vehicle flies at, or the old plan slows
+to (slowing_to), at least: one that begins slower brakes late into its first corner."""
 SLOWING_S = 1.0
 """A new plan may begin as slow as the old one gets this many seconds ahead (slowing_to)."""
 LATENCY_GUESS_S = 0.15
@@ -148,7 +151,7 @@ async def replan_in_motion(ctx: FlightContext, flavor: str, change: Change) -> t
                 return False, str(exc)
             return _stop_and_replan(ctx, change, str(exc))
         start_m_s = float(plan.timed.speed_m_s[0])
-        if not from_rest and start_m_s < 0.8 * slowing_to(follower, speed) - 0.2:
+        if not from_rest and start_m_s < HANDOVER_SPEED_SHARE * slowing_to(follower, speed) - 0.1:
             # The new path turns sooner after the hand-over than the vehicle can slow down for:
             # a longer head, or (none free) brake on the old path and replan from there.
             if attempt == HANDOVER_TRIES - 1:

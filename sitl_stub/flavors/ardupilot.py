@@ -10,7 +10,14 @@ from dataclasses import replace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..vehicle import VehicleParams, VelocityLoop, with_limits
+from ..vehicle import (
+    VehicleParams,
+    VelocityLoop,
+    WindField,
+    WindProfile,
+    wind_towards_enu,
+    with_limits,
+)
 from .base import (
     CAPS_COMMON,
     HOLD,
@@ -37,6 +44,10 @@ docs/autopilots.md#ardupilot-copter)."""
 ARDUPILOT_JERK_M_S3 = 3.0
 """ArduCopter's guided velocity steps start jerk-limited (fitted to its 5 m/s steps:
 docs/autopilots.md#ardupilot-copter)."""
+ARDUPILOT_FRAME_REF_SPEED_M_S = 15.08
+"""Its SITL multicopter frame's drag reference: 15.08 m/s at 45 degrees of tilt, drag as the
+airspeed squared (libraries/SITL/SIM_Frame.h), so at ANGLE_MAX the fastest airspeed is
+15.08 sqrt(tan(ANGLE_MAX))."""
 
 
 # ArduPilot FENCE_ACTION values (0 report only, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake).
@@ -144,7 +155,18 @@ class ArduPilot(Flavor):
         int_param("FENCE_ACTION", 1, 0, 5, mavlink.MAV_PARAM_TYPE_INT8),
         ParamSpec("FENCE_RADIUS", 150.0, minimum=30.0, maximum=10000.0),
         ParamSpec("FENCE_MARGIN", 2.0, minimum=1.0, maximum=10.0),  # avoidance only: stored
+        ParamSpec("ANGLE_MAX", 3000.0, minimum=1000.0, maximum=8000.0),
+        # Its simulator's wind (libraries/SITL), as the real SITL reads them back.
+        ParamSpec("SIM_WIND_SPD", 0.0, minimum=0.0, maximum=100.0),
+        ParamSpec("SIM_WIND_DIR", 180.0, minimum=-360.0, maximum=360.0),
+        ParamSpec("SIM_WIND_TURB", 0.0, minimum=0.0, maximum=50.0),
+        ParamSpec("SIM_WIND_TC", 5.0, minimum=0.0, maximum=1000.0),
+        ParamSpec("SIM_WIND_DIR_Z", 0.0, minimum=-90.0, maximum=90.0),
+        int_param("SIM_WIND_T", 0, 0, 2, mavlink.MAV_PARAM_TYPE_INT8),
+        ParamSpec("SIM_WIND_T_ALT", 60.0, minimum=0.1, maximum=10000.0),
+        ParamSpec("SIM_WIND_T_COEF", 0.01, minimum=-10.0, maximum=10.0),
     )
+    wind_message_id = mavlink.MAVLINK_MSG_ID_WIND
     default_streams_hz = {}
     estimator_delay_s = 10.0
     mode_rejected_result = arm_rejected_result = mavlink.MAV_RESULT_FAILED
@@ -211,13 +233,31 @@ class ArduPilot(Flavor):
                 "ATC_RATE_Y_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        tilt = math.radians(p["ANGLE_MAX"] / 100.0)
         return with_limits(
             base, max_climb_m_s=p["WPNAV_SPEED_UP"] / 100,
             max_descent_m_s=p["WPNAV_SPEED_DN"] / 100, max_accel_m_s2=p["WPNAV_ACCEL"] / 100,
             max_yaw_rate_rad_s=math.radians(p["ATC_RATE_Y_MAX"]),
             # Measured on the real ArduCopter SITL: a P loop of PSC_VELXY_P, jerk-limited.
             offboard_loop=VelocityLoop(1.0 / p["PSC_VELXY_P"], accel_m_s2=p["WPNAV_ACCEL"] / 100,
-                                       jerk_m_s3=ARDUPILOT_JERK_M_S3))
+                                       jerk_m_s3=ARDUPILOT_JERK_M_S3),
+            max_airspeed_m_s=ARDUPILOT_FRAME_REF_SPEED_M_S * math.sqrt(math.tan(tilt)),
+            drag_exponent=2.0, max_tilt_rad=tilt)
+
+    def wind(self, p: ParamStore, turbulence_m_s: float) -> WindField:
+        """SIM_WIND_*: SPD from DIR (compass, where it comes from), DIR_Z above the horizon,
+        TURB (its own turbulence), TC (how fast changes take effect, at least 0.1 s), the
+        height profile T (0 sqrt below T_ALT, 1 none, 2 linear by T_COEF)."""
+        kind = {0: "sqrt", 1: "none", 2: "linear"}[int(p["SIM_WIND_T"])]
+        return WindField(
+            wind_towards_enu(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_DIR_Z"]),
+            p["SIM_WIND_TURB"], max(p["SIM_WIND_TC"], 0.1),
+            WindProfile(kind, p["SIM_WIND_T_ALT"], p["SIM_WIND_T_COEF"]))
+
+    def wind_params(self, speed_m_s: float, from_deg: float,
+                    turbulence_m_s: float) -> dict[str, float]:
+        return {"SIM_WIND_SPD": speed_m_s, "SIM_WIND_DIR": from_deg % 360.0,
+                "SIM_WIND_TURB": turbulence_m_s}
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["WPNAV_SPEED"] / 100.0

@@ -14,7 +14,7 @@ from typing import Any, ClassVar, Protocol, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..vehicle import VehicleParams
+from ..vehicle import VehicleParams, WindField
 
 
 class StoredItem(Protocol):
@@ -98,7 +98,8 @@ DATA_STREAM_GROUPS = {
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
     mavlink.MAV_DATA_STREAM_EXTRA3: (
         mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-        mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME),
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_WIND),
 }
 DATA_STREAM_GROUPS[mavlink.MAV_DATA_STREAM_ALL] = tuple(
     m for group in DATA_STREAM_GROUPS.values() for m in group)
@@ -257,6 +258,19 @@ class Flavor(ABC):
     @abstractmethod
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
         """The vehicle's limits as the parameters set them."""
+
+    wind_message_id: ClassVar[int]
+    """The message its wind estimate goes out in (ArduPilot WIND, PX4 WIND_COV)."""
+
+    @abstractmethod
+    def wind(self, p: ParamStore, turbulence_m_s: float) -> WindField:
+        """The wind its simulator parameters set (turbulence_m_s: the stub's own, where the
+        autopilot's simulator has none)."""
+
+    @abstractmethod
+    def wind_params(self, speed_m_s: float, from_deg: float,
+                    turbulence_m_s: float) -> dict[str, float]:
+        """The simulator parameters of this wind (sitl --wind)."""
 
     @abstractmethod
     def cruise_m_s(self, p: ParamStore) -> float:

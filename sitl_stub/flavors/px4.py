@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..vehicle import VehicleParams, VelocityLoop, with_limits
+from ..vehicle import GRAVITY_M_S2, VehicleParams, VelocityLoop, WindField, with_limits
 from .base import (
     CAPS_COMMON,
     HOLD,
@@ -80,6 +80,11 @@ class Px4(Flavor):
                                    "STABILIZED"})
     params = (
         ParamSpec("MPC_XY_VEL_MAX", 12.0, minimum=0.5, maximum=20.0),
+        ParamSpec("MPC_TILTMAX_AIR", 45.0, minimum=20.0, maximum=89.0),
+        # SIH's wind (newer than the real PX4 of ../shared/autopilots, which has none): the
+        # velocity the wind comes from, north and east.
+        ParamSpec("SIH_WIND_N", 0.0, minimum=-100.0, maximum=100.0),
+        ParamSpec("SIH_WIND_E", 0.0, minimum=-100.0, maximum=100.0),
         ParamSpec("MPC_XY_CRUISE", 5.0, minimum=0.5, maximum=20.0),
         ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.5, maximum=8.0),
         ParamSpec("MPC_Z_VEL_MAX_DN", PX4_SHIPPED_DESCENT_M_S, minimum=0.5, maximum=4.0),
@@ -195,6 +200,7 @@ class Px4(Flavor):
                 "MPC_YAWRAUTO_MAX": math.degrees(v.max_yaw_rate_rad_s)}
 
     def vehicle_limits(self, p: ParamStore, base: VehicleParams) -> VehicleParams:
+        tilt = math.radians(p["MPC_TILTMAX_AIR"])
         # The velocity loop as fitted to the real PX4 SITL: a PI of MPC_XY_VEL_P_ACC / _I_ACC
         # against the SIH airframe's drag (docs/autopilots.md#px4-offboard); offboard
         # setpoints at its own tilt-limited acceleration.
@@ -205,7 +211,22 @@ class Px4(Flavor):
             max_jerk_m_s3=p["MPC_JERK_AUTO"],
             offboard_loop=VelocityLoop(
                 1.0 / p["MPC_XY_VEL_P_ACC"], PX4_SIH_DRAG_1_S, p["MPC_XY_VEL_I_ACC"],
-                PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3))
+                PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3),
+            # SIH's linear drag (-SIH_KDV (v + wind) / SIH_MASS) at the tilt limit.
+            max_airspeed_m_s=GRAVITY_M_S2 * math.tan(tilt) / PX4_SIH_DRAG_1_S,
+            drag_exponent=1.0, max_tilt_rad=tilt)
+
+    wind_message_id = mavlink.MAVLINK_MSG_ID_WIND_COV
+
+    def wind(self, p: ParamStore, turbulence_m_s: float) -> WindField:
+        """SIH_WIND_N / _E: the velocity the wind comes from (SIH's air-relative velocity is
+        v + wind); steady, so turbulence is the stub's own."""
+        return WindField((-p["SIH_WIND_E"], -p["SIH_WIND_N"], 0.0), turbulence_m_s)
+
+    def wind_params(self, speed_m_s: float, from_deg: float,
+                    turbulence_m_s: float) -> dict[str, float]:
+        b = math.radians(from_deg)
+        return {"SIH_WIND_N": speed_m_s * math.cos(b), "SIH_WIND_E": speed_m_s * math.sin(b)}
 
     def cruise_m_s(self, p: ParamStore) -> float:
         return p["MPC_XY_CRUISE"]
