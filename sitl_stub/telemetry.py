@@ -235,22 +235,17 @@ class Telemetry:
                                        throttle, core.global_now()[2], vz)
 
     def _wind(self) -> Any:
-        """ArduPilot's (GCS_Common send_wind): the AHRS estimate, direction it comes from;
-        nothing on the ground (neither real one sent an estimate there)."""
+        """ArduPilot's (GCS_Common send_wind) in the air: its copter estimates no wind without
+        drag fusion or an airspeed sensor, so as its SITL sends it in 8 m/s of SIM_WIND:
+        speed 0, direction -180; nothing on the ground."""
         if self.core.vehicle.on_ground:
             return None
-        ex, ey, ez = self.core.vehicle.wind_estimate_enu
-        return self.core.mav.wind_encode(math.degrees(math.atan2(-ex, -ey)) % 360.0,
-                                         math.sqrt(ex * ex + ey * ey + ez * ez), -ez)
+        return self.core.mav.wind_encode(-180.0, 0.0, 0.0)
 
     def _wind_cov(self) -> Any:
-        """PX4's: the estimate's north, east (and down) velocity, at the vehicle's altitude;
-        nothing on the ground."""
-        if self.core.vehicle.on_ground:
-            return None
-        ex, ey, ez = self.core.vehicle.wind_estimate_enu
-        return self.core.mav.wind_cov_encode(int(self.core.t * 1e6), ey, ex, -ez, 0.1, 0.1,
-                                             self.core.global_now()[2], 0.3, 0.3)
+        """PX4's: never sent (accepted by SET_MESSAGE_INTERVAL, then silent in flight: EKF2
+        estimates no wind without drag fusion or an airspeed sensor, as shipped)."""
+        return None
 
     def _extended_sys_state(self) -> Any:
         core = self.core

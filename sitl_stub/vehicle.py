@@ -21,8 +21,8 @@ The model, per step of `dt` seconds:
   yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
   push the vehicle and a steady wind costs energy; less the error of the autopilot's
   velocity estimate where it has one (the state's velocity is that estimate: what its loops
-  control and its telemetry reports). The tilt limit caps the airspeed (`max_airspeed_m_s`,
-  where the drag takes all the tilt): a headwind beyond it pushes the vehicle back.
+  control and its telemetry reports). The tilt limit caps the airspeed (`max_airspeed`,
+  where the airframe's drag takes all the tilt): a headwind beyond it pushes the vehicle back.
 - Ground contact: the vehicle does not sink below `ground_z`; while resting there it has no
   horizontal speed.
 - Battery: electrical power = hover + drag term in airspeed squared + climb term, drained
@@ -73,13 +73,12 @@ class VehicleParams:
     """Proportional gain of the yaw-target law (rad/s per rad of error)."""
     wind_rejection_s: float = 2.0
     """How fast the autopilot's wind estimate converges to the true wind."""
-    max_airspeed_m_s: float = math.inf
-    """The fastest it flies through the air: where the drag takes all the tilt limit allows
-    (a headwind beyond it pushes the vehicle back)."""
-    drag_exponent: float = 1.0
-    """Drag grows as airspeed to this power (1: SIH's linear drag, 2: ArduPilot's frames);
-    it equals g tan(tilt limit) at max_airspeed_m_s."""
+    drag_linear_1_s: float = 0.0
+    drag_quadratic_1_m: float = 0.0
+    """The airframe's drag, an acceleration against the airspeed v: linear v + quadratic v^2
+    (0 and 0: none, no airspeed limit)."""
     max_tilt_rad: float = math.radians(45.0)
+    """The tilt limit: the drag it holds, g tan(max_tilt), caps the airspeed (max_airspeed)."""
     offboard_loop: VelocityLoop | None = None
     """How offboard / guided velocity setpoints are followed horizontally (None: as the
     automatic modes, a first-order lag of tau_s within max_accel_m_s2)."""
@@ -268,9 +267,9 @@ def step(
         blend = min(1.0, dt / params.wind_rejection_s)
         ex, ey, ez = ex + (wx - ex) * blend, ey + (wy - ey) * blend, ez + (wz - ez) * blend
         # The tilt limit: no faster through the air than the drag it can hold allows.
-        air = math.hypot(vx - ex, vy - ey)
-        if air > params.max_airspeed_m_s:
-            keep = params.max_airspeed_m_s / air
+        air, fastest = math.hypot(vx - ex, vy - ey), max_airspeed(params)
+        if air > fastest:
+            keep = fastest / air
             vx, vy = ex + (vx - ex) * keep, ey + (vy - ey) * keep
     else:
         # Motors off: horizontal drag towards the wind, free fall to a terminal speed.
@@ -455,19 +454,25 @@ class GaussMarkov:
         return self._value - self._low
 
 
+def max_airspeed(params: VehicleParams) -> float:
+    """The fastest airspeed: where the drag takes all the tilt limit allows (a headwind
+    beyond it pushes the vehicle back); inf without drag."""
+    a, b = params.drag_linear_1_s, params.drag_quadratic_1_m
+    pull = GRAVITY_M_S2 * math.tan(params.max_tilt_rad)
+    if b > 0.0:
+        return (-a + math.sqrt(a * a + 4.0 * b * pull)) / (2.0 * b)
+    return pull / a if a > 0.0 else math.inf
+
+
 def drag_accel_enu(state: VehicleState, params: VehicleParams) -> tuple[float, float]:
-    """The horizontal acceleration the drag takes from the vehicle (its tilt holds it):
-    g tan(max_tilt) at max_airspeed, as airspeed to the power drag_exponent, against the
-    airspeed (the state's velocity less the wind its autopilot compensates)."""
-    if not math.isfinite(params.max_airspeed_m_s):
-        return 0.0, 0.0
+    """The horizontal acceleration the drag takes from the vehicle (its tilt holds it),
+    against the airspeed (the state's velocity less the wind its autopilot compensates)."""
     air_x = float(state.velocity_enu[0] - state.wind_estimate_enu[0])
     air_y = float(state.velocity_enu[1] - state.wind_estimate_enu[1])
     air = math.hypot(air_x, air_y)
     if air < 1e-9:
         return 0.0, 0.0
-    drag = GRAVITY_M_S2 * math.tan(params.max_tilt_rad) * \
-        (air / params.max_airspeed_m_s) ** params.drag_exponent
+    drag = params.drag_linear_1_s * air + params.drag_quadratic_1_m * air * air
     return -drag * air_x / air, -drag * air_y / air
 
 

@@ -1,6 +1,7 @@
 """The stub in wind (issue 22): each flavor's simulator parameters (ArduPilot SIM_WIND_*, PX4
 SIH_WIND_N / _E), the height profile and turbulence, drag on the airspeed up to the tilt limit,
-and the wind estimate each reports (ArduPilot WIND, PX4 WIND_COV); on virtual time."""
+and what each says of its wind estimate (as the real ones: ArduPilot WIND of zero speed, PX4 no
+WIND_COV); on virtual time."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from test_sitl_virtual import airborne, stub_and_gcs
 
 from gcs_planner.link.clock import run_virtual
 from sitl_stub import Autopilot, AutopilotSettings
+from sitl_stub.flavors.ardupilot import ARDUPILOT_DRAG
 from sitl_stub.vehicle import (
     GRAVITY_M_S2,
     Command,
@@ -22,13 +24,15 @@ from sitl_stub.vehicle import (
     WindModel,
     WindProfile,
     drag_accel_enu,
+    max_airspeed,
     step,
     wind_towards_enu,
 )
 
 DT = 0.01
-ARDUPILOT_AIRSPEED = 15.08 * math.sqrt(math.tan(math.radians(30.0)))  # its frame at ANGLE_MAX
-PX4_AIRSPEED = GRAVITY_M_S2  # SIH: drag 1/s, 45 degrees
+ARDUPILOT = VehicleParams(drag_linear_1_s=ARDUPILOT_DRAG[0], drag_quadratic_1_m=ARDUPILOT_DRAG[1],
+                          max_tilt_rad=math.radians(30.0))
+PX4 = VehicleParams(drag_linear_1_s=1.0)  # SIH: drag 1/s, 45 degrees
 
 
 def hover(params: VehicleParams, wind: np.ndarray, seconds: float
@@ -49,22 +53,28 @@ def test_wind_directions_are_where_it_comes_from() -> None:
     np.testing.assert_allclose(wind_towards_enu(2.0, 180.0, 90.0), (0.0, 0.0, 2.0), atol=1e-12)
 
 
-@pytest.mark.parametrize("exponent, limit", [(1.0, PX4_AIRSPEED), (2.0, ARDUPILOT_AIRSPEED)])
+def test_the_airspeed_limit_is_where_the_drag_takes_the_whole_tilt() -> None:
+    assert max_airspeed(PX4) == pytest.approx(GRAVITY_M_S2)
+    # ArduPilot's SITL quad at ANGLE_MAX 30: 10.3 m/s airspeed (2.29 m/s into 8 m/s of wind).
+    assert max_airspeed(ARDUPILOT) == pytest.approx(8.0 + 2.29, abs=0.05)
+    assert max_airspeed(VehicleParams()) == math.inf
+
+
+@pytest.mark.parametrize("params", [PX4, ARDUPILOT], ids=["px4", "ardupilot"])
 def test_a_wind_beyond_the_tilt_limit_pushes_a_hover_downwind_at_the_excess(
-        exponent: float, limit: float) -> None:
-    params = VehicleParams(max_airspeed_m_s=limit, drag_exponent=exponent)
+        params: VehicleParams) -> None:
     wind = np.array([14.0, 0.0, 0.0])
     s, track = hover(params, wind, 40.0)
     drift = (track[-1] - track[-1001]) / 10.0  # over the last 10 s
-    assert drift[0] == pytest.approx(14.0 - limit, abs=0.05)
+    assert drift[0] == pytest.approx(14.0 - max_airspeed(params), abs=0.05)
     assert abs(drift[1]) < 0.01
-    # All the tilt holds the drag: g tan(45 degrees) at the limit.
+    # All the tilt holds the drag.
     drag = np.hypot(*drag_accel_enu(s, params))
     assert drag == pytest.approx(GRAVITY_M_S2 * math.tan(params.max_tilt_rad), rel=1e-3)
 
 
 def test_a_wind_within_the_limit_is_held_after_a_drift_and_costs_drag_power() -> None:
-    params = VehicleParams(max_airspeed_m_s=ARDUPILOT_AIRSPEED, drag_exponent=2.0)
+    params = ARDUPILOT
     s, track = hover(params, np.array([0.0, 6.0, 0.0]), 40.0)
     drift = np.linalg.norm(track - [0.0, 0.0, 10.0], axis=1)
     # The autopilot learns a new wind over wind_rejection_s: until then it drifts.
@@ -73,10 +83,10 @@ def test_a_wind_within_the_limit_is_held_after_a_drift_and_costs_drag_power() ->
     calm = step(VehicleState(position_enu=np.array([0.0, 0.0, 10.0]), on_ground=False),
                 Command(position_enu=(0.0, 0.0, 10.0)), DT, params)
     assert s.power_w == pytest.approx(calm.power_w + params.drag_power_w_s2_m2 * 36.0, rel=0.02)
-    # Drag as the airspeed squared: a quarter of the limit's at half of its airspeed.
-    half = VehicleState(velocity_enu=np.array([ARDUPILOT_AIRSPEED / 2, 0.0, 0.0]))
-    assert -drag_accel_enu(half, params)[0] == pytest.approx(
-        GRAVITY_M_S2 * math.tan(params.max_tilt_rad) / 4.0)
+    # The real quad leant 22.0 degrees hovering in 8 m/s.
+    still = VehicleState(velocity_enu=np.array([8.0, 0.0, 0.0]))
+    tilt = math.degrees(math.atan(-drag_accel_enu(still, params)[0] / GRAVITY_M_S2))
+    assert tilt == pytest.approx(22.0, abs=0.3)
 
 
 def test_height_profile_changes_and_turbulence() -> None:
@@ -118,16 +128,14 @@ def _set_param(gcs, name: str, value: float) -> None:
     gcs.send(gcs.mav.param_set_encode(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
 
 
-@pytest.mark.parametrize("flavor, params, expected_tilt_deg", [
-    ("ardupilot", {"SIM_WIND_SPD": 6.0, "SIM_WIND_DIR": 270.0, "SIM_WIND_T": 1.0},
-     math.degrees(math.atan(math.tan(math.radians(30.0)) * (6.0 / ARDUPILOT_AIRSPEED) ** 2))),
-    ("px4", {"SIH_WIND_N": 0.0, "SIH_WIND_E": -6.0},
-     math.degrees(math.atan(6.0 / GRAVITY_M_S2))),
+@pytest.mark.parametrize("flavor, params, vehicle", [
+    ("ardupilot", {"SIM_WIND_SPD": 6.0, "SIM_WIND_DIR": 270.0, "SIM_WIND_T": 1.0}, ARDUPILOT),
+    ("px4", {"SIH_WIND_N": 0.0, "SIH_WIND_E": -6.0}, PX4),
 ])
-def test_wind_set_in_flight_is_held_estimated_and_reported(
-        flavor: str, params: dict[str, float], expected_tilt_deg: float) -> None:
+def test_wind_set_in_flight_is_held_and_leant_into(
+        flavor: str, params: dict[str, float], vehicle: VehicleParams) -> None:
     """Wind from the west (270 degrees) at 6 m/s, set over MAVLink while hovering: the vehicle
-    drifts, comes back, leans into it, and reports its estimate in its own message."""
+    drifts, comes back and leans into it; its estimate message says what the real one says."""
 
     async def scenario() -> None:
         async with stub_and_gcs(flavor) as (sitl, gcs):
@@ -138,20 +146,22 @@ def test_wind_set_in_flight_is_held_estimated_and_reported(
             assert await gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, wind_id, 1e6) == 0
             assert await gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL,
                                      M.MAVLINK_MSG_ID_ATTITUDE, 1e5) == 0
+            since = asyncio.get_running_loop().time()
             for name, value in params.items():
                 _set_param(gcs, name, value)
             await asyncio.sleep(40.0 / sitl.config.speedup)
-            estimate = (await gcs.wait(message)).to_dict()
-            if flavor == "ardupilot":
-                assert estimate["direction"] == pytest.approx(270.0, abs=2.0)
-                assert estimate["speed"] == pytest.approx(6.0, abs=0.2)
-            else:  # the velocity of the air: towards the east
-                assert estimate["wind_x"] == pytest.approx(0.0, abs=0.2)
-                assert estimate["wind_y"] == pytest.approx(6.0, abs=0.2)
+            estimates = [m.to_dict() for _, m in gcs.of(message, since)]
+            if flavor == "ardupilot":  # in the air, of zero wind: it estimates none
+                assert estimates and all(e["speed"] == 0.0 and e["direction"] == -180.0
+                                         for e in estimates)
+            else:
+                assert not estimates
             assert np.linalg.norm(sitl.position_enu[:2] - here[:2]) < 0.5
             attitude = (await gcs.wait("ATTITUDE")).to_dict()
             tilt = math.degrees(math.hypot(attitude["roll"], attitude["pitch"]))
-            assert tilt == pytest.approx(expected_tilt_deg, abs=1.5)
+            still = VehicleState(velocity_enu=np.array([6.0, 0.0, 0.0]))
+            expected = math.degrees(math.atan(-drag_accel_enu(still, vehicle)[0] / GRAVITY_M_S2))
+            assert tilt == pytest.approx(expected, abs=1.5)
             # Leaning west, into the wind: the tilt's pull in ENU from roll, pitch and yaw.
             forward = -math.tan(attitude["pitch"])
             left = -math.tan(attitude["roll"])

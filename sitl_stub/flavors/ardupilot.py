@@ -44,10 +44,10 @@ docs/autopilots.md#ardupilot-copter)."""
 ARDUPILOT_JERK_M_S3 = 3.0
 """ArduCopter's guided velocity steps start jerk-limited (fitted to its 5 m/s steps:
 docs/autopilots.md#ardupilot-copter)."""
-ARDUPILOT_FRAME_REF_SPEED_M_S = 15.08
-"""Its SITL multicopter frame's drag reference: 15.08 m/s at 45 degrees of tilt, drag as the
-airspeed squared (libraries/SITL/SIM_Frame.h), so at ANGLE_MAX the fastest airspeed is
-15.08 sqrt(tan(ANGLE_MAX))."""
+ARDUPILOT_DRAG = (0.303, 0.024)
+"""Its SITL quad's drag (1/s, 1/m: an acceleration of 0.303 v + 0.024 v^2 against the
+airspeed), fitted to the real one in 8 m/s of SIM_WIND: hovering it leant 22.0 degrees, and
+into the wind at ANGLE_MAX (30) it made 2.29 m/s over the ground (10.3 m/s airspeed)."""
 
 
 # ArduPilot FENCE_ACTION values (0 report only, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake).
@@ -241,8 +241,8 @@ class ArduPilot(Flavor):
             # Measured on the real ArduCopter SITL: a P loop of PSC_VELXY_P, jerk-limited.
             offboard_loop=VelocityLoop(1.0 / p["PSC_VELXY_P"], accel_m_s2=p["WPNAV_ACCEL"] / 100,
                                        jerk_m_s3=ARDUPILOT_JERK_M_S3),
-            max_airspeed_m_s=ARDUPILOT_FRAME_REF_SPEED_M_S * math.sqrt(math.tan(tilt)),
-            drag_exponent=2.0, max_tilt_rad=tilt)
+            drag_linear_1_s=ARDUPILOT_DRAG[0], drag_quadratic_1_m=ARDUPILOT_DRAG[1],
+            max_tilt_rad=tilt)
 
     def wind(self, p: ParamStore, turbulence_m_s: float) -> WindField:
         """SIM_WIND_*: SPD from DIR (compass, where it comes from), DIR_Z above the horizon,

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..vehicle import GRAVITY_M_S2, VehicleParams, VelocityLoop, WindField, with_limits
+from ..vehicle import VehicleParams, VelocityLoop, WindField, with_limits
 from .base import (
     CAPS_COMMON,
     HOLD,
@@ -212,9 +212,8 @@ class Px4(Flavor):
             offboard_loop=VelocityLoop(
                 1.0 / p["MPC_XY_VEL_P_ACC"], PX4_SIH_DRAG_1_S, p["MPC_XY_VEL_I_ACC"],
                 PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3),
-            # SIH's linear drag (-SIH_KDV (v + wind) / SIH_MASS) at the tilt limit.
-            max_airspeed_m_s=GRAVITY_M_S2 * math.tan(tilt) / PX4_SIH_DRAG_1_S,
-            drag_exponent=1.0, max_tilt_rad=tilt)
+            # SIH's linear drag, -SIH_KDV (v + wind) / SIH_MASS.
+            drag_linear_1_s=PX4_SIH_DRAG_1_S, max_tilt_rad=tilt)
 
     wind_message_id = mavlink.MAVLINK_MSG_ID_WIND_COV
 
