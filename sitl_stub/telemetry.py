@@ -235,12 +235,17 @@ class Telemetry:
                                        throttle, core.global_now()[2], vz)
 
     def _wind(self) -> Any:
-        """ArduPilot's (GCS_Common send_wind) in the air: its copter estimates no wind without
-        drag fusion or an airspeed sensor, so as its SITL sends it in 8 m/s of SIM_WIND:
-        speed 0, direction -180; nothing on the ground."""
-        if self.core.vehicle.on_ground:
+        """ArduPilot's (GCS_Common send_wind) in the air, the direction it comes from: its
+        copter estimates no wind without drag fusion, and then sends speed 0, direction -180
+        (its SITL in 8 m/s of SIM_WIND); nothing on the ground."""
+        core = self.core
+        if core.vehicle.on_ground:
             return None
-        return self.core.mav.wind_encode(-180.0, 0.0, 0.0)
+        if not core.flavor.estimates_wind(core.params):
+            return core.mav.wind_encode(-180.0, 0.0, 0.0)
+        ex, ey, ez = core.vehicle.wind_estimate_enu
+        return core.mav.wind_encode(math.degrees(math.atan2(-ex, -ey)),
+                                    math.sqrt(ex * ex + ey * ey + ez * ez), -ez)
 
     def _wind_cov(self) -> Any:
         """PX4's: never sent (accepted by SET_MESSAGE_INTERVAL, then silent in flight: EKF2

@@ -128,10 +128,15 @@ def _set_param(gcs, name: str, value: float) -> None:
     gcs.send(gcs.mav.param_set_encode(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
 
 
+AP_WIND = {"SIM_WIND_SPD": 6.0, "SIM_WIND_DIR": 270.0, "SIM_WIND_T": 1.0}
+DRAG_FUSION = {"EK3_DRAG_BCOEF_X": 20.0, "EK3_DRAG_BCOEF_Y": 20.0, "EK3_DRAG_MCOEF": 0.2}
+
+
 @pytest.mark.parametrize("flavor, params, vehicle", [
-    ("ardupilot", {"SIM_WIND_SPD": 6.0, "SIM_WIND_DIR": 270.0, "SIM_WIND_T": 1.0}, ARDUPILOT),
+    ("ardupilot", AP_WIND, ARDUPILOT),
+    ("ardupilot", {**DRAG_FUSION, **AP_WIND}, ARDUPILOT),
     ("px4", {"SIH_WIND_N": 0.0, "SIH_WIND_E": -6.0}, PX4),
-])
+], ids=["ardupilot", "ardupilot-drag-fusion", "px4"])
 def test_wind_set_in_flight_is_held_and_leant_into(
         flavor: str, params: dict[str, float], vehicle: VehicleParams) -> None:
     """Wind from the west (270 degrees) at 6 m/s, set over MAVLink while hovering: the vehicle
@@ -151,7 +156,10 @@ def test_wind_set_in_flight_is_held_and_leant_into(
                 _set_param(gcs, name, value)
             await asyncio.sleep(40.0 / sitl.config.speedup)
             estimates = [m.to_dict() for _, m in gcs.of(message, since)]
-            if flavor == "ardupilot":  # in the air, of zero wind: it estimates none
+            if flavor == "ardupilot" and "EK3_DRAG_MCOEF" in params:  # estimated
+                assert estimates[-1]["direction"] == pytest.approx(-90.0, abs=2.0)
+                assert estimates[-1]["speed"] == pytest.approx(6.0, abs=0.2)
+            elif flavor == "ardupilot":  # in the air, of zero wind: it estimates none
                 assert estimates and all(e["speed"] == 0.0 and e["direction"] == -180.0
                                          for e in estimates)
             else:

@@ -165,6 +165,10 @@ class ArduPilot(Flavor):
         int_param("SIM_WIND_T", 0, 0, 2, mavlink.MAV_PARAM_TYPE_INT8),
         ParamSpec("SIM_WIND_T_ALT", 60.0, minimum=0.1, maximum=10000.0),
         ParamSpec("SIM_WIND_T_COEF", 0.01, minimum=-10.0, maximum=10.0),
+        # EKF3's drag fusion, off as it ships: with it, it estimates the wind (WIND).
+        ParamSpec("EK3_DRAG_BCOEF_X", 0.0, minimum=0.0, maximum=1000.0),
+        ParamSpec("EK3_DRAG_BCOEF_Y", 0.0, minimum=0.0, maximum=1000.0),
+        ParamSpec("EK3_DRAG_MCOEF", 0.0, minimum=0.0, maximum=1.0),
     )
     wind_message_id = mavlink.MAVLINK_MSG_ID_WIND
     default_streams_hz = {}
@@ -253,6 +257,12 @@ class ArduPilot(Flavor):
             wind_towards_enu(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"], p["SIM_WIND_DIR_Z"]),
             p["SIM_WIND_TURB"], max(p["SIM_WIND_TC"], 0.1),
             WindProfile(kind, p["SIM_WIND_T_ALT"], p["SIM_WIND_T_COEF"]))
+
+    def estimates_wind(self, p: ParamStore) -> bool:
+        """With EKF3's drag fusion configured (measured with EK3_DRAG_BCOEF_X/Y 20 and
+        EK3_DRAG_MCOEF 0.2: WIND from 90-91.5 degrees at 8.6-9.1 m/s in 8 m/s from 90)."""
+        return (p["EK3_DRAG_BCOEF_X"] > 0 and p["EK3_DRAG_BCOEF_Y"] > 0) or \
+            p["EK3_DRAG_MCOEF"] > 0
 
     def wind_params(self, speed_m_s: float, from_deg: float,
                     turbulence_m_s: float) -> dict[str, float]:

@@ -267,6 +267,11 @@ class Flavor(ABC):
         """The wind its simulator parameters set (turbulence_m_s: the stub's own, where the
         autopilot's simulator has none)."""
 
+    def estimates_wind(self, p: ParamStore) -> bool:
+        """Its EKF estimates the wind (none does on a multicopter as shipped: without drag
+        fusion or an airspeed sensor)."""
+        return False
+
     @abstractmethod
     def wind_params(self, speed_m_s: float, from_deg: float,
                     turbulence_m_s: float) -> dict[str, float]:
