@@ -36,8 +36,6 @@ from .vehicle import (
     GaussMarkov,
     VehicleParams,
     VehicleState,
-    WindField,
-    WindModel,
     step,
 )
 
@@ -47,8 +45,6 @@ class Autopilot:
 
     def __init__(self, settings: AutopilotSettings, send: Send) -> None:
         self.core = core = AutopilotCore(settings, send)
-        self.wind = WindModel(gust_m_s=settings.gust_m_s, seed=settings.seed)
-        self._wind_field: WindField | None = None
         error = core.flavor.velocity_estimate_error
         self.velocity_error = None if error is None else GaussMarkov(
             error[0], error[1], seed=settings.seed + 1, high_pass_s=error[2])
@@ -137,11 +133,8 @@ class Autopilot:
         core.begin_step()
         self.telemetry.begin_step()
         prev = core.vehicle
-        if self._wind_field is not core.wind_field:  # its parameters changed
-            self._wind_field = core.wind_field
-            self.wind.set_field(core.wind_field)
         px, py, pz = prev.position_enu
-        core.wind_now = self.wind.sample(core.dt, pz - core.home_z())
+        core.wind_now = core.wind.sample(core.dt, pz - core.home_z())
         ground = core.grid.height_at(px, py)
         command = self._command()
         error = None

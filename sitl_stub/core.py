@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .flavors import FLAVORS
 from .mission import Item
 from .params import ParamStore
-from .vehicle import VehicleParams, VehicleState
+from .vehicle import VehicleParams, VehicleState, WindModel
 from .world import DEFAULT_HOME, FLAT, GeoFrame, HeightGrid
 
 Send = Callable[[Any, Any], None]
@@ -89,7 +89,8 @@ class AutopilotCore:
         self.params = ParamStore(self.flavor, {**self.flavor.params_from_vehicle(settings.vehicle),
                                                **wind, **settings.params})
         self.vparams = self.flavor.vehicle_limits(self.params, settings.vehicle)
-        self.wind_field = self.flavor.wind(self.params, turbulence)
+        self.wind = WindModel(gust_m_s=settings.gust_m_s, seed=settings.seed)
+        self.wind.set_field(self.flavor.wind(self.params, turbulence))
         x, y, z = settings.spawn_enu
         z = self.grid.height_at(x, y) if z is None else z
         self.vehicle = VehicleState(position_enu=np.array((x, y, z), dtype=float))
@@ -127,7 +128,7 @@ class AutopilotCore:
     def update_limits(self) -> None:
         """The vehicle's limits after a parameter change."""
         self.vparams = self.flavor.vehicle_limits(self.params, self.base_vehicle)
-        self.wind_field = self.flavor.wind(self.params, self.turbulence_m_s)
+        self.wind.set_field(self.flavor.wind(self.params, self.turbulence_m_s))
 
     def gcs_now(self) -> float:
         """Now on the ground stations' clock (see gcs_clock)."""

@@ -119,9 +119,9 @@ def test_sitl_wind_sets_the_flavors_parameters(flavor: str, names: dict[str, flo
                           lambda msg, to: None)
     for name, value in names.items():
         assert autopilot.params[name] == pytest.approx(value, abs=1e-9), name
-    field = autopilot.core.wind_field
-    np.testing.assert_allclose(field.mean_enu, (-8.0, 0.0, 0.0), atol=1e-9)
-    assert field.turbulence_m_s == 2.0
+    wind = autopilot.core.wind
+    np.testing.assert_allclose(wind.mean_enu, (-8.0, 0.0, 0.0), atol=1e-9)
+    assert wind.turbulence_m_s == 2.0
 
 
 def _set_param(gcs, name: str, value: float) -> None:
