@@ -574,32 +574,32 @@ def judge_replan(result: Result, outcome: FlightOutcome, drop: Drop, world: Worl
     zoned = dataclasses.replace(zoned, mission=zoned.mission.with_overrides(
         planner={"time_budget_s": FRESH_BUDGET_S}))
     goal = np.asarray(world.mission.goal, dtype=np.float64)
-    departure = None if drop.new_plan is None or drop.old_path is None else departure_point(
-        np.asarray(drop.new_plan["waypoints"], dtype=np.float64), drop.old_path, track[0])
     why = ""
-    for start, kind in ((departure, "state"), (track[0], "rest")):
-        if start is None:
-            continue
+
+    def fresh_length(start: np.ndarray) -> float | None:
+        nonlocal why
         try:
-            fresh = plan_path(zoned, start, goal)
+            return plan_path(zoned, start, goal).length_m
         except GcsPlannerError as exc:
             why = str(exc)
-            continue
-        if kind == "rest":
-            result.rest_ratio = float(flown[-1]) / fresh.length_m
-            continue
-        committed_m = float(flown[nearest_sample(track, start)])
-        result.extra_ratio = float(flown[-1]) / (committed_m + fresh.length_m)
-        assert drop.new_plan is not None
-        new = np.asarray(drop.new_plan["waypoints"], dtype=np.float64)
-        planned_committed = float(closest_point_on_polyline(new, start[None]).s_m[0])
-        result.planned_ratio = float(drop.new_plan["length_m"]) / (planned_committed
-                                                                   + fresh.length_m)
+            return None
+
+    new = None if drop.new_plan is None else np.asarray(drop.new_plan["waypoints"],
+                                                         dtype=np.float64)
+    departure = None if new is None or drop.old_path is None else departure_point(
+        new, drop.old_path, track[0])
+    if departure is not None and (fresh_m := fresh_length(departure)) is not None:
+        assert drop.new_plan is not None and new is not None
+        committed_m = float(flown[nearest_sample(track, departure)])
+        result.extra_ratio = float(flown[-1]) / (committed_m + fresh_m)
+        planned_committed = float(closest_point_on_polyline(new, departure[None]).s_m[0])
+        result.planned_ratio = float(drop.new_plan["length_m"]) / (planned_committed + fresh_m)
+    if (rest_m := fresh_length(track[0])) is not None:
+        result.rest_ratio = float(flown[-1]) / rest_m
     if result.extra_ratio is None and departure is None:
         result.extra_ratio = result.rest_ratio
     if result.extra_ratio is None:
         result.problems.append(f"no fresh plan to compare with: {why}"[:160])
-
 
 DEPARTS_M = 1.0
 """The new path leaves the old one where it is first this far from it."""
