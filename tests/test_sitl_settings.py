@@ -46,6 +46,10 @@ def test_bad_values_are_one_line_errors_as_on_the_command_line() -> None:
         SitlSettings(loss=2.0)
     with pytest.raises(SitlError, match=r"^--wind -1,90,0: expected SPEED,FROM_DEG\[,TURB\]"):
         SitlSettings(wind=(-1.0, 90.0, 0.0))
+    with pytest.raises(SitlError, match=r"^--wind 8,90,-1: expected SPEED,FROM_DEG"):
+        SitlSettings(wind=(8.0, 90.0, -1.0))
+    with pytest.raises(SitlError, match=r"^--gust -0\.5: expected a number >= 0$"):
+        SitlSettings(gust_m_s=-0.5)
     with pytest.raises(SystemExit):
         parse(["--wind", "8"])  # a speed without its bearing
     with pytest.raises(SitlError, match="needs at least one --mavlink URL"):
