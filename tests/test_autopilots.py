@@ -76,33 +76,22 @@ def test_keeps_the_clearance_and_the_time_targets(env: str, mode: str, backend: 
 
 
 def _hold_and_after(csv_file: Path, first: int, last: int, after_s: float = 15.0,
-                    speed_m_s: float = 0.6, join_s: float = 1.0
-                    ) -> tuple[float, np.ndarray, float]:
-    """In flight.csv rows first..last-1: the longest run slower than speed_m_s (its vehicle
-    seconds and positions; faster gaps under join_s joined), and the largest cross-track in
-    the after_s that follow it."""
+                    radius_m: float = 1.5) -> tuple[float, float]:
+    """In flight.csv rows first..last-1: the longest stay within radius_m of the point it
+    ends at (its vehicle seconds), and the largest cross-track in the after_s that follow it.
+    A stay, not a slow run: the real PX4 creeps onto its hold point at 0.2-0.8 m/s, and
+    overshoots it after a brake (2026-12-25: 1.3 m/s for 2 s between two slow runs)."""
     rows = np.loadtxt(csv_file, delimiter=",", skiprows=1, usecols=(*range(7), 9), ndmin=2)
     rows = rows[first:last]
-    slow = np.linalg.norm(rows[:, 4:7], axis=1) < speed_m_s
-    # Short gaps (PX4 creeping back to its hold point a little faster) join the runs.
-    t = rows[:, 0]
-    best, start, last_still = (0, 0), None, None
-    for i, still in enumerate([*slow, False]):
-        if still:
-            if start is None or (last_still is not None and t[i] - t[last_still] > join_s):
-                if start is not None and last_still is not None:
-                    best = max(best, (last_still + 1 - start, start))
-                start = i
-            last_still = i
-        elif start is not None and last_still is not None and (
-                i == len(slow) or t[i] - t[last_still] > join_s):
-            best, start = max(best, (last_still + 1 - start, start)), None
-    n, at = best
-    if n == 0:
-        return 0.0, rows[:0, 1:4], float("nan")
-    run = rows[at:at + n]
-    after = rows[(rows[:, 0] > run[-1, 0]) & (rows[:, 0] <= run[-1, 0] + after_s)]
-    return float(run[-1, 0] - run[0, 0]), run[:, 1:4], float(after[:, 7].max(initial=0.0))
+    t, position = rows[:, 0], rows[:, 1:4]
+    best_s, end = 0.0, 0
+    for j in range(len(rows)):
+        away = np.flatnonzero(np.linalg.norm(position[:j + 1] - position[j], axis=1) > radius_m)
+        begin = int(away[-1]) + 1 if len(away) else 0
+        if t[j] - t[begin] > best_s:
+            best_s, end = float(t[j] - t[begin]), j
+    after = rows[(t > t[end]) & (t <= t[end] + after_s)]
+    return best_s, float(after[:, 7].max(initial=0.0))
 
 
 @pytest.mark.parametrize("env, mode, backend", [("env1", "offboard", "pymavlink"),
@@ -128,12 +117,10 @@ def test_an_mqtt_pause_holds_the_real_autopilot_and_resume_flies_on(
         load_mission(mission_path).vehicle.clearance_m, r
     # The hold, away from the take-off and the landing (4 wall seconds: 16-20 of the
     # vehicle's): the real PX4 overshot its stopping point and crept 1-2 m back at up to
-    # 0.45 m/s over 14 s; once (2026-12-25) it wandered within 1.5 m at 0.3-0.81 m/s for 12.4 s,
-    # above 0.6 m/s for up to 2 s at a time (the position is held to 3 m below).
-    held_s, held, after_m = _hold_and_after(tmp_path / "report" / "flight.csv", 50,
-                                            r["traverse_samples"] - 50, join_s=3.0)
+    # 0.45 m/s over 14 s, and once wandered within 1.5 m at 0.3-0.81 m/s for 12.4 s.
+    held_s, after_m = _hold_and_after(tmp_path / "report" / "flight.csv", 50,
+                                      r["traverse_samples"] - 50)
     assert held_s >= 8.0, (held_s, r)
-    assert np.linalg.norm(held - held[0], axis=1).max() < 3.0, held[[0, -1]]
     if mode == "offboard":  # resumed from rest (1.27 m when the reference did not ramp up)
         assert after_m <= 1.0, (after_m, r)
 
