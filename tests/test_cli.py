@@ -212,19 +212,20 @@ def _sweep_cases(folder: Path, commands: list[str]) -> list[dict]:
     """Every numeric field of the mission set huge (1e12) and tiny (1e-12) in a small
     mission (the one-block city), a mission file each."""
     import yaml
-    from helpers.mission_fields import numeric_fields
+    from helpers.mission_fields import OPTIONAL_SECTIONS, numeric_fields
 
     from gcs_planner.mission import Mission
 
     base = yaml.safe_load(GOOD)
-    defaults = Mission.model_validate({**base, "map": {"image": "city.png"}, "mqtt": {}})
+    defaults = Mission.model_validate({**base, "map": {"image": "city.png"},
+                                       **OPTIONAL_SECTIONS})
     cases = []
     for section, name in numeric_fields():
         current = getattr(getattr(defaults, section), name)
         for label, extreme in (("huge", 1e12), ("tiny", 1e-12)):
             value = [extreme] * len(current) if isinstance(current, tuple) else extreme
             data = yaml.safe_load(GOOD)
-            data.setdefault(section, {})[name] = value
+            data.setdefault(section, dict(OPTIONAL_SECTIONS.get(section, {})))[name] = value
             path = folder / f"{section}.{name}.{label}.yaml"
             path.write_text(yaml.safe_dump(data))
             cases.append({"id": f"{section}.{name}={extreme:g}", "mission": str(path),

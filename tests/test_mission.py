@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from helpers import MISSIONS, REPO, write_png
-from helpers.mission_fields import numeric_fields
+from helpers.mission_fields import OPTIONAL_SECTIONS, numeric_fields
 
 from gcs_planner.errors import MissionError
 from gcs_planner.mission import load_mission
@@ -167,7 +167,7 @@ def test_every_numeric_field_refuses_what_is_not_a_finite_number(tmp_path, secti
     from gcs_planner.errors import MissionError
     from gcs_planner.mission import load_mission
 
-    mission = load_mission(MISSIONS / "env3.yaml").with_overrides(mqtt={})
+    mission = load_mission(MISSIONS / "env3.yaml").with_overrides(**OPTIONAL_SECTIONS)
     current = getattr(getattr(mission, section), name)
     for bad in (float("nan"), float("inf"), -float("inf")):
         value = tuple(bad for _ in current) if isinstance(current, tuple) else bad

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
@@ -21,6 +22,32 @@ def seed_number(text: str) -> int:
     if seed < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
     return seed
+
+
+def add_wind_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--wind", type=wind_speed_and_bearing, metavar="SPEED,FROM_DEG",
+                        help="plan in this steady wind, m/s from a compass bearing (0 north, 90 "
+                             "east); the built-in SITL flies it too (default: the mission's "
+                             "wind, else calm)")
+
+
+def wind_speed_and_bearing(text: str) -> tuple[float, float]:
+    """--wind SPEED,FROM_DEG: a speed >= 0 m/s and a bearing within 0..360 degrees."""
+    try:
+        speed, bearing = (float(part) for part in text.split(","))
+    except ValueError:
+        speed = bearing = math.nan
+    if not (math.isfinite(speed) and speed >= 0 and 0 <= bearing <= 360):
+        raise argparse.ArgumentTypeError(
+            f"expected SPEED,FROM_DEG (m/s >= 0, a bearing within 0..360), got {text!r}")
+    return speed, bearing
+
+
+def with_wind(mission, wind: tuple[float, float] | None):
+    """The mission with --wind's speed and bearing (its wind's height profile kept)."""
+    if wind is None:
+        return mission
+    return mission.with_overrides(wind={"speed_m_s": wind[0], "from_deg": wind[1]})
 
 
 def add_force_argument(parser: argparse.ArgumentParser) -> None:

@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import argparse
 
-from . import add_mission_argument, check_secret_files
+from . import add_mission_argument, add_wind_argument, check_secret_files, with_wind
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_argument(parser)
+    add_wind_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..mission import load_mission
     from ..plan.world import check_mission, load_world
 
-    mission = load_mission(args.mission)
+    mission = with_wind(load_mission(args.mission), args.wind)
     check_secret_files(mission)
     world = load_world(mission)
     check_mission(world)

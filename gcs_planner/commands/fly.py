@@ -10,9 +10,11 @@ from typing import Any, TypeVar
 from . import (
     add_force_argument,
     add_mission_argument,
+    add_wind_argument,
     check_outputs,
     check_secret_files,
     seed_number,
+    with_wind,
 )
 from .web import add_mqtt_login_arguments, listen_address, mqtt_login_fields
 
@@ -49,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="write report.json, flight.csv and flight.png here")
     parser.add_argument("--seed", type=seed_number, help="planner seed (default: planner.seed)")
+    add_wind_argument(parser)
     add_force_argument(parser)
     parser.add_argument("--compare-candidates", action="store_true",
                         help="fly the candidates (best route of each homotopy class) in turn "
@@ -66,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from ..plan.world import check_mission, load_world
     from ._progress import console, plan_progress
 
-    mission = load_mission(args.mission)
+    mission = with_wind(load_mission(args.mission), args.wind)
     check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--report": args.report}, force=args.force, directories=("--report",))
     link = {k: v for k, v in (("url", args.connect), ("mode", args.mode),

@@ -8,7 +8,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import add_force_argument, add_mission_argument, check_outputs, seed_number
+from . import (
+    add_force_argument,
+    add_mission_argument,
+    add_wind_argument,
+    check_outputs,
+    seed_number,
+    with_wind,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "margin offboard paths do not (default: the mission's link.mode)")
     parser.add_argument("--seed", type=seed_number,
                         help="random seed (default: the mission's planner.seed)")
+    add_wind_argument(parser)
     add_force_argument(parser)
 
 
@@ -41,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if args.mode is not None:
         mission = mission.with_overrides(link={"mode": args.mode})
+    mission = with_wind(mission, args.wind)
     check_outputs({"the mission file": args.mission, "the map file": mission.map.file},
                   {"--out": args.out, "--plot": args.plot, "--qgc": args.qgc, "--wpl": args.wpl},
                   force=args.force, figures=("--plot",))

@@ -20,7 +20,8 @@ class PowerModel:
     """Extra power per m/s of climb (about m g / efficiency); descending costs nothing extra."""
 
     def power_w(self, velocity_m_s: np.ndarray) -> np.ndarray:
-        """(M,) power for (M, 3) map-frame velocities."""
+        """(M,) power for (M, 3) map-frame velocities relative to the air (the drag term's;
+        the ground velocity in calm air)."""
         v = np.asarray(velocity_m_s, dtype=np.float64).reshape(-1, 3)
         horizontal2 = v[:, 0] ** 2 + v[:, 1] ** 2
         return self.hover_w + self.drag_w_s2_m2 * horizontal2 + self.climb_w_s_m * np.maximum(

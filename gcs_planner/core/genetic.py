@@ -74,7 +74,7 @@ def path_costs(
     b = np.concatenate([p[1:] for p in paths])
     blocked = ~free.segments_free(a, b)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    per_seg = params.cost.delta_costs(b - a) + params.collision_penalty * blocked
+    per_seg = params.cost.costs(a, b) + params.collision_penalty * blocked
     return np.add.reduceat(per_seg, starts), np.add.reduceat(blocked.astype(np.int64), starts)
 
 

@@ -290,7 +290,7 @@ def guidance_route(
     # The heuristic's cost per metre of the field: the objective's least per horizontal metre;
     # below the grid's stretch on coarse lattices (admissible: few nodes there anyway), as it
     # is on fine ones, where an admissible search would expand most of a map near a tie.
-    per_m = w[0] + w[1] / w[3]
+    per_m = cost.least_cost_per_m()
     expansions = 0
     s = max(int(stride), 1)
     terrain = free.ceiling_relief_m > 0  # else the flat ceiling's layers, as for a scalar one
@@ -480,8 +480,20 @@ def _field(h: np.ndarray, top: np.ndarray, ceiling: float, goal_cell: int,
 @njit(cache=True, nogil=True)
 def _heuristic(w: np.ndarray, field: np.ndarray, per_m: float, weight: float, cell: int,
                x: float, y: float, zz: float, gx: float, gy: float, gz: float) -> float:
-    """Cost-to-go: the straight line's cost, or the field's when larger, times weight."""
+    """Cost-to-go: the straight line's cost, or the field's when larger, times weight (in
+    wind, the least cost per metre of the straight line: the wind may favour another way)."""
     straight = edge_cost(w, x, y, zz, gx, gy, gz)
+    if w[8] != 0.0 and w[11] != 0.0:
+        # A wind growing with height: the straight line at this node's height overestimates
+        # where a lower way is cheaper (weighted A*: the route found may cost more than the
+        # best), at least the wind's gauge (CostModel.wind_facets) or its least per metre.
+        facets = int(w[14])
+        dx, dy = gx - x, gy - y
+        floor = per_m * math.hypot(dx, dy) if facets == 0 else 0.0
+        for i in range(facets):
+            k = 15 + 3 * i
+            floor = max(floor, (w[k] * dx + w[k + 1] * dy) / w[k + 2])
+        straight = max(straight, floor)
     if field.shape[0] == 0:
         return weight * straight
     return weight * max(straight, per_m * field[cell])

@@ -3,7 +3,8 @@
 The profile is the classic two-pass one (forward: accelerate, backward: brake) over a speed
 ceiling that combines
 
-- the horizontal speed limit and the climb / descent limits for the direction of travel,
+- the horizontal speed limit and the climb / descent limits for the direction of travel (in
+  wind, the horizontal ground speed the vehicle's airspeed limit leaves: core.wind),
 - a lateral-acceleration limit v <= sqrt(a_lat / kappa) on the discrete curvature, applied
   over a window of +-(v_max * lag_s) of arc length, so a vehicle whose velocity lags the
   command by lag_s has already slowed when it reaches a bend,
@@ -22,7 +23,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TimedPath", "densify", "time_parameterize"]
+from .wind import CALM, Wind, max_ground_speed
+
+__all__ = ["MIN_GROUND_SPEED_M_S", "TimedPath", "densify", "time_parameterize"]
+
+MIN_GROUND_SPEED_M_S = 1.0
+"""Least horizontal ground speed a path may be planned with into the wind."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,12 +152,16 @@ def time_parameterize(
     lag_s: float = 0.3,
     max_step_m: float = 1.0,
     start_speed_m_s: float = 0.0,
+    max_airspeed_m_s: float = float("inf"),
+    wind: Wind = CALM,
 ) -> TimedPath:
     """Speed profile along a polyline, at rest at both ends (or starting at start_speed_m_s,
     within the first point's limits: a path taken over in motion).
 
-    max_speed_m_s bounds the horizontal speed, max_climb_m_s / max_descent_m_s the vertical
-    one; lateral and tangential accelerations default to 0.6 and 0.8 x max_accel_m_s2.
+    max_speed_m_s bounds the horizontal ground speed (and, in `wind`, what max_airspeed_m_s
+    leaves of it: at least MIN_GROUND_SPEED_M_S, the planner refuses less), max_climb_m_s /
+    max_descent_m_s the vertical one; lateral and tangential accelerations default to 0.6 and
+    0.8 x max_accel_m_s2.
     The returned points keep every input vertex, with segments split to <= max_step_m.
     """
     p = _drop_repeats(np.asarray(points, dtype=np.float64).reshape(-1, 3))
@@ -168,9 +178,16 @@ def time_parameterize(
 
     # Direction limits per segment: horizontal speed, climb, descent.
     horizontal = np.hypot(unit[:, 0], unit[:, 1])
+    ground = np.full(len(ds), min(max_speed_m_s, max_airspeed_m_s))
+    if not wind.calm:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            flat = np.where(horizontal[:, None] > 1e-12, unit[:, :2] / horizontal[:, None], 0.0)
+        ground = np.maximum(max_ground_speed(flat, wind.at(0.5 * (p[:-1, 2] + p[1:, 2])),
+                                             max_airspeed_m_s, max_speed_m_s),
+                            MIN_GROUND_SPEED_M_S)
     with np.errstate(divide="ignore"):
         seg_cap = np.minimum.reduce([
-            np.where(horizontal > 1e-12, max_speed_m_s / horizontal, np.inf),
+            np.where(horizontal > 1e-12, ground / horizontal, np.inf),
             np.where(unit[:, 2] > 1e-12, max_climb_m_s / unit[:, 2], np.inf),
             np.where(unit[:, 2] < -1e-12, max_descent_m_s / -unit[:, 2], np.inf),
         ])

@@ -153,7 +153,8 @@ def within_limits(plan: PlanResult, mission: Mission, flavor: str,
     spacing = float(np.linalg.norm(np.diff(plan.waypoints, axis=0), axis=1).max())
     timed = time_parameterize(plan.waypoints, v.max_speed_m_s, v.max_climb_m_s,
                               v.max_descent_m_s, v.max_accel_m_s2,
-                              max_step_m=max(spacing, mission.smoothing.resample_step_m))
+                              max_step_m=max(spacing, mission.smoothing.resample_step_m),
+                              max_airspeed_m_s=v.max_airspeed_m_s, wind=plan.wind)
     retimed = dataclasses.replace(plan, timed=timed)
     if not capped and abs(timed.duration_s - plan.timed.duration_s) < 0.05:
         return LimitedFlight(mission, retimed, None, slower)  # the limit does not bind here

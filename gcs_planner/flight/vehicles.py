@@ -16,6 +16,7 @@ from sitl_stub import SitlSettings
 from sitl_stub.cli import argv_of
 
 from ..link.clock import VehicleClock
+from ..link.connection import ARDUPILOT
 from ..mission import Mission
 from ..plan.world import World
 from .backend import VehicleBackend
@@ -78,6 +79,14 @@ def sitl_settings(mission: Mission, options: FlyOptions, clock: VehicleClock) ->
                                    mission=Path(mission.source))
     if mission.link.signing_key_file is not None:  # the stub reads the same key file
         settings = dataclasses.replace(settings, signing_key_file=mission.link.signing_key_file)
+    wind = mission.wind
+    if wind is not None and settings.wind[0] == 0.0:  # the stub flies the planned wind
+        params = dict(settings.params)
+        if mission.link.flavor == ARDUPILOT:  # its height profile (SIH's wind is uniform)
+            params.setdefault("SIM_WIND_T", 0.0 if wind.profile == "sqrt" else 1.0)
+            params.setdefault("SIM_WIND_T_ALT", wind.reference_height_m)
+        settings = dataclasses.replace(settings, wind=(wind.speed_m_s, wind.from_deg, 0.0),
+                                       params=params)
     return settings
 
 

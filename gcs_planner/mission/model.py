@@ -188,6 +188,24 @@ class VehicleSettings(Section):
     """Acceleration limit, any direction."""
     max_yaw_rate_deg_s: Positive = 90.0
     """Yaw rate limit."""
+    max_airspeed_m_s: Positive = 10.0
+    """Fastest airspeed the vehicle holds at its tilt limit (its wind resistance): ArduPilot's
+    Copter SITL 10.3 m/s at ANGLE_MAX 30 degrees, PX4's SIH about 9.8 at 45 (docs/wind.md)."""
+
+
+class WindSettings(Section):
+    """A steady wind to plan and time the flight in (docs/wind.md)."""
+
+    speed_m_s: NonNegative
+    """Mean speed at the reference height and above (all heights: uniform)."""
+    from_deg: Annotated[float, Field(ge=0, le=360)]
+    """Compass bearing it blows from: 0 north, 90 east."""
+    profile: Literal["uniform", "sqrt"] = "uniform"
+    """How it grows with height above the take-off: the same everywhere, or times
+    sqrt(height / reference_height_m) below the reference height (ArduPilot SITL's
+    SIM_WIND_T 0, its default)."""
+    reference_height_m: Positive = 60.0
+    """sqrt profile: full strength from this height up (ArduPilot's SIM_WIND_T_ALT)."""
 
 
 class HomeSettings(Section):
@@ -524,6 +542,8 @@ class Mission(Section):
     link: LinkSettings = LinkSettings()
     mqtt: MqttSettings | None = None
     """MQTT telemetry bridge; absent: no MQTT."""
+    wind: WindSettings | None = None
+    """The wind planned with (absent: calm air)."""
     zones: tuple[ZoneSettings, ...] = ()
     """Keep-out volumes planned around with the vehicle's clearance; those from the ground up
     with no ceiling are also uploaded to the autopilot as exclusion fences (docs/zones.md)."""

@@ -55,8 +55,9 @@ from ..core.shortcut import local_search, path_length, shortcut
 from ..core.smoothing import smooth_path
 from ..core.thinning import AUTOPILOT_CORNER_CUT_M, AUTOPILOT_TRACK_MARGIN_M, thin_path
 from ..core.timing import TimedPath, densify, time_parameterize
+from ..core.wind import CALM, Wind
 from ..errors import GcsPlannerError, PlanningBudgetError, UnreachableGoalError
-from .world import World, require_free
+from .world import World, plan_wind, require_free, require_holdable
 
 __all__ = ["Candidate", "PlanResult", "default_step_m", "measure_clearance", "plan_path"]
 
@@ -150,6 +151,8 @@ class PlanResult:
     """Least distance from the mission legs (mission_waypoints' straight chords) to matter:
     in mission mode at least the clearance plus AUTOPILOT_TRACK_MARGIN_M where the map
     allows."""
+    wind: Wind = CALM
+    """The wind the plan was made and timed in (calm: none)."""
 
     @property
     def chosen_candidate(self) -> Candidate:
@@ -187,6 +190,11 @@ class PlanResult:
             "ga_evaluations": self.ga_evaluations,
             "mission_clearance_m": round(self.mission_clearance_m, 3),
             "timed": self.timed.to_json_dict(),
+            **({} if self.wind.calm else {"wind": {
+                "speed_m_s": round(self.wind.speed_m_s, 3),
+                "from_deg": round(self.wind.from_deg, 2), "profile": self.wind.profile,
+                "reference_height_m": self.wind.reference_height_m,
+                "ground_z_m": round(self.wind.ground_z_m, 3)}}),
         }
 
 
@@ -207,10 +215,18 @@ def measure_clearance(world: World, path: np.ndarray) -> float:
 
 
 def objective_model(world: World) -> CostModel:
-    """The cost model of the mission's planner.objective at its vehicle's speed limits."""
+    """The cost model of the mission's planner.objective at its vehicle's speed limits, in
+    the mission's wind."""
     v = world.mission.vehicle
     return cost_model(world.mission.planner.objective, v.max_speed_m_s, v.max_climb_m_s,
-                      v.max_descent_m_s)
+                      v.max_descent_m_s, **in_the_air(world))
+
+
+def in_the_air(world: World) -> dict:
+    """The timing and cost models' air: the vehicle's airspeed limit and the mission's wind
+    (the keyword arguments of time_parameterize, cost_model and path_energy_j)."""
+    return {"max_airspeed_m_s": world.mission.vehicle.max_airspeed_m_s,
+            "wind": plan_wind(world)}
 
 
 def guidance_stride(height_map: HeightMap) -> int:
@@ -241,6 +257,9 @@ def plan_path(
     free = world.free
     start = require_free(world, "start", start)
     goal = require_free(world, "goal", goal)
+    wind = plan_wind(world)
+    require_holdable(world, wind, start, "start")
+    require_holdable(world, wind, goal, "goal")
     seed = mission.planner.seed if seed is None else int(seed)
     rng = np.random.default_rng(seed)
     report = progress or (lambda stage, fraction: None)
@@ -453,12 +472,14 @@ def _route_classes(refined: list[tuple[np.ndarray, float, str]], space: Inflated
 def _candidate(world: World, name: str, path: np.ndarray, path_cost: float,
                origin: str) -> Candidate:
     v = world.mission.vehicle
+    air = in_the_air(world)
     dense = densify(path, world.mission.smoothing.resample_step_m)
     timed = time_parameterize(dense, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
-                              v.max_accel_m_s2)
+                              v.max_accel_m_s2, **air)
     return Candidate(name, path, path_length(path), float(path_cost), timed.duration_s,
                      path_climb_m(path),
-                     path_energy_j(path, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s),
+                     path_energy_j(path, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
+                                   **air),
                      origin)
 
 
@@ -510,15 +531,18 @@ def finish_plan(world: World, path: np.ndarray, start_speed_m_s: float = 0.0) ->
     mission_clearance = measure_clearance(world, sparse)
     timings["verify"], t = time.perf_counter() - t, time.perf_counter()
     v = mission.vehicle
+    air = in_the_air(world)
+    require_holdable(world, air["wind"], waypoints, "path's highest point")
     spacing = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).max())
     timed = time_parameterize(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
                               v.max_accel_m_s2, max_step_m=max(spacing, smoothing.resample_step_m),
-                              start_speed_m_s=start_speed_m_s)
+                              start_speed_m_s=start_speed_m_s, **air)
     timings["timing"] = time.perf_counter() - t
     return dict(waypoints=waypoints, mission_waypoints=sparse, timed=timed,
                 length_m=path_length(waypoints), min_clearance_m=clearance,
                 mission_clearance_m=mission_clearance,
-                smoothing_repaired_fraction=smooth.repaired_fraction, timings=timings)
+                smoothing_repaired_fraction=smooth.repaired_fraction, wind=air["wind"],
+                timings=timings)
 
 
 def with_candidate(world: World, result: PlanResult, name: str) -> PlanResult:

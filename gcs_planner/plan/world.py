@@ -16,6 +16,8 @@ import shapely
 
 from ..core.controller import FollowerLimits, FollowerSettings
 from ..core.heightmap import HeightMap, InflatedMap, heights_from_image, inflation_footprint
+from ..core.timing import MIN_GROUND_SPEED_M_S
+from ..core.wind import CALM, Wind, wind_from_bearing
 from ..errors import LinkError, MissionError
 from ..link.urls import parse_url
 from ..mission import Mission
@@ -273,6 +275,10 @@ def check_mission(world: World) -> None:
         require_free(world, "start", start)
         require_apart(world, start, mission.goal_m)
     require_free(world, "goal", mission.goal_m)
+    wind = plan_wind(world)
+    for label, point in (("start", mission.start_m), ("goal", mission.goal_m)):
+        if point is not None:
+            require_holdable(world, wind, np.asarray(point), label)
     if mission.link.url is not None:
         try:
             parse_url(mission.link.url)
@@ -453,3 +459,34 @@ def zone_distance(world: World, zone: Zone, points: np.ndarray) -> np.ndarray:
 def zone_holds(world: World, zone: Zone, point: np.ndarray) -> bool:
     """Is the point inside the zone grown by the vehicle's clearance?"""
     return bool(zone_distance(world, zone, np.asarray(point)[None])[0] < world.free.clearance_m)
+
+
+def plan_wind(world: World) -> Wind:
+    """The mission's wind, its height profile from the ground under the start (the take-off:
+    the autopilot's home); calm without one."""
+    settings = world.mission.wind
+    if settings is None or settings.speed_m_s == 0.0:
+        return CALM
+    start = world.mission.start_m
+    ground_z = 0.0 if start is None else float(
+        world.bare_height_map.height_at(np.asarray(start, dtype=np.float64)[None, :2])[0])
+    east, north = wind_from_bearing(settings.speed_m_s, settings.from_deg)
+    return Wind(east, north, settings.profile, settings.reference_height_m, ground_z)
+
+
+def require_holdable(world: World, wind: Wind, points: np.ndarray, label: str) -> None:
+    """MissionError (one line) where the wind at any of these points leaves the vehicle less
+    than MIN_GROUND_SPEED_M_S of ground speed flying into it."""
+    if wind.calm:
+        return
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    speeds = np.hypot(*wind.at(p[:, 2]).T)
+    worst = int(np.argmax(speeds))
+    airspeed = world.mission.vehicle.max_airspeed_m_s
+    if speeds[worst] + MIN_GROUND_SPEED_M_S > airspeed:
+        height = p[worst, 2] - wind.ground_z_m
+        raise MissionError(
+            f"{world.mission.source}: wind {speeds[worst]:.1f} m/s from {wind.from_deg:.0f} "
+            f"degrees at the {label} ({height:.0f} m above the take-off): more than the "
+            f"vehicle holds (vehicle.max_airspeed_m_s {airspeed:g}, keeping "
+            f"{MIN_GROUND_SPEED_M_S:g} m/s of ground speed into it): not flying")

@@ -8,6 +8,10 @@ import typing
 from gcs_planner.mission.model import Mission
 
 
+OPTIONAL_SECTIONS = {"mqtt": {}, "wind": {"speed_m_s": 5.0, "from_deg": 90.0}}
+"""The optional sections, as the least a mission gives of each (their fields' base)."""
+
+
 def numeric_fields() -> list[tuple[str, str]]:
     """(section, field) of every number in the mission model (floats, ints, tuples of them)."""
     found = []
