@@ -7,7 +7,6 @@ import typing
 
 from gcs_planner.mission.model import Mission
 
-
 OPTIONAL_SECTIONS = {"mqtt": {}, "wind": {"speed_m_s": 5.0, "from_deg": 90.0}}
 """The optional sections, as the least a mission gives of each (their fields' base)."""
 
