@@ -17,9 +17,10 @@ The model, per step of `dt` seconds:
   reaches a share of a step at once and creeps to the rest as its integral grows (the real
   PX4), acceleration and jerk limited (the real ArduPilot starts its steps jerk-limited).
   Yaw rate follows the same first-order lag and is clipped to `max_yaw_rate_rad_s`.
-- Position integrates the achieved velocity plus the part of the wind the autopilot has not
-  yet compensated (its estimate converges to the true wind with `wind_rejection_s`), so gusts
-  push the vehicle and a steady wind costs energy; less the error of the autopilot's
+- Position integrates the achieved velocity plus the drift the part of the wind the autopilot
+  has not yet compensated gives the airframe (its estimate converges to the true wind with
+  `wind_rejection_s`; the drift follows that part at the drag's rate, so a gust pushes the
+  vehicle and turbulence faster than the drag barely moves it) and a steady wind costs energy; less the error of the autopilot's
   velocity estimate where it has one (the state's velocity is that estimate: what its loops
   control and its telemetry reports). The tilt limit caps the airspeed (`max_airspeed`,
   where the airframe's drag takes all the tilt): a headwind beyond it pushes the vehicle back.
@@ -111,6 +112,9 @@ class VehicleState:
     """The autopilot's current compensation of the wind (converges to the true wind)."""
     velocity_integral_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """The offboard velocity loop's integral term (m/s^2), horizontal."""
+    drift_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """The velocity the wind not yet compensated gives the airframe, beside the velocity its
+    loops control (invisible to them)."""
 
 
 @dataclass(frozen=True)
@@ -281,6 +285,16 @@ def step(
         ex = ey = ez = ix = iy = 0.0
 
     drift_x, drift_y, drift_z = wx - ex, wy - ey, wz - ez
+    rate = params.drag_linear_1_s + 2.0 * params.drag_quadratic_1_m * math.hypot(vx - ex, vy - ey)
+    if not command.powered:
+        drift_x = drift_y = drift_z = 0.0  # its velocity is the true one: the wind's already
+    elif rate > 0.0:  # the airframe answers the wind through its drag (linearised here)
+        k = min(1.0, rate * dt)
+        was_x, was_y, was_z = (float(v) for v in state.drift_enu)
+        drift_x = was_x + (drift_x - was_x) * k
+        drift_y = was_y + (drift_y - was_y) * k
+        drift_z = was_z + (drift_z - was_z) * k
+    drift = (drift_x, drift_y, drift_z)
     if velocity_error_enu is not None:
         drift_x, drift_y, drift_z = (drift_x - float(velocity_error_enu[0]),
                                      drift_y - float(velocity_error_enu[1]),
@@ -322,6 +336,7 @@ def step(
         acceleration_enu=np.array((ax, ay, az)),
         wind_estimate_enu=np.array((ex, ey, ez)),
         velocity_integral_enu=np.array((ix, iy, 0.0)),
+        drift_enu=np.zeros(3) if on_ground else np.array(drift),
     )
 
 

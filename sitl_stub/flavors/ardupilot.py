@@ -48,6 +48,10 @@ ARDUPILOT_DRAG = (0.303, 0.024)
 """Its SITL quad's drag (1/s, 1/m: an acceleration of 0.303 v + 0.024 v^2 against the
 airspeed), fitted to the real one in 8 m/s of SIM_WIND: hovering it leant 22.0 degrees, and
 into the wind at ANGLE_MAX (30) it made 2.29 m/s over the ground (10.3 m/s airspeed)."""
+ARDUPILOT_WIND_REJECTION_S = 0.5
+"""How fast GUIDED (its position controller under the velocity target) cancels the wind:
+fitted to env2 offboard into 8 m/s of SIM_WIND with 2 m/s of SIM_WIND_TURB (the real one
+1.014 x its plan, 0.17 m cross-track; the stub 1.031 x, 0.29 m; at 2 s, 1.058 x, 0.54 m)."""
 
 
 # ArduPilot FENCE_ACTION values (0 report only, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake).
@@ -246,7 +250,7 @@ class ArduPilot(Flavor):
             offboard_loop=VelocityLoop(1.0 / p["PSC_VELXY_P"], accel_m_s2=p["WPNAV_ACCEL"] / 100,
                                        jerk_m_s3=ARDUPILOT_JERK_M_S3),
             drag_linear_1_s=ARDUPILOT_DRAG[0], drag_quadratic_1_m=ARDUPILOT_DRAG[1],
-            max_tilt_rad=tilt)
+            max_tilt_rad=tilt, wind_rejection_s=ARDUPILOT_WIND_REJECTION_S)
 
     def wind(self, p: ParamStore, turbulence_m_s: float) -> WindField:
         """SIM_WIND_*: SPD from DIR (compass, where it comes from), DIR_Z above the horizon,
