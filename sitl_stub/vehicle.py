@@ -20,10 +20,11 @@ The model, per step of `dt` seconds:
 - Position integrates the achieved velocity plus the drift the part of the wind the autopilot
   has not yet compensated gives the airframe (its estimate converges to the true wind with
   `wind_rejection_s`; the drift follows that part at the drag's rate, so a gust pushes the
-  vehicle and turbulence faster than the drag barely moves it) and a steady wind costs energy; less the error of the autopilot's
-  velocity estimate where it has one (the state's velocity is that estimate: what its loops
-  control and its telemetry reports). The tilt limit caps the airspeed (`max_airspeed`,
-  where the airframe's drag takes all the tilt): a headwind beyond it pushes the vehicle back.
+  vehicle and turbulence faster than the drag barely moves it), less the error of the
+  autopilot's velocity estimate where it has one (the state's velocity is that estimate: what
+  its loops control and its telemetry reports); a steady wind costs energy. The tilt limit
+  caps the airspeed (`max_airspeed`, where the airframe's drag takes all the tilt): a headwind
+  beyond it pushes the vehicle back.
 - Ground contact: the vehicle does not sink below `ground_z`; while resting there it has no
   horizontal speed.
 - Battery: electrical power = hover + drag term in airspeed squared + climb term, drained
