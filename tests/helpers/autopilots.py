@@ -136,13 +136,15 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
                      pause: tuple[float, float] | None = None,
                      abort: float | None = None,
                      commands: list[tuple[dict[str, object], float]] | None = None,
+                     params: dict[str, float] | None = None,
                      ) -> AutopilotFlight:
     """`gcs-planner fly` on the real autopilot; the report goes to out_dir. interrupt (signal,
     wall seconds): send it that long after the flight starts following the path (offboard) or
     flying the mission. pause (after, for: wall seconds): with a Mosquitto of its own in the
     namespace, send an MQTT pause that long after the flight starts, and resume after the
     second. abort (wall seconds): so, an MQTT abort that long after the flight starts.
-    commands: (payload, wall seconds after the one before) published so (a zone, a goto)."""
+    commands: (payload, wall seconds after the one before) published so (a zone, a goto).
+    params: the autopilot's parameters set at boot (e.g. ArduPilot's SIM_WIND_*)."""
     speedup = SPEEDUP[autopilot]
     console = out_dir / "autopilot.log"
     command = (f'{sys.executable} -m gcs_planner fly --mission {mission_path} '
@@ -172,8 +174,10 @@ def fly_on_autopilot(mission_path: Path, autopilot: str, out_dir: Path, *extra: 
         # slow it below its speedup, where the timing targets no longer mean anything.
         for _attempt in range(2):
             shutil.rmtree(out_dir / "report", ignore_errors=True)
+            boot = [item for name, value in (params or {}).items()
+                    for item in ("--param", f"{name}={value:g}")]
             result = subprocess.run([str(WRAPPER), autopilot, boot_home(mission_path),
-                                     "--speedup", str(speedup), "--", "sh", "-c", fly],
+                                     "--speedup", str(speedup), *boot, "--", "sh", "-c", fly],
                                     cwd=REPO, env=env, capture_output=True, text=True,
                                     timeout=timeout_s)
             pace = flight_pace(csv_file)
