@@ -121,7 +121,8 @@ def test_a_wind_over_what_the_vehicle_holds_is_refused_in_one_line(tmp_path) -> 
         assert "vehicle.max_airspeed_m_s 10" in line, line
     done = run_cli("plan", "--mission", mission, "--wind", "8")
     assert done.returncode == 2 and "SPEED,FROM_DEG" in done.stderr
-    assert run_cli("check", "--mission", mission, "--wind", "8.5,90").returncode == 0
+    done = run_cli("check", "--mission", mission, "--wind", "8.5,90")
+    assert done.returncode == 0 and "wind 8.5 m/s from 90 degrees (uniform)" in done.stdout
 
 
 def test_the_refusal_names_the_height_where_a_growing_wind_is_too_strong() -> None:

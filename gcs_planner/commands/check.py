@@ -24,9 +24,12 @@ def run(args: argparse.Namespace) -> int:
     if world.place is not None:
         for line in world.place.describe():
             print(f"{args.mission}: {line}")
+    wind = world.mission.wind
+    blowing = "" if wind is None or wind.speed_m_s == 0 else (
+        f", wind {wind.speed_m_s:g} m/s from {wind.from_deg:g} degrees ({wind.profile})")
     print(
         f"{args.mission}: ok: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m "
         f"({hm.x_max:g} x {hm.y_max:g} m), matter up to {float(hm.heights.max()):.1f} m, "
-        f"clearance {world.free.clearance_m:g} m"
+        f"clearance {world.free.clearance_m:g} m{blowing}"
     )
     return 0
