@@ -126,8 +126,12 @@ def test_write_report_files_read_back(tmp_path) -> None:
                                atol=2e-3)  # 1e-8 degrees is about a millimetre
     assert back.time_unix_s is not None
     np.testing.assert_allclose(back.time_unix_s, samples.time_unix_s, atol=5e-4)
-    # A flight.csv of before time_unix_s still reads (the column dropped from every row).
-    (tmp_path / "old.csv").write_text("\n".join(",".join(r[:-1]) for r in rows) + "\n")
+    # A flight.csv of before the wind columns, and of before time_unix_s, still reads (the
+    # columns dropped from every row).
+    (tmp_path / "calm.csv").write_text("\n".join(",".join(r[:-2]) for r in rows) + "\n")
+    calm = read_flight_csv(tmp_path / "calm.csv")
+    assert calm.time_unix_s is not None and np.allclose(calm.position, back.position)
+    (tmp_path / "old.csv").write_text("\n".join(",".join(r[:-3]) for r in rows) + "\n")
     old = read_flight_csv(tmp_path / "old.csv")
     assert old.time_unix_s is None and np.allclose(old.position, back.position)
 

@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import MissionError
     from ..mission import load_mission
     from ..plan.world import check_mission, load_world
+    from ..report.wind import wind_summary
     from ._progress import console, plan_progress
 
     mission = with_wind(load_mission(args.mission), args.wind)
@@ -113,13 +114,15 @@ def run(args: argparse.Namespace) -> int:
         ending += ", aborted: back at the start" if report.segments and \
             report.segments[-1]["purpose"] == "return" else ", aborted"
     planned_s = report.planned_duration_s or outcome.plan.timed.duration_s
+    wind = wind_summary(report.wind)
     print(
         f"{mission.name}: {outcome.mode} flight on {outcome.flavor}: {ending}, "
         f"{report.collisions} collisions, {report.traverse_time_s:.1f} s "
         f"(plan {planned_s:.1f} s, objective {outcome.plan.objective}), "
         f"flown {report.flown_length_m:.1f} m "
         f"of {report.planned_length_m:.1f} m, cross-track max {report.max_cross_track_m:.2f} m "
-        f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh")
+        f"rms {report.rms_cross_track_m:.2f} m, energy {report.energy_wh or 0:.2f} Wh"
+        + ("" if wind is None else f", {wind}"))
     if args.report:
         print(f"report: {args.report}/report.json, flight.csv, flight.png")
     ok = report.reached_goal and report.collisions == 0 and not outcome.aborted

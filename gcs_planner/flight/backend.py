@@ -25,6 +25,7 @@ from ..core.geometry import yaw_enu_from_ned
 from ..errors import FlightError, LinkError
 from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..link.mission import MissionItem
+from ..report.wind import WindObservations
 
 ModeRole = Literal["offboard", "mission", "hold", "land", "rtl"]
 """What a flight mode is for, whatever the autopilot calls it (OFFBOARD / GUIDED ...)."""
@@ -211,6 +212,16 @@ class VehicleBackend(abc.ABC):
         line = self.foreign_commander()
         if line is not None:
             raise FlightError(line)
+
+    def wind_observations(self) -> WindObservations:
+        """What the autopilot has said of the wind so far: its estimates and what explains
+        their absence (a backend that reads none: why)."""
+        return WindObservations(self.flavor, None,
+                                unread="this backend reads no wind estimate (pymavlink does)")
+
+    async def read_wind_settings(self) -> None:  # noqa: B027
+        """After the flight, where the autopilot estimated nothing: read what explains it
+        (ArduPilot's EKF3 drag fusion parameters); never fails."""
 
     def release_hold(self) -> None:
         """A real command came (or offboard starts anew): the next hold is a new point."""

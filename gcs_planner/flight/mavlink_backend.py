@@ -52,10 +52,11 @@ from ..link import (
 )
 from ..link.clock import LoopSeconds, VehicleClock, VehicleSeconds
 from ..link.mission import MissionItem
-from ..link.telemetry import request_intervals
+from ..link.telemetry import request_intervals, request_wind, wind_message
 from ..link.transport import Transport
 from ..link.watch import ForeignCommandWatch
 from ..mission import Mission
+from ..report.wind import DRAG_FUSION_PARAMS, WindObservations
 from .backend import LINK_LOSS_FLOOR_S, ModeRole, VehicleBackend
 
 Say = Callable[[str], None]
@@ -109,6 +110,10 @@ class MavlinkBackend(VehicleBackend):
         self._stream: OffboardStreamer | None = None
         self._mission_total: int | None = None
         """Items of the mission we uploaded (MISSION_CURRENT of another is not progress)."""
+        self.wind_refused: str | None = None
+        """How the vehicle refused the wind estimate's interval (None: accepted)."""
+        self.drag_fusion: dict[str, float] | None = None
+        """ArduPilot's EKF3 drag fusion parameters, read where it estimated no wind."""
         self._removers = [
             conn.add_listener(self._on_position, "GLOBAL_POSITION_INT"),
             conn.add_listener(self._on_local_position, "LOCAL_POSITION_NED"),
@@ -233,6 +238,29 @@ class MavlinkBackend(VehicleBackend):
             missing = {k: v for k, v in refused.items() if k not in self.conn.received_types}
             if missing:
                 self.say(f"telemetry not streamed (rate refused): {missing}")
+        # Apart: it comes in the air only, and without it the report says why.
+        self.wind_refused = await request_wind(self.conn)
+        if self.wind_refused is not None:
+            self.say(f"wind estimate not streamed: {wind_message(self.conn.flavor)} "
+                     f"refused ({self.wind_refused})")
+
+    def wind_observations(self) -> WindObservations:
+        telem = self.telemetry
+        return WindObservations.of(
+            self.conn.flavor or self.flavor, wind_message(self.conn.flavor),
+            [(w.vehicle_time_s, w.east_m_s, w.north_m_s) for w in telem.wind_estimates],
+            without_estimate=telem.wind_without_estimate, refused=self.wind_refused,
+            drag_fusion=self.drag_fusion)
+
+    async def read_wind_settings(self) -> None:
+        telem = self.telemetry
+        if self.flavor != ARDUPILOT or telem.wind_estimates or not telem.wind_without_estimate:
+            return
+        values = await asyncio.gather(*(get_param(self.conn, name)
+                                        for name in DRAG_FUSION_PARAMS), return_exceptions=True)
+        read = {name: value[0] for name, value in zip(DRAG_FUSION_PARAMS, values, strict=True)
+                if isinstance(value, tuple)}
+        self.drag_fusion = read or None
 
     async def _transfer(self, what: str, call: Callable[[float, int], Any]) -> Any:
         """A mission transfer (call(timeout_s, retries)), tried again as a whole when it times

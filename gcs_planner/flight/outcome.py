@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.energy import PowerModel
+from ..core.objective import path_energy_j
 from ..errors import FlightError, GcsPlannerError
 from ..plan.pipeline import PlanResult, measure_clearance
 from ..plan.place import measure_source_clearance
@@ -20,10 +22,12 @@ from ..report.metrics import (
     FlightSamples,
     PlanSegment,
     battery_or_model_energy_wh,
+    energy_entry,
     landing_metrics,
     segmented_flight_metrics,
     write_report,
 )
+from ..report.wind import WindObservations, air_velocity, wind_entry
 from .backend import VehicleBackend
 from .context import FlightContext
 from .recorder import FlightRecord
@@ -41,7 +45,17 @@ class FlightOutcome:
 
 def flight_record(ctx: FlightContext, backend: VehicleBackend) -> FlightRecord:
     return FlightRecord(ctx.recorder.samples(ctx.require_plan().waypoints),
-                        backend.state.collisions, backend.energy_used_j(), backend.flavor)
+                        backend.state.collisions, backend.energy_used_j(), backend.flavor,
+                        backend.wind_observations())
+
+
+def planned_energy_wh(ctx: FlightContext, waypoints: np.ndarray) -> float:
+    """The power model's energy over a plan at the vehicle's speed limits (as flown: within
+    the autopilot's) in the plan's wind."""
+    v = ctx.mission.vehicle
+    return path_energy_j(waypoints, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
+                         max_airspeed_m_s=v.max_airspeed_m_s,
+                         wind=ctx.require_plan().wind) / 3600.0
 
 
 def flight_facts(ctx: FlightContext, record: FlightRecord) -> dict[str, str]:
@@ -89,7 +103,12 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
     samples = record.samples
     if len(samples.t_s) == 0:
         raise FlightError("no position samples were recorded during the flight")
-    energy_wh, source = battery_or_model_energy_wh(record.energy_j, samples)
+    # The estimates of the recorded flight (the path following and the landing).
+    observed = (record.wind or WindObservations(record.flavor, None)).within(
+        float(samples.t_s[0]), float(samples.t_s[-1]))
+    air, air_source = air_velocity(samples.t_s, samples.position, samples.velocity, plan.wind,
+                                   observed)
+    energy_wh, source = battery_or_model_energy_wh(record.energy_j, samples, air)
     if source == "model":
         ctx.say(f"the vehicle's battery data are implausible ({record.energy_j / 3600:.2f}"
                 " Wh): energy from the power model")
@@ -115,9 +134,17 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
                                                                      landing_from))
     grid_clearance, source_clearance = track_clearances(
         ctx, samples.position[:report.traverse_samples])
+    traverse = report.traverse_samples
+    first_plan = np.asarray(segments[0].planned, dtype=np.float64)
+    energy = energy_entry(energy_wh, source,
+                          PowerModel().energy_j(samples.t_s[:traverse], air[:traverse]) / 3600.0,
+                          air_source, planned_energy_wh(ctx, first_plan),
+                          "calm" if plan.wind.calm else "planned wind")
     report = dataclasses.replace(report, flight=flight_facts(ctx, record),
                                  min_clearance_m=grid_clearance,
-                                 source_clearance_m=source_clearance)
+                                 source_clearance_m=source_clearance,
+                                 wind=wind_entry(plan.wind, observed, samples.position[:, 2]),
+                                 energy=energy)
     samples = dataclasses.replace(samples, cross_track_m=cross_track)
     if ctx.outages:
         report = dataclasses.replace(
@@ -127,7 +154,7 @@ def finish(ctx: FlightContext, record: FlightRecord) -> FlightOutcome:
             f"{'ever' if o.duration_s is None else f'{o.duration_s:.1f} s'}: {o.action}"
             for o in ctx.outages))
     if ctx.options.report_dir is not None:
-        write_report(ctx.options.report_dir, report, samples, ctx.mission.home)
+        write_report(ctx.options.report_dir, report, samples, ctx.mission.home, observed)
         from ..report.plots.flight import plot_flight  # matplotlib: only when a report is due
 
         # The zones the flight ended with: a zone or clear_zone in flight replaced ctx.world.

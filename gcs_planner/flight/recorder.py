@@ -12,6 +12,7 @@ import numpy as np
 
 from ..core.geometry import closest_point_on_polyline
 from ..report.metrics import FlightSamples
+from ..report.wind import WindObservations
 from .backend import VehicleState
 
 _NO_COMMAND = (math.nan, math.nan, math.nan)
@@ -20,12 +21,14 @@ _NO_COMMAND = (math.nan, math.nan, math.nan)
 @dataclass(frozen=True)
 class FlightRecord:
     """What was flown: the samples (map frame, vehicle time, cross-track to the plan), the
-    collisions the vehicle reported, the energy it used (J) and the autopilot flavor."""
+    collisions the vehicle reported, the energy it used (J), the autopilot flavor and what
+    it said of the wind (its estimates: vehicle time, east, north)."""
 
     samples: FlightSamples
     collisions: int
     energy_j: float
     flavor: str
+    wind: WindObservations | None = None
 
 
 @dataclass

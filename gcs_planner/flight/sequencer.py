@@ -98,6 +98,7 @@ class FlightSequencer:
                 raise
             finally:
                 commands.cancel()
+            await backend.read_wind_settings()
             record = flight_record(ctx, backend)
         refuse_unread(ctx, "the flight has ended")
         return finish(ctx, record)

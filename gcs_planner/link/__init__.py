@@ -39,7 +39,15 @@ from .mission import (
 )
 from .modes import custom_mode, mode_name, resolve_mode, set_mode
 from .offboard import OffboardStreamer, PositionNed, VelocityBody, VelocityNed, setpoint_message
-from .telemetry import DEFAULT_RATES_HZ, Telemetry, request_intervals
+from .telemetry import (
+    DEFAULT_RATES_HZ,
+    WIND_RATE_HZ,
+    Telemetry,
+    WindEstimate,
+    request_intervals,
+    request_wind,
+    wind_message,
+)
 from .transport import Transport, make_transport
 from .urls import LinkUrl, parse_url
 
@@ -50,6 +58,7 @@ __all__ = [
     "FENCE",
     "MISSION",
     "DEFAULT_RATES_HZ",
+    "WIND_RATE_HZ",
     "CommandError",
     "LinkUrl",
     "MavlinkConnection",
@@ -63,6 +72,7 @@ __all__ = [
     "Transport",
     "VelocityBody",
     "VelocityNed",
+    "WindEstimate",
     "arm",
     "change_speed",
     "clear_mission",
@@ -83,6 +93,7 @@ __all__ = [
     "parse_url",
     "request_intervals",
     "request_message",
+    "request_wind",
     "resolve_mode",
     "return_to_launch",
     "set_current_item",
@@ -94,4 +105,5 @@ __all__ = [
     "takeoff",
     "upload_mission",
     "wait_armed",
+    "wind_message",
 ]

@@ -9,6 +9,7 @@ waits (timeout in loop seconds) for the next update of a field and returns it.
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -17,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..errors import LinkError
 from .commands import CommandError, result_name, set_message_interval
-from .connection import MavlinkConnection, Message
+from .connection import ARDUPILOT, MavlinkConnection, Message
 from .modes import mode_name
 
 
@@ -93,6 +94,19 @@ class MissionProgress:
     state: int | None
 
 
+@dataclass(frozen=True)
+class WindEstimate:
+    """The autopilot's estimate of the wind: the air's velocity over the ground (east, north,
+    m/s: where it blows to, as core.wind.Wind), at the vehicle time of the latest position
+    (WIND carries no time; WIND_COV's may be Unix or boot time)."""
+
+    vehicle_time_s: float
+    east_m_s: float
+    north_m_s: float
+    message: str
+    """WIND (ArduPilot) or WIND_COV (PX4, MAVLink common)."""
+
+
 FIELDS = (
     "local_position",
     "global_position",
@@ -106,6 +120,7 @@ FIELDS = (
     "landed_state",
     "mission",
     "reached",
+    "wind",
 )
 """Names `Telemetry.next` accepts."""
 
@@ -121,6 +136,15 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "MISSION_CURRENT": 2.0,
 }
 """What the agent needs, in vehicle-time Hz (ArduPilot streams nothing until asked)."""
+
+WIND_RATE_HZ = 1.0
+"""Vehicle-time Hz of the wind estimate: it changes over seconds (EKF time constants)."""
+
+
+def wind_message(flavor: str | None) -> str:
+    """The message a flavor sends its wind estimate in: ArduPilot WIND (its dialect), else
+    MAVLink common's WIND_COV (PX4; each refuses the other's interval)."""
+    return "WIND" if flavor == ARDUPILOT else "WIND_COV"
 
 
 _Number = TypeVar("_Number", int, float)
@@ -150,6 +174,13 @@ class Telemetry:
         self.mission: MissionProgress | None = None
         self.reached: list[int] = []
         """MISSION_ITEM_REACHED seqs in arrival order, each once (PX4 repeats them)."""
+        self.wind: WindEstimate | None = None
+        """The latest wind estimate (None: none yet; placeholders of no estimate are not)."""
+        self.wind_estimates: list[WindEstimate] = []
+        """Every wind estimate received, oldest first (at WIND_RATE_HZ: 3600 an hour)."""
+        self.wind_without_estimate = 0
+        """WIND / WIND_COV messages that carried no estimate: ArduPilot's speed 0 from -180
+        (a copter without EKF3 drag fusion), WIND_COV's NaN."""
         self.vehicle_time_s: float | None = None
         """Latest vehicle time_boot_ms (position and attitude messages), in seconds."""
         self.integrated_energy_j = 0.0
@@ -323,6 +354,34 @@ class Telemetry:
         if progress != self.mission:
             self._publish("mission", progress)
 
+    def _wind_message(self, m: Message) -> None:
+        """ArduPilot's WIND: `direction` is where the wind comes FROM (compass degrees),
+        `speed` its horizontal speed. Speed 0 from -180 is what it sends without an estimate
+        (atan2 of a zero vector): no estimate, not a calm wind."""
+        speed, direction = float(m.speed), float(m.direction)
+        if not (math.isfinite(speed) and math.isfinite(direction)) or \
+                (speed == 0.0 and direction == -180.0):
+            self.wind_without_estimate += 1
+            return
+        bearing = math.radians(direction)
+        self._wind_estimate(-speed * math.sin(bearing), -speed * math.cos(bearing), "WIND")
+
+    def _wind_cov(self, m: Message) -> None:
+        """WIND_COV: wind_x, wind_y are the air's velocity north and east (NED: where it blows
+        to); NaN where unknown."""
+        north, east = float(m.wind_x), float(m.wind_y)
+        if not (math.isfinite(north) and math.isfinite(east)):
+            self.wind_without_estimate += 1
+            return
+        self._wind_estimate(east, north, "WIND_COV")
+
+    def _wind_estimate(self, east_m_s: float, north_m_s: float, message: str) -> None:
+        if self.vehicle_time_s is None:  # in the air there are positions: a stray message
+            return
+        estimate = WindEstimate(self.vehicle_time_s, east_m_s, north_m_s, message)
+        self.wind_estimates.append(estimate)
+        self._publish("wind", estimate)
+
     def _item_reached(self, m: Message) -> None:
         if m.seq not in self.reached:
             self._publish("reached", self.reached + [m.seq])
@@ -340,6 +399,8 @@ _HANDLERS = {
     "EXTENDED_SYS_STATE": Telemetry._extended_sys_state,
     "MISSION_CURRENT": Telemetry._mission_current,
     "MISSION_ITEM_REACHED": Telemetry._item_reached,
+    "WIND": Telemetry._wind_message,
+    "WIND_COV": Telemetry._wind_cov,
 }
 
 
@@ -355,3 +416,13 @@ async def request_intervals(
         except CommandError as exc:
             refused[name] = "no ack" if exc.result is None else result_name(exc.result)
     return refused
+
+
+async def request_wind(conn: MavlinkConnection, rate_hz: float = WIND_RATE_HZ) -> str | None:
+    """Ask for the flavor's wind estimate (wind_message) at rate_hz. Never fails: returns
+    None if accepted, else the refusal (MAV_RESULT name, "no ack", or the link's error)."""
+    name = wind_message(conn.flavor)
+    try:
+        return (await request_intervals(conn, {name: rate_hz})).get(name)
+    except LinkError as exc:  # the flight goes on without the estimate
+        return str(exc)

@@ -28,6 +28,7 @@ from ..geo import Home, map_to_global
 
 if TYPE_CHECKING:
     from ..plan.pipeline import Candidate
+    from .wind import WindObservations
 
 __all__ = [
     "CANDIDATE_ORDER",
@@ -38,6 +39,7 @@ __all__ = [
     "PlanSegment",
     "battery_or_model_energy_wh",
     "candidates_table",
+    "energy_entry",
     "energy_wh_from_battery",
     "flight_metrics",
     "read_flight_csv",
@@ -47,11 +49,15 @@ __all__ = [
 
 FLIGHT_CSV_COLUMNS = ("t_s", "x", "y", "z", "vx", "vy", "vz", "yaw_deg", "mode", "cross_track_m",
                       "cmd_vx", "cmd_vy", "cmd_vz", "lat_deg", "lon_deg", "alt_amsl_m",
-                      "time_unix_s")
+                      "time_unix_s", "wind_east_m_s", "wind_north_m_s")
 """cmd_v*: the velocity setpoint sent from that position (offboard; empty where none was);
 lat_deg, lon_deg, alt_amsl_m: the position on Earth (WGS84; altitude above mean sea level);
 time_unix_s: the ground station's clock when the sample arrived (Unix seconds: tracks of
-different agents compare instant by instant; empty where unknown)."""
+different agents compare instant by instant; empty where unknown); wind_east_m_s,
+wind_north_m_s: the autopilot's latest wind estimate (the air's velocity; empty before its
+first or without one). New columns go at the end: readers index the older ones."""
+_OLDER_CSV_HEADERS = (FLIGHT_CSV_COLUMNS[:-2], FLIGHT_CSV_COLUMNS[:-3])
+"""Headers of files written before the wind columns, and before time_unix_s."""
 CANDIDATE_ORDER = ("mutation", "evolution", "reproduction")
 THESIS_TIMES_S: dict[str, dict[str, float]] = {
     "env1": {"mutation": 48.0, "evolution": 65.0, "reproduction": 53.0},
@@ -115,6 +121,13 @@ class FlightReport:
     flight: dict | None = None
     """What was flown: mission, mission_file, mode, autopilot (the link URL or "built-in
     SITL"), flavor, backend, ending (goal, abort, interrupted), started_utc, tool_version."""
+    wind: dict | None = None
+    """The wind planned beside the autopilot's estimate (report.wind.wind_entry): planned
+    (speed_m_s, from_deg, profile; None: calm), estimated (source message, samples,
+    mean_speed_m_s, max_speed_m_s, from_deg; None: no estimate) and estimate_missing (why)."""
+    energy: dict | None = None
+    """Each energy figure with its source (energy_entry): flight (energy_wh), traverse (the
+    power model over the flown traverse) and plan (the power model over the plan)."""
 
     def to_json_dict(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -176,13 +189,32 @@ def energy_wh_from_battery(t_s: np.ndarray, voltage_v: np.ndarray, current_a: np
     return float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)) / 3600.0)
 
 
-def battery_or_model_energy_wh(battery_j: float, samples: FlightSamples) -> tuple[float, str]:
+def battery_or_model_energy_wh(battery_j: float, samples: FlightSamples,
+                               air_velocity: np.ndarray | None = None) -> tuple[float, str]:
     """The energy the vehicle's battery data give, or, when they are missing or implausible
-    (not positive: PX4's SIH reports a negative energy), the power model's over the samples;
-    with the source: "battery" or "model"."""
+    (not positive: PX4's SIH reports a negative energy), the power model's over the samples
+    (on `air_velocity`, the samples' velocities less the wind, if given; else the ground
+    velocities); with the source: "battery" or "model"."""
     if math.isfinite(battery_j) and battery_j > 0.0:
         return battery_j / 3600.0, "battery"
-    return PowerModel().energy_j(samples.t_s, samples.velocity) / 3600.0, "model"
+    velocity = samples.velocity if air_velocity is None else air_velocity
+    return PowerModel().energy_j(samples.t_s, velocity) / 3600.0, "model"
+
+
+def energy_entry(flight_wh: float, flight_source: str, traverse_wh: float, air: str,
+                 plan_wh: float, plan_air: str) -> dict:
+    """report.json's `energy`: each figure (Wh) with its source, "battery" (the vehicle's
+    own count or V x I) or "model" (core.energy.PowerModel), and for the model's the wind its
+    airspeed was taken in (air: "WIND estimate", "WIND_COV estimate", "planned wind", "calm").
+    flight: energy_wh (the battery's, else the model over every recorded sample); traverse:
+    the model over the flown traverse; plan: the model over the plan at its speed limits in
+    its wind (core.objective.path_energy_j)."""
+    def model(wh: float, wind: str) -> dict:
+        return {"wh": round(wh, 4), "source": "model", "air": wind}
+
+    flight = ({"wh": round(flight_wh, 4), "source": "battery"} if flight_source == "battery"
+              else model(flight_wh, air))
+    return {"flight": flight, "traverse": model(traverse_wh, air), "plan": model(plan_wh, plan_air)}
 
 
 def flight_metrics(
@@ -374,12 +406,15 @@ def landing_metrics(flown: np.ndarray, first_sample: int) -> dict:
 
 
 def write_report(directory: str | Path, report: FlightReport, samples: FlightSamples,
-                 home: Home) -> Path:
+                 home: Home, wind: WindObservations | None = None) -> Path:
     """Write DIR/report.json and DIR/flight.csv (creating DIR); returns DIR. `home` anchors
-    the map frame (geo.py): the CSV's lat/lon/AMSL columns."""
+    the map frame (geo.py): the CSV's lat/lon/AMSL columns; `wind` the autopilot's estimates
+    (the wind columns; empty without)."""
     directory = Path(directory)
     lat, lon, alt = map_to_global(np.asarray(samples.position, dtype=np.float64).reshape(-1, 3),
                                   home)
+    estimate = (wind.latest_at(samples.t_s) if wind is not None
+                else np.full((len(samples.t_s), 2), np.nan))
     try:
         directory.mkdir(parents=True, exist_ok=True)
         (directory / "report.json").write_text(json.dumps(report.to_json_dict(), indent=2) + "\n")
@@ -402,6 +437,7 @@ def write_report(directory: str | Path, report: FlightReport, samples: FlightSam
                     *("" if math.isnan(v) else f"{v:.3f}" for v in command[k]),
                     f"{lat[k]:.8f}", f"{lon[k]:.8f}", f"{alt[k] + home.alt_m:.3f}",
                     "" if math.isnan(unix_s[k]) else f"{unix_s[k]:.3f}",
+                    *("" if math.isnan(v) else f"{v:.3f}" for v in estimate[k]),
                 ])
     except OSError as exc:
         raise GcsPlannerError(f"cannot write report to {directory}: {exc.strerror}") from None
@@ -416,11 +452,11 @@ def read_flight_csv(path: str | Path) -> FlightSamples:
             rows = list(csv.reader(handle))
     except OSError as exc:
         raise GcsPlannerError(f"cannot read {path}: {exc.strerror}") from None
-    # Files written before time_unix_s was added have every column but that one.
-    if not rows or tuple(rows[0]) not in (FLIGHT_CSV_COLUMNS, FLIGHT_CSV_COLUMNS[:-1]):
+    # Older files lack the columns added since (at the end).
+    if not rows or tuple(rows[0]) not in (FLIGHT_CSV_COLUMNS, *_OLDER_CSV_HEADERS):
         raise GcsPlannerError(f"{path}: not a flight.csv (header {rows[0] if rows else 'missing'})")
     body = rows[1:]
-    dated = len(rows[0]) == len(FLIGHT_CSV_COLUMNS)
+    dated = "time_unix_s" in rows[0]
     try:
         numbers = np.array([[float(r[i]) for i in (0, 1, 2, 3, 4, 5, 6, 7, 9)]
                             + [float(r[i] or "nan") for i in (10, 11, 12)]

@@ -1,10 +1,12 @@
 """Flight figures (thesis figures 4.13 a and b): flown vs planned in 3D, and the distance to
 the path over time. One PNG with both panels; a flight replanned in the air (a zone, a
 clear_zone, a goto) has each hand-over marked on both and the plans it replaced drawn faintly,
-and the keep-out zones it ended with are drawn in 3D."""
+the keep-out zones it ended with are drawn in 3D, and the wind (planned, and the autopilot's
+estimate) as arrows on a top view in the 3D panel's corner. Legends stand outside the panels."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -15,6 +17,7 @@ from matplotlib.figure import Figure
 
 from ...core.heightmap import HeightMap
 from ..metrics import FlightReport, FlightSamples, PlanSegment
+from ..wind import wind_arrows
 from .map import draw_endpoints, draw_matter_3d, draw_zones, save_figure
 
 if TYPE_CHECKING:
@@ -22,10 +25,13 @@ if TYPE_CHECKING:
 
     from ...plan.zones import Zone
 
-__all__ = ["flight_figure", "handover_text", "plot_flight"]
+__all__ = ["WIND_GID", "flight_figure", "handover_text", "plot_flight"]
 
 HANDOVER_COLOR = "gold"
 HANDOVER_GID = "hand-over"
+WIND_GID = "wind {}"
+"""The gid of a wind arrow: "wind planned", "wind estimated"."""
+WIND_COLORS = {"planned": "tab:cyan", "estimated": "tab:purple"}
 
 
 def flight_figure(
@@ -43,9 +49,11 @@ def flight_figure(
     """The flight figure:
 
     (a) planned path and flown track in 3D (over the matter when a map is given: the map
-    before the zones), the keep-out zones (draw_zones; ground: the bare ground's z per cell)
-    and each hand-over to a new plan (segments after the first: a marker on the track at the
-    segment's first sample, its reason and latency), the plans replaced drawn faintly;
+    before the zones), the keep-out zones (draw_zones; ground: the bare ground's z per cell),
+    each hand-over to a new plan (segments after the first: a marker on the track at the
+    segment's first sample, its reason and latency), the plans replaced drawn faintly, and
+    the report's wind (planned, estimated) as arrows on a top view in the panel's corner,
+    labelled in the legend;
     (b) cross-track error over time with its maximum and RMS (and a limit line, e.g. the
     1 m target), each hand-over a vertical line. Statistics cover the report's traverse, as
     the report's do; the landing after it is drawn apart and labelled excluded."""
@@ -78,7 +86,8 @@ def flight_figure(
     _mark_handovers_3d(space, flown, handovers)
     first = np.asarray(segments[0].planned, dtype=np.float64) if segments else planned
     draw_endpoints(space, first[0], planned[-1])
-    space.legend(loc="upper left", fontsize="small")
+    _draw_wind(space, report)
+    space.legend(loc="upper right", bbox_to_anchor=(0.0, 1.0), fontsize="small")
     space.set_title("a) flown vs planned")
     space.view_init(elev=30, azim=-120)
 
@@ -103,7 +112,7 @@ def flight_figure(
     error.set_ylabel("distance to closest path point [m]")
     error.set_ylim(bottom=0.0)
     error.grid(True, alpha=0.3)
-    error.legend(loc="upper right", fontsize="small")
+    error.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     error.set_title("b) navigation error")
     if title:
         figure.suptitle(title)
@@ -115,6 +124,32 @@ def plot_flight(path: str | Path, samples: FlightSamples, planned: np.ndarray,
     """Write flight_figure(samples, planned, report, **options) to `path` (PNG by suffix) and
     return the path."""
     return save_figure(flight_figure(samples, planned, report, **options), path)
+
+
+def _draw_wind(space: Axes3D, report: FlightReport) -> None:
+    """Each wind of the report as an arrow blowing across a top view (east right, north up)
+    in the corner of the 3D panel, its length by its speed, its label in the panel's
+    legend: a horizontal arrow in 3D reads ambiguously."""
+    arrows = wind_arrows(report.wind)
+    if not arrows:
+        return
+    rose = space.inset_axes((0.8, 0.74, 0.2, 0.26))
+    rose.set_xlim(-1.25, 1.25)
+    rose.set_ylim(-1.25, 1.25)
+    rose.set_aspect("equal")
+    rose.set_xticks([])
+    rose.set_yticks([])
+    rose.set_title("wind (north up)", fontsize="x-small")
+    strongest = max(math.hypot(a.east_m_s, a.north_m_s) for a in arrows) or 1.0
+    for k, arrow in enumerate(arrows):
+        d = np.array([arrow.east_m_s, arrow.north_m_s]) * (1.8 / strongest)
+        across = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-9)
+        tail = -0.5 * d + (k - 0.5 * (len(arrows) - 1)) * 0.3 * across  # alike winds side by side
+        color = WIND_COLORS[arrow.kind]
+        rose.annotate("", xy=tuple(tail + d), xytext=tuple(tail), gid=WIND_GID.format(arrow.kind),
+                      arrowprops={"arrowstyle": "-|>", "color": color, "linewidth": 2.0,
+                                  "mutation_scale": 12})
+        space.plot([], [], [], color=color, linewidth=2.0, label=arrow.label)
 
 
 def handover_text(segment: PlanSegment) -> str:
