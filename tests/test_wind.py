@@ -5,6 +5,7 @@ vehicle cannot hold, and the built-in SITL flying the mission's wind."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -149,3 +150,51 @@ def test_the_built_in_sitl_flies_the_mission_wind(tmp_path) -> None:
     settings = sitl_settings(uniform, FlyOptions(), VehicleClock(1.0))
     assert settings.wind == (6.0, 200.0, 0.0) and "SIM_WIND_T" not in settings.params
     assert math.isclose(uniform.wind.speed_m_s, 6.0)
+
+
+DRAG_FUSION = {"EK3_DRAG_BCOEF_X": 20.0, "EK3_DRAG_BCOEF_Y": 20.0, "EK3_DRAG_MCOEF": 0.2}
+
+
+def _fly_in_autopilot_wind(folder, flavor: str, params: dict[str, float]):
+    """An open map flown with `wind: autopilot` on virtual time, 6 m/s blowing from the east
+    (a headwind to the goal) in the stub, no height profile."""
+    from helpers.virtual_flight import fly_virtual
+
+    from gcs_planner.mission import load_mission
+    from gcs_planner.plan.world import load_world
+    from sitl_stub import SitlSettings
+
+    extra = f"link:\n  flavor: {flavor}\nwind: autopilot\n"
+    world = load_world(load_mission(mission_file(folder, np.zeros((40, 80), np.float32),
+                                                 "[5, 20, 8]", "[72, 20, 8]", extra)))
+    return fly_virtual(world, sitl=SitlSettings(wind=(6.0, 90.0, 0.0), params=params))
+
+
+def test_wind_autopilot_plans_again_in_the_estimate_and_flies_to_its_time(tmp_path) -> None:
+    """ArduPilot with EKF3 drag fusion reports the wind hovering over the start: the flight is
+    planned again in it (a headwind: about 4 m/s over the ground, not 8) and flown in that
+    plan's time; the calm plan would have been flown in 2.3 x its own."""
+    outcome, lines, _ = _fly_in_autopilot_wind(tmp_path, "ardupilot",
+                                               {**DRAG_FUSION, "SIM_WIND_T": 1.0})
+    said = next(line for line in lines if "planning in it" in line)
+    found = re.search(r"wind: autopilot: ([\d.]+) m/s from ([\d.]+) degrees", said)
+    assert found is not None, said
+    speed, bearing = float(found[1]), float(found[2])
+    assert abs(speed - 6.0) < 0.5 and abs(bearing - 90.0) < 5.0, said
+    r = outcome.report
+    assert r.reached_goal and r.collisions == 0
+    assert not outcome.plan.wind.calm and outcome.plan.timed.speed_m_s.max() < 4.5
+    assert r.time_ratio <= 1.15 and r.max_cross_track_m <= 1.0, r
+
+
+def test_wind_autopilot_without_an_estimate_flies_the_calm_plan_and_says_so(tmp_path) -> None:
+    outcome, lines, _ = _fly_in_autopilot_wind(tmp_path, "px4", {})
+    assert any("no settled estimate in 30 s" in line and "calm air" in line for line in lines)
+    assert outcome.report.reached_goal and outcome.plan.wind.calm
+
+
+def test_wind_autopilot_is_refused_in_mission_mode(tmp_path) -> None:
+    mission = mission_file(tmp_path, blocks(7), "[3, 45, 8]", "[136, 45, 8]",
+                           "wind: autopilot\nlink:\n  mode: mission\n")
+    done = run_cli("check", "--mission", mission)
+    assert done.returncode == 2 and "wind: autopilot needs link.mode offboard" in done.stderr

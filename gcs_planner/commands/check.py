@@ -25,8 +25,11 @@ def run(args: argparse.Namespace) -> int:
         for line in world.place.describe():
             print(f"{args.mission}: {line}")
     wind = world.mission.wind
-    blowing = "" if wind is None or wind.speed_m_s == 0 else (
-        f", wind {wind.speed_m_s:g} m/s from {wind.from_deg:g} degrees ({wind.profile})")
+    if wind == "autopilot":
+        blowing = ", wind: the autopilot's estimate after take-off"
+    else:
+        blowing = "" if wind is None or wind.speed_m_s == 0 else (
+            f", wind {wind.speed_m_s:g} m/s from {wind.from_deg:g} degrees ({wind.profile})")
     print(
         f"{args.mission}: ok: {hm.cols} x {hm.rows} cells at {hm.resolution_m:g} m "
         f"({hm.x_max:g} x {hm.y_max:g} m), matter up to {float(hm.heights.max()):.1f} m, "

@@ -7,6 +7,7 @@ is ridden out holding, and the vehicle taken back into offboard if it failed saf
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 
 import numpy as np
@@ -49,6 +50,8 @@ async def fly_offboard(ctx: FlightContext, backend: VehicleBackend, start: np.nd
     try:
         await backend.start_offboard(PHASE_S)
         await settle_at(ctx, backend, plan.timed.points[0])
+        if ctx.mission.wind == "autopilot":
+            follower = await plan_in_reported_wind(ctx, backend, follower)
         # From here (ArduPilot took off in GUIDED already: not from the climb).
         ctx.record_from(backend, "offboard", float(start[2]))
         if ctx.aborted:  # in the take-off's column, which was verified for the climb
@@ -227,6 +230,66 @@ async def settle_at(ctx: FlightContext, backend: VehicleBackend, point: np.ndarr
         ctx.warn(f"the vehicle is {off_m():.2f} m from the path's start after "
                  f"{START_SETTLE_S:g} s holding there: following from where it is")
     backend.release_hold()
+
+
+WIND_WAIT_S = 30.0
+"""Vehicle seconds `wind: autopilot` hovers over the start for a settled estimate."""
+WIND_SETTLED_S = 5.0
+WIND_SETTLED_M_S = 0.5
+"""Settled: the estimates of the last WIND_SETTLED_S (at least 3) within this of their mean."""
+
+
+async def plan_in_reported_wind(ctx: FlightContext, backend: VehicleBackend,
+                                follower: PathFollower) -> PathFollower:
+    """`wind: autopilot`: hover over the path's start until the autopilot's wind estimate has
+    settled (at most WIND_WAIT_S), then plan again from there in that wind, verified, and
+    follow that plan; without an estimate, the calm plan. A wind too strong to hold lands
+    in the take-off's column (FlightError)."""
+    state = backend.state
+    here = ctx.require_plan().timed.points[0]
+    if not backend.hold_at(here):
+        return follower
+    await backend.send_velocity(None)
+    ctx.say(f"wind: autopilot: hovering over the start for its estimate (at most "
+            f"{WIND_WAIT_S:g} s)")
+
+    def settled() -> np.ndarray | None:
+        seen = backend.wind_observations()
+        recent = seen.t_s >= state.time_s - WIND_SETTLED_S
+        if recent.sum() < 3:
+            return None
+        winds = np.stack([seen.east_m_s[recent], seen.north_m_s[recent]], axis=1)
+        mean = winds.mean(axis=0)
+        spread = float(np.linalg.norm(winds - mean, axis=1).max())
+        return mean if spread <= WIND_SETTLED_M_S else None
+
+    until = state.time_s + WIND_WAIT_S
+    await backend.wait_until(lambda: settled() is not None or state.time_s >= until,
+                             "the autopilot's wind estimate", PHASE_S + WIND_WAIT_S)
+    wind = settled()
+    backend.release_hold()
+    if wind is None:
+        seen = backend.wind_observations()
+        ctx.warn(f"wind: autopilot: no settled estimate in {WIND_WAIT_S:g} s ({len(seen.t_s)} "
+                 f"{seen.message or 'estimates'}; {seen.without_estimate} without one: "
+                 "ArduPilot estimates with EKF3 drag fusion, EK3_DRAG_BCOEF_X/Y, PX4 sends "
+                 "none): flying the plan made in calm air")
+        return follower
+    speed = float(np.hypot(*wind))
+    from_deg = float(np.degrees(np.arctan2(-wind[0], -wind[1])) % 360.0)
+    ctx.say(f"wind: autopilot: {speed:.1f} m/s from {from_deg:.0f} degrees: planning in it")
+    world = ctx.world
+    ctx.world = dataclasses.replace(world, mission=world.mission.with_overrides(
+        wind={"speed_m_s": round(speed, 2), "from_deg": round(from_deg, 1)}))
+    try:
+        ctx.plan = await ctx.plan_in_flight(here, ctx.goal)
+    except GcsPlannerError as exc:
+        ctx.world = world
+        ctx.warn(f"wind: autopilot: no plan in that wind: {exc}: landing at the start")
+        await land_here(ctx, backend)
+        raise FlightError(f"wind: autopilot: no plan in the estimated wind: {exc}") from None
+    ctx.announce_plan()
+    return path_follower(ctx, ctx.plan, backend.flavor)
 
 
 async def next_offboard_position(ctx: FlightContext,

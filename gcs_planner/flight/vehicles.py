@@ -80,7 +80,7 @@ def sitl_settings(mission: Mission, options: FlyOptions, clock: VehicleClock) ->
     if mission.link.signing_key_file is not None:  # the stub reads the same key file
         settings = dataclasses.replace(settings, signing_key_file=mission.link.signing_key_file)
     wind = mission.wind
-    if wind is not None and settings.wind[0] == 0.0:  # the stub flies the planned wind
+    if wind is not None and wind != "autopilot" and settings.wind[0] == 0.0:  # the plan's
         params = dict(settings.params)
         if mission.link.flavor == ARDUPILOT:  # its height profile (SIH's wind is uniform)
             params.setdefault("SIM_WIND_T", 0.0 if wind.profile == "sqrt" else 1.0)

@@ -542,8 +542,9 @@ class Mission(Section):
     link: LinkSettings = LinkSettings()
     mqtt: MqttSettings | None = None
     """MQTT telemetry bridge; absent: no MQTT."""
-    wind: WindSettings | None = None
-    """The wind planned with (absent: calm air)."""
+    wind: WindSettings | Literal["autopilot"] | None = None
+    """The wind planned with (absent: calm air); `autopilot`: the autopilot's estimate,
+    hovering over the start after take-off, planned again in it (offboard; docs/wind.md)."""
     zones: tuple[ZoneSettings, ...] = ()
     """Keep-out volumes planned around with the vehicle's clearance; those from the ground up
     with no ceiling are also uploaded to the autopilot as exclusion fences (docs/zones.md)."""
@@ -577,6 +578,13 @@ class Mission(Section):
         if len(set(ids)) != len(ids):
             twice = next(i for i in ids if ids.count(i) > 1)
             raise ValueError(f"zones: id {twice!r} is given twice")
+        return self
+
+    @model_validator(mode="after")
+    def _autopilot_wind_in_offboard(self) -> Mission:
+        if self.wind == "autopilot" and self.link.mode == "mission":
+            raise ValueError("wind: autopilot needs link.mode offboard (a mission is uploaded "
+                             "before take-off); give wind: {speed_m_s, from_deg} instead")
         return self
 
     @model_validator(mode="after")
@@ -622,8 +630,10 @@ _POINT_ERRORS = {"tuple_type", "too_long", "too_short", "missing", "literal_erro
 
 
 def _describe(error: ErrorDetails) -> str:
-    # Union branches add their type names ("tuple[float, ...]") to loc: keep field names only.
-    parts = [p for p in error["loc"] if isinstance(p, int) or str(p).isidentifier()]
+    # Union branches add their type names ("tuple[float, ...]", "WindSettings") to loc: keep
+    # field names only (snake_case).
+    parts = [p for p in error["loc"]
+             if isinstance(p, int) or (str(p).isidentifier() and not str(p)[:1].isupper())]
     loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".")
     msg = error["msg"].removeprefix("Value error, ")
     kind = error["type"]
@@ -636,15 +646,23 @@ def _describe(error: ErrorDetails) -> str:
     elif kind == "missing":
         msg = "required field missing"
     elif kind == "model_type":
-        msg = "must be a mapping of fields"
+        msg = "must be a mapping of fields" + (" or 'autopilot'" if loc == "wind" else "")
     elif kind == "path_type":
         msg = "must be a file path"
     return f"{loc}: {msg}" if loc else msg
 
 
 def _first_error(exc: ValidationError) -> str:
-    # dict.fromkeys: a union reports one mistake once per branch; say it once.
-    found = list(dict.fromkeys(_describe(e) for e in exc.errors()))
+    # dict.fromkeys: a union reports one mistake once per branch; say it once. A mapping given
+    # where a union also takes a keyword (wind: autopilot) is wrong in its fields, not there.
+    errors = exc.errors()
+    fields = {e["loc"][0] for e in errors if e["type"] != "literal_error" and e["loc"]}
+
+    def keyword_branch(e: ErrorDetails) -> bool:
+        return e["type"] == "literal_error" and len(e["loc"]) == 2 and e["loc"][0] in fields
+
+    errors = [e for e in errors if not keyword_branch(e)] or errors
+    found = list(dict.fromkeys(_describe(e) for e in errors))
     more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
     return f"{found[0]}{more}"
 

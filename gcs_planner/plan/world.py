@@ -463,9 +463,9 @@ def zone_holds(world: World, zone: Zone, point: np.ndarray) -> bool:
 
 def plan_wind(world: World) -> Wind:
     """The mission's wind, its height profile from the ground under the start (the take-off:
-    the autopilot's home); calm without one."""
+    the autopilot's home); calm without one (`autopilot`: until its estimate is planned in)."""
     settings = world.mission.wind
-    if settings is None or settings.speed_m_s == 0.0:
+    if settings is None or settings == "autopilot" or settings.speed_m_s == 0.0:
         return CALM
     start = world.mission.start_m
     ground_z = 0.0 if start is None else float(
