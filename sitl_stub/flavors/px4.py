@@ -212,8 +212,11 @@ class Px4(Flavor):
             offboard_loop=VelocityLoop(
                 1.0 / p["MPC_XY_VEL_P_ACC"], PX4_SIH_DRAG_1_S, p["MPC_XY_VEL_I_ACC"],
                 PX4_OFFBOARD_ACCEL_M_S2, PX4_OFFBOARD_JERK_M_S3),
-            # SIH's linear drag, -SIH_KDV (v + wind) / SIH_MASS.
-            drag_linear_1_s=PX4_SIH_DRAG_1_S, max_tilt_rad=tilt)
+            # SIH's linear drag, -SIH_KDV (v + wind) / SIH_MASS. Its velocity loop sees what the
+            # wind does to the airframe in its estimate and cancels it at its P gain's rate
+            # (no wind on the real PX4 here to fit against: ArduPilot's GUIDED took 0.5 s).
+            drag_linear_1_s=PX4_SIH_DRAG_1_S, max_tilt_rad=tilt,
+            wind_rejection_s=1.0 / p["MPC_XY_VEL_P_ACC"])
 
     wind_message_id = mavlink.MAVLINK_MSG_ID_WIND_COV
 
