@@ -17,9 +17,9 @@ from helpers.plan_maps import (
     world_of,
 )
 
-from gcs_planner.core.objective import cost_model
+from gcs_planner.core.objective import cost_model, profile_energy_j
 from gcs_planner.errors import MissionError, PlanningBudgetError, UnreachableGoalError
-from gcs_planner.plan.pipeline import STAGES, plan_path
+from gcs_planner.plan.pipeline import STAGES, plan_path, with_candidate
 
 START, GOAL = (3.0, 45.0, 8.0), (136.0, 45.0, 8.0)
 
@@ -121,7 +121,19 @@ def test_objective_is_what_the_candidates_cost_and_the_choice_minimises(objectiv
     v = world.mission.vehicle
     model = cost_model(objective, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s)
     assert result.objective == objective == result.to_json_dict()["objective"]
-    assert result.chosen_candidate.cost == min(c.cost for c in result.candidates)
+    # Length: the least cost; time and energy: the least by each candidate's finished plan
+    # (smoothed and timed: its corners' braking included, which the segment costs leave out).
+    if objective == "length":
+        assert result.chosen_candidate.cost == min(c.cost for c in result.candidates)
+    else:
+        finished = [with_candidate(world, result, c.name) for c in result.candidates]
+        if objective == "time":
+            assert result.timed.duration_s == min(f.timed.duration_s for f in finished)
+        else:
+            energy = [profile_energy_j(f.timed.points, f.timed.t_s) for f in finished]
+            tied = [f for f, e in zip(finished, energy, strict=True) if e <= 1.02 * min(energy)]
+            assert result.timed.duration_s == min(f.timed.duration_s for f in tied)
+    assert [c.cost for c in result.candidates] == sorted(c.cost for c in result.candidates)
     for c in result.candidates:
         assert c.cost == pytest.approx(model.path_cost(c.path))
         assert c.climb_m == pytest.approx(np.maximum(np.diff(c.path[:, 2]), 0.0).sum())

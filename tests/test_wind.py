@@ -12,7 +12,7 @@ import pytest
 from helpers import run_cli
 from helpers.plan_maps import blocks, mission_file, world_of
 
-from gcs_planner.core.objective import cost_model, path_energy_j, segment_times_s
+from gcs_planner.core.objective import cost_model, profile_energy_j
 from gcs_planner.core.timing import time_parameterize
 from gcs_planner.core.wind import CALM, Wind, max_ground_speed, wind_from_bearing
 from gcs_planner.errors import MissionError
@@ -83,10 +83,10 @@ def test_the_time_law_flies_into_a_headwind_at_what_is_left() -> None:
 def test_a_lower_route_wins_against_a_headwind_that_grows_with_height() -> None:
     """Blocks between start and goal, a headwind stronger higher up (ArduPilot's sqrt
     profile): the time and energy objectives fly lower than the length one, and each beats
-    it on its own criterion (segment times at the speed limits, the power model's energy),
-    in the same wind."""
-    heights = blocks(7)
-    wind = {"speed_m_s": 8.0, "from_deg": 90.0, "profile": "sqrt", "reference_height_m": 60.0}
+    it on its own criterion (its timed profile's duration, the power model's energy over
+    it), in the same wind."""
+    heights = blocks(7)  # up to 30 m: over them the headwind leaves 1-2 m/s, at 8 m 5.4
+    wind = {"speed_m_s": 9.0, "from_deg": 90.0, "profile": "sqrt", "reference_height_m": 30.0}
     plans = {}
     for objective in ("length", "time", "energy"):
         world = world_of(heights, (3.0, 45.0, 8.0), (136.0, 45.0, 8.0), wind=wind,
@@ -97,10 +97,10 @@ def test_a_lower_route_wins_against_a_headwind_that_grows_with_height() -> None:
     assert plans["length"].wind.profile == "sqrt" and not plans["length"].wind.calm
 
     def energy(plan) -> float:
-        return path_energy_j(plan.waypoints, 8.0, 3.0, 2.0, **air)
+        return profile_energy_j(plan.timed.points, plan.timed.t_s, wind=air["wind"])
 
     def seconds(plan) -> float:
-        return float(segment_times_s(plan.waypoints, 8.0, 3.0, 2.0, **air).sum())
+        return plan.timed.duration_s
 
     def mean_height(plan) -> float:
         return float(plans[plan].waypoints[:, 2].mean())

@@ -30,7 +30,7 @@ from .energy import PowerModel
 from .wind import CALM, Wind, max_ground_speed
 
 __all__ = ["OBJECTIVES", "CostModel", "cost_model", "edge_cost", "path_climb_m",
-           "path_energy_j", "path_time_s", "segment_times_s"]
+           "path_energy_j", "path_time_s", "profile_energy_j", "segment_times_s"]
 
 OBJECTIVES = ("length", "time", "energy")
 
@@ -199,11 +199,20 @@ def path_energy_j(path: np.ndarray, max_speed_m_s: float, max_climb_m_s: float,
     p = np.asarray(path, dtype=np.float64)
     seconds = segment_times_s(p, max_speed_m_s, max_climb_m_s, max_descent_m_s,
                               max_airspeed_m_s=max_airspeed_m_s, wind=wind)
+    return profile_energy_j(p, np.concatenate([[0.0], np.cumsum(seconds)]), power, wind)
+
+
+def profile_energy_j(points: np.ndarray, t_s: np.ndarray, power: PowerModel = PowerModel(),
+                     wind: Wind = CALM) -> float:
+    """PowerModel's energy flying through points (N, 3) at times t_s (N,), each segment at
+    its mean velocity, its drag term on the airspeed in this wind (a TimedPath's profile:
+    its accelerations and corners included)."""
+    p = np.asarray(points, dtype=np.float64)
+    seconds = np.diff(np.asarray(t_s, dtype=np.float64))
     moving = seconds > 0
     velocity = np.diff(p, axis=0)[moving] / seconds[moving, None]
-    mid_z = 0.5 * (p[:-1, 2] + p[1:, 2])[moving]
     air = velocity.copy()
-    air[:, :2] -= wind.at(mid_z)
+    air[:, :2] -= wind.at(0.5 * (p[:-1, 2] + p[1:, 2])[moving])
     return float(np.sum(power.power_w(air) * seconds[moving]))
 
 

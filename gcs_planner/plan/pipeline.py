@@ -48,7 +48,7 @@ from ..core.guidance import (
     guidance_route,
 )
 from ..core.heightmap import HeightMap, InflatedMap
-from ..core.objective import CostModel, cost_model, path_climb_m, path_energy_j
+from ..core.objective import CostModel, cost_model, path_climb_m, profile_energy_j
 from ..core.rrt_star import RrtResult, rrt_star
 from ..core.rrt_star import alternative_routes as tree_routes
 from ..core.shortcut import local_search, path_length, shortcut
@@ -82,7 +82,7 @@ _MARGIN_WORTH = 0.99  # the bare clearance's route must be 1 % cheaper to drop t
 class Candidate:
     """The best route of one homotopy class, after the local search. cost is under the plan's
     objective; duration_s is its speed profile's (at rest at both ends), climb_m the metres it
-    climbs, energy_j the power model's energy at the speed limits; origin names what first
+    climbs, energy_j the power model's energy over that profile; origin names what first
     produced it (guidance, rrt, or the GA operator: mutation, evolution, reproduction)."""
 
     name: str
@@ -214,6 +214,46 @@ def measure_clearance(world: World, path: np.ndarray) -> float:
     return float(world.height_map.distance(dense, max_distance_m=cap).min())
 
 
+ENERGY_TIE = 0.02
+"""Energy objective: finished plans within this share of the least energy are a tie, won by
+the fastest (the follower overruns a winding route's time: env2 in calm air, the route the
+model put 1.7 % below the shortest flew 103 s against 85 s and 1.7 % more energy)."""
+
+
+def _chosen_and_finished(world: World, candidates: list[Candidate],
+                         objective: str) -> tuple[Candidate, dict]:
+    """The candidate flown and its finish_plan: length, the cheapest; time and energy, each
+    candidate finished (smoothed, verified, timed) and the least by its timed profile (the
+    segment costs leave out the corners' braking), for energy the fastest of a tie."""
+    if objective == "length":
+        return candidates[0], finish_plan(world, candidates[0].path)
+    finished: dict[str, dict] = {}
+    refused: GcsPlannerError | None = None
+    for c in candidates:
+        try:
+            finished[c.name] = finish_plan(world, c.path)
+        except GcsPlannerError as exc:  # e.g. the wind too strong where it flies
+            refused = refused or exc
+    if not finished:
+        assert refused is not None
+        raise refused
+
+    def seconds(name: str) -> float:
+        return float(finished[name]["timed"].duration_s)
+
+    def joules(name: str) -> float:
+        timed = finished[name]["timed"]
+        return profile_energy_j(timed.points, timed.t_s, wind=finished[name]["wind"])
+
+    if objective == "time":
+        name = min(finished, key=seconds)
+    else:
+        least = min(joules(n) for n in finished)
+        name = min((n for n in finished if joules(n) <= (1.0 + ENERGY_TIE) * least),
+                   key=seconds)
+    return next(c for c in candidates if c.name == name), finished[name]
+
+
 def objective_model(world: World) -> CostModel:
     """The cost model of the mission's planner.objective at its vehicle's speed limits, in
     the mission's wind."""
@@ -334,12 +374,14 @@ def plan_path(
     refined = _refine(pool, space, cost, ga_settings.local_search_iterations,
                       lambda f: report("local_search", f))
     classes = _route_classes(refined, space, planner.routes)
+    if planner.guidance and cost.objective != "length":
+        classes += _shortest_route(world, start, goal, field, classes, cost,
+                                   ga_settings.local_search_iterations)
     candidates = [_candidate(world, f"route{k + 1}", path, path_cost, origin)
                   for k, (path, path_cost, origin) in enumerate(classes)]
-    chosen = candidates[0]
     t = lap("local_search", t)
 
-    finished = finish_plan(world, chosen.path)
+    chosen, finished = _chosen_and_finished(world, candidates, cost.objective)
     for label, path in (("RRT* path", rrt.path),
                         *((f"candidate {c.name}", c.path) for c in candidates)):
         if not free.path_free(path):  # cannot happen: every stage only keeps free segments
@@ -441,6 +483,24 @@ def _refine(pool: list[tuple[np.ndarray, str]], space: InflatedMap, cost: CostMo
     return out
 
 
+def _shortest_route(world: World, start: np.ndarray, goal: np.ndarray, field: np.ndarray,
+                    classes: list[tuple[np.ndarray, float, str]], cost: CostModel,
+                    sweeps: int) -> list[tuple[np.ndarray, float, str]]:
+    """The length objective's route, as one more candidate of a time or energy plan where it
+    is of a class of its own: the segment costs leave out the corners' braking, so the
+    shortest way may fly faster and spend less than the cheapest by them (env2 in calm air:
+    the energy objective's 25 corners flew 103 s and 1.7 % more energy than its 85 s)."""
+    v = world.mission.vehicle
+    length = cost_model("length", v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s)
+    found, space = guided_route(world, start, goal, length, field)
+    if found.path is None:
+        return []
+    route = local_search(shortcut(found.path, space), space, sweeps)
+    if any(_same_route(route, other[0], space) for other in classes):
+        return []
+    return [(route, cost.path_cost(route), "length")]
+
+
 def _same_route(a: np.ndarray, b: np.ndarray, space: InflatedMap) -> bool:
     """One homotopy class, as far as can be told cheaply: the two nearly coincide, or every
     point of one sees its counterpart on the other at the same arc-length fraction (the
@@ -478,9 +538,7 @@ def _candidate(world: World, name: str, path: np.ndarray, path_cost: float,
                               v.max_accel_m_s2, **air)
     return Candidate(name, path, path_length(path), float(path_cost), timed.duration_s,
                      path_climb_m(path),
-                     path_energy_j(path, v.max_speed_m_s, v.max_climb_m_s, v.max_descent_m_s,
-                                   **air),
-                     origin)
+                     profile_energy_j(timed.points, timed.t_s, wind=air["wind"]), origin)
 
 
 def planning_space(world: World, start: np.ndarray, goal: np.ndarray) -> InflatedMap:
