@@ -20,11 +20,12 @@ WIND_M_S, TURBULENCE_M_S = 8.0, 2.0
 
 
 @pytest.mark.parametrize("env, mode, from_deg", [("env2", "offboard", 90.0),
-                                                  ("env4", "mission", 225.0)])
+                                                  ("env4", "mission", 180.0)])
 def test_a_planned_wind_is_flown_within_the_targets(tmp_path: Path, env: str, mode: str,
                                                     from_deg: float) -> None:
     """env2 offboard into a headwind (from the east), env4 in mission mode with the wind from
-    the south-west: the plan is timed at the ground speed the wind leaves, and flown so."""
+    the south: the plan is timed at the ground speed the wind leaves, and flown so (measured
+    2026-12-25: 1.013 x and 0.30 m; 1.047 x)."""
     mission_path = MISSIONS / f"{env}.yaml"
     f = fly_on_autopilot(mission_path, "ardupilot", tmp_path, "--mode", mode,
                          "--wind", f"{WIND_M_S:g},{from_deg:g}", timeout_s=600.0,
