@@ -69,26 +69,27 @@ class CostModel:
         one (a gauge is subadditive): the convex hull of the distance one unit of cost buys in
         each direction at its cheapest height. (0, 3) where some direction cannot be flown at
         any height (the heuristic then falls back to least_cost_per_m)."""
-        angles = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
-        unit = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
-        least = np.full(len(unit), np.inf)
-        for z in self._wind_heights():
-            a = np.zeros((len(unit), 3)) + [0.0, 0.0, z]
-            least = np.minimum(least, self.costs(a, a + unit))
+        unit, least = self._cheapest_metres(48)
         if not np.isfinite(least).all() or (least <= 0).any():
             return np.zeros((0, 3))
-        hull = ConvexHull(unit[:, :2] / least[:, None])
+        hull = ConvexHull(unit / least[:, None])
         normal, offset = hull.equations[:, :2], -hull.equations[:, 2]
         # Sampled directions and heights miss a little of the true set: a 2 % wider one.
         facets: np.ndarray = np.column_stack([normal, 1.02 * offset])
         return facets
 
-    def _wind_heights(self) -> np.ndarray:
-        """Map heights spanning the wind's profile (one for a uniform wind)."""
-        if self.wind.profile != "sqrt":
-            return np.array([self.wind.ground_z_m])
-        return self.wind.ground_z_m + np.linspace(0.0, 1.0, 21) ** 2 * \
-            self.wind.reference_height_m
+    def _cheapest_metres(self, directions: int) -> tuple[np.ndarray, np.ndarray]:
+        """Evenly spread horizontal unit directions (K, 2) and the cost of a metre along each
+        at its cheapest height of the wind's profile (K,)."""
+        angles = np.linspace(0.0, 2.0 * np.pi, directions, endpoint=False)
+        unit = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+        heights = [self.wind.ground_z_m] if self.wind.profile != "sqrt" else \
+            self.wind.ground_z_m + np.linspace(0.0, 1.0, 21) ** 2 * self.wind.reference_height_m
+        least = np.full(directions, np.inf)
+        for z in heights:
+            a = np.zeros((directions, 3)) + [0.0, 0.0, z]
+            least = np.minimum(least, self.costs(a, a + unit))
+        return unit[:, :2], least
 
     def path_cost(self, path: np.ndarray) -> float:
         """Cost of a polyline (N, 3) under this model."""
@@ -101,9 +102,11 @@ class CostModel:
     def costs(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Cost of each segment a -> b, (M, 3) each (inf where the wind forbids it)."""
         delta = b - a
-        seconds = self.times(a, b)
         costs: np.ndarray = (self.weight_length * np.linalg.norm(delta, axis=1)
                              + self.weight_climb * np.maximum(delta[:, 2], 0.0))
+        if self.weight_time == 0.0 and self.weight_air == 0.0:
+            return costs  # length: no times (the GA's hot path)
+        seconds = self.times(a, b)
         if self.weight_time != 0.0:
             costs = costs + self.weight_time * seconds
         if self.weight_air != 0.0:
@@ -127,10 +130,7 @@ class CostModel:
 
     def ground_speeds(self, delta: np.ndarray, z: np.ndarray) -> np.ndarray:
         """(M,) fastest horizontal ground speed along each displacement at map heights z."""
-        horizontal = np.hypot(delta[:, 0], delta[:, 1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            unit = np.where(horizontal[:, None] > 0, delta[:, :2] / horizontal[:, None], 0.0)
-        return max_ground_speed(unit, self.wind.at(z), self.max_airspeed_m_s,
+        return max_ground_speed(delta[:, :2], self.wind.at(z), self.max_airspeed_m_s,
                                 self.max_speed_m_s)
 
     def least_cost_per_m(self) -> float:
@@ -140,13 +140,8 @@ class CostModel:
             return self.weight_length + (self.weight_time + self.weight_air * min(
                 self.max_speed_m_s, self.max_airspeed_m_s) ** 2) / min(
                     self.max_speed_m_s, self.max_airspeed_m_s)
-        angles = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
-        unit = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
-        least = math.inf
-        for z in self._wind_heights():
-            a = np.zeros((len(unit), 3)) + [0.0, 0.0, z]
-            least = min(least, float(self.costs(a, a + unit).min()))
-        return 0.95 * least  # the sampled directions and heights miss the exact minimum
+        # The sampled directions and heights miss the exact minimum.
+        return 0.95 * float(self._cheapest_metres(360)[1].min())
 
 
 def cost_model(objective: str, max_speed_m_s: float, max_climb_m_s: float,

@@ -180,9 +180,7 @@ def time_parameterize(
     horizontal = np.hypot(unit[:, 0], unit[:, 1])
     ground = np.full(len(ds), min(max_speed_m_s, max_airspeed_m_s))
     if not wind.calm:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            flat = np.where(horizontal[:, None] > 1e-12, unit[:, :2] / horizontal[:, None], 0.0)
-        ground = np.maximum(max_ground_speed(flat, wind.at(0.5 * (p[:-1, 2] + p[1:, 2])),
+        ground = np.maximum(max_ground_speed(unit[:, :2], wind.at(0.5 * (p[:-1, 2] + p[1:, 2])),
                                              max_airspeed_m_s, max_speed_m_s),
                             MIN_GROUND_SPEED_M_S)
     with np.errstate(divide="ignore"):

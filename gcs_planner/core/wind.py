@@ -81,10 +81,14 @@ class Wind:
 
 def max_ground_speed(direction_en: np.ndarray, wind_en: np.ndarray, max_airspeed_m_s: float,
                      max_speed_m_s: float) -> np.ndarray:
-    """(M,) fastest ground speed along unit horizontal directions (M, 2) in winds (M, 2): at
-    most max_speed_m_s, 0 where the wind blows the vehicle back faster than it can fly."""
-    u = np.asarray(direction_en, dtype=np.float64).reshape(-1, 2)
+    """(M,) fastest ground speed along horizontal directions or displacements (M, 2) in winds
+    (M, 2): at most max_speed_m_s, 0 where the wind blows the vehicle back faster than it can
+    fly (a zero displacement: the speed holding still across the wind)."""
+    d = np.asarray(direction_en, dtype=np.float64).reshape(-1, 2)
     w = np.asarray(wind_en, dtype=np.float64).reshape(-1, 2)
+    length = np.hypot(d[:, 0], d[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(length[:, None] > 1e-12, d / length[:, None], 0.0)
     along = np.einsum("ij,ij->i", u, w)
     room = max_airspeed_m_s**2 - np.einsum("ij,ij->i", w, w) + along * along
     g = along + np.sqrt(np.maximum(room, 0.0))
